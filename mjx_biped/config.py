@@ -1,0 +1,250 @@
+"""Experiment configuration: frozen dataclasses, loaded from TOML, validated once.
+
+A config is resolved in four layers, later layers winning:
+dataclass defaults < the preset's choices (``ga.preset``) < the config file < ``--set`` overrides.
+Every difference between the paper's text and the authors' code is a named field, so one
+difference at a time can be ablated (SPEC section 5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+
+class ConfigError(ValueError):
+    """A config value, file or override is invalid; the message names the field."""
+
+
+def _f(default, *, lo=None, hi=None, choices=None, lo_open=False, doc=""):
+    meta = {"lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open, "doc": doc}
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class BodyConfig:
+    """Morphology of the walker (reference/original-system.md section 2)."""
+
+    morphology: str = _f("def", choices=("def", "sq", "bt"), doc="body topology")
+    # A14: the code's hard-coded hip height puts the stance foot 5-12 mm into the floor.
+    start_height: str = _f("flush", choices=("flush", "literal"))
+    # A5: the literal inertia tensors are ~10^3 x a box of that mass; "box" is the ablation.
+    inertia: str = _f("literal", choices=("literal", "box"))
+    # Fixed leg-length multiplier for non-evolving bodies (1 = albatross, 2 = default length).
+    leg_multiplier: float = _f(1.0, lo=1.0, hi=2.0)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Linear reactive controllers and the velocity motors they drive (section 3)."""
+
+    speed: float = _f(25.0, lo=0.0, lo_open=True, doc="desired angle x speed = target rate")
+    force_gain: float = _f(10000.0, lo=0.0, doc="force cap = clip(gain*|y|, min, max)")
+    force_min: float = _f(250.0, lo=0.0)
+    force_max: float = _f(750.0, lo=0.0, lo_open=True)
+    # ODE hinge-motor constraint-force mixing; the emulated servo has kv = 1/cfm.
+    motor_cfm: float = _f(0.005, lo=0.0, lo_open=True)
+    # A6: "minmax" = the code's min-max over all 19 raw inputs; "fixed" = angle/pi, rate/20.
+    normalisation: str = _f("minmax", choices=("minmax", "fixed"))
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Episode and physics settings (sections 1 and 4; mjx-notes section 6)."""
+
+    lifetime: float = _f(60.0, lo=0.0, lo_open=True, hi=600.0, doc="seconds")
+    timestep: float = _f(0.005, lo=0.0005, hi=0.02)
+    iterations: int = _f(4, lo=1, hi=100, doc="Newton solver iterations")
+    ls_iterations: int = _f(8, lo=1, hi=100)
+    friction: float = _f(10.0, lo=0.0, doc="Coulomb friction coefficient (ODE mu = 10)")
+    # Pyramidal-cone softness grows with mu^2 at impratio 1: the feet sink (mjx-notes section 9).
+    impratio: float = _f(200.0, lo=1.0, hi=1e4)
+    contact_timeconst: float = _f(0.01, lo=0.0, lo_open=True, hi=1.0)
+    chunk_steps: int = _f(50, lo=1, hi=10000, doc="steps per early-exit check")
+
+
+@dataclass(frozen=True)
+class GAConfig:
+    """The self-adaptive genetic algorithm (section 5). Preset fields default per ``preset``."""
+
+    preset: str = _f("paper", choices=("paper", "original"))
+    population: int = _f(150, lo=4, hi=1_000_000)
+    generations: int = _f(500, lo=0, hi=1_000_000)
+    parent_fraction: float = _f(0.2, lo=0.0, lo_open=True, hi=1.0)
+    # A1: paper text "20 % elitism"; code ELITNUM = int(0.15 * POPSIZE).
+    elite_fraction: float = _f(0.2, lo=0.0, hi=1.0)
+    # A2: paper "single-point"; code: uniform gene-wise coin flips.
+    crossover: str = _f("single_point", choices=("single_point", "uniform"))
+    p_mutation_only: float = _f(0.25, lo=0.0, hi=1.0)
+    p_crossover_only: float = _f(0.25, lo=0.0, hi=1.0)
+    mutation_scale: float = _f(0.05, lo=0.0, doc="gene += N(0, scale) * sigma")
+    # A3: paper "initialised at 0.1"; code N(c0, 0.01) with one c0 in {0, .01, ..., .05} per run.
+    init_sigma_mode: str = _f("fixed", choices=("fixed", "per_run_centre"))
+    init_sigma: float = _f(0.1, lo=0.0, lo_open=True)
+    init_weight_max: float = _f(0.05, lo=0.0, doc="weights ~ U{-max..max} in steps of 0.01")
+    # A10: code overwrites slots in place, so later children may have unevaluated parents.
+    parent_pool: str = _f("frozen", choices=("frozen", "in_place"))
+    # A11: code takes sigma from the individual being replaced, not from the parent.
+    sigma_source: str = _f("parent", choices=("parent", "slot"))
+    sigma_floor: float = _f(0.01, lo=0.0, lo_open=True, doc="sigma <= 0 is reset to this")
+    winner_last_fraction: float = _f(0.1, lo=0.0, lo_open=True, hi=1.0)
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """One condition: ``runs`` independent GA runs batched into one rollout."""
+
+    condition: str = _f("def", doc="label written to summary.json")
+    runs: int = _f(1, lo=1, hi=100_000)
+    seed: int = _f(0, lo=0, hi=2**31 - 1)
+    checkpoint_every: int = _f(5, lo=1, hi=1_000_000)
+    body: BodyConfig = field(default_factory=BodyConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    ga: GAConfig = field(default_factory=GAConfig)
+
+    @property
+    def n_steps(self) -> int:
+        """Physics steps in one lifetime (A22: 12 000, not the code's 12 001)."""
+        return int(round(self.sim.lifetime / self.sim.timestep))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The text wherever it is explicit, the code wherever it is silent.
+    "paper": {
+        "ga.elite_fraction": 0.2,
+        "ga.crossover": "single_point",
+        "ga.init_sigma_mode": "fixed",
+        "ga.init_sigma": 0.1,
+        "ga.parent_pool": "frozen",
+        "ga.sigma_source": "parent",
+        "body.start_height": "flush",
+    },
+    # The authors' code, quirks included.
+    "original": {
+        "ga.elite_fraction": 0.15,
+        "ga.crossover": "uniform",
+        "ga.init_sigma_mode": "per_run_centre",
+        "ga.parent_pool": "in_place",
+        "ga.sigma_source": "slot",
+        "body.start_height": "literal",
+    },
+}
+
+_SECTIONS = {"body": BodyConfig, "controller": ControllerConfig, "sim": SimConfig, "ga": GAConfig}
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _all_fields() -> dict[str, dataclasses.Field]:
+    fields = {f.name: f for f in dataclasses.fields(ExperimentConfig) if f.name not in _SECTIONS}
+    for sec, cls in _SECTIONS.items():
+        fields.update({f"{sec}.{f.name}": f for f in dataclasses.fields(cls)})
+    return fields
+
+
+def _check(key: str, f: dataclasses.Field, value: Any) -> Any:
+    """Coerce ``value`` to the field's type and check its range; raise naming ``key``."""
+    kind = type(f.default)
+    meta = f.metadata
+    if kind is bool:
+        ok = isinstance(value, bool)
+    elif kind is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif kind is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+        ok = ok and math.isfinite(value)
+    else:
+        ok = isinstance(value, str)
+    if not ok:
+        raise ConfigError(f"{key}: expected {kind.__name__}, got {value!r}")
+    if meta.get("choices") and value not in meta["choices"]:
+        raise ConfigError(f"{key}: {value!r} is not one of {', '.join(meta['choices'])}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+        rng = f"({lo}, {hi if hi is not None else 'inf'}]" if meta.get("lo_open") else f"[{lo}, {hi if hi is not None else 'inf'}]"
+        raise ConfigError(f"{key}: {value!r} is out of range {rng}")
+    if hi is not None and value > hi:
+        lb = "(" if meta.get("lo_open") else "["
+        raise ConfigError(f"{key}: {value!r} is out of range {lb}{lo}, {hi}]")
+    return value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse one ``KEY=VALUE`` override; VALUE is read as TOML, else as a bare string."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE")
+    key, raw = (s.strip() for s in text.split("=", 1))
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None) -> ExperimentConfig:
+    """Build a validated config from nested file ``values`` and flat dotted ``overrides``."""
+    fields = _all_fields()
+    flat = _flatten(values or {})
+    over = dict(overrides or {})
+    for key in list(flat) + list(over):
+        if key not in fields:
+            close = [k for k in fields if k.split(".")[-1] == key.split(".")[-1]]
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            raise ConfigError(f"{key}: unknown config key{hint}")
+    preset = over.get("ga.preset", flat.get("ga.preset", "paper"))
+    _check("ga.preset", fields["ga.preset"], preset)
+    merged = {**PRESETS[preset], **flat, **over}
+    checked = {k: _check(k, fields[k], v) for k, v in merged.items()}
+    ga_probs = checked.get("ga.p_mutation_only", 0.25) + checked.get("ga.p_crossover_only", 0.25)
+    if ga_probs > 1.0 + 1e-12:
+        raise ConfigError(f"ga.p_mutation_only + ga.p_crossover_only: {ga_probs} is out of range [0, 1]")
+    sections = {sec: cls(**{k.split(".", 1)[1]: v for k, v in checked.items() if k.startswith(sec + ".")})
+                for sec, cls in _SECTIONS.items()}
+    top = {k: v for k, v in checked.items() if "." not in k}
+    cfg = ExperimentConfig(**top, **sections)
+    ga = cfg.ga
+    if int(round(ga.parent_fraction * ga.population)) < 2:
+        raise ConfigError(f"ga.parent_fraction: {ga.parent_fraction} x ga.population {ga.population} "
+                          "gives fewer than 2 parents")
+    if int(ga.elite_fraction * ga.population) >= ga.population:
+        raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
+    if cfg.n_steps < 1:
+        raise ConfigError(f"sim.lifetime: {cfg.sim.lifetime} is shorter than one sim.timestep")
+    return cfg
+
+
+def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> ExperimentConfig:
+    """Load a TOML (or resolved-JSON) config file, apply overrides, validate."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config: file {str(p)!r} not found")
+    try:
+        text = p.read_text()
+        values = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"config: cannot parse {str(p)!r}: {e}") from e
+    return resolve(values, overrides)
+
+
+def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:
+    """Rebuild a config saved with :meth:`ExperimentConfig.to_dict` (validated again)."""
+    return resolve(d)

@@ -1,0 +1,190 @@
+"""MuJoCo model of a walker: MJCF generated from a :class:`Morphology`, plus index metadata.
+
+Modelling choices against the ODE original (reference/original-system.md section 1, A16, A24):
+- The pelvis (torso + two hip blocks + any attachments) is one rigid group: ODE welds them with
+  locked hinges; here they are child bodies without joints.
+- Only the floor collides with the walker (the original drops every other pair). Feet and shanks
+  have real contacts. The fall bodies (torso, hip blocks, thighs) take no contacts: their floor
+  contact is detected geometrically (lowest box corner below z = 0, exactly when ODE's box-plane
+  collider reports a contact) and ends the episode in the same step, so their contact force would
+  never matter. This halves the contact slots MJX evaluates every step.
+- Friction: ODE's slip-based (viscous) friction is replaced by MuJoCo's Coulomb pyramid with
+  mu = 10 and impratio 200 (A16 fallback): stiff static friction and ~1 mm sinkage, close to ODE's
+  stiff contact. Feet therefore do not creep as ODE's FDS slip allows; see tests/test_physics.py.
+- Joint zeros are the start pose, and each hinge axis is chosen so that MuJoCo qpos/qvel equal
+  ODE's hinge angle/rate (section 2.3): hips +y (thigh relative to pelvis), knees and ankles -y
+  (parent relative to child).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from . import morphology as morph
+from .config import BodyConfig, ExperimentConfig, SimConfig
+
+JOINTS = ("hip_L", "hip_R", "knee_L", "knee_R", "ankle_L", "ankle_R")
+FALL_GEOMS = ("torso", "hip_L", "hip_R", "thigh_L", "thigh_R")
+FOOT_GEOMS = ("foot_L", "foot_R")
+
+
+@dataclass(frozen=True)
+class Indices:
+    """Static ids into the compiled model, shared by every individual of one topology."""
+
+    jnt_qpos: np.ndarray      # (6,) qpos address per JOINTS entry
+    jnt_dof: np.ndarray       # (6,) dof address per JOINTS entry
+    torso_body: int
+    thigh_body: np.ndarray    # (2,) L, R
+    foot_body: np.ndarray     # (2,) L, R
+    knee_site: np.ndarray     # (2,) L, R: knee anchors, fixed in the thighs
+    pelvis_site: int
+    fall_geoms: np.ndarray    # (5,)
+    foot_geoms: np.ndarray    # (2,)
+    floor_geom: int
+    hip_block_L: np.ndarray   # (3,) left hip-block centre in the root frame (fitness point, A21)
+
+
+def _v(x) -> str:
+    return " ".join(f"{float(a):.9g}" for a in np.atleast_1d(x))
+
+
+def _quat_y(theta: float) -> np.ndarray:
+    return np.array([np.cos(theta / 2), 0.0, np.sin(theta / 2), 0.0])
+
+
+def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float) -> str:
+    """MJCF text of one walker in its start pose (qpos = 0 is the start pose).
+
+    ``motor_kv`` is the velocity-servo gain, 1 / ODE motor CFM (section 1).
+    """
+    z_h = m.hip_height(body.start_height)
+    inert = body.inertia
+    mass = morph._MASS
+    coll = 'contype="1" conaffinity="0"'
+    out = []
+    a = out.append
+    a(f'<mujoco model="biped_{m.name}">')
+    a('  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>')
+    a(f'  <option timestep="{sim.timestep:.9g}" integrator="implicitfast" solver="Newton" '
+      f'iterations="{sim.iterations}" ls_iterations="{sim.ls_iterations}" cone="pyramidal" '
+      f'impratio="{sim.impratio:.9g}"><flag eulerdamp="disable"/></option>')
+    a('  <default>')
+    a(f'    <geom contype="0" conaffinity="0" condim="3" friction="{sim.friction:.9g} 0.005 0.0001" '
+      f'solref="{sim.contact_timeconst:.9g} 1"/>')
+    a(f'    <joint type="hinge" limited="true" solreflimit="{sim.contact_timeconst:.9g} 1"/>')
+    a('  </default>')
+    a('  <worldbody>')
+    a('    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="1"/>')
+    a(f'    <body name="pelvis" pos="0 0 {z_h:.9g}">')
+    a('      <freejoint name="root"/>')
+    a('      <site name="pelvis" size="0.01"/>')
+    tsize = (morph.SIDE, morph.SIDE, morph.TORSO_LENGTH)
+    a(f'      <body name="torso" pos="0 0 {morph.TORSO_LENGTH / 2:.9g}">')
+    a(f'        <inertial pos="0 0 0" mass="{mass["torso"]}" '
+      f'fullinertia="{_v(morph.segment_inertia("torso", mass["torso"], tsize, inert))}"/>')
+    a(f'        <geom name="torso" type="box" size="{_v(np.array(tsize) / 2)}"/>')
+    a('      </body>')
+    for s, side in (("L", 1), ("R", -1)):
+        a(f'      <body name="hipblock_{s}" pos="0 {side * morph.HIP_BLOCK_Y:.9g} 0">')
+        a(f'        <inertial pos="0 0 0" mass="{mass["hip"]}" '
+          f'fullinertia="{_v(morph.segment_inertia("hip_" + s, mass["hip"], morph.HIP_BLOCK, inert))}"/>')
+        a(f'        <geom name="hip_{s}" type="box" size="{_v(np.array(morph.HIP_BLOCK) / 2)}"/>')
+        a('      </body>')
+    for att in m.attachments:
+        a(f'      <body name="{att.name}" pos="{_v(att.pos)}">')
+        a(f'        <inertial pos="0 0 0" mass="{att.mass:.9g}" diaginertia="{_v(att.inertia)}"/>')
+        size = att.size if att.kind == "sphere" else np.array(att.size) / 2
+        a(f'        <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" {coll}/>')
+        a('      </body>')
+    for s, side in (("L", 1), ("R", -1)):
+        a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll))
+    a('    </body>')
+    a('  </worldbody>')
+    a('  <actuator>')
+    for j in JOINTS:
+        a(f'    <velocity name="{j}" joint="{j}" kv="{motor_kv:.9g}"/>')
+    a('  </actuator>')
+    a('</mujoco>')
+    return "\n".join(out)
+
+
+
+def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: str, coll: str) -> str:
+    """Nested thigh -> shank -> foot bodies, each framed at its box centre with the pose's pitch."""
+    p = morph.leg_points(m, side, anchor)
+    pose = m.pose[0 if side > 0 else 1]
+    i = 0 if side > 0 else 1
+    segs = [
+        ("thigh", p["thigh"], pose[0], p["hip"], (0.0, 1.0, 0.0), m.hip_range[i], (morph.SIDE, morph.SIDE, m.thigh), "hip"),
+        ("shank", p["shank"], pose[1], p["knee"], (0.0, -1.0, 0.0), m.knee_range[i], (morph.SIDE, morph.SIDE, m.shank), "knee"),
+        ("foot", p["foot"], pose[2], p["ankle"], (0.0, -1.0, 0.0), m.ankle_range[i], (m.foot, morph.FOOT_WIDTH, morph.FOOT_HEIGHT), "ankle"),
+    ]
+    lines: list[str] = []
+    parent_pos, parent_pitch = np.zeros(3), 0.0
+    indent = "      "
+    for k, (seg, centre, pitch, jpos, axis, rng, size, jname) in enumerate(segs):
+        r_parent = morph._rot_y(parent_pitch)
+        local = r_parent.T @ (centre - parent_pos)
+        rel = pitch - parent_pitch
+        r_self = morph._rot_y(pitch)
+        jlocal = r_self.T @ (jpos - centre)
+        lines.append(f'{indent}<body name="{seg}_{s}" pos="{_v(local)}" quat="{_v(_quat_y(rel))}">')
+        lines.append(f'{indent}  <joint name="{jname}_{s}" pos="{_v(jlocal)}" axis="{_v(axis)}" range="{_v(rng)}"/>')
+        ms = morph._MASS[seg]
+        lines.append(f'{indent}  <inertial pos="0 0 0" mass="{ms}" '
+                     f'fullinertia="{_v(morph.segment_inertia(f"{seg}_{s}", ms, size, inert))}"/>')
+        gcoll = coll if seg in ("shank", "foot") else ""
+        lines.append(f'{indent}  <geom name="{seg}_{s}" type="box" size="{_v(np.array(size) / 2)}" {gcoll}/>')
+        if seg == "thigh":
+            lines.append(f'{indent}  <site name="knee_{s}" pos="{_v(r_self.T @ (p["knee"] - centre))}" size="0.01"/>')
+        parent_pos, parent_pitch = centre, pitch
+        indent += "  "
+    for k in range(len(segs)):
+        indent = indent[:-2]
+        lines.append(f"{indent}</body>")
+    return "\n".join(lines)
+
+
+def build(cfg: ExperimentConfig) -> tuple[mujoco.MjModel, Indices]:
+    """Compile the walker for ``cfg.body`` with the physics of ``cfg.sim``."""
+    return build_morphology(morph.get(cfg.body.morphology, cfg.body.leg_multiplier), cfg)
+
+
+def build_morphology(m: morph.Morphology, cfg: ExperimentConfig) -> tuple[mujoco.MjModel, Indices]:
+    xml = mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm)
+    model = mujoco.MjModel.from_xml_string(xml)
+    return model, indices(model)
+
+
+def indices(model: mujoco.MjModel) -> Indices:
+    def jid(n):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
+
+    def bid(n):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
+
+    def gid(n):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)
+
+    def sid(n):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n)
+
+    j = np.array([jid(n) for n in JOINTS])
+    hipL = model.body_pos[bid("hipblock_L")].copy()
+    return Indices(
+        jnt_qpos=model.jnt_qposadr[j].astype(np.int32),
+        jnt_dof=model.jnt_dofadr[j].astype(np.int32),
+        torso_body=bid("torso"),
+        thigh_body=np.array([bid("thigh_L"), bid("thigh_R")]),
+        foot_body=np.array([bid("foot_L"), bid("foot_R")]),
+        knee_site=np.array([sid("knee_L"), sid("knee_R")]),
+        pelvis_site=sid("pelvis"),
+        fall_geoms=np.array([gid(n) for n in FALL_GEOMS]),
+        foot_geoms=np.array([gid(n) for n in FOOT_GEOMS]),
+        floor_geom=gid("floor"),
+        hip_block_L=hipL,
+    )

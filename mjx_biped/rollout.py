@@ -1,0 +1,180 @@
+"""One vmapped, jitted MJX episode for a whole batch of worlds (runs x population).
+
+Per-step order follows the original loop (reference/original-system.md section 3.5):
+roles from the previous step's foot contacts -> inputs at q_t -> controller outputs -> motor
+targets -> collide at q_t (feet flags, fall test) -> integrate -> done checks.
+``mjx.step`` collides at q_t before integrating, so contacts read after it describe q_t.
+
+The episode runs as a ``lax.while_loop`` over ``chunk_steps``-long ``lax.scan`` chunks and stops
+as soon as every world is done (early exit). The model may carry per-world fields (the leg-length
+gene): pass ``model_axes``, an in_axes prefix tree with 0 on batched leaves and None elsewhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from . import controller as ctl
+from .config import ExperimentConfig
+from .model import Indices
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Outcome:
+    """Per-world episode result."""
+
+    fitness: jax.Array    # forward x of the left hip block at done; -inf if non-finite
+    fell: jax.Array       # bool: ended by the fall rule
+    nonfinite: jax.Array  # bool: ended by a non-finite state
+    steps: jax.Array      # int32: physics steps lived
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class _Carry:
+    data: Any
+    cs: ctl.ControllerState
+    done: jax.Array
+    out: Outcome
+    t: jax.Array
+
+
+def _rotate(q: jax.Array, v: jax.Array) -> jax.Array:
+    """Rotate vector v by unit quaternion q = (w, x, y, z)."""
+    w, u = q[0], q[1:]
+    return v + 2.0 * jnp.cross(u, jnp.cross(u, v) + w * v)
+
+
+def hip_block_x(qpos: jax.Array, idx: Indices) -> jax.Array:
+    """World x of the left hip-block centre, the code's fitness point (A21)."""
+    return qpos[0] + _rotate(qpos[3:7], jnp.asarray(idx.hip_block_L, qpos.dtype))[0]
+
+
+def sensors(d: mjx.Data, cs: ctl.ControllerState, idx: Indices) -> ctl.Sensors:
+    """Read the controller's raw sensors from kinematics at q_t."""
+    thighs = jnp.asarray(idx.thigh_body)
+    q = d.qpos[jnp.asarray(idx.jnt_qpos)]
+    v = d.qvel[jnp.asarray(idx.jnt_dof)]
+    body = ctl.signed_pitch(d.xquat[idx.torso_body], d.xpos[idx.torso_body, 0], d.site_xpos[idx.pelvis_site, 0])
+    thigh = jax.vmap(ctl.signed_pitch)(d.xquat[thighs], d.xpos[thighs, 0], d.site_xpos[jnp.asarray(idx.knee_site), 0])
+    return ctl.Sensors(
+        body_angle=body, thigh_angle=thigh,
+        knee=q[2:4], knee_rate=v[2:4], ankle=q[4:6], ankle_rate=v[4:6],
+        feet=cs.feet, foot_x=d.xpos[jnp.asarray(idx.foot_body), 0],
+    )
+
+
+def touching(geom_xpos: jax.Array, geom_xmat: jax.Array, half_size: jax.Array) -> jax.Array:
+    """Whether each box's lowest corner is below the floor plane z = 0.
+
+    This is exactly when MuJoCo's (and ODE's) box-plane collider reports a contact, so it
+    replaces floor contacts for the fall bodies at no collision cost.
+    """
+    reach = jnp.sum(jnp.abs(geom_xmat[:, 2, :]) * half_size, axis=-1)
+    return geom_xpos[:, 2] - reach < 0.0
+
+
+def foot_flags(d: mjx.Data, idx: Indices) -> jax.Array:
+    """(2,) bool: any penetrating contact of foot L / R with the floor at q_t."""
+    c = d._impl.contact
+    active = c.dist < 0.0
+    g = jnp.asarray(idx.foot_geoms)
+    hit = (c.geom[:, None, 0] == g) | (c.geom[:, None, 1] == g)
+    return jnp.any(active[:, None] & hit, axis=0)
+
+
+def control(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.Array, idx: Indices,
+            cfg: ExperimentConfig) -> tuple[mjx.Model, mjx.Data, ctl.ControllerState]:
+    """Controller and motor emulation for one world: returns the model and data to step."""
+    c = cfg.controller
+    dt = cfg.sim.timestep
+    x, cs = ctl.inputs(sensors(d, cs, idx), cs, dt)
+    y = ctl.outputs(weights, ctl.normalise(x, c.normalisation))
+    target, fmax = ctl.joint_commands(y, cs.stance_left, c)
+    dof = jnp.asarray(idx.jnt_dof)
+    ctrl, gain, bias = ctl.motor(target, d.qvel[dof], fmax, m.dof_invweight0[dof], c.motor_cfm, dt)
+    m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
+                  actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
+    return m, d.replace(ctrl=ctrl.astype(d.ctrl.dtype)), cs
+
+
+def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.Array, idx: Indices,
+               cfg: ExperimentConfig) -> tuple[mjx.Data, ctl.ControllerState, jax.Array]:
+    """Advance one world by one physics step. Returns (data, controller state, fallen at q_t)."""
+    d = mjx.kinematics(m, d)  # positions at q_t (mjx.step leaves the pre-integration kinematics)
+    m_t, d, cs = control(m, d, cs, weights, idx, cfg)
+    fall = jnp.asarray(idx.fall_geoms)
+    fallen = jnp.any(touching(d.geom_xpos[fall], d.geom_xmat[fall], m.geom_size[fall]))
+    d = mjx.step(m_t, d)
+    cs = ctl.ControllerState(cs.stance_left, foot_flags(d, idx), cs.prev_body, cs.prev_thigh, cs.prev_interleg)
+    return d, cs, fallen
+
+
+def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None) -> Callable:
+    """Build ``evaluate(model, data0, weights) -> Outcome``, jitted.
+
+    ``weights`` is (N, 6, 19); ``data0`` one world's initial :class:`mjx.Data` (broadcast to N).
+    ``model_axes`` is the in_axes tree of ``model`` (None: every world shares one model).
+    """
+    n_steps = cfg.n_steps
+    chunk = min(cfg.sim.chunk_steps, n_steps)
+    step = partial(world_step, idx=idx, cfg=cfg)
+    vstep = jax.vmap(step, in_axes=(model_axes, 0, 0, 0))
+
+    def advance(m, w, carry: _Carry, _):
+        d, cs, fallen = vstep(m, carry.data, carry.cs, w)
+        live = ~carry.done
+        x = jax.vmap(lambda q: hip_block_x(q, idx))(d.qpos)
+        finite = jnp.all(jnp.isfinite(d.qpos), axis=1) & jnp.all(jnp.isfinite(d.qvel), axis=1)
+        t = carry.t + 1
+        ended = fallen | ~finite | (t >= n_steps)
+        o = carry.out
+        out = Outcome(
+            fitness=jnp.where(live, jnp.where(finite, x, -jnp.inf), o.fitness),
+            fell=jnp.where(live, fallen & finite, o.fell),
+            nonfinite=jnp.where(live, ~finite, o.nonfinite),
+            steps=jnp.where(live, t, o.steps),
+        )
+        return _Carry(d, cs, carry.done | ended, out, t), None
+
+    @jax.jit
+    def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array) -> Outcome:
+        n = weights.shape[0]
+        batch = lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x))
+        d = jax.tree.map(batch, data0)
+        if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
+            d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
+        cs = jax.tree.map(batch, ctl.initial_state())
+        out = Outcome(fitness=jnp.full(n, -jnp.inf, jnp.float32), fell=jnp.zeros(n, bool),
+                      nonfinite=jnp.zeros(n, bool), steps=jnp.zeros(n, jnp.int32))
+        carry = _Carry(d, cs, jnp.zeros(n, bool), out, jnp.array(0, jnp.int32))
+
+        def run_chunk(c):
+            return jax.lax.scan(partial(advance, m, weights), c, None, length=chunk)[0]
+
+        def more(c):
+            return (c.t < n_steps) & jnp.any(~c.done)
+
+        return jax.lax.while_loop(more, run_chunk, carry).out
+
+    return evaluate
+
+
+def genome_weights(genomes: jax.Array) -> jax.Array:
+    """(..., 114) flat genomes -> (..., 6, 19) controller weights."""
+    return genomes.reshape(genomes.shape[:-1] + (ctl.N_CONTROLLERS, ctl.N_INPUTS))
+
+
+def hip_block_x_np(qpos: np.ndarray, idx: Indices) -> float:
+    """NumPy twin of :func:`hip_block_x` for native-MuJoCo replays."""
+    w, u = qpos[3], qpos[4:7]
+    v = idx.hip_block_L
+    return float(qpos[0] + (v + 2.0 * np.cross(u, np.cross(u, v) + w * v))[0])

@@ -1,0 +1,48 @@
+"""Process-level JAX settings: call :func:`configure` before the first JAX computation."""
+
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+
+
+def configure(cache_dir: str | os.PathLike | None = None) -> None:
+    """Set XLA flags and JAX's persistent compilation cache.
+
+    - ``--xla_cpu_multi_thread_eigen=false``: a vmapped ``mjx.step`` inside ``lax.scan`` wedges
+      XLA-CPU's Eigen pool at batch >= 600 (mjx-notes section 5.4). It only affects CPU.
+    - The persistent cache (``MJX_BIPED_CACHE`` or ``~/.cache/mjx_biped/jax``) makes a second
+      run of the same shapes skip the 7-40 s MJX compile.
+    """
+    flag = "--xla_cpu_multi_thread_eigen=false"
+    flags = os.environ.get("XLA_FLAGS", "")
+    if flag not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
+    import jax
+
+    path = Path(cache_dir or os.environ.get("MJX_BIPED_CACHE") or Path.home() / ".cache" / "mjx_biped" / "jax")
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def versions() -> dict[str, str]:
+    """Versions and device of this process, for the records saved with every run."""
+    import jax
+    import mujoco
+    import numpy
+
+    dev = jax.devices()[0]
+    return {
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "jaxlib": getattr(__import__("jaxlib"), "__version__", "?"),
+        "mujoco": mujoco.__version__,
+        "numpy": numpy.__version__,
+        "backend": jax.default_backend(),
+        "device": f"{dev.platform}:{getattr(dev, 'device_kind', '?')}",
+        "device_count": str(jax.device_count()),
+        "host": platform.node(),
+    }
