@@ -47,6 +47,24 @@ class _Carry:
     t: jax.Array
 
 
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Kinematics:
+    """The fields of MuJoCo data that :func:`policy` reads (for native replays)."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    xquat: jax.Array
+    xpos: jax.Array
+    site_xpos: jax.Array
+    geom_xpos: jax.Array
+    geom_xmat: jax.Array
+
+    @classmethod
+    def of(cls, d) -> "Kinematics":
+        return cls(*(jnp.asarray(getattr(d, f)) for f in cls.__dataclass_fields__))
+
+
 def _rotate(q: jax.Array, v: jax.Array) -> jax.Array:
     """Rotate vector v by unit quaternion q = (w, x, y, z)."""
     w, u = q[0], q[1:]
@@ -91,29 +109,37 @@ def foot_flags(d: mjx.Data, idx: Indices) -> jax.Array:
     return jnp.any(active[:, None] & hit, axis=0)
 
 
-def control(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.Array, idx: Indices,
-            cfg: ExperimentConfig) -> tuple[mjx.Model, mjx.Data, ctl.ControllerState]:
-    """Controller and motor emulation for one world: returns the model and data to step."""
+def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.Array, geom_half: jax.Array,
+           idx: Indices, cfg: ExperimentConfig):
+    """Controller, motor emulation and fall test for one world at q_t.
+
+    ``d`` is anything with MuJoCo's kinematic fields at q_t (an ``mjx.Data`` after
+    ``mjx.kinematics``, or native ``MjData`` arrays), so MJX and the native reference share it.
+    Returns (ctrl, gain, bias_velocity, controller state, fallen).
+    """
     c = cfg.controller
     dt = cfg.sim.timestep
     x, cs = ctl.inputs(sensors(d, cs, idx), cs, dt)
     y = ctl.outputs(weights, ctl.normalise(x, c.normalisation))
     target, fmax = ctl.joint_commands(y, cs.stance_left, c)
-    dof = jnp.asarray(idx.jnt_dof)
-    ctrl, gain, bias = ctl.motor(target, d.qvel[dof], fmax, m.dof_invweight0[dof], c.motor_cfm, dt)
-    m = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
-                  actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
-    return m, d.replace(ctrl=ctrl.astype(d.ctrl.dtype)), cs
+    qvel = d.qvel[jnp.asarray(idx.jnt_dof)]
+    ctrl, gain, bias = ctl.motor(target, qvel, fmax, invweight, c.motor_cfm, dt)
+    fall = jnp.asarray(idx.fall_geoms)
+    geom_xmat = jnp.reshape(d.geom_xmat, (-1, 3, 3))
+    fallen = jnp.any(touching(d.geom_xpos[fall], geom_xmat[fall], geom_half))
+    return ctrl, gain, bias, cs, fallen
 
 
 def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.Array, idx: Indices,
                cfg: ExperimentConfig) -> tuple[mjx.Data, ctl.ControllerState, jax.Array]:
     """Advance one world by one physics step. Returns (data, controller state, fallen at q_t)."""
     d = mjx.kinematics(m, d)  # positions at q_t (mjx.step leaves the pre-integration kinematics)
-    m_t, d, cs = control(m, d, cs, weights, idx, cfg)
-    fall = jnp.asarray(idx.fall_geoms)
-    fallen = jnp.any(touching(d.geom_xpos[fall], d.geom_xmat[fall], m.geom_size[fall]))
-    d = mjx.step(m_t, d)
+    dof, fall = jnp.asarray(idx.jnt_dof), jnp.asarray(idx.fall_geoms)
+    ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg)
+    # Per-step actuator switch between implicit servo and pure motor (controller.motor).
+    m_t = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
+                    actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
+    d = mjx.step(m_t, d.replace(ctrl=ctrl.astype(d.ctrl.dtype)))
     cs = ctl.ControllerState(cs.stance_left, foot_flags(d, idx), cs.prev_body, cs.prev_thigh, cs.prev_interleg)
     return d, cs, fallen
 
@@ -168,13 +194,26 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None) -
     return evaluate
 
 
+def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int) -> Callable:
+    """Build ``trajectory(model, data0, weights) -> (qpos (n_steps+1, nq), fallen (n_steps,))`` for one
+    world, ignoring termination: for checks against native MuJoCo and for replays."""
+    step = partial(world_step, idx=idx, cfg=cfg)
+
+    @jax.jit
+    def trajectory(m, data0, weights):
+        def body(c, _):
+            d, cs = c
+            d, cs, fallen = step(m, d, cs, weights)
+            return (d, cs), (d.qpos, fallen)
+
+        _, (qpos, fallen) = jax.lax.scan(body, (data0, ctl.initial_state()), None, length=n_steps)
+        return jnp.concatenate([data0.qpos[None], qpos]), fallen
+
+    return trajectory
+
+
 def genome_weights(genomes: jax.Array) -> jax.Array:
     """(..., 114) flat genomes -> (..., 6, 19) controller weights."""
     return genomes.reshape(genomes.shape[:-1] + (ctl.N_CONTROLLERS, ctl.N_INPUTS))
 
 
-def hip_block_x_np(qpos: np.ndarray, idx: Indices) -> float:
-    """NumPy twin of :func:`hip_block_x` for native-MuJoCo replays."""
-    w, u = qpos[3], qpos[4:7]
-    v = idx.hip_block_L
-    return float(qpos[0] + (v + 2.0 * np.cross(u, np.cross(u, v) + w * v))[0])

@@ -1,0 +1,53 @@
+"""Shared, session-scoped fixtures: a few fixed shapes so each MJX program compiles once."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from mjx_biped import runtime
+
+runtime.configure(os.environ.get("MJX_BIPED_CACHE") or Path(__file__).resolve().parents[1] / ".jax_cache")
+
+# Tiny shape shared by every test that simulates: 2 runs x 10 walkers, 1 s (200 steps).
+TINY = {"runs": 2, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0, "sim.chunk_steps": 50,
+        "checkpoint_every": 1, "condition": "tiny"}
+
+
+@pytest.fixture(scope="session")
+def tiny_cfg():
+    from mjx_biped import config
+
+    return config.resolve(overrides=TINY)
+
+
+@pytest.fixture(scope="session")
+def built(tiny_cfg):
+    from mjx_biped import model
+
+    return model.build(tiny_cfg)
+
+
+@pytest.fixture(scope="session")
+def evaluator(tiny_cfg):
+    from mjx_biped import experiment
+
+    return experiment.make_evaluator(tiny_cfg)
+
+
+@pytest.fixture(scope="session")
+def trajectory(tiny_cfg, built):
+    from mjx_biped import rollout
+
+    return rollout.make_trajectory(tiny_cfg, built[1], tiny_cfg.n_steps)
+
+
+def random_genomes(rng, shape, sigma=0.03):
+    """Genomes drawn like the GA's initial population (weights in {-.05..05})."""
+    import numpy as np
+
+    g = rng.integers(-5, 6, size=shape + (114,)) / 100.0
+    g[..., 18::19] = sigma
+    return g.astype(np.float32)
