@@ -20,11 +20,41 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, help="random seed (overrides the file)")
     e.add_argument("--out", help="experiment directory (default: runs/CONDITION)")
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
+    b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
+    b.add_argument("--bodies", nargs="+", default=["def"], help="body topologies (default: def)")
+    b.add_argument("--batches", nargs="+", type=int, default=[150, 3000, 21000], help="worlds per batched step")
+    b.add_argument("--steps", type=int, default=1000, help="physics steps per timing (default 1000)")
+    b.add_argument("--no-native", action="store_true", help="skip the native MuJoCo comparison")
+    b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    b.add_argument("--out", help="append JSON records to this file")
     return p
+
+
+def _bench(args) -> int:
+    from . import config
+
+    try:
+        overrides = dict(parse_override(s) for s in args.overrides)
+        for body in args.bodies:
+            config.resolve(overrides={"body.morphology": body, **overrides})
+        if any(b < 1 for b in args.batches) or args.steps < 1:
+            raise ConfigError("--batches/--steps: must be >= 1")
+    except ConfigError as e:
+        print(f"mjx-biped: error: {e}", file=sys.stderr)
+        return 2
+    from . import runtime
+
+    runtime.configure()
+    from . import benchmark
+
+    benchmark.run(args.bodies, args.batches, args.steps, args.out, native=not args.no_native, overrides=overrides)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "bench":
+        return _bench(args)
     try:
         overrides = dict(parse_override(s) for s in args.overrides)
         if args.runs is not None:

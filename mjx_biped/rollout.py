@@ -144,13 +144,15 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     return d, cs, fallen
 
 
-def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None) -> Callable:
+def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
+                  n_steps: int | None = None) -> Callable:
     """Build ``evaluate(model, data0, weights) -> Outcome``, jitted.
 
     ``weights`` is (N, 6, 19); ``data0`` one world's initial :class:`mjx.Data` (broadcast to N).
     ``model_axes`` is the in_axes tree of ``model`` (None: every world shares one model).
+    ``early_exit=False`` always runs the full lifetime (for benchmarks).
     """
-    n_steps = cfg.n_steps
+    n_steps = cfg.n_steps if n_steps is None else n_steps
     chunk = min(cfg.sim.chunk_steps, n_steps)
     step = partial(world_step, idx=idx, cfg=cfg)
     vstep = jax.vmap(step, in_axes=(model_axes, 0, 0, 0))
@@ -187,7 +189,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None) -
             return jax.lax.scan(partial(advance, m, weights), c, None, length=chunk)[0]
 
         def more(c):
-            return (c.t < n_steps) & jnp.any(~c.done)
+            return (c.t < n_steps) & (jnp.any(~c.done) | (not early_exit))
 
         return jax.lax.while_loop(more, run_chunk, carry).out
 

@@ -1,0 +1,20 @@
+# The two entry points of the README. Everything installs into .venv from PyPI.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+$(BIN)/.installed: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e ".[test,plot]"
+	touch $@
+
+.PHONY: run test install
+install: $(BIN)/.installed
+
+# A short evolution of the default walker (CPU if there is no GPU): ~2 minutes on 2 cores.
+run: $(BIN)/.installed
+	$(BIN)/mjx-biped evolve configs/quick.toml --out runs/quick-$$(date +%Y%m%d-%H%M%S)
+
+test: $(BIN)/.installed
+	$(BIN)/python -m pytest -q

@@ -1,0 +1,100 @@
+"""Speed of the real evolution rollout: batched-step latency and individual-steps/s.
+
+Measured inside the same jitted episode the GA uses (controller, role swap, fall test, motor
+emulation), with early exit disabled so every world runs every step; and the same model stepped
+by native MuJoCo (``mujoco.rollout``, all CPU cores) for the ratio. Records are JSON lines.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from . import config, model, rollout, runtime
+
+
+def _genomes(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    g = rng.integers(-5, 6, size=(n, 114)) / 100.0
+    g[:, 18::19] = 0.03
+    return g.astype(np.float32)
+
+
+def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2) -> dict:
+    """One record: compile time and per-step latency of the full rollout at ``batch`` worlds."""
+    m, idx = model.build(cfg)
+    mx = mjx.put_model(m)
+    d0 = mjx.make_data(mx)
+    fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps)
+    w = jax.device_put(rollout.genome_weights(jnp.asarray(_genomes(batch))), jax.devices()[0])
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(mx, d0, w))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(mx, d0, w))
+        times.append(time.perf_counter() - t0)
+    run = float(np.median(times))
+    assert int(np.asarray(out.steps).max()) == n_steps
+    return {"engine": "mjx", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
+            "individual_steps_per_s": batch * n_steps / run, "compile_s": max(first - run, 0.0),
+            "run_s": run, "fell_fraction": float(np.asarray(out.fell).mean())}
+
+
+def bench_native(cfg: config.ExperimentConfig, batch: int, n_steps: int) -> dict:
+    """Native MuJoCo C on all cores, same model, open-loop servo targets (no Python per step)."""
+    import mujoco
+    from mujoco import rollout as mrollout
+
+    m, _ = model.build(cfg)
+    nthread = os.cpu_count() or 1
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    state0 = np.zeros((batch, mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
+    mujoco.mj_getState(m, datas[0], state0[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state0[:] = state0[0]
+    rng = np.random.default_rng(0)
+    ctrl = rng.uniform(-2, 2, size=(batch, n_steps, m.nu))
+    with mrollout.Rollout(nthread=nthread) as r:
+        r.rollout([m] * batch, datas, state0, ctrl)  # warm-up
+        t0 = time.perf_counter()
+        r.rollout([m] * batch, datas, state0, ctrl)
+        run = time.perf_counter() - t0
+    return {"engine": "native", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
+            "individual_steps_per_s": batch * n_steps / run, "compile_s": 0.0, "run_s": run, "nthread": nthread}
+
+
+def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, native: bool = True,
+        overrides: dict | None = None, log=print) -> list[dict]:
+    meta = runtime.versions()
+    records = []
+    for body in bodies:
+        cfg = config.resolve(overrides={"body.morphology": body, **(overrides or {})})
+        settings = {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
+                    "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
+                    "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps}
+        for b in batches:
+            recs = [bench_mjx(cfg, b, n_steps)]
+            if native:
+                recs.append(bench_native(cfg, b, n_steps))
+            for r in recs:
+                r.update({"date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                          "device": meta["device"] if r["engine"] == "mjx" else f"cpu x{os.cpu_count()}",
+                          "jax": meta["jax"], "mujoco": meta["mujoco"], "body": body, "physics": settings})
+                records.append(r)
+                log(f"{body:4s} {r['engine']:6s} batch {b:6d}  {r['latency_ms']:8.3f} ms/step  "
+                    f"{r['individual_steps_per_s']:12.0f} indiv-steps/s  compile {r['compile_s']:6.1f} s")
+            if out:
+                Path(out).parent.mkdir(parents=True, exist_ok=True)
+                with open(out, "a") as f:
+                    for r in recs:
+                        f.write(json.dumps(r) + "\n")
+    return records

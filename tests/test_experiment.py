@@ -1,0 +1,69 @@
+"""End to end: the evolve command writes real results, checkpoints, and resumes bit for bit."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from conftest import TINY
+from mjx_biped import cli, config, experiment
+
+
+def _toml(tmp_path, body=""):
+    p = tmp_path / "tiny.toml"
+    p.write_text('condition = "tiny"\nruns = 2\ncheckpoint_every = 1\n[ga]\npopulation = 10\ngenerations = 3\n'
+                 '[sim]\nlifetime = 1.0\nchunk_steps = 50\n' + body)
+    return p
+
+
+def test_evolve_command_end_to_end(tmp_path, capsys):
+    out = tmp_path / "exp"
+    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--seed", "3"]) == 0
+    log = capsys.readouterr().out
+    assert "gen    3/3" in log and "s/gen" in log and "ETA" in log
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["condition"] == "tiny" and summary["preset"] == "paper" and summary["seed"] == 3
+    assert summary["complete"] and [r["run"] for r in summary["runs"]] == [0, 1]
+    for r in summary["runs"]:
+        run = out / f"run_{r['run']:03d}"
+        rows = list(csv.DictReader((run / "curve.csv").open()))
+        assert [int(x["generation"]) for x in rows] == [0, 1, 2, 3]
+        assert {"best", "mean"} <= set(rows[0])
+        best = [float(x["best"]) for x in rows]
+        assert np.isclose(r["winner_fitness"], best[-1], atol=1e-5)  # winner from the last 10 % (gen 3)
+        assert r["generations"] == 3
+        winner = json.loads((run / "winner.json").read_text())
+        assert len(winner["genome"]) == 114 and winner["fitness"] == r["winner_fitness"]
+        pop = np.load(run / "population.npz")
+        assert pop["genomes"].shape == (10, 114) and np.all(np.diff(pop["fitness"]) <= 0)
+        meta = json.loads((run / "config.json").read_text())
+        assert meta["config"]["ga"]["population"] == 10 and "jax" in meta["versions"] and "device" in meta["versions"]
+    # The run directory is not overwritten by accident.
+    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out)]) == 2
+
+
+def test_stop_and_resume_is_bit_identical(tmp_path):
+    cfg = config.resolve(overrides={**TINY, "seed": 7})
+    experiment.evolve(cfg, tmp_path / "a", log=lambda s: None)
+    experiment.evolve(cfg, tmp_path / "b", log=lambda s: None, stop_after=1)
+    assert not (tmp_path / "b" / "run_000" / "winner.json").exists()
+    experiment.evolve(cfg, tmp_path / "b", resume=True, log=lambda s: None)
+    for r in range(cfg.runs):
+        a, b = (np.load(tmp_path / x / f"run_{r:03d}" / "population.npz") for x in "ab")
+        for k in ("genomes", "body", "fitness"):
+            assert np.array_equal(a[k], b[k])
+        ca, cb = ((tmp_path / x / f"run_{r:03d}" / "curve.csv").read_text() for x in "ab")
+        assert ca == cb
+    assert json.loads((tmp_path / "a/summary.json").read_text())["runs"] == \
+        json.loads((tmp_path / "b/summary.json").read_text())["runs"]
+
+
+def test_resume_rejects_a_checkpoint_of_another_config(tmp_path):
+    cfg = config.resolve(overrides={**TINY, "ga.generations": 1})
+    experiment.evolve(cfg, tmp_path / "a", log=lambda s: None)
+    other = config.resolve(overrides={**TINY, "ga.generations": 1, "ga.mutation_scale": 0.1})
+    with pytest.raises(experiment.CheckpointError, match="ga.mutation_scale"):
+        experiment.evolve(other, tmp_path / "a", resume=True, log=lambda s: None)

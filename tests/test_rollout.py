@@ -1,0 +1,107 @@
+"""The batched MJX episode: per-individual equivalence, native reference, termination, NaN handling."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import random_genomes
+from mjx_biped import native, rollout
+
+
+@pytest.fixture(scope="module")
+def genomes(tiny_cfg):
+    return random_genomes(np.random.default_rng(0), (tiny_cfg.runs, tiny_cfg.ga.population))
+
+
+@pytest.fixture(scope="module")
+def batched(evaluator, genomes):
+    return evaluator(jnp.asarray(genomes), None)
+
+
+def _episode_from_trajectory(traj_fn, evaluator, idx, genome):
+    qpos, fallen = (np.asarray(a) for a in traj_fn(evaluator.mx, evaluator.data0, rollout.genome_weights(jnp.asarray(genome))))
+    end = int(np.argmax(fallen)) + 1 if fallen.any() else len(fallen)
+    return float(rollout.hip_block_x(jnp.asarray(qpos[end]), idx)), bool(fallen.any()), end
+
+
+def test_batched_rollout_equals_single_world_rollouts(batched, genomes, trajectory, evaluator, built):
+    """Every world of the (runs x population) vmapped rollout behaves as if simulated alone."""
+    _, idx = built
+    r, p = genomes.shape[:2]
+    for i in range(r):
+        for j in range(0, p, 3):
+            fit, fell, steps = _episode_from_trajectory(trajectory, evaluator, idx, genomes[i, j])
+            assert int(batched.steps[i, j]) == steps
+            assert bool(batched.fell[i, j]) == fell
+            assert np.isclose(float(batched.fitness[i, j]), fit, rtol=1e-5, atol=1e-6)
+
+
+def test_mjx_matches_native_mujoco(genomes, trajectory, evaluator, built, tiny_cfg):
+    """Same model, same controller code: MJX float32 vs MuJoCo C float64 over 1 s (200 steps)."""
+    m, idx = built
+    for g in genomes[0, :3]:
+        q_mjx = np.asarray(trajectory(evaluator.mx, evaluator.data0, rollout.genome_weights(jnp.asarray(g)))[0])
+        nat = native.replay(m, idx, tiny_cfg, g, n_steps=len(q_mjx) - 1, stop_on_done=False)
+        err = np.abs(q_mjx - nat.qpos)
+        assert err[:, :3].max() < 0.01          # pelvis position within 1 cm
+        assert err[:, 7:].max() < 0.05          # joint angles within 0.05 rad
+        assert err[:100, :3].max() < 1e-3      # and within 1 mm over the first 0.5 s
+
+
+def test_nonfinite_individual_gets_worst_fitness_and_others_go_on(evaluator, genomes, batched):
+    bad = genomes.copy()
+    bad[1, 2, 0 * 19 + 0] = np.nan  # upper-body angle weight -> NaN target velocities
+    out = evaluator(jnp.asarray(bad), None)
+    assert bool(out.nonfinite[1, 2]) and out.fitness[1, 2] == -np.inf and not bool(out.fell[1, 2])
+    mask = np.ones(genomes.shape[:2], bool)
+    mask[1, 2] = False
+    assert np.array_equal(np.asarray(out.fitness)[mask], np.asarray(batched.fitness)[mask])
+    assert not np.asarray(out.nonfinite)[mask].any()
+
+
+def test_lying_walker_falls_at_once(evaluator, genomes):
+    """A thigh/torso on the ground is a fall; the episode ends on the first step."""
+    q = np.asarray(evaluator.data0.qpos).copy()
+    q[2] = 0.03
+    q[3:7] = [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0]  # lying on its back along x
+    d0 = evaluator.data0.replace(qpos=jnp.asarray(q))
+    out = evaluator.fn(evaluator.mx, d0, rollout.genome_weights(jnp.asarray(genomes.reshape(-1, 114))))
+    assert np.all(np.asarray(out.fell)) and np.all(np.asarray(out.steps) == 1)
+
+
+def test_early_exit_stops_when_all_are_done(evaluator, genomes, batched):
+    assert batched.steps.max() <= 200 and np.all(np.asarray(batched.steps)[~np.asarray(batched.fell)] == 200)
+
+
+def test_contact_model_sinkage_and_coulomb_friction(built):
+    """The A16 choice: Coulomb mu = 10 with impratio 200 gives ODE-like stiff contacts.
+
+    Standing still, the stance foot sinks about a millimetre (ODE: ~1.2 mm); a 10 N push on a
+    1.1 kg box does not slide it (ODE's slip friction would creep at ~0.25 m/s), while friction
+    below the push does.
+    """
+    m, idx = built
+    d = mujoco.MjData(m)
+    depth = 0.0
+    for _ in range(200):
+        mujoco.mj_step(m, d)  # ctrl 0: the servos hold the joints
+        depth = max([depth] + [-d.contact[i].dist for i in range(d.ncon)])
+    assert 2e-4 < depth < 3e-3
+
+    def slide(mu):
+        xml = f"""<mujoco><option timestep="0.005" integrator="implicitfast" cone="pyramidal" impratio="200"/>
+          <worldbody><geom type="plane" size="0 0 1" friction="{mu} 0.005 0.0001" solref="0.01 1"/>
+          <body pos="0 0 0.007"><freejoint/><geom type="box" size="0.1 0.05 0.007" mass="1.1"
+          friction="{mu} 0.005 0.0001" solref="0.01 1"/></body></worldbody></mujoco>"""
+        mm = mujoco.MjModel.from_xml_string(xml)
+        dd = mujoco.MjData(mm)
+        for _ in range(400):
+            dd.xfrc_applied[1, 0] = 10.0
+            mujoco.mj_step(mm, dd)
+        return dd.qvel[0]
+
+    assert abs(slide(10.0)) < 1e-3
+    assert slide(0.5) > 1.0
