@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from . import runs
 from .config import ConfigError, load, parse_override
 
 
@@ -20,6 +21,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, help="random seed (overrides the file)")
     e.add_argument("--out", help="experiment directory (default: runs/CONDITION)")
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
+    e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=int, default=[150, 3000, 21000], help="worlds per batched step")
@@ -61,7 +63,14 @@ def main(argv: list[str] | None = None) -> int:
             overrides["runs"] = args.runs
         if args.seed is not None:
             overrides["seed"] = args.seed
+        if args.preload is not None:
+            overrides["preload"] = args.preload
         cfg = load(args.config, overrides)
+        if cfg.preload and not args.resume:
+            try:
+                runs.read_winners(cfg.preload, cfg.runs)
+            except runs.RunsError as e:
+                raise ConfigError(f"preload: {e}") from e
     except ConfigError as e:
         print(f"mjx-biped: error: {e}", file=sys.stderr)
         return 2

@@ -35,8 +35,12 @@ class BodyConfig:
     start_height: str = _f("flush", choices=("flush", "literal"))
     # A5: the literal inertia tensors are ~10^3 x a box of that mass; "box" is the ablation.
     inertia: str = _f("literal", choices=("literal", "box"))
-    # Fixed leg-length multiplier for non-evolving bodies (1 = albatross, 2 = default length).
+    # Leg-length multiplier of thigh and shank (1 = the table's length; for sq/bt 1 = albatross,
+    # 2 = about the default length). Fixed unless leg_gene evolves it per individual.
     leg_multiplier: float = _f(1.0, lo=1.0, hi=2.0)
+    leg_gene: bool = _f(False, doc="evolve the leg multiplier (incremental conditions)")
+    # A18: bt-i's counterweight sits ~20 m up (literal); "relative" keeps it between the legs.
+    counterweight: str = _f("literal", choices=("literal", "relative"))
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,8 @@ class ExperimentConfig:
     runs: int = _f(1, lo=1, hi=100_000)
     seed: int = _f(0, lo=0, hi=2**31 - 1)
     checkpoint_every: int = _f(5, lo=1, hi=1_000_000)
+    # Preloaded conditions: a finished experiment whose run r's winner seeds run r's controllers.
+    preload: str = _f("", doc="experiment directory, or empty")
     body: BodyConfig = field(default_factory=BodyConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)

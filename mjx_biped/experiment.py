@@ -19,6 +19,7 @@ import json
 import os
 import sys
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -29,6 +30,7 @@ import numpy as np
 from mujoco import mjx
 
 from . import ga, model, rollout, runtime
+from . import runs as runs_store
 from .config import ConfigError, ExperimentConfig, from_dict
 
 CHECKPOINT_FORMAT = "mjx_biped.checkpoint/1"
@@ -39,25 +41,79 @@ class CheckpointError(ValueError):
     """A checkpoint is corrupt, foreign, or belongs to another config."""
 
 
-@dataclass(frozen=True)
 class Evaluator:
-    """Everything needed to score genotypes of one body topology."""
+    """Scores the genotypes of one or more conditions of one body topology in one batched call.
 
-    mx: mjx.Model
-    data0: mjx.Data
-    fn: Callable
+    Conditions with a fixed body share one model. With a leg gene, or when conditions with
+    different bodies (e.g. sq, sq-p, sq-r) are batched together, every world gets its own
+    model fields (:class:`~mjx_biped.model.LegFields`) through a vmap in_axes tree: one
+    compiled program whatever the multipliers.
+    """
 
-    def __call__(self, genomes: jax.Array, body: jax.Array) -> rollout.Outcome:
+    def __init__(self, cfgs: list[ExperimentConfig], per_world_fields: bool | None = None):
+        _check_group(cfgs)
+        self.cfgs = cfgs
+        auto = len(cfgs) > 1 or cfgs[0].body.leg_gene
+        self.batched = auto if per_world_fields is None else (per_world_fields or auto)
+        if self.batched:
+            self.legs = [model.LegFields(c) for c in cfgs]
+            m, idx = self.legs[0].m1, self.legs[0].idx
+        else:
+            self.legs = None
+            m, idx = model.build(cfgs[0])
+        self.mx = mjx.put_model(m)
+        self.data0 = mjx.make_data(self.mx)
+        axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in model.LEG_FIELDS})[1] \
+            if self.batched else None
+        self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes)
+
+    def model_for(self, bodies: list[np.ndarray]) -> mjx.Model:
+        """The (batched) model for per-condition body genotypes, each (R, P, 2)."""
+        if not self.batched:
+            return self.mx
+        parts = []
+        for c, lf, b in zip(self.cfgs, self.legs, bodies):
+            mult = np.asarray(b)[..., 0].reshape(-1) if c.body.leg_gene else \
+                np.full(int(np.prod(np.shape(b)[:2])), c.body.leg_multiplier)
+            parts.append(lf(mult))
+        fields = {f: np.concatenate([p[f] for p in parts]) for f in model.LEG_FIELDS}
+        return model.batch_model(self.mx, fields)[0]
+
+    def __call__(self, genomes: list[jax.Array], bodies: list[jax.Array]) -> list[rollout.Outcome]:
+        shapes = [g.shape[:2] for g in genomes]
+        flat = jnp.concatenate([g.reshape((-1, g.shape[-1])) for g in genomes])
         # Commit the batch to the device so every generation hits the same compiled program.
-        flat = jax.device_put(genomes.reshape((-1, genomes.shape[-1])), jax.devices()[0])
-        out = self.fn(self.mx, self.data0, rollout.genome_weights(flat))
-        return jax.tree.map(lambda x: x.reshape(genomes.shape[:2]), out)
+        flat = jax.device_put(flat, jax.devices()[0])
+        out = self.fn(self.model_for(bodies), self.data0, rollout.genome_weights(flat))
+        sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
+        return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
+                for a, b, s in zip(sizes[:-1], sizes[1:], shapes)]
+
+
+def _check_group(cfgs: list[ExperimentConfig]) -> None:
+    """Conditions batched together must share topology, controller and physics."""
+    c0 = cfgs[0]
+    for c in cfgs[1:]:
+        for what, a, b in (("body.morphology", c.body.morphology, c0.body.morphology),
+                           ("controller", c.controller, c0.controller), ("sim", c.sim, c0.sim)):
+            if a != b:
+                raise ConfigError(f"{what}: conditions {c0.condition!r} and {c.condition!r} differ; "
+                                  "only conditions of one body topology and physics batch together")
 
 
 def make_evaluator(cfg: ExperimentConfig) -> Evaluator:
-    m, idx = model.build(cfg)
-    mx = mjx.put_model(m)
-    return Evaluator(mx=mx, data0=mjx.make_data(mx), fn=rollout.make_evaluate(cfg, idx))
+    return Evaluator([cfg])
+
+
+def preload_genomes(cfg: ExperimentConfig) -> np.ndarray | None:
+    """(runs, 114) controllers of the source experiment's winners for a preloaded condition."""
+    if not cfg.preload:
+        return None
+    try:
+        winners = runs_store.read_winners(cfg.preload, cfg.runs)
+    except runs_store.RunsError as e:
+        raise ConfigError(f"preload: {e}") from e
+    return np.array([w["genome"] for w in winners], np.float32)
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -166,6 +222,7 @@ def _write_results(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curv
         _write_json(run_dir / "config.json", {"config": cfg.to_dict(), "run": r, **meta})
         runs.append({"run": r, "winner_fitness": winner["fitness"] if final else None,
                      "winner_generation": winner["generation"] if final else None,
+                     **({"winner_leg_multiplier": winner["body"][0] if final else None} if cfg.body.leg_gene else {}),
                      "best_fitness": float(np.nanmax(curves[:, r, 1])),
                      "generations": int(curves[-1, r, 0])})
     _write_json(out_dir / "summary.json", {
@@ -181,71 +238,120 @@ def _fmt_eta(s: float) -> str:
 
 
 def evolve(cfg: ExperimentConfig, out_dir: str | os.PathLike, resume: bool = False,
-           log: Callable[[str], None] | None = None, stop_after: int | None = None) -> ga.GAState:
-    """Evolve ``cfg.runs`` runs of one condition into ``out_dir``.
+           log: Callable[[str], None] | None = None, stop_after: int | None = None,
+           per_world_fields: bool | None = None) -> ga.GAState:
+    """Evolve ``cfg.runs`` runs of one condition into ``out_dir`` (see :func:`evolve_group`)."""
+    return evolve_group([cfg], [out_dir], resume=resume, log=log, stop_after=stop_after,
+                        per_world_fields=per_world_fields)[0]
 
-    ``resume`` continues from ``out_dir/checkpoint.npz``. ``stop_after`` stops (with a
-    checkpoint) after that generation index, as a kill would; used to test resumption.
-    """
-    log = log or (lambda s: print(s, flush=True))
+
+@dataclass
+class _Member:
+    """One condition of a group: its config, directory, GA state and progress."""
+
+    cfg: ExperimentConfig
+    out: Path
+    state: ga.GAState
+    curves: list
+    elapsed: float
+    keys: tuple
+
+    @property
+    def gen(self) -> int:
+        return int(self.state.generation) + 1
+
+
+def _open_member(cfg: ExperimentConfig, out_dir, resume: bool) -> _Member:
     out = Path(out_dir)
     ckpt = out / "checkpoint.npz"
-    if resume:
-        if not ckpt.is_file():
-            raise CheckpointError(f"--resume: no checkpoint at {ckpt}")
+    k_init, k_ask = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    if resume and ckpt.is_file():
         _, state, curves, elapsed = load_checkpoint(ckpt, cfg)
         curves = list(curves)
+    elif resume:
+        raise CheckpointError(f"--resume: no checkpoint at {ckpt}")
     else:
         if (out / "summary.json").exists() or ckpt.exists():
             raise FileExistsError(f"--out {out}: already holds an experiment; use --resume or another directory")
-        state, curves, elapsed = None, [], 0.0
+        seed = preload_genomes(cfg)
+        state = ga.init(k_init, cfg.ga, cfg.runs, None if seed is None else jnp.asarray(seed))
+        if seed is not None:  # A19: preloaded runs start at the albatross leg length
+            state = dataclasses.replace(state, body=state.body.at[..., 0].set(1.0))
+        curves, elapsed = [], 0.0
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "config.json", cfg.to_dict())
-    meta = {"versions": runtime.versions()}
+    return _Member(cfg, out, jax.device_put(state, jax.devices()[0]), curves, elapsed, (k_init, k_ask))
 
+
+def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool = False,
+                 log: Callable[[str], None] | None = None, stop_after: int | None = None,
+                 per_world_fields: bool | None = None) -> list[ga.GAState]:
+    """Evolve several conditions of one body topology in lockstep, batched into one rollout.
+
+    Each condition keeps its own GA state, seed and directory, so the results are those of
+    running it alone (bit for bit on CPU when that also gives every world its own model fields,
+    ``per_world_fields=True``; a fixed body alone otherwise shares one model, which is faster and
+    agrees to float rounding). ``resume`` continues each from its checkpoint (a condition that is ahead
+    waits for the others). ``stop_after`` stops (with a checkpoint) after that generation index,
+    as a kill would; used to test resumption.
+    """
+    log = log or (lambda s: print(s, flush=True))
+    if len({c.ga.generations for c in cfgs}) != 1:
+        raise ConfigError("ga.generations: conditions batched together must evolve for the same number of generations")
+    members = [_open_member(c, o, resume) for c, o in zip(cfgs, out_dirs)]
+    meta = {"versions": runtime.versions()}
     t0 = time.perf_counter()
-    ev = make_evaluator(cfg)
-    key = jax.random.PRNGKey(cfg.seed)
-    k_init, k_ask = jax.random.split(key)
-    log(f"[{cfg.condition}] {cfg.runs} run(s) x {cfg.ga.population} walkers, {cfg.ga.generations} generations, "
-        f"{cfg.sim.lifetime:g} s lifetime, preset {cfg.ga.preset}, on {meta['versions']['device']}")
-    if state is None:
-        state = ga.init(k_init, cfg.ga, cfg.runs)
-    state = jax.device_put(state, jax.devices()[0])
-    gen = int(state.generation) + 1
+    ev = Evaluator(cfgs, per_world_fields)
+    n_gen = cfgs[0].ga.generations
+    worlds = sum(c.runs * c.ga.population for c in cfgs)
+    for mb in members:
+        c = mb.cfg
+        log(f"[{c.condition}] {c.runs} run(s) x {c.ga.population} walkers, {n_gen} generations, "
+            f"{c.sim.lifetime:g} s lifetime, preset {c.ga.preset}" + (f", preloaded from {c.preload}" if c.preload else ""))
+    log(f"{worlds} worlds per batched step on {meta['versions']['device']}")
     t_setup = time.perf_counter() - t0
     gen_times: list[float] = []
-    while gen <= cfg.ga.generations:
+    while min(mb.gen for mb in members) <= n_gen:
+        gen = min(mb.gen for mb in members)
         tg = time.perf_counter()
-        if gen == 0:
-            genomes, body = state.genomes, state.body
-        else:
-            genomes, body = ga.ask(jax.random.fold_in(k_ask, gen), state, cfg.ga)
-        outc = ev(genomes, body)
-        state = ga.tell(state, genomes, body, outc.fitness, cfg.ga)
-        rows = curve_rows(gen, outc)
-        curves.append(rows)
+        genomes, bodies = [], []
+        for mb in members:
+            if gen == 0 or mb.gen != gen:  # a member ahead (after a partial stop) re-scores its population
+                g, b = mb.state.genomes, mb.state.body
+            else:
+                g, b = ga.ask(jax.random.fold_in(mb.keys[1], gen), mb.state, mb.cfg.ga)
+            genomes.append(g)
+            bodies.append(b)
+        outcomes = jax.block_until_ready(ev(genomes, bodies))
         dt = time.perf_counter() - tg
         gen_times.append(dt)
-        elapsed += dt
         recent = gen_times[1:][-5:] or gen_times
-        eta = np.mean(recent) * (cfg.ga.generations - gen)
-        nf = int(rows[:, 6].sum())
-        log(f"gen {gen:4d}/{cfg.ga.generations}  best {np.nanmax(rows[:, 1]):8.3f}  mean {np.nanmean(rows[:, 2]):8.3f}"
-            f"  fell {int(rows[:, 5].sum()):4d}/{cfg.runs * cfg.ga.population}"
-            + (f"  non-finite {nf}" if nf else "")
-            + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta)}")
-        done = gen == cfg.ga.generations
+        eta = np.mean(recent) * (n_gen - gen)
+        done = gen == n_gen
         stopping = stop_after is not None and gen >= stop_after
-        if done or stopping or gen % cfg.checkpoint_every == 0:
-            save_checkpoint(ckpt, cfg, state, np.stack(curves), elapsed)
-            if not done:
-                _write_results(out, cfg, state, np.stack(curves), meta, final=False)
+        for mb, g, b, o in zip(members, genomes, bodies, outcomes):
+            if mb.gen != gen:
+                continue
+            mb.state = ga.tell(mb.state, g, b, o.fitness, mb.cfg.ga)
+            rows = curve_rows(gen, o)
+            mb.curves.append(rows)
+            mb.elapsed += dt
+            c = mb.cfg
+            nf = int(rows[:, 6].sum())
+            leg = f"  legs {float(np.mean(np.asarray(b)[..., 0])):.2f}" if c.body.leg_gene else ""
+            log(f"{('[' + c.condition + ']') if len(members) > 1 else ''}gen {gen:4d}/{n_gen}  "
+                f"best {np.nanmax(rows[:, 1]):8.3f}  mean {np.nanmean(rows[:, 2]):8.3f}"
+                f"  fell {int(rows[:, 5].sum()):4d}/{c.runs * c.ga.population}{leg}"
+                + (f"  non-finite {nf}" if nf else "")
+                + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta)}")
+            if done or stopping or gen % c.checkpoint_every == 0:
+                save_checkpoint(mb.out / "checkpoint.npz", c, mb.state, np.stack(mb.curves), mb.elapsed)
+                _write_results(mb.out, c, mb.state, np.stack(mb.curves), meta, final=done)
         if stopping and not done:
             log(f"stopped after generation {gen}; continue with --resume")
-            return state
-        gen += 1
-    log(f"done: winners {', '.join(f'{float(f):.3f}' for f in np.asarray(state.winner_fitness))}"
-        f"  (setup {t_setup:.1f} s, evolution {elapsed:.1f} s) -> {out}")
-    _write_results(out, cfg, state, np.stack(curves), meta, final=True)
-    return state
+            return [mb.state for mb in members]
+    for mb in members:
+        log(f"[{mb.cfg.condition}] done: winners "
+            f"{', '.join(f'{float(f):.3f}' for f in np.asarray(mb.state.winner_fitness))} -> {mb.out}")
+    log(f"setup {t_setup:.1f} s, evolution {sum(gen_times):.1f} s")
+    return [mb.state for mb in members]

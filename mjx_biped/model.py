@@ -149,9 +149,15 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
     return "\n".join(lines)
 
 
-def build(cfg: ExperimentConfig) -> tuple[mujoco.MjModel, Indices]:
-    """Compile the walker for ``cfg.body`` with the physics of ``cfg.sim``."""
-    return build_morphology(morph.get(cfg.body.morphology, cfg.body.leg_multiplier), cfg)
+def morphology_of(cfg: ExperimentConfig, leg_multiplier: float | None = None) -> morph.Morphology:
+    b = cfg.body
+    return morph.get(b.morphology, b.leg_multiplier if leg_multiplier is None else leg_multiplier,
+                     incremental=b.leg_gene, start_height=b.start_height, counterweight=b.counterweight)
+
+
+def build(cfg: ExperimentConfig, leg_multiplier: float | None = None) -> tuple[mujoco.MjModel, Indices]:
+    """Compile the walker for ``cfg.body`` (optionally at another leg multiplier) with ``cfg.sim``."""
+    return build_morphology(morphology_of(cfg, leg_multiplier), cfg)
 
 
 def build_morphology(m: morph.Morphology, cfg: ExperimentConfig) -> tuple[mujoco.MjModel, Indices]:
@@ -188,3 +194,55 @@ def indices(model: mujoco.MjModel) -> Indices:
         floor_geom=gid("floor"),
         hip_block_L=hipL,
     )
+
+
+# Fields a leg-multiplier change touches. The first group is affine in the multiplier (every length
+# scales with it and the start height is affine in it); the second is derived by MuJoCo's
+# mj_setConst from the first. Masses and inertia tensors never scale (section 2.1).
+LEG_LINEAR_FIELDS = ("qpos0", "qpos_spring", "body_pos", "body_ipos", "jnt_pos", "geom_size", "geom_pos", "site_pos")
+LEG_DERIVED_FIELDS = ("body_invweight0", "dof_invweight0", "dof_M0", "geom_aabb", "geom_rbound", "actuator_acc0")
+LEG_FIELDS = LEG_LINEAR_FIELDS + LEG_DERIVED_FIELDS
+
+
+class LegFields:
+    """Per-individual model fields for any leg multipliers in [1, 2], without recompiling.
+
+    Two anchor models (multiplier 1 and 2) are compiled once per body; an individual's affine
+    fields are interpolated between them and MuJoCo's own ``mj_setConst`` recomputes the derived
+    ones (inverse weights, bounding volumes, ...) on a scratch copy: ~50 us per individual on the
+    host, one XLA program for every multiplier. tests/test_morphology.py checks the result field
+    by field, and over a trajectory, against models compiled one by one.
+    """
+
+    def __init__(self, cfg: ExperimentConfig):
+        import copy
+
+        self.m1, self.idx = build(cfg, 1.0)
+        self.m2, _ = build(cfg, 2.0)
+        self._scratch = copy.deepcopy(self.m1)
+        self._data = mujoco.MjData(self._scratch)
+
+    def __call__(self, multipliers: np.ndarray) -> dict[str, np.ndarray]:
+        """Stacked fields, each (N, ...) for N multipliers (clamped to [1, 2])."""
+        mult = np.clip(np.asarray(multipliers, np.float64).reshape(-1), 1.0, 2.0)
+        out = {f: np.empty((mult.size,) + getattr(self.m1, f).shape) for f in LEG_FIELDS}
+        s = self._scratch
+        for i, k in enumerate(mult):
+            a = k - 1.0
+            for f in LEG_LINEAR_FIELDS:
+                lo, hi = getattr(self.m1, f), getattr(self.m2, f)
+                getattr(s, f)[:] = lo + a * (hi - lo)
+            mujoco.mj_setConst(s, self._data)
+            for f in LEG_FIELDS:
+                out[f][i] = getattr(s, f)
+        return out
+
+
+def batch_model(mx, fields: dict[str, np.ndarray]):
+    """An ``mjx.Model`` whose ``fields`` carry a leading world axis, and its vmap in_axes tree."""
+    import jax
+    import jax.numpy as jnp
+
+    mb = mx.tree_replace({f: jnp.asarray(v, getattr(mx, f).dtype) for f, v in fields.items()})
+    axes = jax.tree.map(lambda _: None, mx).tree_replace({f: 0 for f in fields})
+    return mb, axes

@@ -68,6 +68,9 @@ class Morphology:
     pose: tuple[tuple[float, float, float], tuple[float, float, float]]
     attachments: tuple[Attachment, ...] = ()
     leg_multiplier: float = 1.0
+    incremental: bool = False      # built by the code's incremental (leg-gene) variant
+    # bt keeps the code's 0.33 m even in "flush" mode: its feet then start ~1 cm up and drop.
+    flush_start: bool = True
 
     @property
     def leg_length(self) -> float:
@@ -75,8 +78,8 @@ class Morphology:
 
     def hip_height(self, start_height: str) -> float:
         """Pelvis-centre height: the code's literal value, or with the stance sole flush (A14)."""
-        if start_height == "literal":
-            if self.leg_multiplier != 1.0:
+        if start_height == "literal" or not self.flush_start:
+            if self.incremental:
                 # [CODE-SQI l.386]: z_h = 0.02 + m (L_th + L_sh) + 0.014
                 return 0.02 + self.leg_length + FOOT_HEIGHT
             return self.hip_height_literal
@@ -84,9 +87,8 @@ class Morphology:
 
     def stance_depth(self) -> float:
         """Depth of the right (stance) sole below its hip anchor in the start pose."""
-        th, sh, ft = self.pose[1]
         p = leg_points(self, side=-1, anchor=np.zeros(3))
-        r = _rot_y(ft)
+        r = _rot_y(self.pose[1][2])
         corners = [p["foot"] + r @ np.array([sx * self.foot / 2, 0, -FOOT_HEIGHT / 2]) for sx in (-1, 1)]
         return -min(c[2] for c in corners)
 
@@ -142,12 +144,63 @@ _HUMAN = dict(
 
 DEFAULT = Morphology(name="def", thigh=0.3155, shank=0.2915, foot=0.20, hip_height_literal=0.641, **_HUMAN)
 
+# Square base: half-length legs, an r = 0.4 m sphere around the torso and a 0.3 x 0.3 x 0.05 m base
+# whose bottom is flush with the sphere's ([CODE-SQ l.700-721]). The base inertia is the code's
+# (x and z swapped against a true box; tiny effect).
+_SPHERE_SQ = Attachment("sphere", "sphere", (0.40,), 0.001, (0.0, 0.0, 0.15), (0.4 * 0.001 * 0.16,) * 3)
+_BASE_SQ = Attachment("base", "box", (0.3, 0.3, 0.05), 5.0, (0.0, 0.0, 0.15 - 0.375), (0.0747, 0.0384, 0.0384))
+SQUARE_BASE = Morphology(name="sq", thigh=0.1575, shank=0.1457, foot=0.20, hip_height_literal=0.33,
+                         attachments=(_SPHERE_SQ, _BASE_SQ), **_HUMAN)
 
-def get(name: str, leg_multiplier: float = 1.0) -> Morphology:
-    """The named morphology with thigh and shank scaled by ``leg_multiplier``."""
-    table = {"def": DEFAULT}
-    if name not in table:
-        raise ValueError(f"body.morphology: {name!r} is not available (have: {', '.join(table)})")
-    m = table[name]
-    return replace(m, thigh=m.thigh * leg_multiplier, shank=m.shank * leg_multiplier,
-                   leg_multiplier=leg_multiplier)
+# Big-tucked: a 20 m sphere whose bottom is 0.1 m above the floor, a 10 kg counterweight between
+# the legs, inverted knees, 0.1 m feet and a crouched start pose ([CODE-BT l.49-56, 587-742]).
+BIG_TUCKED = Morphology(
+    name="bt", thigh=0.1575, shank=0.2457, foot=0.10, hip_height_literal=0.33, hip_anchor_dz=0.02,
+    hip_range=((-105 * DEG, 75 * DEG), (-135 * DEG, 45 * DEG)),
+    knee_range=((-75 * DEG, 60 * DEG), (-90 * DEG, 45 * DEG)),
+    ankle_range=((-20 * DEG, 120 * DEG), (-25 * DEG, 115 * DEG)),
+    pose=((15 * DEG, -60 * DEG, -10 * DEG), (45 * DEG, -45 * DEG, 0.0)),
+    flush_start=False,
+)
+
+SPHERE_BT_RADIUS, SPHERE_BT_MASS = 20.0, 1e-5
+COUNTERWEIGHT_RADIUS, COUNTERWEIGHT_MASS = 0.015, 10.0
+
+
+def _bt_attachments(z_h: float, incremental: bool, counterweight: str) -> tuple[Attachment, ...]:
+    """bt sphere and counterweight, relative to the pelvis centre at height ``z_h`` (A18).
+
+    bt: sphere centre at z = 20.1, counterweight at z = 0.15 (world). The incremental code puts the
+    sphere at 20 + (0.1/0.33) z_h and the counterweight 0.05 above the sphere centre (~20 m up);
+    ``counterweight="relative"`` instead keeps it at (0.15/0.33) z_h, between the legs.
+    """
+    sphere_z = 20.0 + (0.1 / 0.33) * z_h if incremental else 20.1
+    if counterweight == "relative":
+        cw_z = (0.15 / 0.33) * z_h
+    else:
+        cw_z = sphere_z + 0.05 if incremental else 0.15
+    si = 0.4 * SPHERE_BT_MASS * SPHERE_BT_RADIUS ** 2
+    ci = 0.4 * COUNTERWEIGHT_MASS * COUNTERWEIGHT_RADIUS ** 2
+    return (Attachment("sphere", "sphere", (SPHERE_BT_RADIUS,), SPHERE_BT_MASS, (0.0, 0.0, sphere_z - z_h), (si,) * 3),
+            Attachment("counterweight", "sphere", (COUNTERWEIGHT_RADIUS,), COUNTERWEIGHT_MASS,
+                       (0.0, 0.0, cw_z - z_h), (ci,) * 3))
+
+
+TABLE = {"def": DEFAULT, "sq": SQUARE_BASE, "bt": BIG_TUCKED}
+
+
+def get(name: str, leg_multiplier: float = 1.0, incremental: bool = False, start_height: str = "flush",
+        counterweight: str = "literal") -> Morphology:
+    """The named morphology with thigh and shank scaled by ``leg_multiplier`` (1 = the table's length).
+
+    ``incremental`` selects the code's leg-gene variant (its start-height formula and, for bt, its
+    attachment placement).
+    """
+    if name not in TABLE:
+        raise ValueError(f"body.morphology: {name!r} is not one of {', '.join(TABLE)}")
+    base = TABLE[name]
+    m = replace(base, thigh=base.thigh * leg_multiplier, shank=base.shank * leg_multiplier,
+                leg_multiplier=leg_multiplier, incremental=incremental)
+    if name == "bt":
+        m = replace(m, attachments=_bt_attachments(m.hip_height(start_height), incremental, counterweight))
+    return m

@@ -44,10 +44,16 @@ def _floor_contacts(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> n
 
 
 def replay(m: mujoco.MjModel, idx: Indices, cfg: ExperimentConfig, genome: np.ndarray,
-           n_steps: int | None = None, stop_on_done: bool = True, frame_callback=None) -> Trajectory:
-    """Run one genome natively; ``frame_callback(m, d, t)`` is called after every step."""
+           n_steps: int | None = None, stop_on_done: bool = True, frame_callback=None,
+           qpos0: np.ndarray | None = None) -> Trajectory:
+    """Run one genome natively; ``frame_callback(m, d, t)`` is called after every step.
+
+    ``qpos0`` overrides the start configuration (default: the model's start pose).
+    """
     m = copy.deepcopy(m)  # replay edits actuator parameters in place every step
     d = mujoco.MjData(m)
+    if qpos0 is not None:
+        d.qpos[:] = qpos0
     n = cfg.n_steps if n_steps is None else n_steps
     weights = jnp.asarray(rollout.genome_weights(jnp.asarray(genome, jnp.float32)))
     invw = jnp.asarray(m.dof_invweight0[idx.jnt_dof])
