@@ -22,6 +22,19 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out", help="experiment directory (default: runs/CONDITION)")
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
     e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
+    r = sub.add_parser("reproduce", help="run the paper's protocol (7 conditions x 20 runs) and analyse it")
+    r.add_argument("--out", default="runs/reproduction", help="protocol directory (default runs/reproduction)")
+    r.add_argument("--scale", default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
+    r.add_argument("--resume", action="store_true", help="continue a stopped protocol in --out")
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
+    a.add_argument("dir", help="protocol directory holding one sub-directory per condition")
+    v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
+    v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000")
+    v.add_argument("--seconds", type=float, default=5.0, help="time span of the filmstrip (default 5 s)")
+    v.add_argument("--frames", type=int, default=8, help="snapshots in the filmstrip (default 8)")
+    v.add_argument("--no-video", action="store_true", help="skip the mp4")
+    v.add_argument("--out", help="output directory (default: the run directory)")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=int, default=[150, 3000, 21000], help="worlds per batched step")
@@ -53,10 +66,73 @@ def _bench(args) -> int:
     return 0
 
 
+def _error(msg) -> int:
+    print(f"mjx-biped: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _reproduce(args) -> int:
+    from . import protocol
+
+    try:
+        overrides = dict(parse_override(s) for s in args.overrides)
+        if args.scale not in protocol.SCALES:
+            raise ConfigError(f"--scale: {args.scale!r} is not one of {', '.join(protocol.SCALES)}")
+        out = Path(args.out)
+        if out.exists() and any(out.iterdir()) and not args.resume:
+            raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+        for stage in protocol.STAGES:
+            for group in stage:
+                for n in group:
+                    protocol.condition_config(n, out, args.scale, overrides=overrides)
+    except ConfigError as e:
+        return _error(e)
+    from . import runtime
+
+    runtime.configure()
+    try:
+        protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides)
+    except (ConfigError, FileExistsError) as e:
+        return _error(e)
+    return 0
+
+
+def _analyze(args) -> int:
+    from . import analysis
+
+    if not Path(args.dir).is_dir():
+        return _error(f"analyze: {args.dir!r} is not a directory")
+    res = analysis.analyze(args.dir)
+    print(f"conditions: {', '.join(res['conditions']) or 'none'}; missing: {', '.join(res['missing']) or 'none'}")
+    print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json, weights.json and {len(res['figures'])} figures")
+    return 0
+
+
+def _render(args) -> int:
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "winner.json").is_file() or not (run_dir / "config.json").is_file():
+        return _error(f"render: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
+    if not 0 < args.seconds <= 600 or args.frames < 1:
+        return _error("render: --seconds must be in (0, 600] and --frames >= 1")
+    from . import runtime
+
+    runtime.configure()
+    from . import render
+
+    render.render(run_dir, seconds=args.seconds, frames=args.frames, video=not args.no_video, out_dir=args.out)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "bench":
         return _bench(args)
+    if args.command == "reproduce":
+        return _reproduce(args)
+    if args.command == "analyze":
+        return _analyze(args)
+    if args.command == "render":
+        return _render(args)
     try:
         overrides = dict(parse_override(s) for s in args.overrides)
         if args.runs is not None:

@@ -261,14 +261,15 @@ class _Member:
         return int(self.state.generation) + 1
 
 
-def _open_member(cfg: ExperimentConfig, out_dir, resume: bool) -> _Member:
+def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str) -> _Member:
+    """Open one condition: from its checkpoint (``resume``; "auto": if there is one) or fresh."""
     out = Path(out_dir)
     ckpt = out / "checkpoint.npz"
     k_init, k_ask = jax.random.split(jax.random.PRNGKey(cfg.seed))
     if resume and ckpt.is_file():
         _, state, curves, elapsed = load_checkpoint(ckpt, cfg)
         curves = list(curves)
-    elif resume:
+    elif resume is True:
         raise CheckpointError(f"--resume: no checkpoint at {ckpt}")
     else:
         if (out / "summary.json").exists() or ckpt.exists():
@@ -283,7 +284,7 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool) -> _Member:
     return _Member(cfg, out, jax.device_put(state, jax.devices()[0]), curves, elapsed, (k_init, k_ask))
 
 
-def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool = False,
+def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str = False,
                  log: Callable[[str], None] | None = None, stop_after: int | None = None,
                  per_world_fields: bool | None = None) -> list[ga.GAState]:
     """Evolve several conditions of one body topology in lockstep, batched into one rollout.
@@ -339,7 +340,7 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool = Fa
             c = mb.cfg
             nf = int(rows[:, 6].sum())
             leg = f"  legs {float(np.mean(np.asarray(b)[..., 0])):.2f}" if c.body.leg_gene else ""
-            log(f"{('[' + c.condition + ']') if len(members) > 1 else ''}gen {gen:4d}/{n_gen}  "
+            log(f"{('[' + c.condition + '] ') if len(members) > 1 else ''}gen {gen:4d}/{n_gen}  "
                 f"best {np.nanmax(rows[:, 1]):8.3f}  mean {np.nanmean(rows[:, 2]):8.3f}"
                 f"  fell {int(rows[:, 5].sum()):4d}/{c.runs * c.ga.population}{leg}"
                 + (f"  non-finite {nf}" if nf else "")

@@ -77,16 +77,23 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float)
       f'solref="{sim.contact_timeconst:.9g} 1"/>')
     a(f'    <joint type="hinge" limited="true" solreflimit="{sim.contact_timeconst:.9g} 1"/>')
     a('  </default>')
+    # Visual-only assets (for replays/filmstrips); physics ignores them.
+    a('  <visual><global offwidth="1280" offheight="720"/><quality shadowsize="2048"/></visual>')
+    a('  <asset><texture name="grid" type="2d" builtin="checker" rgb1="0.85 0.85 0.85" rgb2="0.6 0.6 0.6" '
+      'width="256" height="256"/><texture name="sky" type="skybox" builtin="gradient" rgb1="0.75 0.85 1" '
+      'rgb2="1 1 1" width="64" height="64"/><material name="grid" texture="grid" texrepeat="8 8" texuniform="true"/></asset>')
     a('  <worldbody>')
-    a('    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="1"/>')
+    a('    <light pos="0 -2 4" dir="0 0.4 -1" directional="true"/>')
+    a('    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="1" material="grid"/>')
     a(f'    <body name="pelvis" pos="0 0 {z_h:.9g}">')
     a('      <freejoint name="root"/>')
+    a('      <camera name="side" mode="trackcom" pos="0 -1.9 -0.12" xyaxes="1 0 0 0 0.05 1"/>')
     a('      <site name="pelvis" size="0.01"/>')
     tsize = (morph.SIDE, morph.SIDE, morph.TORSO_LENGTH)
     a(f'      <body name="torso" pos="0 0 {morph.TORSO_LENGTH / 2:.9g}">')
     a(f'        <inertial pos="0 0 0" mass="{mass["torso"]}" '
       f'fullinertia="{_v(morph.segment_inertia("torso", mass["torso"], tsize, inert))}"/>')
-    a(f'        <geom name="torso" type="box" size="{_v(np.array(tsize) / 2)}"/>')
+    a(f'        <geom name="torso" type="box" size="{_v(np.array(tsize) / 2)}" rgba="0.7 0.15 0.15 1"/>')
     a('      </body>')
     for s, side in (("L", 1), ("R", -1)):
         a(f'      <body name="hipblock_{s}" pos="0 {side * morph.HIP_BLOCK_Y:.9g} 0">')
@@ -98,7 +105,9 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float)
         a(f'      <body name="{att.name}" pos="{_v(att.pos)}">')
         a(f'        <inertial pos="0 0 0" mass="{att.mass:.9g}" diaginertia="{_v(att.inertia)}"/>')
         size = att.size if att.kind == "sphere" else np.array(att.size) / 2
-        a(f'        <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" {coll}/>')
+        # Large attachments are drawn translucent (the 20 m bt sphere invisible) so the legs show.
+        alpha = 0.0 if max(att.size) > 5 else 0.25
+        a(f'        <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" rgba="0.9 0.8 0.5 {alpha}" {coll}/>')
         a('      </body>')
     for s, side in (("L", 1), ("R", -1)):
         a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll))
@@ -138,7 +147,8 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         lines.append(f'{indent}  <inertial pos="0 0 0" mass="{ms}" '
                      f'fullinertia="{_v(morph.segment_inertia(f"{seg}_{s}", ms, size, inert))}"/>')
         gcoll = coll if seg in ("shank", "foot") else ""
-        lines.append(f'{indent}  <geom name="{seg}_{s}" type="box" size="{_v(np.array(size) / 2)}" {gcoll}/>')
+        rgba = {"thigh": "0.2 0.35 0.8 1", "shank": "0.15 0.6 0.25 1", "foot": "0.95 0.55 0.1 1"}[seg]
+        lines.append(f'{indent}  <geom name="{seg}_{s}" type="box" size="{_v(np.array(size) / 2)}" rgba="{rgba}" {gcoll}/>')
         if seg == "thigh":
             lines.append(f'{indent}  <site name="knee_{s}" pos="{_v(r_self.T @ (p["knee"] - centre))}" size="0.01"/>')
         parent_pos, parent_pitch = centre, pitch

@@ -12,9 +12,14 @@ def configure(cache_dir: str | os.PathLike | None = None) -> None:
 
     - ``--xla_cpu_multi_thread_eigen=false``: a vmapped ``mjx.step`` inside ``lax.scan`` wedges
       XLA-CPU's Eigen pool at batch >= 600 (mjx-notes section 5.4). It only affects CPU.
+    - ``MUJOCO_GL``: headless rendering (EGL with a GPU, OSMesa on CPU) unless already set.
     - The persistent cache (``MJX_BIPED_CACHE`` or ``~/.cache/mjx_biped/jax``) makes a second
       run of the same shapes skip the 7-40 s MJX compile.
     """
+    # Headless rendering backend, read when MuJoCo is first imported: EGL on a GPU, else OSMesa.
+    if "MUJOCO_GL" not in os.environ:
+        os.environ["MUJOCO_GL"] = "egl" if Path("/dev/nvidia0").exists() else "osmesa"
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
     flag = "--xla_cpu_multi_thread_eigen=false"
     flags = os.environ.get("XLA_FLAGS", "")
     if flag not in flags:

@@ -1,0 +1,223 @@
+"""From stored runs to the paper's outputs: statistics, figures, tables and REPORT.md.
+
+Regenerates, for the conditions present in an experiment directory (one sub-directory per
+condition, as ``mjx-biped reproduce`` writes them): box plots of the winners (paper Fig. 5, 7),
+mean best-fitness curves with a spread band (Fig. 6, 8), the mean absolute input-weight table of
+the six controllers (Fig. 12), the winners' leg multipliers, and the paper's 14 one-tailed
+Mann-Whitney U comparisons with exact p-values and Vargha-Delaney A12 beside the paper's numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from . import controller as ctl
+from . import runs as runs_store
+
+CONDITIONS = ("def", "sq", "bt", "sq-p", "sq-r", "bt-p", "bt-r")
+
+# (comparison id, condition, baseline, quantity, paper U, paper p). Quantity "fitness" or
+# (controller index, "angle" | "derivative"): |weight| of the 20 winners. All one-tailed, cond > base.
+PAPER_COMPARISONS = (
+    ("sq > def", "sq", "def", "fitness", 10, 1.008e-09),
+    ("bt > def", "bt", "def", "fitness", 0, 7.254e-12),
+    ("sq-p > def", "sq-p", "def", "fitness", 0, 7.254e-12),
+    ("sq-r > def", "sq-r", "def", "fitness", 0, 7.254e-12),
+    ("bt-p > def", "bt-p", "def", "fitness", 36, 6.835e-07),
+    ("bt-r > def", "bt-r", "def", "fitness", 0, 7.254e-12),
+    ("sq-r > sq-p", "sq-r", "sq-p", "fitness", 14, 3.685e-09),
+    ("bt-r > bt-p", "bt-r", "bt-p", "fitness", 0, 7.254e-12),
+    ("weight: sq-r upper-body angle > def", "sq-r", "def", (ctl.UB, "angle"), 1, 1.451e-11),
+    ("weight: sq-r upper-body derivative > def", "sq-r", "def", (ctl.UB, "derivative"), 0, 7.254e-12),
+    ("weight: bt-r upper-body angle > def", "bt-r", "def", (ctl.UB, "angle"), 1, 1.451e-11),
+    ("weight: bt-r upper-body derivative > def", "bt-r", "def", (ctl.UB, "derivative"), 8, 4.86e-10),
+    ("weight: bt-r swing-knee angle > def", "bt-r", "def", (ctl.SWK, "angle"), 48, 5.68e-06),
+    ("weight: bt-r swing-knee derivative > def", "bt-r", "def", (ctl.SWK, "derivative"), 48, 5.68e-06),
+)
+
+# Paper Fig. 12: mean |input weight| of the 20 winners, (angle, derivative) per controller.
+PAPER_WEIGHTS = {
+    "def": ((0.03898, 0.02870), (0.03702, 0.03346), (0.02128, 0.02921), (0.03908, 0.03335), (0.02491, 0.02218), (0.03216, 0.03402)),
+    "sq-r": ((0.08215, 0.07830), (0.03332, 0.03472), (0.03051, 0.04352), (0.01694, 0.02955), (0.02696, 0.03952), (0.03133, 0.02963)),
+    "bt-r": ((0.08375, 0.07212), (0.03602, 0.03871), (0.03818, 0.01666), (0.05347, 0.05171), (0.03068, 0.03504), (0.02830, 0.02282)),
+}
+
+
+@dataclass(frozen=True)
+class Condition:
+    """The stored results of one condition."""
+
+    name: str
+    winners: np.ndarray      # (runs,) winner fitness
+    genomes: np.ndarray      # (runs, 114)
+    legs: np.ndarray         # (runs,) winner leg multiplier (1 for fixed bodies... as stored)
+    curves: np.ndarray       # (runs, generations + 1) best of generation
+    leg_gene: bool
+    summary: dict
+
+
+def mann_whitney(x: np.ndarray, y: np.ndarray) -> dict:
+    """One-tailed test that x is stochastically greater than y, exact null distribution.
+
+    Returns U = min(U1, U2) (the paper's convention: U = 0 is full separation), the exact
+    one-tailed p (scipy ``method='exact'``) and Vargha-Delaney A12 = P(X > Y) + P(X = Y)/2.
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    res = stats.mannwhitneyu(x, y, alternative="greater", method="exact")
+    u1 = float(res.statistic)
+    return {"U": min(u1, x.size * y.size - u1), "U1": u1, "p": float(res.pvalue), "A12": u1 / (x.size * y.size),
+            "n1": int(x.size), "n2": int(y.size)}
+
+
+def local_weights(genomes: np.ndarray) -> np.ndarray:
+    """(runs, 6, 2) angle and derivative weights each controller actually reads."""
+    w = np.asarray(genomes).reshape(-1, ctl.N_CONTROLLERS, ctl.N_INPUTS)
+    return np.stack([w[:, np.arange(6), ctl.LOCAL_INPUTS[:, 0]], w[:, np.arange(6), ctl.LOCAL_INPUTS[:, 1]]], axis=-1)
+
+
+def load_condition(exp_dir: Path, name: str) -> Condition | None:
+    d = exp_dir / name
+    try:
+        winners = runs_store.read_winners(d)
+        summary = runs_store.read_summary(d)
+        curves = runs_store.read_curves(d)
+    except (runs_store.RunsError, OSError, KeyError, ValueError):
+        return None
+    cfg = json.loads((d / "config.json").read_text()) if (d / "config.json").is_file() else {}
+    return Condition(
+        name=name,
+        winners=np.array([w["fitness"] for w in winners], float),
+        genomes=np.array([w["genome"] for w in winners], float),
+        legs=np.array([w["body"][0] for w in winners], float),
+        curves=curves, leg_gene=bool(cfg.get("body", {}).get("leg_gene", False)), summary=summary,
+    )
+
+
+def compare(conds: dict[str, Condition]) -> list[dict]:
+    """The paper's 14 comparisons for the conditions present (missing ones are marked)."""
+    out = []
+    for cid, a, b, qty, pu, pp in PAPER_COMPARISONS:
+        rec = {"comparison": cid, "condition": a, "baseline": b, "paper_U": pu, "paper_p": pp}
+        if a not in conds or b not in conds:
+            rec.update({"U": None, "p": None, "A12": None, "missing": [c for c in (a, b) if c not in conds]})
+        else:
+            if qty == "fitness":
+                x, y = conds[a].winners, conds[b].winners
+            else:
+                c, kind = qty
+                k = 0 if kind == "angle" else 1
+                x = np.abs(local_weights(conds[a].genomes)[:, c, k])
+                y = np.abs(local_weights(conds[b].genomes)[:, c, k])
+            rec.update(mann_whitney(x, y))
+        out.append(rec)
+    return out
+
+
+def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made = []
+    for fig_id, names, title in (("fig5_box", ("def", "sq", "bt"), "Winners: default vs albatross bodies (Fig. 5)"),
+                                 ("fig7_box", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Winners: incremental conditions (Fig. 7)")):
+        present = [n for n in names if n in conds]
+        if not present:
+            continue
+        fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(present), 4))
+        ax.boxplot([conds[n].winners for n in present], tick_labels=present)
+        ax.set_ylabel("winner fitness: distance along +x (m)")
+        ax.set_title(title, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / f"{fig_id}.png", dpi=120)
+        plt.close(fig)
+        made.append(f"{fig_id}.png")
+    for fig_id, names, title in (("fig6_curves", ("def", "sq", "bt"), "Mean best fitness over generations (Fig. 6)"),
+                                 ("fig8_curves", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Incremental conditions (Fig. 8)")):
+        present = [n for n in names if n in conds]
+        if not present:
+            continue
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for n in present:
+            c = conds[n].curves
+            mean = c.mean(0)
+            se = c.std(0, ddof=1) / math.sqrt(c.shape[0]) if c.shape[0] > 1 else np.zeros_like(mean)
+            g = np.arange(c.shape[1])
+            ax.plot(g, mean, label=n)
+            ax.fill_between(g, mean - se, mean + se, alpha=0.25)
+        ax.set_xlabel("generation")
+        ax.set_ylabel("best fitness (m), mean over runs ± SE")
+        ax.set_title(title, fontsize=10)
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / f"{fig_id}.png", dpi=120)
+        plt.close(fig)
+        made.append(f"{fig_id}.png")
+    return made
+
+
+def _fmt(x, spec=".4g"):
+    return "–" if x is None else format(x, spec)
+
+
+def analyze(exp_dir: str | Path) -> dict:
+    """Write REPORT.md, stats.json, weights.json and the figures into ``exp_dir``."""
+    exp = Path(exp_dir)
+    conds = {n: c for n in CONDITIONS if (c := load_condition(exp, n)) is not None}
+    missing = [n for n in CONDITIONS if n not in conds]
+    comparisons = compare(conds)
+    (exp / "stats.json").write_text(json.dumps(comparisons, indent=2) + "\n")
+    weights = {n: np.abs(local_weights(c.genomes)).mean(0).round(5).tolist() for n, c in conds.items()}
+    (exp / "weights.json").write_text(json.dumps(weights, indent=2) + "\n")
+    figures = _plots(conds, exp) if conds else []
+
+    lines = ["# Reproduction report", "",
+             f"Experiment directory: `{exp}`. Regenerate with `mjx-biped analyze {exp}`.", ""]
+    if conds:
+        any_c = next(iter(conds.values())).summary
+        v = any_c.get("versions", {})
+        lines += [f"Scale: {any_c.get('population')} walkers x {any_c.get('generations_target')} generations x "
+                  f"{any_c.get('lifetime')} s; preset `{any_c.get('preset')}`; device {v.get('device', '?')}; "
+                  f"jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}.", ""]
+    lines += ["## Conditions", "", "| condition | runs | generations | winner median | winner min | winner max | leg multiplier (median) |",
+              "|---|---|---|---|---|---|---|"]
+    for n in CONDITIONS:
+        if n in conds:
+            c = conds[n]
+            leg = f"{np.median(c.legs):.3f}" if c.leg_gene else "fixed"
+            lines.append(f"| {n} | {c.winners.size} | {c.curves.shape[1] - 1} | {np.median(c.winners):.3f} | "
+                         f"{c.winners.min():.3f} | {c.winners.max():.3f} | {leg} |")
+        else:
+            lines.append(f"| {n} | missing | | | | | |")
+    if missing:
+        lines += ["", f"Missing conditions (not found or not finished): {', '.join(missing)}."]
+    lines += ["", "## Mann-Whitney U tests (one-tailed, exact, no correction)", "",
+              "| comparison | n1, n2 | U | p | A12 | paper U | paper p |", "|---|---|---|---|---|---|---|"]
+    for r in comparisons:
+        n = f"{r.get('n1', '–')}, {r.get('n2', '–')}"
+        lines.append(f"| {r['comparison']} | {n} | {_fmt(r['U'], 'g')} | {_fmt(r['p'], '.4g')} | {_fmt(r['A12'], '.3f')} | "
+                     f"{r['paper_U']} | {r['paper_p']:.4g} |" + ("" if r["U"] is not None else f" missing: {', '.join(r['missing'])}"))
+    lines += ["", "## Mean absolute input weights of the winners (Fig. 12)", "",
+              "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in conds) + " |",
+              "|---|" + "---|---|" * len(conds)]
+    for c in range(ctl.N_CONTROLLERS):
+        row = []
+        for n in conds:
+            a, d = weights[n][c]
+            pa = PAPER_WEIGHTS.get(n)
+            row += [f"{a:.4f}" + (f" ({pa[c][0]:.4f})" if pa else ""), f"{d:.4f}" + (f" ({pa[c][1]:.4f})" if pa else "")]
+        lines.append(f"| {ctl.CONTROLLERS[c]} | " + " | ".join(row) + " |")
+    lines += ["", "Paper values in parentheses.", ""]
+    if figures:
+        lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    (exp / "REPORT.md").write_text("\n".join(lines))
+    return {"conditions": list(conds), "missing": missing, "comparisons": comparisons, "figures": figures}

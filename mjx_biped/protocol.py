@@ -1,0 +1,87 @@
+"""The paper's protocol: seven conditions x 20 runs, in dependency order, batched by topology.
+
+Stage 1 evolves def, {sq, sq-r} and {bt, bt-r} (each group of one body topology in one batched
+rollout); stage 2 evolves the preloaded conditions sq-p and bt-p from stage 1's sq and bt winners.
+Every group resumes from its checkpoints, so the protocol can be stopped at any point.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+from . import analysis, config
+from . import runs as runs_store
+from .config import ExperimentConfig
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+
+STAGES = ((("def",), ("sq", "sq-r"), ("bt", "bt-r")), (("sq-p",), ("bt-p",)))
+PRELOAD_SOURCE = {"sq-p": "sq", "bt-p": "bt"}
+
+SCALES = {
+    # The paper: 20 runs x 150 walkers x 500 generations x 60 s (as in configs/*.toml).
+    "paper": {},
+    # Statistically complete (20 runs per condition) but tiny: a few minutes on a 2-core CPU.
+    "smoke": {"runs": 20, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0, "checkpoint_every": 1},
+    # The smallest that exercises every step (used by the tests).
+    "tiny": {"runs": 2, "ga.population": 10, "ga.generations": 1, "sim.lifetime": 1.0, "sim.chunk_steps": 50,
+             "checkpoint_every": 1},
+}
+
+
+def condition_config(name: str, exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR,
+                     overrides: dict | None = None) -> ExperimentConfig:
+    over = {**SCALES[scale], **(overrides or {})}
+    if name in PRELOAD_SOURCE:
+        over["preload"] = str(exp_dir / PRELOAD_SOURCE[name])
+    return config.load(config_dir / f"{name}.toml", over)
+
+
+def _complete(d: Path) -> bool:
+    try:
+        return bool(runs_store.read_summary(d).get("complete"))
+    except runs_store.RunsError:
+        return False
+
+
+def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, config_dir: Path = CONFIG_DIR,
+              overrides: dict | None = None, log: Callable[[str], None] = print,
+              stop_after_groups: int | None = None) -> dict | None:
+    """Run (or continue) the protocol into ``exp_dir`` and finish with the analysis.
+
+    ``stop_after_groups`` stops after that many groups have been evolved in this call (to test
+    resumption); the function then returns None.
+    """
+    from . import experiment
+
+    if scale not in SCALES:
+        raise config.ConfigError(f"--scale: {scale!r} is not one of {', '.join(SCALES)}")
+    exp = Path(exp_dir)
+    if exp.exists() and any(exp.iterdir()) and not resume:
+        raise FileExistsError(f"--out {exp}: not empty; use --resume to continue it")
+    # Validate every stage-1 config before any compute (stage-2 preloads exist only later).
+    for stage in STAGES:
+        for group in stage:
+            for n in group:
+                c = condition_config(n, exp, scale, config_dir, overrides)
+                del c
+    exp.mkdir(parents=True, exist_ok=True)
+    done_groups = 0
+    for stage in STAGES:
+        for group in stage:
+            todo = [n for n in group if not _complete(exp / n)]
+            if not todo:
+                log(f"[{', '.join(group)}] already complete")
+                continue
+            cfgs = [condition_config(n, exp, scale, config_dir, overrides) for n in todo]
+            started = any((exp / n / "checkpoint.npz").is_file() for n in todo)
+            log(f"== {'resuming' if started else 'evolving'} {', '.join(todo)} ==")
+            experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log)
+            done_groups += 1
+            if stop_after_groups is not None and done_groups >= stop_after_groups:
+                log("stopping early (stop_after_groups); continue with --resume")
+                return None
+    result = analysis.analyze(exp)
+    log(f"analysis written to {exp / 'REPORT.md'}")
+    return result

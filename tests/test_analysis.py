@@ -1,0 +1,112 @@
+"""Statistics, the reproduce protocol (stop and resume), the report, and gait rendering."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from mjx_biped import analysis, cli, protocol
+
+
+@pytest.mark.parametrize("u,p", [(0, 7.254e-12), (10, 1.008e-09), (36, 6.835e-07), (14, 3.685e-09), (48, 5.68e-06)])
+def test_exact_mann_whitney_matches_the_papers_p_values(u, p):
+    y = np.arange(20.0)
+    x = y + 20.0
+    # Move the lowest x values down among the y values until exactly u (y > x) pairs exist.
+    remaining, i = u, 0
+    while remaining > 0:
+        k = min(remaining, 19)
+        x[i] = 19 - k + 0.5  # below exactly k of the y values
+        remaining -= k
+        i += 1
+    r = analysis.mann_whitney(x, y)
+    assert r["U"] == u and np.isclose(r["p"], p, rtol=1e-3)
+    assert np.isclose(r["A12"], 1 - u / 400)
+
+
+def test_local_weights_pick_each_controllers_own_inputs():
+    g = np.zeros((1, 114))
+    w = g.reshape(1, 6, 19)
+    w[0, 3, 8], w[0, 3, 9], w[0, 3, 0] = 0.5, -0.25, 9.0  # swing knee reads inputs 8, 9 only
+    lw = analysis.local_weights(g)
+    assert lw.shape == (1, 6, 2) and tuple(lw[0, 3]) == (0.5, -0.25) and lw[0, 0, 0] == 0.0
+
+
+@pytest.fixture(scope="module")
+def reproduction(tmp_path_factory):
+    """The tiny-scale protocol, stopped after two groups and resumed to the end."""
+    out = tmp_path_factory.mktemp("rep") / "exp"
+    log = []
+    assert protocol.reproduce(out, "tiny", log=log.append, stop_after_groups=2) is None
+    done_first = {n: (out / n / "summary.json").stat().st_mtime_ns for n in ("def", "sq", "sq-r")}
+    assert not (out / "bt" / "summary.json").exists()
+    assert cli.main(["reproduce", "--scale", "tiny", "--out", str(out)]) == 2  # not empty: needs --resume
+    result = protocol.reproduce(out, "tiny", resume=True, log=log.append)
+    return out, result, done_first, log
+
+
+def test_reproduce_resumes_and_finishes_every_condition(reproduction):
+    out, result, done_first, log = reproduction
+    assert result["missing"] == [] and set(result["conditions"]) == set(analysis.CONDITIONS)
+    for n, t in done_first.items():  # finished groups are not run again
+        assert (out / n / "summary.json").stat().st_mtime_ns == t
+    assert any("already complete" in line for line in log)
+    # Preloaded runs start from the sq / bt winners of this protocol.
+    for p, src in (("sq-p", "sq"), ("bt-p", "bt")):
+        cfg = json.loads((out / p / "config.json").read_text())
+        assert cfg["preload"] == str(out / src)
+
+
+def test_report_stats_and_figures(reproduction):
+    out, result, _, _ = reproduction
+    report = (out / "REPORT.md").read_text()
+    assert "Mann-Whitney" in report and "Fig. 12" in report and "missing" not in report.split("## Mann")[0]
+    stats = json.loads((out / "stats.json").read_text())
+    assert len(stats) == 14
+    for rec in stats:
+        assert {"comparison", "U", "p", "A12", "paper_U", "paper_p"} <= set(rec)
+        assert rec["U"] is not None and 0 <= rec["p"] <= 1
+    for f in ("fig5_box.png", "fig6_curves.png", "fig7_box.png", "fig8_curves.png"):
+        assert (out / f).stat().st_size > 5000
+
+
+def test_missing_conditions_are_reported_not_crashed_on(reproduction, tmp_path):
+    out, _, _, _ = reproduction
+    part = tmp_path / "part"
+    for n in ("def", "sq"):
+        shutil.copytree(out / n, part / n)
+    res = analysis.analyze(part)
+    assert res["missing"] == ["bt", "sq-p", "sq-r", "bt-p", "bt-r"]
+    stats = json.loads((part / "stats.json").read_text())
+    assert stats[0]["U"] is not None and stats[1]["U"] is None and stats[1]["missing"] == ["bt"]
+    assert "Missing conditions" in (part / "REPORT.md").read_text()
+    assert cli.main(["analyze", str(tmp_path / "nothing")]) == 2
+
+
+def _gl_available() -> bool:
+    try:
+        import mujoco
+
+        r = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 32, 32)
+        r.close()
+        return True
+    except Exception:  # no GL backend can be created on this machine
+        return False
+
+
+def test_render_filmstrip_of_expected_size(reproduction, tmp_path, capsys):
+    if not _gl_available():
+        pytest.skip("no headless GL backend (install libosmesa6)")
+    out, _, _, _ = reproduction
+    assert cli.main(["render", str(out / "def" / "run_000"), "--seconds", "0.5", "--frames", "4",
+                     "--out", str(tmp_path)]) == 0
+    import imageio.v3 as iio
+
+    img = iio.imread(tmp_path / "filmstrip.png")
+    assert img.shape == (352, 4 * 480, 3) and img.std() > 5
+    assert (tmp_path / "gait.mp4").stat().st_size > 1000
+    assert "replayed fitness" in capsys.readouterr().out
+    assert cli.main(["render", str(tmp_path)]) == 2
