@@ -116,7 +116,7 @@ def _render(args) -> int:
         return _error("render: --seconds must be in (0, 600] and --frames >= 1")
     from . import runtime
 
-    runtime.configure()
+    runtime.configure(rendering=True)
     from . import render
 
     render.render(run_dir, seconds=args.seconds, frames=args.frames, video=not args.no_video, out_dir=args.out)

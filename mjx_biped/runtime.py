@@ -7,19 +7,29 @@ import platform
 from pathlib import Path
 
 
-def configure(cache_dir: str | os.PathLike | None = None) -> None:
+def _gl_library_present(name: str) -> bool:
+    import ctypes.util
+
+    return ctypes.util.find_library(name) is not None
+
+
+def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = False) -> None:
     """Set XLA flags and JAX's persistent compilation cache.
 
     - ``--xla_cpu_multi_thread_eigen=false``: a vmapped ``mjx.step`` inside ``lax.scan`` wedges
       XLA-CPU's Eigen pool at batch >= 600 (mjx-notes section 5.4). It only affects CPU.
-    - ``MUJOCO_GL``: headless rendering (EGL with a GPU, OSMesa on CPU) unless already set.
+    - ``MUJOCO_GL`` (``rendering=True``): headless rendering, EGL with a GPU, else OSMesa, unless set.
     - The persistent cache (``MJX_BIPED_CACHE`` or ``~/.cache/mjx_biped/jax``) makes a second
       run of the same shapes skip the 7-40 s MJX compile.
     """
     # Headless rendering backend, read when MuJoCo is first imported: EGL on a GPU, else OSMesa.
-    if "MUJOCO_GL" not in os.environ:
-        os.environ["MUJOCO_GL"] = "egl" if Path("/dev/nvidia0").exists() else "osmesa"
-    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+    # Only where the library exists: MuJoCo's import fails for a backend whose library is missing.
+    if rendering and "MUJOCO_GL" not in os.environ:
+        for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+            if (backend != "egl" or Path("/dev/nvidia0").exists()) and _gl_library_present(lib):
+                os.environ["MUJOCO_GL"] = backend
+                os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+                break
     flag = "--xla_cpu_multi_thread_eigen=false"
     flags = os.environ.get("XLA_FLAGS", "")
     if flag not in flags:

@@ -9,7 +9,8 @@ import pytest
 
 from mjx_biped import runtime
 
-runtime.configure(os.environ.get("MJX_BIPED_CACHE") or Path(__file__).resolve().parents[1] / ".jax_cache")
+runtime.configure(os.environ.get("MJX_BIPED_CACHE") or Path(__file__).resolve().parents[1] / ".jax_cache",
+                  rendering=True)
 
 # Tiny shape shared by every test that simulates: 2 runs x 10 walkers, 1 s (200 steps).
 TINY = {"runs": 2, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0, "sim.chunk_steps": 50,
