@@ -10,6 +10,8 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+import shlex
+import sys
 import time
 from pathlib import Path
 
@@ -87,6 +89,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                 recs.append(bench_native(cfg, b, n_steps))
             for r in recs:
                 r.update({"date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                          "command": "mjx-biped " + shlex.join(sys.argv[1:]),
                           "device": meta["device"] if r["engine"] == "mjx" else f"cpu x{os.cpu_count()}",
                           "jax": meta["jax"], "mujoco": meta["mujoco"], "body": body, "physics": settings})
                 records.append(r)
@@ -97,4 +100,68 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                 with open(out, "a") as f:
                     for r in recs:
                         f.write(json.dumps(r) + "\n")
+    return records
+
+
+def _settings(text: str) -> dict:
+    """'3/6' -> solver iterations 3, line-search iterations 6."""
+    it, ls = (int(x) for x in text.split("/"))
+    return {"sim.iterations": it, "sim.ls_iterations": ls}
+
+
+def evolved_genomes(exp_dir: str | Path, top: int) -> tuple[config.ExperimentConfig, np.ndarray, np.ndarray]:
+    """The experiment's config, and the ``top`` best genomes (and body genes) of every run's final population."""
+    exp = Path(exp_dir)
+    cfg = config.from_dict(json.loads((exp / "config.json").read_text()))
+    g, b = [], []
+    for r in range(cfg.runs):
+        pop = np.load(exp / f"run_{r:03d}" / "population.npz")
+        g.append(pop["genomes"][:top])
+        b.append(pop["body"][:top])
+    return cfg, np.concatenate(g), np.concatenate(b)
+
+
+def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top: int, out: str | None,
+                  lifetime: float | None = None, log=print) -> list[dict]:
+    """Fitness of evolved genomes under fast solver settings vs a high-accuracy reference.
+
+    A setting is admissible when the Spearman rank correlation with the reference is >= 0.9
+    (the GA only needs the ranking). Reported with the median relative difference.
+    """
+    from scipy import stats
+
+    from . import experiment
+
+    base, genomes, body = evolved_genomes(exp_dir, top)
+    meta = runtime.versions()
+
+    def fitness(setting: str) -> np.ndarray:
+        over = {**_settings(setting), "runs": 1, "ga.population": len(genomes)}
+        if lifetime:
+            over["sim.lifetime"] = lifetime
+        cfg = config.resolve(base.to_dict(), over)
+        ev = experiment.Evaluator([cfg])
+        t0 = time.perf_counter()
+        o = jax.block_until_ready(ev([jnp.asarray(genomes)[None]], [jnp.asarray(body)[None]]))[0]
+        log(f"  {setting}: {time.perf_counter() - t0:.1f} s")
+        return np.asarray(o.fitness)[0]
+
+    ref = fitness(reference)
+    records = []
+    for s in settings:
+        f = fitness(s)
+        rho = float(stats.spearmanr(f, ref).statistic)
+        rel = float(np.median(np.abs(f - ref) / np.maximum(np.abs(ref), 1e-3)))
+        rec = {"date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "device": meta["device"],
+               "command": "mjx-biped " + shlex.join(sys.argv[1:]),
+               "jax": meta["jax"], "mujoco": meta["mujoco"], "body": base.body.morphology, "setting": s,
+               "reference": reference, "n_genomes": int(len(f)), "lifetime": lifetime or base.sim.lifetime,
+               "spearman": rho, "median_rel_diff": rel, "admissible": rho >= 0.9}
+        records.append(rec)
+        log(f"{base.body.morphology:4s} {s:>6s} vs {reference}: spearman {rho:.3f}  median rel diff {rel:.3f}  "
+            f"{'admissible' if rho >= 0.9 else 'NOT admissible'}")
+        if out:
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            with open(out, "a") as fh:
+                fh.write(json.dumps(rec) + "\n")
     return records

@@ -35,6 +35,13 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--frames", type=int, default=8, help="snapshots in the filmstrip (default 8)")
     v.add_argument("--no-video", action="store_true", help="skip the mp4")
     v.add_argument("--out", help="output directory (default: the run directory)")
+    pc = sub.add_parser("bench-physics", help="admissibility of fast solver settings: fitness ranks vs a reference")
+    pc.add_argument("exp_dir", help="a finished (short) evolution whose final populations supply the genomes")
+    pc.add_argument("--settings", nargs="+", default=["2/4", "3/6", "4/8"], help="iterations/ls_iterations to test")
+    pc.add_argument("--reference", default="8/16", help="high-accuracy setting (default 8/16)")
+    pc.add_argument("--top", type=int, default=3, help="genomes taken per run (best first)")
+    pc.add_argument("--lifetime", type=float, help="episode length in s (default: the experiment's)")
+    pc.add_argument("--out", help="append JSON records to this file")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=int, default=[150, 3000, 21000], help="worlds per batched step")
@@ -127,6 +134,16 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "bench":
         return _bench(args)
+    if args.command == "bench-physics":
+        from . import runtime
+
+        if not (Path(args.exp_dir) / "config.json").is_file():
+            return _error(f"bench-physics: {args.exp_dir} is not an experiment directory")
+        runtime.configure()
+        from . import benchmark
+
+        benchmark.physics_check(args.exp_dir, args.settings, args.reference, args.top, args.out, args.lifetime)
+        return 0
     if args.command == "reproduce":
         return _reproduce(args)
     if args.command == "analyze":
