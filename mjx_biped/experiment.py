@@ -63,7 +63,9 @@ class Evaluator:
             m, idx = model.build(cfgs[0])
         self.mx = mjx.put_model(m)
         self.data0 = mjx.make_data(self.mx)
-        axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in model.LEG_FIELDS})[1] \
+        # The union over the group: every world carries every field any member varies.
+        self.fields = tuple(sorted({f for lf in self.legs for f in lf.fields})) if self.batched else ()
+        axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
         self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes)
 
@@ -75,8 +77,8 @@ class Evaluator:
         for c, lf, b in zip(self.cfgs, self.legs, bodies):
             mult = np.asarray(b)[..., 0].reshape(-1) if c.body.leg_gene else \
                 np.full(int(np.prod(np.shape(b)[:2])), c.body.leg_multiplier)
-            parts.append(lf(mult))
-        fields = {f: np.concatenate([p[f] for p in parts]) for f in model.LEG_FIELDS}
+            parts.append(lf(mult, self.fields))
+        fields = {f: np.concatenate([p[f] for p in parts]) for f in self.fields}
         return model.batch_model(self.mx, fields)[0]
 
     def __call__(self, genomes: list[jax.Array], bodies: list[jax.Array]) -> list[rollout.Outcome]:

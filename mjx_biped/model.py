@@ -206,12 +206,18 @@ def indices(model: mujoco.MjModel) -> Indices:
     )
 
 
-# Fields a leg-multiplier change touches. The first group is affine in the multiplier (every length
-# scales with it and the start height is affine in it); the second is derived by MuJoCo's
-# mj_setConst from the first. Masses and inertia tensors never scale (section 2.1).
+# Fields a leg-multiplier change touches that are affine in the multiplier (every length scales with
+# it and the start height is affine in it). Every other field that differs between multipliers is
+# derived from these by MuJoCo's mj_setConst (inverse weights, bounding volumes, camera and light
+# offsets, ...). Masses and inertia tensors never scale (section 2.1).
 LEG_LINEAR_FIELDS = ("qpos0", "qpos_spring", "body_pos", "body_ipos", "jnt_pos", "geom_size", "geom_pos", "site_pos")
-LEG_DERIVED_FIELDS = ("body_invweight0", "dof_invweight0", "dof_M0", "geom_aabb", "geom_rbound", "actuator_acc0")
-LEG_FIELDS = LEG_LINEAR_FIELDS + LEG_DERIVED_FIELDS
+
+
+def _array_fields(m: mujoco.MjModel) -> list[str]:
+    import mujoco.mjx as _mjx
+
+    names = _mjx.Model.__dataclass_fields__
+    return [f for f in names if isinstance(getattr(m, f, None), np.ndarray) and getattr(m, f).dtype.kind == "f"]
 
 
 class LegFields:
@@ -229,13 +235,17 @@ class LegFields:
 
         self.m1, self.idx = build(cfg, 1.0)
         self.m2, _ = build(cfg, 2.0)
+        self.fields = tuple(f for f in _array_fields(self.m1)
+                            if not np.array_equal(getattr(self.m1, f), getattr(self.m2, f)))
         self._scratch = copy.deepcopy(self.m1)
         self._data = mujoco.MjData(self._scratch)
 
-    def __call__(self, multipliers: np.ndarray) -> dict[str, np.ndarray]:
-        """Stacked fields, each (N, ...) for N multipliers (clamped to [1, 2])."""
+    def __call__(self, multipliers: np.ndarray, fields: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """Stacked ``fields`` (default: those the multiplier changes), each (N, ...), for N
+        multipliers clamped to [1, 2]."""
         mult = np.clip(np.asarray(multipliers, np.float64).reshape(-1), 1.0, 2.0)
-        out = {f: np.empty((mult.size,) + getattr(self.m1, f).shape) for f in LEG_FIELDS}
+        fields = self.fields if fields is None else fields
+        out = {f: np.empty((mult.size,) + getattr(self.m1, f).shape) for f in fields}
         s = self._scratch
         for i, k in enumerate(mult):
             a = k - 1.0
@@ -243,7 +253,7 @@ class LegFields:
                 lo, hi = getattr(self.m1, f), getattr(self.m2, f)
                 getattr(s, f)[:] = lo + a * (hi - lo)
             mujoco.mj_setConst(s, self._data)
-            for f in LEG_FIELDS:
+            for f in fields:
                 out[f][i] = getattr(s, f)
         return out
 

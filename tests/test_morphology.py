@@ -78,7 +78,8 @@ def test_attachments_never_trigger_a_fall(body):
 def test_leg_multiplier_is_clamped():
     lf = model.LegFields(_cfg("sq", **{"body.leg_gene": True}))
     a, b = lf(np.array([2.7, 0.2])), lf(np.array([2.0, 1.0]))
-    for f in model.LEG_FIELDS:
+    assert set(a) == set(lf.fields) and "body_invweight0" in a
+    for f in lf.fields:
         assert np.array_equal(a[f], b[f])
 
 

@@ -18,7 +18,7 @@ def genomes(tiny_cfg):
 
 @pytest.fixture(scope="module")
 def batched(evaluator, genomes):
-    return evaluator(jnp.asarray(genomes), None)
+    return evaluator([jnp.asarray(genomes)], [None])[0]
 
 
 def _episode_from_trajectory(traj_fn, evaluator, idx, genome):
@@ -54,7 +54,7 @@ def test_mjx_matches_native_mujoco(genomes, trajectory, evaluator, built, tiny_c
 def test_nonfinite_individual_gets_worst_fitness_and_others_go_on(evaluator, genomes, batched):
     bad = genomes.copy()
     bad[1, 2, 0 * 19 + 0] = np.nan  # upper-body angle weight -> NaN target velocities
-    out = evaluator(jnp.asarray(bad), None)
+    out = evaluator([jnp.asarray(bad)], [None])[0]
     assert bool(out.nonfinite[1, 2]) and out.fitness[1, 2] == -np.inf and not bool(out.fell[1, 2])
     mask = np.ones(genomes.shape[:2], bool)
     mask[1, 2] = False
