@@ -68,6 +68,8 @@ class Evaluator:
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
         self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes)
+        self.shard = Sharding()
+        self.mx, self.data0 = self.shard.replicate((self.mx, self.data0))
 
     def model_for(self, bodies: list[np.ndarray]) -> mjx.Model:
         """The (batched) model for per-condition body genotypes, each (R, P, 2)."""
@@ -83,13 +85,61 @@ class Evaluator:
 
     def __call__(self, genomes: list[jax.Array], bodies: list[jax.Array]) -> list[rollout.Outcome]:
         shapes = [g.shape[:2] for g in genomes]
-        flat = jnp.concatenate([g.reshape((-1, g.shape[-1])) for g in genomes])
-        # Commit the batch to the device so every generation hits the same compiled program.
-        flat = jax.device_put(flat, jax.devices()[0])
-        out = self.fn(self.model_for(bodies), self.data0, rollout.genome_weights(flat))
+        flat = np.concatenate([np.asarray(g).reshape((-1, g.shape[-1])) for g in genomes])
+        n = flat.shape[0]
+        mx = self.model_for(bodies)
+        # Commit the batch to the device(s) so every generation hits the same compiled program.
+        weights = self.shard.put(np.asarray(rollout.genome_weights(jnp.asarray(flat))))
+        if self.batched:
+            mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields})
+        out = self.shard.gather(self.fn(mx, self.data0, weights))
+        out = jax.tree.map(lambda x: np.asarray(x)[:n], out)  # host arrays: the GA state lives on one device
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
         return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
                 for a, b, s in zip(sizes[:-1], sizes[1:], shapes)]
+
+
+class Sharding:
+    """Places the world axis of a batch across every visible device (``jax.sharding``).
+
+    One device: a plain device_put. Several (one host or many, after ``jax.distributed``): a 1-D
+    mesh over all devices, the world axis split with ``NamedSharding(mesh, P("worlds"))``,
+    everything else replicated; XLA partitions the jitted rollout (SPMD). A batch whose size does
+    not divide the device count is padded with copies of its last world, and the padding dropped.
+    """
+
+    def __init__(self):
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        self.devices = jax.devices()
+        self.n_devices = len(self.devices)
+        if self.n_devices > 1:
+            mesh = Mesh(np.array(self.devices), ("worlds",))
+            self.sharding = NamedSharding(mesh, PartitionSpec("worlds"))
+            self.replicated = NamedSharding(mesh, PartitionSpec())
+
+    def replicate(self, tree):
+        """Shared inputs (model, initial data): a full copy on every device."""
+        if self.n_devices == 1:
+            return tree
+        return jax.device_put(tree, self.replicated)
+
+    def put(self, x: np.ndarray) -> jax.Array:
+        """The batch ``x`` (worlds first) on the device(s), padded to a multiple of the device count."""
+        if self.n_devices == 1:
+            return jax.device_put(x, self.devices[0])
+        extra = (-x.shape[0]) % self.n_devices
+        if extra:
+            x = np.concatenate([x, np.repeat(x[-1:], extra, axis=0)])
+        # Every process holds the whole batch (same seeds); each supplies its own devices' shards.
+        return jax.make_array_from_callback(x.shape, self.sharding, lambda i: x[i])
+
+    def gather(self, out):
+        if self.n_devices == 1 or jax.process_count() == 1:
+            return out
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(out, tiled=True)
 
 
 def _check_group(cfgs: list[ExperimentConfig]) -> None:
@@ -119,6 +169,8 @@ def preload_genomes(cfg: ExperimentConfig) -> np.ndarray | None:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
+    if jax.process_index() != 0:  # multi-host: every process computes the same; one writes
+        return
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
         f.write(data)
@@ -298,7 +350,7 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     waits for the others). ``stop_after`` stops (with a checkpoint) after that generation index,
     as a kill would; used to test resumption.
     """
-    log = log or (lambda s: print(s, flush=True))
+    log = log or (lambda s: print(s, flush=True) if jax.process_index() == 0 else None)
     if len({c.ga.generations for c in cfgs}) != 1:
         raise ConfigError("ga.generations: conditions batched together must evolve for the same number of generations")
     members = [_open_member(c, o, resume) for c, o in zip(cfgs, out_dirs)]
@@ -311,7 +363,8 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
         c = mb.cfg
         log(f"[{c.condition}] {c.runs} run(s) x {c.ga.population} walkers, {n_gen} generations, "
             f"{c.sim.lifetime:g} s lifetime, preset {c.ga.preset}" + (f", preloaded from {c.preload}" if c.preload else ""))
-    log(f"{worlds} worlds per batched step on {meta['versions']['device']}")
+    log(f"{worlds} worlds per batched step on {meta['versions']['device']}"
+        + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else ""))
     t_setup = time.perf_counter() - t0
     gen_times: list[float] = []
     while min(mb.gen for mb in members) <= n_gen:

@@ -19,6 +19,8 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     - ``--xla_cpu_multi_thread_eigen=false``: a vmapped ``mjx.step`` inside ``lax.scan`` wedges
       XLA-CPU's Eigen pool at batch >= 600 (mjx-notes section 5.4). It only affects CPU.
     - ``MUJOCO_GL`` (``rendering=True``): headless rendering, EGL with a GPU, else OSMesa, unless set.
+    - ``MJX_BIPED_COORDINATOR`` (host:port), ``MJX_BIPED_NUM_PROCESSES``, ``MJX_BIPED_PROCESS_ID``:
+      when set, ``jax.distributed.initialize`` joins this process to a multi-host run.
     - The persistent cache (``MJX_BIPED_CACHE`` or ``~/.cache/mjx_biped/jax``) makes a second
       run of the same shapes skip the 7-40 s MJX compile.
     """
@@ -36,6 +38,12 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
         os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
     import jax
 
+    # Multi-host: every process runs the same command; JAX joins them into one device mesh.
+    coordinator = os.environ.get("MJX_BIPED_COORDINATOR")
+    if coordinator:
+        jax.distributed.initialize(coordinator_address=coordinator,
+                                   num_processes=int(os.environ["MJX_BIPED_NUM_PROCESSES"]),
+                                   process_id=int(os.environ["MJX_BIPED_PROCESS_ID"]))
     path = Path(cache_dir or os.environ.get("MJX_BIPED_CACHE") or Path.home() / ".cache" / "mjx_biped" / "jax")
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
