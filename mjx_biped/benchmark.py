@@ -23,6 +23,21 @@ from mujoco import mjx
 from . import config, model, rollout, runtime
 
 
+def _stamp() -> dict:
+    """Date and command of a record."""
+    return {"date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "command": "mjx-biped " + shlex.join(sys.argv[1:])}
+
+
+def _append(out: str | None, records: list[dict]) -> None:
+    """Append records to a JSON-lines file (one measurement per line)."""
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        with open(out, "a") as f:
+            for r in records:
+                f.write(json.dumps(r) + "\n")
+
+
 def _genomes(n: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     g = rng.integers(-5, 6, size=(n, 114)) / 100.0
@@ -88,18 +103,13 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
             if native:
                 recs.append(bench_native(cfg, b, n_steps))
             for r in recs:
-                r.update({"date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                          "command": "mjx-biped " + shlex.join(sys.argv[1:]),
-                          "device": meta["device"] if r["engine"] == "mjx" else f"cpu x{os.cpu_count()}",
+                dev = meta["device"] if r["engine"] == "mjx" else f"cpu x{os.cpu_count()}"
+                r.update({**_stamp(), "device": dev,
                           "jax": meta["jax"], "mujoco": meta["mujoco"], "body": body, "physics": settings})
                 records.append(r)
                 log(f"{body:4s} {r['engine']:6s} batch {b:6d}  {r['latency_ms']:8.3f} ms/step  "
                     f"{r['individual_steps_per_s']:12.0f} indiv-steps/s  compile {r['compile_s']:6.1f} s")
-            if out:
-                Path(out).parent.mkdir(parents=True, exist_ok=True)
-                with open(out, "a") as f:
-                    for r in recs:
-                        f.write(json.dumps(r) + "\n")
+            _append(out, recs)
     return records
 
 
@@ -152,16 +162,12 @@ def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top:
         f = fitness(s)
         rho = float(stats.spearmanr(f, ref).statistic)
         rel = float(np.median(np.abs(f - ref) / np.maximum(np.abs(ref), 1e-3)))
-        rec = {"date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "device": meta["device"],
-               "command": "mjx-biped " + shlex.join(sys.argv[1:]),
-               "jax": meta["jax"], "mujoco": meta["mujoco"], "body": base.body.morphology, "setting": s,
+        rec = {**_stamp(), "device": meta["device"], "jax": meta["jax"], "mujoco": meta["mujoco"],
+               "body": base.body.morphology, "setting": s,
                "reference": reference, "n_genomes": int(len(f)), "lifetime": lifetime or base.sim.lifetime,
                "spearman": rho, "median_rel_diff": rel, "admissible": rho >= 0.9}
         records.append(rec)
         log(f"{base.body.morphology:4s} {s:>6s} vs {reference}: spearman {rho:.3f}  median rel diff {rel:.3f}  "
             f"{'admissible' if rho >= 0.9 else 'NOT admissible'}")
-        if out:
-            Path(out).parent.mkdir(parents=True, exist_ok=True)
-            with open(out, "a") as fh:
-                fh.write(json.dumps(rec) + "\n")
+        _append(out, [rec])
     return records
