@@ -55,6 +55,8 @@ class ControllerConfig:
     motor_cfm: float = _f(0.005, lo=0.0, lo_open=True)
     # A6: "minmax" = the code's min-max over all 19 raw inputs; "fixed" = angle/pi, rate/20.
     normalisation: str = _f("minmax", choices=("minmax", "fixed"))
+    # A28: the paper's local configuration, or Solomon's fully connected one (every joint angle and rate).
+    inputs: str = _f("local", choices=("local", "full"))
 
 
 @dataclass(frozen=True)

@@ -29,11 +29,18 @@ LOCAL_INPUTS = np.array([[0, 1], [4, 5], [6, 7], [8, 9], [10, 11], [12, 13]])
 ODE_PI = 3.14159  # A8: the code writes PI as 3.14159 in a_st = 2*PI - a_st
 
 
-def weight_mask() -> np.ndarray:
-    """(6, 19) 0/1 mask of the genes each controller reads: its local pair, bias and sigma."""
+def weight_mask(inputs: str = "local") -> np.ndarray:
+    """(6, 19) 0/1 mask of the genes each controller reads.
+
+    "local" (the paper, A28): its own joint's angle and rate, the bias and sigma. "full" (Solomon's
+    fully connected configuration): every joint angle and rate (inputs 0-13), the bias and sigma.
+    The genotype keeps all 19 genes per controller either way; unread genes drift neutrally.
+    """
     mask = np.zeros((N_CONTROLLERS, N_INPUTS), np.float32)
     for c, (a, b) in enumerate(LOCAL_INPUTS):
         mask[c, [a, b, BIAS, SIGMA]] = 1.0
+        if inputs == "full":
+            mask[c, :14] = 1.0
     return mask
 
 
@@ -152,9 +159,9 @@ def normalise(x: jax.Array, mode: str) -> jax.Array:
     return jnp.concatenate([scaled[:, :17], ones, ones], axis=1)
 
 
-def outputs(weights: jax.Array, xh: jax.Array) -> jax.Array:
+def outputs(weights: jax.Array, xh: jax.Array, inputs: str = "local") -> jax.Array:
     """Desired 'angles' y_c = sum of masked weights x normalised inputs, shape (6,)."""
-    return jnp.sum(weights * jnp.asarray(weight_mask()) * xh, axis=1)
+    return jnp.sum(weights * jnp.asarray(weight_mask(inputs)) * xh, axis=1)
 
 
 def joint_commands(y: jax.Array, stance_left: jax.Array, c: ControllerConfig) -> tuple[jax.Array, jax.Array]:

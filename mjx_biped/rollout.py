@@ -120,7 +120,7 @@ def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.A
     c = cfg.controller
     dt = cfg.sim.timestep
     x, cs = ctl.inputs(sensors(d, cs, idx), cs, dt)
-    y = ctl.outputs(weights, ctl.normalise(x, c.normalisation))
+    y = ctl.outputs(weights, ctl.normalise(x, c.normalisation), c.inputs)
     target, fmax = ctl.joint_commands(y, cs.stance_left, c)
     qvel = d.qvel[jnp.asarray(idx.jnt_dof)]
     ctrl, gain, bias = ctl.motor(target, qvel, fmax, invweight, c.motor_cfm, dt)

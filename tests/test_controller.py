@@ -30,6 +30,22 @@ def test_minmax_normalisation_by_hand():
     assert np.isclose(y[ctl.UB], 0.0)
 
 
+def test_full_input_controllers_read_every_joint_input():
+    """Solomon's fully connected configuration: same 6 x 19 genotype, 16 read genes per controller."""
+    local, full = ctl.weight_mask("local"), ctl.weight_mask("full")
+    assert local.shape == full.shape == (6, 19) and ctl.GENOME_SIZE == 114
+    assert local.sum() == 6 * 4 and full.sum() == 6 * 16
+    assert np.all(full[:, :14] == 1) and np.all(full[:, 14:17] == 0) and np.all(full[:, 17:] == 1)
+    x = jnp.asarray(np.linspace(-1.0, 2.0, 15).astype(np.float32))
+    w = np.zeros((6, 19), np.float32)
+    w[ctl.SWA, 0] = 0.5  # upper-body angle weight in the swing-ankle controller
+    xh = ctl.normalise(x, "minmax")
+    y_local = np.asarray(ctl.outputs(jnp.asarray(w), xh, "local"))
+    y_full = np.asarray(ctl.outputs(jnp.asarray(w), xh, "full"))
+    assert y_local[ctl.SWA] == 0.0 and np.isclose(y_full[ctl.SWA], 0.5 * float(xh[ctl.SWA, 0]))
+    assert config.resolve(overrides={"controller.inputs": "full"}).controller.inputs == "full"
+
+
 def test_fixed_normalisation_ablation():
     x = jnp.asarray(np.r_[np.full(14, 0.5), 1.0].astype(np.float32))
     xh = np.asarray(ctl.normalise(x, "fixed"))
