@@ -42,6 +42,13 @@ def _parser() -> argparse.ArgumentParser:
     pc.add_argument("--top", type=int, default=3, help="genomes taken per run (best first)")
     pc.add_argument("--lifetime", type=float, help="episode length in s (default: the experiment's)")
     pc.add_argument("--out", help="append JSON records to this file")
+    ev = sub.add_parser("evaluate", help="fall rate of a run's winner under perturbed starts")
+    ev.add_argument("run_dir", help="a finished run directory, e.g. runs/def/run_000")
+    ev.add_argument("--trials", type=int, default=100, help="number of starts (default 100)")
+    ev.add_argument("--noise", type=float, default=0.05, help="s.d. of the start joint-angle noise in rad (default 0.05)")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--lifetime", type=float, help="episode length in s (default: the run's)")
+    ev.add_argument("--out", help="JSON result file (default RUN_DIR/fall_rate.json)")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=int, default=[150, 3000, 21000], help="worlds per batched step")
@@ -130,6 +137,25 @@ def _render(args) -> int:
     return 0
 
 
+def _evaluate(args) -> int:
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "winner.json").is_file() or not (run_dir / "config.json").is_file():
+        return _error(f"evaluate: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
+    if not 2 <= args.trials <= 1_000_000:
+        return _error(f"--trials: {args.trials} is out of range [2, 1000000]")
+    if not 0 <= args.noise <= 3.2:
+        return _error(f"--noise: {args.noise} is out of range [0, 3.2] rad")
+    if args.lifetime is not None and not 0 < args.lifetime <= 600:
+        return _error(f"--lifetime: {args.lifetime} is out of range (0, 600]")
+    from . import runtime
+
+    runtime.configure()
+    from . import robustness
+
+    robustness.fall_rate(run_dir, args.trials, args.noise, args.seed, args.lifetime, out=args.out)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "bench":
@@ -150,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
         return _analyze(args)
     if args.command == "render":
         return _render(args)
+    if args.command == "evaluate":
+        return _evaluate(args)
     try:
         overrides = dict(parse_override(s) for s in args.overrides)
         if args.runs is not None:

@@ -64,7 +64,8 @@ class Evaluator:
         self.mx = mjx.put_model(m)
         self.data0 = mjx.make_data(self.mx)
         # The union over the group: every world carries every field any member varies.
-        self.fields = tuple(sorted({f for lf in self.legs for f in lf.fields})) if self.batched else ()
+        # qpos0 always travels per world, so start poses can be perturbed (robustness.fall_rate).
+        self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields})) if self.batched else ()
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
         self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes)
@@ -83,11 +84,17 @@ class Evaluator:
         fields = {f: np.concatenate([p[f] for p in parts]) for f in self.fields}
         return model.batch_model(self.mx, fields)[0]
 
-    def __call__(self, genomes: list[jax.Array], bodies: list[jax.Array]) -> list[rollout.Outcome]:
+    def __call__(self, genomes: list[jax.Array], bodies: list[jax.Array],
+                 qpos_offset: np.ndarray | None = None) -> list[rollout.Outcome]:
+        """Outcomes per condition; ``qpos_offset`` (worlds x nq, per-world fields only) shifts start poses."""
         shapes = [g.shape[:2] for g in genomes]
         flat = np.concatenate([np.asarray(g).reshape((-1, g.shape[-1])) for g in genomes])
         n = flat.shape[0]
         mx = self.model_for(bodies)
+        if qpos_offset is not None:
+            if not self.batched:
+                raise ValueError("qpos_offset needs per-world model fields (per_world_fields=True)")
+            mx = mx.tree_replace({"qpos0": mx.qpos0 + jnp.asarray(qpos_offset, mx.qpos0.dtype)})
         # Commit the batch to the device(s) so every generation hits the same compiled program.
         weights = self.shard.put(np.asarray(rollout.genome_weights(jnp.asarray(flat))))
         if self.batched:

@@ -110,3 +110,21 @@ def test_render_filmstrip_of_expected_size(reproduction, tmp_path, capsys):
     assert (tmp_path / "gait.mp4").stat().st_size > 1000
     assert "replayed fitness" in capsys.readouterr().out
     assert cli.main(["render", str(tmp_path)]) == 2
+
+
+def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
+    from mjx_biped import robustness
+
+    out, _, _, _ = reproduction
+    run = out / "def" / "run_000"
+    assert cli.main(["evaluate", str(run), "--trials", "6", "--noise", "0.1", "--out", str(tmp_path / "a.json")]) == 0
+    res = json.loads((tmp_path / "a.json").read_text())
+    assert res["trials"] == 6 and res["fell"] == sum(res["fell_per_trial"]) and 0 <= res["fall_rate"] <= 1
+    assert "fall rate" in capsys.readouterr().out
+    # Sunk 0.5 m into the floor, every trial's thighs touch it on the first step: all fall.
+    sink = np.zeros(13)
+    sink[2] = -0.5
+    forced = robustness.fall_rate(run, 6, 0.1, start_offset=sink, out=tmp_path / "b.json", log=lambda s: None)
+    assert forced["fell"] == 6 and forced["fall_rate"] == 1.0 and set(forced["steps_per_trial"]) == {1}
+    assert cli.main(["evaluate", str(run), "--trials", "0"]) == 2
+    assert "--trials" in capsys.readouterr().err
