@@ -150,12 +150,13 @@ PRESETS: dict[str, dict[str, Any]] = {
 _SECTIONS = {"body": BodyConfig, "controller": ControllerConfig, "sim": SimConfig, "ga": GAConfig}
 
 
-def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested sections -> flat dotted keys ({"ga": {"population": 3}} -> {"ga.population": 3})."""
     out: dict[str, Any] = {}
     for k, v in d.items():
         key = f"{prefix}{k}"
         if isinstance(v, Mapping):
-            out.update(_flatten(v, key + "."))
+            out.update(flatten(v, key + "."))
         else:
             out[key] = v
     return out
@@ -211,7 +212,7 @@ def parse_override(text: str) -> tuple[str, Any]:
 def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None) -> ExperimentConfig:
     """Build a validated config from nested file ``values`` and flat dotted ``overrides``."""
     fields = _all_fields()
-    flat = _flatten(values or {})
+    flat = flatten(values or {})
     over = dict(overrides or {})
     for key in list(flat) + list(over):
         if key not in fields:

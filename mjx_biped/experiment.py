@@ -17,7 +17,6 @@ import csv
 import io
 import json
 import os
-import sys
 import time
 import dataclasses
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ from mujoco import mjx
 
 from . import ga, model, rollout, runtime
 from . import runs as runs_store
-from .config import ConfigError, ExperimentConfig, from_dict
+from .config import ConfigError, ExperimentConfig, flatten, from_dict
 
 CHECKPOINT_FORMAT = "mjx_biped.checkpoint/1"
 CURVE_COLUMNS = ("generation", "best", "mean", "median", "worst", "fell", "nonfinite", "mean_steps")
@@ -231,22 +230,12 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig | None = None) -> tuple[Ex
     except (OSError, ValueError, KeyError, EOFError, ConfigError) as e:
         raise CheckpointError(f"{path}: not a readable mjx_biped checkpoint ({e})") from e
     if cfg is not None and saved.to_dict() != cfg.to_dict():
-        diff = [k for k, v in _flat(cfg.to_dict()).items() if _flat(saved.to_dict()).get(k) != v]
+        diff = [k for k, v in flatten(cfg.to_dict()).items() if flatten(saved.to_dict()).get(k) != v]
         raise CheckpointError(f"{path}: belongs to another config (differs in {', '.join(diff)})")
     r, p = saved.runs, saved.ga.population
     if state.genomes.shape != (r, p, ga.G) or curves.ndim != 3 or curves.shape[1] != r:
         raise CheckpointError(f"{path}: array shapes do not match runs={r}, population={p}")
     return saved, state, curves, elapsed
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[prefix + k] = v
-    return out
 
 
 def _write_curves(out_dir: Path, curves: np.ndarray) -> None:
