@@ -90,15 +90,10 @@ def _reproduce(args) -> int:
 
     try:
         overrides = dict(parse_override(s) for s in args.overrides)
-        if args.scale not in protocol.SCALES:
-            raise ConfigError(f"--scale: {args.scale!r} is not one of {', '.join(protocol.SCALES)}")
         out = Path(args.out)
         if out.exists() and any(out.iterdir()) and not args.resume:
             raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
-        for stage in protocol.STAGES:
-            for group in stage:
-                for n in group:
-                    protocol.condition_config(n, out, args.scale, overrides=overrides)
+        protocol.validate(out, args.scale, overrides=overrides)
     except ConfigError as e:
         return _error(e)
     from . import runtime

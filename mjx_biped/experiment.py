@@ -95,7 +95,7 @@ class Evaluator:
                 raise ValueError("qpos_offset needs per-world model fields (per_world_fields=True)")
             mx = mx.tree_replace({"qpos0": mx.qpos0 + jnp.asarray(qpos_offset, mx.qpos0.dtype)})
         # Commit the batch to the device(s) so every generation hits the same compiled program.
-        weights = self.shard.put(np.asarray(rollout.genome_weights(jnp.asarray(flat))))
+        weights = self.shard.put(rollout.genome_weights(flat))
         if self.batched:
             mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields})
         out = self.shard.gather(self.fn(mx, self.data0, weights))

@@ -38,6 +38,19 @@ def condition_config(name: str, exp_dir: Path, scale: str, config_dir: Path = CO
     return config.load(config_dir / f"{name}.toml", over)
 
 
+def validate(exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR, overrides: dict | None = None) -> None:
+    """Resolve every condition's config before any compute; raises ConfigError naming the field.
+
+    (The preloaded conditions' sources are only checked when their stage starts.)
+    """
+    if scale not in SCALES:
+        raise config.ConfigError(f"--scale: {scale!r} is not one of {', '.join(SCALES)}")
+    for stage in STAGES:
+        for group in stage:
+            for n in group:
+                condition_config(n, Path(exp_dir), scale, config_dir, overrides)
+
+
 def _complete(d: Path) -> bool:
     try:
         return bool(runs_store.read_summary(d).get("complete"))
@@ -55,17 +68,10 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     """
     from . import experiment
 
-    if scale not in SCALES:
-        raise config.ConfigError(f"--scale: {scale!r} is not one of {', '.join(SCALES)}")
     exp = Path(exp_dir)
     if exp.exists() and any(exp.iterdir()) and not resume:
         raise FileExistsError(f"--out {exp}: not empty; use --resume to continue it")
-    # Validate every stage-1 config before any compute (stage-2 preloads exist only later).
-    for stage in STAGES:
-        for group in stage:
-            for n in group:
-                c = condition_config(n, exp, scale, config_dir, overrides)
-                del c
+    validate(exp, scale, config_dir, overrides)
     exp.mkdir(parents=True, exist_ok=True)
     done_groups = 0
     for stage in STAGES:
