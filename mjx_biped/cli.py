@@ -22,11 +22,15 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out", help="experiment directory (default: runs/CONDITION)")
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
     e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
+    e.add_argument("--max-minutes", type=float, metavar="M",
+                   help="checkpoint and stop before a generation would end past M minutes (continue with --resume)")
     r = sub.add_parser("reproduce", help="run the paper's protocol (7 conditions x 20 runs) and analyse it")
     r.add_argument("--out", default="runs/reproduction", help="protocol directory (default runs/reproduction)")
     r.add_argument("--scale", default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
     r.add_argument("--resume", action="store_true", help="continue a stopped protocol in --out")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--max-minutes", type=float, metavar="M",
+                   help="checkpoint and stop before a generation would end past M minutes (continue with --resume)")
     a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
     a.add_argument("dir", help="protocol directory holding one sub-directory per condition")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
@@ -80,6 +84,12 @@ def _bench(args) -> int:
     return 0
 
 
+def _seconds(minutes: float | None) -> float | None:
+    if minutes is not None and not (minutes > 0):
+        raise ConfigError(f"--max-minutes: {minutes} is out of range (0, inf)")
+    return None if minutes is None else 60.0 * minutes
+
+
 def _error(msg) -> int:
     print(f"mjx-biped: error: {msg}", file=sys.stderr)
     return 2
@@ -94,13 +104,15 @@ def _reproduce(args) -> int:
         if out.exists() and any(out.iterdir()) and not args.resume:
             raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
         protocol.validate(out, args.scale, overrides=overrides)
+        _seconds(args.max_minutes)
     except ConfigError as e:
         return _error(e)
     from . import runtime
 
     runtime.configure()
     try:
-        protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides)
+        protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
+                           time_limit=_seconds(args.max_minutes))
     except (ConfigError, FileExistsError) as e:
         return _error(e)
     return 0
@@ -182,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.preload is not None:
             overrides["preload"] = args.preload
         cfg = load(args.config, overrides)
+        _seconds(args.max_minutes)
         if cfg.preload and not args.resume:
             try:
                 runs.read_winners(cfg.preload, cfg.runs)
@@ -202,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     from .experiment import CheckpointError, evolve
 
     try:
-        evolve(cfg, out, resume=args.resume)
+        evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes))
     except CheckpointError as e:
         print(f"mjx-biped: error: {e}", file=sys.stderr)
         return 2

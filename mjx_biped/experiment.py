@@ -289,10 +289,10 @@ def _fmt_eta(s: float) -> str:
 
 def evolve(cfg: ExperimentConfig, out_dir: str | os.PathLike, resume: bool = False,
            log: Callable[[str], None] | None = None, stop_after: int | None = None,
-           per_world_fields: bool | None = None) -> ga.GAState:
+           per_world_fields: bool | None = None, time_limit: float | None = None) -> ga.GAState:
     """Evolve ``cfg.runs`` runs of one condition into ``out_dir`` (see :func:`evolve_group`)."""
     return evolve_group([cfg], [out_dir], resume=resume, log=log, stop_after=stop_after,
-                        per_world_fields=per_world_fields)[0]
+                        per_world_fields=per_world_fields, time_limit=time_limit)[0]
 
 
 @dataclass
@@ -336,7 +336,7 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str) -> _Member:
 
 def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str = False,
                  log: Callable[[str], None] | None = None, stop_after: int | None = None,
-                 per_world_fields: bool | None = None) -> list[ga.GAState]:
+                 per_world_fields: bool | None = None, time_limit: float | None = None) -> list[ga.GAState]:
     """Evolve several conditions of one body topology in lockstep, batched into one rollout.
 
     Each condition keeps its own GA state, seed and directory, so the results are those of
@@ -344,7 +344,9 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     ``per_world_fields=True``; a fixed body alone otherwise shares one model, which is faster and
     agrees to float rounding). ``resume`` continues each from its checkpoint (a condition that is ahead
     waits for the others). ``stop_after`` stops (with a checkpoint) after that generation index,
-    as a kill would; used to test resumption.
+    as a kill would; used to test resumption. ``time_limit`` (seconds from the call) stops the same
+    way, with a checkpoint, before a generation that would likely end past it: for machines lent
+    by the command (each GPU call here is at most 10 minutes).
     """
     log = log or (lambda s: print(s, flush=True) if jax.process_index() == 0 else None)
     if len({c.ga.generations for c in cfgs}) != 1:
@@ -381,6 +383,8 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
         eta = np.mean(recent) * (n_gen - gen)
         done = gen == n_gen
         stopping = stop_after is not None and gen >= stop_after
+        if time_limit is not None and time.perf_counter() - t0 + 1.5 * np.mean(recent) > time_limit:
+            stopping = True
         for mb, g, b, o in zip(members, genomes, bodies, outcomes):
             if mb.gen != gen:
                 continue
@@ -400,7 +404,8 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
                 save_checkpoint(mb.out / "checkpoint.npz", c, mb.state, np.stack(mb.curves), mb.elapsed)
                 _write_results(mb.out, c, mb.state, np.stack(mb.curves), meta, final=done)
         if stopping and not done:
-            log(f"stopped after generation {gen}; continue with --resume")
+            why = "time limit reached" if stop_after is None or gen < stop_after else "stopped"
+            log(f"{why} after generation {gen}; continue with --resume")
             return [mb.state for mb in members]
     for mb in members:
         log(f"[{mb.cfg.condition}] done: winners "

@@ -60,12 +60,14 @@ def _complete(d: Path) -> bool:
 
 def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, config_dir: Path = CONFIG_DIR,
               overrides: dict | None = None, log: Callable[[str], None] = print,
-              stop_after_groups: int | None = None) -> dict | None:
+              stop_after_groups: int | None = None, time_limit: float | None = None) -> dict | None:
     """Run (or continue) the protocol into ``exp_dir`` and finish with the analysis.
 
     ``stop_after_groups`` stops after that many groups have been evolved in this call (to test
-    resumption); the function then returns None.
+    resumption); ``time_limit`` (seconds) stops with checkpoints when the next generation would
+    likely end past it. Either way the function then returns None.
     """
+    import time
     from . import experiment
 
     exp = Path(exp_dir)
@@ -74,6 +76,7 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     validate(exp, scale, config_dir, overrides)
     exp.mkdir(parents=True, exist_ok=True)
     done_groups = 0
+    t0 = time.perf_counter()
     for stage in STAGES:
         for group in stage:
             todo = [n for n in group if not _complete(exp / n)]
@@ -83,7 +86,13 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
             cfgs = [condition_config(n, exp, scale, config_dir, overrides) for n in todo]
             started = any((exp / n / "checkpoint.npz").is_file() for n in todo)
             log(f"== {'resuming' if started else 'evolving'} {', '.join(todo)} ==")
-            experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log)
+            left = None if time_limit is None else time_limit - (time.perf_counter() - t0)
+            if left is not None and left <= 0:
+                log("time limit reached; continue with --resume")
+                return None
+            experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left)
+            if not all(_complete(exp / n) for n in todo):
+                return None
             done_groups += 1
             if stop_after_groups is not None and done_groups >= stop_after_groups:
                 log("stopping early (stop_after_groups); continue with --resume")

@@ -67,3 +67,17 @@ def test_resume_rejects_a_checkpoint_of_another_config(tmp_path):
     other = config.resolve(overrides={**TINY, "ga.generations": 1, "ga.mutation_scale": 0.1})
     with pytest.raises(experiment.CheckpointError, match="ga.mutation_scale"):
         experiment.evolve(other, tmp_path / "a", resume=True, log=lambda s: None)
+
+
+def test_max_minutes_checkpoints_and_stops_then_resumes(tmp_path, capsys):
+    out = tmp_path / "exp"
+    # A limit shorter than one generation: generation 0 runs, then the command checkpoints and stops.
+    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--max-minutes", "0.0001"]) == 0
+    assert "time limit reached after generation 0" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert not summary["complete"] and summary["runs"][0]["generations"] == 0
+    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--resume"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] and summary["runs"][0]["generations"] == 3
+    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(tmp_path / "x"), "--max-minutes", "-1"]) == 2
+    assert "--max-minutes" in capsys.readouterr().err
