@@ -5,13 +5,17 @@ condition, as ``mjx-biped reproduce`` writes them): box plots of the winners (pa
 mean best-fitness curves with a spread band (Fig. 6, 8), the mean absolute input-weight table of
 the six controllers (Fig. 12), the winners' leg multipliers, and the paper's 14 one-tailed
 Mann-Whitney U comparisons with exact p-values and Vargha-Delaney A12 beside the paper's numbers.
+Any other condition directory (e.g. the lateral-joint and rough-terrain conditions) is reported in
+a section of its own: winners, fall rates where ``mjx-biped evaluate`` wrote them, a two-tailed
+comparison against ``def``, its weight table (seven controllers with the lateral hip; the
+cross-joint weights of fully connected controllers), and figures.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +64,8 @@ class Condition:
     curves: np.ndarray       # (runs, generations + 1) best of generation
     leg_gene: bool
     summary: dict
+    layout: ctl.Layout = ctl.PAPER_LAYOUT
+    fall_rates: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per evaluated run
 
 
 def mann_whitney(x: np.ndarray, y: np.ndarray) -> dict:
@@ -75,10 +81,20 @@ def mann_whitney(x: np.ndarray, y: np.ndarray) -> dict:
             "n1": int(x.size), "n2": int(y.size)}
 
 
-def local_weights(genomes: np.ndarray) -> np.ndarray:
-    """(runs, 6, 2) angle and derivative weights each controller actually reads."""
-    w = np.asarray(genomes).reshape(-1, ctl.N_CONTROLLERS, ctl.N_INPUTS)
-    return np.stack([w[:, np.arange(6), ctl.LOCAL_INPUTS[:, 0]], w[:, np.arange(6), ctl.LOCAL_INPUTS[:, 1]]], axis=-1)
+def local_weights(genomes: np.ndarray, layout: ctl.Layout = ctl.PAPER_LAYOUT) -> np.ndarray:
+    """(runs, C, 2) weights of each controller's own joint angle and derivative."""
+    w = np.asarray(genomes).reshape(-1, layout.n_controllers, layout.n_inputs)
+    c, li = np.arange(layout.n_controllers), layout.local_inputs
+    return np.stack([w[:, c, li[:, 0]], w[:, c, li[:, 1]]], axis=-1)
+
+
+def cross_weights(genomes: np.ndarray, layout: ctl.Layout) -> np.ndarray:
+    """(runs, C) mean |weight| of the other joints' inputs each controller reads (0 when local)."""
+    w = np.abs(np.asarray(genomes).reshape(-1, layout.n_controllers, layout.n_inputs))
+    mask = layout.mask()[:, :layout.n_sensors].copy()
+    mask[np.arange(layout.n_controllers)[:, None], layout.local_inputs] = 0.0
+    n = np.maximum(mask.sum(1), 1.0)
+    return (w[..., :layout.n_sensors] * mask).sum(-1) / n
 
 
 def load_condition(exp_dir: Path, name: str) -> Condition | None:
@@ -90,13 +106,34 @@ def load_condition(exp_dir: Path, name: str) -> Condition | None:
     except (runs_store.RunsError, OSError, KeyError, ValueError):
         return None
     cfg = json.loads((d / "config.json").read_text()) if (d / "config.json").is_file() else {}
+    layout = ctl.Layout(lateral=bool(cfg.get("body", {}).get("lateral", False)),
+                        inputs=cfg.get("controller", {}).get("inputs", "local"))
+    falls = [json.loads(f.read_text())["fall_rate"] for f in sorted(d.glob("run_*/fall_rate.json"))]
     return Condition(
         name=name,
         winners=np.array([w["fitness"] for w in winners], float),
         genomes=np.array([w["genome"] for w in winners], float),
         legs=np.array([w["body"][0] for w in winners], float),
         curves=curves, leg_gene=bool(cfg.get("body", {}).get("leg_gene", False)), summary=summary,
+        layout=layout, fall_rates=np.array(falls, float),
     )
+
+
+def other_conditions(exp: Path) -> list[str]:
+    """Condition directories beyond the paper's seven, sorted by name."""
+    if not exp.is_dir():
+        return []
+    return sorted(p.name for p in exp.iterdir() if p.is_dir() and p.name not in CONDITIONS
+                  and (p / "summary.json").is_file())
+
+
+def two_tailed(x: np.ndarray, y: np.ndarray) -> dict:
+    """Exact two-tailed Mann-Whitney U test and A12 of x against y (for conditions beyond the paper)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    res = stats.mannwhitneyu(x, y, alternative="two-sided", method="exact")
+    u1 = float(res.statistic)
+    return {"U": min(u1, x.size * y.size - u1), "p": float(res.pvalue), "A12": u1 / (x.size * y.size),
+            "n1": int(x.size), "n2": int(y.size)}
 
 
 def compare(conds: dict[str, Condition]) -> list[dict]:
@@ -126,8 +163,11 @@ def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
     made = []
+    extra = tuple(n for n in conds if n not in CONDITIONS)
+    beyond = (("def",) + extra) if extra else ()
     for fig_id, names, title in (("fig5_box", ("def", "sq", "bt"), "Winners: default vs albatross bodies (Fig. 5)"),
-                                 ("fig7_box", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Winners: incremental conditions (Fig. 7)")):
+                                 ("fig7_box", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Winners: incremental conditions (Fig. 7)"),
+                                 ("beyond_box", beyond, "Winners: conditions beyond the paper")):
         present = [n for n in names if n in conds]
         if not present:
             continue
@@ -141,7 +181,8 @@ def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
         plt.close(fig)
         made.append(f"{fig_id}.png")
     for fig_id, names, title in (("fig6_curves", ("def", "sq", "bt"), "Mean best fitness over generations (Fig. 6)"),
-                                 ("fig8_curves", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Incremental conditions (Fig. 8)")):
+                                 ("fig8_curves", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Incremental conditions (Fig. 8)"),
+                                 ("beyond_curves", beyond, "Conditions beyond the paper")):
         present = [n for n in names if n in conds]
         if not present:
             continue
@@ -165,6 +206,44 @@ def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
     return made
 
 
+def _beyond_section(conds: dict, extras: dict, beyond: list, weights: dict, cross: dict) -> list[str]:
+    """REPORT.md lines for the conditions beyond the paper's seven."""
+    lines = ["## Beyond the paper", "",
+             "Conditions found besides the paper's seven (lateral joints, terrain, controller inputs, ...), "
+             "against `def`: exact two-tailed Mann-Whitney U and A12 = P(condition > def). Fall rate: the "
+             "share of `mjx-biped evaluate` trials that fell, median over the runs evaluated.", "",
+             "| condition | body | ground | inputs | runs | generations | winner median | winner max | fall rate | U vs def | p | A12 |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    tests = {r["condition"]: r for r in beyond}
+    for n, c in extras.items():
+        cfg = c.summary
+        t = tests.get(n, {})
+        body = ("lateral " if c.layout.lateral else "") + str(cfg.get("morphology", "?"))
+        fr = f"{np.median(c.fall_rates):.2f} ({c.fall_rates.size} runs)" if c.fall_rates.size else "–"
+        lines.append(f"| {n} | {body} | {cfg.get('terrain', 'flat')} | {c.layout.inputs} | {c.winners.size} | "
+                     f"{c.curves.shape[1] - 1} | {np.median(c.winners):.3f} | {c.winners.max():.3f} | {fr} | "
+                     f"{_fmt(t.get('U'), 'g')} | {_fmt(t.get('p'))} | {_fmt(t.get('A12'), '.3f')} |")
+    names = list(extras)
+    n_ctl = max(c.layout.n_controllers for c in extras.values())
+    lines += ["", "Mean absolute weight of each controller's own joint angle / derivative"
+              + (" and, for fully connected controllers, of the other joints' inputs" if cross else "") + ":", "",
+              "| controller | " + " | ".join(f"{n} angle | {n} deriv." + (f" | {n} cross" if n in cross else "") for n in names) + " |",
+              "|---|" + "".join("---|---|" + ("---|" if n in cross else "") for n in names)]
+    for k in range(n_ctl):
+        row = []
+        for n in names:
+            w = weights[n]
+            row += [f"{w[k][0]:.4f}", f"{w[k][1]:.4f}"] if k < len(w) else ["", ""]
+            if n in cross:
+                row.append(f"{cross[n][k]:.4f}" if k < len(cross[n]) else "")
+        name = (CONTROLLERS_ALL[k] if k < len(CONTROLLERS_ALL) else str(k))
+        lines.append(f"| {name} | " + " | ".join(row) + " |")
+    return lines + [""]
+
+
+CONTROLLERS_ALL = ctl.Layout(lateral=True).controllers
+
+
 def _fmt(x, spec=".4g"):
     return "–" if x is None else format(x, spec)
 
@@ -174,10 +253,18 @@ def analyze(exp_dir: str | Path) -> dict:
     exp = Path(exp_dir)
     conds = {n: c for n in CONDITIONS if (c := load_condition(exp, n)) is not None}
     missing = [n for n in CONDITIONS if n not in conds]
-    comparisons = compare(conds)
-    (exp / "stats.json").write_text(json.dumps(comparisons, indent=2) + "\n")
-    weights = {n: np.abs(local_weights(c.genomes)).mean(0).round(5).tolist() for n, c in conds.items()}
-    (exp / "weights.json").write_text(json.dumps(weights, indent=2) + "\n")
+    paper_conds = dict(conds)
+    extras = {n: c for n in other_conditions(exp) if (c := load_condition(exp, n)) is not None}
+    conds.update(extras)
+    comparisons = compare(paper_conds)
+    beyond = [{"comparison": f"{n} vs def (two-tailed)", "condition": n, "baseline": "def",
+               **two_tailed(c.winners, conds["def"].winners)} for n, c in extras.items() if "def" in conds]
+    (exp / "stats.json").write_text(json.dumps(comparisons + beyond, indent=2) + "\n")
+    weights = {n: np.abs(local_weights(c.genomes, c.layout)).mean(0).round(5).tolist() for n, c in conds.items()}
+    cross = {n: np.abs(cross_weights(c.genomes, c.layout)).mean(0).round(5).tolist()
+             for n, c in conds.items() if c.layout.inputs == "full"}
+    (exp / "weights.json").write_text(json.dumps({**weights, **{f"{n} (cross-joint)": v for n, v in cross.items()}},
+                                                 indent=2) + "\n")
     figures = _plots(conds, exp) if conds else []
 
     lines = ["# Reproduction report", "",
@@ -207,16 +294,18 @@ def analyze(exp_dir: str | Path) -> dict:
         lines.append(f"| {r['comparison']} | {n} | {_fmt(r['U'], 'g')} | {_fmt(r['p'], '.4g')} | {_fmt(r['A12'], '.3f')} | "
                      f"{r['paper_U']} | {r['paper_p']:.4g} |" + ("" if r["U"] is not None else f" missing: {', '.join(r['missing'])}"))
     lines += ["", "## Mean absolute input weights of the winners (Fig. 12)", "",
-              "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in conds) + " |",
-              "|---|" + "---|---|" * len(conds)]
+              "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in paper_conds) + " |",
+              "|---|" + "---|---|" * len(paper_conds)]
     for c in range(ctl.N_CONTROLLERS):
         row = []
-        for n in conds:
+        for n in paper_conds:
             a, d = weights[n][c]
             pa = PAPER_WEIGHTS.get(n)
             row += [f"{a:.4f}" + (f" ({pa[c][0]:.4f})" if pa else ""), f"{d:.4f}" + (f" ({pa[c][1]:.4f})" if pa else "")]
         lines.append(f"| {ctl.CONTROLLERS[c]} | " + " | ".join(row) + " |")
     lines += ["", "Paper values in parentheses.", ""]
+    if extras:
+        lines += _beyond_section(conds, extras, beyond, weights, cross)
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
     (exp / "REPORT.md").write_text("\n".join(lines))

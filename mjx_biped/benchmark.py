@@ -21,6 +21,7 @@ import numpy as np
 from mujoco import mjx
 
 from . import config, model, rollout, runtime
+from . import controller as ctl
 
 
 def _stamp() -> dict:
@@ -38,10 +39,10 @@ def _append(out: str | None, records: list[dict]) -> None:
                 f.write(json.dumps(r) + "\n")
 
 
-def _genomes(n: int, seed: int = 0) -> np.ndarray:
+def _genomes(n: int, layout: ctl.Layout = ctl.PAPER_LAYOUT, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    g = rng.integers(-5, 6, size=(n, 114)) / 100.0
-    g[:, 18::19] = 0.03
+    g = rng.integers(-5, 6, size=(n, layout.genome_size)) / 100.0
+    g[:, layout.sigma::layout.n_inputs] = 0.03
     return g.astype(np.float32)
 
 
@@ -51,7 +52,8 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
     mx = mjx.put_model(m)
     d0 = mjx.make_data(mx)
     fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps)
-    w = jax.device_put(rollout.genome_weights(jnp.asarray(_genomes(batch))), jax.devices()[0])
+    lay = ctl.layout_of(cfg)
+    w = jax.device_put(rollout.genome_weights(jnp.asarray(_genomes(batch, lay)), lay), jax.devices()[0])
     t0 = time.perf_counter()
     jax.block_until_ready(fn(mx, d0, w))
     first = time.perf_counter() - t0
@@ -97,7 +99,9 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
         cfg = config.resolve(overrides={"body.morphology": body, **(overrides or {})})
         settings = {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
                     "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
-                    "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps}
+                    "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
+                    "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
+                    **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.terrain == "rough" else {})}
         for b in batches:
             recs = [bench_mjx(cfg, b, n_steps)]
             if native:

@@ -46,13 +46,16 @@ def _parser() -> argparse.ArgumentParser:
     pc.add_argument("--top", type=int, default=3, help="genomes taken per run (best first)")
     pc.add_argument("--lifetime", type=float, help="episode length in s (default: the experiment's)")
     pc.add_argument("--out", help="append JSON records to this file")
-    ev = sub.add_parser("evaluate", help="fall rate of a run's winner under perturbed starts")
-    ev.add_argument("run_dir", help="a finished run directory, e.g. runs/def/run_000")
+    ev = sub.add_parser("evaluate", help="fall rate of a run's winner (or every run's) under perturbed starts")
+    ev.add_argument("run_dir", help="a finished run directory (runs/def/run_000) or condition directory (runs/def)")
     ev.add_argument("--trials", type=int, default=100, help="number of starts (default 100)")
     ev.add_argument("--noise", type=float, default=0.05, help="s.d. of the start joint-angle noise in rad (default 0.05)")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--lifetime", type=float, help="episode length in s (default: the run's)")
     ev.add_argument("--out", help="JSON result file (default RUN_DIR/fall_rate.json)")
+    ev.add_argument("--terrain", choices=("flat", "rough"), help="ground to test on (default: the run's own)")
+    ev.add_argument("--terrain-seed", type=int, default=10_000,
+                    help="trial i walks on the rough terrain of seed S + i (default 10000: held out from evolution)")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=int, default=[150, 3000, 21000], help="worlds per batched step")
@@ -146,20 +149,25 @@ def _render(args) -> int:
 
 def _evaluate(args) -> int:
     run_dir = Path(args.run_dir)
-    if not (run_dir / "winner.json").is_file() or not (run_dir / "config.json").is_file():
-        return _error(f"evaluate: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
+    finished = lambda d: (d / "winner.json").is_file() and (d / "config.json").is_file()
+    if not finished(run_dir) and not any(finished(d) for d in run_dir.glob("run_*")):
+        return _error(f"evaluate: {run_dir} is neither a finished run directory nor a condition holding one "
+                      "(winner.json/config.json)")
     if not 2 <= args.trials <= 1_000_000:
         return _error(f"--trials: {args.trials} is out of range [2, 1000000]")
     if not 0 <= args.noise <= 3.2:
         return _error(f"--noise: {args.noise} is out of range [0, 3.2] rad")
     if args.lifetime is not None and not 0 < args.lifetime <= 600:
         return _error(f"--lifetime: {args.lifetime} is out of range (0, 600]")
+    if not 0 <= args.terrain_seed <= 2**31 - 1 - args.trials:
+        return _error(f"--terrain-seed: {args.terrain_seed} is out of range [0, {2**31 - 1 - args.trials}]")
     from . import runtime
 
     runtime.configure()
     from . import robustness
 
-    robustness.fall_rate(run_dir, args.trials, args.noise, args.seed, args.lifetime, out=args.out)
+    robustness.fall_rate(run_dir, args.trials, args.noise, args.seed, args.lifetime, out=args.out,
+                         terrain=args.terrain, terrain_seed=args.terrain_seed)
     return 0
 
 

@@ -41,6 +41,14 @@ class BodyConfig:
     leg_gene: bool = _f(False, doc="evolve the leg multiplier (incremental conditions)")
     # A18: bt-i's counterweight sits ~20 m up (literal); "relative" keeps it between the legs.
     counterweight: str = _f("literal", choices=("literal", "relative"))
+    # Beyond the paper (its section 3.1 and future work): Solomon et al.'s 3D additions, an actuated
+    # lateral (roll) hip joint between the upper body and the pelvis, driven by a 7th controller,
+    # and passive spring-damper lateral (roll) ankle joints.
+    lateral: bool = _f(False, doc="add Solomon's lateral hip actuator and passive lateral ankles")
+    hip_roll_range: float = _f(30.0, lo=1.0, hi=90.0, doc="+- degrees of the lateral hip joint")
+    ankle_roll_range: float = _f(20.0, lo=1.0, hi=60.0, doc="+- degrees of the passive lateral ankles")
+    ankle_roll_stiffness: float = _f(50.0, lo=0.0, doc="N m/rad, spring of the passive lateral ankles")
+    ankle_roll_damping: float = _f(1.0, lo=0.0, doc="N m s/rad, damper of the passive lateral ankles")
 
 
 @dataclass(frozen=True)
@@ -72,6 +80,13 @@ class SimConfig:
     impratio: float = _f(200.0, lo=1.0, hi=1e4)
     contact_timeconst: float = _f(0.01, lo=0.0, lo_open=True, hi=1.0)
     chunk_steps: int = _f(50, lo=1, hi=10000, doc="steps per early-exit check")
+    # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
+    terrain: str = _f("flat", choices=("flat", "rough"))
+    terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,
+                             doc="largest terrain height as a fraction of the leg length (thigh + shank)")
+    terrain_cell: float = _f(0.1, lo=0.02, hi=2.0, doc="m between terrain height samples")
+    terrain_length: float = _f(40.0, lo=1.0, hi=400.0, doc="m of rough ground ahead of the start (flat beyond)")
+    terrain_seed: int = _f(0, lo=0, hi=2**31 - 1, doc="run r walks on the terrain of seed terrain_seed + r")
 
 
 @dataclass(frozen=True)

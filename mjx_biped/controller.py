@@ -19,29 +19,96 @@ N_INPUTS = 19
 GENOME_SIZE = N_CONTROLLERS * N_INPUTS
 CONTROLLERS = ("upper_body", "interleg", "stance_knee", "swing_knee", "stance_ankle", "swing_ankle")
 UB, IL, STK, SWK, STA, SWA = range(N_CONTROLLERS)
-BIAS, SIGMA = 17, 18  # input 17 is the bias; the weight of input 18 IS the controller's mutation rate
+HIP_ROLL = 6  # the 7th controller of the lateral body (Solomon's lateral hip actuator)
+BIAS, SIGMA = 17, 18  # paper layout: input 17 is the bias; the weight of input 18 IS the mutation rate
 
-# Solomon's PD gains, kept as the constant inputs 15 and 16 (section 3.1).
-P_GAIN = np.array([100.0, 100.0, 300.0, 300.0, 5.0, 5.0])
-D_GAIN = np.array([5.0, 5.0, 15.0, 15.0, 0.25, 0.25])
+# Solomon's PD gains, kept as the constant inputs 15 and 16 (section 3.1). The lateral hip has no
+# published gains; it takes the upper body's (both act on the torso).
+P_GAIN = np.array([100.0, 100.0, 300.0, 300.0, 5.0, 5.0, 100.0])
+D_GAIN = np.array([5.0, 5.0, 15.0, 15.0, 0.25, 0.25, 5.0])
 # Local configuration: each controller sees its own joint's angle and rate (A28).
-LOCAL_INPUTS = np.array([[0, 1], [4, 5], [6, 7], [8, 9], [10, 11], [12, 13]])
+LOCAL_INPUTS = np.array([[0, 1], [4, 5], [6, 7], [8, 9], [10, 11], [12, 13], [15, 16]])
 ODE_PI = 3.14159  # A8: the code writes PI as 3.14159 in a_st = 2*PI - a_st
 
 
-def weight_mask(inputs: str = "local") -> np.ndarray:
-    """(6, 19) 0/1 mask of the genes each controller reads.
+@dataclass(frozen=True)
+class Layout:
+    """Genotype layout: which controllers exist and which inputs each reads.
 
-    "local" (the paper, A28): its own joint's angle and rate, the bias and sigma. "full" (Solomon's
-    fully connected configuration): every joint angle and rate (inputs 0-13), the bias and sigma.
-    The genotype keeps all 19 genes per controller either way; unread genes drift neutrally.
+    A controller's genes are its input weights in input order: the sensor values (15 in the
+    paper's body: angle/rate pairs 0-13 and the both-feet flag 14; the lateral body appends the hip
+    roll angle and rate as 15-16), then its P and D gain constants, the bias and sigma (always the
+    last gene: the controller's own mutation rate). The paper's layout is 6 x 19 = 114 genes, the
+    lateral one 7 x 21 = 147.
     """
-    mask = np.zeros((N_CONTROLLERS, N_INPUTS), np.float32)
-    for c, (a, b) in enumerate(LOCAL_INPUTS):
-        mask[c, [a, b, BIAS, SIGMA]] = 1.0
-        if inputs == "full":
-            mask[c, :14] = 1.0
-    return mask
+
+    lateral: bool = False
+    inputs: str = "local"   # "local" (the paper, A28) or "full" (Solomon's fully connected)
+
+    @property
+    def n_controllers(self) -> int:
+        return N_CONTROLLERS + int(self.lateral)
+
+    @property
+    def n_sensors(self) -> int:
+        return 15 + 2 * int(self.lateral)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.n_sensors + 4
+
+    @property
+    def genome_size(self) -> int:
+        return self.n_controllers * self.n_inputs
+
+    @property
+    def bias(self) -> int:
+        return self.n_inputs - 2
+
+    @property
+    def sigma(self) -> int:
+        return self.n_inputs - 1
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        return CONTROLLERS + (("hip_roll",) if self.lateral else ())
+
+    @property
+    def local_inputs(self) -> np.ndarray:
+        """(C, 2) indices of each controller's own angle and rate input."""
+        return LOCAL_INPUTS[: self.n_controllers]
+
+    def gains(self) -> np.ndarray:
+        """(C, 2) the constant P and D inputs of each controller."""
+        c = self.n_controllers
+        return np.stack([P_GAIN[:c], D_GAIN[:c]], axis=1)
+
+    def mask(self) -> np.ndarray:
+        """(C, I) 0/1 mask of the genes each controller reads.
+
+        "local": its own joint's angle and rate, the bias and sigma. "full": every joint angle and
+        rate (every sensor but the both-feet flag), the bias and sigma. The genotype keeps all
+        genes per controller either way; unread genes drift neutrally.
+        """
+        mask = np.zeros((self.n_controllers, self.n_inputs), np.float32)
+        for c, (a, b) in enumerate(self.local_inputs):
+            mask[c, [a, b, self.bias, self.sigma]] = 1.0
+            if self.inputs == "full":
+                mask[c, [i for i in range(self.n_sensors) if i != 14]] = 1.0
+        return mask
+
+
+PAPER_LAYOUT = Layout()
+
+
+def layout_of(cfg) -> Layout:
+    """The genotype layout of an :class:`~mjx_biped.config.ExperimentConfig`."""
+    return Layout(lateral=cfg.body.lateral, inputs=cfg.controller.inputs)
+
+
+def weight_mask(inputs: str = "local") -> np.ndarray:
+    """(6, 19) mask of the paper's body (see :meth:`Layout.mask`)."""
+    return Layout(False, inputs).mask()
 
 
 @jax.tree_util.register_dataclass
@@ -101,12 +168,15 @@ class Sensors:
     ankle_rate: jax.Array
     feet: jax.Array          # (2,) bool, previous step's contacts
     foot_x: jax.Array        # (2,) foot centre x
+    roll: jax.Array | None = None       # lateral body: hip roll angle (torso vs pelvis, + leans right)
+    roll_rate: jax.Array | None = None
 
 
 def inputs(s: Sensors, cs: ControllerState, dt: float) -> tuple[jax.Array, ControllerState]:
-    """The 17 sensor inputs shared by all controllers (slots 15-18 are filled per controller).
+    """The sensor inputs shared by all controllers (15; 17 with the lateral hip roll).
 
-    Returns the raw vector (without gains) and the updated controller memory.
+    Returns the raw vector (without the per-controller gains, bias and sigma) and the updated
+    controller memory.
     """
     left = assign_roles(cs.stance_left, s.feet, s.foot_x)
     st = jnp.where(left, 0, 1)
@@ -114,6 +184,7 @@ def inputs(s: Sensors, cs: ControllerState, dt: float) -> tuple[jax.Array, Contr
     th_st, th_sw = s.thigh_angle[st], s.thigh_angle[sw]
     interleg = jnp.abs(th_sw - th_st)  # A30: the sign of the leg order is lost
     a_st = 2.0 * ODE_PI - s.ankle[st]  # A8
+    lateral = [] if s.roll is None else [s.roll, s.roll_rate]
     x = jnp.stack([
         s.body_angle, (s.body_angle - cs.prev_body) / dt,
         th_st, (th_st - cs.prev_thigh[st]) / dt,
@@ -123,6 +194,7 @@ def inputs(s: Sensors, cs: ControllerState, dt: float) -> tuple[jax.Array, Contr
         a_st, s.ankle_rate[st],
         s.ankle[sw], s.ankle_rate[sw],
         (s.feet[0] & s.feet[1]).astype(jnp.float32),
+        *lateral,
     ])
     new = ControllerState(
         stance_left=left,
@@ -134,41 +206,45 @@ def inputs(s: Sensors, cs: ControllerState, dt: float) -> tuple[jax.Array, Contr
     return x, new
 
 
-# Fixed per-input scales for the A6 ablation ("fixed" normalisation): angles / pi, rates / 20.
-_FIXED_SCALE = np.array([np.pi, 20.0] * 7 + [1.0], np.float32)
+def _fixed_scale(n_sensors: int) -> np.ndarray:
+    """Per-sensor scales of the A6 ablation ("fixed" normalisation): angles / pi, rates / 20."""
+    scale = np.array([np.pi, 20.0] * 7 + [1.0] + [np.pi, 20.0] * ((n_sensors - 15) // 2), np.float32)
+    return scale[:n_sensors]
 
 
-def normalise(x: jax.Array, mode: str) -> jax.Array:
-    """(6, 19) normalised inputs, one row per controller.
+def normalise(x: jax.Array, mode: str, layout: Layout = PAPER_LAYOUT) -> jax.Array:
+    """(C, I) normalised inputs, one row per controller.
 
-    "minmax" is the code's literal rule (A6): per controller, the 15 sensor values plus its own two
-    gain constants, the bias 1 and the sigma input 1 are min-max scaled to [-1, 1] over all 19
-    values; slots 17 and 18 stay 1.
+    "minmax" is the code's literal rule (A6): per controller, the sensor values plus its own two
+    gain constants, the bias 1 and the sigma input 1 are min-max scaled to [-1, 1] over all of them
+    (19 values in the paper's body); the bias and sigma slots then stay 1.
     """
-    n = N_CONTROLLERS
+    n, k = layout.n_controllers, layout.n_sensors
     ones = jnp.ones((n, 1), x.dtype)
-    gains = jnp.stack([jnp.asarray(P_GAIN, x.dtype), jnp.asarray(D_GAIN, x.dtype)], axis=1)
-    full = jnp.concatenate([jnp.broadcast_to(x, (n, x.shape[0])), gains, ones, ones], axis=1)
+    gains = jnp.asarray(layout.gains(), x.dtype)
+    full = jnp.concatenate([jnp.broadcast_to(x, (n, k)), gains, ones, ones], axis=1)
     if mode == "minmax":
         lo = full.min(axis=1, keepdims=True)
         hi = full.max(axis=1, keepdims=True)
         scaled = 2.0 * (full - lo) / (hi - lo) - 1.0
     else:
-        scaled = jnp.concatenate([full[:, :15] / jnp.asarray(_FIXED_SCALE, x.dtype),
+        scaled = jnp.concatenate([full[:, :k] / jnp.asarray(_fixed_scale(k), x.dtype),
                                   jnp.zeros((n, 2), x.dtype)], axis=1)
-    return jnp.concatenate([scaled[:, :17], ones, ones], axis=1)
+    return jnp.concatenate([scaled[:, :k + 2], ones, ones], axis=1)
 
 
-def outputs(weights: jax.Array, xh: jax.Array, inputs: str = "local") -> jax.Array:
-    """Desired 'angles' y_c = sum of masked weights x normalised inputs, shape (6,)."""
-    return jnp.sum(weights * jnp.asarray(weight_mask(inputs)) * xh, axis=1)
+def outputs(weights: jax.Array, xh: jax.Array, layout: Layout = PAPER_LAYOUT) -> jax.Array:
+    """Desired 'angles' y_c = sum of masked weights x normalised inputs, shape (C,)."""
+    return jnp.sum(weights * jnp.asarray(layout.mask()) * xh, axis=1)
 
 
 def joint_commands(y: jax.Array, stance_left: jax.Array, c: ControllerConfig) -> tuple[jax.Array, jax.Array]:
-    """Target rates and force caps for the joints (hip_L, hip_R, knee_L, knee_R, ankle_L, ankle_R).
+    """Target rates and force caps for the joints (hip_L, hip_R, knee_L, knee_R, ankle_L, ankle_R
+    [, hip_roll]).
 
     Section 3.3: cap_c = clip(gain*|y_c|, min, max); the hips share u = y_UB - y_IL/2, +S*u on the
-    swing hip and -S*u on the stance hip, capped at the mean of the UB and IL caps (A9).
+    swing hip and -S*u on the stance hip, capped at the mean of the UB and IL caps (A9). A 7th
+    output (the lateral body) drives the hip roll joint directly: rate S*y, cap as any other.
     """
     cap = jnp.clip(c.force_gain * jnp.abs(y), c.force_min, c.force_max)
     u = y[UB] - 0.5 * y[IL]
@@ -180,7 +256,11 @@ def joint_commands(y: jax.Array, stance_left: jax.Array, c: ControllerConfig) ->
     left_stance = jnp.array([0, 1, 2, 3, 4, 5])  # L gets the stance slot
     right_stance = jnp.array([1, 0, 3, 2, 5, 4])
     perm = jnp.where(stance_left, left_stance, right_stance)
-    return v_role[perm], f_role[perm]
+    v, f = v_role[perm], f_role[perm]
+    if y.shape[0] > N_CONTROLLERS:
+        v = jnp.concatenate([v, c.speed * y[N_CONTROLLERS:]])
+        f = jnp.concatenate([f, cap[N_CONTROLLERS:]])
+    return v, f
 
 
 def motor(target: jax.Array, qvel: jax.Array, fmax: jax.Array, invweight: jax.Array, cfm: float,

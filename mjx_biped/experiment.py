@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from . import controller as ctl
 from . import ga, model, rollout, runtime
 from . import runs as runs_store
 from .config import ConfigError, ExperimentConfig, flatten, from_dict
@@ -52,7 +53,11 @@ class Evaluator:
     def __init__(self, cfgs: list[ExperimentConfig], per_world_fields: bool | None = None):
         _check_group(cfgs)
         self.cfgs = cfgs
-        auto = len(cfgs) > 1 or cfgs[0].body.leg_gene
+        self.rough = cfgs[0].sim.terrain == "rough"
+        self._terrain_cache: dict = {}
+        # Per-world fields when bodies differ (leg gene, several conditions) or terrains do (a
+        # height field per run).
+        auto = len(cfgs) > 1 or cfgs[0].body.leg_gene or self.rough
         self.batched = auto if per_world_fields is None else (per_world_fields or auto)
         if self.batched:
             self.legs = [model.LegFields(c) for c in cfgs]
@@ -64,38 +69,58 @@ class Evaluator:
         self.data0 = mjx.make_data(self.mx)
         # The union over the group: every world carries every field any member varies.
         # qpos0 always travels per world, so start poses can be perturbed (robustness.fall_rate).
-        self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields})) if self.batched else ()
+        self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields}
+                                   | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
         self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes)
         self.shard = Sharding()
         self.mx, self.data0 = self.shard.replicate((self.mx, self.data0))
 
-    def model_for(self, bodies: list[np.ndarray]) -> mjx.Model:
-        """The (batched) model for per-condition body genotypes, each (R, P, 2)."""
+    def model_for(self, bodies: list[np.ndarray], terrain_seeds: list[np.ndarray] | None = None) -> mjx.Model:
+        """The (batched) model for per-condition body genotypes, each (R, P, 2).
+
+        On rough ground world (r, p) walks on run r's terrain (seed ``sim.terrain_seed + r``), or
+        on ``terrain_seeds[condition][r]`` when given.
+        """
         if not self.batched:
             return self.mx
         parts = []
-        for c, lf, b in zip(self.cfgs, self.legs, bodies):
+        body_fields = tuple(f for f in self.fields if f != "hfield_data")
+        for i, (c, lf, b) in enumerate(zip(self.cfgs, self.legs, bodies)):
+            n_runs, pop = np.shape(b)[:2]
             mult = np.asarray(b)[..., 0].reshape(-1) if c.body.leg_gene else \
-                np.full(int(np.prod(np.shape(b)[:2])), c.body.leg_multiplier)
-            parts.append(lf(mult, self.fields))
+                np.full(n_runs * pop, c.body.leg_multiplier)
+            part = lf(mult, body_fields)
+            if self.rough:
+                seeds = c.sim.terrain_seed + np.arange(n_runs) if terrain_seeds is None else terrain_seeds[i]
+                part["hfield_data"] = np.repeat(self._terrains(c, tuple(int(x) for x in seeds)), pop, axis=0)
+            parts.append(part)
         fields = {f: np.concatenate([p[f] for p in parts]) for f in self.fields}
         return model.batch_model(self.mx, fields)[0]
 
+    def _terrains(self, c: ExperimentConfig, seeds: tuple[int, ...]) -> np.ndarray:
+        """(len(seeds), nhfielddata) height fields, computed once per condition and seeds."""
+        key = (c.condition, seeds)
+        if key not in self._terrain_cache:
+            self._terrain_cache[key] = model.terrain_data(c, np.array(seeds))
+        return self._terrain_cache[key]
+
     def __call__(self, genomes: list[jax.Array], bodies: list[jax.Array],
-                 qpos_offset: np.ndarray | None = None) -> list[rollout.Outcome]:
-        """Outcomes per condition; ``qpos_offset`` (worlds x nq, per-world fields only) shifts start poses."""
+                 qpos_offset: np.ndarray | None = None,
+                 terrain_seeds: list[np.ndarray] | None = None) -> list[rollout.Outcome]:
+        """Outcomes per condition; ``qpos_offset`` (worlds x nq, per-world fields only) shifts start
+        poses; ``terrain_seeds`` (per condition, one per run) replaces the runs' own terrains."""
         shapes = [g.shape[:2] for g in genomes]
         flat = np.concatenate([np.asarray(g).reshape((-1, g.shape[-1])) for g in genomes])
         n = flat.shape[0]
-        mx = self.model_for(bodies)
+        mx = self.model_for(bodies, terrain_seeds)
         if qpos_offset is not None:
             if not self.batched:
                 raise ValueError("qpos_offset needs per-world model fields (per_world_fields=True)")
             mx = mx.tree_replace({"qpos0": mx.qpos0 + jnp.asarray(qpos_offset, mx.qpos0.dtype)})
         # Commit the batch to the device(s) so every generation hits the same compiled program.
-        weights = self.shard.put(rollout.genome_weights(flat))
+        weights = self.shard.put(rollout.genome_weights(flat, ctl.layout_of(self.cfgs[0])))
         if self.batched:
             mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields})
         out = self.shard.gather(self.fn(mx, self.data0, weights))
@@ -152,7 +177,9 @@ def _check_group(cfgs: list[ExperimentConfig]) -> None:
     """Conditions batched together must share topology, controller and physics."""
     c0 = cfgs[0]
     for c in cfgs[1:]:
+        lateral = lambda b: (b.lateral, b.hip_roll_range, b.ankle_roll_range, b.ankle_roll_stiffness, b.ankle_roll_damping)
         for what, a, b in (("body.morphology", c.body.morphology, c0.body.morphology),
+                           ("body.lateral", lateral(c.body), lateral(c0.body)),
                            ("controller", c.controller, c0.controller), ("sim", c.sim, c0.sim)):
             if a != b:
                 raise ConfigError(f"{what}: conditions {c0.condition!r} and {c.condition!r} differ; "
@@ -164,14 +191,19 @@ def make_evaluator(cfg: ExperimentConfig) -> Evaluator:
 
 
 def preload_genomes(cfg: ExperimentConfig) -> np.ndarray | None:
-    """(runs, 114) controllers of the source experiment's winners for a preloaded condition."""
+    """(runs, G) controllers of the source experiment's winners for a preloaded condition."""
     if not cfg.preload:
         return None
     try:
         winners = runs_store.read_winners(cfg.preload, cfg.runs)
     except runs_store.RunsError as e:
         raise ConfigError(f"preload: {e}") from e
-    return np.array([w["genome"] for w in winners], np.float32)
+    genomes = np.array([w["genome"] for w in winners], np.float32)
+    size = ctl.layout_of(cfg).genome_size
+    if genomes.shape[1] != size:
+        raise ConfigError(f"preload: the winners in {cfg.preload} have {genomes.shape[1]} genes, this condition's "
+                          f"controllers {size} (body.lateral / controller layout differ)")
+    return genomes
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -233,7 +265,7 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig | None = None) -> tuple[Ex
         diff = [k for k, v in flatten(cfg.to_dict()).items() if flatten(saved.to_dict()).get(k) != v]
         raise CheckpointError(f"{path}: belongs to another config (differs in {', '.join(diff)})")
     r, p = saved.runs, saved.ga.population
-    if state.genomes.shape != (r, p, ga.G) or curves.ndim != 3 or curves.shape[1] != r:
+    if state.genomes.shape != (r, p, ctl.layout_of(saved).genome_size) or curves.ndim != 3 or curves.shape[1] != r:
         raise CheckpointError(f"{path}: array shapes do not match runs={r}, population={p}")
     return saved, state, curves, elapsed
 
@@ -277,6 +309,7 @@ def _write_results(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curv
                      "generations": int(curves[-1, r, 0])})
     _write_json(out_dir / "summary.json", {
         "condition": cfg.condition, "preset": cfg.ga.preset, "seed": cfg.seed, "morphology": cfg.body.morphology,
+        "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain, "inputs": cfg.controller.inputs,
         "population": cfg.ga.population, "lifetime": cfg.sim.lifetime, "complete": final,
         "generations_target": cfg.ga.generations, "runs": runs, **meta,
     })
@@ -325,7 +358,7 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str) -> _Member:
         if (out / "summary.json").exists() or ckpt.exists():
             raise FileExistsError(f"--out {out}: already holds an experiment; use --resume or another directory")
         seed = preload_genomes(cfg)
-        state = ga.init(k_init, cfg.ga, cfg.runs, None if seed is None else jnp.asarray(seed))
+        state = ga.init(k_init, cfg.ga, cfg.runs, None if seed is None else jnp.asarray(seed), ctl.layout_of(cfg))
         if seed is not None:  # A19: preloaded runs start at the albatross leg length
             state = dataclasses.replace(state, body=state.body.at[..., 0].set(1.0))
         curves, elapsed = [], 0.0
@@ -373,7 +406,7 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
             if gen == 0 or mb.gen != gen:  # a member ahead (after a partial stop) re-scores its population
                 g, b = mb.state.genomes, mb.state.body
             else:
-                g, b = ga.ask(jax.random.fold_in(mb.keys[1], gen), mb.state, mb.cfg.ga)
+                g, b = ga.ask(jax.random.fold_in(mb.keys[1], gen), mb.state, mb.cfg.ga, ctl.layout_of(mb.cfg))
             genomes.append(g)
             bodies.append(b)
         outcomes = jax.block_until_ready(ev(genomes, bodies))

@@ -2,7 +2,8 @@
 
 Independent runs are stacked on a leading axis R; every function works on all runs at once.
 Genotypes: the controller genome (114 genes: 6 controllers x 19 input weights, the 19th being
-the controller's own mutation rate sigma_c) and the morphology genome [leg multiplier, sigma_b].
+the controller's own mutation rate sigma_c; any :class:`~mjx_biped.controller.Layout`, e.g. the
+lateral body's 7 x 21) and the morphology genome [leg multiplier, sigma_b].
 Reference: reference/original-system.md section 5; the paper/original differences are
 fields of :class:`~mjx_biped.config.GAConfig`.
 """
@@ -18,7 +19,6 @@ import jax.numpy as jnp
 from . import controller as ctl
 from .config import GAConfig
 
-G = ctl.GENOME_SIZE
 LEG_MIN, LEG_MAX = 1.0, 2.0
 
 
@@ -27,7 +27,7 @@ LEG_MIN, LEG_MAX = 1.0, 2.0
 class GAState:
     """Population of R runs, sorted best-first within each run after every :func:`tell`."""
 
-    genomes: jax.Array           # (R, P, 114)
+    genomes: jax.Array           # (R, P, G): G = 114 in the paper's layout
     body: jax.Array              # (R, P, 2): leg multiplier, its mutation rate
     fitness: jax.Array           # (R, P); -inf before the first evaluation
     generation: jax.Array        # int32: index of the last evaluated generation (-1 before)
@@ -47,11 +47,12 @@ def n_winner_generations(cfg: GAConfig) -> int:
     return max(1, int(round(cfg.winner_last_fraction * cfg.generations)))
 
 
-def repair(genomes: jax.Array, body: jax.Array, cfg: GAConfig) -> tuple[jax.Array, jax.Array]:
+def repair(genomes: jax.Array, body: jax.Array, cfg: GAConfig,
+           layout: ctl.Layout = ctl.PAPER_LAYOUT) -> tuple[jax.Array, jax.Array]:
     """Persistent fix-ups applied before evaluation: sigma <= 0 -> floor; multiplier into [1, 2]."""
-    w = genomes.reshape(genomes.shape[:-1] + (ctl.N_CONTROLLERS, ctl.N_INPUTS))
-    s = w[..., ctl.SIGMA]
-    w = w.at[..., ctl.SIGMA].set(jnp.where(s <= 0, cfg.sigma_floor, s))
+    w = genomes.reshape(genomes.shape[:-1] + (layout.n_controllers, layout.n_inputs))
+    s = w[..., layout.sigma]
+    w = w.at[..., layout.sigma].set(jnp.where(s <= 0, cfg.sigma_floor, s))
     leg = jnp.clip(body[..., 0], LEG_MIN, LEG_MAX)
     sb = jnp.where(body[..., 1] <= 0, cfg.sigma_floor, body[..., 1])
     return w.reshape(genomes.shape), jnp.stack([leg, sb], axis=-1)
@@ -67,27 +68,29 @@ def _initial_sigma(key: jax.Array, shape: tuple[int, ...], n_runs: int, cfg: GAC
     return c0 + 0.01 * jax.random.normal(kn, shape)
 
 
-@partial(jax.jit, static_argnames=("cfg", "n_runs"))
-def init(key: jax.Array, cfg: GAConfig, n_runs: int, controller_seed: jax.Array | None = None) -> GAState:
+@partial(jax.jit, static_argnames=("cfg", "n_runs", "layout"))
+def init(key: jax.Array, cfg: GAConfig, n_runs: int, controller_seed: jax.Array | None = None,
+         layout: ctl.Layout = ctl.PAPER_LAYOUT) -> GAState:
     """Random initial populations for ``n_runs`` runs (section 5.3).
 
     Weights ~ U{-max, ..., max} in steps of 0.01; leg multiplier ~ U{1.0, 1.1, ..., 2.0}.
-    ``controller_seed`` (R, 114), when given, replaces every individual's controller genome by
+    ``controller_seed`` (R, G), when given, replaces every individual's controller genome by
     its run's seed (the preloaded conditions); the morphology genome stays random.
     """
     p = cfg.population
     kw, ks, kl, kb = jax.random.split(key, 4)
     k = int(round(cfg.init_weight_max * 100))
-    w = jax.random.randint(kw, (n_runs, p, ctl.N_CONTROLLERS, ctl.N_INPUTS), -k, k + 1).astype(jnp.float32) / 100.0
+    n_c, n_i = layout.n_controllers, layout.n_inputs
+    w = jax.random.randint(kw, (n_runs, p, n_c, n_i), -k, k + 1).astype(jnp.float32) / 100.0
     # One sigma centre per run, shared by both genotypes (section 5.2).
-    sig = _initial_sigma(ks, (n_runs, p, ctl.N_CONTROLLERS + 1), n_runs, cfg)
-    w = w.at[..., ctl.SIGMA].set(sig[..., :-1])
-    genomes = w.reshape(n_runs, p, G)
+    sig = _initial_sigma(ks, (n_runs, p, n_c + 1), n_runs, cfg)
+    w = w.at[..., layout.sigma].set(sig[..., :-1])
+    genomes = w.reshape(n_runs, p, layout.genome_size)
     if controller_seed is not None:
         genomes = jnp.broadcast_to(jnp.asarray(controller_seed, jnp.float32)[:, None, :], genomes.shape)
     leg = 1.0 + jax.random.randint(kl, (n_runs, p), 0, 11).astype(jnp.float32) / 10.0
     body = jnp.stack([leg, sig[..., -1]], axis=-1)
-    genomes, body = repair(genomes, body, cfg)
+    genomes, body = repair(genomes, body, cfg, layout)
     return GAState(
         genomes=genomes, body=body,
         fitness=jnp.full((n_runs, p), -jnp.inf, jnp.float32),
@@ -109,13 +112,13 @@ def _cross(key: jax.Array, a: jax.Array, b: jax.Array, mode: str) -> jax.Array:
     return jnp.where(take_a, a, b)
 
 
-def _gene_sigma(genome: jax.Array) -> jax.Array:
+def _gene_sigma(genome: jax.Array, layout: ctl.Layout) -> jax.Array:
     """Each gene's mutation rate: the sigma_c of the controller the gene belongs to."""
-    s = genome.reshape(ctl.N_CONTROLLERS, ctl.N_INPUTS)[:, ctl.SIGMA]
-    return jnp.repeat(s, ctl.N_INPUTS)
+    s = genome.reshape(layout.n_controllers, layout.n_inputs)[:, layout.sigma]
+    return jnp.repeat(s, layout.n_inputs)
 
 
-def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig):
+def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, layout: ctl.Layout):
     """One offspring: mutation only, crossover only, or both (section 5.4)."""
     kr, k1, k2, km, kx, kxb, kn, knb = jax.random.split(key, 8)
     r = jax.random.uniform(kr)
@@ -132,18 +135,18 @@ def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig):
     base_b = jnp.where(cross, xb, pool_b[pm])
     # A11: the original takes sigma from the individual being replaced, not from the parent.
     src_g, src_b = (slot_g, slot_b) if cfg.sigma_source == "slot" else (base_g, base_b)
-    noise_g = cfg.mutation_scale * jax.random.normal(kn, (G,)) * _gene_sigma(src_g)
+    noise_g = cfg.mutation_scale * jax.random.normal(kn, (layout.genome_size,)) * _gene_sigma(src_g, layout)
     noise_b = cfg.mutation_scale * jax.random.normal(knb, (2,)) * src_b[1]
     return base_g + jnp.where(mutate, noise_g, 0.0), base_b + jnp.where(mutate, noise_b, 0.0)
 
 
-def _offspring(key: jax.Array, genomes: jax.Array, body: jax.Array, cfg: GAConfig):
+def _offspring(key: jax.Array, genomes: jax.Array, body: jax.Array, cfg: GAConfig, layout: ctl.Layout):
     """Next population of one run: elites kept, the other slots replaced by children."""
     n_par, n_el = sizes(cfg)
     p = cfg.population
     keys = jax.random.split(key, p - n_el)
     slots = jnp.arange(n_el, p)
-    make = partial(_child, n_parents=n_par, cfg=cfg)
+    make = partial(_child, n_parents=n_par, cfg=cfg, layout=layout)
     if cfg.parent_pool == "frozen":
         cg, cb = jax.vmap(make, in_axes=(0, None, None, 0, 0))(keys, genomes, body, genomes[slots], body[slots])
         return genomes.at[slots].set(cg), body.at[slots].set(cb)
@@ -159,12 +162,16 @@ def _offspring(key: jax.Array, genomes: jax.Array, body: jax.Array, cfg: GAConfi
     return g, b
 
 
-@partial(jax.jit, static_argnames="cfg")
-def ask(key: jax.Array, state: GAState, cfg: GAConfig) -> tuple[jax.Array, jax.Array]:
-    """The next generation's genotypes for every run, (R, P, 114) and (R, P, 2)."""
+@partial(jax.jit, static_argnames=("cfg", "layout"))
+def ask(key: jax.Array, state: GAState, cfg: GAConfig,
+        layout: ctl.Layout = ctl.PAPER_LAYOUT) -> tuple[jax.Array, jax.Array]:
+    """The next generation's genotypes for every run, (R, P, G) and (R, P, 2)."""
+    if state.genomes.shape[-1] != layout.genome_size:
+        raise ValueError(f"genomes of {state.genomes.shape[-1]} genes do not fit layout {layout} "
+                         f"({layout.genome_size} genes)")
     keys = jax.random.split(key, state.genomes.shape[0])
-    g, b = jax.vmap(partial(_offspring, cfg=cfg))(keys, state.genomes, state.body)
-    return repair(g, b, cfg)
+    g, b = jax.vmap(partial(_offspring, cfg=cfg, layout=layout))(keys, state.genomes, state.body)
+    return repair(g, b, cfg, layout)
 
 
 @partial(jax.jit, static_argnames="cfg")

@@ -18,15 +18,20 @@ Modelling choices against the ODE original (reference/original-system.md section
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
 from . import morphology as morph
+from . import terrain
 from .config import BodyConfig, ExperimentConfig, SimConfig
 
 JOINTS = ("hip_L", "hip_R", "knee_L", "knee_R", "ankle_L", "ankle_R")
+# Lateral body (body.lateral): the actuated roll joint between torso and pelvis, axis +x, so a
+# positive angle leans the torso to the right (-y); and the passive roll ankles, axis +x in the foot.
+LATERAL_JOINTS = ("hip_roll",)
+PASSIVE_JOINTS = ("ankle_roll_L", "ankle_roll_R")
 FALL_GEOMS = ("torso", "hip_L", "hip_R", "thigh_L", "thigh_R")
 FOOT_GEOMS = ("foot_L", "foot_R")
 
@@ -35,8 +40,8 @@ FOOT_GEOMS = ("foot_L", "foot_R")
 class Indices:
     """Static ids into the compiled model, shared by every individual of one topology."""
 
-    jnt_qpos: np.ndarray      # (6,) qpos address per JOINTS entry
-    jnt_dof: np.ndarray       # (6,) dof address per JOINTS entry
+    jnt_qpos: np.ndarray      # (6,) qpos address per actuated joint (JOINTS [+ LATERAL_JOINTS]: 7)
+    jnt_dof: np.ndarray       # (6,) dof address per actuated joint
     torso_body: int
     thigh_body: np.ndarray    # (2,) L, R
     foot_body: np.ndarray     # (2,) L, R
@@ -46,6 +51,12 @@ class Indices:
     foot_geoms: np.ndarray    # (2,)
     floor_geom: int
     hip_block_L: np.ndarray   # (3,) left hip-block centre in the root frame (fitness point, A21)
+    passive_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # passive lateral ankles
+    grid: terrain.Grid | None = None  # the rough terrain's height field, None on flat ground
+
+    @property
+    def lateral(self) -> bool:
+        return len(self.jnt_qpos) > len(JOINTS)
 
 
 def _v(x) -> str:
@@ -56,10 +67,12 @@ def _quat_y(theta: float) -> np.ndarray:
     return np.array([np.cos(theta / 2), 0.0, np.sin(theta / 2), 0.0])
 
 
-def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float) -> str:
+def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
+         grid: terrain.Grid | None = None) -> str:
     """MJCF text of one walker in its start pose (qpos = 0 is the start pose).
 
-    ``motor_kv`` is the velocity-servo gain, 1 / ODE motor CFM (section 1).
+    ``motor_kv`` is the velocity-servo gain, 1 / ODE motor CFM (section 1). ``grid``: the rough
+    terrain's height field (its heights are set after compiling), None for the flat floor.
     """
     z_h = m.hip_height(body.start_height)
     inert = body.inertia
@@ -81,16 +94,28 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float)
     a('  <visual><global offwidth="1280" offheight="720"/><quality shadowsize="2048"/></visual>')
     a('  <asset><texture name="grid" type="2d" builtin="checker" rgb1="0.85 0.85 0.85" rgb2="0.6 0.6 0.6" '
       'width="256" height="256"/><texture name="sky" type="skybox" builtin="gradient" rgb1="0.75 0.85 1" '
-      'rgb2="1 1 1" width="64" height="64"/><material name="grid" texture="grid" texrepeat="8 8" texuniform="true"/></asset>')
+      'rgb2="1 1 1" width="64" height="64"/><material name="grid" texture="grid" texrepeat="8 8" texuniform="true"/>')
+    if grid is not None:
+        a(f'    <hfield name="terrain" nrow="{grid.nrow}" ncol="{grid.ncol}" size="{_v(grid.size)}"/>')
+    a('  </asset>')
     a('  <worldbody>')
     a('    <light pos="0 -2 4" dir="0 0.4 -1" directional="true"/>')
-    a('    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="1" material="grid"/>')
+    # On rough ground the plane is only drawn; the height field (data set by build) is the ground.
+    faint = ' rgba="1 1 1 0.3"' if grid is not None else ""
+    a(f'    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="{int(grid is None)}" '
+      f'material="grid"{faint}/>')
+    if grid is not None:
+        a(f'    <geom name="terrain" type="hfield" hfield="terrain" pos="{_v(grid.centre)} 0" contype="0" '
+          'conaffinity="1" rgba="0.55 0.5 0.42 1"/>')
     a(f'    <body name="pelvis" pos="0 0 {z_h:.9g}">')
     a('      <freejoint name="root"/>')
     a('      <camera name="side" mode="trackcom" pos="0 -1.9 -0.12" xyaxes="1 0 0 0 0.05 1"/>')
     a('      <site name="pelvis" size="0.01"/>')
     tsize = (morph.SIDE, morph.SIDE, morph.TORSO_LENGTH)
     a(f'      <body name="torso" pos="0 0 {morph.TORSO_LENGTH / 2:.9g}">')
+    if body.lateral:
+        r = np.deg2rad(body.hip_roll_range)
+        a(f'        <joint name="hip_roll" pos="0 0 {-morph.TORSO_LENGTH / 2:.9g}" axis="1 0 0" range="{_v((-r, r))}"/>')
     a(f'        <inertial pos="0 0 0" mass="{mass["torso"]}" '
       f'fullinertia="{_v(morph.segment_inertia("torso", mass["torso"], tsize, inert))}"/>')
     a(f'        <geom name="torso" type="box" size="{_v(np.array(tsize) / 2)}" rgba="0.7 0.15 0.15 1"/>')
@@ -110,11 +135,11 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float)
         a(f'        <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" rgba="0.9 0.8 0.5 {alpha}" {coll}/>')
         a('      </body>')
     for s, side in (("L", 1), ("R", -1)):
-        a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll))
+        a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body))
     a('    </body>')
     a('  </worldbody>')
     a('  <actuator>')
-    for j in JOINTS:
+    for j in JOINTS + (LATERAL_JOINTS if body.lateral else ()):
         a(f'    <velocity name="{j}" joint="{j}" kv="{motor_kv:.9g}"/>')
     a('  </actuator>')
     a('</mujoco>')
@@ -122,7 +147,13 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float)
 
 
 
-def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: str, coll: str) -> str:
+def terrain_grid(m: morph.Morphology, sim: SimConfig) -> terrain.Grid | None:
+    """The rough terrain's grid for this body (heights scale with its leg length), or None."""
+    return terrain.grid(sim, m.leg_length) if sim.terrain == "rough" else None
+
+
+def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: str, coll: str,
+             body: BodyConfig) -> str:
     """Nested thigh -> shank -> foot bodies, each framed at its box centre with the pose's pitch."""
     p = morph.leg_points(m, side, anchor)
     pose = m.pose[0 if side > 0 else 1]
@@ -143,6 +174,11 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         jlocal = r_self.T @ (jpos - centre)
         lines.append(f'{indent}<body name="{seg}_{s}" pos="{_v(local)}" quat="{_v(_quat_y(rel))}">')
         lines.append(f'{indent}  <joint name="{jname}_{s}" pos="{_v(jlocal)}" axis="{_v(axis)}" range="{_v(rng)}"/>')
+        if seg == "foot" and body.lateral:
+            # Passive lateral ankle: a spring-damper roll hinge at the ankle anchor, unactuated.
+            r = np.deg2rad(body.ankle_roll_range)
+            lines.append(f'{indent}  <joint name="ankle_roll_{s}" pos="{_v(jlocal)}" axis="1 0 0" range="{_v((-r, r))}" '
+                         f'stiffness="{body.ankle_roll_stiffness:.9g}" damping="{body.ankle_roll_damping:.9g}"/>')
         ms = morph._MASS[seg]
         lines.append(f'{indent}  <inertial pos="0 0 0" mass="{ms}" '
                      f'fullinertia="{_v(morph.segment_inertia(f"{seg}_{s}", ms, size, inert))}"/>')
@@ -165,18 +201,30 @@ def morphology_of(cfg: ExperimentConfig, leg_multiplier: float | None = None) ->
                      incremental=b.leg_gene, start_height=b.start_height, counterweight=b.counterweight)
 
 
-def build(cfg: ExperimentConfig, leg_multiplier: float | None = None) -> tuple[mujoco.MjModel, Indices]:
-    """Compile the walker for ``cfg.body`` (optionally at another leg multiplier) with ``cfg.sim``."""
-    return build_morphology(morphology_of(cfg, leg_multiplier), cfg)
+def build(cfg: ExperimentConfig, leg_multiplier: float | None = None, run: int = 0) -> tuple[mujoco.MjModel, Indices]:
+    """Compile the walker for ``cfg.body`` (optionally at another leg multiplier) with ``cfg.sim``;
+    on rough ground, run ``run``'s terrain (seed ``sim.terrain_seed + run``)."""
+    return build_morphology(morphology_of(cfg, leg_multiplier), cfg, run)
 
 
-def build_morphology(m: morph.Morphology, cfg: ExperimentConfig) -> tuple[mujoco.MjModel, Indices]:
-    xml = mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm)
+def terrain_data(cfg: ExperimentConfig, runs: np.ndarray) -> np.ndarray:
+    """(len(runs), nhfielddata) height-field data of each run's terrain (rough ground only)."""
+    g = terrain_grid(morphology_of(cfg, cfg.body.leg_multiplier), cfg.sim)
+    return np.stack([terrain.heights(cfg.sim, g, cfg.sim.terrain_seed + int(r)) for r in np.atleast_1d(runs)])
+
+
+def build_morphology(m: morph.Morphology, cfg: ExperimentConfig, run: int = 0) -> tuple[mujoco.MjModel, Indices]:
+    # The terrain is the configured body's (its heights scale with body.leg_multiplier's leg length),
+    # the same ground for every individual of a run whatever its own leg gene.
+    ref = morphology_of(cfg, cfg.body.leg_multiplier)
+    xml = mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm, terrain_grid(ref, cfg.sim))
     model = mujoco.MjModel.from_xml_string(xml)
-    return model, indices(model)
+    if cfg.sim.terrain == "rough":
+        model.hfield_data[:] = terrain_data(cfg, np.array([run]))[0]
+    return model, indices(model, terrain_grid(ref, cfg.sim))
 
 
-def indices(model: mujoco.MjModel) -> Indices:
+def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
     def jid(n):
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
 
@@ -189,7 +237,9 @@ def indices(model: mujoco.MjModel) -> Indices:
     def sid(n):
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n)
 
-    j = np.array([jid(n) for n in JOINTS])
+    lateral = jid(LATERAL_JOINTS[0]) >= 0
+    j = np.array([jid(n) for n in JOINTS + (LATERAL_JOINTS if lateral else ())])
+    passive = np.array([jid(n) for n in PASSIVE_JOINTS]) if lateral else np.zeros(0, int)
     hipL = model.body_pos[bid("hipblock_L")].copy()
     return Indices(
         jnt_qpos=model.jnt_qposadr[j].astype(np.int32),
@@ -203,6 +253,8 @@ def indices(model: mujoco.MjModel) -> Indices:
         foot_geoms=np.array([gid(n) for n in FOOT_GEOMS]),
         floor_geom=gid("floor"),
         hip_block_L=hipL,
+        passive_qpos=model.jnt_qposadr[passive].astype(np.int32),
+        grid=grid,
     )
 
 

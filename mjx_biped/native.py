@@ -55,16 +55,17 @@ def replay(m: mujoco.MjModel, idx: Indices, cfg: ExperimentConfig, genome: np.nd
     if qpos0 is not None:
         d.qpos[:] = qpos0
     n = cfg.n_steps if n_steps is None else n_steps
-    weights = jnp.asarray(rollout.genome_weights(jnp.asarray(genome, jnp.float32)))
+    weights = jnp.asarray(rollout.genome_weights(jnp.asarray(genome, jnp.float32), ctl.layout_of(cfg)))
     invw = jnp.asarray(m.dof_invweight0[idx.jnt_dof])
     half = jnp.asarray(m.geom_size[idx.fall_geoms])
+    hfield = jnp.asarray(m.hfield_data, jnp.float32) if idx.grid is not None else None
     pol = jax.jit(partial(rollout.policy, idx=idx, cfg=cfg))
     cs = ctl.initial_state()
     traj = [d.qpos.copy()]
     fitness, fell, nonfinite, steps = float("nan"), False, False, n
     for t in range(n):
         mujoco.mj_kinematics(m, d)
-        ctrl, gain, bias, cs, fallen = pol(rollout.Kinematics.of(d), cs, weights, invw, half)
+        ctrl, gain, bias, cs, fallen = pol(rollout.Kinematics.of(d), cs, weights, invw, half, hfield=hfield)
         m.actuator_gainprm[:, 0] = np.asarray(gain)
         m.actuator_biasprm[:, 2] = np.asarray(bias)
         d.ctrl[:] = np.asarray(ctrl)

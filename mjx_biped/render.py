@@ -40,7 +40,7 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     out = Path(out_dir or run)
     cfg, winner = load_run(run)
     leg = winner["body"][0] if cfg.body.leg_gene else None
-    m, idx = model.build(cfg, leg)
+    m, idx = model.build(cfg, leg, run=int(winner.get("run", 0)))  # on rough ground: the run's own terrain
     genome = np.asarray(winner["genome"], np.float32)
     full = native.replay(m, idx, cfg, genome)
     n_steps = min(int(round(seconds / cfg.sim.timestep)), cfg.n_steps)

@@ -2,7 +2,10 @@
 (12 % of trials on flat ground, 17 % on rough terrain).
 
 Each trial starts from the winner's start pose with every hinge angle perturbed by N(0, noise) rad
-(clipped to the joint's range); trial 0 is the unperturbed start. All trials run as one batch.
+(clipped to the joint's range); trial 0 is the unperturbed start. On rough ground (the run's own,
+or ``terrain="rough"`` for a walker evolved on flat ground) trial i walks on the terrain of seed
+``terrain_seed + i``: by default seeds from 10 000 on, which no evolution run walked on. All trials
+run as one batch.
 """
 
 from __future__ import annotations
@@ -17,20 +20,33 @@ from . import config, experiment
 from .render import load_run
 
 
+HELD_OUT_TERRAIN_SEED = 10_000
+
+
 def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int = 0,
               lifetime: float | None = None, start_offset: np.ndarray | None = None, out: str | Path | None = None,
-              log=print) -> dict:
-    """Evaluate the run's winner ``trials`` times; write and return the fall statistics.
+              log=print, terrain: str | None = None, terrain_seed: int = HELD_OUT_TERRAIN_SEED) -> dict:
+    """Evaluate a run's winner ``trials`` times; write and return the fall statistics.
 
+    ``run_dir`` is one run directory, or a condition directory: then every run's winner is
+    evaluated in the same batch, on the same perturbations and terrains, each run's result is
+    written to its own directory and the condition's to ``DIR/fall_rates.json``.
     ``start_offset`` (nq,) is added to every trial's start configuration (for tests and scripted
     perturbations, e.g. lowering the pelvis).
     """
-    run = Path(run_dir)
-    cfg, winner = load_run(run)
-    # One "population" of trials; the GA fields only need to stay valid for it.
-    over = {"runs": 1, "ga.population": trials, "ga.parent_fraction": 1.0, "ga.elite_fraction": 0.0, "preload": ""}
+    path = Path(run_dir)
+    runs = sorted(p for p in path.glob("run_*") if (p / "winner.json").is_file()) \
+        if not (path / "winner.json").is_file() else [path]
+    if not runs:
+        raise FileNotFoundError(f"evaluate: {path} holds no finished run (winner.json)")
+    cfg, _ = load_run(runs[0])
+    winners = [load_run(r)[1] for r in runs]
+    # The GA fields only need to stay valid for a population of `trials`.
+    over = {"runs": 1, "ga.population": max(trials, 4), "ga.parent_fraction": 1.0, "ga.elite_fraction": 0.0, "preload": ""}
     if lifetime is not None:
         over["sim.lifetime"] = lifetime
+    if terrain is not None:
+        over["sim.terrain"] = terrain
     cfg = config.resolve(cfg.to_dict(), over)
     ev = experiment.Evaluator([cfg], per_world_fields=True)
     idx = ev.legs[0].idx
@@ -42,19 +58,40 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
     offset[1:, jnt] = np.clip(rng.normal(0.0, noise, (trials - 1, len(jnt))), lo, hi)
     if start_offset is not None:
         offset += np.asarray(start_offset)[None]
-    genomes = jnp.broadcast_to(jnp.asarray(winner["genome"], jnp.float32), (1, trials, len(winner["genome"])))
-    body = np.broadcast_to(np.asarray(winner["body"], np.float32), (1, trials, 2))
-    o = ev([genomes], [body], qpos_offset=offset)[0]
-    fell = np.asarray(o.fell)[0]
-    fit = np.asarray(o.fitness)[0]
-    res = {"run_dir": str(run), "trials": trials, "noise_rad": noise, "seed": seed, "lifetime": cfg.sim.lifetime,
-           "fell": int(fell.sum()), "fall_rate": float(fell.mean()),
-           "nonfinite": int(np.asarray(o.nonfinite).sum()),
-           "fitness_mean": float(np.mean(fit[np.isfinite(fit)])) if np.isfinite(fit).any() else None,
-           "fitness_unperturbed": float(fit[0]), "stored_fitness": float(winner["fitness"]),
-           "fell_per_trial": fell.astype(int).tolist(), "steps_per_trial": np.asarray(o.steps)[0].tolist()}
-    dest = Path(out) if out else run / "fall_rate.json"
-    dest.write_text(json.dumps(res, indent=2) + "\n")
-    log(f"fall rate {res['fell']}/{trials} = {100 * res['fall_rate']:.1f} % within {cfg.sim.lifetime:g} s "
-        f"(joint noise {noise} rad); mean fitness {res['fitness_mean']}; wrote {dest}")
-    return res
+    # One world per (run, trial), each its own "run" of one walker, so each trial has its own terrain.
+    genomes = jnp.asarray(np.repeat(np.array([w["genome"] for w in winners], np.float32), trials, axis=0)[:, None])
+    body = np.repeat(np.array([w["body"] for w in winners], np.float32), trials, axis=0)[:, None]
+    rough = cfg.sim.terrain == "rough"
+    seeds = terrain_seed + np.arange(trials)
+    o = ev([genomes], [body], qpos_offset=np.tile(offset, (len(runs), 1)),
+           terrain_seeds=[np.tile(seeds, len(runs))] if rough else None)[0]
+    fell = np.asarray(o.fell).reshape(len(runs), trials)
+    fit = np.asarray(o.fitness).reshape(len(runs), trials)
+    steps = np.asarray(o.steps).reshape(len(runs), trials)
+    nonfinite = np.asarray(o.nonfinite).reshape(len(runs), trials)
+    results = []
+    for k, (run, w) in enumerate(zip(runs, winners)):
+        f = fit[k]
+        res = {"run_dir": str(run), "trials": trials, "noise_rad": noise, "seed": seed, "lifetime": cfg.sim.lifetime,
+               "terrain": cfg.sim.terrain, "terrain_seeds": [int(seeds[0]), int(seeds[-1])] if rough else None,
+               "fell": int(fell[k].sum()), "fall_rate": float(fell[k].mean()), "nonfinite": int(nonfinite[k].sum()),
+               "fitness_mean": float(np.mean(f[np.isfinite(f)])) if np.isfinite(f).any() else None,
+               "fitness_unperturbed": float(f[0]), "stored_fitness": float(w["fitness"]),
+               "fell_per_trial": fell[k].astype(int).tolist(), "steps_per_trial": steps[k].tolist()}
+        suffix = "" if terrain is None else f"_{terrain}"  # on other ground: kept beside the run's own
+        dest = Path(out) if out and len(runs) == 1 else run / f"fall_rate{suffix}.json"
+        dest.write_text(json.dumps(res, indent=2) + "\n")
+        results.append(res)
+        log(f"{run.name}: fall rate {res['fell']}/{trials} = {100 * res['fall_rate']:.1f} % within "
+            f"{cfg.sim.lifetime:g} s on {cfg.sim.terrain} ground (joint noise {noise} rad); "
+            f"mean fitness {res['fitness_mean']}; wrote {dest}")
+    if len(runs) == 1 and (path / "winner.json").is_file():
+        return results[0]
+    rates = np.array([r["fall_rate"] for r in results])
+    summary = {"condition_dir": str(path), "runs": len(runs), "trials": trials, "terrain": cfg.sim.terrain,
+               "noise_rad": noise, "lifetime": cfg.sim.lifetime, "fall_rate_mean": float(rates.mean()),
+               "fall_rate_median": float(np.median(rates)), "fall_rate_per_run": rates.tolist()}
+    dest = Path(out) if out else path / f"fall_rates{suffix}.json"
+    dest.write_text(json.dumps(summary, indent=2) + "\n")
+    log(f"{path}: mean fall rate {100 * summary['fall_rate_mean']:.1f} % over {len(runs)} runs x {trials} trials; wrote {dest}")
+    return summary

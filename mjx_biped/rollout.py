@@ -18,9 +18,11 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from mujoco import mjx
 
 from . import controller as ctl
+from . import terrain
 from .config import ExperimentConfig
 from .model import Indices
 
@@ -86,6 +88,7 @@ def sensors(d: mjx.Data, cs: ctl.ControllerState, idx: Indices) -> ctl.Sensors:
         body_angle=body, thigh_angle=thigh,
         knee=q[2:4], knee_rate=v[2:4], ankle=q[4:6], ankle_rate=v[4:6],
         feet=cs.feet, foot_x=d.xpos[jnp.asarray(idx.foot_body), 0],
+        roll=q[6] if idx.lateral else None, roll_rate=v[6] if idx.lateral else None,
     )
 
 
@@ -99,6 +102,22 @@ def touching(geom_xpos: jax.Array, geom_xmat: jax.Array, half_size: jax.Array) -
     return geom_xpos[:, 2] - reach < 0.0
 
 
+_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float32)
+
+
+def touching_terrain(geom_xpos: jax.Array, geom_xmat: jax.Array, half_size: jax.Array, hfield: jax.Array,
+                     grid: terrain.Grid) -> jax.Array:
+    """Whether any corner of each box is below the rough ground beneath it (or off the field).
+
+    The height-field analogue of :func:`touching`: exact for a corner resting on a face of the
+    triangulated surface; a box edge across a ridge with every corner above it is missed.
+    """
+    local = jnp.asarray(_CORNERS, half_size.dtype)[None] * half_size[:, None, :]   # (boxes, 8, 3)
+    corners = geom_xpos[:, None, :] + jnp.einsum("gij,gcj->gci", geom_xmat, local)
+    ground = terrain.height(hfield, grid, corners[..., 0], corners[..., 1])
+    return jnp.any(corners[..., 2] < ground, axis=-1)
+
+
 def foot_flags(d: mjx.Data, idx: Indices) -> jax.Array:
     """(2,) bool: any penetrating contact of foot L / R with the floor at q_t."""
     c = d._impl.contact
@@ -109,23 +128,28 @@ def foot_flags(d: mjx.Data, idx: Indices) -> jax.Array:
 
 
 def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.Array, geom_half: jax.Array,
-           idx: Indices, cfg: ExperimentConfig):
+           idx: Indices, cfg: ExperimentConfig, hfield: jax.Array | None = None):
     """Controller, motor emulation and fall test for one world at q_t.
 
     ``d`` is anything with MuJoCo's kinematic fields at q_t (an ``mjx.Data`` after
     ``mjx.kinematics``, or native ``MjData`` arrays), so MJX and the native reference share it.
+    ``hfield`` is the world's height-field data on rough ground (``idx.grid``).
     Returns (ctrl, gain, bias_velocity, controller state, fallen).
     """
     c = cfg.controller
     dt = cfg.sim.timestep
+    layout = ctl.layout_of(cfg)
     x, cs = ctl.inputs(sensors(d, cs, idx), cs, dt)
-    y = ctl.outputs(weights, ctl.normalise(x, c.normalisation), c.inputs)
+    y = ctl.outputs(weights, ctl.normalise(x, c.normalisation, layout), layout)
     target, fmax = ctl.joint_commands(y, cs.stance_left, c)
     qvel = d.qvel[jnp.asarray(idx.jnt_dof)]
     ctrl, gain, bias = ctl.motor(target, qvel, fmax, invweight, c.motor_cfm, dt)
     fall = jnp.asarray(idx.fall_geoms)
     geom_xmat = jnp.reshape(d.geom_xmat, (-1, 3, 3))
-    fallen = jnp.any(touching(d.geom_xpos[fall], geom_xmat[fall], geom_half))
+    if idx.grid is None:
+        fallen = jnp.any(touching(d.geom_xpos[fall], geom_xmat[fall], geom_half))
+    else:
+        fallen = jnp.any(touching_terrain(d.geom_xpos[fall], geom_xmat[fall], geom_half, hfield, idx.grid))
     return ctrl, gain, bias, cs, fallen
 
 
@@ -134,7 +158,8 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     """Advance one world by one physics step. Returns (data, controller state, fallen at q_t)."""
     d = mjx.kinematics(m, d)  # positions at q_t (mjx.step leaves the pre-integration kinematics)
     dof, fall = jnp.asarray(idx.jnt_dof), jnp.asarray(idx.fall_geoms)
-    ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg)
+    ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg,
+                                          m.hfield_data if idx.grid is not None else None)
     # Per-step actuator switch between implicit servo and pure motor (controller.motor).
     m_t = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
                     actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
@@ -213,8 +238,8 @@ def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int) -> Callab
     return trajectory
 
 
-def genome_weights(genomes: jax.Array) -> jax.Array:
-    """(..., 114) flat genomes -> (..., 6, 19) controller weights."""
-    return genomes.reshape(genomes.shape[:-1] + (ctl.N_CONTROLLERS, ctl.N_INPUTS))
+def genome_weights(genomes: jax.Array, layout: ctl.Layout = ctl.PAPER_LAYOUT) -> jax.Array:
+    """(..., C*I) flat genomes -> (..., C, I) controller weights (114 -> 6 x 19 in the paper)."""
+    return genomes.reshape(genomes.shape[:-1] + (layout.n_controllers, layout.n_inputs))
 
 

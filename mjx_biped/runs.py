@@ -26,6 +26,19 @@ def read_summary(exp_dir: str | Path) -> dict:
         raise RunsError(f"{p}: unreadable ({e})") from e
 
 
+def genome_size(exp_dir: str | Path) -> int:
+    """Genes per controller genome of the experiment's layout (114 unless body.lateral)."""
+    from .controller import Layout
+
+    p = Path(exp_dir) / "config.json"
+    try:
+        cfg = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return Layout().genome_size
+    return Layout(lateral=bool(cfg.get("body", {}).get("lateral", False)),
+                  inputs=cfg.get("controller", {}).get("inputs", "local")).genome_size
+
+
 def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     """Winner records (genome, body, fitness, ...) of a finished experiment, run by run."""
     s = read_summary(exp_dir)
@@ -35,6 +48,7 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     runs = sorted(s["runs"], key=lambda r: r["run"])
     if n_runs is not None and len(runs) < n_runs:
         raise RunsError(f"{exp_dir}: has {len(runs)} runs, {n_runs} needed (one winner per run)")
+    expected = genome_size(exp_dir)
     out = []
     for r in runs[:n_runs]:
         p = Path(exp_dir) / f"run_{r['run']:03d}" / "winner.json"
@@ -42,8 +56,8 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
             w = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise RunsError(f"{p}: missing or unreadable ({e})") from e
-        if len(w.get("genome", [])) != 114:
-            raise RunsError(f"{p}: genome has {len(w.get('genome', []))} genes, expected 114")
+        if len(w.get("genome", [])) != expected:
+            raise RunsError(f"{p}: genome has {len(w.get('genome', []))} genes, expected {expected}")
         out.append(w)
     return out
 

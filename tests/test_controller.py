@@ -40,10 +40,35 @@ def test_full_input_controllers_read_every_joint_input():
     w = np.zeros((6, 19), np.float32)
     w[ctl.SWA, 0] = 0.5  # upper-body angle weight in the swing-ankle controller
     xh = ctl.normalise(x, "minmax")
-    y_local = np.asarray(ctl.outputs(jnp.asarray(w), xh, "local"))
-    y_full = np.asarray(ctl.outputs(jnp.asarray(w), xh, "full"))
+    y_local = np.asarray(ctl.outputs(jnp.asarray(w), xh, ctl.Layout(inputs="local")))
+    y_full = np.asarray(ctl.outputs(jnp.asarray(w), xh, ctl.Layout(inputs="full")))
     assert y_local[ctl.SWA] == 0.0 and np.isclose(y_full[ctl.SWA], 0.5 * float(xh[ctl.SWA, 0]))
     assert config.resolve(overrides={"controller.inputs": "full"}).controller.inputs == "full"
+
+
+def test_lateral_layout_adds_a_hip_roll_controller_and_its_inputs():
+    """7 controllers x 21 genes: the roll angle and rate are sensors 15-16; sigma stays last."""
+    lat, full = ctl.Layout(lateral=True), ctl.Layout(lateral=True, inputs="full")
+    assert (lat.n_controllers, lat.n_inputs, lat.genome_size, lat.bias, lat.sigma) == (7, 21, 147, 19, 20)
+    m = lat.mask()
+    assert m[ctl.HIP_ROLL].nonzero()[0].tolist() == [15, 16, 19, 20]
+    assert np.array_equal(m[:6, :15], ctl.weight_mask("local")[:, :15]) and m[:6, 15:19].sum() == 0
+    assert full.mask()[ctl.UB, :17].sum() == 16 and full.mask()[ctl.UB, 14] == 0  # all angles/rates but the flag
+    # A roll input reaches only the roll controller (local); its output drives the 7th joint.
+    s = _sensors(jnp.array([False, False]), jnp.array([0.0, 0.0]))
+    s = ctl.Sensors(**{**vars(s), "roll": jnp.float32(0.3), "roll_rate": jnp.float32(-2.0)})
+    x, _ = ctl.inputs(s, ctl.initial_state(), 0.005)
+    assert x.shape == (17,) and float(x[15]) == pytest.approx(0.3) and float(x[16]) == pytest.approx(-2.0)
+    xh = ctl.normalise(x, "minmax", lat)
+    assert xh.shape == (7, 21) and np.all(np.asarray(xh[:, 19:]) == 1.0)
+    w = np.zeros((7, 21), np.float32)
+    w[ctl.HIP_ROLL, 15] = 0.04
+    w[ctl.UB, 15] = 9.0  # not an upper-body input
+    y = np.asarray(ctl.outputs(jnp.asarray(w), xh, lat))
+    assert y[ctl.UB] == 0.0 and np.isclose(y[ctl.HIP_ROLL], 0.04 * float(xh[ctl.HIP_ROLL, 15]))
+    v, f = ctl.joint_commands(jnp.asarray(y), jnp.array(False), CFG)
+    assert v.shape == f.shape == (7,) and np.isclose(float(v[6]), CFG.speed * y[ctl.HIP_ROLL])
+    assert float(f[6]) == pytest.approx(np.clip(CFG.force_gain * abs(y[ctl.HIP_ROLL]), CFG.force_min, CFG.force_max))
 
 
 def test_fixed_normalisation_ablation():
