@@ -80,6 +80,8 @@ class SimConfig:
     impratio: float = _f(200.0, lo=1.0, hi=1e4)
     contact_timeconst: float = _f(0.01, lo=0.0, lo_open=True, hi=1.0)
     chunk_steps: int = _f(50, lo=1, hi=10000, doc="steps per early-exit check")
+    # "fused": one MJX position stage per step serves the controller and the step (rollout.world_step).
+    step: str = _f("fused", choices=("fused", "separate"))
     # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
     terrain: str = _f("flat", choices=("flat", "rough"))
     terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,
@@ -114,6 +116,9 @@ class GAConfig:
     sigma_source: str = _f("parent", choices=("parent", "slot"))
     sigma_floor: float = _f(0.01, lo=0.0, lo_open=True, doc="sigma <= 0 is reset to this")
     winner_last_fraction: float = _f(0.1, lo=0.0, lo_open=True, hi=1.0)
+    # The elites pass unchanged into the next generation; the rollout is deterministic, so by default
+    # their outcome is kept instead of simulating them again (20 % fewer worlds per generation).
+    reevaluate_elites: bool = _f(False, doc="simulate the unchanged elites again every generation")
 
 
 @dataclass(frozen=True)

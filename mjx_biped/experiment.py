@@ -239,11 +239,28 @@ def _state_arrays(state: ga.GAState) -> dict[str, np.ndarray]:
 
 
 def save_checkpoint(path: Path, cfg: ExperimentConfig, state: ga.GAState, curves: np.ndarray,
-                    elapsed: float) -> None:
+                    elapsed: float, elites: rollout.Outcome | None = None) -> None:
+    """``elites``: the outcomes of the current elites (kept so they need not be simulated again)."""
     buf = io.BytesIO()
+    extra = {} if elites is None else {f"elites.{k}": np.asarray(v) for k, v in vars(elites).items()}
     np.savez(buf, format=np.array(CHECKPOINT_FORMAT), config=np.array(json.dumps(cfg.to_dict())),
-             curves=curves, elapsed=np.array(elapsed), **_state_arrays(state))
+             curves=curves, elapsed=np.array(elapsed), **_state_arrays(state), **extra)
     _atomic_write(path, buf.getvalue())
+
+
+def load_elites(path: Path) -> rollout.Outcome | None:
+    """The elites' outcomes stored with a checkpoint, if any."""
+    with np.load(path, allow_pickle=False) as z:
+        if "elites.fitness" not in z.files:
+            return None
+        return rollout.Outcome(**{k: np.array(z[f"elites.{k}"]) for k in rollout.Outcome.__dataclass_fields__})
+
+
+def elite_outcomes(out: rollout.Outcome, n_elites: int) -> rollout.Outcome:
+    """The outcomes of the ``n_elites`` best of each run, in :func:`ga.tell`'s order (stable, best first)."""
+    f = np.asarray(out.fitness, np.float32)
+    order = np.argsort(-np.where(np.isfinite(f), f, -np.inf), axis=1, kind="stable")[:, :n_elites]
+    return jax.tree.map(lambda x: np.take_along_axis(np.asarray(x), order, axis=1), out)
 
 
 def load_checkpoint(path: Path, cfg: ExperimentConfig | None = None) -> tuple[ExperimentConfig, ga.GAState, np.ndarray, float]:
@@ -338,6 +355,7 @@ class _Member:
     curves: list
     elapsed: float
     keys: tuple
+    elites: rollout.Outcome | None = None  # outcomes of the current elites (ga.reevaluate_elites = false)
 
     @property
     def gen(self) -> int:
@@ -352,6 +370,7 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str) -> _Member:
     if resume and ckpt.is_file():
         _, state, curves, elapsed = load_checkpoint(ckpt, cfg)
         curves = list(curves)
+        elites = load_elites(ckpt)
     elif resume is True:
         raise CheckpointError(f"--resume: no checkpoint at {ckpt}")
     else:
@@ -361,10 +380,10 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str) -> _Member:
         state = ga.init(k_init, cfg.ga, cfg.runs, None if seed is None else jnp.asarray(seed), ctl.layout_of(cfg))
         if seed is not None:  # A19: preloaded runs start at the albatross leg length
             state = dataclasses.replace(state, body=state.body.at[..., 0].set(1.0))
-        curves, elapsed = [], 0.0
+        curves, elapsed, elites = [], 0.0, None
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "config.json", cfg.to_dict())
-    return _Member(cfg, out, jax.device_put(state, jax.devices()[0]), curves, elapsed, (k_init, k_ask))
+    return _Member(cfg, out, jax.device_put(state, jax.devices()[0]), curves, elapsed, (k_init, k_ask), elites)
 
 
 def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str = False,
@@ -401,7 +420,7 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     while min(mb.gen for mb in members) <= n_gen:
         gen = min(mb.gen for mb in members)
         tg = time.perf_counter()
-        genomes, bodies = [], []
+        genomes, bodies, skip = [], [], []
         for mb in members:
             if gen == 0 or mb.gen != gen:  # a member ahead (after a partial stop) re-scores its population
                 g, b = mb.state.genomes, mb.state.body
@@ -409,7 +428,15 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
                 g, b = ga.ask(jax.random.fold_in(mb.keys[1], gen), mb.state, mb.cfg.ga, ctl.layout_of(mb.cfg))
             genomes.append(g)
             bodies.append(b)
-        outcomes = jax.block_until_ready(ev(genomes, bodies))
+            # ga.ask keeps the elites in the first slots, unchanged: with reevaluate_elites off their
+            # stored outcomes stand in for a second, identical simulation (the rollout is deterministic).
+            n_el = ga.sizes(mb.cfg.ga)[1] if (mb.gen == gen and gen > 0 and mb.elites is not None
+                                                and not mb.cfg.ga.reevaluate_elites) else 0
+            skip.append(n_el)
+        outcomes = jax.block_until_ready(ev([g[:, k:] for g, k in zip(genomes, skip)],
+                                            [b[:, k:] for b, k in zip(bodies, skip)]))
+        outcomes = [o if k == 0 else jax.tree.map(lambda e, x: np.concatenate([e, x], axis=1), mb.elites, o)
+                    for mb, o, k in zip(members, outcomes, skip)]
         dt = time.perf_counter() - tg
         gen_times.append(dt)
         recent = gen_times[1:][-5:] or gen_times
@@ -422,6 +449,7 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
             if mb.gen != gen:
                 continue
             mb.state = ga.tell(mb.state, g, b, o.fitness, mb.cfg.ga)
+            mb.elites = elite_outcomes(o, ga.sizes(mb.cfg.ga)[1])
             rows = curve_rows(gen, o)
             mb.curves.append(rows)
             mb.elapsed += dt
@@ -434,7 +462,7 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
                 + (f"  non-finite {nf}" if nf else "")
                 + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta)}")
             if done or stopping or gen % c.checkpoint_every == 0:
-                save_checkpoint(mb.out / "checkpoint.npz", c, mb.state, np.stack(mb.curves), mb.elapsed)
+                save_checkpoint(mb.out / "checkpoint.npz", c, mb.state, np.stack(mb.curves), mb.elapsed, mb.elites)
                 _write_results(mb.out, c, mb.state, np.stack(mb.curves), meta, final=done)
         if stopping and not done:
             why = "time limit reached" if stop_after is None or gen < stop_after else "stopped"

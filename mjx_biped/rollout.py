@@ -153,17 +153,41 @@ def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.A
     return ctrl, gain, bias, cs, fallen
 
 
+def _rest_of_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """``mjx.step`` after its position stage (``mjx.fwd_position``): velocity, actuation,
+    acceleration, constraint solve and the implicitfast integration, as ``mjx.forward`` + ``mjx.step``."""
+    d = mjx.sensor_pos(m, d)
+    d = mjx.fwd_velocity(m, d)
+    d = mjx.sensor_vel(m, d)
+    d = mjx.fwd_actuation(m, d)
+    d = mjx.fwd_acceleration(m, d)
+    if d._impl.efc_J.size == 0:
+        d = d.replace(qacc=d.qacc_smooth)
+    else:
+        d = mjx.sensor_acc(m, mjx.solve(m, d))
+    return mjx.implicit(m, d)
+
+
 def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.Array, idx: Indices,
                cfg: ExperimentConfig) -> tuple[mjx.Data, ctl.ControllerState, jax.Array]:
-    """Advance one world by one physics step. Returns (data, controller state, fallen at q_t)."""
-    d = mjx.kinematics(m, d)  # positions at q_t (mjx.step leaves the pre-integration kinematics)
+    """Advance one world by one physics step. Returns (data, controller state, fallen at q_t).
+
+    ``sim.step = "fused"`` runs MJX's position stage (kinematics, collisions, constraints at q_t)
+    once, lets the controller read it, and finishes the step from there; ``"separate"`` computes
+    the kinematics for the controller and then calls ``mjx.step``, which computes them again.
+    Both give the same physics; the fused step saves one kinematics pass.
+    """
+    fused = cfg.sim.step == "fused"
+    d = mjx.fwd_position(m, d) if fused else mjx.kinematics(m, d)
     dof, fall = jnp.asarray(idx.jnt_dof), jnp.asarray(idx.fall_geoms)
     ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg,
                                           m.hfield_data if idx.grid is not None else None)
-    # Per-step actuator switch between implicit servo and pure motor (controller.motor).
+    # Per-step actuator switch between implicit servo and pure motor (controller.motor); the gains
+    # enter only the actuation and the implicit integration, after the position stage.
     m_t = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
                     actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
-    d = mjx.step(m_t, d.replace(ctrl=ctrl.astype(d.ctrl.dtype)))
+    d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
+    d = _rest_of_step(m_t, d) if fused else mjx.step(m_t, d)
     cs = ctl.ControllerState(cs.stance_left, foot_flags(d, idx), cs.prev_body, cs.prev_thigh, cs.prev_interleg)
     return d, cs, fallen
 

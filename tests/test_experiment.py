@@ -81,3 +81,26 @@ def test_max_minutes_checkpoints_and_stops_then_resumes(tmp_path, capsys):
     assert summary["complete"] and summary["runs"][0]["generations"] == 3
     assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(tmp_path / "x"), "--max-minutes", "-1"]) == 2
     assert "--max-minutes" in capsys.readouterr().err
+
+
+def test_elites_keep_their_outcome_instead_of_a_second_simulation(tmp_path, monkeypatch):
+    shapes = []
+    call = experiment.Evaluator.__call__
+
+    def spy(self, genomes, bodies, *a, **k):
+        shapes.append(tuple(genomes[0].shape[:2]))
+        return call(self, genomes, bodies, *a, **k)
+
+    monkeypatch.setattr(experiment.Evaluator, "__call__", spy)
+    cfg = config.resolve(overrides={**TINY, "ga.generations": 2})
+    experiment.evolve(cfg, tmp_path / "skip", log=lambda s: None)
+    assert shapes == [(2, 10), (2, 8), (2, 8)]  # 2 elites of 10 per run are not simulated again
+    shapes.clear()
+    full = config.resolve(overrides={**TINY, "ga.generations": 2, "ga.reevaluate_elites": True})
+    experiment.evolve(full, tmp_path / "full", log=lambda s: None)
+    assert shapes == [(2, 10)] * 3
+    for r in range(2):
+        a, b = (np.load(tmp_path / x / f"run_{r:03d}" / "population.npz") for x in ("skip", "full"))
+        # Same GA trajectory; re-simulated elites differ only by float rounding of the batch layout.
+        assert np.array_equal(a["genomes"], b["genomes"])
+        assert np.allclose(a["fitness"], b["fitness"], atol=1e-3)

@@ -36,7 +36,8 @@ def test_batched_rollout_equals_single_world_rollouts(batched, genomes, trajecto
             fit, fell, steps = _episode_from_trajectory(trajectory, evaluator, idx, genomes[i, j])
             assert int(batched.steps[i, j]) == steps
             assert bool(batched.fell[i, j]) == fell
-            assert np.isclose(float(batched.fitness[i, j]), fit, rtol=1e-5, atol=1e-6)
+            # To XLA:CPU's batch-layout rounding (~1e-5 m after 1 s, results/cpu/batch-position-rounding.txt).
+            assert np.isclose(float(batched.fitness[i, j]), fit, rtol=0, atol=5e-5)
 
 
 def test_mjx_matches_native_mujoco(genomes, trajectory, evaluator, built, tiny_cfg):
