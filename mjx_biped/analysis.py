@@ -215,7 +215,8 @@ def _beyond_section(conds: dict, extras: dict, beyond: list, weights: dict, cros
              "| condition | body | ground | inputs | runs | generations | winner median | winner max | fall rate | U vs def | p | A12 |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     tests = {r["condition"]: r for r in beyond}
-    for n, c in extras.items():
+    rows = ({"def": conds["def"]} if "def" in conds else {}) | extras  # def first: the baseline
+    for n, c in rows.items():
         cfg = c.summary
         t = tests.get(n, {})
         body = ("lateral " if c.layout.lateral else "") + str(cfg.get("morphology", "?"))
