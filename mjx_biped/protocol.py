@@ -22,11 +22,13 @@ PRELOAD_SOURCE = {"sq-p": "sq", "bt-p": "bt"}
 SCALES = {
     # The paper: 20 runs x 150 walkers x 500 generations x 60 s (as in configs/*.toml).
     "paper": {},
-    # Statistically complete (20 runs per condition) but tiny: a few minutes on a 2-core CPU.
-    "smoke": {"runs": 20, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0, "checkpoint_every": 1},
+    # Statistically complete (20 runs per condition) but tiny: a few minutes on a 2-core CPU. At these
+    # sizes compiling a second batch shape costs more than re-simulating the elites, so they are.
+    "smoke": {"runs": 20, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0, "checkpoint_every": 1,
+              "ga.reevaluate_elites": True},
     # The smallest that exercises every step (used by the tests).
     "tiny": {"runs": 2, "ga.population": 10, "ga.generations": 1, "sim.lifetime": 1.0, "sim.chunk_steps": 50,
-             "checkpoint_every": 1},
+             "checkpoint_every": 1, "ga.reevaluate_elites": True},
 }
 
 

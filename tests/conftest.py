@@ -13,8 +13,10 @@ runtime.configure(os.environ.get("MJX_BIPED_CACHE") or Path(__file__).resolve().
                   rendering=True)
 
 # Tiny shape shared by every test that simulates: 2 runs x 10 walkers, 1 s (200 steps).
+# Elites are re-simulated so that every generation has one shape (one compile per program); the
+# default (elites keep their outcome) has its own test in test_experiment.py.
 TINY = {"runs": 2, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0, "sim.chunk_steps": 50,
-        "checkpoint_every": 1, "condition": "tiny"}
+        "checkpoint_every": 1, "condition": "tiny", "ga.reevaluate_elites": True}
 
 
 @pytest.fixture(scope="session")

@@ -177,7 +177,8 @@ def test_beyond_conditions_evolve_evaluate_on_other_ground_and_analyze(tmp_path,
 
     exp = tmp_path / "exp"
     tiny = [f"--set={k}={v}" for k, v in (("runs", 2), ("ga.population", 10), ("ga.generations", 1),
-                                          ("sim.lifetime", 0.5), ("sim.chunk_steps", 50), ("checkpoint_every", 1))]
+                                          ("sim.lifetime", 0.5), ("sim.chunk_steps", 50), ("checkpoint_every", 1),
+                                          ("ga.reevaluate_elites", "true"))]
     assert cli.main(["evolve", "configs/def-lateral-rough.toml", "--out", str(exp / "def-lateral-rough"), *tiny]) == 0
     experiment.evolve(config.resolve(overrides={**TINY, "ga.generations": 1}), exp / "def", log=lambda s: None)
     cond = exp / "def-lateral-rough"
@@ -196,8 +197,9 @@ def test_beyond_conditions_evolve_evaluate_on_other_ground_and_analyze(tmp_path,
     m, _ = model.build(config.resolve(overrides=LATERAL_ROUGH))
     sink = np.zeros(m.nq)
     sink[2] = -0.55
-    forced = robustness.fall_rate(cond / "run_000", 3, start_offset=sink, out=tmp_path / "sunk.json", log=lambda s: None)
-    assert forced["fell"] == 3 and set(forced["steps_per_trial"]) == {1}
+    forced = robustness.fall_rate(cond, 3, start_offset=sink, out=tmp_path / "sunk.json", log=lambda s: None)
+    assert forced["fall_rate_per_run"] == [1.0, 1.0]
+    assert set(json.loads((cond / "run_001" / "fall_rate.json").read_text())["steps_per_trial"]) == {1}
     assert cli.main(["evaluate", str(cond), "--trials", "3", "--terrain-seed", "-1"]) == 2
     # The analysis reports the extra condition against def.
     res = analysis.analyze(exp)

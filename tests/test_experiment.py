@@ -92,9 +92,16 @@ def test_elites_keep_their_outcome_instead_of_a_second_simulation(tmp_path, monk
         return call(self, genomes, bodies, *a, **k)
 
     monkeypatch.setattr(experiment.Evaluator, "__call__", spy)
-    cfg = config.resolve(overrides={**TINY, "ga.generations": 2})
+    cfg = config.resolve(overrides={**TINY, "ga.generations": 2, "ga.reevaluate_elites": False})
     experiment.evolve(cfg, tmp_path / "skip", log=lambda s: None)
     assert shapes == [(2, 10), (2, 8), (2, 8)]  # 2 elites of 10 per run are not simulated again
+    # The elites' outcomes travel in the checkpoint: a stop and --resume changes nothing.
+    experiment.evolve(cfg, tmp_path / "stopped", log=lambda s: None, stop_after=1)
+    experiment.evolve(cfg, tmp_path / "stopped", resume=True, log=lambda s: None)
+    assert shapes[3:] == [(2, 10), (2, 8), (2, 8)]
+    for r in range(2):
+        a, b = (np.load(tmp_path / x / f"run_{r:03d}" / "population.npz") for x in ("skip", "stopped"))
+        assert all(np.array_equal(a[k], b[k]) for k in ("genomes", "body", "fitness"))
     shapes.clear()
     full = config.resolve(overrides={**TINY, "ga.generations": 2, "ga.reevaluate_elites": True})
     experiment.evolve(full, tmp_path / "full", log=lambda s: None)
