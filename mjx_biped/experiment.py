@@ -85,25 +85,28 @@ class Evaluator:
         """
         if not self.batched:
             return self.mx
-        parts = []
+        parts, terrain_key = [], []
         body_fields = tuple(f for f in self.fields if f != "hfield_data")
         for i, (c, lf, b) in enumerate(zip(self.cfgs, self.legs, bodies)):
             n_runs, pop = np.shape(b)[:2]
             mult = np.asarray(b)[..., 0].reshape(-1) if c.body.leg_gene else \
                 np.full(n_runs * pop, c.body.leg_multiplier)
-            part = lf(mult, body_fields)
+            parts.append(lf(mult, body_fields))
             if self.rough:
                 seeds = c.sim.terrain_seed + np.arange(n_runs) if terrain_seeds is None else terrain_seeds[i]
-                part["hfield_data"] = np.repeat(self._terrains(c, tuple(int(x) for x in seeds)), pop, axis=0)
-            parts.append(part)
-        fields = {f: np.concatenate([p[f] for p in parts]) for f in self.fields}
-        return model.batch_model(self.mx, fields)[0]
+                terrain_key.append((i, tuple(int(x) for x in seeds), int(pop)))
+        fields = {f: np.concatenate([p[f] for p in parts]) for f in body_fields}
+        mb = model.batch_model(self.mx, {**fields, **({"hfield_data": self._terrains(tuple(terrain_key))}
+                                                      if self.rough else {})})[0]
+        return mb
 
-    def _terrains(self, c: ExperimentConfig, seeds: tuple[int, ...]) -> np.ndarray:
-        """(len(seeds), nhfielddata) height fields, computed once per condition and seeds."""
-        key = (c.condition, seeds)
+    def _terrains(self, key: tuple) -> jax.Array:
+        """(worlds, nhfielddata) height fields of every world, on the device(s): built and placed once
+        per layout of conditions, seeds and population (the terrains do not change between generations)."""
         if key not in self._terrain_cache:
-            self._terrain_cache[key] = model.terrain_data(c, np.array(seeds))
+            data = np.concatenate([np.repeat(model.terrain_data(self.cfgs[i], np.array(seeds)), pop, axis=0)
+                                   for i, seeds, pop in key])
+            self._terrain_cache[key] = self.shard.put(data.astype(np.float32))
         return self._terrain_cache[key]
 
     def __call__(self, genomes: list[jax.Array], bodies: list[jax.Array],
@@ -122,7 +125,8 @@ class Evaluator:
         # Commit the batch to the device(s) so every generation hits the same compiled program.
         weights = self.shard.put(rollout.genome_weights(flat, ctl.layout_of(self.cfgs[0])))
         if self.batched:
-            mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields})
+            mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields
+                                  if f != "hfield_data"})  # the terrains are placed once (_terrains)
         out = self.shard.gather(self.fn(mx, self.data0, weights))
         out = jax.tree.map(lambda x: np.asarray(x)[:n], out)  # host arrays: the GA state lives on one device
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
