@@ -106,8 +106,7 @@ def load_condition(exp_dir: Path, name: str) -> Condition | None:
     except (runs_store.RunsError, OSError, KeyError, ValueError):
         return None
     cfg = json.loads((d / "config.json").read_text()) if (d / "config.json").is_file() else {}
-    layout = ctl.Layout(lateral=bool(cfg.get("body", {}).get("lateral", False)),
-                        inputs=cfg.get("controller", {}).get("inputs", "local"))
+    layout = runs_store.layout(d)
     falls = [json.loads(f.read_text())["fall_rate"] for f in sorted(d.glob("run_*/fall_rate.json"))]
     return Condition(
         name=name,

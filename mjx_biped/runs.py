@@ -26,17 +26,17 @@ def read_summary(exp_dir: str | Path) -> dict:
         raise RunsError(f"{p}: unreadable ({e})") from e
 
 
-def genome_size(exp_dir: str | Path) -> int:
-    """Genes per controller genome of the experiment's layout (114 unless body.lateral)."""
+def layout(exp_dir: str | Path):
+    """The experiment's :class:`~mjx_biped.controller.Layout`, from its config.json (the paper's if absent)."""
     from .controller import Layout
 
     p = Path(exp_dir) / "config.json"
     try:
         cfg = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError):
-        return Layout().genome_size
+        return Layout()
     return Layout(lateral=bool(cfg.get("body", {}).get("lateral", False)),
-                  inputs=cfg.get("controller", {}).get("inputs", "local")).genome_size
+                  inputs=cfg.get("controller", {}).get("inputs", "local"))
 
 
 def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
@@ -48,7 +48,7 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     runs = sorted(s["runs"], key=lambda r: r["run"])
     if n_runs is not None and len(runs) < n_runs:
         raise RunsError(f"{exp_dir}: has {len(runs)} runs, {n_runs} needed (one winner per run)")
-    expected = genome_size(exp_dir)
+    expected = layout(exp_dir).genome_size
     out = []
     for r in runs[:n_runs]:
         p = Path(exp_dir) / f"run_{r['run']:03d}" / "winner.json"
