@@ -49,9 +49,11 @@ def _genomes(n: int, layout: ctl.Layout = ctl.PAPER_LAYOUT, seed: int = 0) -> np
 def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2) -> dict:
     """One record: compile time and per-step latency of the full rollout at ``batch`` worlds."""
     m, idx = model.build(cfg)
-    mx = mjx.put_model(m)
-    d0 = mjx.make_data(mx)
-    fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps)
+    from .experiment import put_model
+
+    mx = put_model(m, cfg.sim.impl)
+    d0 = mjx.make_data(m, impl="jax")
+    fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
     lay = ctl.layout_of(cfg)
     w = jax.device_put(rollout.genome_weights(jnp.asarray(_genomes(batch, lay)), lay), jax.devices()[0])
     t0 = time.perf_counter()
@@ -100,6 +102,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
         settings = {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
                     "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
                     "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
+                    "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else "warp",
                     "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
                     **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.terrain == "rough" else {})}
         for b in batches:
@@ -118,9 +121,14 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
 
 
 def _settings(text: str) -> dict:
-    """'3/6' -> solver iterations 3, line-search iterations 6."""
-    it, ls = (int(x) for x in text.split("/"))
-    return {"sim.iterations": it, "sim.ls_iterations": ls}
+    """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp."""
+    impl, _, its = text.rpartition(":")
+    try:
+        it, ls = (int(x) for x in its.split("/"))
+    except ValueError:
+        raise config.ConfigError(f"--settings {text!r}: expected ITERATIONS/LS_ITERATIONS, optionally "
+                                 "prefixed by an implementation (jax: or warp:)") from None
+    return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": impl or "jax"}
 
 
 def evolved_genomes(exp_dir: str | Path, top: int) -> tuple[config.ExperimentConfig, np.ndarray, np.ndarray]:

@@ -41,7 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", help="output directory (default: the run directory)")
     pc = sub.add_parser("bench-physics", help="admissibility of fast solver settings: fitness ranks vs a reference")
     pc.add_argument("exp_dir", help="a finished (short) evolution whose final populations supply the genomes")
-    pc.add_argument("--settings", nargs="+", default=["2/4", "3/6", "4/8"], help="iterations/ls_iterations to test")
+    pc.add_argument("--settings", nargs="+", default=["2/4", "3/6", "4/8"], help="iterations/ls_iterations to test, on MJX-JAX (3/6) or MJX-Warp (warp:3/6)")
     pc.add_argument("--reference", default="8/16", help="high-accuracy setting (default 8/16)")
     pc.add_argument("--top", type=int, default=3, help="genomes taken per run (best first)")
     pc.add_argument("--lifetime", type=float, help="episode length in s (default: the experiment's)")

@@ -82,6 +82,10 @@ class SimConfig:
     chunk_steps: int = _f(50, lo=1, hi=10000, doc="steps per early-exit check")
     # "fused": one MJX position stage per step serves the controller and the step (rollout.world_step).
     step: str = _f("fused", choices=("fused", "separate"))
+    # MJX's implementation: "jax" (XLA, any device) or "warp" (MuJoCo Warp kernels through XLA's FFI,
+    # for NVIDIA GPUs; needs warp-lang, the mujoco-mjx[warp] extra). Warp runs its own whole step,
+    # so sim.step does not apply to it, and it reads foot contacts geometrically (rollout.feet_touching).
+    impl: str = _f("jax", choices=("jax", "warp"))
     # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
     terrain: str = _f("flat", choices=("flat", "rough"))
     terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,
@@ -258,6 +262,9 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
     if cfg.n_steps < 1:
         raise ConfigError(f"sim.lifetime: {cfg.sim.lifetime} is shorter than one sim.timestep")
+    if cfg.sim.impl == "warp" and cfg.sim.terrain != "flat":
+        # MJX-Warp keeps one height-field array for all worlds; the runs' own terrains need per-world data.
+        raise ConfigError("sim.impl: 'warp' supports sim.terrain = 'flat' only (allowed with rough: 'jax')")
     return cfg
 
 

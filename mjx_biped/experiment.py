@@ -65,16 +65,19 @@ class Evaluator:
         else:
             self.legs = None
             m, idx = model.build(cfgs[0])
-        self.mx = mjx.put_model(m)
-        self.data0 = mjx.make_data(self.mx)
+        self.mx = put_model(m, cfgs[0].sim.impl)
+        self.data0 = mjx.make_data(m, impl="jax")  # one world's start state (rollout.data_batcher)
         # The union over the group: every world carries every field any member varies.
         # qpos0 always travels per world, so start poses can be perturbed (robustness.fall_rate).
         self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields}
                                    | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
-        self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes)
+        self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes, mj_model=m)
         self.shard = Sharding()
+        if cfgs[0].sim.impl == "warp" and self.shard.n_devices > 1:
+            raise ConfigError(f"sim.impl: 'warp' runs on one device (found {self.shard.n_devices}); "
+                              "allowed on several: 'jax'")
         self.mx, self.data0 = self.shard.replicate((self.mx, self.data0))
 
     def model_for(self, bodies: list[np.ndarray], terrain_seeds: list[np.ndarray] | None = None) -> mjx.Model:
@@ -132,6 +135,24 @@ class Evaluator:
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
         return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
                 for a, b, s in zip(sizes[:-1], sizes[1:], shapes)]
+
+
+def put_model(m: Any, impl: str) -> mjx.Model:
+    """``mjx.put_model`` for ``sim.impl``; a missing warp-lang is reported as a config error."""
+    if impl == "warp":
+        from mujoco.mjx import warp as mjx_warp
+
+        if not mjx_warp.WARP_INSTALLED:
+            raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]'); "
+                              "allowed without it: 'jax'")
+        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+        mx = mjx.put_model(m, impl=impl)
+        # A solver that stops at its iteration limit is the fixed-cost setting we chose (as in MJX-JAX,
+        # which is silent about it); buffer overflows still warn.
+        quiet = int(mx.opt._impl.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        return mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=quiet)))
+    return mjx.put_model(m, impl=impl)
 
 
 class Sharding:

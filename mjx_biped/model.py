@@ -311,10 +311,18 @@ class LegFields:
 
 
 def batch_model(mx, fields: dict[str, np.ndarray]):
-    """An ``mjx.Model`` whose ``fields`` carry a leading world axis, and its vmap in_axes tree."""
+    """An ``mjx.Model`` whose ``fields`` carry a leading world axis, and its vmap in_axes tree.
+
+    ``fields`` hold MjModel-shaped rows; each is reshaped to the ``mjx.Model``'s own layout of the
+    field (MJX-Warp stores ``geom_aabb`` as (ngeom, 2, 3), MuJoCo as (ngeom, 6): centre, half sizes).
+    """
     import jax
     import jax.numpy as jnp
 
-    mb = mx.tree_replace({f: jnp.asarray(v, getattr(mx, f).dtype) for f, v in fields.items()})
+    def rows(f, v):
+        ref = getattr(mx, f)
+        return jnp.asarray(v, ref.dtype).reshape((np.shape(v)[0],) + ref.shape)
+
+    mb = mx.tree_replace({f: rows(f, v) for f, v in fields.items()})
     axes = jax.tree.map(lambda _: None, mx).tree_replace({f: 0 for f in fields})
     return mb, axes

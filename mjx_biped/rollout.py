@@ -118,6 +118,20 @@ def touching_terrain(geom_xpos: jax.Array, geom_xmat: jax.Array, half_size: jax.
     return jnp.any(corners[..., 2] < ground, axis=-1)
 
 
+def feet_touching(d: Any, idx: Indices, foot_half: jax.Array, hfield: jax.Array | None = None) -> jax.Array:
+    """(2,) bool: foot L / R below the ground at q_t, from kinematics alone.
+
+    On flat ground this is exactly when the box-plane collider reports a penetrating foot contact
+    (:func:`foot_flags`), so an implementation whose contacts are not per world (MJX-Warp keeps one
+    buffer for all worlds) reads the feet this way.
+    """
+    feet = jnp.asarray(idx.foot_geoms)
+    xmat = jnp.reshape(d.geom_xmat, (-1, 3, 3))[feet]
+    if idx.grid is None:
+        return touching(d.geom_xpos[feet], xmat, foot_half)
+    return touching_terrain(d.geom_xpos[feet], xmat, foot_half, hfield, idx.grid)
+
+
 def foot_flags(d: mjx.Data, idx: Indices) -> jax.Array:
     """(2,) bool: any penetrating contact of foot L / R with the floor at q_t."""
     c = d._impl.contact
@@ -177,33 +191,70 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     the kinematics for the controller and then calls ``mjx.step``, which computes them again.
     Both give the same physics; the fused step saves one kinematics pass.
     """
-    fused = cfg.sim.step == "fused"
+    warp = cfg.sim.impl == "warp"
+    fused = cfg.sim.step == "fused" and not warp
     d = mjx.fwd_position(m, d) if fused else mjx.kinematics(m, d)
     dof, fall = jnp.asarray(idx.jnt_dof), jnp.asarray(idx.fall_geoms)
-    ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg,
-                                          m.hfield_data if idx.grid is not None else None)
+    hfield = m.hfield_data if idx.grid is not None else None
+    ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg, hfield)
+    if warp:
+        feet = feet_touching(d, idx, m.geom_size[jnp.asarray(idx.foot_geoms)], hfield)
     # Per-step actuator switch between implicit servo and pure motor (controller.motor); the gains
     # enter only the actuation and the implicit integration, after the position stage.
     m_t = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
                     actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
     d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
     d = _rest_of_step(m_t, d) if fused else mjx.step(m_t, d)
-    cs = ctl.ControllerState(cs.stance_left, foot_flags(d, idx), cs.prev_body, cs.prev_thigh, cs.prev_interleg)
+    if not warp:
+        feet = foot_flags(d, idx)  # the step collided at q_t
+    cs = ctl.ControllerState(cs.stance_left, feet, cs.prev_body, cs.prev_thigh, cs.prev_interleg)
     return d, cs, fallen
 
 
+def warp_capacity(mj_model: Any) -> tuple[int, int]:
+    """(contacts, constraint rows) per world for MJX-Warp's buffers: twice what MJX-JAX allocates
+    statically for the same model (the maxima of its collision functions), so nothing overflows."""
+    d = mjx.make_data(mj_model, impl="jax")
+    return 2 * int(d._impl.contact.dist.shape[0]), 2 * int(d._impl.efc_J.shape[0])
+
+
+def data_batcher(cfg: ExperimentConfig, mj_model: Any = None) -> Callable[[mjx.Data, int], mjx.Data]:
+    """``batch(data0, n)``: ``n`` copies of one world's initial data, for use inside jit.
+
+    MJX-Warp data is allocated under ``vmap`` from the compiled ``mj_model`` (one contact buffer
+    serves all worlds); its start state (qpos, qvel) is taken from ``data0``.
+    """
+    def broadcast(x, n):
+        return jnp.broadcast_to(x, (n,) + jnp.shape(x))
+
+    if cfg.sim.impl == "jax":
+        return lambda data0, n: jax.tree.map(lambda x: broadcast(x, n), data0)
+    if mj_model is None:
+        raise ValueError("sim.impl = 'warp' needs the compiled MjModel (mj_model=...)")
+    ncon, nefc = warp_capacity(mj_model)
+
+    def batch(data0: mjx.Data, n: int) -> mjx.Data:
+        d = jax.vmap(lambda _: mjx.make_data(mj_model, impl="warp", naconmax=n * ncon, njmax=nefc))(jnp.arange(n))
+        return d.replace(qpos=broadcast(data0.qpos, n).astype(d.qpos.dtype),
+                         qvel=broadcast(data0.qvel, n).astype(d.qvel.dtype))
+
+    return batch
+
+
 def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
-                  n_steps: int | None = None) -> Callable:
+                  n_steps: int | None = None, mj_model: Any = None) -> Callable:
     """Build ``evaluate(model, data0, weights) -> Outcome``, jitted.
 
     ``weights`` is (N, 6, 19); ``data0`` one world's initial :class:`mjx.Data` (broadcast to N).
     ``model_axes`` is the in_axes tree of ``model`` (None: every world shares one model).
-    ``early_exit=False`` always runs the full lifetime (for benchmarks).
+    ``early_exit=False`` always runs the full lifetime (for benchmarks). ``mj_model`` (the compiled
+    MjModel) is needed with ``sim.impl = "warp"`` (:func:`data_batcher`).
     """
     n_steps = cfg.n_steps if n_steps is None else n_steps
     chunk = min(cfg.sim.chunk_steps, n_steps)
     step = partial(world_step, idx=idx, cfg=cfg)
     vstep = jax.vmap(step, in_axes=(model_axes, 0, 0, 0))
+    batch_data = data_batcher(cfg, mj_model)
 
     def advance(m, w, carry: _Carry, _):
         d, cs, fallen = vstep(m, carry.data, carry.cs, w)
@@ -225,7 +276,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array) -> Outcome:
         n = weights.shape[0]
         batch = lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x))
-        d = jax.tree.map(batch, data0)
+        d = batch_data(data0, n)
         if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
             d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
         cs = jax.tree.map(batch, ctl.initial_state())
@@ -244,20 +295,24 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     return evaluate
 
 
-def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int) -> Callable:
+def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model: Any = None) -> Callable:
     """Build ``trajectory(model, data0, weights) -> (qpos (n_steps+1, nq), fallen (n_steps,))`` for one
-    world, ignoring termination: for checks against native MuJoCo and for replays."""
-    step = partial(world_step, idx=idx, cfg=cfg)
+    world, ignoring termination: for checks against native MuJoCo and for replays.
+    (A batch of one world, so that MJX-Warp runs it too; ``mj_model`` as in :func:`make_evaluate`.)"""
+    step = jax.vmap(partial(world_step, idx=idx, cfg=cfg), in_axes=(None, 0, 0, None))
+    batch_data = data_batcher(cfg, mj_model)
 
     @jax.jit
     def trajectory(m, data0, weights):
         def body(c, _):
             d, cs = c
             d, cs, fallen = step(m, d, cs, weights)
-            return (d, cs), (d.qpos, fallen)
+            return (d, cs), (d.qpos[0], fallen[0])
 
-        _, (qpos, fallen) = jax.lax.scan(body, (data0, ctl.initial_state()), None, length=n_steps)
-        return jnp.concatenate([data0.qpos[None], qpos]), fallen
+        d = batch_data(data0, 1)
+        cs = jax.tree.map(lambda x: x[None], ctl.initial_state())
+        _, (qpos, fallen) = jax.lax.scan(body, (d, cs), None, length=n_steps)
+        return jnp.concatenate([data0.qpos[None].astype(qpos.dtype), qpos]), fallen
 
     return trajectory
 

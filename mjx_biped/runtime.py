@@ -22,7 +22,8 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     - ``MJX_BIPED_COORDINATOR`` (host:port), ``MJX_BIPED_NUM_PROCESSES``, ``MJX_BIPED_PROCESS_ID``:
       when set, ``jax.distributed.initialize`` joins this process to a multi-host run.
     - The persistent cache (``MJX_BIPED_CACHE`` or ``~/.cache/mjx_biped/jax``) makes a second
-      run of the same shapes skip the 7-40 s MJX compile.
+      run of the same shapes skip the 7-40 s MJX compile; MJX-Warp's compiled kernels go to its
+      ``warp`` subfolder (``WARP_CACHE_PATH``, unless set).
     """
     # Headless rendering backend, read when MuJoCo is first imported: EGL on a GPU, else OSMesa.
     # Only where the library exists: MuJoCo's import fails for a backend whose library is missing.
@@ -46,6 +47,7 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
                                    process_id=int(os.environ["MJX_BIPED_PROCESS_ID"]))
     path = Path(cache_dir or os.environ.get("MJX_BIPED_CACHE") or Path.home() / ".cache" / "mjx_biped" / "jax")
     path.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault("WARP_CACHE_PATH", str(path / "warp"))
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

@@ -1,0 +1,111 @@
+"""MJX-Warp (``sim.impl = "warp"``) against MJX-JAX on the same model, on CPU (Warp's CPU backend).
+
+Warp reads foot contacts from kinematics (``rollout.feet_touching``) because its contact buffer is
+shared by all worlds; the first test checks that this equals the contact-based flags of MJX-JAX.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+from scipy import stats
+
+from conftest import TINY, random_genomes
+from mjx_biped import config, controller as ctl, experiment, model, rollout
+
+warp = pytest.importorskip("warp", reason="warp-lang is part of the test extra (pyproject.toml)")
+
+
+@pytest.fixture(scope="module")
+def warp_cfg():
+    return config.resolve(overrides={**TINY, "sim.impl": "warp"})
+
+
+@pytest.fixture(scope="module")
+def genomes(tiny_cfg):
+    return random_genomes(np.random.default_rng(7), (tiny_cfg.runs, tiny_cfg.ga.population))
+
+
+def test_geometric_foot_flags_equal_floor_contacts(tiny_cfg, built, evaluator, genomes):
+    """On flat ground 'foot box below z = 0 at q_t' is exactly 'a penetrating foot-floor contact at q_t'."""
+    m, idx = built
+    feet = jnp.asarray(idx.foot_geoms)
+
+    @jax.jit
+    def flags(mx, d0, w):
+        def body(c, _):
+            d, cs = c
+            d_next, cs_next, _ = rollout.world_step(mx, d, cs, w, idx, tiny_cfg)
+            kin = mjx.kinematics(mx, d)
+            geo = rollout.touching(kin.geom_xpos[feet], jnp.reshape(kin.geom_xmat, (-1, 3, 3))[feet],
+                                   mx.geom_size[feet])
+            return (d_next, cs_next), (cs_next.feet, geo)
+
+        return jax.lax.scan(body, (d0, ctl.initial_state()), None, length=tiny_cfg.n_steps)[1]
+
+    n_contact_steps = 0
+    for g in genomes[0, :3]:
+        contact, geo = (np.asarray(a) for a in flags(evaluator.mx, evaluator.data0,
+                                                      rollout.genome_weights(jnp.asarray(g))))
+        assert np.array_equal(contact, geo)
+        n_contact_steps += int(contact.any(axis=1).sum())
+    assert n_contact_steps > 100  # the feet do touch down: the comparison is not vacuous
+
+
+def test_warp_trajectory_matches_jax(warp_cfg, built, trajectory, evaluator, genomes):
+    """One world, 200 steps: MJX-Warp and MJX-JAX (both float32) stay within float rounding."""
+    m, idx = built
+    traj = rollout.make_trajectory(warp_cfg, idx, warp_cfg.n_steps, mj_model=m)
+    mx = experiment.put_model(m, "warp")
+    for g in genomes[1, :2]:
+        w = rollout.genome_weights(jnp.asarray(g))
+        q_w, fell_w = (np.asarray(a) for a in traj(mx, evaluator.data0, w))
+        q_j, fell_j = (np.asarray(a) for a in trajectory(evaluator.mx, evaluator.data0, w))
+        assert np.abs(q_w - q_j)[:100].max() < 1e-4
+        assert np.abs(q_w - q_j).max() < 1e-2
+        assert np.array_equal(fell_w, fell_j)
+
+
+def test_warp_evaluator_ranks_like_jax(warp_cfg, evaluator, genomes):
+    """The batched Warp episode (early exit, falls, fitness) against MJX-JAX's on 20 walkers."""
+    g = genomes.copy()
+    g[:, ::2] *= 30.0  # strong reflexes: some walkers fall within the tiny 1 s lifetime
+    ev = experiment.Evaluator([warp_cfg])
+    out_w = ev([jnp.asarray(g)], [None])[0]
+    out_j = evaluator([jnp.asarray(g)], [None])[0]
+    f_w, f_j = np.asarray(out_w.fitness).ravel(), np.asarray(out_j.fitness).ravel()
+    assert stats.spearmanr(f_w, f_j).statistic > 0.98
+    assert np.median(np.abs(f_w - f_j)) < 2e-3
+    assert np.mean(np.asarray(out_w.steps) == np.asarray(out_j.steps)) >= 0.9
+    assert np.asarray(out_j.fell).any()  # falls happen, so early exit and the fall rule are exercised
+
+
+def test_per_world_leg_fields_in_warp_layout(tiny_cfg):
+    """Per-individual leg fields land in MJX-Warp's field layout (geom_aabb (ngeom, 2, 3)) and equal
+    the fields of a Warp model compiled for that multiplier."""
+    cfg = dataclasses.replace(tiny_cfg, body=dataclasses.replace(tiny_cfg.body, leg_gene=True))
+    lf = model.LegFields(cfg)
+    mx = experiment.put_model(lf.m1, "warp")
+    mb, _ = model.batch_model(mx, lf(np.array([1.0, 1.6])))
+    ref = experiment.put_model(model.build(cfg, 1.6)[0], "warp")
+    for f in lf.fields:
+        got, want = np.asarray(getattr(mb, f))[1], np.asarray(getattr(ref, f))
+        assert got.shape == want.shape, f
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6, err_msg=f)
+
+
+def test_warp_config_errors(monkeypatch, built):
+    with pytest.raises(config.ConfigError, match="sim.impl"):
+        config.resolve(overrides={"sim.impl": "warp", "sim.terrain": "rough"})
+    with pytest.raises(config.ConfigError, match="sim.impl"):
+        config.resolve(overrides={"sim.impl": "cuda"})
+    from mujoco.mjx import warp as mjx_warp
+
+    monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
+    with pytest.raises(config.ConfigError, match="warp-lang"):
+        experiment.put_model(built[0], "warp")
