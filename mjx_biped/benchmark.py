@@ -114,7 +114,8 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                 r.update({**_stamp(), "device": dev,
                           "jax": meta["jax"], "mujoco": meta["mujoco"], "body": body, "physics": settings})
                 records.append(r)
-                log(f"{body:4s} {r['engine']:6s} batch {b:6d}  {r['latency_ms']:8.3f} ms/step  "
+                engine = r["engine"] + ("-warp" if r["engine"] == "mjx" and cfg.sim.impl == "warp" else "")
+                log(f"{body:4s} {engine:8s} batch {b:6d}  {r['latency_ms']:8.3f} ms/step  "
                     f"{r['individual_steps_per_s']:12.0f} indiv-steps/s  compile {r['compile_s']:6.1f} s")
             _append(out, recs)
     return records
