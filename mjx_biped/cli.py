@@ -114,8 +114,10 @@ def _reproduce(args) -> int:
 
     runtime.configure()
     try:
-        protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
-                           time_limit=_seconds(args.max_minutes))
+        with runtime.compile_events() as xla:
+            protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
+                               time_limit=_seconds(args.max_minutes))
+        print(xla.summary())
     except (ConfigError, FileExistsError) as e:
         return _error(e)
     return 0
@@ -223,7 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     from .experiment import CheckpointError, evolve
 
     try:
-        evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes))
+        with runtime.compile_events() as xla:
+            evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes))
+        print(xla.summary())
     except CheckpointError as e:
         print(f"mjx-biped: error: {e}", file=sys.stderr)
         return 2

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import platform
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 
@@ -49,8 +51,53 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     path.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("WARP_CACHE_PATH", str(path / "warp"))
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    # Every program is cached, however quick to build, so a second run of the same shapes compiles nothing.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+@dataclass
+class CompileEvents:
+    """XLA compilations and persistent-cache loads seen while a :func:`compile_events` block ran."""
+
+    requests: int = 0        # programs jit needed (built or loaded)
+    seconds: float = 0.0     # spent building or loading them
+    cache_hits: int = 0      # of which loaded from the persistent cache
+
+    @property
+    def compiled(self) -> int:
+        """Programs XLA had to build."""
+        return self.requests - self.cache_hits
+
+    def summary(self) -> str:
+        return (f"XLA: {self.compiled} program(s) compiled, {self.cache_hits} loaded from the persistent "
+                f"cache ({self.seconds:.1f} s)")
+
+
+@contextmanager
+def compile_events():
+    """Count compilations and cache hits through ``jax.monitoring`` (so a warm-cache run can show
+    that it compiled nothing)."""
+    from jax import monitoring
+
+    ev = CompileEvents()
+
+    def on_duration(event: str, duration: float, **_):
+        if event == "/jax/core/compile/backend_compile_duration":  # a build or a cache load
+            ev.requests += 1
+            ev.seconds += duration
+
+    def on_event(event: str, **_):
+        if event == "/jax/compilation_cache/cache_hits":
+            ev.cache_hits += 1
+
+    monitoring.register_event_duration_secs_listener(on_duration)
+    monitoring.register_event_listener(on_event)
+    try:
+        yield ev
+    finally:
+        monitoring.unregister_event_duration_listener(on_duration)
+        monitoring.unregister_event_listener(on_event)
 
 
 def versions() -> dict[str, str]:

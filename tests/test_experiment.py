@@ -111,3 +111,26 @@ def test_elites_keep_their_outcome_instead_of_a_second_simulation(tmp_path, monk
         # Same GA trajectory; re-simulated elites differ only by float rounding of the batch layout.
         assert np.array_equal(a["genomes"], b["genomes"])
         assert np.allclose(a["fitness"], b["fitness"], atol=1e-3)
+
+
+def test_second_run_with_a_warm_cache_compiles_nothing(tmp_path):
+    """The persistent compilation cache: a second evolution of the same shapes loads every program."""
+    import os
+    import re
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MJX_BIPED_CACHE": str(tmp_path / "cache")}
+    counts = []
+    for i in range(2):
+        r = subprocess.run([sys.executable, "-m", "mjx_biped.cli", "evolve", "configs/quick.toml",
+                            "--set", "runs=2", "--set", "ga.population=10", "--set", "ga.generations=1",
+                            "--set", "sim.lifetime=0.25", "--out", str(tmp_path / f"run{i}")],
+                           env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        m = re.search(r"XLA: (\d+) program\(s\) compiled, (\d+) loaded", r.stdout)
+        assert m, r.stdout
+        counts.append((int(m.group(1)), int(m.group(2))))
+    (built_1, loaded_1), (built_2, loaded_2) = counts
+    assert built_1 > 0 and loaded_1 == 0
+    assert built_2 == 0 and loaded_2 == built_1
