@@ -121,7 +121,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
     return records
 
 
-def _settings(text: str) -> dict:
+def parse_setting(text: str) -> dict:
     """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp."""
     impl, _, its = text.rpartition(":")
     try:
@@ -129,6 +129,8 @@ def _settings(text: str) -> dict:
     except ValueError:
         raise config.ConfigError(f"--settings {text!r}: expected ITERATIONS/LS_ITERATIONS, optionally "
                                  "prefixed by an implementation (jax: or warp:)") from None
+    if impl not in ("", "jax", "warp"):
+        raise config.ConfigError(f"--settings {text!r}: implementation {impl!r} is not one of jax, warp")
     return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": impl or "jax"}
 
 
@@ -155,11 +157,13 @@ def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top:
 
     from . import experiment
 
+    for s in [reference, *settings]:  # refuse a malformed setting before any compute
+        parse_setting(s)
     base, genomes, body = evolved_genomes(exp_dir, top)
     meta = runtime.versions()
 
     def fitness(setting: str) -> np.ndarray:
-        over = {**_settings(setting), "runs": 1, "ga.population": len(genomes)}
+        over = {**parse_setting(setting), "runs": 1, "ga.population": len(genomes)}
         if lifetime:
             over["sim.lifetime"] = lifetime
         cfg = config.resolve(base.to_dict(), over)

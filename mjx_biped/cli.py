@@ -182,9 +182,14 @@ def main(argv: list[str] | None = None) -> int:
 
         if not (Path(args.exp_dir) / "config.json").is_file():
             return _error(f"bench-physics: {args.exp_dir} is not an experiment directory")
-        runtime.configure()
         from . import benchmark
 
+        try:
+            for s in [args.reference, *args.settings]:
+                benchmark.parse_setting(s)
+        except ConfigError as e:
+            return _error(e)
+        runtime.configure()
         benchmark.physics_check(args.exp_dir, args.settings, args.reference, args.top, args.out, args.lifetime)
         return 0
     if args.command == "reproduce":

@@ -27,3 +27,40 @@ def test_bench_rejects_bad_values(capsys):
     assert "--batches" in capsys.readouterr().err
     assert cli.main(["bench", "--bodies", "emu"]) == 2
     assert "body.morphology" in capsys.readouterr().err
+
+
+def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg):
+    """bench-physics on a stored experiment: MJX-Warp 4/8 against MJX-JAX 4/8 on the same genomes."""
+    import numpy as np
+    import pytest
+
+    from conftest import random_genomes
+    from mjx_biped import benchmark, config
+
+    pytest.importorskip("warp")
+    exp = tmp_path / "exp"
+    rng = np.random.default_rng(3)
+    for r in range(tiny_cfg.runs):
+        (exp / f"run_{r:03d}").mkdir(parents=True)
+        np.savez(exp / f"run_{r:03d}" / "population.npz", genomes=random_genomes(rng, (10,)) * 20.0,
+                 body=np.ones((10, 2), np.float32), fitness=np.zeros(10, np.float32))
+    (exp / "config.json").write_text(json.dumps(tiny_cfg.to_dict()))
+    out = tmp_path / "physics.jsonl"
+    recs = benchmark.physics_check(exp, ["warp:4/8"], "4/8", top=5, out=str(out), log=lambda *_: None)
+    saved = [json.loads(line) for line in out.read_text().splitlines()]
+    assert saved == recs and len(recs) == 1
+    r = recs[0]
+    assert r["setting"] == "warp:4/8" and r["reference"] == "4/8" and r["n_genomes"] == 10
+    assert r["spearman"] > 0.95 and r["admissible"] and r["median_rel_diff"] < 0.01
+    with pytest.raises(config.ConfigError, match="--settings"):
+        benchmark.physics_check(exp, ["four/eight"], "4/8", top=5, out=None)
+
+
+def test_bench_physics_refuses_bad_settings_before_compute(tmp_path, capsys, monkeypatch):
+    from mjx_biped import runtime
+
+    monkeypatch.setattr(runtime, "configure", lambda *a, **k: (_ for _ in ()).throw(AssertionError("compute")))
+    (tmp_path / "config.json").write_text("{}")
+    for bad in (["--settings", "4-8"], ["--settings", "cuda:4/8"], ["--reference", "x"]):
+        assert cli.main(["bench-physics", str(tmp_path), *bad]) == 2
+        assert "--settings" in capsys.readouterr().err
