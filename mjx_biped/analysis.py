@@ -248,6 +248,33 @@ def _fmt(x, spec=".4g"):
     return "–" if x is None else format(x, spec)
 
 
+def _progress(d: Path) -> tuple[int, int] | None:
+    """(generations evaluated, target) of an unfinished condition, from its checkpointed summary."""
+    try:
+        s = runs_store.read_summary(d)
+        return max((r["generations"] for r in s["runs"]), default=0), int(s["generations_target"])
+    except (runs_store.RunsError, KeyError, TypeError, ValueError):
+        return None
+
+
+def _parts_section(exp: Path) -> list[str]:
+    """The compute sessions that made the experiment (``parts.jsonl``, one line per reproduce call)."""
+    p = exp / "parts.jsonl"
+    if not p.is_file():
+        return []
+    parts = [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+    lines = ["", "## Compute parts", "", "Each `mjx-biped reproduce` call, with the generation each condition had reached "
+             "when it ended.", "", "| started (UTC) | wall time | device | jax / mujoco | settings | generations reached |",
+             "|---|---|---|---|---|---|"]
+    for r in parts:
+        over = ", ".join(f"{k}={v}" for k, v in r.get("overrides", {}).items()) or "preset defaults"
+        gens = ", ".join(f"{k} {v}" for k, v in r.get("generations", {}).items()) or "none"
+        lines.append(f"| {r['started']} | {r['wall_s'] / 60:.1f} min | {r['device']} | {r['jax']} / {r['mujoco']} | "
+                     f"{r.get('scale', '?')} scale; {over} | {gens} |")
+    lines.append(f"\nTotal: {len(parts)} part(s), {sum(r['wall_s'] for r in parts) / 3600:.2f} h of wall time.")
+    return lines
+
+
 def analyze(exp_dir: str | Path) -> dict:
     """Write REPORT.md, stats.json, weights.json and the figures into ``exp_dir``."""
     exp = Path(exp_dir)
@@ -283,10 +310,13 @@ def analyze(exp_dir: str | Path) -> dict:
             leg = f"{np.median(c.legs):.3f}" if c.leg_gene else "fixed"
             lines.append(f"| {n} | {c.winners.size} | {c.curves.shape[1] - 1} | {np.median(c.winners):.3f} | "
                          f"{c.winners.min():.3f} | {c.winners.max():.3f} | {leg} |")
+        elif (progress := _progress(exp / n)) is not None:
+            lines.append(f"| {n} | in progress | {progress[0]} of {progress[1]} | | | | |")
         else:
             lines.append(f"| {n} | missing | | | | | |")
     if missing:
         lines += ["", f"Missing conditions (not found or not finished): {', '.join(missing)}."]
+    lines += _parts_section(exp)
     lines += ["", "## Mann-Whitney U tests (one-tailed, exact, no correction)", "",
               "| comparison | n1, n2 | U | p | A12 | paper U | paper p |", "|---|---|---|---|---|---|---|"]
     for r in comparisons:

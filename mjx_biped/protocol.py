@@ -7,6 +7,8 @@ Every group resumes from its checkpoints, so the protocol can be stopped at any 
 
 from __future__ import annotations
 
+import json
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
@@ -18,6 +20,7 @@ CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 STAGES = ((("def",), ("sq", "sq-r"), ("bt", "bt-r")), (("sq-p",), ("bt-p",)))
 PRELOAD_SOURCE = {"sq-p": "sq", "bt-p": "bt"}
+CONDITIONS_IN_ORDER = tuple(n for stage in STAGES for group in stage for n in group)
 
 SCALES = {
     # The paper: 20 runs x 150 walkers x 500 generations x 60 s (as in configs/*.toml).
@@ -70,15 +73,52 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     likely end past it. Either way the function then returns None.
     """
     import time
-    from . import experiment
 
     exp = Path(exp_dir)
     if exp.exists() and any(exp.iterdir()) and not resume:
         raise FileExistsError(f"--out {exp}: not empty; use --resume to continue it")
     validate(exp, scale, config_dir, overrides)
     exp.mkdir(parents=True, exist_ok=True)
-    done_groups = 0
+    started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
+    try:
+        finished = _run_stages(exp, scale, config_dir, overrides, log, stop_after_groups, time_limit, t0)
+    finally:
+        _log_part(exp, scale, overrides, started, time.perf_counter() - t0)
+    if not finished:
+        return None
+    result = analysis.analyze(exp)
+    log(f"analysis written to {exp / 'REPORT.md'}")
+    return result
+
+
+def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, wall_s: float) -> None:
+    """Append this call's record to ``parts.jsonl``: when, how long, on what, and how far each condition got
+    (a full-scale protocol spans many machine sessions; REPORT.md lists them)."""
+    from . import runtime
+
+    v = runtime.versions()
+    gens = {}
+    for n in CONDITIONS_IN_ORDER:
+        try:
+            s = runs_store.read_summary(exp / n)
+            gens[n] = max((r["generations"] for r in s["runs"]), default=0)
+        except (runs_store.RunsError, KeyError):
+            continue
+    rec = {"started": started.isoformat(timespec="seconds"), "wall_s": round(wall_s, 1), "scale": scale,
+           "overrides": overrides or {}, "device": v["device"], "jax": v["jax"], "mujoco": v["mujoco"],
+           "generations": gens}
+    with open(exp / "parts.jsonl", "a") as f:
+        f.write(json.dumps(rec) + "\n")
+
+
+def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None, log: Callable[[str], None],
+                stop_after_groups: int | None, time_limit: float | None, t0: float) -> bool:
+    """Evolve the groups still to do; True when every condition is complete."""
+    import time
+    from . import experiment
+
+    done_groups = 0
     for stage in STAGES:
         for group in stage:
             todo = [n for n in group if not _complete(exp / n)]
@@ -91,14 +131,12 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
             left = None if time_limit is None else time_limit - (time.perf_counter() - t0)
             if left is not None and left <= 0:
                 log("time limit reached; continue with --resume")
-                return None
+                return False
             experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left)
             if not all(_complete(exp / n) for n in todo):
-                return None
+                return False
             done_groups += 1
             if stop_after_groups is not None and done_groups >= stop_after_groups:
                 log("stopping early (stop_after_groups); continue with --resume")
-                return None
-    result = analysis.analyze(exp)
-    log(f"analysis written to {exp / 'REPORT.md'}")
-    return result
+                return False
+    return True

@@ -54,6 +54,14 @@ def test_reproduce_resumes_and_finishes_every_condition(reproduction):
     for n, t in done_first.items():  # finished groups are not run again
         assert (out / n / "summary.json").stat().st_mtime_ns == t
     assert any("already complete" in line for line in log)
+    # Each call left a record of itself: the stopped one saw def, sq, sq-r at their last generation only.
+    parts = [json.loads(line) for line in (out / "parts.jsonl").read_text().splitlines()]
+    assert len(parts) == 2
+    assert parts[0]["generations"] == {"def": 1, "sq": 1, "sq-r": 1} and parts[0]["scale"] == "tiny"
+    assert set(parts[1]["generations"]) == set(analysis.CONDITIONS) and parts[1]["wall_s"] > 0
+    assert "jax" in parts[0] and "device" in parts[0]
+    report = (out / "REPORT.md").read_text()
+    assert "## Compute parts" in report and "Total: 2 part(s)" in report
     # Preloaded runs start from the sq / bt winners of this protocol.
     for p, src in (("sq-p", "sq"), ("bt-p", "bt")):
         cfg = json.loads((out / p / "config.json").read_text())
@@ -83,6 +91,13 @@ def test_missing_conditions_are_reported_not_crashed_on(reproduction, tmp_path):
     stats = json.loads((part / "stats.json").read_text())
     assert stats[0]["U"] is not None and stats[1]["U"] is None and stats[1]["missing"] == ["bt"]
     assert "Missing conditions" in (part / "REPORT.md").read_text()
+    # A condition stopped mid-way (checkpointed summary, not complete) shows how far it got.
+    shutil.copytree(out / "bt", part / "bt")
+    summary = json.loads((part / "bt" / "summary.json").read_text())
+    summary["complete"] = False
+    (part / "bt" / "summary.json").write_text(json.dumps(summary))
+    analysis.analyze(part)
+    assert "| bt | in progress | 1 of 1 |" in (part / "REPORT.md").read_text()
     assert cli.main(["analyze", str(tmp_path / "nothing")]) == 2
 
 
