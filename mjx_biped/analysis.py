@@ -248,15 +248,6 @@ def _fmt(x, spec=".4g"):
     return "–" if x is None else format(x, spec)
 
 
-def _progress(d: Path) -> tuple[int, int] | None:
-    """(generations evaluated, target) of an unfinished condition, from its checkpointed summary."""
-    try:
-        s = runs_store.read_summary(d)
-        return max((r["generations"] for r in s["runs"]), default=0), int(s["generations_target"])
-    except (runs_store.RunsError, KeyError, TypeError, ValueError):
-        return None
-
-
 def _parts_section(exp: Path) -> list[str]:
     """The compute sessions that made the experiment (``parts.jsonl``, one line per reproduce call)."""
     p = exp / "parts.jsonl"
@@ -310,10 +301,12 @@ def analyze(exp_dir: str | Path) -> dict:
             leg = f"{np.median(c.legs):.3f}" if c.leg_gene else "fixed"
             lines.append(f"| {n} | {c.winners.size} | {c.curves.shape[1] - 1} | {np.median(c.winners):.3f} | "
                          f"{c.winners.min():.3f} | {c.winners.max():.3f} | {leg} |")
-        elif (progress := _progress(exp / n)) is not None:
-            lines.append(f"| {n} | in progress | {progress[0]} of {progress[1]} | | | | |")
         else:
-            lines.append(f"| {n} | missing | | | | | |")
+            try:
+                gen, target = runs_store.progress(exp / n)  # stopped mid-way: how far it got
+                lines.append(f"| {n} | in progress | {gen} of {target} | | | | |")
+            except runs_store.RunsError:
+                lines.append(f"| {n} | missing | | | | | |")
     if missing:
         lines += ["", f"Missing conditions (not found or not finished): {', '.join(missing)}."]
     lines += _parts_section(exp)

@@ -101,9 +101,8 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
     gens = {}
     for n in CONDITIONS_IN_ORDER:
         try:
-            s = runs_store.read_summary(exp / n)
-            gens[n] = max((r["generations"] for r in s["runs"]), default=0)
-        except (runs_store.RunsError, KeyError):
+            gens[n] = runs_store.progress(exp / n)[0]
+        except runs_store.RunsError:
             continue
     rec = {"started": started.isoformat(timespec="seconds"), "wall_s": round(wall_s, 1), "scale": scale,
            "overrides": overrides or {}, "device": v["device"], "jax": v["jax"], "mujoco": v["mujoco"],

@@ -26,6 +26,15 @@ def read_summary(exp_dir: str | Path) -> dict:
         raise RunsError(f"{p}: unreadable ({e})") from e
 
 
+def progress(exp_dir: str | Path) -> tuple[int, int]:
+    """(last generation evaluated, generations target) of an experiment, finished or not."""
+    s = read_summary(exp_dir)
+    try:
+        return max((r["generations"] for r in s["runs"]), default=0), int(s["generations_target"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise RunsError(f"{exp_dir}: summary.json lacks runs/generations ({e})") from e
+
+
 def layout(exp_dir: str | Path):
     """The experiment's :class:`~mjx_biped.controller.Layout`, from its config.json (the paper's if absent)."""
     from .controller import Layout
@@ -43,8 +52,8 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     """Winner records (genome, body, fitness, ...) of a finished experiment, run by run."""
     s = read_summary(exp_dir)
     if not s.get("complete"):
-        raise RunsError(f"{exp_dir}: experiment is not finished (generation "
-                        f"{max((r['generations'] for r in s['runs']), default=0)} of {s.get('generations_target')})")
+        gen, target = progress(exp_dir)
+        raise RunsError(f"{exp_dir}: experiment is not finished (generation {gen} of {target})")
     runs = sorted(s["runs"], key=lambda r: r["run"])
     if n_runs is not None and len(runs) < n_runs:
         raise RunsError(f"{exp_dir}: has {len(runs)} runs, {n_runs} needed (one winner per run)")

@@ -143,3 +143,18 @@ def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
     assert forced["fell"] == 6 and forced["fall_rate"] == 1.0 and set(forced["steps_per_trial"]) == {1}
     assert cli.main(["evaluate", str(run), "--trials", "0"]) == 2
     assert "--trials" in capsys.readouterr().err
+
+
+def test_progress_of_an_unfinished_experiment(tmp_path):
+    from mjx_biped import runs
+
+    (tmp_path / "summary.json").write_text(json.dumps(
+        {"complete": False, "generations_target": 500, "runs": [{"run": 0, "generations": 7}, {"run": 1, "generations": 6}]}))
+    assert runs.progress(tmp_path) == (7, 500)
+    with pytest.raises(runs.RunsError, match="not finished \\(generation 7 of 500\\)"):
+        runs.read_winners(tmp_path)
+    with pytest.raises(runs.RunsError, match="no summary.json"):
+        runs.progress(tmp_path / "absent")
+    (tmp_path / "summary.json").write_text(json.dumps({"complete": False}))
+    with pytest.raises(runs.RunsError, match="lacks"):
+        runs.progress(tmp_path)

@@ -41,9 +41,7 @@ def test_geometric_foot_flags_equal_floor_contacts(tiny_cfg, built, evaluator, g
         def body(c, _):
             d, cs = c
             d_next, cs_next, _ = rollout.world_step(mx, d, cs, w, idx, tiny_cfg)
-            kin = mjx.kinematics(mx, d)
-            geo = rollout.touching(kin.geom_xpos[feet], jnp.reshape(kin.geom_xmat, (-1, 3, 3))[feet],
-                                   mx.geom_size[feet])
+            geo = rollout.feet_touching(mjx.kinematics(mx, d), idx, mx.geom_size[feet])
             return (d_next, cs_next), (cs_next.feet, geo)
 
         return jax.lax.scan(body, (d0, ctl.initial_state()), None, length=tiny_cfg.n_steps)[1]
