@@ -8,6 +8,7 @@ from pathlib import Path
 
 from . import runs
 from .config import ConfigError, load, parse_override
+from .watchdog import DEFAULT_STALL_MINUTES
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -24,6 +25,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
     e.add_argument("--max-minutes", type=float, metavar="M",
                    help="checkpoint and stop before a generation would end past M minutes (continue with --resume)")
+    e.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
+                   help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
+                        "minutes with the process idle (default %(default)g; 0: off)")
     r = sub.add_parser("reproduce", help="run the paper's protocol (7 conditions x 20 runs) and analyse it")
     r.add_argument("--out", default="runs/reproduction", help="protocol directory (default runs/reproduction)")
     r.add_argument("--scale", default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
@@ -31,6 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     r.add_argument("--max-minutes", type=float, metavar="M",
                    help="checkpoint and stop before a generation would end past M minutes (continue with --resume)")
+    r.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
+                   help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
+                        "minutes with the process idle (default %(default)g; 0: off)")
     a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
     a.add_argument("dir", help="protocol directory holding one sub-directory per condition")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
@@ -93,6 +100,12 @@ def _seconds(minutes: float | None) -> float | None:
     return None if minutes is None else 60.0 * minutes
 
 
+def _stall_seconds(minutes: float) -> float | None:
+    if not minutes >= 0:
+        raise ConfigError(f"--stall-minutes: {minutes} is out of range [0, inf) (0 turns the check off)")
+    return 60.0 * minutes or None
+
+
 def _error(msg) -> int:
     print(f"mjx-biped: error: {msg}", file=sys.stderr)
     return 2
@@ -108,6 +121,7 @@ def _reproduce(args) -> int:
             raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
         protocol.validate(out, args.scale, overrides=overrides)
         _seconds(args.max_minutes)
+        _stall_seconds(args.stall_minutes)
     except ConfigError as e:
         return _error(e)
     from . import runtime
@@ -116,7 +130,7 @@ def _reproduce(args) -> int:
     try:
         with runtime.compile_events() as xla:
             protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
-                               time_limit=_seconds(args.max_minutes))
+                               time_limit=_seconds(args.max_minutes), stall_timeout=_stall_seconds(args.stall_minutes))
         print(xla.summary())
     except (ConfigError, FileExistsError) as e:
         return _error(e)
@@ -210,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
             overrides["preload"] = args.preload
         cfg = load(args.config, overrides)
         _seconds(args.max_minutes)
+        _stall_seconds(args.stall_minutes)
         if cfg.preload and not args.resume:
             try:
                 runs.read_winners(cfg.preload, cfg.runs)
@@ -231,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         with runtime.compile_events() as xla:
-            evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes))
+            evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes),
+                   stall_timeout=_stall_seconds(args.stall_minutes))
         print(xla.summary())
     except CheckpointError as e:
         print(f"mjx-biped: error: {e}", file=sys.stderr)

@@ -13,6 +13,7 @@ Layout of an experiment directory::
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -30,6 +31,7 @@ from mujoco import mjx
 
 from . import controller as ctl
 from . import ga, model, rollout, runtime
+from . import watchdog as wd
 from . import runs as runs_store
 from .config import ConfigError, ExperimentConfig, flatten, from_dict
 
@@ -364,10 +366,11 @@ def _fmt_eta(s: float) -> str:
 
 def evolve(cfg: ExperimentConfig, out_dir: str | os.PathLike, resume: bool = False,
            log: Callable[[str], None] | None = None, stop_after: int | None = None,
-           per_world_fields: bool | None = None, time_limit: float | None = None) -> ga.GAState:
+           per_world_fields: bool | None = None, time_limit: float | None = None,
+           stall_timeout: float | None = wd.DEFAULT_STALL_SECONDS) -> ga.GAState:
     """Evolve ``cfg.runs`` runs of one condition into ``out_dir`` (see :func:`evolve_group`)."""
     return evolve_group([cfg], [out_dir], resume=resume, log=log, stop_after=stop_after,
-                        per_world_fields=per_world_fields, time_limit=time_limit)[0]
+                        per_world_fields=per_world_fields, time_limit=time_limit, stall_timeout=stall_timeout)[0]
 
 
 @dataclass
@@ -413,7 +416,8 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str) -> _Member:
 
 def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str = False,
                  log: Callable[[str], None] | None = None, stop_after: int | None = None,
-                 per_world_fields: bool | None = None, time_limit: float | None = None) -> list[ga.GAState]:
+                 per_world_fields: bool | None = None, time_limit: float | None = None,
+                 stall_timeout: float | None = wd.DEFAULT_STALL_SECONDS) -> list[ga.GAState]:
     """Evolve several conditions of one body topology in lockstep, batched into one rollout.
 
     Each condition keeps its own GA state, seed and directory, so the results are those of
@@ -423,7 +427,10 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     waits for the others). ``stop_after`` stops (with a checkpoint) after that generation index,
     as a kill would; used to test resumption. ``time_limit`` (seconds from the call) stops the same
     way, with a checkpoint, before a generation that would likely end past it: for machines lent
-    by the command (each GPU call here is at most 10 minutes).
+    by the command (each GPU call here is at most 10 minutes). ``stall_timeout`` (seconds; None or
+    0: off) arms a :class:`~mjx_biped.watchdog.Watchdog`: a generation that makes no progress for
+    that long (and 10x the previous generation's time, with the process idle on a CPU) ends the
+    process with a message and exit code :data:`~mjx_biped.watchdog.EXIT_STALLED`.
     """
     log = log or (lambda s: print(s, flush=True) if jax.process_index() == 0 else None)
     if len({c.ga.generations for c in cfgs}) != 1:
@@ -442,6 +449,28 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
         + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else ""))
     t_setup = time.perf_counter() - t0
     gen_times: list[float] = []
+    names = ", ".join(c.condition for c in cfgs)
+    where = {"gen": min(mb.gen for mb in members), "ckpt": [mb.gen - 1 for mb in members]}
+    describe = lambda: (f"generation {where['gen']} of {names} (last checkpoints: "
+                        + ", ".join(f"{mb.out / 'checkpoint.npz'} at generation {g}" if g >= 0 else f"none in {mb.out}"
+                                    for mb, g in zip(members, where["ckpt"])) + ")")
+    with contextlib.ExitStack() as guard:
+        dog = guard.enter_context(wd.Watchdog(stall_timeout, describe, require_idle=jax.default_backend() == "cpu")) \
+            if stall_timeout else None
+        stopped = _generations(members, ev, n_gen, log, stop_after, time_limit, t0, gen_times, meta, where, dog)
+    if stopped:
+        return [mb.state for mb in members]
+    for mb in members:
+        log(f"[{mb.cfg.condition}] done: winners "
+            f"{', '.join(f'{float(f):.3f}' for f in np.asarray(mb.state.winner_fitness))} -> {mb.out}")
+    log(f"setup {t_setup:.1f} s, evolution {sum(gen_times):.1f} s")
+    return [mb.state for mb in members]
+
+
+def _generations(members: list[_Member], ev: Evaluator, n_gen: int, log: Callable[[str], None],
+                 stop_after: int | None, time_limit: float | None, t0: float, gen_times: list[float],
+                 meta: dict, where: dict, dog: wd.Watchdog | None) -> bool:
+    """The generation loop of :func:`evolve_group`; True if it stopped before the last generation."""
     while min(mb.gen for mb in members) <= n_gen:
         gen = min(mb.gen for mb in members)
         tg = time.perf_counter()
@@ -488,13 +517,13 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
                 + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta)}")
             if done or stopping or gen % c.checkpoint_every == 0:
                 save_checkpoint(mb.out / "checkpoint.npz", c, mb.state, np.stack(mb.curves), mb.elapsed, mb.elites)
+                where["ckpt"][members.index(mb)] = gen
                 _write_results(mb.out, c, mb.state, np.stack(mb.curves), meta, final=done)
+        if dog is not None:
+            dog.progress()
+        where["gen"] = min(mb.gen for mb in members)
         if stopping and not done:
             why = "time limit reached" if stop_after is None or gen < stop_after else "stopped"
             log(f"{why} after generation {gen}; continue with --resume")
-            return [mb.state for mb in members]
-    for mb in members:
-        log(f"[{mb.cfg.condition}] done: winners "
-            f"{', '.join(f'{float(f):.3f}' for f in np.asarray(mb.state.winner_fitness))} -> {mb.out}")
-    log(f"setup {t_setup:.1f} s, evolution {sum(gen_times):.1f} s")
-    return [mb.state for mb in members]
+            return True
+    return False

@@ -15,6 +15,7 @@ from typing import Callable
 from . import analysis, config
 from . import runs as runs_store
 from .config import ExperimentConfig
+from .watchdog import DEFAULT_STALL_SECONDS
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
@@ -65,12 +66,14 @@ def _complete(d: Path) -> bool:
 
 def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, config_dir: Path = CONFIG_DIR,
               overrides: dict | None = None, log: Callable[[str], None] = print,
-              stop_after_groups: int | None = None, time_limit: float | None = None) -> dict | None:
+              stop_after_groups: int | None = None, time_limit: float | None = None,
+              stall_timeout: float | None = DEFAULT_STALL_SECONDS) -> dict | None:
     """Run (or continue) the protocol into ``exp_dir`` and finish with the analysis.
 
     ``stop_after_groups`` stops after that many groups have been evolved in this call (to test
     resumption); ``time_limit`` (seconds) stops with checkpoints when the next generation would
-    likely end past it. Either way the function then returns None.
+    likely end past it. Either way the function then returns None. ``stall_timeout``: see
+    :func:`~mjx_biped.experiment.evolve_group`.
     """
     import time
 
@@ -82,7 +85,8 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     try:
-        finished = _run_stages(exp, scale, config_dir, overrides, log, stop_after_groups, time_limit, t0)
+        finished = _run_stages(exp, scale, config_dir, overrides, log, stop_after_groups, time_limit, t0,
+                               stall_timeout)
     finally:
         _log_part(exp, scale, overrides, started, time.perf_counter() - t0)
     if not finished:
@@ -112,7 +116,8 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
 
 
 def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None, log: Callable[[str], None],
-                stop_after_groups: int | None, time_limit: float | None, t0: float) -> bool:
+                stop_after_groups: int | None, time_limit: float | None, t0: float,
+                stall_timeout: float | None = DEFAULT_STALL_SECONDS) -> bool:
     """Evolve the groups still to do; True when every condition is complete."""
     import time
     from . import experiment
@@ -131,7 +136,8 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
             if left is not None and left <= 0:
                 log("time limit reached; continue with --resume")
                 return False
-            experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left)
+            experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left,
+                                    stall_timeout=stall_timeout)
             if not all(_complete(exp / n) for n in todo):
                 return False
             done_groups += 1

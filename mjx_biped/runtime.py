@@ -15,8 +15,13 @@ def _gl_library_present(name: str) -> bool:
     return ctypes.util.find_library(name) is not None
 
 
-def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = False) -> None:
-    """Set XLA flags and JAX's persistent compilation cache.
+def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = False,
+              cpu_lapack: bool = False) -> None:
+    """Set XLA flags, CPU linear algebra and JAX's persistent compilation cache.
+
+    - CPU Cholesky / triangular solves without LAPACK (:mod:`mjx_biped.cpu_linalg`): jaxlib's
+      batched LAPACK calls can deadlock XLA-CPU's thread pool (issue 13). ``cpu_lapack=True``
+      keeps JAX's LAPACK path, only to reproduce that (``scripts/cpu_hang_stress.py``).
 
     - ``--xla_cpu_multi_thread_eigen=false``: a vmapped ``mjx.step`` inside ``lax.scan`` wedges
       XLA-CPU's Eigen pool at batch >= 600 (mjx-notes section 5.4). It only affects CPU.
@@ -41,6 +46,10 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
         os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
     import jax
 
+    if not cpu_lapack:
+        from . import cpu_linalg
+
+        cpu_linalg.install()
     # Multi-host: every process runs the same command; JAX joins them into one device mesh.
     coordinator = os.environ.get("MJX_BIPED_COORDINATOR")
     if coordinator:
