@@ -1,0 +1,112 @@
+#!/usr/bin/env bash
+# Everything a GPU machine needs, in one script: unpack the carried packages (if any), then run a
+# named job with its output under $OUT (default ./gpu-out), in a few files.
+#
+#   scripts/gpu_run.sh JOB [ARGS]
+#     unpack             only unpack (and keep warp's first part for the next call)
+#     bench-jax          MJX-JAX: bench sq at 3,000 and 21,000 worlds (fused and separate step), def at
+#                        3,000; a full-size sq generation pair (20 x 150 x 60 s: generation 0, then 1 with
+#                        the elites kept) and def with and without elite re-simulation
+#     bench-warp         MJX-Warp: the same sq/def bench; bench-physics at 10 s on the genomes of bench-jax's
+#                        sq run: warp vs warp (determinism), warp and 3/6 vs MJX-JAX 4/8
+#     gen-warp           MJX-Warp: the full-size sq generation pair
+#     physics EXP_DIR    bench-physics on EXP_DIR: 3/6, warp:4/8, 4/8 against 8/16 and 8/16 against 16/32, 10 s
+#     reproduce MINUTES  one part of the paper's protocol (scripts/reproduce_part.sh)
+#   Each job writes $OUT/JOB.log (all output) and $OUT/JOB.jsonl (bench records); reproduce also
+#   $OUT/paper.tgz. A failed measurement is reported in the log and the job goes on with the next.
+#   GPU_RUN_DRY=1 prints the commands instead of running them (after unpacking; tests/test_gpu_run.py);
+#   GPU_RUN_CARRY (default .carry) and GPU_RUN_STASH (default /tmp/mjx_biped_gpu) move the folders.
+#
+# On the device tool's bare GPU machine (no network, no MuJoCo): run scripts/pack_gpu.sh here first,
+# then make these calls, the second within the machine's 30 s warm window of the first:
+#   1  carry [".carry/g1"]  command: scripts/gpu_run.sh bench-jax     (MuJoCo unpacked; warp part 1 kept in /tmp)
+#   2  carry [".carry/g2"]  command: scripts/gpu_run.sh bench-warp    (warp.so reassembled: sim.impl=warp works)
+# Later calls on the same warm machine need no carry. If call 2 finds no part 1 (the machine was
+# given back between the calls), it says so and stops: repeat call 1 with the job "unpack".
+#
+# On a GPU machine of your own, with network: pip install -e ".[warp]" (plus jax[cuda13]), then run
+# any job the same way; nothing is unpacked when .carry/ is absent.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES}
+shift
+out=${OUT:-$PWD/gpu-out}
+mkdir -p "$out"
+stash=${GPU_RUN_STASH:-/tmp/mjx_biped_gpu}
+carry=${GPU_RUN_CARRY:-.carry}
+py=${PYTHON:-python3}
+mkdir -p "$stash"
+
+unpack() {
+  local site=$stash/site
+  if [ -f $carry/g1/base.tar.xz ] && [ ! -f "$site/.base" ]; then
+    mkdir -p "$site" && xz -dc -T0 "$carry/g1/base.tar.xz" | tar x -C "$site" && touch "$site/.base"
+  fi
+  if [ -f "$carry/g1/warpso.xz.1" ]; then cp "$carry/g1/warpso.xz.1" "$stash/"; fi
+  if [ -f "$carry/g2/warpso.xz.2" ] && [ ! -f "$site/warp/bin/warp.so" ]; then
+    if [ ! -f "$stash/warpso.xz.1" ]; then
+      echo "gpu_run: warp part 1 is not on this machine (it was given back after call 1): carry .carry/g1 again" >&2
+      exit 3
+    fi
+    cat "$stash/warpso.xz.1" "$carry/g2/warpso.xz.2" | xz -dc -T0 > "$site/warp/bin/warp.so.tmp"
+    mv "$site/warp/bin/warp.so.tmp" "$site/warp/bin/warp.so"
+  fi
+  if [ -f "$site/.base" ]; then export PYTHONPATH=$site:$PWD; else export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}; fi
+  export PYTHONUNBUFFERED=1 MJX_BIPED_CACHE=${MJX_BIPED_CACHE:-$stash/cache}
+}
+
+mb() {  # one measurement: a failure is logged and the job goes on
+  if [ -n "${GPU_RUN_DRY:-}" ]; then echo "mjx-biped $*"; return; fi
+  "$py" -m mjx_biped.cli "$@" || echo "gpu_run: FAILED (exit $?): mjx-biped $*"
+}
+big=(3000 21000); small=3000; steps=500; life=10
+
+bench() {  # bench IMPL: the issue's bench table for one implementation
+  local impl=$1 rec=$out/$job.jsonl
+  if [ "$impl" = jax ]; then
+    for st in fused separate; do
+      mb bench --bodies sq --batches "${big[@]}" --steps "$steps" --no-native --set sim.impl=jax --set sim.step=$st --out "$rec"
+    done
+  else
+    mb bench --bodies sq --batches "${big[@]}" --steps "$steps" --no-native --set sim.impl=warp --out "$rec"
+  fi
+  mb bench --bodies def --batches "$small" --steps "$steps" --no-native --set sim.impl="$impl" --out "$rec"
+}
+
+generations() {  # generations IMPL: full-size generation pairs (generation 0, then 1 with elites kept)
+  local impl=$1
+  rm -rf "$stash/sq-$impl"
+  mb evolve configs/sq.toml --out "$stash/sq-$impl" --set ga.generations=1 --set sim.impl="$impl"
+  if [ "$impl" = jax ]; then
+    for re in false true; do
+      rm -rf "$stash/def-$impl-re$re"
+      mb evolve configs/def.toml --out "$stash/def-$impl-re$re" --set ga.generations=1 \
+        --set ga.reevaluate_elites=$re --set sim.impl="$impl"
+    done
+  fi
+}
+
+unpack
+case "$job" in
+  unpack) ls -la "$stash" ;;
+  bench-jax)
+    { [ -n "${GPU_RUN_DRY:-}" ] || "$py" -c 'import jax, mujoco; print("devices", jax.devices(), "jax", jax.__version__, "mujoco", mujoco.__version__)'
+      nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>/dev/null || true
+      bench jax; generations jax; } 2>&1 | tee "$out/$job.log" ;;
+  bench-warp)
+    { bench warp
+      mb bench-physics "$stash/sq-jax" --top 20 --lifetime "$life" --settings warp:4/8 --reference warp:4/8 --out "$out/$job.jsonl"
+      mb bench-physics "$stash/sq-jax" --top 20 --lifetime "$life" --settings warp:4/8 3/6 --reference 4/8 --out "$out/$job.jsonl"
+    } 2>&1 | tee "$out/$job.log" ;;
+  gen-warp) generations warp 2>&1 | tee "$out/$job.log" ;;
+  physics)
+    exp=${1:?usage: scripts/gpu_run.sh physics EXP_DIR}
+    { mb bench-physics "$exp" --top 20 --lifetime "$life" --settings 3/6 warp:4/8 4/8 --reference 8/16 --out "$out/$job.jsonl"
+      mb bench-physics "$exp" --top 20 --lifetime "$life" --settings 8/16 --reference 16/32 --out "$out/$job.jsonl"
+    } 2>&1 | tee "$out/$job.log" ;;
+  reproduce)
+    if [ -n "${GPU_RUN_DRY:-}" ]; then echo "scripts/reproduce_part.sh $*"; exit 0; fi
+    MJX_BIPED="$py -m mjx_biped.cli" scripts/reproduce_part.sh "${1:?usage: scripts/gpu_run.sh reproduce MINUTES}" "${@:2}" \
+      2>&1 | tee "$out/$job.log" ;;
+  *) echo "gpu_run: unknown job $job" >&2; exit 2 ;;
+esac

@@ -1,0 +1,88 @@
+"""scripts/gpu_run.sh, dry run on the CPU: unpacking of the carried parts and the jobs' commands."""
+
+from __future__ import annotations
+
+import io
+import lzma
+import os
+import shlex
+import subprocess
+import tarfile
+from pathlib import Path
+
+import numpy as np
+
+from mjx_biped import cli, config
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "gpu_run.sh"
+
+
+def _carry(tmp: Path) -> bytes:
+    """A fake carry: a base archive holding a package and warp's folder, and warp.so in two xz parts."""
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        for name, data in (("fakepkg_gpu/__init__.py", b"X = 42\n"), ("warp/__init__.py", b"")):
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            tar.addfile(info, io.BytesIO(data))
+        d = tarfile.TarInfo("warp/bin")
+        d.type = tarfile.DIRTYPE
+        tar.addfile(d)
+    (tmp / "carry/g1").mkdir(parents=True)
+    (tmp / "carry/g2").mkdir(parents=True)
+    (tmp / "carry/g1/base.tar.xz").write_bytes(lzma.compress(buf.getvalue()))
+    so = np.random.default_rng(0).bytes(50_000)
+    xz = lzma.compress(so)
+    (tmp / "carry/g1/warpso.xz.1").write_bytes(xz[:1000])
+    (tmp / "carry/g2/warpso.xz.2").write_bytes(xz[1000:])
+    return so
+
+
+def _run(tmp: Path, job: str, *args: str, parts=("g1", "g2")) -> subprocess.CompletedProcess:
+    carry = tmp / f"carry-{'-'.join(parts)}"
+    carry.mkdir(exist_ok=True)
+    for p in parts:
+        if not (carry / p).exists():
+            os.symlink(tmp / "carry" / p, carry / p)
+    env = {**os.environ, "GPU_RUN_DRY": "1", "GPU_RUN_CARRY": str(carry), "GPU_RUN_STASH": str(tmp / "stash"),
+           "OUT": str(tmp / "out")}
+    return subprocess.run(["bash", str(SCRIPT), job, *args], capture_output=True, text=True, env=env, timeout=120)
+
+
+def _commands(stdout: str) -> list[list[str]]:
+    return [shlex.split(line)[1:] for line in stdout.splitlines() if line.startswith("mjx-biped ")]
+
+
+def test_call_two_without_part_one_says_so(tmp_path):
+    _carry(tmp_path)
+    r = _run(tmp_path, "bench-warp", parts=("g2",))
+    assert r.returncode == 3 and "part 1 is not on this machine" in r.stderr
+
+
+def test_two_calls_unpack_and_reassemble_then_the_jobs_are_valid_commands(tmp_path):
+    so = _carry(tmp_path)
+    r1 = _run(tmp_path, "bench-jax", parts=("g1",))
+    assert r1.returncode == 0, r1.stderr
+    site = tmp_path / "stash/site"
+    assert (site / "fakepkg_gpu/__init__.py").read_text() == "X = 42\n"
+    assert not (site / "warp/bin/warp.so").exists()
+    r2 = _run(tmp_path, "bench-warp", parts=("g2",))
+    assert r2.returncode == 0, r2.stderr
+    assert (site / "warp/bin/warp.so").read_bytes() == so
+    jax_cmds, warp_cmds = _commands(r1.stdout), _commands(r2.stdout)
+    assert (tmp_path / "out/bench-jax.log").read_text() == r1.stdout
+    flat = [" ".join(c) for c in jax_cmds]
+    assert any("--batches 3000 21000" in c and "sim.step=separate" in c for c in flat)
+    assert any("configs/def.toml" in c and "ga.reevaluate_elites=true" in c for c in flat)
+    assert any("sim.impl=warp" in " ".join(c) for c in warp_cmds)
+    parser = cli._parser()
+    for c in jax_cmds + warp_cmds + _commands(_run(tmp_path, "gen-warp").stdout):
+        args = parser.parse_args(c)  # every command is one the CLI takes, with valid settings
+        assert args.command in ("bench", "evolve", "bench-physics")
+        if args.command == "evolve":
+            config.load(ROOT / args.config, dict(config.parse_override(s) for s in args.overrides))
+        if args.command == "bench":
+            over = dict(config.parse_override(s) for s in args.overrides)
+            for body in args.bodies:
+                config.resolve(overrides={"body.morphology": body, **over})
