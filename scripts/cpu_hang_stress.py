@@ -9,6 +9,9 @@ Workloads:
   batch      the 400-world sq + sq-r batch of the smoke protocol (20 runs x 10 walkers x 2
              conditions, 1 s lifetime), evaluated ``--calls`` times: the shape that hung.
   reproduce  ``mjx-biped reproduce --scale smoke`` into a fresh directory.
+  fitness    not a stress test: the same genomes (100 def and 100 sq walkers, 2 s) evaluated with
+             LAPACK and with the fix, each in its own process (retried if it hangs); prints how far the
+             fitness values differ (float rounding only, if the physics is unchanged).
 
 ``--linalg lapack`` keeps JAX's LAPACK lowerings of Cholesky / triangular solve (the state before
 the fix); ``--linalg xla`` (default) is the project's fix (``mjx_biped.cpu_linalg``).
@@ -42,6 +45,19 @@ def child(args) -> None:
     from mjx_biped import controller as ctl
     from mjx_biped import experiment, protocol
 
+    if args.workload == "fitness":
+        from mjx_biped import config
+
+        res = {}
+        for body in ("def", "sq"):
+            cfg = config.resolve(overrides={"body.morphology": body, "runs": 1, "ga.population": 100,
+                                            "sim.lifetime": 2.0})
+            g = np.random.default_rng(args.seed).normal(0, 0.5, (1, 100, 114)).astype(np.float32)
+            o = experiment.Evaluator([cfg])([g], [np.ones((1, 100, 2), np.float32)])[0]
+            res[body], res[body + "_steps"] = np.asarray(o.fitness)[0], np.asarray(o.steps)[0]
+        np.savez(args.save, **res)
+        print("ok", flush=True)
+        return
     if args.workload == "reproduce":
         with tempfile.TemporaryDirectory() as d:
             protocol.reproduce(Path(d) / "smoke", scale="smoke", log=lambda s: None)
@@ -85,7 +101,8 @@ def _summary(stacks: str) -> str:
 
 def run_once(args, log) -> str:
     cmd = [sys.executable, __file__, "--child", "--workload", args.workload, "--linalg", args.linalg,
-           "--calls", str(args.calls), "--cache", args.cache, "--seed", str(args.seed)]
+           "--calls", str(args.calls), "--cache", args.cache, "--seed", str(args.seed)] + \
+        (["--save", args.save] if args.save else [])
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     t0 = last_t = time.time()
     last_cpu = 0.0
@@ -121,7 +138,8 @@ def run_once(args, log) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--workload", choices=("batch", "reproduce"), default="batch")
+    ap.add_argument("--workload", choices=("batch", "reproduce", "fitness"), default="batch")
+    ap.add_argument("--save", help=argparse.SUPPRESS)
     ap.add_argument("--linalg", choices=("lapack", "xla"), default="xla")
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--calls", type=int, default=3, help="evaluations of the batch per repetition")
@@ -144,6 +162,10 @@ def main() -> int:
 
     log(f"# {datetime.now(timezone.utc).isoformat(timespec='seconds')}  {' '.join(sys.argv)}")
     log(f"# {os.cpu_count()} cores, XLA_FLAGS set by mjx_biped.runtime; python {sys.version.split()[0]}")
+    if args.workload == "fitness":
+        compare_fitness(args, log)
+        _write(args.out, lines)
+        return 0
     counts: dict[str, int] = {}
     for i in range(args.reps):
         log(f"rep {i + 1}/{args.reps}")
@@ -151,11 +173,37 @@ def main() -> int:
         counts[r] = counts.get(r, 0) + 1
     log(f"RESULT workload={args.workload} linalg={args.linalg}: {args.reps} repetitions, "
         + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.out, "a") as f:
-            f.write("\n".join(lines) + "\n\n")
+    _write(args.out, lines)
     return 0
+
+
+def _write(out: str | None, lines: list[str]) -> None:
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        with open(out, "a") as f:
+            f.write("\n".join(lines) + "\n\n")
+
+
+def compare_fitness(args, log) -> None:
+    import numpy as np
+    from scipy import stats
+
+    res = {}
+    with tempfile.TemporaryDirectory() as d:
+        for linalg in ("lapack", "xla"):
+            args.linalg, args.save = linalg, str(Path(d) / f"{linalg}.npz")
+            for attempt in range(10):  # the LAPACK path may hang: try again
+                log(f"{linalg}, attempt {attempt + 1}")
+                if run_once(args, log) == "ok":
+                    break
+            with np.load(args.save) as z:
+                res[linalg] = dict(z)
+    for body in ("def", "sq"):
+        a, b = res["lapack"][body], res["xla"][body]
+        same_steps = np.mean(res["lapack"][body + "_steps"] == res["xla"][body + "_steps"])
+        log(f"{body}: 100 genomes, 2 s: max |fitness difference| {np.max(np.abs(a - b)):.3g} m, median "
+            f"{np.median(np.abs(a - b)):.3g} m, {np.mean(a == b):.0%} identical, steps lived equal {same_steps:.0%}, "
+            f"Spearman {stats.spearmanr(a, b).statistic:.4f}")
 
 
 if __name__ == "__main__":

@@ -37,10 +37,15 @@ carry=${GPU_RUN_CARRY:-.carry}
 py=${PYTHON:-python3}
 mkdir -p "$stash"
 
+unxz() {  # xz -dc of stdin (Python's lzma where xz is missing)
+  if command -v xz >/dev/null; then xz -dc -T0; else
+    "$py" -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.stdin.buffer), sys.stdout.buffer)'; fi
+}
+
 unpack() {
   local site=$stash/site
   if [ -f $carry/g1/base.tar.xz ] && [ ! -f "$site/.base" ]; then
-    mkdir -p "$site" && xz -dc -T0 "$carry/g1/base.tar.xz" | tar x -C "$site" && touch "$site/.base"
+    mkdir -p "$site" && unxz < "$carry/g1/base.tar.xz" | tar x -C "$site" && touch "$site/.base"
   fi
   if [ -f "$carry/g1/warpso.xz.1" ]; then cp "$carry/g1/warpso.xz.1" "$stash/"; fi
   if [ -f "$carry/g2/warpso.xz.2" ] && [ ! -f "$site/warp/bin/warp.so" ]; then
@@ -48,7 +53,7 @@ unpack() {
       echo "gpu_run: warp part 1 is not on this machine (it was given back after call 1): carry .carry/g1 again" >&2
       exit 3
     fi
-    cat "$stash/warpso.xz.1" "$carry/g2/warpso.xz.2" | xz -dc -T0 > "$site/warp/bin/warp.so.tmp"
+    cat "$stash/warpso.xz.1" "$carry/g2/warpso.xz.2" | unxz > "$site/warp/bin/warp.so.tmp"
     mv "$site/warp/bin/warp.so.tmp" "$site/warp/bin/warp.so"
   fi
   if [ -f "$site/.base" ]; then export PYTHONPATH=$site:$PWD; else export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}; fi

@@ -106,3 +106,17 @@ def test_contact_model_sinkage_and_coulomb_friction(built):
 
     assert abs(slide(10.0)) < 1e-3
     assert slide(0.5) > 1.0
+
+
+def test_fused_and_separate_steps_give_the_same_trajectory(genomes, trajectory, evaluator, built, tiny_cfg):
+    """sim.step = "fused" (one position stage per step) and "separate" (mjx.kinematics + mjx.step)."""
+    from mjx_biped import config
+
+    sep_cfg = config.resolve(tiny_cfg.to_dict(), {"sim.step": "separate"})
+    assert tiny_cfg.sim.step == "fused"
+    separate = rollout.make_trajectory(sep_cfg, built[1], 100)
+    for g in genomes[0, :2]:
+        w = rollout.genome_weights(jnp.asarray(g))
+        q_fused = np.asarray(trajectory(evaluator.mx, evaluator.data0, w)[0])[:101]
+        q_sep = np.asarray(separate(evaluator.mx, evaluator.data0, w)[0])
+        assert np.abs(q_fused - q_sep).max() < 1e-5  # float rounding (1e-6 over 200 steps, NOTES try 4)
