@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from . import config, model, rollout, runtime
+from . import backend, config, model, rollout, runtime
 from . import controller as ctl
 
 
@@ -48,10 +48,9 @@ def _genomes(n: int, layout: ctl.Layout = ctl.PAPER_LAYOUT, seed: int = 0) -> np
 
 def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2) -> dict:
     """One record: compile time and per-step latency of the full rollout at ``batch`` worlds."""
+    cfg = backend.concrete(cfg)
     m, idx = model.build(cfg)
-    from .experiment import put_model
-
-    mx = put_model(m, cfg.sim.impl)
+    mx = backend.put_model(m, cfg.sim.impl)
     d0 = mjx.make_data(m, impl="jax")
     fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
     lay = ctl.layout_of(cfg)
@@ -98,7 +97,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
     meta = runtime.versions()
     records = []
     for body in bodies:
-        cfg = config.resolve(overrides={"body.morphology": body, **(overrides or {})})
+        cfg = backend.concrete(config.resolve(overrides={"body.morphology": body, **(overrides or {})}))
         settings = {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
                     "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
                     "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,

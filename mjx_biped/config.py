@@ -85,7 +85,8 @@ class SimConfig:
     # MJX's implementation: "jax" (XLA, any device) or "warp" (MuJoCo Warp kernels through XLA's FFI,
     # for NVIDIA GPUs; needs warp-lang, the mujoco-mjx[warp] extra). Warp runs its own whole step,
     # so sim.step does not apply to it, and it reads foot contacts geometrically (rollout.feet_touching).
-    impl: str = _f("jax", choices=("jax", "warp"))
+    # "auto": resolved per machine by backend.resolve_impl.
+    impl: str = _f("auto", choices=("auto", "jax", "warp"))
     # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
     terrain: str = _f("flat", choices=("flat", "rough"))
     terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,

@@ -30,7 +30,7 @@ import numpy as np
 from mujoco import mjx
 
 from . import controller as ctl
-from . import ga, model, rollout, runtime
+from . import backend, ga, model, rollout, runtime
 from . import watchdog as wd
 from . import runs as runs_store
 from .config import ConfigError, ExperimentConfig, flatten, from_dict
@@ -54,7 +54,9 @@ class Evaluator:
 
     def __init__(self, cfgs: list[ExperimentConfig], per_world_fields: bool | None = None):
         _check_group(cfgs)
+        cfgs = [backend.concrete(c) for c in cfgs]  # sim.impl = "auto" -> the implementation used here
         self.cfgs = cfgs
+        self.impl = cfgs[0].sim.impl
         self.rough = cfgs[0].sim.terrain == "rough"
         self._terrain_cache: dict = {}
         # Per-world fields when bodies differ (leg gene, several conditions) or terrains do (a
@@ -67,7 +69,7 @@ class Evaluator:
         else:
             self.legs = None
             m, idx = model.build(cfgs[0])
-        self.mx = put_model(m, cfgs[0].sim.impl)
+        self.mx = backend.put_model(m, self.impl)
         self.data0 = mjx.make_data(m, impl="jax")  # one world's start state (rollout.data_batcher)
         # The union over the group: every world carries every field any member varies.
         # qpos0 always travels per world, so start poses can be perturbed (robustness.fall_rate).
@@ -77,7 +79,7 @@ class Evaluator:
             if self.batched else None
         self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes, mj_model=m)
         self.shard = Sharding()
-        if cfgs[0].sim.impl == "warp" and self.shard.n_devices > 1:
+        if self.impl == "warp" and self.shard.n_devices > 1:
             raise ConfigError(f"sim.impl: 'warp' runs on one device (found {self.shard.n_devices}); "
                               "allowed on several: 'jax'")
         self.mx, self.data0 = self.shard.replicate((self.mx, self.data0))
@@ -137,24 +139,6 @@ class Evaluator:
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
         return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
                 for a, b, s in zip(sizes[:-1], sizes[1:], shapes)]
-
-
-def put_model(m: Any, impl: str) -> mjx.Model:
-    """``mjx.put_model`` for ``sim.impl``; a missing warp-lang is reported as a config error."""
-    if impl == "warp":
-        from mujoco.mjx import warp as mjx_warp
-
-        if not mjx_warp.WARP_INSTALLED:
-            raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]'); "
-                              "allowed without it: 'jax'")
-        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
-
-        mx = mjx.put_model(m, impl=impl)
-        # A solver that stops at its iteration limit is the fixed-cost setting we chose (as in MJX-JAX,
-        # which is silent about it); buffer overflows still warn.
-        quiet = int(mx.opt._impl.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
-        return mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=quiet)))
-    return mjx.put_model(m, impl=impl)
 
 
 class Sharding:
@@ -445,7 +429,8 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
         c = mb.cfg
         log(f"[{c.condition}] {c.runs} run(s) x {c.ga.population} walkers, {n_gen} generations, "
             f"{c.sim.lifetime:g} s lifetime, preset {c.ga.preset}" + (f", preloaded from {c.preload}" if c.preload else ""))
-    log(f"{worlds} worlds per batched step on {meta['versions']['device']}"
+    meta["impl"] = ev.impl
+    log(f"{worlds} worlds per batched step on {meta['versions']['device']} ({backend.NAMES[ev.impl]})"
         + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else ""))
     t_setup = time.perf_counter() - t0
     gen_times: list[float] = []

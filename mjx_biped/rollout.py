@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from . import backend
 from . import controller as ctl
 from . import terrain
 from .config import ExperimentConfig
@@ -191,7 +192,7 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     the kinematics for the controller and then calls ``mjx.step``, which computes them again.
     Both give the same physics; the fused step saves one kinematics pass.
     """
-    warp = cfg.sim.impl == "warp"
+    warp = backend.resolve_impl(cfg) == "warp"
     fused = cfg.sim.step == "fused" and not warp
     d = mjx.fwd_position(m, d) if fused else mjx.kinematics(m, d)
     dof, fall = jnp.asarray(idx.jnt_dof), jnp.asarray(idx.fall_geoms)
@@ -227,7 +228,7 @@ def data_batcher(cfg: ExperimentConfig, mj_model: Any = None) -> Callable[[mjx.D
     def broadcast(x, n):
         return jnp.broadcast_to(x, (n,) + jnp.shape(x))
 
-    if cfg.sim.impl == "jax":
+    if backend.resolve_impl(cfg) == "jax":
         return lambda data0, n: jax.tree.map(lambda x: broadcast(x, n), data0)
     if mj_model is None:
         raise ValueError("sim.impl = 'warp' needs the compiled MjModel (mj_model=...)")

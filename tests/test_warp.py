@@ -16,7 +16,7 @@ from mujoco import mjx
 from scipy import stats
 
 from conftest import TINY, random_genomes
-from mjx_biped import config, controller as ctl, experiment, model, rollout
+from mjx_biped import backend, config, controller as ctl, experiment, model, rollout
 
 warp = pytest.importorskip("warp", reason="warp-lang is part of the test extra (pyproject.toml)")
 
@@ -59,7 +59,7 @@ def test_warp_trajectory_matches_jax(warp_cfg, built, trajectory, evaluator, gen
     """One world, 200 steps: MJX-Warp and MJX-JAX (both float32) stay within float rounding."""
     m, idx = built
     traj = rollout.make_trajectory(warp_cfg, idx, warp_cfg.n_steps, mj_model=m)
-    mx = experiment.put_model(m, "warp")
+    mx = backend.put_model(m, "warp")
     for g in genomes[1, :2]:
         w = rollout.genome_weights(jnp.asarray(g))
         q_w, fell_w = (np.asarray(a) for a in traj(mx, evaluator.data0, w))
@@ -88,9 +88,9 @@ def test_per_world_leg_fields_in_warp_layout(tiny_cfg):
     the fields of a Warp model compiled for that multiplier."""
     cfg = dataclasses.replace(tiny_cfg, body=dataclasses.replace(tiny_cfg.body, leg_gene=True))
     lf = model.LegFields(cfg)
-    mx = experiment.put_model(lf.m1, "warp")
+    mx = backend.put_model(lf.m1, "warp")
     mb, _ = model.batch_model(mx, lf(np.array([1.0, 1.6])))
-    ref = experiment.put_model(model.build(cfg, 1.6)[0], "warp")
+    ref = backend.put_model(model.build(cfg, 1.6)[0], "warp")
     for f in lf.fields:
         got, want = np.asarray(getattr(mb, f))[1], np.asarray(getattr(ref, f))
         assert got.shape == want.shape, f
@@ -106,4 +106,26 @@ def test_warp_config_errors(monkeypatch, built):
 
     monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
     with pytest.raises(config.ConfigError, match="warp-lang"):
-        experiment.put_model(built[0], "warp")
+        backend.put_model(built[0], "warp")
+
+
+def test_auto_picks_warp_only_on_one_nvidia_gpu_with_flat_ground(monkeypatch):
+    flat, rough = (config.resolve(overrides={"sim.terrain": t}) for t in ("flat", "rough"))
+    assert flat.sim.impl == "auto" and backend.resolve_impl(flat) == "jax"  # this CPU
+    assert backend.concrete(flat).sim.impl == "jax" and backend.concrete(flat).body == flat.body
+
+    class Gpu:
+        device_kind, platform = "NVIDIA H100 80GB HBM3", "gpu"
+
+    n_dev = [1]
+    monkeypatch.setattr(backend.jax, "default_backend", lambda: "gpu")
+    monkeypatch.setattr(backend.jax, "devices", lambda *a: [Gpu()] * n_dev[0])
+    monkeypatch.setattr(backend.jax, "device_count", lambda *a: n_dev[0])
+    monkeypatch.setattr(backend, "warp_installed", lambda: True)
+    assert backend.resolve_impl(flat) == "warp" and backend.resolve_impl(rough) == "jax"
+    assert backend.resolve_impl(config.resolve(overrides={"sim.impl": "jax"})) == "jax"
+    n_dev[0] = 2
+    assert backend.resolve_impl(flat) == "jax"
+    n_dev[0] = 1
+    monkeypatch.setattr(backend, "warp_installed", lambda: False)
+    assert backend.resolve_impl(flat) == "jax"
