@@ -145,18 +145,25 @@ def evolved_genomes(exp_dir: str | Path, top: int) -> tuple[config.ExperimentCon
     return cfg, np.concatenate(g), np.concatenate(b)
 
 
+FLOOR_MARGIN = 0.05  # how far under the reference's own noise floor a setting may rank
+
+
 def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top: int, out: str | None,
-                  lifetime: float | None = None, log=print) -> list[dict]:
+                  lifetime: float | None = None, log=print, floor: str | None = None) -> list[dict]:
     """Fitness of evolved genomes under fast solver settings vs a high-accuracy reference.
 
-    A setting is admissible when the Spearman rank correlation with the reference is >= 0.9
-    (the GA only needs the ranking). Reported with the median relative difference.
+    The GA only needs the ranking, so a setting is judged by the Spearman rank correlation of its
+    fitness with the reference's. Chaotic walkers (sq, bt over 60 s) rank differently even between
+    two high-accuracy settings, so with ``floor`` (a second, more accurate setting) the reference's
+    own noise floor, rho(reference, floor), is measured too, and a setting is admissible when its rho
+    is at least that floor minus :data:`FLOOR_MARGIN`; without it, when rho >= 0.9. Reported with
+    the median relative difference.
     """
     from scipy import stats
 
     from . import experiment
 
-    for s in [reference, *settings]:  # refuse a malformed setting before any compute
+    for s in [reference, *settings, *([floor] if floor else [])]:  # refuse a malformed setting before any compute
         parse_setting(s)
     base, genomes, body = evolved_genomes(exp_dir, top)
     meta = runtime.versions()
@@ -173,17 +180,24 @@ def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top:
         return np.asarray(o.fitness)[0]
 
     ref = fitness(reference)
+    noise = None
+    if floor:
+        noise = float(stats.spearmanr(fitness(floor), ref).statistic)
+        log(f"{base.body.morphology:4s} noise floor: {reference} vs {floor}: spearman {noise:.3f}")
+    need = 0.9 if noise is None else noise - FLOOR_MARGIN
     records = []
     for s in settings:
         f = fitness(s)
         rho = float(stats.spearmanr(f, ref).statistic)
         rel = float(np.median(np.abs(f - ref) / np.maximum(np.abs(ref), 1e-3)))
+        identical = float(np.mean(f == ref))
         rec = {**_stamp(), "device": meta["device"], "jax": meta["jax"], "mujoco": meta["mujoco"],
                "body": base.body.morphology, "setting": s,
                "reference": reference, "n_genomes": int(len(f)), "lifetime": lifetime or base.sim.lifetime,
-               "spearman": rho, "median_rel_diff": rel, "admissible": rho >= 0.9}
+               "spearman": rho, "median_rel_diff": rel, "identical_fraction": identical,
+               "floor_setting": floor, "floor_spearman": noise, "required_spearman": need, "admissible": rho >= need}
         records.append(rec)
         log(f"{base.body.morphology:4s} {s:>6s} vs {reference}: spearman {rho:.3f}  median rel diff {rel:.3f}  "
-            f"{'admissible' if rho >= 0.9 else 'NOT admissible'}")
+            f"identical {identical:.0%}  {'admissible' if rho >= need else 'NOT admissible'} (needs {need:.3f})")
         _append(out, [rec])
     return records

@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     pc.add_argument("exp_dir", help="a finished (short) evolution whose final populations supply the genomes")
     pc.add_argument("--settings", nargs="+", default=["2/4", "3/6", "4/8"], help="iterations/ls_iterations to test, on MJX-JAX (3/6) or MJX-Warp (warp:3/6)")
     pc.add_argument("--reference", default="8/16", help="high-accuracy setting (default 8/16)")
+    pc.add_argument("--floor", metavar="SETTING",
+                    help="a more accurate setting (e.g. 16/32): admissible = rho within 0.05 of rho(reference, floor)")
     pc.add_argument("--top", type=int, default=3, help="genomes taken per run (best first)")
     pc.add_argument("--lifetime", type=float, help="episode length in s (default: the experiment's)")
     pc.add_argument("--out", help="append JSON records to this file")
@@ -199,12 +201,13 @@ def main(argv: list[str] | None = None) -> int:
         from . import benchmark
 
         try:
-            for s in [args.reference, *args.settings]:
+            for s in [args.reference, *args.settings, *([args.floor] if args.floor else [])]:
                 benchmark.parse_setting(s)
         except ConfigError as e:
             return _error(e)
         runtime.configure()
-        benchmark.physics_check(args.exp_dir, args.settings, args.reference, args.top, args.out, args.lifetime)
+        benchmark.physics_check(args.exp_dir, args.settings, args.reference, args.top, args.out, args.lifetime,
+                                floor=args.floor)
         return 0
     if args.command == "reproduce":
         return _reproduce(args)

@@ -8,9 +8,9 @@
 #                        3,000; a full-size sq generation pair (20 x 150 x 60 s: generation 0, then 1 with
 #                        the elites kept) and def with and without elite re-simulation
 #     bench-warp         MJX-Warp: the same sq/def bench; bench-physics at 10 s on the genomes of bench-jax's
-#                        sq run: warp vs warp (determinism), warp and 3/6 vs MJX-JAX 4/8
+#                        sq run: warp vs warp (determinism); warp, 3/6, 4/8 vs 8/16 with 16/32 as noise floor
 #     gen-warp           MJX-Warp: the full-size sq generation pair
-#     physics EXP_DIR    bench-physics on EXP_DIR: 3/6, warp:4/8, 4/8 against 8/16 and 8/16 against 16/32, 10 s
+#     physics EXP_DIR    bench-physics on EXP_DIR: 3/6, warp:4/8, 4/8 against 8/16, noise floor 16/32, at 10 s
 #     reproduce MINUTES  one part of the paper's protocol (scripts/reproduce_part.sh)
 #   Each job writes $OUT/JOB.log (all output) and $OUT/JOB.jsonl (bench records); reproduce also
 #   $OUT/paper.tgz. A failed measurement is reported in the log and the job goes on with the next.
@@ -101,13 +101,12 @@ case "$job" in
   bench-warp)
     { bench warp
       mb bench-physics "$stash/sq-jax" --top 20 --lifetime "$life" --settings warp:4/8 --reference warp:4/8 --out "$out/$job.jsonl"
-      mb bench-physics "$stash/sq-jax" --top 20 --lifetime "$life" --settings warp:4/8 3/6 --reference 4/8 --out "$out/$job.jsonl"
+      mb bench-physics "$stash/sq-jax" --top 20 --lifetime "$life" --settings warp:4/8 3/6 4/8 --reference 8/16 --floor 16/32 --out "$out/$job.jsonl"
     } 2>&1 | tee "$out/$job.log" ;;
   gen-warp) generations warp 2>&1 | tee "$out/$job.log" ;;
   physics)
     exp=${1:?usage: scripts/gpu_run.sh physics EXP_DIR}
-    { mb bench-physics "$exp" --top 20 --lifetime "$life" --settings 3/6 warp:4/8 4/8 --reference 8/16 --out "$out/$job.jsonl"
-      mb bench-physics "$exp" --top 20 --lifetime "$life" --settings 8/16 --reference 16/32 --out "$out/$job.jsonl"
+    { mb bench-physics "$exp" --top 20 --lifetime "$life" --settings 3/6 warp:4/8 4/8 --reference 8/16 --floor 16/32 --out "$out/$job.jsonl"
     } 2>&1 | tee "$out/$job.log" ;;
   reproduce)
     if [ -n "${GPU_RUN_DRY:-}" ]; then echo "scripts/reproduce_part.sh $*"; exit 0; fi

@@ -46,12 +46,17 @@ def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg)
                  body=np.ones((10, 2), np.float32), fitness=np.zeros(10, np.float32))
     (exp / "config.json").write_text(json.dumps(tiny_cfg.to_dict()))
     out = tmp_path / "physics.jsonl"
-    recs = benchmark.physics_check(exp, ["warp:4/8"], "4/8", top=5, out=str(out), log=lambda *_: None)
+    recs = benchmark.physics_check(exp, ["warp:4/8", "4/8"], "4/8", top=5, out=str(out), log=lambda *_: None,
+                                   floor="4/8")
     saved = [json.loads(line) for line in out.read_text().splitlines()]
-    assert saved == recs and len(recs) == 1
-    r = recs[0]
+    assert saved == recs and len(recs) == 2
+    r, same = recs
     assert r["setting"] == "warp:4/8" and r["reference"] == "4/8" and r["n_genomes"] == 10
     assert r["spearman"] > 0.95 and r["admissible"] and r["median_rel_diff"] < 0.01
+    # The reference against itself: deterministic, so its noise floor is 1 and the rule asks rho >= 0.95.
+    assert same["identical_fraction"] == 1.0 and np.isclose(same["floor_spearman"], 1.0)
+    assert np.isclose(same["required_spearman"], 1.0 - benchmark.FLOOR_MARGIN)
+    assert r["admissible"] == (r["spearman"] >= r["required_spearman"])
     with pytest.raises(config.ConfigError, match="--settings"):
         benchmark.physics_check(exp, ["four/eight"], "4/8", top=5, out=None)
 
