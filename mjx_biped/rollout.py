@@ -47,6 +47,11 @@ class _Carry:
     done: jax.Array
     out: Outcome
     t: jax.Array
+    overflow: jax.Array  # bool: MJX-Warp's shared contact or constraint buffer overflowed at some step
+
+
+class BufferOverflowError(RuntimeError):
+    """MJX-Warp dropped contacts or constraint rows: the episode's physics is not the model's."""
 
 
 @jax.tree_util.register_dataclass
@@ -244,7 +249,11 @@ def data_batcher(cfg: ExperimentConfig, mj_model: Any = None) -> Callable[[mjx.D
 
 def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
                   n_steps: int | None = None, mj_model: Any = None) -> Callable:
-    """Build ``evaluate(model, data0, weights) -> Outcome``, jitted.
+    """Build ``evaluate(model, data0, weights) -> Outcome`` (a jitted program; ``evaluate.lower`` lowers it).
+
+    With MJX-Warp the program also tracks whether its contact or constraint buffer overflowed at
+    any step (the counters run past their capacity when they do), and ``evaluate`` raises
+    :class:`BufferOverflowError` instead of returning outcomes computed with dropped contacts.
 
     ``weights`` is (N, 6, 19); ``data0`` one world's initial :class:`mjx.Data` (broadcast to N).
     ``model_axes`` is the in_axes tree of ``model`` (None: every world shares one model).
@@ -256,9 +265,13 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     step = partial(world_step, idx=idx, cfg=cfg)
     vstep = jax.vmap(step, in_axes=(model_axes, 0, 0, 0))
     batch_data = data_batcher(cfg, mj_model)
+    warp = backend.resolve_impl(cfg) == "warp"
 
     def advance(m, w, carry: _Carry, _):
         d, cs, fallen = vstep(m, carry.data, carry.cs, w)
+        overflow = carry.overflow
+        if warp:
+            overflow = overflow | jnp.any(d._impl.nacon > d._impl.naconmax) | jnp.any(d._impl.nefc > d._impl.njmax)
         live = ~carry.done
         x = jax.vmap(lambda q: hip_block_x(q, idx))(d.qpos)
         finite = jnp.all(jnp.isfinite(d.qpos), axis=1) & jnp.all(jnp.isfinite(d.qvel), axis=1)
@@ -271,10 +284,10 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
             nonfinite=jnp.where(live, ~finite, o.nonfinite),
             steps=jnp.where(live, t, o.steps),
         )
-        return _Carry(d, cs, carry.done | ended, out, t), None
+        return _Carry(d, cs, carry.done | ended, out, t, overflow), None
 
     @jax.jit
-    def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array) -> Outcome:
+    def program(m: mjx.Model, data0: mjx.Data, weights: jax.Array) -> tuple[Outcome, jax.Array]:
         n = weights.shape[0]
         batch = lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x))
         d = batch_data(data0, n)
@@ -283,7 +296,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         cs = jax.tree.map(batch, ctl.initial_state())
         out = Outcome(fitness=jnp.full(n, -jnp.inf, jnp.float32), fell=jnp.zeros(n, bool),
                       nonfinite=jnp.zeros(n, bool), steps=jnp.zeros(n, jnp.int32))
-        carry = _Carry(d, cs, jnp.zeros(n, bool), out, jnp.array(0, jnp.int32))
+        carry = _Carry(d, cs, jnp.zeros(n, bool), out, jnp.array(0, jnp.int32), jnp.array(False))
 
         def run_chunk(c):
             return jax.lax.scan(partial(advance, m, weights), c, None, length=chunk)[0]
@@ -291,8 +304,19 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         def more(c):
             return (c.t < n_steps) & (jnp.any(~c.done) | (not early_exit))
 
-        return jax.lax.while_loop(more, run_chunk, carry).out
+        end = jax.lax.while_loop(more, run_chunk, carry)
+        return end.out, end.overflow
 
+    def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array) -> Outcome:
+        out, overflow = program(m, data0, weights)
+        if warp and bool(overflow):
+            raise BufferOverflowError(
+                f"MJX-Warp's contact or constraint buffer overflowed in a batch of {weights.shape[0]} worlds "
+                f"(capacity per world: {warp_capacity(mj_model)} contacts, constraint rows): contacts were dropped, "
+                "so these outcomes are not the model's physics. Use sim.impl = 'jax', or report this model.")
+        return out
+
+    evaluate.lower = program.lower
     return evaluate
 
 

@@ -69,5 +69,5 @@ def test_the_400_world_batch_that_hung_compiles_without_lapack_and_runs():
     compiled = ev.fn.lower(mx, ev.data0, weights).compile()
     calls = _custom_calls(compiled.as_text())
     assert not [t for t in calls if "lapack" in t], calls
-    out = compiled(mx, ev.data0, weights)
+    out = compiled(mx, ev.data0, weights)[0]
     assert np.isfinite(np.asarray(out.fitness)).all() and (np.asarray(out.steps) == cfgs[0].n_steps).all()

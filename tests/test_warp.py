@@ -129,3 +129,13 @@ def test_auto_picks_warp_only_on_one_nvidia_gpu_with_flat_ground(monkeypatch):
     n_dev[0] = 1
     monkeypatch.setattr(backend, "warp_installed", lambda: False)
     assert backend.resolve_impl(flat) == "jax"
+
+
+def test_warp_buffer_overflow_fails_loudly(monkeypatch, warp_cfg, genomes):
+    """Room for 1 contact per world while each walker's feet make several: Warp drops contacts, and the
+    evaluation refuses to return those outcomes."""
+    real = rollout.warp_capacity
+    monkeypatch.setattr(rollout, "warp_capacity", lambda m: (1, real(m)[1]))
+    ev = experiment.Evaluator([warp_cfg])
+    with pytest.raises(rollout.BufferOverflowError, match="overflowed"):
+        ev([jnp.asarray(genomes)], [None])
