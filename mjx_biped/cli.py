@@ -10,6 +10,8 @@ from . import runs
 from .config import ConfigError, load, parse_override
 from .watchdog import DEFAULT_STALL_MINUTES
 
+EXIT_STOPPED = 3  # stopped by --max-minutes before the end, checkpoint written: --resume continues
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mjx-biped", description=__doc__)
@@ -24,7 +26,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
     e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
     e.add_argument("--max-minutes", type=float, metavar="M",
-                   help="checkpoint and stop before a generation would end past M minutes (continue with --resume)")
+                   help="checkpoint and stop before a generation would end past M minutes (exit code 3; continue with --resume)")
     e.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
                    help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
                         "minutes with the process idle (default %(default)g; 0: off)")
@@ -34,7 +36,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", action="store_true", help="continue a stopped protocol in --out")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     r.add_argument("--max-minutes", type=float, metavar="M",
-                   help="checkpoint and stop before a generation would end past M minutes (continue with --resume)")
+                   help="checkpoint and stop before a generation would end past M minutes (exit code 3; continue with --resume)")
     r.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
                    help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
                         "minutes with the process idle (default %(default)g; 0: off)")
@@ -131,12 +133,13 @@ def _reproduce(args) -> int:
     runtime.configure()
     try:
         with runtime.compile_events() as xla:
-            protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
-                               time_limit=_seconds(args.max_minutes), stall_timeout=_stall_seconds(args.stall_minutes))
+            result = protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
+                                        time_limit=_seconds(args.max_minutes),
+                                        stall_timeout=_stall_seconds(args.stall_minutes))
         print(xla.summary())
     except (ConfigError, FileExistsError) as e:
         return _error(e)
-    return 0
+    return 0 if result is not None else EXIT_STOPPED
 
 
 def _analyze(args) -> int:
@@ -255,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as e:
         print(f"mjx-biped: error: {e}", file=sys.stderr)
         return 2
-    return 0
+    return 0 if runs.read_summary(out).get("complete") else EXIT_STOPPED
 
 
 if __name__ == "__main__":

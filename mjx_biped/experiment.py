@@ -434,6 +434,9 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
         + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else ""))
     t_setup = time.perf_counter() - t0
     gen_times: list[float] = []
+    # Resumed at the last generation (a stop or kill after its checkpoint, before its results were
+    # written): the results are written from the checkpoint below, so nothing finished stays unfinished.
+    at_target = [mb for mb in members if mb.gen > n_gen]
     names = ", ".join(c.condition for c in cfgs)
     where = {"gen": min(mb.gen for mb in members), "ckpt": [mb.gen - 1 for mb in members]}
     describe = lambda: (f"generation {where['gen']} of {names} (last checkpoints: "
@@ -445,6 +448,8 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
         stopped = _generations(members, ev, n_gen, log, stop_after, time_limit, t0, gen_times, meta, where, dog)
     if stopped:
         return [mb.state for mb in members]
+    for mb in at_target:
+        _write_results(mb.out, mb.cfg, mb.state, np.stack(mb.curves), meta, final=True)
     for mb in members:
         log(f"[{mb.cfg.condition}] done: winners "
             f"{', '.join(f'{float(f):.3f}' for f in np.asarray(mb.state.winner_fitness))} -> {mb.out}")

@@ -53,8 +53,12 @@ def child(args) -> None:
             cfg = config.resolve(overrides={"body.morphology": body, "runs": 1, "ga.population": 100,
                                             "sim.lifetime": 2.0})
             g = np.random.default_rng(args.seed).normal(0, 0.5, (1, 100, 114)).astype(np.float32)
-            o = experiment.Evaluator([cfg])([g], [np.ones((1, 100, 2), np.float32)])[0]
+            ev, ones = experiment.Evaluator([cfg]), np.ones((1, 100, 2), np.float32)
+            o = ev([g], [ones])[0]
             res[body], res[body + "_steps"] = np.asarray(o.fitness)[0], np.asarray(o.steps)[0]
+            # The same genomes in reverse batch order: XLA:CPU rounds a world's arithmetic by its
+            # batch position, so this measures what float rounding alone does to these walkers.
+            res[body + "_reversed"] = np.asarray(ev([g[:, ::-1]], [ones])[0].fitness)[0][::-1]
         np.savez(args.save, **res)
         print("ok", flush=True)
         return
@@ -199,11 +203,14 @@ def compare_fitness(args, log) -> None:
             with np.load(args.save) as z:
                 res[linalg] = dict(z)
     for body in ("def", "sq"):
-        a, b = res["lapack"][body], res["xla"][body]
+        lap = res["lapack"][body]
+        for what, b in (("LAPACK vs the fix", res["xla"][body]),
+                        ("LAPACK vs LAPACK, batch reversed (rounding alone)", res["lapack"][body + "_reversed"])):
+            d = np.abs(lap - b)
+            log(f"{body}, 100 genomes, 2 s, {what}: |fitness difference| max {d.max():.3g} m, 90th percentile "
+                f"{np.percentile(d, 90):.3g} m, median {np.median(d):.3g} m; Spearman {stats.spearmanr(lap, b).statistic:.4f}")
         same_steps = np.mean(res["lapack"][body + "_steps"] == res["xla"][body + "_steps"])
-        log(f"{body}: 100 genomes, 2 s: max |fitness difference| {np.max(np.abs(a - b)):.3g} m, median "
-            f"{np.median(np.abs(a - b)):.3g} m, {np.mean(a == b):.0%} identical, steps lived equal {same_steps:.0%}, "
-            f"Spearman {stats.spearmanr(a, b).statistic:.4f}")
+        log(f"{body}: steps lived equal with and without LAPACK for {same_steps:.0%} of the walkers")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,8 @@ dir=${PAPER_DIR:-results/paper}
 read -r -a mb <<< "${MJX_BIPED:-python3 -m mjx_biped.cli}"
 res=()
 if [ -d "$dir" ] && [ -n "$(ls -A "$dir")" ]; then res=(--resume); fi
-"${mb[@]}" reproduce --out "$dir" "${res[@]}" --max-minutes "$minutes" "$@"
+rc=0
+"${mb[@]}" reproduce --out "$dir" "${res[@]}" --max-minutes "$minutes" "$@" || rc=$?
+[ "$rc" = 0 ] || [ "$rc" = 3 ] || exit "$rc"  # 3: stopped at the time limit, checkpoints written
 "${mb[@]}" analyze "$dir"
 if [ -n "${OUT:-}" ]; then tar czf "$OUT/paper.tgz" "$dir"; fi

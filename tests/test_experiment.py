@@ -72,7 +72,7 @@ def test_resume_rejects_a_checkpoint_of_another_config(tmp_path):
 def test_max_minutes_checkpoints_and_stops_then_resumes(tmp_path, capsys):
     out = tmp_path / "exp"
     # A limit shorter than one generation: generation 0 runs, then the command checkpoints and stops.
-    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--max-minutes", "0.0001"]) == 0
+    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--max-minutes", "0.0001"]) == cli.EXIT_STOPPED
     assert "time limit reached after generation 0" in capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text())
     assert not summary["complete"] and summary["runs"][0]["generations"] == 0
@@ -134,3 +134,43 @@ def test_second_run_with_a_warm_cache_compiles_nothing(tmp_path):
     (built_1, loaded_1), (built_2, loaded_2) = counts
     assert built_1 > 0 and loaded_1 == 0
     assert built_2 == 0 and loaded_2 == built_1
+
+
+_KILL_AT_THE_END = """
+import os, signal, sys
+from mjx_biped import runtime
+runtime.configure(sys.argv[2])
+from mjx_biped import config, experiment
+real = experiment._atomic_write
+def write(path, data):  # kill -9 the moment the final results start, after the last checkpoint
+    if path.name == "winner.json":
+        os.kill(os.getpid(), signal.SIGKILL)
+    real(path, data)
+experiment._atomic_write = write
+experiment.evolve(config.resolve(overrides={overrides!r}), sys.argv[1])
+"""
+
+
+def test_a_kill_after_the_last_checkpoint_is_finished_by_resume(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    over = {**TINY, "seed": 11}
+    out = tmp_path / "exp"
+    cache = os.environ.get("MJX_BIPED_CACHE") or str(root / ".jax_cache")
+    r = subprocess.run([sys.executable, "-c", _KILL_AT_THE_END.format(overrides=over), str(out), cache],
+                       capture_output=True, text=True, timeout=600, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    assert r.returncode == -9, r.stderr[-2000:]
+    assert not (out / "run_000" / "winner.json").exists()
+    assert not json.loads((out / "summary.json").read_text())["complete"]
+    cfg = config.resolve(overrides=over)
+    assert int(experiment.load_checkpoint(out / "checkpoint.npz", cfg)[1].generation) == cfg.ga.generations
+    experiment.evolve(cfg, out, resume=True, log=lambda s: None)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] and all(r["winner_fitness"] is not None for r in summary["runs"])
+    for run in ("run_000", "run_001"):
+        assert json.loads((out / run / "winner.json").read_text())["generation"] >= 0
+        assert np.load(out / run / "population.npz")["genomes"].shape == (10, 114)
