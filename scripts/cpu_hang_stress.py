@@ -56,9 +56,9 @@ def child(args) -> None:
             ev, ones = experiment.Evaluator([cfg]), np.ones((1, 100, 2), np.float32)
             o = ev([g], [ones])[0]
             res[body], res[body + "_steps"] = np.asarray(o.fitness)[0], np.asarray(o.steps)[0]
-            # The same genomes in reverse batch order: XLA:CPU rounds a world's arithmetic by its
-            # batch position, so this measures what float rounding alone does to these walkers.
-            res[body + "_reversed"] = np.asarray(ev([g[:, ::-1]], [ones])[0].fitness)[0][::-1]
+            # Every weight moved by one float32 ulp: what a rounding-sized change alone does to these
+            # walkers over 2 s (chaotic ones amplify it), the floor for comparing the two paths.
+            res[body + "_ulp"] = np.asarray(ev([np.nextafter(g, np.float32(np.inf))], [ones])[0].fitness)[0]
         np.savez(args.save, **res)
         print("ok", flush=True)
         return
@@ -205,7 +205,7 @@ def compare_fitness(args, log) -> None:
     for body in ("def", "sq"):
         lap = res["lapack"][body]
         for what, b in (("LAPACK vs the fix", res["xla"][body]),
-                        ("LAPACK vs LAPACK, batch reversed (rounding alone)", res["lapack"][body + "_reversed"])):
+                        ("LAPACK vs LAPACK with every weight 1 ulp larger (rounding alone)", res["lapack"][body + "_ulp"])):
             d = np.abs(lap - b)
             log(f"{body}, 100 genomes, 2 s, {what}: |fitness difference| max {d.max():.3g} m, 90th percentile "
                 f"{np.percentile(d, 90):.3g} m, median {np.median(d):.3g} m; Spearman {stats.spearmanr(lap, b).statistic:.4f}")
