@@ -88,8 +88,12 @@ def bench_native(cfg: config.ExperimentConfig, batch: int, n_steps: int) -> dict
         t0 = time.perf_counter()
         r.rollout([m] * batch, datas, state0, ctrl)
         run = time.perf_counter() - t0
-    return {"engine": "native", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
-            "individual_steps_per_s": batch * n_steps / run, "compile_s": 0.0, "run_s": run, "nthread": nthread}
+    rec = {"engine": "native", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
+           "individual_steps_per_s": batch * n_steps / run, "compile_s": 0.0, "run_s": run, "nthread": nthread}
+    if cfg.sim.friction_model == "ode_slip":
+        # Open loop: the slip force, computed per step by rollout.slip_friction in replays, is not applied.
+        rec["note"] = "frictionless contacts without the per-step slip force"
+    return rec
 
 
 def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, native: bool = True,
@@ -103,6 +107,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                     "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
                     "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else "warp",
                     "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
+                    "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
                     **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.terrain == "rough" else {})}
         for b in batches:
             recs = [bench_mjx(cfg, b, n_steps)]

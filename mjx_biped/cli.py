@@ -65,6 +65,15 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--terrain", choices=("flat", "rough"), help="ground to test on (default: the run's own)")
     ev.add_argument("--terrain-seed", type=int, default=10_000,
                     help="trial i walks on the rough terrain of seed S + i (default 10000: held out from evolution)")
+    sc = sub.add_parser("score", help="fitness of given genomes (text file of 114-number lines, .npy or .json)")
+    sc.add_argument("genomes", help="GENOMES: one genome per line (harness format), a .npy array or a JSON list")
+    sc.add_argument("--body", required=True, choices=("def", "sq", "bt"), help="body topology")
+    sc.add_argument("--leg", type=float, help="leg multiplier in [1, 2] (default 1)")
+    sc.add_argument("--lifetime", type=float, help="episode length in s (default 60)")
+    sc.add_argument("--engine", default="mjx", choices=("mjx", "native"), help="MJX (batched) or native MuJoCo")
+    sc.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config field, e.g. --set sim.friction_model=coulomb (repeatable)")
+    sc.add_argument("--out", help="CSV file: index,fitness,fell,steps,foot_share (default: stdout)")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=int, default=[150, 3000, 21000], help="worlds per batched step")
@@ -73,6 +82,33 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     b.add_argument("--out", help="append JSON records to this file")
     return p
+
+
+def _score(args) -> int:
+    from . import score
+
+    try:
+        overrides = {"body.morphology": args.body, **dict(parse_override(o) for o in args.overrides)}
+        score.check_args(args.leg, args.lifetime)
+        if args.leg is not None:
+            overrides["body.leg_multiplier"] = args.leg
+        if args.lifetime is not None:
+            overrides["sim.lifetime"] = args.lifetime
+        from . import config, controller
+
+        cfg = config.resolve(overrides=overrides)
+        genomes = score.load_genomes(args.genomes, controller.layout_of(cfg).genome_size)
+        if args.out and not Path(args.out).resolve().parent.is_dir():
+            raise ConfigError(f"--out {args.out}: its directory does not exist")
+    except ConfigError as e:
+        return _error(e)
+    from . import runtime
+
+    runtime.configure()
+    res = score.score(cfg, genomes, args.engine)
+    score.write_csv(args.out or sys.stdout, res)
+    print(score.summary(res, cfg, args.engine), file=sys.stderr if not args.out else sys.stdout)
+    return 0
 
 
 def _bench(args) -> int:
@@ -193,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "bench":
         return _bench(args)
+    if args.command == "score":
+        return _score(args)
     if args.command == "bench-physics":
         from . import runtime
 

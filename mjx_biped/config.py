@@ -49,6 +49,10 @@ class BodyConfig:
     ankle_roll_range: float = _f(20.0, lo=1.0, hi=60.0, doc="+- degrees of the passive lateral ankles")
     ankle_roll_stiffness: float = _f(50.0, lo=0.0, doc="N m/rad, spring of the passive lateral ankles")
     ankle_roll_damping: float = _f(1.0, lo=0.0, doc="N m s/rad, damper of the passive lateral ankles")
+    # A24: ODE's joints are soft (every row ERP sim.ode_erp / CFM sim.ode_cfm): "ode" adds each leg's
+    # translational compliance (hip, knee and ankle rows in series: two sagittal slides at the hip) and
+    # ODE's soft joint stops; "rigid" = MuJoCo's exact hinges (model.py, README "Physics fidelity").
+    joint_compliance: str = _f("ode", choices=("ode", "rigid"))
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,15 @@ class SimConfig:
     # Pyramidal-cone softness grows with mu^2 at impratio 1: the feet sink (mjx-notes section 9).
     impratio: float = _f(200.0, lo=1.0, hi=1e4)
     contact_timeconst: float = _f(0.01, lo=0.0, lo_open=True, hi=1.0)
+    # A16: "coulomb" = MuJoCo's pyramid (sim.friction, sim.impratio, sim.contact_timeconst). The ODE models
+    # emulate the original's contact joint (soft normal row, force-dependent slip friction rows):
+    # "ode_slip" = frictionless solver contacts + the slip force at ODE's box-plane contact points
+    # (rollout.slip_friction); "ode_slip_implicit" = elliptic cones whose friction rows are ODE's slip rows.
+    friction_model: str = _f("ode_slip", choices=("ode_slip", "ode_slip_implicit", "coulomb"))
+    slip: float = _f(0.1, lo=0.0, lo_open=True, hi=100.0, doc="ODE dContactSlip1/2: (m/s)/N per friction row and point")
+    # ODE's world ERP and CFM (also the contacts' soft_erp / soft_cfm and the stops'): the ODE models' rows.
+    ode_erp: float = _f(0.8, lo=0.0, lo_open=True, hi=1.0)
+    ode_cfm: float = _f(0.005, lo=0.0, lo_open=True, hi=1.0)
     chunk_steps: int = _f(50, lo=1, hi=10000, doc="steps per early-exit check")
     # "fused": one MJX position stage per step serves the controller and the step (rollout.world_step).
     step: str = _f("fused", choices=("fused", "separate"))
@@ -282,6 +295,12 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Experi
     return resolve(values, overrides)
 
 
+# A config saved before a physics choice existed ran the model it then had: these fill saved configs
+# that lack them, so stored runs replay, resume and are analysed with their own physics.
+LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid"}
+
+
 def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:
     """Rebuild a config saved with :meth:`ExperimentConfig.to_dict` (validated again)."""
-    return resolve(d)
+    flat = flatten(d)
+    return resolve({**{k: v for k, v in LEGACY.items() if k not in flat}, **flat})

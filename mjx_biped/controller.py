@@ -114,23 +114,27 @@ def weight_mask(inputs: str = "local") -> np.ndarray:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class ControllerState:
-    """Per-world controller memory carried between physics steps."""
+    """Per-world memory carried between physics steps: the controller's, and the previous joint
+    velocities that the slip-friction model extrapolates from (rollout.slip_friction)."""
 
     stance_left: jax.Array   # bool: which leg the stance controllers drive
     feet: jax.Array          # (2,) bool: foot L/R touched the floor in the previous step
     prev_body: jax.Array     # previous upper-body angle
     prev_thigh: jax.Array    # (2,) previous stance-thigh angle per side L/R (A12: stale on swap)
     prev_interleg: jax.Array
+    prev_qvel: jax.Array     # (nv,) qvel at the start of the previous step (zeros at the start)
 
 
-def initial_state(start_interleg: float = 0.8) -> ControllerState:
-    """The code's initial memory: right stance, prev thigh L = +0.8, prev interleg 0.8."""
+def initial_state(start_interleg: float = 0.8, nv: int = 0) -> ControllerState:
+    """The code's initial memory: right stance, prev thigh L = +0.8, prev interleg 0.8; a walker
+    of ``nv`` dofs at rest."""
     return ControllerState(
         stance_left=jnp.array(False),
         feet=jnp.zeros(2, bool),
         prev_body=jnp.array(0.0, jnp.float32),
         prev_thigh=jnp.array([start_interleg, 0.0], jnp.float32),
         prev_interleg=jnp.array(start_interleg, jnp.float32),
+        prev_qvel=jnp.zeros(nv, jnp.float32),
     )
 
 
@@ -202,6 +206,7 @@ def inputs(s: Sensors, cs: ControllerState, dt: float) -> tuple[jax.Array, Contr
         prev_body=s.body_angle,
         prev_thigh=cs.prev_thigh.at[st].set(th_st),
         prev_interleg=interleg,
+        prev_qvel=cs.prev_qvel,
     )
     return x, new
 

@@ -264,7 +264,10 @@ def load_elites(path: Path) -> rollout.Outcome | None:
     with np.load(path, allow_pickle=False) as z:
         if "elites.fitness" not in z.files:
             return None
-        return rollout.Outcome(**{k: np.array(z[f"elites.{k}"]) for k in rollout.Outcome.__dataclass_fields__})
+        # Checkpoints written before the foot-step count existed lack it (zeros: unknown).
+        zero = np.zeros_like(np.array(z["elites.steps"]))
+        return rollout.Outcome(**{k: np.array(z[f"elites.{k}"]) if f"elites.{k}" in z.files else zero
+                                  for k in rollout.Outcome.__dataclass_fields__})
 
 
 def elite_outcomes(out: rollout.Outcome, n_elites: int) -> rollout.Outcome:

@@ -8,9 +8,15 @@ Modelling choices against the ODE original (reference/original-system.md section
   contact is detected geometrically (lowest box corner below z = 0, exactly when ODE's box-plane
   collider reports a contact) and ends the episode in the same step, so their contact force would
   never matter. This halves the contact slots MJX evaluates every step.
-- Friction: ODE's slip-based (viscous) friction is replaced by MuJoCo's Coulomb pyramid with
-  mu = 10 and impratio 200 (A16 fallback): stiff static friction and ~1 mm sinkage, close to ODE's
-  stiff contact. Feet therefore do not creep as ODE's FDS slip allows; see tests/test_physics.py.
+- Contacts (``sim.friction_model``, A16): "coulomb" is MuJoCo's pyramid with mu = 10 and impratio
+  200: stiff static friction and ~1 mm sinkage. The ODE models emulate ODE's contact joint row by
+  row (:func:`ode_rows`): the normal row is ODE's soft row (ERP, CFM: a spring of ERP/(h CFM) per
+  contact point); "ode_slip_implicit" adds ODE's slip friction rows to the same solve (elliptic
+  cone, impratio = CFM/slip); "ode_slip" keeps frictionless solver contacts and applies the slip
+  force at ODE's box-plane contact points (rollout.slip_friction).
+- Joints (``body.joint_compliance``, A24): "rigid" hinges, or "ode": each leg's translational
+  compliance (ODE's soft hip, knee and ankle rows in series) as two sagittal slides at the hip, and
+  ODE's soft joint stops.
 - Joint zeros are the start pose, and each hinge axis is chosen so that MuJoCo qpos/qvel equal
   ODE's hinge angle/rate (section 2.3): hips +y (thigh relative to pelvis), knees and ankles -y
   (parent relative to child).
@@ -34,6 +40,7 @@ LATERAL_JOINTS = ("hip_roll",)
 PASSIVE_JOINTS = ("ankle_roll_L", "ankle_roll_R")
 FALL_GEOMS = ("torso", "hip_L", "hip_R", "thigh_L", "thigh_R")
 FOOT_GEOMS = ("foot_L", "foot_R")
+LEG_SLIDES = ("sag_x", "sag_z")  # body.joint_compliance = "ode": per leg, suffix _L / _R
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,12 @@ class Indices:
     floor_geom: int
     hip_block_L: np.ndarray   # (3,) left hip-block centre in the root frame (fitness point, A21)
     passive_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # passive lateral ankles
+    # The geoms that collide with the floor (feet, shanks, attachments), for the slip force
+    # (rollout.slip_friction): which are spheres, and (G, nv) 0/1: the dofs that move each geom's body.
+    contact_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    contact_sphere: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    contact_dofs: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
+    root_body: int = 1        # the walker's root body (its subtree centre of mass is MuJoCo's cdof origin)
     grid: terrain.Grid | None = None  # the rough terrain's height field, None on flat ground
 
     @property
@@ -77,16 +90,22 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
     z_h = m.hip_height(body.start_height)
     inert = body.inertia
     mass = morph._MASS
-    coll = 'contype="1" conaffinity="0"'
+    ode_contact = sim.friction_model != "coulomb"
+    # The ODE contact rows are the walker geom's (priority), set after compiling (ode_rows).
+    coll = 'contype="1" conaffinity="0"' + (' priority="1"' if ode_contact else "")
+    cone = "elliptic" if sim.friction_model == "ode_slip_implicit" else "pyramidal"
+    # ODE's friction rows: R = slip/h against the normal row's CFM/h (MuJoCo: impratio = R_normal/R_friction).
+    impratio = sim.ode_cfm / sim.slip if sim.friction_model == "ode_slip_implicit" else sim.impratio
+    condim = 1 if sim.friction_model == "ode_slip" else 3
     out = []
     a = out.append
     a(f'<mujoco model="biped_{m.name}">')
     a('  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>')
     a(f'  <option timestep="{sim.timestep:.9g}" integrator="implicitfast" solver="Newton" '
-      f'iterations="{sim.iterations}" ls_iterations="{sim.ls_iterations}" cone="pyramidal" '
-      f'impratio="{sim.impratio:.9g}"><flag eulerdamp="disable"/></option>')
+      f'iterations="{sim.iterations}" ls_iterations="{sim.ls_iterations}" cone="{cone}" '
+      f'impratio="{impratio:.9g}"><flag eulerdamp="disable"/></option>')
     a('  <default>')
-    a(f'    <geom contype="0" conaffinity="0" condim="3" friction="{sim.friction:.9g} 0.005 0.0001" '
+    a(f'    <geom contype="0" conaffinity="0" condim="{condim}" friction="{sim.friction:.9g} 0.005 0.0001" '
       f'solref="{sim.contact_timeconst:.9g} 1"/>')
     a(f'    <joint type="hinge" limited="true" solreflimit="{sim.contact_timeconst:.9g} 1"/>')
     a('  </default>')
@@ -135,7 +154,7 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
         a(f'        <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" rgba="0.9 0.8 0.5 {alpha}" {coll}/>')
         a('      </body>')
     for s, side in (("L", 1), ("R", -1)):
-        a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body))
+        a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body, sim))
     a('    </body>')
     a('  </worldbody>')
     a('  <actuator>')
@@ -153,7 +172,7 @@ def terrain_grid(m: morph.Morphology, sim: SimConfig) -> terrain.Grid | None:
 
 
 def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: str, coll: str,
-             body: BodyConfig) -> str:
+             body: BodyConfig, sim: SimConfig) -> str:
     """Nested thigh -> shank -> foot bodies, each framed at its box centre with the pose's pitch."""
     p = morph.leg_points(m, side, anchor)
     pose = m.pose[0 if side > 0 else 1]
@@ -173,6 +192,8 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         r_self = morph._rot_y(pitch)
         jlocal = r_self.T @ (jpos - centre)
         lines.append(f'{indent}<body name="{seg}_{s}" pos="{_v(local)}" quat="{_v(_quat_y(rel))}">')
+        if seg == "thigh" and body.joint_compliance == "ode":
+            lines += [f'{indent}  {j}' for j in _leg_slides(s, sim)]
         lines.append(f'{indent}  <joint name="{jname}_{s}" pos="{_v(jlocal)}" axis="{_v(axis)}" range="{_v(rng)}"/>')
         if seg == "foot" and body.lateral:
             # Passive lateral ankle: a spring-damper roll hinge at the ankle anchor, unactuated.
@@ -193,6 +214,48 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         indent = indent[:-2]
         lines.append(f"{indent}</body>")
     return "\n".join(lines)
+
+
+def _leg_slides(s: str, sim: SimConfig) -> list[str]:
+    """ODE's translational joint compliance of one leg, lumped at the hip (body.joint_compliance = "ode").
+
+    Each ODE hinge row is a soft constraint, lambda = -(ERP/(h CFM)) x - v_new/CFM: a spring of
+    ERP/(h CFM) (32 000 N/m) and, integrated implicitly, a damper of 1/CFM (200 N s/m) on the
+    end-of-step velocity. A MuJoCo joint spring (explicit, on x_t) with implicitfast's implicit joint
+    damping (on v_new) is the same law. The hip, knee and ankle rows act in series: one third of
+    each per leg, along x and z of the thigh (before its hinge, so the hip anchor moves with it).
+    """
+    k = sim.ode_erp / (sim.timestep * sim.ode_cfm) / 3.0
+    b = 1.0 / (3.0 * sim.ode_cfm)
+    return [f'<joint name="{LEG_SLIDES[i]}_{s}" type="slide" axis="{ax}" limited="false" stiffness="{k:.9g}" '
+            f'damping="{b:.9g}"/>' for i, ax in enumerate(("1 0 0", "0 0 1"))]
+
+
+def ode_rows(model: mujoco.MjModel, cfg: ExperimentConfig) -> None:
+    """ODE's soft constraint rows on a compiled model, in place (the ODE contact and joint models).
+
+    ODE solves (A + CFM/h) lambda = (c - J v)/h - a0 with c = ERP depth / h; MuJoCo solves
+    (A + R) f = a_ref - a0 with a_ref = -b J v - k d pos and R = invweight (1 - d)/d. So an ODE row
+    is a MuJoCo row with fixed impedance d = invweight / (invweight + CFM/h) (R = CFM/h), b = 1/h
+    and k d = ERP/h^2 (direct "negative" solref). Contacts (any ODE friction model) take the walker
+    geom's body invweight; joint stops (body.joint_compliance = "ode") their dof's. ODE's slip rows
+    follow from the same normal rows with impratio = CFM/slip (mjcf). Recomputed for each leg
+    multiplier (LegFields), since the invweights depend on it.
+    """
+    s = cfg.sim
+    h = s.timestep
+
+    def row(iw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = iw / (iw + s.ode_cfm / h)
+        imp = np.stack([d, d, np.full_like(d, 1e-3), np.full_like(d, 0.5), np.full_like(d, 2.0)], -1)
+        return imp, np.stack([-d * s.ode_erp / h ** 2, -d / h], -1)
+
+    if s.friction_model != "coulomb":
+        g = np.flatnonzero(model.geom_contype > 0)
+        model.geom_solimp[g], model.geom_solref[g] = row(model.body_invweight0[model.geom_bodyid[g], 0])
+    if cfg.body.joint_compliance == "ode":
+        j = np.flatnonzero((model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (model.jnt_limited > 0))
+        model.jnt_solimp[j], model.jnt_solref[j] = row(model.dof_invweight0[model.jnt_dofadr[j]])
 
 
 def morphology_of(cfg: ExperimentConfig, leg_multiplier: float | None = None) -> morph.Morphology:
@@ -219,6 +282,7 @@ def build_morphology(m: morph.Morphology, cfg: ExperimentConfig, run: int = 0) -
     ref = morphology_of(cfg, cfg.body.leg_multiplier)
     xml = mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm, terrain_grid(ref, cfg.sim))
     model = mujoco.MjModel.from_xml_string(xml)
+    ode_rows(model, cfg)
     if cfg.sim.terrain == "rough":
         model.hfield_data[:] = terrain_data(cfg, np.array([run]))[0]
     return model, indices(model, terrain_grid(ref, cfg.sim))
@@ -241,6 +305,7 @@ def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
     j = np.array([jid(n) for n in JOINTS + (LATERAL_JOINTS if lateral else ())])
     passive = np.array([jid(n) for n in PASSIVE_JOINTS]) if lateral else np.zeros(0, int)
     hipL = model.body_pos[bid("hipblock_L")].copy()
+    contact = np.flatnonzero(model.geom_contype > 0).astype(np.int32)
     return Indices(
         jnt_qpos=model.jnt_qposadr[j].astype(np.int32),
         jnt_dof=model.jnt_dofadr[j].astype(np.int32),
@@ -255,7 +320,21 @@ def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
         hip_block_L=hipL,
         passive_qpos=model.jnt_qposadr[passive].astype(np.int32),
         grid=grid,
+        contact_geoms=contact,
+        contact_sphere=model.geom_type[contact] == mujoco.mjtGeom.mjGEOM_SPHERE,
+        contact_dofs=np.stack([_moving_dofs(model, b) for b in model.geom_bodyid[contact]]).astype(np.float32)
+        if contact.size else np.zeros((0, model.nv), np.float32),
+        root_body=int(model.body_rootid[bid("pelvis")]),
     )
+
+
+def _moving_dofs(model: mujoco.MjModel, body: int) -> np.ndarray:
+    """(nv,) bool: the dofs of ``body`` and of its ancestors (those that move it)."""
+    chain = set()
+    while body > 0:
+        chain.add(body)
+        body = model.body_parentid[body]
+    return np.isin(model.dof_bodyid, list(chain))
 
 
 # Fields a leg-multiplier change touches that are affine in the multiplier (every length scales with
@@ -285,6 +364,7 @@ class LegFields:
     def __init__(self, cfg: ExperimentConfig):
         import copy
 
+        self.cfg = cfg
         self.m1, self.idx = build(cfg, 1.0)
         self.m2, _ = build(cfg, 2.0)
         self.fields = tuple(f for f in _array_fields(self.m1)
@@ -305,6 +385,7 @@ class LegFields:
                 lo, hi = getattr(self.m1, f), getattr(self.m2, f)
                 getattr(s, f)[:] = lo + a * (hi - lo)
             mujoco.mj_setConst(s, self._data)
+            ode_rows(s, self.cfg)
             for f in fields:
                 out[f][i] = getattr(s, f)
         return out

@@ -12,6 +12,7 @@ gene): pass ``model_axes``, an in_axes prefix tree with 0 on batched leaves and 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable
@@ -37,6 +38,7 @@ class Outcome:
     fell: jax.Array       # bool: ended by the fall rule
     nonfinite: jax.Array  # bool: ended by a non-finite state
     steps: jax.Array      # int32: physics steps lived
+    foot_steps: jax.Array  # int32: steps lived with a foot on the floor (the original's foot share)
 
 
 @jax.tree_util.register_dataclass
@@ -57,7 +59,8 @@ class BufferOverflowError(RuntimeError):
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Kinematics:
-    """The fields of MuJoCo data that :func:`policy` reads (for native replays)."""
+    """The fields of MuJoCo data that :func:`policy` and :func:`slip_friction` read (for native
+    replays: after ``mj_kinematics`` and ``mj_comPos``)."""
 
     qpos: jax.Array
     qvel: jax.Array
@@ -66,6 +69,8 @@ class Kinematics:
     site_xpos: jax.Array
     geom_xpos: jax.Array
     geom_xmat: jax.Array
+    cdof: jax.Array         # (slip_friction) MuJoCo's com_pos stage: dof motion axes ...
+    subtree_com: jax.Array  # ... about the root's subtree centre of mass
 
     @classmethod
     def of(cls, d) -> "Kinematics":
@@ -173,6 +178,64 @@ def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.A
     return ctrl, gain, bias, cs, fallen
 
 
+def slip_friction(d: Any, prev_qvel: jax.Array, geom_size: jax.Array, idx: Indices,
+                  cfg: ExperimentConfig, hfield: jax.Array | None = None) -> jax.Array:
+    """ODE's force-dependent-slip friction at q_t as generalised forces (nv,) (sim.friction_model =
+    "ode_slip"), for MJX and the native replay alike.
+
+    ODE's contact joint (mode dContactSlip1|2, Approx1) has two friction rows per contact point,
+    world x and y, each with CFM = slip: J v_new = -slip f, i.e. a viscous force f = -v_t/slip on the
+    point's end-of-step tangential velocity, capped at mu times the point's normal force. The points
+    are ODE's box-plane ones (box.cpp): the corners of the box face turned to the floor that are below
+    it (up to 4), and the lowest point of a sphere. The end-of-step velocity is extrapolated from the
+    last two steps, v_t + (v_t - v_{t-1}), so the force acts on the motion this step makes (an
+    unextrapolated, explicit force lags one step and lets the walkers go 15-30 % farther than ODE;
+    results/fidelity/). The normal force for the cap is ODE's normal row at that velocity,
+    max(0, (ERP depth/h - v_z)/CFM); the normal rows themselves are MuJoCo's (model.ode_rows).
+    ``d`` has kinematics and com_pos at q_t (MJX data after ``fwd_position``, or :class:`Kinematics`);
+    ``geom_size`` is the contact geoms' sizes (per world with a leg gene). On rough ground (``hfield``,
+    ``idx.grid``) a point's depth is below the local ground height and its friction stays horizontal
+    (the original has no rough ground; the solver's normal rows use the true surface normals).
+    """
+    s = cfg.sim
+    g = jnp.asarray(idx.contact_geoms)
+    pos = d.geom_xpos[g]
+    mat = jnp.reshape(d.geom_xmat, (-1, 3, 3))[g]
+    corners = jnp.asarray(_CORNERS, pos.dtype)
+    # Boxes: the face whose normal is closest to the floor normal; its corners lie on the side
+    # (of that local axis) that points down.
+    reach = jnp.abs(mat[:, 2, :]) * geom_size
+    axis = jnp.argmax(reach, axis=1)
+    down = -jnp.sign(jnp.take_along_axis(mat[:, 2, :], axis[:, None], axis=1))
+    on_face = jnp.take_along_axis(jnp.broadcast_to(corners, (len(idx.contact_geoms), 8, 3)),
+                                  axis[:, None, None], axis=2)[..., 0] == down
+    box_pts = pos[:, None, :] + jnp.einsum("gij,gcj->gci", mat, corners[None] * geom_size[:, None, :])
+    # Spheres: the lowest point (slot 0 of 8).
+    sphere = jnp.asarray(idx.contact_sphere)
+    low = pos - geom_size[:, :1] * jnp.array([0.0, 0.0, 1.0], pos.dtype)
+    pts = jnp.where(sphere[:, None, None], low[:, None, :], box_pts)
+    first = jnp.arange(8) == 0
+    if idx.grid is None:
+        depth = -pts[..., 2]
+    else:
+        ground = terrain.height(hfield, idx.grid, pts[..., 0], pts[..., 1])
+        depth = jnp.where(jnp.isfinite(ground), ground, -jnp.inf) - pts[..., 2]  # off the field: no ground
+    active = jnp.where(sphere[:, None], first[None], on_face) & (depth > 0)
+    # Velocities of the points: v_p = v + w x (p - c) from the body twists (cdof is [w, v] at c).
+    qvel = 2.0 * d.qvel - prev_qvel
+    twist = (jnp.asarray(idx.contact_dofs, qvel.dtype) * qvel) @ d.cdof        # (G, 6)
+    r = pts - d.subtree_com[idx.root_body]
+    vp = twist[:, None, 3:] + jnp.cross(twist[:, None, :3], r)
+    normal = jnp.maximum(0.0, (s.ode_erp / s.timestep * depth - vp[..., 2]) / s.ode_cfm)
+    cap = s.friction * normal * active
+    f_t = jnp.clip(-vp[..., :2] / s.slip, -cap[..., None], cap[..., None])
+    f = jnp.concatenate([f_t, jnp.zeros_like(f_t[..., :1])], axis=-1)            # (G, 8, 3)
+    force, torque = f.sum(axis=1), jnp.cross(r, f).sum(axis=1)
+    # J^T f: dof j of a moving body gets its axis' linear part . force + angular part . torque.
+    per_geom = force @ d.cdof[:, 3:].T + torque @ d.cdof[:, :3].T                # (G, nv)
+    return jnp.sum(jnp.asarray(idx.contact_dofs, qvel.dtype) * per_geom, axis=0)
+
+
 def _rest_of_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     """``mjx.step`` after its position stage (``mjx.fwd_position``): velocity, actuation,
     acceleration, constraint solve and the implicitfast integration, as ``mjx.forward`` + ``mjx.step``."""
@@ -199,7 +262,11 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     """
     warp = backend.resolve_impl(cfg) == "warp"
     fused = cfg.sim.step == "fused" and not warp
+    slip = cfg.sim.friction_model == "ode_slip"
     d = mjx.fwd_position(m, d) if fused else mjx.kinematics(m, d)
+    if slip and not fused:
+        d = mjx.com_pos(m, d)
+    qvel = d.qvel
     dof, fall = jnp.asarray(idx.jnt_dof), jnp.asarray(idx.fall_geoms)
     hfield = m.hfield_data if idx.grid is not None else None
     ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg, hfield)
@@ -210,10 +277,13 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     m_t = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
                     actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
     d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
+    if slip:
+        contact = jnp.asarray(idx.contact_geoms)
+        d = d.replace(qfrc_applied=slip_friction(d, cs.prev_qvel, m.geom_size[contact], idx, cfg, hfield).astype(qvel.dtype))
     d = _rest_of_step(m_t, d) if fused else mjx.step(m_t, d)
     if not warp:
         feet = foot_flags(d, idx)  # the step collided at q_t
-    cs = ctl.ControllerState(cs.stance_left, feet, cs.prev_body, cs.prev_thigh, cs.prev_interleg)
+    cs = dataclasses.replace(cs, feet=feet, prev_qvel=qvel.astype(cs.prev_qvel.dtype))
     return d, cs, fallen
 
 
@@ -283,6 +353,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
             fell=jnp.where(live, fallen & finite, o.fell),
             nonfinite=jnp.where(live, ~finite, o.nonfinite),
             steps=jnp.where(live, t, o.steps),
+            foot_steps=o.foot_steps + (live & jnp.any(cs.feet, axis=-1)).astype(jnp.int32),
         )
         return _Carry(d, cs, carry.done | ended, out, t, overflow), None
 
@@ -293,9 +364,10 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         d = batch_data(data0, n)
         if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
             d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
-        cs = jax.tree.map(batch, ctl.initial_state())
+        cs = jax.tree.map(batch, ctl.initial_state(nv=data0.qvel.shape[0]))
         out = Outcome(fitness=jnp.full(n, -jnp.inf, jnp.float32), fell=jnp.zeros(n, bool),
-                      nonfinite=jnp.zeros(n, bool), steps=jnp.zeros(n, jnp.int32))
+                      nonfinite=jnp.zeros(n, bool), steps=jnp.zeros(n, jnp.int32),
+                      foot_steps=jnp.zeros(n, jnp.int32))
         carry = _Carry(d, cs, jnp.zeros(n, bool), out, jnp.array(0, jnp.int32), jnp.array(False))
 
         def run_chunk(c):
@@ -335,7 +407,7 @@ def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model:
             return (d, cs), (d.qpos[0], fallen[0])
 
         d = batch_data(data0, 1)
-        cs = jax.tree.map(lambda x: x[None], ctl.initial_state())
+        cs = jax.tree.map(lambda x: x[None], ctl.initial_state(nv=data0.qvel.shape[0]))
         _, (qpos, fallen) = jax.lax.scan(body, (d, cs), None, length=n_steps)
         return jnp.concatenate([data0.qpos[None].astype(qpos.dtype), qpos]), fallen
 

@@ -117,11 +117,13 @@ def pack(a: argparse.Namespace) -> None:
         n = len(g)
         ref = _harness(work / f"{body}_ode.txt", n)
         z = _harness(work / f"{body}_startz.txt", n)
+        dbl = _harness(work / f"{body}_double.txt", n)
         evolved = np.array([k == "evolved" for k, _, _ in lab])
         ref["foot_per_second"] = np.loadtxt(work / f"{body}_feet.txt", ndmin=2).astype(np.int16)
         np.savez_compressed(
             out / f"{body}.npz", genomes=g, evolved=evolved, run=np.array([int(r) for _, r, _ in lab], np.int8),
-            ga_fitness=np.array([float(f) for _, _, f in lab]), fitness_startz=z["fitness"], **ref)
+            ga_fitness=np.array([float(f) for _, _, f in lab]), fitness_startz=z["fitness"],
+            fitness_double=dbl["fitness"], **ref)
         rho = {"all": float(spearmanr(ref["fitness"], z["fitness"])[0]),
                "evolved": float(spearmanr(ref["fitness"][evolved], z["fitness"][evolved])[0])}
         meta["bodies"][body] = {
@@ -133,6 +135,9 @@ def pack(a: argparse.Namespace) -> None:
             "median_fitness_random": float(np.median(ref["fitness"][~evolved])),
             "foot_share_evolved": float(np.mean(ref["foot_share"][evolved])),
             "chaos_floor_spearman_startz_1um": rho,
+            "spearman_double_precision_ode": {
+                "all": float(spearmanr(ref["fitness"], dbl["fitness"])[0]),
+                "evolved": float(spearmanr(ref["fitness"][evolved], dbl["fitness"][evolved])[0])},
         }
     (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
 

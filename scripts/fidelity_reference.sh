@@ -28,7 +28,7 @@
 #     with c0 = |randint(-5..5)|/100 per group of 10, sigma <= 0 -> 0.01 as the program does), numpy seed 19.
 #  4. The best TOP walkers of each run's final generation + the random ones are evaluated by the harness
 #     (60 s): fitness, steps, fell, x at 1..60 s, steps with a foot on the floor, steps with a new sphere
-#     contact; and by the STARTZ+1um harness (fitness only). Per walker and second, the steps with a foot on
+#     contact; by the STARTZ+1um harness and on double-precision ODE (fitness only). Per walker and second, the steps with a foot on
 #     the floor, from the harness's TRACE mode (one walker at a time).
 #  5. Packed into OUT/{sq,bt}.npz and OUT/meta.json (scripts/fidelity_pack.py).
 set -euo pipefail
@@ -54,6 +54,39 @@ if [ ! -x "$zode/harness_sqbase" ] || [ ! -x "$zode/harness_bigtuck" ]; then
     ! cmp -s "$ode/main_$p.cpp" "$zode/main_$p.cpp" || { echo "STARTZ edit did not apply to main_$p.cpp"; exit 1; }
     g++ -O0 -DPROG="\"main_$p.cpp\"" -I"$zode" -I "$ode/ode-0.16/include" "$harness/harness.cpp" \
         -L "$ode/ode-0.16/ode/src/.libs" -lode -lpthread -o "$zode/harness_$p"
+  done
+fi
+
+# 1b. the same programs on ODE built in double precision (the original ships single): how much its
+#     fitness moves with float rounding alone, the floor any other engine's agreement is bounded by.
+dode=$work/ode-double
+if [ ! -x "$dode/harness_sqbase" ] || [ ! -x "$dode/harness_bigtuck" ]; then
+  log "building the programs on double-precision ODE into $dode"
+  mkdir -p "$dode"; cp -r "$ode/drawstuff" "$ode/texturepath.h" "$ode/main_sqbase.cpp" "$ode/main_bigtuck.cpp" "$dode/"
+  if [ ! -f "$dode/ode-0.16/ode/src/.libs/libode.a" ]; then
+    rm -rf "$dode/ode-0.16"
+    (cd "$dode" && git --git-dir="$git_dir" ls-tree -r HEAD ode-0.16 | while read -r mode _ sha path; do
+      git --git-dir="$git_dir" cat-file -e "$sha" 2>/dev/null || continue
+      mkdir -p "$(dirname "$path")"; git --git-dir="$git_dir" cat-file blob "$sha" > "$path"
+      [ "$mode" != 100755 ] || chmod +x "$path"
+    done)
+    (cd "$dode/ode-0.16" && find . -type f -exec touch -d '2020-01-01 00:00' {} + \
+      && find . -name aclocal.m4 -exec touch -d '2020-01-01 00:01' {} + \
+      && find . -name configure -exec touch -d '2020-01-01 00:02' {} + \
+      && find . \( -name Makefile.in -o -name '*.h.in' \) -exec touch -d '2020-01-01 00:03' {} + \
+      && find . \( -name configure -o -name config.guess -o -name config.sub -o -name install-sh -o -name depcomp \
+             -o -name missing -o -name libtool -o -name compile -o -name '*.sh' \) -exec chmod +x {} + \
+      && ./configure --enable-double-precision --disable-demos > configure.log 2>&1 && make -j"$(nproc)" > make.log 2>&1)
+  fi
+  # The programs draw with the double-precision drawstuff calls there: the harness's stubs take doubles.
+  sed -e 's/void dsDrawBox(const float \*, const float \*, const float \*)/void dsDrawBox(const double *, const double *, const double *)/' \
+      -e 's/void dsDrawSphere(const float \*, const float \*, float)/void dsDrawSphere(const double *, const double *, const float)/' \
+      -e 's/void dsDrawCapsule(const float \*, const float \*, float, float)/void dsDrawCapsule(const double *, const double *, float, float)/' \
+      -e 's/void dsDrawCylinder(const float \*, const float \*, float, float)/void dsDrawCylinder(const double *, const double *, float, float)/' \
+      "$harness/harness.cpp" > "$dode/harness_double.cpp"
+  for p in sqbase bigtuck; do
+    g++ -O0 -DPROG="\"main_$p.cpp\"" -I"$dode" -I "$dode/ode-0.16/include" "$dode/harness_double.cpp" \
+        -L "$dode/ode-0.16/ode/src/.libs" -lode -lpthread -o "$dode/harness_$p"
   done
 fi
 
@@ -110,6 +143,7 @@ for body in sq bt; do
   fi
   [ -s "$work/${body}_ode.txt" ] || { log "evaluating $body (original)"; nice -n 10 "$ode/harness_$p" "$g" "$work/${body}_ode.txt" > /dev/null; }
   [ -s "$work/${body}_startz.txt" ] || { log "evaluating $body (original, STARTZ + 1 um)"; nice -n 10 "$zode/harness_$p" "$g" "$work/${body}_startz.txt" > /dev/null; }
+  [ -s "$work/${body}_double.txt" ] || { log "evaluating $body (double-precision ODE)"; nice -n 10 "$dode/harness_$p" "$g" "$work/${body}_double.txt" > /dev/null 2>&1; }
   [ -s "$work/${body}_feet.txt" ] || { log "foot contacts per second of $body (original, TRACE mode)"
     nice -n 10 "$py" "$here/fidelity_pack.py" feet --harness "$ode/harness_$p" --genomes "$g" --out "$work/${body}_feet.txt"; }
 done

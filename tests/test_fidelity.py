@@ -1,0 +1,214 @@
+"""Physics fidelity (issue 19): the ODE contact and joint models, and walkers of the original program.
+
+The reference set (tests/data/fidelity, scripts/fidelity_reference.sh) holds walkers evolved by the
+original program and random ones, with the original's numbers. The full 60 s judgement is
+scripts/fidelity_judge.py (results/fidelity/); here a few of them over 10 s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import random_genomes
+from mjx_biped import config, experiment, model, native, rollout
+
+DATA = Path(__file__).parent / "data" / "fidelity"
+ODE = {"sim.friction_model": "ode_slip", "body.joint_compliance": "ode"}
+OLD = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid"}
+
+
+def _cfg(body, **over):
+    return config.resolve(overrides={"body.morphology": body, **over})
+
+
+def test_reference_set_holds_the_originals_numbers():
+    for body in ("sq", "bt"):
+        r = np.load(DATA / f"{body}.npz")
+        n = len(r["genomes"])
+        assert r["genomes"].shape == (n, 114) and n == 100 and r["evolved"].sum() == 60
+        assert r["x"].shape == (n, 60) and r["foot_per_second"].shape == (n, 60)
+        # The harness's fitness is the hip block's x at the end (60 s): its last second.
+        np.testing.assert_allclose(r["x"][:, -1], r["fitness"], atol=0.05)
+        # Steps with a foot down: per second (TRACE mode) and in all (the harness's count) agree.
+        np.testing.assert_allclose(r["foot_per_second"].sum(1) / r["steps"], r["foot_share"], atol=2e-3)
+        # The GA's own fitness of the evolved walkers is the harness's, bit for bit.
+        np.testing.assert_array_equal(r["ga_fitness"][r["evolved"]], r["fitness"][r["evolved"]])
+        assert np.median(r["fitness"][r["evolved"]]) > 10 > np.median(r["fitness"][~r["evolved"]])
+
+
+def _ten_seconds(body, over):
+    """Native 10 s episodes of 12 evolved walkers (6 of each GA run): x at 10 s and the foot share."""
+    r = np.load(DATA / f"{body}.npz")
+    sel = np.r_[0:6, 30:36]
+    cfg = _cfg(body, **{"sim.lifetime": 10.0, **over})
+    m, idx = model.build(cfg)
+    ep, _ = native.evaluate(m, idx, cfg, r["genomes"][sel].astype(np.float32))
+    orig_foot = r["foot_per_second"][sel, :10].sum(1) / 2000.0
+    return ep.fitness, r["x"][sel, 9], ep.foot_steps / ep.steps, orig_foot
+
+
+@pytest.mark.parametrize("body", ["sq", "bt"])
+def test_evolved_walkers_of_the_original_walk_as_there(body):
+    """The faithful models (the paper preset's default) follow the original's evolved walkers over their
+    first 10 s: each walker's distance within ~0.5 m, the feet on the floor as often. The old model
+    (Coulomb friction, rigid joints) fails this: sq walkers do not get going, bt walkers keep their
+    feet up."""
+    assert config.resolve().sim.friction_model == ODE["sim.friction_model"]
+    x, x_orig, foot, foot_orig = _ten_seconds(body, ODE)
+    assert np.median(np.abs(x - x_orig)) < 0.5
+    assert abs(np.mean(foot) - np.mean(foot_orig)) < 0.1
+
+
+def test_the_old_model_fails_the_fidelity_check():
+    for body in ("sq", "bt"):
+        x, x_orig, foot, foot_orig = _ten_seconds(body, OLD)
+        assert np.median(np.abs(x - x_orig)) >= 0.5 or abs(np.mean(foot) - np.mean(foot_orig)) >= 0.1
+
+
+def _flat_stance(cfg, depth=1e-3):
+    """The standing walker's state with its stance sole ``depth`` below the floor."""
+    m, idx = model.build(cfg)
+    d = mujoco.MjData(m)
+    d.qpos[2] -= depth
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    return m, idx, d
+
+
+def _reference_slip(m, d, idx, cfg, qvel_end):
+    """ODE's slip rows written out with MuJoCo's own Jacobians: every corner of the box face turned
+    to the floor that is below it gets f = clip(-v_t / slip, +-mu N) in world x and y."""
+    s = cfg.sim
+    out = np.zeros(m.nv)
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    for g in idx.contact_geoms:
+        if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+            continue
+        R, c, half = d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g], m.geom_size[g]
+        ax = int(np.argmax(np.abs(R[2]) * half))
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                for sz in (-1, 1):
+                    loc = np.array([sx, sy, sz], float) * half
+                    if np.sign(loc[ax]) != -np.sign(R[2, ax]):
+                        continue
+                    p = c + R @ loc
+                    if p[2] >= 0:
+                        continue
+                    mujoco.mj_jac(m, d, jacp, jacr, p, m.geom_bodyid[g])
+                    v = jacp @ qvel_end
+                    normal = max(0.0, (s.ode_erp / s.timestep * -p[2] - v[2]) / s.ode_cfm)
+                    f = np.zeros(3)
+                    f[:2] = np.clip(-v[:2] / s.slip, -s.friction * normal, s.friction * normal)
+                    out += jacp.T @ f
+    return out
+
+
+def test_slip_friction_is_odes_slip_row_at_the_box_plane_points():
+    cfg = _cfg("sq", **ODE)
+    m, idx, d = _flat_stance(cfg)
+    rng = np.random.default_rng(3)
+    d.qvel[:] = rng.normal(0, 0.05, m.nv)
+    prev = d.qvel - rng.normal(0, 0.02, m.nv)
+    fn = jax.jit(partial(rollout.slip_friction, idx=idx, cfg=cfg))
+    size = jnp.asarray(m.geom_size[idx.contact_geoms])
+    got = np.asarray(fn(rollout.Kinematics.of(d), jnp.asarray(prev, jnp.float32), size))
+    # The end-of-step velocity is extrapolated from the last two steps.
+    want = _reference_slip(m, d, idx, cfg, 2 * d.qvel - prev)
+    assert np.abs(want).max() > 0.1  # the stance foot's four corners are sliding
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    # A corner just touching the floor carries almost no normal force: its friction is capped at mu N.
+    m2, idx2, d2 = _flat_stance(cfg, depth=1e-5)
+    d2.qvel[0] = 1.0
+    got2 = np.asarray(fn(rollout.Kinematics.of(d2), jnp.asarray(d2.qvel, jnp.float32), size))
+    np.testing.assert_allclose(got2, _reference_slip(m2, d2, idx2, cfg, d2.qvel), rtol=1e-2, atol=1e-4)
+    assert 0 < -got2[0] < 0.5 * 4 * d2.qvel[0] / cfg.sim.slip  # capped, well below the uncapped 4 v / slip
+
+
+@pytest.mark.parametrize("friction,creep", [("ode_slip", True), ("ode_slip_implicit", True), ("coulomb", False)])
+def test_pushed_standing_walker_creeps_as_odes_slip_law_says(friction, creep):
+    """A 10 N push on the standing sq walker (servos holding the joints): ODE's slip rows make the stance
+    foot's 4 contact points a damper c = 4 / slip, so the walker (mass M) creeps at
+    v(t) = F/c (1 - exp(-c t / M)) towards 0.25 m/s; Coulomb mu = 10 holds the foot."""
+    cfg = _cfg("sq", **{"sim.friction_model": friction, "body.joint_compliance": "rigid"})
+    m, idx = model.build(cfg)
+    d = mujoco.MjData(m)
+    d.qpos[2] -= 1e-3
+    fn = jax.jit(partial(rollout.slip_friction, idx=idx, cfg=cfg))
+    size = jnp.asarray(m.geom_size[idx.contact_geoms])
+    prev = d.qvel.copy()
+    steps = 100  # 0.5 s, while all four corners of the sole stay down (the walker then starts to roll)
+    for _ in range(steps):
+        d.xfrc_applied[1, 0] = 10.0
+        if friction == "ode_slip":
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            d.qfrc_applied[:] = np.asarray(fn(rollout.Kinematics.of(d), jnp.asarray(prev, jnp.float32), size))
+        prev = d.qvel.copy()
+        mujoco.mj_step(m, d)
+    assert sum(d.contact[i].dist < 0 for i in range(d.ncon)) == 4
+    v = np.zeros(6)
+    mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, idx.foot_body[1], v, 0)
+    c, mass = 4 / cfg.sim.slip, m.body_subtreemass[1]
+    expected = 10.0 / c * (1 - np.exp(-c * steps * cfg.sim.timestep / mass)) if creep else 0.0
+    assert abs(v[3] - expected) < (0.015 if creep else 1e-3)
+
+
+def test_ode_rows_are_odes_soft_constraints():
+    """Contact and joint-stop rows get R = CFM/h and a_ref = -v/h - ERP pos/h^2; the friction rows of
+    the implicit model R = slip/h; each leg a spring of ERP/(3 h CFM) and a damper of 1/(3 CFM)."""
+    cfg = _cfg("sq", **{"sim.friction_model": "ode_slip_implicit", "body.joint_compliance": "ode"})
+    s = cfg.sim
+    m, idx = model.build(cfg)
+    d = mujoco.MjData(m)
+    d.qpos[2] -= 1e-3
+    mujoco.mj_forward(m, d)
+    h = s.timestep
+    rows = np.flatnonzero(d.efc_type == mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC)
+    assert rows.size == 4 * 3  # the stance foot: 4 points, a normal and two friction rows each
+    r = 1.0 / d.efc_D[rows]
+    np.testing.assert_allclose(r[0::3], s.ode_cfm / h, rtol=1e-6)
+    np.testing.assert_allclose(r[1::3], s.slip / h, rtol=1e-6)
+    np.testing.assert_allclose(d.efc_aref[rows[0::3]], -(d.efc_vel[rows[0::3]]) / h - s.ode_erp * d.efc_pos[rows[0::3]] / h ** 2,
+                               rtol=1e-6)
+    legs = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{j}_{side}") for j in model.LEG_SLIDES for side in "LR"]
+    np.testing.assert_allclose(m.jnt_stiffness[legs], s.ode_erp / (h * s.ode_cfm) / 3)
+    np.testing.assert_allclose(m.dof_damping[m.jnt_dofadr[legs]], 1 / (3 * s.ode_cfm))
+    # Joint stops: the same soft row, from each dof's inverse weight.
+    knee = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "knee_R")
+    iw = m.dof_invweight0[m.jnt_dofadr[knee]]
+    dimp = m.jnt_solimp[knee, 0]
+    np.testing.assert_allclose(iw * (1 - dimp) / dimp, s.ode_cfm / h, rtol=1e-9)
+    # Every leg multiplier gets its own rows (the inverse weights change with the legs).
+    lf = model.LegFields(_cfg("sq", **{"sim.friction_model": "ode_slip_implicit", "body.joint_compliance": "ode",
+                                       "body.leg_gene": True}))
+    f = lf(np.array([1.0, 2.0]), ("geom_solimp", "body_invweight0"))
+    foot = idx.foot_geoms[0]
+    body = m.geom_bodyid[foot]
+    for k in range(2):
+        dk, iwk = f["geom_solimp"][k][foot, 0], f["body_invweight0"][k][body, 0]
+        np.testing.assert_allclose(iwk * (1 - dk) / dk, s.ode_cfm / h, rtol=1e-6)
+
+
+@pytest.mark.parametrize("friction", ["ode_slip", "ode_slip_implicit"])
+def test_mjx_matches_native_with_the_ode_models(friction):
+    """The ODE models in MJX (float32, batched) and native MuJoCo (float64): the sq walker, whose
+    sphere and base also take contacts, over 0.5 s of random controllers."""
+    cfg = _cfg("sq", **{"sim.friction_model": friction, "body.joint_compliance": "ode", "sim.lifetime": 0.5})
+    ev = experiment.make_evaluator(cfg)
+    m, idx = model.build(cfg)
+    traj = rollout.make_trajectory(cfg, idx, cfg.n_steps)
+    for g in random_genomes(np.random.default_rng(1), (2,)):
+        q_mjx = np.asarray(traj(ev.mx, ev.data0, rollout.genome_weights(jnp.asarray(g)))[0])
+        nat = native.replay(m, idx, cfg, g, stop_on_done=False)
+        err = np.abs(q_mjx - nat.qpos)
+        assert err[:, :3].max() < 1e-3
+        assert err[:, 7:].max() < 0.01
