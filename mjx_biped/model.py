@@ -4,16 +4,19 @@ Modelling choices against the ODE original (reference/original-system.md section
 - The pelvis (torso + two hip blocks + any attachments) is one rigid group: ODE welds them with
   locked hinges; here they are child bodies without joints.
 - Only the floor collides with the walker (the original drops every other pair). Feet and shanks
-  have real contacts. The fall bodies (torso, hip blocks, thighs) take no contacts: their floor
-  contact is detected geometrically (lowest box corner below z = 0, exactly when ODE's box-plane
-  collider reports a contact) and ends the episode in the same step, so their contact force would
-  never matter. This halves the contact slots MJX evaluates every step.
+  have real contacts (with the ODE contact models, at their corners). The fall bodies (torso, hip
+  blocks, thighs) take no contacts: their floor contact is detected geometrically (lowest box
+  corner below z = 0, exactly when ODE's box-plane collider reports a contact) and ends the
+  episode in the same step, so their contact force would never matter. This halves the contact
+  slots MJX evaluates every step.
 - Contacts (``sim.friction_model``, A16): "coulomb" is MuJoCo's pyramid with mu = 10 and impratio
   200: stiff static friction and ~1 mm sinkage. The ODE models emulate ODE's contact joint row by
   row (:func:`ode_rows`): the normal row is ODE's soft row (ERP, CFM: a spring of ERP/(h CFM) per
   contact point); "ode_slip_implicit" adds ODE's slip friction rows to the same solve (elliptic
   cone, impratio = CFM/slip); "ode_slip" keeps frictionless solver contacts and applies the slip
-  force at ODE's box-plane contact points (rollout.slip_friction).
+  force at ODE's box-plane contact points (rollout.slip_friction). With either ODE model a box
+  touches the floor at its corners (a tiny sphere at each: ODE's contact set, the same in MJX and
+  native MuJoCo).
 - Joints (``body.joint_compliance``, A24): "rigid" hinges, or "ode": each leg's translational
   compliance (ODE's soft hip, knee and ankle rows in series) as two sagittal slides at the hip, and
   ODE's soft joint stops.
@@ -55,14 +58,16 @@ class Indices:
     knee_site: np.ndarray     # (2,) L, R: knee anchors, fixed in the thighs
     pelvis_site: int
     fall_geoms: np.ndarray    # (5,)
-    foot_geoms: np.ndarray    # (2,)
+    foot_geoms: np.ndarray    # (2,) the foot boxes
+    # (2, K): the geoms whose floor contacts are foot L / R's (the boxes, or their corner points)
+    foot_contacts: np.ndarray
     floor_geom: int
     hip_block_L: np.ndarray   # (3,) left hip-block centre in the root frame (fitness point, A21)
     passive_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # passive lateral ankles
-    # The geoms that collide with the floor (feet, shanks, attachments), for the slip force
-    # (rollout.slip_friction): which are spheres, and (G, nv) 0/1: the dofs that move each geom's body.
+    # The geoms that collide with the floor (with the ODE contact models: the boxes' corner points and
+    # the sphere attachments), for the slip force (rollout.slip_friction), and (G, nv) 0/1: the dofs
+    # that move each geom's body.
     contact_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
-    contact_sphere: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     contact_dofs: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
     root_body: int = 1        # the walker's root body (its subtree centre of mass is MuJoCo's cdof origin)
     grid: terrain.Grid | None = None  # the rough terrain's height field, None on flat ground
@@ -151,7 +156,11 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
         size = att.size if att.kind == "sphere" else np.array(att.size) / 2
         # Large attachments are drawn translucent (the 20 m bt sphere invisible) so the legs show.
         alpha = 0.0 if max(att.size) > 5 else 0.25
-        a(f'        <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" rgba="0.9 0.8 0.5 {alpha}" {coll}/>')
+        box_points = ode_contact and att.kind == "box"
+        a(f'        <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" rgba="0.9 0.8 0.5 {alpha}" '
+          f'{"" if box_points else coll}/>')
+        if box_points:
+            out.extend(_corner_points(att.name, size, coll, "        "))
         a('      </body>')
     for s, side in (("L", 1), ("R", -1)):
         a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body, sim))
@@ -203,9 +212,13 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         ms = morph._MASS[seg]
         lines.append(f'{indent}  <inertial pos="0 0 0" mass="{ms}" '
                      f'fullinertia="{_v(morph.segment_inertia(f"{seg}_{s}", ms, size, inert))}"/>')
-        gcoll = coll if seg in ("shank", "foot") else ""
+        collides = seg in ("shank", "foot")
+        points = collides and sim.friction_model != "coulomb"
+        gcoll = coll if collides and not points else ""
         rgba = {"thigh": "0.2 0.35 0.8 1", "shank": "0.15 0.6 0.25 1", "foot": "0.95 0.55 0.1 1"}[seg]
         lines.append(f'{indent}  <geom name="{seg}_{s}" type="box" size="{_v(np.array(size) / 2)}" rgba="{rgba}" {gcoll}/>')
+        if points:
+            lines += _corner_points(f"{seg}_{s}", np.array(size) / 2, coll, indent + "  ")
         if seg == "thigh":
             lines.append(f'{indent}  <site name="knee_{s}" pos="{_v(r_self.T @ (p["knee"] - centre))}" size="0.01"/>')
         parent_pos, parent_pitch = centre, pitch
@@ -214,6 +227,23 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         indent = indent[:-2]
         lines.append(f"{indent}</body>")
     return "\n".join(lines)
+
+
+CORNER_RADIUS = 1e-5  # the corner points' spheres: a contact point, not a shape
+
+
+def _corner_points(name: str, half: np.ndarray, coll: str, indent: str) -> list[str]:
+    """The ODE contact models' contact points of a box: a tiny sphere at each of its 8 corners.
+
+    ODE's box-plane collider (box.cpp) puts one contact point at every corner of the box face turned
+    to the floor that is below it; MuJoCo's box-plane colliders keep fewer (MJX only the corners
+    within 1 mm of the deepest), which with ODE's soft normal (penetrations of several mm under
+    impacts) drops loaded corners, and differs between MJX and native MuJoCo. A sphere-plane
+    contact is one point in every engine, so the corners give ODE's contact set (the box itself
+    keeps its shape for drawing and the geometric fall and foot tests)."""
+    return [f'{indent}<geom name="{name}_c{k}" type="sphere" size="{CORNER_RADIUS:g}" '
+            f'pos="{_v(np.array([sx, sy, sz]) * half)}" rgba="0 0 0 0" {coll}/>'
+            for k, (sx, sy, sz) in enumerate((a, b, c) for a in (-1, 1) for b in (-1, 1) for c in (-1, 1))]
 
 
 def _leg_slides(s: str, sim: SimConfig) -> list[str]:
@@ -316,12 +346,14 @@ def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
         pelvis_site=sid("pelvis"),
         fall_geoms=np.array([gid(n) for n in FALL_GEOMS]),
         foot_geoms=np.array([gid(n) for n in FOOT_GEOMS]),
+        foot_contacts=np.array([[g for g in range(model.ngeom) if g == gid(n) and model.geom_contype[g] > 0
+                                 or (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith(n + "_c")]
+                                for n in FOOT_GEOMS]),
         floor_geom=gid("floor"),
         hip_block_L=hipL,
         passive_qpos=model.jnt_qposadr[passive].astype(np.int32),
         grid=grid,
         contact_geoms=contact,
-        contact_sphere=model.geom_type[contact] == mujoco.mjtGeom.mjGEOM_SPHERE,
         contact_dofs=np.stack([_moving_dofs(model, b) for b in model.geom_bodyid[contact]]).astype(np.float32)
         if contact.size else np.zeros((0, model.nv), np.float32),
         root_body=int(model.body_rootid[bid("pelvis")]),

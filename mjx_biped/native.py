@@ -37,11 +37,12 @@ class Trajectory:
 
 
 def _floor_contacts(m: mujoco.MjModel, d: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
+    """(len(geoms),) bool: a penetrating contact of any of row i's geoms ((n, K) geom ids)."""
     flags = np.zeros(len(geoms), bool)
     for i in range(d.ncon):
         c = d.contact[i]
         if c.dist < 0:
-            flags |= (geoms == c.geom1) | (geoms == c.geom2)
+            flags |= np.any((geoms == c.geom1) | (geoms == c.geom2), axis=-1)
     return flags
 
 
@@ -112,7 +113,7 @@ def evaluate(m: mujoco.MjModel, idx: Indices, cfg: ExperimentConfig, genomes: np
             if qfrc is not None:
                 d.qfrc_applied[:] = qfrc[i]
             mujoco.mj_step(mm, d)
-            feet[i] = _floor_contacts(mm, d, idx.foot_geoms)
+            feet[i] = _floor_contacts(mm, d, idx.foot_contacts)
             foot_steps[i] += bool(feet[i].any())
             if record_qpos:
                 traj[i].append(d.qpos.copy())

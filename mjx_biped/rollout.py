@@ -147,8 +147,8 @@ def foot_flags(d: mjx.Data, idx: Indices) -> jax.Array:
     """(2,) bool: any penetrating contact of foot L / R with the floor at q_t."""
     c = d._impl.contact
     active = c.dist < 0.0
-    g = jnp.asarray(idx.foot_geoms)
-    hit = (c.geom[:, None, 0] == g) | (c.geom[:, None, 1] == g)
+    g = jnp.asarray(idx.foot_contacts)                                   # (2, K)
+    hit = jnp.any((c.geom[:, 0, None, None] == g) | (c.geom[:, 1, None, None] == g), axis=-1)   # (ncon, 2)
     return jnp.any(active[:, None] & hit, axis=0)
 
 
@@ -186,54 +186,39 @@ def slip_friction(d: Any, prev_qvel: jax.Array, geom_size: jax.Array, idx: Indic
     ODE's contact joint (mode dContactSlip1|2, Approx1) has two friction rows per contact point,
     world x and y, each with CFM = slip: J v_new = -slip f, i.e. a viscous force f = -v_t/slip on the
     point's end-of-step tangential velocity, capped at mu times the point's normal force. The points
-    are ODE's box-plane ones (box.cpp): the corners of the box face turned to the floor that are below
-    it (up to 4), and the lowest point of a sphere. The end-of-step velocity is extrapolated from the
-    last two steps, v_t + (v_t - v_{t-1}), so the force acts on the motion this step makes (an
-    unextrapolated, explicit force lags one step and lets the walkers go 15-30 % farther than ODE;
-    results/fidelity/). The normal force for the cap is ODE's normal row at that velocity,
-    max(0, (ERP depth/h - v_z)/CFM); the normal rows themselves are MuJoCo's (model.ode_rows).
-    ``d`` has kinematics and com_pos at q_t (MJX data after ``fwd_position``, or :class:`Kinematics`);
-    ``geom_size`` is the contact geoms' sizes (per world with a leg gene). On rough ground (``hfield``,
-    ``idx.grid``) a point's depth is below the local ground height and its friction stays horizontal
-    (the original has no rough ground; the solver's normal rows use the true surface normals).
+    are the contact geoms' lowest points: with the ODE contact models those are the boxes' corner
+    points (model._corner_points: ODE's box-plane points) and the sphere attachments. The end-of-step
+    velocity is extrapolated from the last two steps, v_t + (v_t - v_{t-1}), so the force acts on the
+    motion this step makes (an unextrapolated, explicit force lags one step and lets the walkers go
+    15-30 % farther than ODE; README "Physics fidelity"). The normal force for the cap is ODE's
+    normal row at that velocity, max(0, (ERP depth/h - v_z)/CFM); the normal rows themselves are
+    MuJoCo's (model.ode_rows). ``d`` has kinematics and com_pos at q_t (MJX data after
+    ``fwd_position``, or :class:`Kinematics`); ``geom_size`` is the contact geoms' sizes (per world
+    with a leg gene). On rough ground (``hfield``, ``idx.grid``) a point's depth is below the local
+    ground height and its friction stays horizontal (the original has no rough ground; the solver's
+    normal rows use the true surface normals).
     """
     s = cfg.sim
     g = jnp.asarray(idx.contact_geoms)
-    pos = d.geom_xpos[g]
-    mat = jnp.reshape(d.geom_xmat, (-1, 3, 3))[g]
-    corners = jnp.asarray(_CORNERS, pos.dtype)
-    # Boxes: the face whose normal is closest to the floor normal; its corners lie on the side
-    # (of that local axis) that points down.
-    reach = jnp.abs(mat[:, 2, :]) * geom_size
-    axis = jnp.argmax(reach, axis=1)
-    down = -jnp.sign(jnp.take_along_axis(mat[:, 2, :], axis[:, None], axis=1))
-    on_face = jnp.take_along_axis(jnp.broadcast_to(corners, (len(idx.contact_geoms), 8, 3)),
-                                  axis[:, None, None], axis=2)[..., 0] == down
-    box_pts = pos[:, None, :] + jnp.einsum("gij,gcj->gci", mat, corners[None] * geom_size[:, None, :])
-    # Spheres: the lowest point (slot 0 of 8).
-    sphere = jnp.asarray(idx.contact_sphere)
-    low = pos - geom_size[:, :1] * jnp.array([0.0, 0.0, 1.0], pos.dtype)
-    pts = jnp.where(sphere[:, None, None], low[:, None, :], box_pts)
-    first = jnp.arange(8) == 0
+    pts = d.geom_xpos[g] - geom_size[:, :1] * jnp.array([0.0, 0.0, 1.0], d.geom_xpos.dtype)   # (G, 3)
     if idx.grid is None:
-        depth = -pts[..., 2]
+        depth = -pts[:, 2]
     else:
-        ground = terrain.height(hfield, idx.grid, pts[..., 0], pts[..., 1])
-        depth = jnp.where(jnp.isfinite(ground), ground, -jnp.inf) - pts[..., 2]  # off the field: no ground
-    active = jnp.where(sphere[:, None], first[None], on_face) & (depth > 0)
+        ground = terrain.height(hfield, idx.grid, pts[:, 0], pts[:, 1])
+        depth = jnp.where(jnp.isfinite(ground), ground, -jnp.inf) - pts[:, 2]  # off the field: no ground
     # Velocities of the points: v_p = v + w x (p - c) from the body twists (cdof is [w, v] at c).
     qvel = 2.0 * d.qvel - prev_qvel
-    twist = (jnp.asarray(idx.contact_dofs, qvel.dtype) * qvel) @ d.cdof        # (G, 6)
+    mask = jnp.asarray(idx.contact_dofs, qvel.dtype)
+    twist = (mask * qvel) @ d.cdof                                                   # (G, 6)
     r = pts - d.subtree_com[idx.root_body]
-    vp = twist[:, None, 3:] + jnp.cross(twist[:, None, :3], r)
-    normal = jnp.maximum(0.0, (s.ode_erp / s.timestep * depth - vp[..., 2]) / s.ode_cfm)
-    cap = s.friction * normal * active
-    f_t = jnp.clip(-vp[..., :2] / s.slip, -cap[..., None], cap[..., None])
-    f = jnp.concatenate([f_t, jnp.zeros_like(f_t[..., :1])], axis=-1)            # (G, 8, 3)
-    force, torque = f.sum(axis=1), jnp.cross(r, f).sum(axis=1)
+    vp = twist[:, 3:] + jnp.cross(twist[:, :3], r)
+    normal = jnp.maximum(0.0, (s.ode_erp / s.timestep * depth - vp[:, 2]) / s.ode_cfm)
+    cap = s.friction * normal * (depth > 0)
+    f_t = jnp.clip(-vp[:, :2] / s.slip, -cap[:, None], cap[:, None])
+    f = jnp.concatenate([f_t, jnp.zeros_like(f_t[:, :1])], axis=-1)                  # (G, 3)
     # J^T f: dof j of a moving body gets its axis' linear part . force + angular part . torque.
-    per_geom = force @ d.cdof[:, 3:].T + torque @ d.cdof[:, :3].T                # (G, nv)
-    return jnp.sum(jnp.asarray(idx.contact_dofs, qvel.dtype) * per_geom, axis=0)
+    per_geom = f @ d.cdof[:, 3:].T + jnp.cross(r, f) @ d.cdof[:, :3].T                # (G, nv)
+    return jnp.sum(mask * per_geom, axis=0)
 
 
 def _rest_of_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:

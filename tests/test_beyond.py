@@ -35,7 +35,8 @@ def lateral_built(lateral_cfg):
 def test_lateral_joints_axes_limits_and_passive_ankles(body):
     cfg = config.resolve(overrides={"body.morphology": body, "body.lateral": True, "body.ankle_roll_range": 15.0})
     m, idx = model.build(cfg)
-    assert m.nu == 7 and m.nv == 12 + 3 and idx.lateral and len(idx.passive_qpos) == 2
+    # free root + 6 pitch hinges + roll hip and ankles + each leg's two compliance slides (joint_compliance "ode")
+    assert m.nu == 7 and m.nv == 12 + 3 + 2 * len(model.LEG_SLIDES) and idx.lateral and len(idx.passive_qpos) == 2
     roll = _jid(m, "hip_roll")
     assert m.jnt_bodyid[roll] == mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
     assert np.allclose(m.jnt_axis[roll], [1, 0, 0]) and np.allclose(m.jnt_range[roll], np.deg2rad([-30, 30]))

@@ -84,31 +84,32 @@ def _flat_stance(cfg, depth=1e-3):
 
 
 def _reference_slip(m, d, idx, cfg, qvel_end):
-    """ODE's slip rows written out with MuJoCo's own Jacobians: every corner of the box face turned
-    to the floor that is below it gets f = clip(-v_t / slip, +-mu N) in world x and y."""
+    """ODE's slip rows written out with MuJoCo's own Jacobians: every corner of a colliding box
+    (feet, shanks, base) that is below the floor, and the lowest point of a sphere attachment below
+    it, gets f = clip(-v_t / slip, +-mu N) in world x and y (N: ODE's normal row)."""
     s = cfg.sim
     out = np.zeros(m.nv)
     jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-    for g in idx.contact_geoms:
-        if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+    points = []
+    for name in ("foot_L", "foot_R", "shank_L", "shank_R", "base", "sphere", "counterweight"):
+        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+        if g < 0:
             continue
-        R, c, half = d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g], m.geom_size[g]
-        ax = int(np.argmax(np.abs(R[2]) * half))
-        for sx in (-1, 1):
-            for sy in (-1, 1):
-                for sz in (-1, 1):
-                    loc = np.array([sx, sy, sz], float) * half
-                    if np.sign(loc[ax]) != -np.sign(R[2, ax]):
-                        continue
-                    p = c + R @ loc
-                    if p[2] >= 0:
-                        continue
-                    mujoco.mj_jac(m, d, jacp, jacr, p, m.geom_bodyid[g])
-                    v = jacp @ qvel_end
-                    normal = max(0.0, (s.ode_erp / s.timestep * -p[2] - v[2]) / s.ode_cfm)
-                    f = np.zeros(3)
-                    f[:2] = np.clip(-v[:2] / s.slip, -s.friction * normal, s.friction * normal)
-                    out += jacp.T @ f
+        R, c, size = d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g], m.geom_size[g]
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE:
+            points.append((g, c - [0, 0, size[0]]))
+        else:  # the contact point of a corner is its sphere's lowest point
+            points += [(g, c + R @ (np.array(k, float) * size) - [0, 0, model.CORNER_RADIUS])
+                       for k in np.ndindex(2, 2, 2) for k in [np.array(k) * 2 - 1]]
+    for g, p in points:
+        if p[2] >= 0:
+            continue
+        mujoco.mj_jac(m, d, jacp, jacr, p, m.geom_bodyid[g])
+        v = jacp @ qvel_end
+        normal = max(0.0, (s.ode_erp / s.timestep * -p[2] - v[2]) / s.ode_cfm)
+        f = np.zeros(3)
+        f[:2] = np.clip(-v[:2] / s.slip, -s.friction * normal, s.friction * normal)
+        out += jacp.T @ f
     return out
 
 
@@ -130,7 +131,7 @@ def test_slip_friction_is_odes_slip_row_at_the_box_plane_points():
     d2.qvel[0] = 1.0
     got2 = np.asarray(fn(rollout.Kinematics.of(d2), jnp.asarray(d2.qvel, jnp.float32), size))
     np.testing.assert_allclose(got2, _reference_slip(m2, d2, idx2, cfg, d2.qvel), rtol=1e-2, atol=1e-4)
-    assert 0 < -got2[0] < 0.5 * 4 * d2.qvel[0] / cfg.sim.slip  # capped, well below the uncapped 4 v / slip
+    assert 0 < -got2[0] < 0.9 * 4 * d2.qvel[0] / cfg.sim.slip  # capped below the uncapped 4 v / slip
 
 
 @pytest.mark.parametrize("friction,creep", [("ode_slip", True), ("ode_slip_implicit", True), ("coulomb", False)])
@@ -191,7 +192,7 @@ def test_ode_rows_are_odes_soft_constraints():
     lf = model.LegFields(_cfg("sq", **{"sim.friction_model": "ode_slip_implicit", "body.joint_compliance": "ode",
                                        "body.leg_gene": True}))
     f = lf(np.array([1.0, 2.0]), ("geom_solimp", "body_invweight0"))
-    foot = idx.foot_geoms[0]
+    foot = idx.foot_contacts[0][0]  # a corner point of the left foot
     body = m.geom_bodyid[foot]
     for k in range(2):
         dk, iwk = f["geom_solimp"][k][foot, 0], f["body_invweight0"][k][body, 0]
@@ -210,5 +211,5 @@ def test_mjx_matches_native_with_the_ode_models(friction):
         q_mjx = np.asarray(traj(ev.mx, ev.data0, rollout.genome_weights(jnp.asarray(g)))[0])
         nat = native.replay(m, idx, cfg, g, stop_on_done=False)
         err = np.abs(q_mjx - nat.qpos)
-        assert err[:, :3].max() < 1e-3
-        assert err[:, 7:].max() < 0.01
+        assert err[:, :3].max() < 1e-4
+        assert err[:, 7:].max() < 1e-3

@@ -29,7 +29,8 @@ ODE_BODIES = {
 
 def test_default_body_table(built):
     m, idx = built
-    assert m.nu == 6 and m.nv == 12  # free root + 6 pitch hinges, no lateral joints
+    # free root + 6 pitch hinges (no lateral joints) + each leg's two compliance slides (joint_compliance "ode")
+    assert m.nu == 6 and m.nv == 12 + 2 * len(model.LEG_SLIDES)
     assert np.isclose(m.body_subtreemass[_bid(m, "pelvis")], 10.99, atol=1e-3)
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)

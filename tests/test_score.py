@@ -93,8 +93,8 @@ def test_rows_equal_a_direct_evaluation(tmp_path, genomes, engine):
     fixed[1, 18] = cfg.ga.sigma_floor
     ep, _ = native.evaluate(m, idx, cfg, fixed)
     fit = np.array([float(r["fitness"]) for r in rows])
-    # native: the same computation; MJX: float32 against float64, to ~1e-4 m over 20 steps.
-    np.testing.assert_allclose(fit, ep.fitness, atol=1e-6 if engine == "native" else 2e-4)
+    # native: the same computation; MJX: float32 against float64, to ~1e-5 m over 20 steps.
+    np.testing.assert_allclose(fit, ep.fitness, atol=1e-6 if engine == "native" else 1e-4)
     assert [int(r["steps"]) for r in rows] == ep.steps.tolist()
     assert [int(r["fell"]) for r in rows] == ep.fell.astype(int).tolist()
     np.testing.assert_allclose([float(r["foot_share"]) for r in rows], ep.foot_steps / ep.steps, atol=0.051)

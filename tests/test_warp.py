@@ -44,7 +44,7 @@ def test_geometric_foot_flags_equal_floor_contacts(tiny_cfg, built, evaluator, g
             geo = rollout.feet_touching(mjx.kinematics(mx, d), idx, mx.geom_size[feet])
             return (d_next, cs_next), (cs_next.feet, geo)
 
-        return jax.lax.scan(body, (d0, ctl.initial_state()), None, length=tiny_cfg.n_steps)[1]
+        return jax.lax.scan(body, (d0, ctl.initial_state(nv=m.nv)), None, length=tiny_cfg.n_steps)[1]
 
     n_contact_steps = 0
     for g in genomes[0, :3]:
