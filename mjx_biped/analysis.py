@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from . import controller as ctl
+from . import controller as ctl, genotype
 from . import runs as runs_store
 
 CONDITIONS = ("def", "sq", "bt", "sq-p", "sq-r", "bt-p", "bt-r")
@@ -64,7 +64,7 @@ class Condition:
     curves: np.ndarray       # (runs, generations + 1) best of generation
     leg_gene: bool
     summary: dict
-    layout: ctl.Layout = ctl.PAPER_LAYOUT
+    layout: genotype.Layout
     fall_rates: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per evaluated run
 
 
@@ -81,16 +81,16 @@ def mann_whitney(x: np.ndarray, y: np.ndarray) -> dict:
             "n1": int(x.size), "n2": int(y.size)}
 
 
-def local_weights(genomes: np.ndarray, layout: ctl.Layout = ctl.PAPER_LAYOUT) -> np.ndarray:
+def local_weights(genomes: np.ndarray, layout: genotype.Layout) -> np.ndarray:
     """(runs, C, 2) weights of each controller's own joint angle and derivative."""
-    w = np.asarray(genomes).reshape(-1, layout.n_controllers, layout.n_inputs)
+    w = genotype.weights(np.asarray(genomes), layout).reshape(-1, layout.n_controllers, layout.n_inputs)
     c, li = np.arange(layout.n_controllers), layout.local_inputs
     return np.stack([w[:, c, li[:, 0]], w[:, c, li[:, 1]]], axis=-1)
 
 
-def cross_weights(genomes: np.ndarray, layout: ctl.Layout) -> np.ndarray:
+def cross_weights(genomes: np.ndarray, layout: genotype.Layout) -> np.ndarray:
     """(runs, C) mean |weight| of the other joints' inputs each controller reads (0 when local)."""
-    w = np.abs(np.asarray(genomes).reshape(-1, layout.n_controllers, layout.n_inputs))
+    w = np.abs(genotype.weights(np.asarray(genomes), layout)).reshape(-1, layout.n_controllers, layout.n_inputs)
     mask = layout.mask()[:, :layout.n_sensors].copy()
     mask[np.arange(layout.n_controllers)[:, None], layout.local_inputs] = 0.0
     n = np.maximum(mask.sum(1), 1.0)
@@ -103,18 +103,16 @@ def load_condition(exp_dir: Path, name: str) -> Condition | None:
         winners = runs_store.read_winners(d)
         summary = runs_store.read_summary(d)
         curves = runs_store.read_curves(d)
+        cfg = runs_store.read_config(d)
     except (runs_store.RunsError, OSError, KeyError, ValueError):
         return None
-    cfg = json.loads((d / "config.json").read_text()) if (d / "config.json").is_file() else {}
-    layout = runs_store.layout(d)
-    falls = [json.loads(f.read_text())["fall_rate"] for f in sorted(d.glob("run_*/fall_rate.json"))]
     return Condition(
         name=name,
         winners=np.array([w["fitness"] for w in winners], float),
         genomes=np.array([w["genome"] for w in winners], float),
-        legs=np.array([w["body"][0] for w in winners], float),
-        curves=curves, leg_gene=bool(cfg.get("body", {}).get("leg_gene", False)), summary=summary,
-        layout=layout, fall_rates=np.array(falls, float),
+        legs=np.array([w["body"][genotype.LEG_MULTIPLIER] for w in winners], float),
+        curves=curves, leg_gene=cfg.body.leg_gene, summary=summary,
+        layout=runs_store.layout(d), fall_rates=runs_store.read_fall_rates(d),
     )
 
 
@@ -123,7 +121,7 @@ def other_conditions(exp: Path) -> list[str]:
     if not exp.is_dir():
         return []
     return sorted(p.name for p in exp.iterdir() if p.is_dir() and p.name not in CONDITIONS
-                  and (p / "summary.json").is_file())
+                  and (p / runs_store.SUMMARY).is_file())
 
 
 def two_tailed(x: np.ndarray, y: np.ndarray) -> dict:
@@ -148,8 +146,8 @@ def compare(conds: dict[str, Condition]) -> list[dict]:
             else:
                 c, kind = qty
                 k = 0 if kind == "angle" else 1
-                x = np.abs(local_weights(conds[a].genomes)[:, c, k])
-                y = np.abs(local_weights(conds[b].genomes)[:, c, k])
+                x = np.abs(local_weights(conds[a].genomes, conds[a].layout)[:, c, k])
+                y = np.abs(local_weights(conds[b].genomes, conds[b].layout)[:, c, k])
             rec.update(mann_whitney(x, y))
         out.append(rec)
     return out
@@ -241,7 +239,7 @@ def _beyond_section(conds: dict, extras: dict, beyond: list, weights: dict, cros
     return lines + [""]
 
 
-CONTROLLERS_ALL = ctl.Layout(lateral=True).controllers
+CONTROLLERS_ALL = genotype.Layout(lateral=True).controllers
 
 
 def _fmt(x, spec=".4g"):
@@ -319,13 +317,13 @@ def analyze(exp_dir: str | Path) -> dict:
     lines += ["", "## Mean absolute input weights of the winners (Fig. 12)", "",
               "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in paper_conds) + " |",
               "|---|" + "---|---|" * len(paper_conds)]
-    for c in range(ctl.N_CONTROLLERS):
+    for c in range(genotype.N_CONTROLLERS):
         row = []
         for n in paper_conds:
             a, d = weights[n][c]
             pa = PAPER_WEIGHTS.get(n)
             row += [f"{a:.4f}" + (f" ({pa[c][0]:.4f})" if pa else ""), f"{d:.4f}" + (f" ({pa[c][1]:.4f})" if pa else "")]
-        lines.append(f"| {ctl.CONTROLLERS[c]} | " + " | ".join(row) + " |")
+        lines.append(f"| {genotype.CONTROLLERS[c]} | " + " | ".join(row) + " |")
     lines += ["", "Paper values in parentheses.", ""]
     if extras:
         lines += _beyond_section(conds, extras, beyond, weights, cross)

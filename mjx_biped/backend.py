@@ -1,17 +1,25 @@
-"""Which MJX implementation runs a config on this machine, and its model placement.
+"""The physics backend: which MJX implementation runs a config here, and everything that differs
+between them.
 
 ``sim.impl = "auto"`` (the default) resolves here, once per evaluator: MJX-Warp on one NVIDIA GPU
 when warp-lang is installed and the config supports Warp (flat ground), MJX-JAX otherwise. The
 experiment's saved config keeps "auto"; the implementation used is in each run's config.json
 (``impl``) and in the progress header.
+
+:class:`Physics` holds the rest: model and data placement, the position stage and the rest of
+the step (``sim.step`` fused or separate; Warp always steps whole), where the foot contacts are
+read, Warp's buffer capacities and overflow counters, and the one-device rule. Nothing else in
+the package branches on ``sim.impl`` or touches MJX's private ``_impl`` fields.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 from mujoco import mjx
 
 from .config import ConfigError, ExperimentConfig
@@ -30,7 +38,7 @@ def resolve_impl(cfg: ExperimentConfig) -> str:
     if cfg.sim.impl != "auto":
         return cfg.sim.impl
     nvidia = jax.default_backend() == "gpu" and "nvidia" in jax.devices()[0].device_kind.lower()
-    if nvidia and jax.device_count() == 1 and cfg.sim.terrain == "flat" and warp_installed():
+    if nvidia and jax.device_count() == 1 and not cfg.sim.rough and warp_installed():
         return "warp"
     return "jax"
 
@@ -57,3 +65,110 @@ def put_model(m: Any, impl: str) -> mjx.Model:
     if impl != "jax":
         raise ValueError(f"put_model: resolve sim.impl {impl!r} first (backend.concrete)")
     return mjx.put_model(m, impl=impl)
+
+
+def check_devices(impl: str, n_devices: int) -> None:
+    """MJX-Warp runs on one device (its contact buffer is shared by the worlds of one call)."""
+    if impl == "warp" and n_devices > 1:
+        raise ConfigError(f"sim.impl: 'warp' runs on one device (found {n_devices}); allowed on several: 'jax'")
+
+
+def warp_capacity(mj_model: Any) -> tuple[int, int]:
+    """(contacts, constraint rows) per world for MJX-Warp's buffers: twice what MJX-JAX allocates
+    statically for the same model (the maxima of its collision functions), so nothing overflows."""
+    d = mjx.make_data(mj_model, impl="jax")
+    return 2 * int(d._impl.contact.dist.shape[0]), 2 * int(d._impl.efc_J.shape[0])
+
+
+def _rest_of_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """``mjx.step`` after its position stage (``mjx.fwd_position``): velocity, actuation,
+    acceleration, constraint solve and the implicitfast integration, as ``mjx.forward`` + ``mjx.step``."""
+    d = mjx.sensor_pos(m, d)
+    d = mjx.fwd_velocity(m, d)
+    d = mjx.sensor_vel(m, d)
+    d = mjx.fwd_actuation(m, d)
+    d = mjx.fwd_acceleration(m, d)
+    if d._impl.efc_J.size == 0:
+        d = d.replace(qacc=d.qacc_smooth)
+    else:
+        d = mjx.sensor_acc(m, mjx.solve(m, d))
+    return mjx.implicit(m, d)
+
+
+@dataclass(frozen=True)
+class Physics:
+    """How one world's step is computed by a concrete implementation (see :func:`of`).
+
+    A step is :meth:`position` (kinematics at q_t, which the controller reads), then
+    :meth:`finish` (the rest of the step). ``fused`` (``sim.step = "fused"``, MJX-JAX only) runs
+    MJX's whole position stage (kinematics, collisions, constraints) once and finishes from there;
+    otherwise the kinematics are computed for the controller and ``mjx.step`` computes them again.
+    """
+
+    impl: str        # "jax" | "warp"
+    fused: bool
+    com_pos: bool    # the controller side needs com_pos at q_t (the ODE slip force)
+
+    @property
+    def contacts_per_world(self) -> bool:
+        """Whether each world's contacts can be read after its step (MJX-Warp keeps one buffer for
+        all worlds, so the feet are read geometrically instead: rollout.feet_touching)."""
+        return self.impl == "jax"
+
+    def position(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        if self.fused:
+            return mjx.fwd_position(m, d)
+        d = mjx.kinematics(m, d)
+        return mjx.com_pos(m, d) if self.com_pos else d
+
+    def finish(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        return _rest_of_step(m, d) if self.fused else mjx.step(m, d)
+
+    def foot_contacts(self, d: mjx.Data, foot_geoms: jax.Array) -> jax.Array:
+        """(2,) bool: any penetrating floor contact of foot L / R's geoms ``foot_geoms`` (2, K), read
+        from a world's contacts after its step (it collided at q_t); MJX-JAX only."""
+        c = d._impl.contact
+        active = c.dist < 0.0
+        hit = jnp.any((c.geom[:, 0, None, None] == foot_geoms) | (c.geom[:, 1, None, None] == foot_geoms), axis=-1)
+        return jnp.any(active[:, None] & hit, axis=0)
+
+    def data_batcher(self, mj_model: Any = None) -> Callable[[mjx.Data, int], mjx.Data]:
+        """``batch(data0, n)``: ``n`` copies of one world's initial data, for use inside jit.
+
+        MJX-Warp data is allocated under ``vmap`` from the compiled ``mj_model`` (one contact buffer
+        serves all worlds); its start state (qpos, qvel) is taken from ``data0``.
+        """
+        def broadcast(x, n):
+            return jnp.broadcast_to(x, (n,) + jnp.shape(x))
+
+        if self.impl == "jax":
+            return lambda data0, n: jax.tree.map(lambda x: broadcast(x, n), data0)
+        if mj_model is None:
+            raise ValueError("sim.impl = 'warp' needs the compiled MjModel (mj_model=...)")
+        ncon, nefc = warp_capacity(mj_model)
+
+        def batch(data0: mjx.Data, n: int) -> mjx.Data:
+            d = jax.vmap(lambda _: mjx.make_data(mj_model, impl="warp", naconmax=n * ncon, njmax=nefc))(jnp.arange(n))
+            return d.replace(qpos=broadcast(data0.qpos, n).astype(d.qpos.dtype),
+                             qvel=broadcast(data0.qvel, n).astype(d.qvel.dtype))
+
+        return batch
+
+    def overflowed(self, d: mjx.Data) -> jax.Array:
+        """Whether a batch's shared buffers overflowed this step: Warp's per-world overflow bitmask
+        (broadphase, narrowphase, constraint rows, ...; the solver's iteration limits are not buffer
+        overflows) or its counters past their capacity; always False with MJX-JAX's static buffers."""
+        if self.impl != "warp":
+            return jnp.array(False)
+        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+        buffers = sum(int(f) for f in OverflowType) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        return (jnp.any((d._impl.overflow & buffers) != 0) | jnp.any(d._impl.nacon > d._impl.naconmax)
+                | jnp.any(d._impl.nefc > d._impl.njmax))
+
+
+def of(cfg: Any) -> Physics:
+    """The physics backend of a config (or physics spec) on this machine (``sim.impl`` resolved)."""
+    impl = resolve_impl(cfg)
+    return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax",
+                   com_pos=cfg.sim.friction_model == "ode_slip")

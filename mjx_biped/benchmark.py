@@ -20,8 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from . import backend, config, model, rollout, runtime
-from . import controller as ctl
+from . import backend, config, model, rollout, runs, runtime, genotype
 
 
 def _stamp() -> dict:
@@ -39,13 +38,6 @@ def _append(out: str | None, records: list[dict]) -> None:
                 f.write(json.dumps(r) + "\n")
 
 
-def _genomes(n: int, layout: ctl.Layout = ctl.PAPER_LAYOUT, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    g = rng.integers(-5, 6, size=(n, layout.genome_size)) / 100.0
-    g[:, layout.sigma::layout.n_inputs] = 0.03
-    return g.astype(np.float32)
-
-
 def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2) -> dict:
     """One record: compile time and per-step latency of the full rollout at ``batch`` worlds."""
     cfg = backend.concrete(cfg)
@@ -53,8 +45,8 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
     mx = backend.put_model(m, cfg.sim.impl)
     d0 = mjx.make_data(m, impl="jax")
     fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
-    lay = ctl.layout_of(cfg)
-    w = jax.device_put(rollout.genome_weights(jnp.asarray(_genomes(batch, lay)), lay), jax.devices()[0])
+    lay = genotype.layout_of(cfg)
+    w = jax.device_put(genotype.weights(jnp.asarray(genotype.random_genomes(np.random.default_rng(0), (batch,), lay)), lay), jax.devices()[0])
     t0 = time.perf_counter()
     jax.block_until_ready(fn(mx, d0, w))
     first = time.perf_counter() - t0
@@ -108,7 +100,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                     "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else "warp",
                     "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
                     "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
-                    **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.terrain == "rough" else {})}
+                    **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.rough else {})}
         for b in batches:
             recs = [bench_mjx(cfg, b, n_steps)]
             if native:
@@ -138,18 +130,6 @@ def parse_setting(text: str) -> dict:
     return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": impl or "jax"}
 
 
-def evolved_genomes(exp_dir: str | Path, top: int) -> tuple[config.ExperimentConfig, np.ndarray, np.ndarray]:
-    """The experiment's config, and the ``top`` best genomes (and body genes) of every run's final population."""
-    exp = Path(exp_dir)
-    cfg = config.from_dict(json.loads((exp / "config.json").read_text()))
-    g, b = [], []
-    for r in range(cfg.runs):
-        pop = np.load(exp / f"run_{r:03d}" / "population.npz")
-        g.append(pop["genomes"][:top])
-        b.append(pop["body"][:top])
-    return cfg, np.concatenate(g), np.concatenate(b)
-
-
 FLOOR_MARGIN = 0.05  # how far under the reference's own noise floor a setting may rank
 
 
@@ -166,19 +146,16 @@ def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top:
     """
     from scipy import stats
 
-    from . import experiment
+    from . import evaluator
 
     for s in [reference, *settings, *([floor] if floor else [])]:  # refuse a malformed setting before any compute
         parse_setting(s)
-    base, genomes, body = evolved_genomes(exp_dir, top)
+    base, genomes, body = runs.read_populations(exp_dir, top)
     meta = runtime.versions()
 
     def fitness(setting: str) -> np.ndarray:
-        over = {**parse_setting(setting), "runs": 1, "ga.population": len(genomes)}
-        if lifetime:
-            over["sim.lifetime"] = lifetime
-        cfg = config.resolve(base.to_dict(), over)
-        ev = experiment.Evaluator([cfg])
+        over = {**parse_setting(setting), **({"sim.lifetime": lifetime} if lifetime else {})}
+        ev = evaluator.Evaluator([config.resolve(base.to_dict(), over).physics])
         t0 = time.perf_counter()
         o = jax.block_until_ready(ev([jnp.asarray(genomes)[None]], [jnp.asarray(body)[None]]))[0]
         log(f"  {setting}: {time.perf_counter() - t0:.1f} s")

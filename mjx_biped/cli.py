@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import runs
+from . import config, runs
 from .config import ConfigError, load, parse_override
 from .watchdog import DEFAULT_STALL_MINUTES
 
@@ -89,21 +89,18 @@ def _parser() -> argparse.ArgumentParser:
 def _score(args) -> int:
     from . import score
 
-    try:
-        overrides = {"body.morphology": args.body, **dict(parse_override(o) for o in args.overrides)}
-        score.check_args(args.leg, args.lifetime)
-        if args.leg is not None:
-            overrides["body.leg_multiplier"] = args.leg
-        if args.lifetime is not None:
-            overrides["sim.lifetime"] = args.lifetime
-        from . import config, controller
+    overrides = {"body.morphology": args.body, **dict(parse_override(o) for o in args.overrides)}
+    score.check_args(args.leg, args.lifetime)
+    if args.leg is not None:
+        overrides["body.leg_multiplier"] = args.leg
+    if args.lifetime is not None:
+        overrides["sim.lifetime"] = args.lifetime
+    from . import genotype
 
-        cfg = config.resolve(overrides=overrides)
-        genomes = score.load_genomes(args.genomes, controller.layout_of(cfg).genome_size)
-        if args.out and not Path(args.out).resolve().parent.is_dir():
-            raise ConfigError(f"--out {args.out}: its directory does not exist")
-    except ConfigError as e:
-        return _error(e)
+    cfg = config.resolve(overrides=overrides)
+    genomes = score.load_genomes(args.genomes, genotype.layout_of(cfg).genome_size)
+    if args.out and not Path(args.out).resolve().parent.is_dir():
+        raise ConfigError(f"--out {args.out}: its directory does not exist")
     from . import runtime
 
     runtime.configure()
@@ -114,17 +111,11 @@ def _score(args) -> int:
 
 
 def _bench(args) -> int:
-    from . import config
-
-    try:
-        overrides = dict(parse_override(s) for s in args.overrides)
-        for body in args.bodies:
-            config.resolve(overrides={"body.morphology": body, **overrides})
-        if any(b < 1 for b in args.batches) or args.steps < 1:
-            raise ConfigError("--batches/--steps: must be >= 1")
-    except ConfigError as e:
-        print(f"mjx-biped: error: {e}", file=sys.stderr)
-        return 2
+    overrides = dict(parse_override(s) for s in args.overrides)
+    for body in args.bodies:
+        config.resolve(overrides={"body.morphology": body, **overrides})
+    if any(b < 1 for b in args.batches) or args.steps < 1:
+        raise ConfigError("--batches/--steps: must be >= 1")
     from . import runtime
 
     runtime.configure()
@@ -154,27 +145,21 @@ def _error(msg) -> int:
 def _reproduce(args) -> int:
     from . import protocol
 
-    try:
-        overrides = dict(parse_override(s) for s in args.overrides)
-        out = Path(args.out)
-        if out.exists() and any(out.iterdir()) and not args.resume:
-            raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
-        protocol.validate(out, args.scale, overrides=overrides)
-        _seconds(args.max_minutes)
-        _stall_seconds(args.stall_minutes)
-    except ConfigError as e:
-        return _error(e)
+    overrides = dict(parse_override(s) for s in args.overrides)
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.resume:
+        raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+    protocol.validate(out, args.scale, overrides=overrides)
+    _seconds(args.max_minutes)
+    _stall_seconds(args.stall_minutes)
     from . import runtime
 
     runtime.configure()
-    try:
-        with runtime.compile_events() as xla:
-            result = protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
-                                        time_limit=_seconds(args.max_minutes),
-                                        stall_timeout=_stall_seconds(args.stall_minutes))
-        print(xla.summary())
-    except (ConfigError, FileExistsError) as e:
-        return _error(e)
+    with runtime.compile_events() as xla:
+        result = protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
+                                    time_limit=_seconds(args.max_minutes),
+                                    stall_timeout=_stall_seconds(args.stall_minutes))
+    print(xla.summary())
     return 0 if result is not None else EXIT_STOPPED
 
 
@@ -191,10 +176,11 @@ def _analyze(args) -> int:
 
 def _render(args) -> int:
     run_dir = Path(args.run_dir)
-    if not (run_dir / "winner.json").is_file() or not (run_dir / "config.json").is_file():
+    if not runs.is_finished_run(run_dir):
         return _error(f"render: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
-    if not 0 < args.seconds <= 600 or args.frames < 1:
-        return _error("render: --seconds must be in (0, 600] and --frames >= 1")
+    config.check("sim.lifetime", args.seconds, "--seconds")
+    if args.frames < 1:
+        return _error(f"--frames: {args.frames} is out of range [1, inf)")
     from . import runtime
 
     runtime.configure(rendering=True)
@@ -206,16 +192,15 @@ def _render(args) -> int:
 
 def _evaluate(args) -> int:
     run_dir = Path(args.run_dir)
-    finished = lambda d: (d / "winner.json").is_file() and (d / "config.json").is_file()
-    if not finished(run_dir) and not any(finished(d) for d in run_dir.glob("run_*")):
+    if not runs.finished_runs(run_dir):
         return _error(f"evaluate: {run_dir} is neither a finished run directory nor a condition holding one "
                       "(winner.json/config.json)")
     if not 2 <= args.trials <= 1_000_000:
         return _error(f"--trials: {args.trials} is out of range [2, 1000000]")
     if not 0 <= args.noise <= 3.2:
         return _error(f"--noise: {args.noise} is out of range [0, 3.2] rad")
-    if args.lifetime is not None and not 0 < args.lifetime <= 600:
-        return _error(f"--lifetime: {args.lifetime} is out of range (0, 600]")
+    if args.lifetime is not None:
+        config.check("sim.lifetime", args.lifetime, "--lifetime")
     if not 0 <= args.terrain_seed <= 2**31 - 1 - args.trials:
         return _error(f"--terrain-seed: {args.terrain_seed} is out of range [0, {2**31 - 1 - args.trials}]")
     from . import runtime
@@ -228,75 +213,64 @@ def _evaluate(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    if args.command == "bench":
-        return _bench(args)
-    if args.command == "score":
-        return _score(args)
-    if args.command == "bench-physics":
-        from . import runtime
+def _bench_physics(args) -> int:
+    if not runs.is_experiment(args.exp_dir):
+        return _error(f"bench-physics: {args.exp_dir} is not an experiment directory")
+    from . import benchmark
 
-        if not (Path(args.exp_dir) / "config.json").is_file():
-            return _error(f"bench-physics: {args.exp_dir} is not an experiment directory")
-        from . import benchmark
-
-        try:
-            for s in [args.reference, *args.settings, *([args.floor] if args.floor else [])]:
-                benchmark.parse_setting(s)
-        except ConfigError as e:
-            return _error(e)
-        runtime.configure()
-        benchmark.physics_check(args.exp_dir, args.settings, args.reference, args.top, args.out, args.lifetime,
-                                floor=args.floor)
-        return 0
-    if args.command == "reproduce":
-        return _reproduce(args)
-    if args.command == "analyze":
-        return _analyze(args)
-    if args.command == "render":
-        return _render(args)
-    if args.command == "evaluate":
-        return _evaluate(args)
-    try:
-        overrides = dict(parse_override(s) for s in args.overrides)
-        if args.runs is not None:
-            overrides["runs"] = args.runs
-        if args.seed is not None:
-            overrides["seed"] = args.seed
-        if args.preload is not None:
-            overrides["preload"] = args.preload
-        cfg = load(args.config, overrides)
-        _seconds(args.max_minutes)
-        _stall_seconds(args.stall_minutes)
-        if cfg.preload and not args.resume:
-            try:
-                runs.read_winners(cfg.preload, cfg.runs)
-            except runs.RunsError as e:
-                raise ConfigError(f"preload: {e}") from e
-    except ConfigError as e:
-        print(f"mjx-biped: error: {e}", file=sys.stderr)
-        return 2
-    out = Path(args.out or Path("runs") / cfg.condition)
-    if not args.resume and ((out / "summary.json").exists() or (out / "checkpoint.npz").exists()):
-        print(f"mjx-biped: error: --out {out}: already holds an experiment; use --resume or another directory",
-              file=sys.stderr)
-        return 2
-
+    for s in [args.reference, *args.settings, *([args.floor] if args.floor else [])]:
+        benchmark.parse_setting(s)
     from . import runtime
 
     runtime.configure()
-    from .experiment import CheckpointError, evolve
+    benchmark.physics_check(args.exp_dir, args.settings, args.reference, args.top, args.out, args.lifetime,
+                            floor=args.floor)
+    return 0
 
-    try:
-        with runtime.compile_events() as xla:
-            evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes),
-                   stall_timeout=_stall_seconds(args.stall_minutes))
-        print(xla.summary())
-    except CheckpointError as e:
-        print(f"mjx-biped: error: {e}", file=sys.stderr)
-        return 2
+
+def _evolve(args) -> int:
+    overrides = dict(parse_override(s) for s in args.overrides)
+    if args.runs is not None:
+        overrides["runs"] = args.runs
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    if args.preload is not None:
+        overrides["preload"] = args.preload
+    cfg = load(args.config, overrides)
+    _seconds(args.max_minutes)
+    _stall_seconds(args.stall_minutes)
+    if cfg.preload and not args.resume:
+        try:
+            runs.read_winners(cfg.preload, cfg.runs)
+        except runs.RunsError as e:
+            raise ConfigError(f"preload: {e}") from e
+    out = Path(args.out or Path("runs") / cfg.condition)
+    if not args.resume and runs.holds_experiment(out):
+        raise ConfigError(f"--out {out}: already holds an experiment; use --resume or another directory")
+    from . import runtime
+
+    runtime.configure()
+    from .experiment import evolve
+
+    with runtime.compile_events() as xla:
+        evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes),
+               stall_timeout=_stall_seconds(args.stall_minutes))
+    print(xla.summary())
     return 0 if runs.read_summary(out).get("complete") else EXIT_STOPPED
+
+
+COMMANDS = {"evolve": _evolve, "reproduce": _reproduce, "analyze": _analyze, "render": _render,
+            "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
+# What a user's input can be refused with: printed as one line, exit code 2, no traceback.
+USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, FileExistsError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except USER_ERRORS as e:
+        return _error(e)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 A config is resolved in four layers, later layers winning:
 dataclass defaults < the preset's choices (``ga.preset``) < the config file < ``--set`` overrides.
 Every difference between the paper's text and the authors' code is a named field, so one
-difference at a time can be ablated (SPEC section 5).
+difference at a time can be ablated (docs/deviations.md lists them, A1-A30).
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
+
+from .genotype import LEG_MAX, LEG_MIN
 
 
 class ConfigError(ValueError):
@@ -28,7 +30,7 @@ def _f(default, *, lo=None, hi=None, choices=None, lo_open=False, doc=""):
 
 @dataclass(frozen=True)
 class BodyConfig:
-    """Morphology of the walker (reference/original-system.md section 2)."""
+    """Morphology of the walker (the original code's body table; mjx_biped.morphology)."""
 
     morphology: str = _f("def", choices=("def", "sq", "bt"), doc="body topology")
     # A14: the code's hard-coded hip height puts the stance foot 5-12 mm into the floor.
@@ -37,7 +39,7 @@ class BodyConfig:
     inertia: str = _f("literal", choices=("literal", "box"))
     # Leg-length multiplier of thigh and shank (1 = the table's length; for sq/bt 1 = albatross,
     # 2 = about the default length). Fixed unless leg_gene evolves it per individual.
-    leg_multiplier: float = _f(1.0, lo=1.0, hi=2.0)
+    leg_multiplier: float = _f(1.0, lo=LEG_MIN, hi=LEG_MAX)
     leg_gene: bool = _f(False, doc="evolve the leg multiplier (incremental conditions)")
     # A18: bt-i's counterweight sits ~20 m up (literal); "relative" keeps it between the legs.
     counterweight: str = _f("literal", choices=("literal", "relative"))
@@ -73,14 +75,14 @@ class ControllerConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Episode and physics settings (sections 1 and 4; mjx-notes section 6)."""
+    """Episode and physics settings (the original's ODE world, README "Physics fidelity")."""
 
     lifetime: float = _f(60.0, lo=0.0, lo_open=True, hi=600.0, doc="seconds")
     timestep: float = _f(0.005, lo=0.0005, hi=0.02)
     iterations: int = _f(4, lo=1, hi=100, doc="Newton solver iterations")
     ls_iterations: int = _f(8, lo=1, hi=100)
     friction: float = _f(10.0, lo=0.0, doc="Coulomb friction coefficient (ODE mu = 10)")
-    # Pyramidal-cone softness grows with mu^2 at impratio 1: the feet sink (mjx-notes section 9).
+    # Pyramidal-cone softness grows with mu^2 at impratio 1: the feet sink (hence impratio 200).
     impratio: float = _f(200.0, lo=1.0, hi=1e4)
     contact_timeconst: float = _f(0.01, lo=0.0, lo_open=True, hi=1.0)
     # A16: "coulomb" = MuJoCo's pyramid (sim.friction, sim.impratio, sim.contact_timeconst). The ODE models
@@ -107,6 +109,11 @@ class SimConfig:
     terrain_cell: float = _f(0.1, lo=0.02, hi=2.0, doc="m between terrain height samples")
     terrain_length: float = _f(40.0, lo=1.0, hi=400.0, doc="m of rough ground ahead of the start (flat beyond)")
     terrain_seed: int = _f(0, lo=0, hi=2**31 - 1, doc="run r walks on the terrain of seed terrain_seed + r")
+
+    @property
+    def rough(self) -> bool:
+        """Whether the ground is a height field (the one test of the terrain kind)."""
+        return self.terrain == "rough"
 
 
 @dataclass(frozen=True)
@@ -156,11 +163,36 @@ class ExperimentConfig:
 
     @property
     def n_steps(self) -> int:
-        """Physics steps in one lifetime (A22: 12 000, not the code's 12 001)."""
-        return int(round(self.sim.lifetime / self.sim.timestep))
+        """Physics steps in one lifetime (:attr:`PhysicsSpec.n_steps`)."""
+        return self.physics.n_steps
+
+    @property
+    def physics(self) -> PhysicsSpec:
+        """The part of this condition that the simulation sees (no GA, no run count)."""
+        return PhysicsSpec(self.body, self.controller, self.sim, self.condition)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class PhysicsSpec:
+    """What an evaluator needs of a condition: its body, controller and physics.
+
+    Model building and the rollout read only these sections (and ``n_steps``), so scoring stored
+    genomes (``evaluate``, ``bench-physics``, ``score``) needs no GA settings; the batch width comes
+    from the genome arrays. ``name`` labels the condition in messages.
+    """
+
+    body: BodyConfig
+    controller: ControllerConfig
+    sim: SimConfig
+    name: str = ""
+
+    @property
+    def n_steps(self) -> int:
+        """Physics steps in one lifetime (A22: 12 000, not the code's 12 001)."""
+        return int(round(self.sim.lifetime / self.sim.timestep))
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -235,6 +267,17 @@ def _check(key: str, f: dataclasses.Field, value: Any) -> Any:
     return value
 
 
+def check(key: str, value: Any, flag: str | None = None) -> Any:
+    """Check one value against config field ``key``'s type and range (the error names ``flag``, the
+    command-line option that carries it, when given): flags that set a config field share its bounds."""
+    try:
+        return _check(key, _all_fields()[key], value)
+    except ConfigError as e:
+        if flag is None:
+            raise
+        raise ConfigError(f"{flag}{str(e)[len(key):]}") from None
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse one ``KEY=VALUE`` override; VALUE is read as TOML, else as a bare string."""
     if "=" not in text:
@@ -276,7 +319,7 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
     if cfg.n_steps < 1:
         raise ConfigError(f"sim.lifetime: {cfg.sim.lifetime} is shorter than one sim.timestep")
-    if cfg.sim.impl == "warp" and cfg.sim.terrain != "flat":
+    if cfg.sim.impl == "warp" and cfg.sim.rough:
         # MJX-Warp keeps one height-field array for all worlds; the runs' own terrains need per-world data.
         raise ConfigError("sim.impl: 'warp' supports sim.terrain = 'flat' only (allowed with rough: 'jax')")
     return cfg

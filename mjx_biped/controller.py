@@ -1,6 +1,7 @@
 """Six linear reactive controllers, their inputs, the stance/swing swap and the ODE-motor emulation.
 
-Reference: reference/original-system.md section 3 (inputs, normalisation, actuation, roles).
+Follows the original code's controller (inputs, normalisation, actuation, roles); its quirks are
+numbered as in docs/deviations.md.
 Everything here is a pure function of one world's arrays; the rollout vmaps it.
 """
 
@@ -13,102 +14,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from .config import ControllerConfig
-
-N_CONTROLLERS = 6
-N_INPUTS = 19
-GENOME_SIZE = N_CONTROLLERS * N_INPUTS
-CONTROLLERS = ("upper_body", "interleg", "stance_knee", "swing_knee", "stance_ankle", "swing_ankle")
-UB, IL, STK, SWK, STA, SWA = range(N_CONTROLLERS)
-HIP_ROLL = 6  # the 7th controller of the lateral body (Solomon's lateral hip actuator)
-BIAS, SIGMA = 17, 18  # paper layout: input 17 is the bias; the weight of input 18 IS the mutation rate
+from .genotype import HIP_ROLL, IL, N_CONTROLLERS, STA, STK, SWA, SWK, UB, Layout  # noqa: F401 (the rows' names)
 
 # Solomon's PD gains, kept as the constant inputs 15 and 16 (section 3.1). The lateral hip has no
 # published gains; it takes the upper body's (both act on the torso).
 P_GAIN = np.array([100.0, 100.0, 300.0, 300.0, 5.0, 5.0, 100.0])
 D_GAIN = np.array([5.0, 5.0, 15.0, 15.0, 0.25, 0.25, 5.0])
-# Local configuration: each controller sees its own joint's angle and rate (A28).
-LOCAL_INPUTS = np.array([[0, 1], [4, 5], [6, 7], [8, 9], [10, 11], [12, 13], [15, 16]])
 ODE_PI = 3.14159  # A8: the code writes PI as 3.14159 in a_st = 2*PI - a_st
 
 
-@dataclass(frozen=True)
-class Layout:
-    """Genotype layout: which controllers exist and which inputs each reads.
-
-    A controller's genes are its input weights in input order: the sensor values (15 in the
-    paper's body: angle/rate pairs 0-13 and the both-feet flag 14; the lateral body appends the hip
-    roll angle and rate as 15-16), then its P and D gain constants, the bias and sigma (always the
-    last gene: the controller's own mutation rate). The paper's layout is 6 x 19 = 114 genes, the
-    lateral one 7 x 21 = 147.
-    """
-
-    lateral: bool = False
-    inputs: str = "local"   # "local" (the paper, A28) or "full" (Solomon's fully connected)
-
-    @property
-    def n_controllers(self) -> int:
-        return N_CONTROLLERS + int(self.lateral)
-
-    @property
-    def n_sensors(self) -> int:
-        return 15 + 2 * int(self.lateral)
-
-    @property
-    def n_inputs(self) -> int:
-        return self.n_sensors + 4
-
-    @property
-    def genome_size(self) -> int:
-        return self.n_controllers * self.n_inputs
-
-    @property
-    def bias(self) -> int:
-        return self.n_inputs - 2
-
-    @property
-    def sigma(self) -> int:
-        return self.n_inputs - 1
-
-    @property
-    def controllers(self) -> tuple[str, ...]:
-        return CONTROLLERS + (("hip_roll",) if self.lateral else ())
-
-    @property
-    def local_inputs(self) -> np.ndarray:
-        """(C, 2) indices of each controller's own angle and rate input."""
-        return LOCAL_INPUTS[: self.n_controllers]
-
-    def gains(self) -> np.ndarray:
-        """(C, 2) the constant P and D inputs of each controller."""
-        c = self.n_controllers
-        return np.stack([P_GAIN[:c], D_GAIN[:c]], axis=1)
-
-    def mask(self) -> np.ndarray:
-        """(C, I) 0/1 mask of the genes each controller reads.
-
-        "local": its own joint's angle and rate, the bias and sigma. "full": every joint angle and
-        rate (every sensor but the both-feet flag), the bias and sigma. The genotype keeps all
-        genes per controller either way; unread genes drift neutrally.
-        """
-        mask = np.zeros((self.n_controllers, self.n_inputs), np.float32)
-        for c, (a, b) in enumerate(self.local_inputs):
-            mask[c, [a, b, self.bias, self.sigma]] = 1.0
-            if self.inputs == "full":
-                mask[c, [i for i in range(self.n_sensors) if i != 14]] = 1.0
-        return mask
-
-
-PAPER_LAYOUT = Layout()
-
-
-def layout_of(cfg) -> Layout:
-    """The genotype layout of an :class:`~mjx_biped.config.ExperimentConfig`."""
-    return Layout(lateral=cfg.body.lateral, inputs=cfg.controller.inputs)
-
-
-def weight_mask(inputs: str = "local") -> np.ndarray:
-    """(6, 19) mask of the paper's body (see :meth:`Layout.mask`)."""
-    return Layout(False, inputs).mask()
+def gain_inputs(layout: Layout) -> np.ndarray:
+    """(C, 2) the constant P and D inputs of each controller of ``layout``."""
+    c = layout.n_controllers
+    return np.stack([P_GAIN[:c], D_GAIN[:c]], axis=1)
 
 
 @jax.tree_util.register_dataclass
@@ -217,7 +135,7 @@ def _fixed_scale(n_sensors: int) -> np.ndarray:
     return scale[:n_sensors]
 
 
-def normalise(x: jax.Array, mode: str, layout: Layout = PAPER_LAYOUT) -> jax.Array:
+def normalise(x: jax.Array, mode: str, layout: Layout) -> jax.Array:
     """(C, I) normalised inputs, one row per controller.
 
     "minmax" is the code's literal rule (A6): per controller, the sensor values plus its own two
@@ -226,7 +144,7 @@ def normalise(x: jax.Array, mode: str, layout: Layout = PAPER_LAYOUT) -> jax.Arr
     """
     n, k = layout.n_controllers, layout.n_sensors
     ones = jnp.ones((n, 1), x.dtype)
-    gains = jnp.asarray(layout.gains(), x.dtype)
+    gains = jnp.asarray(gain_inputs(layout), x.dtype)
     full = jnp.concatenate([jnp.broadcast_to(x, (n, k)), gains, ones, ones], axis=1)
     if mode == "minmax":
         lo = full.min(axis=1, keepdims=True)
@@ -238,7 +156,7 @@ def normalise(x: jax.Array, mode: str, layout: Layout = PAPER_LAYOUT) -> jax.Arr
     return jnp.concatenate([scaled[:, :k + 2], ones, ones], axis=1)
 
 
-def outputs(weights: jax.Array, xh: jax.Array, layout: Layout = PAPER_LAYOUT) -> jax.Array:
+def outputs(weights: jax.Array, xh: jax.Array, layout: Layout) -> jax.Array:
     """Desired 'angles' y_c = sum of masked weights x normalised inputs, shape (C,)."""
     return jnp.sum(weights * jnp.asarray(layout.mask()) * xh, axis=1)
 
@@ -270,7 +188,7 @@ def joint_commands(y: jax.Array, stance_left: jax.Array, c: ControllerConfig) ->
 
 def motor(target: jax.Array, qvel: jax.Array, fmax: jax.Array, invweight: jax.Array, cfm: float,
           dt: float) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """ODE hinge-motor emulation ("option E", mjx-notes section 4).
+    """ODE hinge-motor emulation.
 
     ODE solves one soft row: lambda = (v* - qdot) / (CFM + h/I), clipped to +-FMax inside the
     LCP. With I = 1/dof_invweight0 we take ODE's own saturation test per joint and step: when the

@@ -1,10 +1,11 @@
 """The self-adaptive genetic algorithm as pure JAX functions: ``init / ask / tell``.
 
 Independent runs are stacked on a leading axis R; every function works on all runs at once.
-Genotypes: the controller genome (114 genes: 6 controllers x 19 input weights, the 19th being
-the controller's own mutation rate sigma_c; any :class:`~mjx_biped.controller.Layout`, e.g. the
-lateral body's 7 x 21) and the morphology genome [leg multiplier, sigma_b].
-Reference: reference/original-system.md section 5; the paper/original differences are
+Genotypes (:mod:`mjx_biped.genotype`): the controller genome (114 genes: 6 controllers x 19 input
+weights, the 19th being the controller's own mutation rate sigma_c; any
+:class:`~mjx_biped.genotype.Layout`, e.g. the lateral body's 7 x 21) and the leg genotype
+[leg multiplier, sigma_b].
+Follows section 5 of the paper and the original code (docs/deviations.md); the paper/original differences are
 fields of :class:`~mjx_biped.config.GAConfig`.
 """
 
@@ -16,10 +17,9 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from . import controller as ctl
+from . import genotype
 from .config import GAConfig
-
-LEG_MIN, LEG_MAX = 1.0, 2.0
+from .genotype import LEG_MAX, LEG_MIN, LEG_MULTIPLIER, LEG_SIGMA
 
 
 @jax.tree_util.register_dataclass
@@ -28,11 +28,11 @@ class GAState:
     """Population of R runs, sorted best-first within each run after every :func:`tell`."""
 
     genomes: jax.Array           # (R, P, G): G = 114 in the paper's layout
-    body: jax.Array              # (R, P, 2): leg multiplier, its mutation rate
+    legs: jax.Array              # (R, P, 2): the leg genotype (genotype.LEG_MULTIPLIER, LEG_SIGMA)
     fitness: jax.Array           # (R, P); -inf before the first evaluation
     generation: jax.Array        # int32: index of the last evaluated generation (-1 before)
     winner_genome: jax.Array     # (R, 114)
-    winner_body: jax.Array       # (R, 2)
+    winner_legs: jax.Array       # (R, 2)
     winner_fitness: jax.Array    # (R,)
     winner_generation: jax.Array  # (R,) int32
 
@@ -47,15 +47,15 @@ def n_winner_generations(cfg: GAConfig) -> int:
     return max(1, int(round(cfg.winner_last_fraction * cfg.generations)))
 
 
-def repair(genomes: jax.Array, body: jax.Array, cfg: GAConfig,
-           layout: ctl.Layout = ctl.PAPER_LAYOUT) -> tuple[jax.Array, jax.Array]:
-    """Persistent fix-ups applied before evaluation: sigma <= 0 -> floor; multiplier into [1, 2]."""
-    w = genomes.reshape(genomes.shape[:-1] + (layout.n_controllers, layout.n_inputs))
+def repair(genomes: jax.Array, legs: jax.Array, cfg: GAConfig,
+           layout: genotype.Layout) -> tuple[jax.Array, jax.Array]:
+    """Persistent fix-ups applied before evaluation: sigma <= 0 -> floor; multiplier into its range."""
+    w = genotype.weights(genomes, layout)
     s = w[..., layout.sigma]
     w = w.at[..., layout.sigma].set(jnp.where(s <= 0, cfg.sigma_floor, s))
-    leg = jnp.clip(body[..., 0], LEG_MIN, LEG_MAX)
-    sb = jnp.where(body[..., 1] <= 0, cfg.sigma_floor, body[..., 1])
-    return w.reshape(genomes.shape), jnp.stack([leg, sb], axis=-1)
+    leg = jnp.clip(legs[..., LEG_MULTIPLIER], LEG_MIN, LEG_MAX)
+    sb = jnp.where(legs[..., LEG_SIGMA] <= 0, cfg.sigma_floor, legs[..., LEG_SIGMA])
+    return genotype.flat(w, layout), jnp.stack([leg, sb], axis=-1)
 
 
 def _initial_sigma(key: jax.Array, shape: tuple[int, ...], n_runs: int, cfg: GAConfig) -> jax.Array:
@@ -69,13 +69,14 @@ def _initial_sigma(key: jax.Array, shape: tuple[int, ...], n_runs: int, cfg: GAC
 
 
 @partial(jax.jit, static_argnames=("cfg", "n_runs", "layout"))
-def init(key: jax.Array, cfg: GAConfig, n_runs: int, controller_seed: jax.Array | None = None,
-         layout: ctl.Layout = ctl.PAPER_LAYOUT) -> GAState:
+def init(key: jax.Array, cfg: GAConfig, n_runs: int, layout: genotype.Layout,
+         controller_seed: jax.Array | None = None) -> GAState:
     """Random initial populations for ``n_runs`` runs (section 5.3).
 
     Weights ~ U{-max, ..., max} in steps of 0.01; leg multiplier ~ U{1.0, 1.1, ..., 2.0}.
     ``controller_seed`` (R, G), when given, replaces every individual's controller genome by
-    its run's seed (the preloaded conditions); the morphology genome stays random.
+    its run's seed and starts every leg at the albatross length, multiplier 1 (the preloaded
+    conditions, A19); the legs' mutation rates stay random.
     """
     p = cfg.population
     kw, ks, kl, kb = jax.random.split(key, 4)
@@ -85,17 +86,18 @@ def init(key: jax.Array, cfg: GAConfig, n_runs: int, controller_seed: jax.Array 
     # One sigma centre per run, shared by both genotypes (section 5.2).
     sig = _initial_sigma(ks, (n_runs, p, n_c + 1), n_runs, cfg)
     w = w.at[..., layout.sigma].set(sig[..., :-1])
-    genomes = w.reshape(n_runs, p, layout.genome_size)
+    genomes = genotype.flat(w, layout)
+    leg = 1.0 + jax.random.randint(kl, (n_runs, p), 0, 11).astype(jnp.float32) / 10.0
     if controller_seed is not None:
         genomes = jnp.broadcast_to(jnp.asarray(controller_seed, jnp.float32)[:, None, :], genomes.shape)
-    leg = 1.0 + jax.random.randint(kl, (n_runs, p), 0, 11).astype(jnp.float32) / 10.0
-    body = jnp.stack([leg, sig[..., -1]], axis=-1)
-    genomes, body = repair(genomes, body, cfg, layout)
+        leg = jnp.full_like(leg, LEG_MIN)
+    legs = jnp.stack([leg, sig[..., -1]], axis=-1)
+    genomes, legs = repair(genomes, legs, cfg, layout)
     return GAState(
-        genomes=genomes, body=body,
+        genomes=genomes, legs=legs,
         fitness=jnp.full((n_runs, p), -jnp.inf, jnp.float32),
         generation=jnp.array(-1, jnp.int32),
-        winner_genome=genomes[:, 0], winner_body=body[:, 0],
+        winner_genome=genomes[:, 0], winner_legs=legs[:, 0],
         winner_fitness=jnp.full((n_runs,), -jnp.inf, jnp.float32),
         winner_generation=jnp.full((n_runs,), -1, jnp.int32),
     )
@@ -112,13 +114,13 @@ def _cross(key: jax.Array, a: jax.Array, b: jax.Array, mode: str) -> jax.Array:
     return jnp.where(take_a, a, b)
 
 
-def _gene_sigma(genome: jax.Array, layout: ctl.Layout) -> jax.Array:
+def _gene_sigma(genome: jax.Array, layout: genotype.Layout) -> jax.Array:
     """Each gene's mutation rate: the sigma_c of the controller the gene belongs to."""
-    s = genome.reshape(layout.n_controllers, layout.n_inputs)[:, layout.sigma]
+    s = genotype.weights(genome, layout)[:, layout.sigma]
     return jnp.repeat(s, layout.n_inputs)
 
 
-def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, layout: ctl.Layout):
+def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, layout: genotype.Layout):
     """One offspring: mutation only, crossover only, or both (section 5.4)."""
     kr, k1, k2, km, kx, kxb, kn, knb = jax.random.split(key, 8)
     r = jax.random.uniform(kr)
@@ -136,11 +138,11 @@ def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, l
     # A11: the original takes sigma from the individual being replaced, not from the parent.
     src_g, src_b = (slot_g, slot_b) if cfg.sigma_source == "slot" else (base_g, base_b)
     noise_g = cfg.mutation_scale * jax.random.normal(kn, (layout.genome_size,)) * _gene_sigma(src_g, layout)
-    noise_b = cfg.mutation_scale * jax.random.normal(knb, (2,)) * src_b[1]
+    noise_b = cfg.mutation_scale * jax.random.normal(knb, (2,)) * src_b[LEG_SIGMA]
     return base_g + jnp.where(mutate, noise_g, 0.0), base_b + jnp.where(mutate, noise_b, 0.0)
 
 
-def _offspring(key: jax.Array, genomes: jax.Array, body: jax.Array, cfg: GAConfig, layout: ctl.Layout):
+def _offspring(key: jax.Array, genomes: jax.Array, legs: jax.Array, cfg: GAConfig, layout: genotype.Layout):
     """Next population of one run: elites kept, the other slots replaced by children."""
     n_par, n_el = sizes(cfg)
     p = cfg.population
@@ -148,8 +150,8 @@ def _offspring(key: jax.Array, genomes: jax.Array, body: jax.Array, cfg: GAConfi
     slots = jnp.arange(n_el, p)
     make = partial(_child, n_parents=n_par, cfg=cfg, layout=layout)
     if cfg.parent_pool == "frozen":
-        cg, cb = jax.vmap(make, in_axes=(0, None, None, 0, 0))(keys, genomes, body, genomes[slots], body[slots])
-        return genomes.at[slots].set(cg), body.at[slots].set(cb)
+        cg, cb = jax.vmap(make, in_axes=(0, None, None, 0, 0))(keys, genomes, legs, genomes[slots], legs[slots])
+        return genomes.at[slots].set(cg), legs.at[slots].set(cb)
 
     # A10: in place, so a child may draw a parent from a slot already overwritten this generation.
     def one(carry, ks):
@@ -158,41 +160,43 @@ def _offspring(key: jax.Array, genomes: jax.Array, body: jax.Array, cfg: GAConfi
         cg, cb = make(k, g, b, g[i], b[i])
         return (g.at[i].set(cg), b.at[i].set(cb)), None
 
-    (g, b), _ = jax.lax.scan(one, (genomes, body), (keys, slots))
+    (g, b), _ = jax.lax.scan(one, (genomes, legs), (keys, slots))
     return g, b
 
 
 @partial(jax.jit, static_argnames=("cfg", "layout"))
-def ask(key: jax.Array, state: GAState, cfg: GAConfig,
-        layout: ctl.Layout = ctl.PAPER_LAYOUT) -> tuple[jax.Array, jax.Array]:
+def ask(key: jax.Array, state: GAState, cfg: GAConfig, layout: genotype.Layout) -> tuple[jax.Array, jax.Array]:
     """The next generation's genotypes for every run, (R, P, G) and (R, P, 2)."""
     if state.genomes.shape[-1] != layout.genome_size:
         raise ValueError(f"genomes of {state.genomes.shape[-1]} genes do not fit layout {layout} "
                          f"({layout.genome_size} genes)")
     keys = jax.random.split(key, state.genomes.shape[0])
-    g, b = jax.vmap(partial(_offspring, cfg=cfg, layout=layout))(keys, state.genomes, state.body)
+    g, b = jax.vmap(partial(_offspring, cfg=cfg, layout=layout))(keys, state.genomes, state.legs)
     return repair(g, b, cfg, layout)
 
 
 @partial(jax.jit, static_argnames="cfg")
-def tell(state: GAState, genomes: jax.Array, body: jax.Array, fitness: jax.Array, cfg: GAConfig) -> GAState:
+def tell(state: GAState, genomes: jax.Array, legs: jax.Array, fitness: jax.Array,
+         cfg: GAConfig) -> tuple[GAState, jax.Array]:
     """Rank the evaluated population (non-finite = worst) and update each run's winner.
 
     The winner is the best of the top 20 % of every generation in the last 10 % of generations,
     i.e. the best individual seen there; a later equal fitness replaces it (the code's last-max).
+    Returns the new state and the (R, P) order imposed (slot i of the new state holds individual
+    ``order[:, i]`` of the evaluated one), so that per-individual results follow the ranking.
     """
     fitness = jnp.where(jnp.isfinite(fitness), fitness, -jnp.inf).astype(jnp.float32)
     order = jnp.argsort(-fitness, axis=1, stable=True)
     take = lambda x: jnp.take_along_axis(x, order.reshape(order.shape + (1,) * (x.ndim - 2)), axis=1)
-    genomes, body, fitness = take(genomes), take(body), take(fitness)
+    genomes, legs, fitness = take(genomes), take(legs), take(fitness)
     gen = state.generation + 1
     eligible = gen > cfg.generations - n_winner_generations(cfg)
     better = eligible & (fitness[:, 0] >= state.winner_fitness)
     pick = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)
     return GAState(
-        genomes=genomes, body=body, fitness=fitness, generation=gen,
+        genomes=genomes, legs=legs, fitness=fitness, generation=gen,
         winner_genome=pick(genomes[:, 0], state.winner_genome),
-        winner_body=pick(body[:, 0], state.winner_body),
+        winner_legs=pick(legs[:, 0], state.winner_legs),
         winner_fitness=pick(fitness[:, 0], state.winner_fitness),
         winner_generation=pick(jnp.full_like(state.winner_generation, gen), state.winner_generation),
-    )
+    ), order

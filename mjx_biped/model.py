@@ -1,6 +1,6 @@
 """MuJoCo model of a walker: MJCF generated from a :class:`Morphology`, plus index metadata.
 
-Modelling choices against the ODE original (reference/original-system.md section 1, A16, A24):
+Modelling choices against the ODE original (docs/deviations.md, A16, A24):
 - The pelvis (torso + two hip blocks + any attachments) is one rigid group: ODE welds them with
   locked hinges; here they are child bodies without joints.
 - Only the floor collides with the walker (the original drops every other pair). Feet and shanks
@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from . import morphology as morph
-from . import terrain
+from . import genotype, terrain
 from .config import BodyConfig, ExperimentConfig, SimConfig
 
 JOINTS = ("hip_L", "hip_R", "knee_L", "knee_R", "ankle_L", "ankle_R")
@@ -61,6 +61,8 @@ class Indices:
     foot_geoms: np.ndarray    # (2,) the foot boxes
     # (2, K): the geoms whose floor contacts are foot L / R's (the boxes, or their corner points)
     foot_contacts: np.ndarray
+    # A foot's floor contact starts this high above the floor (the corner points' radius, or 0 for the boxes).
+    foot_level: float
     floor_geom: int
     hip_block_L: np.ndarray   # (3,) left hip-block centre in the root frame (fitness point, A21)
     passive_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # passive lateral ankles
@@ -94,7 +96,7 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
     """
     z_h = m.hip_height(body.start_height)
     inert = body.inertia
-    mass = morph._MASS
+    mass = morph.MASS
     ode_contact = sim.friction_model != "coulomb"
     # The ODE contact rows are the walker geom's (priority), set after compiling (ode_rows).
     coll = 'contype="1" conaffinity="0"' + (' priority="1"' if ode_contact else "")
@@ -177,7 +179,7 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
 
 def terrain_grid(m: morph.Morphology, sim: SimConfig) -> terrain.Grid | None:
     """The rough terrain's grid for this body (heights scale with its leg length), or None."""
-    return terrain.grid(sim, m.leg_length) if sim.terrain == "rough" else None
+    return terrain.grid(sim, m.leg_length) if sim.rough else None
 
 
 def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: str, coll: str,
@@ -195,10 +197,10 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
     parent_pos, parent_pitch = np.zeros(3), 0.0
     indent = "      "
     for k, (seg, centre, pitch, jpos, axis, rng, size, jname) in enumerate(segs):
-        r_parent = morph._rot_y(parent_pitch)
+        r_parent = morph.rot_y(parent_pitch)
         local = r_parent.T @ (centre - parent_pos)
         rel = pitch - parent_pitch
-        r_self = morph._rot_y(pitch)
+        r_self = morph.rot_y(pitch)
         jlocal = r_self.T @ (jpos - centre)
         lines.append(f'{indent}<body name="{seg}_{s}" pos="{_v(local)}" quat="{_v(_quat_y(rel))}">')
         if seg == "thigh" and body.joint_compliance == "ode":
@@ -209,7 +211,7 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
             r = np.deg2rad(body.ankle_roll_range)
             lines.append(f'{indent}  <joint name="ankle_roll_{s}" pos="{_v(jlocal)}" axis="1 0 0" range="{_v((-r, r))}" '
                          f'stiffness="{body.ankle_roll_stiffness:.9g}" damping="{body.ankle_roll_damping:.9g}"/>')
-        ms = morph._MASS[seg]
+        ms = morph.MASS[seg]
         lines.append(f'{indent}  <inertial pos="0 0 0" mass="{ms}" '
                      f'fullinertia="{_v(morph.segment_inertia(f"{seg}_{s}", ms, size, inert))}"/>')
         collides = seg in ("shank", "foot")
@@ -313,7 +315,7 @@ def build_morphology(m: morph.Morphology, cfg: ExperimentConfig, run: int = 0) -
     xml = mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm, terrain_grid(ref, cfg.sim))
     model = mujoco.MjModel.from_xml_string(xml)
     ode_rows(model, cfg)
-    if cfg.sim.terrain == "rough":
+    if cfg.sim.rough:
         model.hfield_data[:] = terrain_data(cfg, np.array([run]))[0]
     return model, indices(model, terrain_grid(ref, cfg.sim))
 
@@ -336,6 +338,10 @@ def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
     passive = np.array([jid(n) for n in PASSIVE_JOINTS]) if lateral else np.zeros(0, int)
     hipL = model.body_pos[bid("hipblock_L")].copy()
     contact = np.flatnonzero(model.geom_contype > 0).astype(np.int32)
+    # The geoms whose floor contacts are a foot's: the box itself, or its corner points.
+    foot_contacts = np.array([[g for g in range(model.ngeom) if g == gid(n) and model.geom_contype[g] > 0
+                               or (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith(n + "_c")]
+                              for n in FOOT_GEOMS])
     return Indices(
         jnt_qpos=model.jnt_qposadr[j].astype(np.int32),
         jnt_dof=model.jnt_dofadr[j].astype(np.int32),
@@ -346,9 +352,8 @@ def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
         pelvis_site=sid("pelvis"),
         fall_geoms=np.array([gid(n) for n in FALL_GEOMS]),
         foot_geoms=np.array([gid(n) for n in FOOT_GEOMS]),
-        foot_contacts=np.array([[g for g in range(model.ngeom) if g == gid(n) and model.geom_contype[g] > 0
-                                 or (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith(n + "_c")]
-                                for n in FOOT_GEOMS]),
+        foot_contacts=foot_contacts,
+        foot_level=CORNER_RADIUS if np.shape(foot_contacts)[1] > 1 else 0.0,  # corner points, or the box
         floor_geom=gid("floor"),
         hip_block_L=hipL,
         passive_qpos=model.jnt_qposadr[passive].astype(np.int32),
@@ -407,7 +412,7 @@ class LegFields:
     def __call__(self, multipliers: np.ndarray, fields: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """Stacked ``fields`` (default: those the multiplier changes), each (N, ...), for N
         multipliers clamped to [1, 2]."""
-        mult = np.clip(np.asarray(multipliers, np.float64).reshape(-1), 1.0, 2.0)
+        mult = np.clip(np.asarray(multipliers, np.float64).reshape(-1), genotype.LEG_MIN, genotype.LEG_MAX)
         fields = self.fields if fields is None else fields
         out = {f: np.empty((mult.size,) + getattr(self.m1, f).shape) for f in fields}
         s = self._scratch

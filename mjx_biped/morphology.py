@@ -1,6 +1,6 @@
 """Body tables of the walkers and their placement in the initial pose.
 
-All numbers come from the authors' ODE code as read in reference/original-system.md section 2
+All numbers come from the authors' ODE code (its body table; docs/deviations.md for the quirks)
 (box sizes are full side lengths; masses never scale with the leg multiplier; inertia tensors are
 the code's literal values, see A5). Frames: +x forward (the fitness axis), +z up, left = +y.
 A pitch angle is a rotation about +y in ODE's sign: positive swings a hanging segment backward.
@@ -26,7 +26,7 @@ _INERTIA = {
     "foot_L": (0.08519, 0.4808, 0.5448, 0.000671, -1.18e-5, -0.003328),
     "foot_R": (0.08519, 0.4808, 0.5448, 0.000671, -1.18e-5, -0.003328),
 }
-_MASS = {"torso": 5.81, "hip": 0.219, "thigh": 1.94, "shank": 0.267, "foot": 0.164}
+MASS = {"torso": 5.81, "hip": 0.219, "thigh": 1.94, "shank": 0.267, "foot": 0.164}
 
 SIDE = 0.04           # square cross-section of torso and leg boxes
 TORSO_LENGTH = 0.30
@@ -88,12 +88,13 @@ class Morphology:
     def stance_depth(self) -> float:
         """Depth of the right (stance) sole below its hip anchor in the start pose."""
         p = leg_points(self, side=-1, anchor=np.zeros(3))
-        r = _rot_y(self.pose[1][2])
+        r = rot_y(self.pose[1][2])
         corners = [p["foot"] + r @ np.array([sx * self.foot / 2, 0, -FOOT_HEIGHT / 2]) for sx in (-1, 1)]
         return -min(c[2] for c in corners)
 
 
-def _rot_y(theta: float) -> np.ndarray:
+def rot_y(theta: float) -> np.ndarray:
+    """Rotation matrix about the y axis (the sagittal pitch of every segment)."""
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
@@ -107,7 +108,7 @@ def leg_points(m: Morphology, side: int, anchor: np.ndarray) -> dict[str, np.nda
     ~7 mm along the shank, which we do not copy; section 2.4).
     """
     th, sh, ft = m.pose[0 if side > 0 else 1]
-    rt, rs, rf = _rot_y(th), _rot_y(sh), _rot_y(ft)
+    rt, rs, rf = rot_y(th), rot_y(sh), rot_y(ft)
     medial = np.array([0.0, -side * KNEE_DY, 0.0])
     knee = anchor + rt @ np.array([KNEE_DX, 0.0, -m.thigh]) + medial
     ankle = knee + rs @ np.array([0.0, 0.0, -m.shank])

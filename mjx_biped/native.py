@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from . import controller as ctl
+from . import controller as ctl, genotype
 from . import rollout
 from .config import ExperimentConfig
 from .model import Indices
@@ -75,7 +75,7 @@ def evaluate(m: mujoco.MjModel, idx: Indices, cfg: ExperimentConfig, genomes: np
     for d in ds:
         if qpos0 is not None:
             d.qpos[:] = qpos0
-    weights = jnp.asarray(rollout.genome_weights(jnp.asarray(genomes), ctl.layout_of(cfg)))
+    weights = jnp.asarray(genotype.weights(jnp.asarray(genomes), genotype.layout_of(cfg)))
     invw = jnp.asarray(m.dof_invweight0[idx.jnt_dof])
     half = jnp.asarray(m.geom_size[idx.fall_geoms])
     contact_size = jnp.asarray(m.geom_size[idx.contact_geoms])

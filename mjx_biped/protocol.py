@@ -17,7 +17,7 @@ from . import runs as runs_store
 from .config import ExperimentConfig
 from .watchdog import DEFAULT_STALL_SECONDS
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data (configs/ at the root links here)
 
 STAGES = ((("def",), ("sq", "sq-r"), ("bt", "bt-r")), (("sq-p",), ("bt-p",)))
 PRELOAD_SOURCE = {"sq-p": "sq", "bt-p": "bt"}

@@ -6,14 +6,12 @@ MuJoCo is first imported).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from . import model, native
-from .config import from_dict
+from . import genotype, model, native, runs
 
 
 @dataclass(frozen=True)
@@ -24,13 +22,6 @@ class Rendered:
     stored_fitness: float
 
 
-def load_run(run_dir: Path):
-    """(config, winner record) of a stored run directory."""
-    meta = json.loads((run_dir / "config.json").read_text())
-    winner = json.loads((run_dir / "winner.json").read_text())
-    return from_dict(meta["config"]), winner
-
-
 def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: int = 480, height: int = 352,
            fps: int = 30, video: bool = True, out_dir: str | Path | None = None, log=print) -> Rendered:
     """Filmstrip of ``frames`` snapshots over the first ``seconds`` s, and a video of them."""
@@ -38,8 +29,8 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
 
     run = Path(run_dir)
     out = Path(out_dir or run)
-    cfg, winner = load_run(run)
-    leg = winner["body"][0] if cfg.body.leg_gene else None
+    cfg, winner = runs.read_run(run)
+    leg = winner["body"][genotype.LEG_MULTIPLIER] if cfg.body.leg_gene else None
     m, idx = model.build(cfg, leg, run=int(winner.get("run", 0)))  # on rough ground: the run's own terrain
     genome = np.asarray(winner["genome"], np.float32)
     full = native.replay(m, idx, cfg, genome)

@@ -16,8 +16,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from . import config, experiment
-from .render import load_run
+from . import config, evaluator, runs
 
 
 HELD_OUT_TERRAIN_SEED = 10_000
@@ -35,20 +34,18 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
     perturbations, e.g. lowering the pelvis).
     """
     path = Path(run_dir)
-    runs = sorted(p for p in path.glob("run_*") if (p / "winner.json").is_file()) \
-        if not (path / "winner.json").is_file() else [path]
-    if not runs:
+    run_dirs = runs.finished_runs(path)
+    if not run_dirs:
         raise FileNotFoundError(f"evaluate: {path} holds no finished run (winner.json)")
-    cfg, _ = load_run(runs[0])
-    winners = [load_run(r)[1] for r in runs]
-    # The GA fields only need to stay valid for a population of `trials`.
-    over = {"runs": 1, "ga.population": max(trials, 4), "ga.parent_fraction": 1.0, "ga.elite_fraction": 0.0, "preload": ""}
+    cfg, _ = runs.read_run(run_dirs[0])
+    winners = [runs.read_run(r)[1] for r in run_dirs]
+    over = {}
     if lifetime is not None:
         over["sim.lifetime"] = lifetime
     if terrain is not None:
         over["sim.terrain"] = terrain
-    cfg = config.resolve(cfg.to_dict(), over)
-    ev = experiment.Evaluator([cfg], per_world_fields=True)
+    cfg = config.resolve(cfg.to_dict(), over).physics  # the evaluator needs no GA settings
+    ev = evaluator.Evaluator([cfg], per_world_fields=True)
     idx = ev.legs[0].idx
     m = ev.legs[0].m1
     rng = np.random.default_rng(seed)
@@ -61,16 +58,16 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
     # One world per (run, trial), each its own "run" of one walker, so each trial has its own terrain.
     genomes = jnp.asarray(np.repeat(np.array([w["genome"] for w in winners], np.float32), trials, axis=0)[:, None])
     body = np.repeat(np.array([w["body"] for w in winners], np.float32), trials, axis=0)[:, None]
-    rough = cfg.sim.terrain == "rough"
+    rough = cfg.sim.rough
     seeds = terrain_seed + np.arange(trials)
-    o = ev([genomes], [body], qpos_offset=np.tile(offset, (len(runs), 1)),
-           terrain_seeds=[np.tile(seeds, len(runs))] if rough else None)[0]
-    fell = np.asarray(o.fell).reshape(len(runs), trials)
-    fit = np.asarray(o.fitness).reshape(len(runs), trials)
-    steps = np.asarray(o.steps).reshape(len(runs), trials)
-    nonfinite = np.asarray(o.nonfinite).reshape(len(runs), trials)
+    o = ev([genomes], [body], qpos_offset=np.tile(offset, (len(run_dirs), 1)),
+           terrain_seeds=[np.tile(seeds, len(run_dirs))] if rough else None)[0]
+    fell = np.asarray(o.fell).reshape(len(run_dirs), trials)
+    fit = np.asarray(o.fitness).reshape(len(run_dirs), trials)
+    steps = np.asarray(o.steps).reshape(len(run_dirs), trials)
+    nonfinite = np.asarray(o.nonfinite).reshape(len(run_dirs), trials)
     results = []
-    for k, (run, w) in enumerate(zip(runs, winners)):
+    for k, (run, w) in enumerate(zip(run_dirs, winners)):
         f = fit[k]
         res = {"run_dir": str(run), "trials": trials, "noise_rad": noise, "seed": seed, "lifetime": cfg.sim.lifetime,
                "terrain": cfg.sim.terrain, "terrain_seeds": [int(seeds[0]), int(seeds[-1])] if rough else None,
@@ -79,19 +76,19 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
                "fitness_unperturbed": float(f[0]), "stored_fitness": float(w["fitness"]),
                "fell_per_trial": fell[k].astype(int).tolist(), "steps_per_trial": steps[k].tolist()}
         suffix = "" if terrain is None else f"_{terrain}"  # on other ground: kept beside the run's own
-        dest = Path(out) if out and len(runs) == 1 else run / f"fall_rate{suffix}.json"
+        dest = Path(out) if out and len(run_dirs) == 1 else run / f"fall_rate{suffix}.json"
         dest.write_text(json.dumps(res, indent=2) + "\n")
         results.append(res)
         log(f"{run.name}: fall rate {res['fell']}/{trials} = {100 * res['fall_rate']:.1f} % within "
             f"{cfg.sim.lifetime:g} s on {cfg.sim.terrain} ground (joint noise {noise} rad); "
             f"mean fitness {res['fitness_mean']}; wrote {dest}")
-    if len(runs) == 1 and (path / "winner.json").is_file():
+    if run_dirs == [path]:
         return results[0]
     rates = np.array([r["fall_rate"] for r in results])
-    summary = {"condition_dir": str(path), "runs": len(runs), "trials": trials, "terrain": cfg.sim.terrain,
+    summary = {"condition_dir": str(path), "runs": len(run_dirs), "trials": trials, "terrain": cfg.sim.terrain,
                "noise_rad": noise, "lifetime": cfg.sim.lifetime, "fall_rate_mean": float(rates.mean()),
                "fall_rate_median": float(np.median(rates)), "fall_rate_per_run": rates.tolist()}
     dest = Path(out) if out else path / f"fall_rates{suffix}.json"
     dest.write_text(json.dumps(summary, indent=2) + "\n")
-    log(f"{path}: mean fall rate {100 * summary['fall_rate_mean']:.1f} % over {len(runs)} runs x {trials} trials; wrote {dest}")
+    log(f"{path}: mean fall rate {100 * summary['fall_rate_mean']:.1f} % over {len(run_dirs)} run_dirs x {trials} trials; wrote {dest}")
     return summary

@@ -1,6 +1,6 @@
 """One vmapped, jitted MJX episode for a whole batch of worlds (runs x population).
 
-Per-step order follows the original loop (reference/original-system.md section 3.5):
+Per-step order follows the original code's loop:
 roles from the previous step's foot contacts -> inputs at q_t -> controller outputs -> motor
 targets -> collide at q_t (feet flags, fall test) -> integrate -> done checks.
 ``mjx.step`` collides at q_t before integrating, so contacts read after it describe q_t.
@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from . import backend
+from . import backend, genotype
 from . import controller as ctl
 from . import terrain
 from .config import ExperimentConfig
@@ -103,21 +103,23 @@ def sensors(d: mjx.Data, cs: ctl.ControllerState, idx: Indices) -> ctl.Sensors:
     )
 
 
-def touching(geom_xpos: jax.Array, geom_xmat: jax.Array, half_size: jax.Array) -> jax.Array:
-    """Whether each box's lowest corner is below the floor plane z = 0.
+def touching(geom_xpos: jax.Array, geom_xmat: jax.Array, half_size: jax.Array, level: float = 0.0) -> jax.Array:
+    """Whether each box's lowest corner is below ``level`` (the floor plane z = 0 by default).
 
     This is exactly when MuJoCo's (and ODE's) box-plane collider reports a contact, so it
-    replaces floor contacts for the fall bodies at no collision cost.
+    replaces floor contacts for the fall bodies at no collision cost. A box that touches the floor
+    through spheres of radius r at its corners (model._corner_points) has a contact when a corner
+    is below r: ``level = r``.
     """
     reach = jnp.sum(jnp.abs(geom_xmat[:, 2, :]) * half_size, axis=-1)
-    return geom_xpos[:, 2] - reach < 0.0
+    return geom_xpos[:, 2] - reach < level
 
 
 _CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float32)
 
 
 def touching_terrain(geom_xpos: jax.Array, geom_xmat: jax.Array, half_size: jax.Array, hfield: jax.Array,
-                     grid: terrain.Grid) -> jax.Array:
+                     grid: terrain.Grid, level: float = 0.0) -> jax.Array:
     """Whether any corner of each box is below the rough ground beneath it (or off the field).
 
     The height-field analogue of :func:`touching`: exact for a corner resting on a face of the
@@ -126,30 +128,22 @@ def touching_terrain(geom_xpos: jax.Array, geom_xmat: jax.Array, half_size: jax.
     local = jnp.asarray(_CORNERS, half_size.dtype)[None] * half_size[:, None, :]   # (boxes, 8, 3)
     corners = geom_xpos[:, None, :] + jnp.einsum("gij,gcj->gci", geom_xmat, local)
     ground = terrain.height(hfield, grid, corners[..., 0], corners[..., 1])
-    return jnp.any(corners[..., 2] < ground, axis=-1)
+    return jnp.any(corners[..., 2] < ground + level, axis=-1)
 
 
 def feet_touching(d: Any, idx: Indices, foot_half: jax.Array, hfield: jax.Array | None = None) -> jax.Array:
     """(2,) bool: foot L / R below the ground at q_t, from kinematics alone.
 
-    On flat ground this is exactly when the box-plane collider reports a penetrating foot contact
-    (:func:`foot_flags`), so an implementation whose contacts are not per world (MJX-Warp keeps one
-    buffer for all worlds) reads the feet this way.
+    On flat ground this is exactly when the colliders report a penetrating foot contact
+    (:meth:`backend.Physics.foot_contacts`; ``idx.foot_level``: the corner points' radius), so an
+    implementation whose contacts are not per world (MJX-Warp keeps one buffer for all worlds) reads
+    the feet this way.
     """
     feet = jnp.asarray(idx.foot_geoms)
     xmat = jnp.reshape(d.geom_xmat, (-1, 3, 3))[feet]
     if idx.grid is None:
-        return touching(d.geom_xpos[feet], xmat, foot_half)
-    return touching_terrain(d.geom_xpos[feet], xmat, foot_half, hfield, idx.grid)
-
-
-def foot_flags(d: mjx.Data, idx: Indices) -> jax.Array:
-    """(2,) bool: any penetrating contact of foot L / R with the floor at q_t."""
-    c = d._impl.contact
-    active = c.dist < 0.0
-    g = jnp.asarray(idx.foot_contacts)                                   # (2, K)
-    hit = jnp.any((c.geom[:, 0, None, None] == g) | (c.geom[:, 1, None, None] == g), axis=-1)   # (ncon, 2)
-    return jnp.any(active[:, None] & hit, axis=0)
+        return touching(d.geom_xpos[feet], xmat, foot_half, idx.foot_level)
+    return touching_terrain(d.geom_xpos[feet], xmat, foot_half, hfield, idx.grid, idx.foot_level)
 
 
 def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.Array, geom_half: jax.Array,
@@ -163,7 +157,7 @@ def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.A
     """
     c = cfg.controller
     dt = cfg.sim.timestep
-    layout = ctl.layout_of(cfg)
+    layout = genotype.layout_of(cfg)
     x, cs = ctl.inputs(sensors(d, cs, idx), cs, dt)
     y = ctl.outputs(weights, ctl.normalise(x, c.normalisation, layout), layout)
     target, fmax = ctl.joint_commands(y, cs.stance_left, c)
@@ -221,85 +215,34 @@ def slip_friction(d: Any, prev_qvel: jax.Array, geom_size: jax.Array, idx: Indic
     return jnp.sum(mask * per_geom, axis=0)
 
 
-def _rest_of_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
-    """``mjx.step`` after its position stage (``mjx.fwd_position``): velocity, actuation,
-    acceleration, constraint solve and the implicitfast integration, as ``mjx.forward`` + ``mjx.step``."""
-    d = mjx.sensor_pos(m, d)
-    d = mjx.fwd_velocity(m, d)
-    d = mjx.sensor_vel(m, d)
-    d = mjx.fwd_actuation(m, d)
-    d = mjx.fwd_acceleration(m, d)
-    if d._impl.efc_J.size == 0:
-        d = d.replace(qacc=d.qacc_smooth)
-    else:
-        d = mjx.sensor_acc(m, mjx.solve(m, d))
-    return mjx.implicit(m, d)
-
-
 def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.Array, idx: Indices,
                cfg: ExperimentConfig) -> tuple[mjx.Data, ctl.ControllerState, jax.Array]:
     """Advance one world by one physics step. Returns (data, controller state, fallen at q_t).
 
-    ``sim.step = "fused"`` runs MJX's position stage (kinematics, collisions, constraints at q_t)
-    once, lets the controller read it, and finishes the step from there; ``"separate"`` computes
-    the kinematics for the controller and then calls ``mjx.step``, which computes them again.
-    Both give the same physics; the fused step saves one kinematics pass.
+    The controller reads the world at q_t between the backend's position stage and the rest of
+    its step (:class:`~mjx_biped.backend.Physics`); the ODE slip force is applied in between.
     """
-    warp = backend.resolve_impl(cfg) == "warp"
-    fused = cfg.sim.step == "fused" and not warp
-    slip = cfg.sim.friction_model == "ode_slip"
-    d = mjx.fwd_position(m, d) if fused else mjx.kinematics(m, d)
-    if slip and not fused:
-        d = mjx.com_pos(m, d)
+    phys = backend.of(cfg)
+    d = phys.position(m, d)
     qvel = d.qvel
     dof, fall = jnp.asarray(idx.jnt_dof), jnp.asarray(idx.fall_geoms)
     hfield = m.hfield_data if idx.grid is not None else None
     ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg, hfield)
-    if warp:
+    if not phys.contacts_per_world:
         feet = feet_touching(d, idx, m.geom_size[jnp.asarray(idx.foot_geoms)], hfield)
     # Per-step actuator switch between implicit servo and pure motor (controller.motor); the gains
     # enter only the actuation and the implicit integration, after the position stage.
     m_t = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
                     actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
     d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
-    if slip:
+    if cfg.sim.friction_model == "ode_slip":
         contact = jnp.asarray(idx.contact_geoms)
         d = d.replace(qfrc_applied=slip_friction(d, cs.prev_qvel, m.geom_size[contact], idx, cfg, hfield).astype(qvel.dtype))
-    d = _rest_of_step(m_t, d) if fused else mjx.step(m_t, d)
-    if not warp:
-        feet = foot_flags(d, idx)  # the step collided at q_t
+    d = phys.finish(m_t, d)
+    if phys.contacts_per_world:
+        feet = phys.foot_contacts(d, jnp.asarray(idx.foot_contacts))  # the step collided at q_t
     cs = dataclasses.replace(cs, feet=feet, prev_qvel=qvel.astype(cs.prev_qvel.dtype))
     return d, cs, fallen
-
-
-def warp_capacity(mj_model: Any) -> tuple[int, int]:
-    """(contacts, constraint rows) per world for MJX-Warp's buffers: twice what MJX-JAX allocates
-    statically for the same model (the maxima of its collision functions), so nothing overflows."""
-    d = mjx.make_data(mj_model, impl="jax")
-    return 2 * int(d._impl.contact.dist.shape[0]), 2 * int(d._impl.efc_J.shape[0])
-
-
-def data_batcher(cfg: ExperimentConfig, mj_model: Any = None) -> Callable[[mjx.Data, int], mjx.Data]:
-    """``batch(data0, n)``: ``n`` copies of one world's initial data, for use inside jit.
-
-    MJX-Warp data is allocated under ``vmap`` from the compiled ``mj_model`` (one contact buffer
-    serves all worlds); its start state (qpos, qvel) is taken from ``data0``.
-    """
-    def broadcast(x, n):
-        return jnp.broadcast_to(x, (n,) + jnp.shape(x))
-
-    if backend.resolve_impl(cfg) == "jax":
-        return lambda data0, n: jax.tree.map(lambda x: broadcast(x, n), data0)
-    if mj_model is None:
-        raise ValueError("sim.impl = 'warp' needs the compiled MjModel (mj_model=...)")
-    ncon, nefc = warp_capacity(mj_model)
-
-    def batch(data0: mjx.Data, n: int) -> mjx.Data:
-        d = jax.vmap(lambda _: mjx.make_data(mj_model, impl="warp", naconmax=n * ncon, njmax=nefc))(jnp.arange(n))
-        return d.replace(qpos=broadcast(data0.qpos, n).astype(d.qpos.dtype),
-                         qvel=broadcast(data0.qvel, n).astype(d.qvel.dtype))
-
-    return batch
 
 
 def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
@@ -313,20 +256,18 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     ``weights`` is (N, 6, 19); ``data0`` one world's initial :class:`mjx.Data` (broadcast to N).
     ``model_axes`` is the in_axes tree of ``model`` (None: every world shares one model).
     ``early_exit=False`` always runs the full lifetime (for benchmarks). ``mj_model`` (the compiled
-    MjModel) is needed with ``sim.impl = "warp"`` (:func:`data_batcher`).
+    MjModel) is needed with ``sim.impl = "warp"`` (:meth:`backend.Physics.data_batcher`).
     """
     n_steps = cfg.n_steps if n_steps is None else n_steps
     chunk = min(cfg.sim.chunk_steps, n_steps)
     step = partial(world_step, idx=idx, cfg=cfg)
     vstep = jax.vmap(step, in_axes=(model_axes, 0, 0, 0))
-    batch_data = data_batcher(cfg, mj_model)
-    warp = backend.resolve_impl(cfg) == "warp"
+    phys = backend.of(cfg)
+    batch_data = phys.data_batcher(mj_model)
 
     def advance(m, w, carry: _Carry, _):
         d, cs, fallen = vstep(m, carry.data, carry.cs, w)
-        overflow = carry.overflow
-        if warp:
-            overflow = overflow | jnp.any(d._impl.nacon > d._impl.naconmax) | jnp.any(d._impl.nefc > d._impl.njmax)
+        overflow = carry.overflow | phys.overflowed(d)
         live = ~carry.done
         x = jax.vmap(lambda q: hip_block_x(q, idx))(d.qpos)
         finite = jnp.all(jnp.isfinite(d.qpos), axis=1) & jnp.all(jnp.isfinite(d.qvel), axis=1)
@@ -366,10 +307,10 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
 
     def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array) -> Outcome:
         out, overflow = program(m, data0, weights)
-        if warp and bool(overflow):
+        if bool(overflow):
             raise BufferOverflowError(
                 f"MJX-Warp's contact or constraint buffer overflowed in a batch of {weights.shape[0]} worlds "
-                f"(capacity per world: {warp_capacity(mj_model)} contacts, constraint rows): contacts were dropped, "
+                f"(capacity per world: {backend.warp_capacity(mj_model)} contacts, constraint rows): contacts were dropped, "
                 "so these outcomes are not the model's physics. Use sim.impl = 'jax', or report this model.")
         return out
 
@@ -382,7 +323,7 @@ def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model:
     world, ignoring termination: for checks against native MuJoCo and for replays.
     (A batch of one world, so that MJX-Warp runs it too; ``mj_model`` as in :func:`make_evaluate`.)"""
     step = jax.vmap(partial(world_step, idx=idx, cfg=cfg), in_axes=(None, 0, 0, None))
-    batch_data = data_batcher(cfg, mj_model)
+    batch_data = backend.of(cfg).data_batcher(mj_model)
 
     @jax.jit
     def trajectory(m, data0, weights):
@@ -397,10 +338,3 @@ def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model:
         return jnp.concatenate([data0.qpos[None].astype(qpos.dtype), qpos]), fallen
 
     return trajectory
-
-
-def genome_weights(genomes: jax.Array, layout: ctl.Layout = ctl.PAPER_LAYOUT) -> jax.Array:
-    """(..., C*I) flat genomes -> (..., C, I) controller weights (114 -> 6 x 19 in the paper)."""
-    return genomes.reshape(genomes.shape[:-1] + (layout.n_controllers, layout.n_inputs))
-
-

@@ -1,6 +1,8 @@
-"""Reading stored experiment directories (no JAX): summaries, curves, winners.
+"""Reading stored experiment directories (no JAX): configs, summaries, curves, winners, populations.
 
-Used by the preloaded conditions (seeding from another experiment's winners) and the analysis.
+The one reader of what :mod:`mjx_biped.store` writes (the directory layout is in its docstring):
+the preloaded conditions, ``render``, ``evaluate``, ``bench-physics``, the analysis and the CLI
+all read experiments through here.
 """
 
 from __future__ import annotations
@@ -11,13 +13,94 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import ConfigError, ExperimentConfig, from_dict
+
+# File names of an experiment directory (mjx_biped.store writes them).
+SUMMARY, CONFIG, CHECKPOINT = "summary.json", "config.json", "checkpoint.npz"
+CURVE, POPULATION, WINNER = "curve.csv", "population.npz", "winner.json"
+FALL_RATE = "fall_rate.json"
+CURVE_COLUMNS = ("generation", "best", "mean", "median", "worst", "fell", "nonfinite", "mean_steps")
+
+
+def run_dir(exp_dir: str | Path, r: int) -> Path:
+    """The directory of run ``r`` of an experiment."""
+    return Path(exp_dir) / f"run_{r:03d}"
+
+
+def is_experiment(exp_dir: str | Path) -> bool:
+    """Whether ``exp_dir`` is an experiment directory (it has the config it was run with)."""
+    return (Path(exp_dir) / CONFIG).is_file()
+
+
+def holds_experiment(exp_dir: str | Path) -> bool:
+    """Whether ``exp_dir`` already holds an experiment (finished or not)."""
+    return (Path(exp_dir) / SUMMARY).exists() or (Path(exp_dir) / CHECKPOINT).exists()
+
+
+def is_finished_run(d: str | Path) -> bool:
+    """Whether ``d`` is a run directory with a winner (and the config that made it)."""
+    return (Path(d) / WINNER).is_file() and (Path(d) / CONFIG).is_file()
+
+
+def finished_runs(path: str | Path) -> list[Path]:
+    """The finished run directories of an experiment, or ``[path]`` if it is one itself."""
+    path = Path(path)
+    if is_finished_run(path):
+        return [path]
+    return sorted(p for p in path.glob("run_*") if is_finished_run(p))
+
+
+def read_config(exp_dir: str | Path) -> ExperimentConfig:
+    """The resolved config an experiment was run with (its config.json)."""
+    p = Path(exp_dir) / CONFIG
+    try:
+        return from_dict(json.loads(p.read_text()))
+    except (OSError, json.JSONDecodeError, ConfigError) as e:
+        raise RunsError(f"{p}: missing or unreadable ({e})") from e
+
+
+def read_run(d: str | Path) -> tuple[ExperimentConfig, dict]:
+    """(config, winner record) of a finished run directory."""
+    d = Path(d)
+    try:
+        meta = json.loads((d / CONFIG).read_text())
+        winner = json.loads((d / WINNER).read_text())
+        return from_dict(meta["config"]), winner
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
+        raise RunsError(f"{d}: not a readable finished run ({e})") from e
+
+
+def read_populations(exp_dir: str | Path, top: int) -> tuple[ExperimentConfig, np.ndarray, np.ndarray]:
+    """The config, and the ``top`` best genomes and body genes of every run's final population."""
+    cfg = read_config(exp_dir)
+    g, b = [], []
+    for r in range(cfg.runs):
+        p = run_dir(exp_dir, r) / POPULATION
+        try:
+            with np.load(p, allow_pickle=False) as pop:
+                g.append(pop["genomes"][:top])
+                b.append(pop["body"][:top])
+        except (OSError, ValueError, KeyError) as e:
+            raise RunsError(f"{p}: missing or unreadable ({e})") from e
+    return cfg, np.concatenate(g), np.concatenate(b)
+
+
+def read_fall_rates(exp_dir: str | Path) -> np.ndarray:
+    """The fall rates ``evaluate`` stored for the runs of an experiment (those it has)."""
+    return np.array([json.loads(f.read_text())["fall_rate"]
+                     for f in sorted(Path(exp_dir).glob(f"run_*/{FALL_RATE}"))], float)
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is corrupt, foreign, or belongs to another config."""
+
 
 class RunsError(ValueError):
     """A stored experiment is missing, incomplete or unreadable; the message says which."""
 
 
 def read_summary(exp_dir: str | Path) -> dict:
-    p = Path(exp_dir) / "summary.json"
+    p = Path(exp_dir) / SUMMARY
     if not p.is_file():
         raise RunsError(f"{exp_dir}: no summary.json (not an mjx_biped experiment directory)")
     try:
@@ -39,7 +122,7 @@ def layout(exp_dir: str | Path):
     """The experiment's :class:`~mjx_biped.controller.Layout`, from its config.json (the paper's if absent)."""
     from .controller import Layout
 
-    p = Path(exp_dir) / "config.json"
+    p = Path(exp_dir) / CONFIG
     try:
         cfg = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError):
@@ -60,7 +143,7 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     expected = layout(exp_dir).genome_size
     out = []
     for r in runs[:n_runs]:
-        p = Path(exp_dir) / f"run_{r['run']:03d}" / "winner.json"
+        p = run_dir(exp_dir, r['run']) / WINNER
         try:
             w = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError) as e:
@@ -76,7 +159,7 @@ def read_curves(exp_dir: str | Path) -> np.ndarray:
     s = read_summary(exp_dir)
     curves = []
     for r in sorted(s["runs"], key=lambda r: r["run"]):
-        with open(Path(exp_dir) / f"run_{r['run']:03d}" / "curve.csv") as f:
+        with open(run_dir(exp_dir, r['run']) / CURVE) as f:
             curves.append([float(row["best"]) for row in csv.DictReader(f)])
     n = min(len(c) for c in curves)
     return np.array([c[:n] for c in curves])

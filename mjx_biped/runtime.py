@@ -24,7 +24,7 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
       keeps JAX's LAPACK path, only to reproduce that (``scripts/cpu_hang_stress.py``).
 
     - ``--xla_cpu_multi_thread_eigen=false``: a vmapped ``mjx.step`` inside ``lax.scan`` wedges
-      XLA-CPU's Eigen pool at batch >= 600 (mjx-notes section 5.4). It only affects CPU.
+      XLA-CPU's Eigen pool at batch >= 600. It only affects CPU.
     - ``MUJOCO_GL`` (``rendering=True``): headless rendering, EGL with a GPU, else OSMesa, unless set.
     - ``MJX_BIPED_COORDINATOR`` (host:port), ``MJX_BIPED_NUM_PROCESSES``, ``MJX_BIPED_PROCESS_ID``:
       when set, ``jax.distributed.initialize`` joins this process to a multi-host run.

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +21,7 @@ from typing import IO
 
 import numpy as np
 
-from . import controller as ctl
+from . import config, genotype
 from .config import ConfigError, ExperimentConfig
 
 ENGINES = ("mjx", "native")
@@ -107,11 +106,11 @@ def _line_of(path: Path, row: int) -> int:
 
 def _repaired(genomes: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
     """Mutation rates <= 0 set to the floor, as before every evaluation in the GA (ga.repair)."""
-    layout = ctl.layout_of(cfg)
-    w = genomes.reshape(len(genomes), layout.n_controllers, layout.n_inputs).copy()
+    layout = genotype.layout_of(cfg)
+    w = genotype.weights(genomes, layout).copy()
     s = w[..., layout.sigma]
     w[..., layout.sigma] = np.where(s <= 0, cfg.ga.sigma_floor, s)
-    return w.reshape(genomes.shape)
+    return genotype.flat(w, layout)
 
 
 def score(cfg: ExperimentConfig, genomes: np.ndarray, engine: str = "mjx") -> Scores:
@@ -123,9 +122,9 @@ def score(cfg: ExperimentConfig, genomes: np.ndarray, engine: str = "mjx") -> Sc
     if engine == "mjx":
         import jax.numpy as jnp
 
-        from . import experiment
+        from . import evaluator
 
-        out = experiment.make_evaluator(cfg)([jnp.asarray(g[None])], [None])[0]
+        out = evaluator.make_evaluator(cfg)([jnp.asarray(g[None])], [None])[0]
         res = {k: np.asarray(getattr(out, k))[0] for k in ("fitness", "fell", "nonfinite", "steps", "foot_steps")}
     else:
         from . import model, native
@@ -161,7 +160,7 @@ def summary(s: Scores, cfg: ExperimentConfig, engine: str) -> str:
 
 def check_args(leg: float | None, lifetime: float | None) -> None:
     """The flags' ranges, named as the user typed them."""
-    if leg is not None and not (math.isfinite(leg) and 1.0 <= leg <= 2.0):
-        raise ConfigError(f"--leg: {leg} is out of range [1, 2]")
-    if lifetime is not None and not (math.isfinite(lifetime) and 0 < lifetime <= 600):
-        raise ConfigError(f"--lifetime: {lifetime} is out of range (0, 600]")
+    if leg is not None:
+        config.check("body.leg_multiplier", leg, "--leg")
+    if lifetime is not None:
+        config.check("sim.lifetime", lifetime, "--lifetime")

@@ -16,11 +16,11 @@ from mjx_biped import runtime  # noqa: E402
 
 runtime.configure()
 from conftest import TINY, random_genomes  # noqa: E402
-from mjx_biped import config, experiment  # noqa: E402
+from mjx_biped import config, evaluator  # noqa: E402
 
 a = config.resolve(overrides={**TINY, "body.morphology": "sq"})
-ev20 = experiment.Evaluator([a], per_world_fields=True)
-ev40 = experiment.Evaluator([a, a])
+ev20 = evaluator.Evaluator([a], per_world_fields=True)
+ev40 = evaluator.Evaluator([a, a])
 g = jnp.asarray(random_genomes(np.random.default_rng(0), (2, 10)))
 b = np.ones((2, 10, 2), np.float32)
 o20 = ev20([g], [b])[0]

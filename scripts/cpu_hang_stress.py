@@ -37,13 +37,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def child(args) -> None:
     sys.path.insert(0, str(ROOT))
-    from mjx_biped import runtime
+    from mjx_biped import runtime, genotype
 
     runtime.configure(args.cache, cpu_lapack=args.linalg == "lapack")
     import numpy as np
 
-    from mjx_biped import controller as ctl
-    from mjx_biped import experiment, protocol
+    from mjx_biped import evaluator, protocol
 
     if args.workload == "fitness":
         from mjx_biped import config
@@ -53,7 +52,7 @@ def child(args) -> None:
             cfg = config.resolve(overrides={"body.morphology": body, "runs": 1, "ga.population": 100,
                                             "sim.lifetime": 2.0})
             g = np.random.default_rng(args.seed).normal(0, 0.5, (1, 100, 114)).astype(np.float32)
-            ev, ones = experiment.Evaluator([cfg]), np.ones((1, 100, 2), np.float32)
+            ev, ones = evaluator.Evaluator([cfg]), np.ones((1, 100, 2), np.float32)
             o = ev([g], [ones])[0]
             res[body], res[body + "_steps"] = np.asarray(o.fitness)[0], np.asarray(o.steps)[0]
             # Every weight moved by one float32 ulp: what a rounding-sized change alone does to these
@@ -68,9 +67,9 @@ def child(args) -> None:
         print("ok", flush=True)
         return
     cfgs = [protocol.condition_config(n, Path("/nonexistent"), "smoke") for n in ("sq", "sq-r")]
-    ev = experiment.Evaluator(cfgs)
+    ev = evaluator.Evaluator(cfgs)
     rng = np.random.default_rng(args.seed)
-    size = ctl.layout_of(cfgs[0]).genome_size
+    size = genotype.layout_of(cfgs[0]).genome_size
     for _ in range(args.calls):
         genomes = [rng.normal(0, 1, (c.runs, c.ga.population, size)).astype(np.float32) for c in cfgs]
         bodies = [np.stack([rng.uniform(1, 2, (c.runs, c.ga.population)), np.full((c.runs, c.ga.population), 0.1)],

@@ -23,7 +23,7 @@ PROGRAM = {"sq": "body_remaster/main_sqbase.cpp @ a660dd8", "bt": "main_bigtuck.
 
 
 def random_genomes(n: int, body: str) -> np.ndarray:
-    """Genomes drawn as the original's generation 0 (reference/original-system.md section 5.3)."""
+    """Genomes drawn as the original's generation 0 (the paper's section 5.3)."""
     rng = np.random.default_rng([RANDOM_SEED, {"sq": 0, "bt": 1}[body]])
     g = rng.integers(-5, 6, size=(n, GENES)) / 100.0
     c0 = np.repeat(np.abs(rng.integers(-5, 6, size=-(-n // 10))) / 100.0, 10)[:n]

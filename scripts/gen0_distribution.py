@@ -14,16 +14,16 @@ import numpy as np
 from mjx_biped import runtime
 
 runtime.configure()
-from mjx_biped import config, experiment, ga  # noqa: E402
+from mjx_biped import config, evaluator, ga, genotype  # noqa: E402
 
 conds = sys.argv[1].split(",")
 life, pop = float(sys.argv[2]), int(sys.argv[3])
 for c in conds:
     cfg = config.load(f"configs/{c}.toml", {"runs": 1, "ga.population": pop, "sim.lifetime": life, "preload": ""})
-    ev = experiment.Evaluator([cfg])
-    s = ga.init(jax.random.PRNGKey(0), cfg.ga, 1)
+    ev = evaluator.Evaluator([cfg])
+    s = ga.init(jax.random.PRNGKey(0), cfg.ga, 1, genotype.layout_of(cfg))
     t = time.time()
-    o = jax.block_until_ready(ev([s.genomes], [s.body]))[0]
+    o = jax.block_until_ready(ev([s.genomes], [s.legs]))[0]
     t = time.time() - t
     f = np.asarray(o.fitness)[0]
     print(f"{c:5s} gen0 n={pop} life={life}s: fitness min {f.min():.3f} q25 {np.quantile(f, .25):.3f} "

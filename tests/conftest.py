@@ -35,9 +35,9 @@ def built(tiny_cfg):
 
 @pytest.fixture(scope="session")
 def evaluator(tiny_cfg):
-    from mjx_biped import experiment
+    from mjx_biped.evaluator import make_evaluator
 
-    return experiment.make_evaluator(tiny_cfg)
+    return make_evaluator(tiny_cfg)
 
 
 @pytest.fixture(scope="session")
@@ -48,9 +48,7 @@ def trajectory(tiny_cfg, built):
 
 
 def random_genomes(rng, shape, sigma=0.03):
-    """Genomes drawn like the GA's initial population (weights in {-.05..05})."""
-    import numpy as np
+    """Paper-layout genomes drawn like the GA's initial population (genotype.random_genomes)."""
+    from mjx_biped import genotype
 
-    g = rng.integers(-5, 6, size=shape + (114,)) / 100.0
-    g[..., 18::19] = sigma
-    return g.astype(np.float32)
+    return genotype.random_genomes(rng, shape, genotype.Layout(), sigma)

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from mjx_biped import analysis, cli, model, protocol, render
+from mjx_biped import analysis, cli, genotype, model, protocol, runs
 
 
 @pytest.mark.parametrize("u,p", [(0, 7.254e-12), (10, 1.008e-09), (36, 6.835e-07), (14, 3.685e-09), (48, 5.68e-06)])
@@ -31,7 +31,7 @@ def test_local_weights_pick_each_controllers_own_inputs():
     g = np.zeros((1, 114))
     w = g.reshape(1, 6, 19)
     w[0, 3, 8], w[0, 3, 9], w[0, 3, 0] = 0.5, -0.25, 9.0  # swing knee reads inputs 8, 9 only
-    lw = analysis.local_weights(g)
+    lw = analysis.local_weights(g, genotype.Layout())
     assert lw.shape == (1, 6, 2) and tuple(lw[0, 3]) == (0.5, -0.25) and lw[0, 0, 0] == 0.0
 
 
@@ -137,7 +137,7 @@ def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
     assert res["trials"] == 6 and res["fell"] == sum(res["fell_per_trial"]) and 0 <= res["fall_rate"] <= 1
     assert "fall rate" in capsys.readouterr().out
     # Sunk 0.5 m into the floor, every trial's thighs touch it on the first step: all fall.
-    sink = np.zeros(model.build(render.load_run(run)[0])[0].nq)
+    sink = np.zeros(model.build(runs.read_run(run)[0])[0].nq)
     sink[2] = -0.5
     forced = robustness.fall_rate(run, 6, 0.1, start_offset=sink, out=tmp_path / "b.json", log=lambda s: None)
     assert forced["fell"] == 6 and forced["fall_rate"] == 1.0 and set(forced["steps_per_trial"]) == {1}

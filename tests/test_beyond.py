@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import TINY
-from mjx_biped import config, experiment, ga, model, native, rollout, terrain
+from mjx_biped import config, evaluator, experiment, ga, model, native, rollout, terrain, genotype
 from mjx_biped import controller as ctl
 
 LATERAL_ROUGH = {**TINY, "body.lateral": True, "sim.terrain": "rough", "condition": "tiny-lateral-rough"}
@@ -75,16 +75,16 @@ def test_lateral_body_with_leg_gene_batches_like_compiled_models():
 
 def test_lateral_genotype_in_the_ga():
     cfg = config.resolve(overrides={**TINY, "body.lateral": True})
-    lay = ctl.layout_of(cfg)
-    s = ga.init(jax.random.PRNGKey(0), cfg.ga, 2, None, lay)
+    lay = genotype.layout_of(cfg)
+    s = ga.init(jax.random.PRNGKey(0), cfg.ga, 2, lay)
     assert s.genomes.shape == (2, 10, 147)
     w = np.asarray(s.genomes).reshape(2, 10, 7, 21)
     assert np.allclose(w[..., lay.sigma], cfg.ga.init_sigma)
-    g, _ = ga.ask(jax.random.PRNGKey(1), ga.tell(s, s.genomes, s.body, jnp.arange(20.0).reshape(2, 10), cfg.ga),
+    g, _ = ga.ask(jax.random.PRNGKey(1), ga.tell(s, s.genomes, s.legs, jnp.arange(20.0).reshape(2, 10), cfg.ga)[0],
                   cfg.ga, lay)
     assert g.shape == (2, 10, 147)
     with pytest.raises(ValueError, match="147 genes"):
-        ga.ask(jax.random.PRNGKey(1), s, cfg.ga)  # the paper's layout cannot read lateral genomes
+        ga.ask(jax.random.PRNGKey(1), s, cfg.ga, genotype.Layout())  # the paper's layout cannot read lateral genomes
 
 
 def test_terrain_is_deterministic_per_seed_and_differs_across_seeds():
@@ -133,27 +133,28 @@ def test_rough_fall_test_uses_the_local_ground(lateral_built):
     assert not bool(rollout.touching_terrain(lowest(ground + 0.02), eye, half, data, idx.grid)[0])
 
 
-@pytest.mark.parametrize("ground, tol_pelvis, tol_joints", [("flat", 1e-3, 0.01), ("rough", 0.03, 0.2)])
+@pytest.mark.parametrize("ground, tol_pelvis, tol_joints", [("flat", 1e-4, 1e-3), ("rough", 0.15, 0.35)])
 def test_lateral_mjx_matches_native(ground, tol_pelvis, tol_joints):
     """Lateral joints (and the height field): MJX float32 against MuJoCo C float64 over 0.5 s.
 
-    On flat ground they agree as the paper's body does (measured < 0.3 mm). On the height field
-    they agree less (measured: pelvis 3 mm to 2 cm, a passive ankle 0.12 rad, depending on the genome
-    and on float rounding): MJX collides a box with the field's prisms through its convex-convex path
-    (at most 4 contacts per pair), MuJoCo C through its own height-field routine, so the contact sets
-    differ from the first steps on. The terrain's geometry itself is checked exactly above.
+    On flat ground they agree to float rounding (measured < 1e-6 m: the boxes touch the floor at
+    sphere corner points, one contact each in both engines). On the height field they agree much less
+    (measured with the default ODE contact model: pelvis 2 mm after 0.2 s, up to 9 cm and a joint
+    0.26 rad after 1 s; with Coulomb box contacts 1 cm): MJX collides a geom with the field's prisms
+    through its convex-convex path, MuJoCo C through its own height-field routine, so the contact
+    sets differ from the first steps on. The terrain's geometry itself is checked exactly above.
     """
     cfg = config.resolve(overrides={**LATERAL_ROUGH, "sim.terrain": ground})
     m, idx = model.build(cfg)
-    ev = experiment.Evaluator([cfg], per_world_fields=False)
+    ev = evaluator.Evaluator([cfg], per_world_fields=False)
     traj = rollout.make_trajectory(cfg, idx, 100)
-    lay = ctl.layout_of(cfg)
-    s = ga.init(jax.random.PRNGKey(2), cfg.ga, 1, None, lay)
+    lay = genotype.layout_of(cfg)
+    s = ga.init(jax.random.PRNGKey(2), cfg.ga, 1, lay)
     moved = 0.0
     for g in np.asarray(s.genomes[0, :2]):
         g = g.copy()
         g.reshape(7, 21)[ctl.HIP_ROLL, 15] = 0.05  # make sure the roll controller acts
-        q_mjx = np.asarray(traj(ev.mx, ev.data0, rollout.genome_weights(jnp.asarray(g), lay))[0])
+        q_mjx = np.asarray(traj(ev.mx, ev.data0, genotype.weights(jnp.asarray(g), lay))[0])
         nat = native.replay(m, idx, cfg, g, n_steps=100, stop_on_done=False)
         err = np.abs(q_mjx - nat.qpos)
         assert err[:, :3].max() < tol_pelvis and err[:, 7:].max() < tol_joints
@@ -164,13 +165,13 @@ def test_lateral_mjx_matches_native(ground, tol_pelvis, tol_joints):
 def test_cross_joint_weights_of_fully_connected_controllers():
     from mjx_biped import analysis
 
-    full = ctl.Layout(inputs="full")
+    full = genotype.Layout(inputs="full")
     g = np.zeros((1, 114))
     g.reshape(6, 19)[ctl.SWK, 0] = 0.6  # swing knee reads the upper-body angle (another joint)
     g.reshape(6, 19)[ctl.SWK, 8] = 9.0  # its own angle: not a cross-joint weight
     cw = analysis.cross_weights(g, full)
     assert cw.shape == (1, 6) and np.isclose(cw[0, ctl.SWK], 0.6 / 12) and cw[0, ctl.UB] == 0.0
-    assert np.all(analysis.cross_weights(g, ctl.Layout()) == 0.0)  # local controllers read no other joint
+    assert np.all(analysis.cross_weights(g, genotype.Layout()) == 0.0)  # local controllers read no other joint
 
 
 def test_beyond_conditions_evolve_evaluate_on_other_ground_and_analyze(tmp_path, capsys):

@@ -54,19 +54,19 @@ def test_cli_flags_are_validated_by_argparse(no_compute, capsys):
 
 
 def test_corrupt_or_foreign_checkpoint(tmp_path, capsys):
-    from mjx_biped import experiment
+    from mjx_biped import store
 
     out = tmp_path / "exp"
     out.mkdir()
     (out / "checkpoint.npz").write_bytes(b"not a zip file")
     cfg = config.load("configs/def.toml")
-    with pytest.raises(experiment.CheckpointError, match="not a readable mjx_biped checkpoint"):
-        experiment.load_checkpoint(out / "checkpoint.npz", cfg)
+    with pytest.raises(store.CheckpointError, match="not a readable mjx_biped checkpoint"):
+        store.load_checkpoint(out / "checkpoint.npz", cfg)
     import numpy as np
 
     np.savez(out / "checkpoint.npz", format=np.array("someone-else/3"))
-    with pytest.raises(experiment.CheckpointError, match="format 'someone-else/3'"):
-        experiment.load_checkpoint(out / "checkpoint.npz", cfg)
+    with pytest.raises(store.CheckpointError, match="format 'someone-else/3'"):
+        store.load_checkpoint(out / "checkpoint.npz", cfg)
     assert cli.main(["evolve", "configs/def.toml", "--out", str(tmp_path / "none"), "--resume"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
 
@@ -80,3 +80,20 @@ def test_presets_resolve_every_named_difference():
     a = config.resolve(overrides={"ga.preset": "original", "ga.crossover": "single_point"})
     assert a.ga.crossover == "single_point" and a.ga.elite_fraction == 0.15
     assert config.from_dict(o.to_dict()) == o
+
+
+def test_configs_travel_as_package_data():
+    """The condition configs live in the package (a non-editable install can run `reproduce`), and the
+    package-data pattern in pyproject.toml covers every one of them."""
+    import fnmatch
+    from pathlib import Path
+    import tomllib
+    from importlib import resources
+
+    from mjx_biped import protocol
+
+    shipped = sorted(p.name for p in (resources.files("mjx_biped") / "configs").iterdir() if p.name.endswith(".toml"))
+    assert {"def.toml", "sq.toml", "bt.toml", "sq-p.toml", "bt-r.toml", "quick.toml"} <= set(shipped)
+    assert protocol.CONFIG_DIR.parent == Path(protocol.__file__).resolve().parent
+    patterns = tomllib.loads(Path("pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["mjx_biped"]
+    assert all(any(fnmatch.fnmatch(f"configs/{n}", p) for p in patterns) for n in shipped)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjx_biped import config
+from mjx_biped import config, genotype
 from mjx_biped import controller as ctl
 
 CFG = config.resolve().controller
@@ -20,7 +20,7 @@ def test_minmax_normalisation_by_hand():
     w[ctl.STK, 6], w[ctl.STK, 7], w[ctl.STK, 17], w[ctl.STK, 18] = 0.02, -0.03, 0.04, 0.025
     w[ctl.STK, 0] = 99.0  # not a stance-knee input: must be ignored
     w[ctl.STA, 10], w[ctl.STA, 11] = 0.05, 0.01
-    y = np.asarray(ctl.outputs(jnp.asarray(w), ctl.normalise(jnp.asarray(x), "minmax")))
+    y = np.asarray(ctl.outputs(jnp.asarray(w), ctl.normalise(jnp.asarray(x), "minmax", genotype.Layout()), genotype.Layout()))
     # Stance knee: the 19 values are x, its gains 300 and 15, bias 1, sigma 1 -> lo = -9, hi = 300.
     xh = lambda v: 2 * (v - (-9.0)) / (300.0 - (-9.0)) - 1
     assert np.isclose(y[ctl.STK], 0.02 * xh(-0.7) - 0.03 * xh(3.0) + 0.04 + 0.025, atol=1e-6)
@@ -32,27 +32,27 @@ def test_minmax_normalisation_by_hand():
 
 def test_full_input_controllers_read_every_joint_input():
     """Solomon's fully connected configuration: same 6 x 19 genotype, 16 read genes per controller."""
-    local, full = ctl.weight_mask("local"), ctl.weight_mask("full")
-    assert local.shape == full.shape == (6, 19) and ctl.GENOME_SIZE == 114
+    local, full = genotype.weight_mask("local"), genotype.weight_mask("full")
+    assert local.shape == full.shape == (6, 19) and genotype.GENOME_SIZE == 114
     assert local.sum() == 6 * 4 and full.sum() == 6 * 16
     assert np.all(full[:, :14] == 1) and np.all(full[:, 14:17] == 0) and np.all(full[:, 17:] == 1)
     x = jnp.asarray(np.linspace(-1.0, 2.0, 15).astype(np.float32))
     w = np.zeros((6, 19), np.float32)
     w[ctl.SWA, 0] = 0.5  # upper-body angle weight in the swing-ankle controller
-    xh = ctl.normalise(x, "minmax")
-    y_local = np.asarray(ctl.outputs(jnp.asarray(w), xh, ctl.Layout(inputs="local")))
-    y_full = np.asarray(ctl.outputs(jnp.asarray(w), xh, ctl.Layout(inputs="full")))
+    xh = ctl.normalise(x, "minmax", genotype.Layout())
+    y_local = np.asarray(ctl.outputs(jnp.asarray(w), xh, genotype.Layout(inputs="local")))
+    y_full = np.asarray(ctl.outputs(jnp.asarray(w), xh, genotype.Layout(inputs="full")))
     assert y_local[ctl.SWA] == 0.0 and np.isclose(y_full[ctl.SWA], 0.5 * float(xh[ctl.SWA, 0]))
     assert config.resolve(overrides={"controller.inputs": "full"}).controller.inputs == "full"
 
 
 def test_lateral_layout_adds_a_hip_roll_controller_and_its_inputs():
     """7 controllers x 21 genes: the roll angle and rate are sensors 15-16; sigma stays last."""
-    lat, full = ctl.Layout(lateral=True), ctl.Layout(lateral=True, inputs="full")
+    lat, full = genotype.Layout(lateral=True), genotype.Layout(lateral=True, inputs="full")
     assert (lat.n_controllers, lat.n_inputs, lat.genome_size, lat.bias, lat.sigma) == (7, 21, 147, 19, 20)
     m = lat.mask()
     assert m[ctl.HIP_ROLL].nonzero()[0].tolist() == [15, 16, 19, 20]
-    assert np.array_equal(m[:6, :15], ctl.weight_mask("local")[:, :15]) and m[:6, 15:19].sum() == 0
+    assert np.array_equal(m[:6, :15], genotype.weight_mask("local")[:, :15]) and m[:6, 15:19].sum() == 0
     assert full.mask()[ctl.UB, :17].sum() == 16 and full.mask()[ctl.UB, 14] == 0  # all angles/rates but the flag
     # A roll input reaches only the roll controller (local); its output drives the 7th joint.
     s = _sensors(jnp.array([False, False]), jnp.array([0.0, 0.0]))
@@ -73,7 +73,7 @@ def test_lateral_layout_adds_a_hip_roll_controller_and_its_inputs():
 
 def test_fixed_normalisation_ablation():
     x = jnp.asarray(np.r_[np.full(14, 0.5), 1.0].astype(np.float32))
-    xh = np.asarray(ctl.normalise(x, "fixed"))
+    xh = np.asarray(ctl.normalise(x, "fixed", genotype.Layout()))
     assert np.isclose(xh[0, 0], 0.5 / np.pi) and np.isclose(xh[0, 1], 0.5 / 20)
     assert np.all(xh[:, 17:] == 1.0) and np.all(xh[:, 15:17] == 0.0)
 

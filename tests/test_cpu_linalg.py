@@ -53,18 +53,17 @@ def test_triangular_solve_every_form(left_side, lower, transpose_a):
 def test_the_400_world_batch_that_hung_compiles_without_lapack_and_runs():
     """The sq + sq-r batch of the smoke protocol (400 worlds, per-world legs), which wedged XLA-CPU:
     its program holds no LAPACK call (so no pool worker can block waiting on the pool) and runs."""
-    from mjx_biped import controller as ctl
-    from mjx_biped import experiment, protocol, rollout
+    from mjx_biped import evaluator, protocol, genotype
 
     cfgs = [protocol.condition_config(n, Path("unused"), "smoke", overrides={"sim.lifetime": 0.1})
             for n in ("sq", "sq-r")]
-    ev = experiment.Evaluator(cfgs)
+    ev = evaluator.Evaluator(cfgs)
     rng = np.random.default_rng(0)
     shape = (cfgs[0].runs, cfgs[0].ga.population)
     genomes = [random_genomes(rng, shape) for _ in cfgs]
     bodies = [np.stack([rng.uniform(1, 2, shape), np.full(shape, 0.1)], -1).astype(np.float32) for _ in cfgs]
     assert sum(g.shape[0] * g.shape[1] for g in genomes) == 400
-    weights = rollout.genome_weights(np.concatenate([g.reshape(-1, 114) for g in genomes]), ctl.layout_of(cfgs[0]))
+    weights = genotype.weights(np.concatenate([g.reshape(-1, 114) for g in genomes]), genotype.layout_of(cfgs[0]))
     mx = ev.model_for(bodies)
     compiled = ev.fn.lower(mx, ev.data0, weights).compile()
     calls = _custom_calls(compiled.as_text())

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import TINY
-from mjx_biped import cli, config, experiment
+from mjx_biped import cli, config, evaluator, experiment, store
 
 
 def _toml(tmp_path, body=""):
@@ -65,7 +65,7 @@ def test_resume_rejects_a_checkpoint_of_another_config(tmp_path):
     cfg = config.resolve(overrides={**TINY, "ga.generations": 1})
     experiment.evolve(cfg, tmp_path / "a", log=lambda s: None)
     other = config.resolve(overrides={**TINY, "ga.generations": 1, "ga.mutation_scale": 0.1})
-    with pytest.raises(experiment.CheckpointError, match="ga.mutation_scale"):
+    with pytest.raises(store.CheckpointError, match="ga.mutation_scale"):
         experiment.evolve(other, tmp_path / "a", resume=True, log=lambda s: None)
 
 
@@ -85,13 +85,13 @@ def test_max_minutes_checkpoints_and_stops_then_resumes(tmp_path, capsys):
 
 def test_elites_keep_their_outcome_instead_of_a_second_simulation(tmp_path, monkeypatch):
     shapes = []
-    call = experiment.Evaluator.__call__
+    call = evaluator.Evaluator.__call__
 
     def spy(self, genomes, bodies, *a, **k):
         shapes.append(tuple(genomes[0].shape[:2]))
         return call(self, genomes, bodies, *a, **k)
 
-    monkeypatch.setattr(experiment.Evaluator, "__call__", spy)
+    monkeypatch.setattr(evaluator.Evaluator, "__call__", spy)
     cfg = config.resolve(overrides={**TINY, "ga.generations": 2, "ga.reevaluate_elites": False})
     experiment.evolve(cfg, tmp_path / "skip", log=lambda s: None)
     assert shapes == [(2, 10), (2, 8), (2, 8)]  # 2 elites of 10 per run are not simulated again
@@ -140,13 +140,13 @@ _KILL_AT_THE_END = """
 import os, signal, sys
 from mjx_biped import runtime
 runtime.configure(sys.argv[2])
-from mjx_biped import config, experiment
-real = experiment._atomic_write
+from mjx_biped import config, evaluator, experiment, store
+real = store.atomic_write
 def write(path, data):  # kill -9 the moment the final results start, after the last checkpoint
     if path.name == "winner.json":
         os.kill(os.getpid(), signal.SIGKILL)
     real(path, data)
-experiment._atomic_write = write
+store.atomic_write = write
 experiment.evolve(config.resolve(overrides={overrides!r}), sys.argv[1])
 """
 
@@ -167,7 +167,7 @@ def test_a_kill_after_the_last_checkpoint_is_finished_by_resume(tmp_path):
     assert not (out / "run_000" / "winner.json").exists()
     assert not json.loads((out / "summary.json").read_text())["complete"]
     cfg = config.resolve(overrides=over)
-    assert int(experiment.load_checkpoint(out / "checkpoint.npz", cfg)[1].generation) == cfg.ga.generations
+    assert int(store.load_checkpoint(out / "checkpoint.npz", cfg)[1].generation) == cfg.ga.generations
     experiment.evolve(cfg, out, resume=True, log=lambda s: None)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] and all(r["winner_fitness"] is not None for r in summary["runs"])

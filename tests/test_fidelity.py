@@ -7,7 +7,6 @@ scripts/fidelity_judge.py (results/fidelity/); here a few of them over 10 s.
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 import pytest
 
 from conftest import random_genomes
-from mjx_biped import config, experiment, model, native, rollout
+from mjx_biped import config, evaluator, model, native, rollout, genotype
 
 DATA = Path(__file__).parent / "data" / "fidelity"
 ODE = {"sim.friction_model": "ode_slip", "body.joint_compliance": "ode"}
@@ -204,11 +203,11 @@ def test_mjx_matches_native_with_the_ode_models(friction):
     """The ODE models in MJX (float32, batched) and native MuJoCo (float64): the sq walker, whose
     sphere and base also take contacts, over 0.5 s of random controllers."""
     cfg = _cfg("sq", **{"sim.friction_model": friction, "body.joint_compliance": "ode", "sim.lifetime": 0.5})
-    ev = experiment.make_evaluator(cfg)
+    ev = evaluator.make_evaluator(cfg)
     m, idx = model.build(cfg)
     traj = rollout.make_trajectory(cfg, idx, cfg.n_steps)
     for g in random_genomes(np.random.default_rng(1), (2,)):
-        q_mjx = np.asarray(traj(ev.mx, ev.data0, rollout.genome_weights(jnp.asarray(g)))[0])
+        q_mjx = np.asarray(traj(ev.mx, ev.data0, genotype.weights(jnp.asarray(g), genotype.Layout()))[0])
         nat = native.replay(m, idx, cfg, g, stop_on_done=False)
         err = np.abs(q_mjx - nat.qpos)
         assert err[:, :3].max() < 1e-4

@@ -12,7 +12,7 @@ import pytest
 from mujoco import mjx
 
 from conftest import TINY, random_genomes
-from mjx_biped import config, experiment, model, native, rollout
+from mjx_biped import config, experiment, model, native, rollout, genotype
 
 MULTS = (1.0, 1.37, 1.81, 2.0)
 
@@ -108,7 +108,7 @@ def test_batched_model_trajectory_equals_compiled_models():
     mx = mjx.put_model(lf.m1)
     mb, axes = model.batch_model(mx, lf(np.array(MULTS)))
     traj = rollout.make_trajectory(cfg, lf.idx, cfg.n_steps)
-    w = rollout.genome_weights(jnp.asarray(random_genomes(np.random.default_rng(3), (len(MULTS),))))
+    w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(3), (len(MULTS),))), genotype.Layout())
     d0 = mjx.make_data(mx)
     batched = jax.jit(jax.vmap(traj, in_axes=(axes, 0, 0)))(mb, jax.vmap(lambda q: d0.replace(qpos=q))(mb.qpos0), w)[0]
     for i, k in enumerate(MULTS):

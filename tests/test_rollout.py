@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import random_genomes
-from mjx_biped import native, rollout
+from mjx_biped import native, rollout, genotype
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +22,7 @@ def batched(evaluator, genomes):
 
 
 def _episode_from_trajectory(traj_fn, evaluator, idx, genome):
-    qpos, fallen = (np.asarray(a) for a in traj_fn(evaluator.mx, evaluator.data0, rollout.genome_weights(jnp.asarray(genome))))
+    qpos, fallen = (np.asarray(a) for a in traj_fn(evaluator.mx, evaluator.data0, genotype.weights(jnp.asarray(genome), genotype.Layout())))
     end = int(np.argmax(fallen)) + 1 if fallen.any() else len(fallen)
     return float(rollout.hip_block_x(jnp.asarray(qpos[end]), idx)), bool(fallen.any()), end
 
@@ -44,7 +44,7 @@ def test_mjx_matches_native_mujoco(genomes, trajectory, evaluator, built, tiny_c
     """Same model, same controller code: MJX float32 vs MuJoCo C float64 over 1 s (200 steps)."""
     m, idx = built
     for g in genomes[0, :3]:
-        q_mjx = np.asarray(trajectory(evaluator.mx, evaluator.data0, rollout.genome_weights(jnp.asarray(g)))[0])
+        q_mjx = np.asarray(trajectory(evaluator.mx, evaluator.data0, genotype.weights(jnp.asarray(g), genotype.Layout()))[0])
         nat = native.replay(m, idx, tiny_cfg, g, n_steps=len(q_mjx) - 1, stop_on_done=False)
         err = np.abs(q_mjx - nat.qpos)
         assert err[:, :3].max() < 0.01          # pelvis position within 1 cm
@@ -69,7 +69,7 @@ def test_lying_walker_falls_at_once(evaluator, genomes):
     q[2] = 0.03
     q[3:7] = [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0]  # lying on its back along x
     d0 = evaluator.data0.replace(qpos=jnp.asarray(q))
-    out = evaluator.fn(evaluator.mx, d0, rollout.genome_weights(jnp.asarray(genomes.reshape(-1, 114))))
+    out = evaluator.fn(evaluator.mx, d0, genotype.weights(jnp.asarray(genomes.reshape(-1, 114)), genotype.Layout()))
     assert np.all(np.asarray(out.fell)) and np.all(np.asarray(out.steps) == 1)
 
 
@@ -116,7 +116,7 @@ def test_fused_and_separate_steps_give_the_same_trajectory(genomes, trajectory, 
     assert tiny_cfg.sim.step == "fused"
     separate = rollout.make_trajectory(sep_cfg, built[1], 100)
     for g in genomes[0, :2]:
-        w = rollout.genome_weights(jnp.asarray(g))
+        w = genotype.weights(jnp.asarray(g), genotype.Layout())
         q_fused = np.asarray(trajectory(evaluator.mx, evaluator.data0, w)[0])[:101]
         q_sep = np.asarray(separate(evaluator.mx, evaluator.data0, w)[0])
         assert np.abs(q_fused - q_sep).max() < 1e-5  # float rounding (1e-6 over 200 steps, NOTES try 4)

@@ -16,7 +16,8 @@ from mujoco import mjx
 from scipy import stats
 
 from conftest import TINY, random_genomes
-from mjx_biped import backend, config, controller as ctl, experiment, model, rollout
+from mjx_biped import backend, config, model, rollout, controller as ctl, genotype
+from mjx_biped.evaluator import Evaluator
 
 warp = pytest.importorskip("warp", reason="warp-lang is part of the test extra (pyproject.toml)")
 
@@ -49,7 +50,7 @@ def test_geometric_foot_flags_equal_floor_contacts(tiny_cfg, built, evaluator, g
     n_contact_steps = 0
     for g in genomes[0, :3]:
         contact, geo = (np.asarray(a) for a in flags(evaluator.mx, evaluator.data0,
-                                                      rollout.genome_weights(jnp.asarray(g))))
+                                                      genotype.weights(jnp.asarray(g), genotype.Layout())))
         assert np.array_equal(contact, geo)
         n_contact_steps += int(contact.any(axis=1).sum())
     assert n_contact_steps > 100  # the feet do touch down: the comparison is not vacuous
@@ -61,7 +62,7 @@ def test_warp_trajectory_matches_jax(warp_cfg, built, trajectory, evaluator, gen
     traj = rollout.make_trajectory(warp_cfg, idx, warp_cfg.n_steps, mj_model=m)
     mx = backend.put_model(m, "warp")
     for g in genomes[1, :2]:
-        w = rollout.genome_weights(jnp.asarray(g))
+        w = genotype.weights(jnp.asarray(g), genotype.Layout())
         q_w, fell_w = (np.asarray(a) for a in traj(mx, evaluator.data0, w))
         q_j, fell_j = (np.asarray(a) for a in trajectory(evaluator.mx, evaluator.data0, w))
         assert np.abs(q_w - q_j)[:100].max() < 1e-4
@@ -73,7 +74,7 @@ def test_warp_evaluator_ranks_like_jax(warp_cfg, evaluator, genomes):
     """The batched Warp episode (early exit, falls, fitness) against MJX-JAX's on 20 walkers."""
     g = genomes.copy()
     g[:, ::2] *= 30.0  # strong reflexes: some walkers fall within the tiny 1 s lifetime
-    ev = experiment.Evaluator([warp_cfg])
+    ev = Evaluator([warp_cfg])
     out_w = ev([jnp.asarray(g)], [None])[0]
     out_j = evaluator([jnp.asarray(g)], [None])[0]
     f_w, f_j = np.asarray(out_w.fitness).ravel(), np.asarray(out_j.fitness).ravel()
@@ -134,8 +135,8 @@ def test_auto_picks_warp_only_on_one_nvidia_gpu_with_flat_ground(monkeypatch):
 def test_warp_buffer_overflow_fails_loudly(monkeypatch, warp_cfg, genomes):
     """Room for 1 contact per world while each walker's feet make several: Warp drops contacts, and the
     evaluation refuses to return those outcomes."""
-    real = rollout.warp_capacity
-    monkeypatch.setattr(rollout, "warp_capacity", lambda m: (1, real(m)[1]))
-    ev = experiment.Evaluator([warp_cfg])
+    real = backend.warp_capacity
+    monkeypatch.setattr(backend, "warp_capacity", lambda m: (1, real(m)[1]))
+    ev = Evaluator([warp_cfg])
     with pytest.raises(rollout.BufferOverflowError, match="overflowed"):
         ev([jnp.asarray(genomes)], [None])

@@ -6,14 +6,13 @@ import json
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 from conftest import TINY
-from mjx_biped import config, experiment, watchdog
+from mjx_biped import config, experiment, store, watchdog
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,16 +51,16 @@ _HANG = """
 import sys, threading
 from mjx_biped import runtime
 runtime.configure(sys.argv[2])
-from mjx_biped import config, experiment
+from mjx_biped import config, evaluator, experiment, store
 cfg = config.resolve(overrides={overrides!r})
-real = experiment.Evaluator.__call__
+real = evaluator.Evaluator.__call__
 calls = []
 def wedged(self, *a, **k):  # generation 2 never returns and uses no CPU: a deadlock, injected
     calls.append(1)
     if len(calls) == 3:
         threading.Event().wait()
     return real(self, *a, **k)
-experiment.Evaluator.__call__ = wedged
+evaluator.Evaluator.__call__ = wedged
 experiment.evolve(cfg, sys.argv[1], stall_timeout=2.0)
 """
 
@@ -78,7 +77,7 @@ def test_a_wedged_generation_ends_the_run_then_resume_finishes_it(tmp_path):
     assert "no progress" in r.stderr and "--resume" in r.stderr and "generation 2 of tiny" in r.stderr
     assert f"{out / 'checkpoint.npz'} at generation 1" in r.stderr
     assert "gen    1/3" in r.stdout and "gen    2/3" not in r.stdout
-    saved, state, curves, _ = experiment.load_checkpoint(out / "checkpoint.npz", cfg)
+    saved, state, curves, _ = store.load_checkpoint(out / "checkpoint.npz", cfg)
     assert int(state.generation) == 1 and curves.shape[0] == 2
     assert time.monotonic() - t0 < 300
     experiment.evolve(cfg, out, resume=True, log=lambda s: None)  # resumption is bit-exact (test_experiment)

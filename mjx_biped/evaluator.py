@@ -1,0 +1,180 @@
+"""Scoring genotypes: one batched, jitted rollout over every world of one or more conditions.
+
+The evaluator owns the compiled program and the placement of the batch on the device(s); the GA
+loop (:mod:`mjx_biped.experiment`), the benchmarks, ``evaluate`` and ``score`` call it with
+genome arrays. It sees only each condition's :class:`~mjx_biped.config.PhysicsSpec` (body,
+controller, sim): the batch width comes from the arrays.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from . import backend, model, rollout, genotype
+from .config import ConfigError, ExperimentConfig, PhysicsSpec
+
+
+def physics_of(c: ExperimentConfig | PhysicsSpec) -> PhysicsSpec:
+    """The physics spec of a condition (a spec is its own)."""
+    return c.physics if isinstance(c, ExperimentConfig) else c
+
+
+class Evaluator:
+    """Scores the genotypes of one or more conditions of one body topology in one batched call.
+
+    Conditions with a fixed body share one model. With a leg gene, or when conditions with
+    different bodies (e.g. sq, sq-p, sq-r) are batched together, every world gets its own
+    model fields (:class:`~mjx_biped.model.LegFields`) through a vmap in_axes tree: one
+    compiled program whatever the multipliers.
+    """
+
+    def __init__(self, specs: list[ExperimentConfig | PhysicsSpec], per_world_fields: bool | None = None):
+        cfgs = [physics_of(c) for c in specs]
+        check_group(cfgs)
+        cfgs = [backend.concrete(c) for c in cfgs]  # sim.impl = "auto" -> the implementation used here
+        self.cfgs = cfgs
+        self.impl = cfgs[0].sim.impl
+        self.rough = cfgs[0].sim.rough
+        self._terrain_cache: dict = {}
+        # Per-world fields when bodies differ (leg gene, several conditions) or terrains do (a
+        # height field per run).
+        auto = len(cfgs) > 1 or cfgs[0].body.leg_gene or self.rough
+        self.batched = auto if per_world_fields is None else (per_world_fields or auto)
+        if self.batched:
+            self.legs = [model.LegFields(c) for c in cfgs]
+            m, idx = self.legs[0].m1, self.legs[0].idx
+        else:
+            self.legs = None
+            m, idx = model.build(cfgs[0])
+        self.mx = backend.put_model(m, self.impl)
+        self.data0 = mjx.make_data(m, impl="jax")  # one world's start state (backend.Physics.data_batcher)
+        # The union over the group: every world carries every field any member varies.
+        # qpos0 always travels per world, so start poses can be perturbed (robustness.fall_rate).
+        self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields}
+                                   | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
+        axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
+            if self.batched else None
+        self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes, mj_model=m)
+        self.shard = Sharding()
+        backend.check_devices(self.impl, self.shard.n_devices)
+        self.mx, self.data0 = self.shard.replicate((self.mx, self.data0))
+
+    def model_for(self, bodies: list[np.ndarray], terrain_seeds: list[np.ndarray] | None = None) -> mjx.Model:
+        """The (batched) model for per-condition body genotypes, each (R, P, 2).
+
+        On rough ground world (r, p) walks on run r's terrain (seed ``sim.terrain_seed + r``), or
+        on ``terrain_seeds[condition][r]`` when given.
+        """
+        if not self.batched:
+            return self.mx
+        parts, terrain_key = [], []
+        body_fields = tuple(f for f in self.fields if f != "hfield_data")
+        for i, (c, lf, b) in enumerate(zip(self.cfgs, self.legs, bodies)):
+            n_runs, pop = np.shape(b)[:2]
+            mult = np.asarray(b)[..., genotype.LEG_MULTIPLIER].reshape(-1) if c.body.leg_gene else \
+                np.full(n_runs * pop, c.body.leg_multiplier)
+            parts.append(lf(mult, body_fields))
+            if self.rough:
+                seeds = c.sim.terrain_seed + np.arange(n_runs) if terrain_seeds is None else terrain_seeds[i]
+                terrain_key.append((i, tuple(int(x) for x in seeds), int(pop)))
+        fields = {f: np.concatenate([p[f] for p in parts]) for f in body_fields}
+        mb = model.batch_model(self.mx, {**fields, **({"hfield_data": self._terrains(tuple(terrain_key))}
+                                                      if self.rough else {})})[0]
+        return mb
+
+    def _terrains(self, key: tuple) -> jax.Array:
+        """(worlds, nhfielddata) height fields of every world, on the device(s): built and placed once
+        per layout of conditions, seeds and population (the terrains do not change between generations)."""
+        if key not in self._terrain_cache:
+            data = np.concatenate([np.repeat(model.terrain_data(self.cfgs[i], np.array(seeds)), pop, axis=0)
+                                   for i, seeds, pop in key])
+            self._terrain_cache[key] = self.shard.put(data.astype(np.float32))
+        return self._terrain_cache[key]
+
+    def __call__(self, genomes: list[jax.Array], bodies: list[jax.Array],
+                 qpos_offset: np.ndarray | None = None,
+                 terrain_seeds: list[np.ndarray] | None = None) -> list[rollout.Outcome]:
+        """Outcomes per condition; ``qpos_offset`` (worlds x nq, per-world fields only) shifts start
+        poses; ``terrain_seeds`` (per condition, one per run) replaces the runs' own terrains."""
+        shapes = [g.shape[:2] for g in genomes]
+        flat = np.concatenate([np.asarray(g).reshape((-1, g.shape[-1])) for g in genomes])
+        n = flat.shape[0]
+        mx = self.model_for(bodies, terrain_seeds)
+        if qpos_offset is not None:
+            if not self.batched:
+                raise ValueError("qpos_offset needs per-world model fields (per_world_fields=True)")
+            mx = mx.tree_replace({"qpos0": mx.qpos0 + jnp.asarray(qpos_offset, mx.qpos0.dtype)})
+        # Commit the batch to the device(s) so every generation hits the same compiled program.
+        weights = self.shard.put(genotype.weights(flat, genotype.layout_of(self.cfgs[0])))
+        if self.batched:
+            mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields
+                                  if f != "hfield_data"})  # the terrains are placed once (_terrains)
+        out = self.shard.gather(self.fn(mx, self.data0, weights))
+        out = jax.tree.map(lambda x: np.asarray(x)[:n], out)  # host arrays: the GA state lives on one device
+        sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
+        return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
+                for a, b, s in zip(sizes[:-1], sizes[1:], shapes)]
+
+
+class Sharding:
+    """Places the world axis of a batch across every visible device (``jax.sharding``).
+
+    One device: a plain device_put. Several (one host or many, after ``jax.distributed``): a 1-D
+    mesh over all devices, the world axis split with ``NamedSharding(mesh, P("worlds"))``,
+    everything else replicated; XLA partitions the jitted rollout (SPMD). A batch whose size does
+    not divide the device count is padded with copies of its last world, and the padding dropped.
+    """
+
+    def __init__(self):
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        self.devices = jax.devices()
+        self.n_devices = len(self.devices)
+        if self.n_devices > 1:
+            mesh = Mesh(np.array(self.devices), ("worlds",))
+            self.sharding = NamedSharding(mesh, PartitionSpec("worlds"))
+            self.replicated = NamedSharding(mesh, PartitionSpec())
+
+    def replicate(self, tree):
+        """Shared inputs (model, initial data): a full copy on every device."""
+        if self.n_devices == 1:
+            return tree
+        return jax.device_put(tree, self.replicated)
+
+    def put(self, x: np.ndarray) -> jax.Array:
+        """The batch ``x`` (worlds first) on the device(s), padded to a multiple of the device count."""
+        if self.n_devices == 1:
+            return jax.device_put(x, self.devices[0])
+        extra = (-x.shape[0]) % self.n_devices
+        if extra:
+            x = np.concatenate([x, np.repeat(x[-1:], extra, axis=0)])
+        # Every process holds the whole batch (same seeds); each supplies its own devices' shards.
+        return jax.make_array_from_callback(x.shape, self.sharding, lambda i: x[i])
+
+    def gather(self, out):
+        if self.n_devices == 1 or jax.process_count() == 1:
+            return out
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(out, tiled=True)
+
+
+def check_group(cfgs: list[PhysicsSpec]) -> None:
+    """Conditions batched together must share topology, controller and physics."""
+    c0 = cfgs[0]
+    for c in cfgs[1:]:
+        lateral = lambda b: (b.lateral, b.hip_roll_range, b.ankle_roll_range, b.ankle_roll_stiffness, b.ankle_roll_damping)
+        for what, a, b in (("body.morphology", c.body.morphology, c0.body.morphology),
+                           ("body.lateral", lateral(c.body), lateral(c0.body)),
+                           ("controller", c.controller, c0.controller), ("sim", c.sim, c0.sim)):
+            if a != b:
+                raise ConfigError(f"{what}: conditions {c0.name!r} and {c.name!r} differ; "
+                                  "only conditions of one body topology and physics batch together")
+
+
+def make_evaluator(cfg: ExperimentConfig | PhysicsSpec) -> Evaluator:
+    """The evaluator of one condition."""
+    return Evaluator([cfg])

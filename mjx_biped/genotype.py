@@ -1,0 +1,125 @@
+"""The genotypes: what every gene of an individual means, written once.
+
+An individual is a controller genome and a leg genotype:
+
+- the controller genome, flat (..., C*I): C controllers x I input weights (the paper's body 6 x 19
+  = 114, the lateral body 7 x 21 = 147), laid out by :class:`Layout`; the last weight of each
+  controller is its own mutation rate sigma_c;
+- the leg genotype (..., 2): columns :data:`LEG_MULTIPLIER` (1 = albatross legs, 2 = about the
+  default length; range [:data:`LEG_MIN`, :data:`LEG_MAX`]) and :data:`LEG_SIGMA`, its mutation rate.
+
+The layout has no default: a lateral 7 x 21 genome read as 6 x 19 is an error, not a silent misread.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+N_CONTROLLERS = 6
+N_INPUTS = 19
+GENOME_SIZE = N_CONTROLLERS * N_INPUTS
+CONTROLLERS = ("upper_body", "interleg", "stance_knee", "swing_knee", "stance_ankle", "swing_ankle")
+UB, IL, STK, SWK, STA, SWA = range(N_CONTROLLERS)
+HIP_ROLL = 6  # the 7th controller of the lateral body (Solomon's lateral hip actuator)
+BIAS, SIGMA = 17, 18  # paper layout: input 17 is the bias; the weight of input 18 IS the mutation rate
+
+# Local configuration: each controller sees its own joint's angle and rate (A28).
+LOCAL_INPUTS = np.array([[0, 1], [4, 5], [6, 7], [8, 9], [10, 11], [12, 13], [15, 16]])
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Genotype layout: which controllers exist and which inputs each reads.
+
+    A controller's genes are its input weights in input order: the sensor values (15 in the
+    paper's body: angle/rate pairs 0-13 and the both-feet flag 14; the lateral body appends the hip
+    roll angle and rate as 15-16), then its P and D gain constants, the bias and sigma (always the
+    last gene: the controller's own mutation rate). The paper's layout is 6 x 19 = 114 genes, the
+    lateral one 7 x 21 = 147.
+    """
+
+    lateral: bool = False
+    inputs: str = "local"   # "local" (the paper, A28) or "full" (Solomon's fully connected)
+
+    @property
+    def n_controllers(self) -> int:
+        return N_CONTROLLERS + int(self.lateral)
+
+    @property
+    def n_sensors(self) -> int:
+        return 15 + 2 * int(self.lateral)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.n_sensors + 4
+
+    @property
+    def genome_size(self) -> int:
+        return self.n_controllers * self.n_inputs
+
+    @property
+    def bias(self) -> int:
+        return self.n_inputs - 2
+
+    @property
+    def sigma(self) -> int:
+        return self.n_inputs - 1
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        return CONTROLLERS + (("hip_roll",) if self.lateral else ())
+
+    @property
+    def local_inputs(self) -> np.ndarray:
+        """(C, 2) indices of each controller's own angle and rate input."""
+        return LOCAL_INPUTS[: self.n_controllers]
+
+    def mask(self) -> np.ndarray:
+        """(C, I) 0/1 mask of the genes each controller reads.
+
+        "local": its own joint's angle and rate, the bias and sigma. "full": every joint angle and
+        rate (every sensor but the both-feet flag), the bias and sigma. The genotype keeps all
+        genes per controller either way; unread genes drift neutrally.
+        """
+        mask = np.zeros((self.n_controllers, self.n_inputs), np.float32)
+        for c, (a, b) in enumerate(self.local_inputs):
+            mask[c, [a, b, self.bias, self.sigma]] = 1.0
+            if self.inputs == "full":
+                mask[c, [i for i in range(self.n_sensors) if i != 14]] = 1.0
+        return mask
+
+
+def layout_of(cfg) -> Layout:
+    """The genotype layout of an :class:`~mjx_biped.config.ExperimentConfig`."""
+    return Layout(lateral=cfg.body.lateral, inputs=cfg.controller.inputs)
+
+
+def weight_mask(inputs: str = "local") -> np.ndarray:
+    """(6, 19) mask of the paper's body (see :meth:`Layout.mask`)."""
+    return Layout(False, inputs).mask()
+
+
+LEG_MULTIPLIER, LEG_SIGMA = 0, 1  # the leg genotype's columns
+LEG_MIN, LEG_MAX = 1.0, 2.0        # the leg multiplier's range (section 5.2)
+
+
+def weights(genomes, layout: Layout):
+    """(..., C*I) flat genomes -> (..., C, I) controller weights (numpy or JAX arrays)."""
+    if genomes.shape[-1] != layout.genome_size:
+        raise ValueError(f"genomes of {genomes.shape[-1]} genes do not fit {layout} ({layout.genome_size} genes)")
+    return genomes.reshape(genomes.shape[:-1] + (layout.n_controllers, layout.n_inputs))
+
+
+def flat(w, layout: Layout):
+    """(..., C, I) controller weights -> (..., C*I) flat genomes."""
+    return w.reshape(w.shape[:-2] + (layout.genome_size,))
+
+
+def random_genomes(rng: np.random.Generator, shape: tuple[int, ...], layout: Layout, sigma: float = 0.03) -> np.ndarray:
+    """(*shape, C*I) float32 genomes drawn like the GA's initial weights (U{-0.05..0.05} in steps of
+    0.01), every sigma_c = ``sigma``: for tests and benchmarks."""
+    g = rng.integers(-5, 6, size=tuple(shape) + (layout.n_controllers, layout.n_inputs)) / 100.0
+    g[..., layout.sigma] = sigma
+    return flat(g, layout).astype(np.float32)
