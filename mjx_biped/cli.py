@@ -40,8 +40,25 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
                    help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
                         "minutes with the process idle (default %(default)g; 0: off)")
+    w = sub.add_parser("sweep", help="evolve every point of a parameter grid (batched by compiled program) and analyse it")
+    w.add_argument("config", help="experiment file, e.g. configs/sq.toml")
+    w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a swept config field: values, or the range KEY=A:B:N (N values from A to B); repeatable, the grid is their product")
+    w.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field at every point (repeatable)")
+    w.add_argument("--runs", type=int, help="independent runs per point (overrides the file)")
+    w.add_argument("--out", help="sweep directory (default: runs/sweep-CONDITION)")
+    w.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
+    w.add_argument("--baseline", metavar="KEY=V,...",
+                   help="the point the others are tested against (default: the config's own values, if on the grid)")
+    w.add_argument("--max-minutes", type=float, metavar="M",
+                   help="checkpoint and stop before a generation would end past M minutes (exit code 3; continue with --resume)")
+    w.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
+                   help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
+                        "minutes with the process idle (default %(default)g; 0: off)")
     a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
-    a.add_argument("dir", help="protocol directory holding one sub-directory per condition")
+    a.add_argument("dir", help="protocol directory holding one sub-directory per condition, or a sweep directory")
+    a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
     v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000")
     v.add_argument("--seconds", type=float, default=5.0, help="time span of the filmstrip (default 5 s)")
@@ -178,11 +195,49 @@ def _reproduce(args) -> int:
     return 0 if result is not None else EXIT_STOPPED
 
 
+def _sweep(args) -> int:
+    from . import sweep
+
+    try:
+        overrides = dict(parse_override(s) for s in args.overrides)
+        if args.runs is not None:
+            overrides["runs"] = args.runs
+        plan = sweep.plan(args.config, args.grid, overrides, args.baseline)
+        out = Path(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
+        if out.exists() and any(out.iterdir()) and not args.resume:
+            raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+        limit, stall = _seconds(args.max_minutes), _stall_seconds(args.stall_minutes)
+    except ConfigError as e:
+        return _error(e)
+    from . import runtime
+
+    runtime.configure()
+    from .experiment import CheckpointError
+
+    try:
+        with runtime.compile_events() as xla:
+            result = sweep.run(plan, out, resume=args.resume, time_limit=limit, stall_timeout=stall)
+        print(xla.summary())
+    except (ConfigError, FileExistsError, CheckpointError) as e:
+        return _error(e)
+    return 0 if result is not None else EXIT_STOPPED
+
+
 def _analyze(args) -> int:
-    from . import analysis
+    from . import analysis, sweep
 
     if not Path(args.dir).is_dir():
         return _error(f"analyze: {args.dir!r} is not a directory")
+    if sweep.is_sweep(args.dir):
+        try:
+            res = sweep.analyze(args.dir, args.baseline)
+        except ConfigError as e:
+            return _error(e)
+        print(f"sweep: {res['complete']} of {res['points']} points finished; baseline {res['baseline'] or 'none'}")
+        print(f"wrote {Path(args.dir) / 'sweep.csv'}, sweep.json, REPORT.md and {len(res['figures'])} figures")
+        return 0
+    if args.baseline is not None:
+        return _error(f"--baseline: {args.dir} is not a sweep directory (no sweep.json)")
     res = analysis.analyze(args.dir)
     print(f"conditions: {', '.join(res['conditions']) or 'none'}; missing: {', '.join(res['missing']) or 'none'}")
     print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json, weights.json and {len(res['figures'])} figures")
@@ -254,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
         return _reproduce(args)
     if args.command == "analyze":
         return _analyze(args)
+    if args.command == "sweep":
+        return _sweep(args)
     if args.command == "render":
         return _render(args)
     if args.command == "evaluate":

@@ -96,14 +96,15 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     return result
 
 
-def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, wall_s: float) -> None:
-    """Append this call's record to ``parts.jsonl``: when, how long, on what, and how far each condition got
-    (a full-scale protocol spans many machine sessions; REPORT.md lists them)."""
+def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, wall_s: float,
+              names: tuple[str, ...] = CONDITIONS_IN_ORDER) -> None:
+    """Append this call's record to ``parts.jsonl``: when, how long, on what, and how far each condition
+    (sub-directory ``names``) got (a full-scale protocol or sweep spans many machine sessions; REPORT.md lists them)."""
     from . import runtime
 
     v = runtime.versions()
     gens = {}
-    for n in CONDITIONS_IN_ORDER:
+    for n in names:
         try:
             gens[n] = runs_store.progress(exp / n)[0]
         except runs_store.RunsError:

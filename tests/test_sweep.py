@@ -1,0 +1,173 @@
+"""Parameter sweeps: grid expansion and validation, one compiled rollout per batch, equivalence with a
+condition evolved alone, resumption, and the sweep's CSV, JSON, report and figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from mjx_biped import cli, config, experiment, rollout, sweep
+
+# sq body, 2 runs x 10 walkers x 2 generations x 0.2 s: 3 x 3 points = 180 worlds per batched step.
+TINY_SQ = ('condition = "sq"\nruns = 2\nseed = 5\ncheckpoint_every = 1\n[body]\nmorphology = "sq"\n'
+           '[ga]\npopulation = 10\ngenerations = 2\nreevaluate_elites = true\n'
+           '[sim]\nlifetime = 0.2\nchunk_steps = 20\n')
+GRID = ["--grid", "ga.mutation_scale=0.025,0.05,0.1", "--grid", "body.leg_multiplier=1:2:3"]
+
+
+@pytest.fixture(scope="module")
+def tiny_sq(tmp_path_factory):
+    p = tmp_path_factory.mktemp("cfg") / "tiny-sq.toml"
+    p.write_text(TINY_SQ)
+    return p
+
+
+def _count_programs(mp) -> set:
+    """Patch the rollout builder: every (built program, batch shape) pair evaluated is one XLA program."""
+    seen: set = set()
+    make = rollout.make_evaluate
+
+    def counting(*a, **k):
+        fn = make(*a, **k)
+
+        def evaluate(m, data0, weights):
+            seen.add((id(evaluate), tuple(weights.shape)))
+            return fn(m, data0, weights)
+
+        return evaluate
+
+    mp.setattr(rollout, "make_evaluate", counting)
+    return seen
+
+
+@pytest.fixture(scope="module")
+def swept(tiny_sq, tmp_path_factory):
+    """The 3 x 3 sweep of mutation scale x leg multiplier, run once through the command line."""
+    out = tmp_path_factory.mktemp("sweep") / "sw"
+    with pytest.MonkeyPatch.context() as mp:
+        programs = _count_programs(mp)
+        rc = cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(out)])
+    return out, rc, programs
+
+
+def test_grid_expansion_names_ranges_and_batches(tiny_sq):
+    assert sweep.parse_axis("body.leg_multiplier=1:2:3").values == (1, 1.5, 2.0)
+    assert sweep.parse_axis("sim.iterations=2:8:4").values == (2, 4, 6, 8)
+    assert sweep.parse_axis("ga.crossover=uniform,single_point").values == ("uniform", "single_point")
+    p = sweep.plan(tiny_sq, GRID[1::2])
+    assert len(p.points) == 9 and p.batches == (tuple(range(9)),)
+    assert p.points[1].name == "mutation_scale=0.025,leg_multiplier=1.5"
+    assert dict(p.points[0].values) == {"ga.mutation_scale": 0.025, "body.leg_multiplier": 1.0}  # validated floats
+    assert p.points[5].cfg.ga.mutation_scale == 0.05 and p.points[5].cfg.body.leg_multiplier == 2.0
+    assert p.points[5].cfg.condition == p.points[5].name and p.points[5].cfg.runs == 2
+    assert p.baseline == "mutation_scale=0.05,leg_multiplier=1"  # the file's own values are on the grid
+    # A compiled-in field (friction) splits the grid into one batch per value, and the plan says why.
+    q = sweep.plan(tiny_sq, ["ga.mutation_scale=0.05,0.1", "sim.friction=5,10"], {"runs": 3})
+    assert q.batches == ((0, 2), (1, 3)) and q.points[0].cfg.runs == 3
+    text = "\n".join(sweep.describe(q))
+    assert "2 batch(es)" in text and "own program: sim.friction" in text and "60 worlds per step" in text
+    assert q.baseline == "mutation_scale=0.05,friction=10"  # the defaults the file keeps are on the grid
+    assert sweep.plan(tiny_sq, ["ga.mutation_scale=0.1,0.2"]).baseline is None  # 0.05 is not
+
+
+@pytest.mark.parametrize("grid, message", [
+    (["ga.mutaton_scale=0.1,0.2"], "ga.mutaton_scale: unknown config key"),
+    (["ga.mutation_scale=0.1,-1"], "ga.mutation_scale: -1.0 is out of range"),
+    (["body.leg_multiplier=1:3:3"], "body.leg_multiplier: 3.0 is out of range [1.0, 2.0]"),
+    (["ga.mutation_scale="], "empty value"),
+    (["ga.mutation_scale=0.1,,0.2"], "empty value"),
+    (["ga.mutation_scale=0.1", "ga.mutation_scale=0.2"], "given twice"),
+    (["sim.iterations=2:8:0"], "a range is A:B:N"),
+])
+def test_bad_grid_is_refused_before_any_compute(tiny_sq, tmp_path, capsys, monkeypatch, grid, message):
+    def no_compute(*a, **k):
+        raise AssertionError("evolved despite a bad grid")
+
+    monkeypatch.setattr(experiment, "evolve_group", no_compute)
+    args = [x for g in grid for x in ("--grid", g)]
+    assert cli.main(["sweep", str(tiny_sq), *args, "--out", str(tmp_path / "sw")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "sw").exists()
+    assert cli.main(["sweep", str(tiny_sq), "--out", str(tmp_path / "sw")]) == 2  # no axis at all
+    assert "at least one axis" in capsys.readouterr().err
+
+
+def test_the_3x3_ga_by_leg_sweep_compiles_one_rollout(swept):
+    out, rc, programs = swept
+    assert rc == 0
+    assert len(programs) == 1, programs  # 9 points x 2 runs x 10 walkers in one program, not 9
+    assert next(iter(programs))[1][0] == 9 * 2 * 10
+    meta = json.loads((out / "sweep.json").read_text())
+    assert len(meta["batches"]) == 1 and len(meta["batches"][0]) == 9
+    assert all(json.loads((out / pt["name"] / "summary.json").read_text())["complete"] for pt in meta["points"])
+
+
+def test_a_point_equals_its_condition_evolved_alone(swept, tiny_sq, tmp_path):
+    out, _, _ = swept
+    p = sweep.plan(tiny_sq, GRID[1::2])
+    pt = p.points[7]  # mutation 0.1, legs 1.5: neither the first point nor the file's values
+    experiment.evolve(pt.cfg, tmp_path / "alone", log=lambda s: None, per_world_fields=True)
+    for r in range(pt.cfg.runs):
+        a, b = (np.load(d / f"run_{r:03d}" / "population.npz") for d in (out / pt.name, tmp_path / "alone"))
+        assert np.allclose(a["fitness"], b["fitness"], atol=1e-5)
+        assert np.allclose(a["genomes"], b["genomes"], atol=1e-6)
+        ca, cb = (np.loadtxt(d / f"run_{r:03d}" / "curve.csv", delimiter=",", skiprows=1)
+                  for d in (out / pt.name, tmp_path / "alone"))
+        assert np.allclose(ca, cb, atol=1e-5)
+    other = np.load(out / p.points[1].name / "run_000" / "population.npz")["fitness"]
+    assert not np.allclose(other, np.load(tmp_path / "alone" / "run_000" / "population.npz")["fitness"])
+
+
+def test_sweep_csv_json_report_and_figures(swept, capsys):
+    out, _, _ = swept
+    with open(out / "sweep.csv") as f:
+        recs = list(csv.DictReader(f))
+    assert list(recs[0]) == ["point", "ga.mutation_scale", "body.leg_multiplier", "complete", "runs", "generations",
+                             "winner_median", "winner_mean", "winner_min", "winner_max", "curve_final", "fall_rate",
+                             "leg_multiplier"]
+    assert len(recs) == 9 and [float(r["body.leg_multiplier"]) for r in recs[:3]] == [1.0, 1.5, 2.0]
+    for r in recs:
+        w = [json.loads((out / r["point"] / f"run_{k:03d}" / "winner.json").read_text())["fitness"] for k in range(2)]
+        assert np.isclose(float(r["winner_median"]), np.median(w), rtol=1e-5)
+        assert float(r["winner_min"]) <= float(r["winner_mean"]) <= float(r["winner_max"])
+        assert r["fall_rate"] == "" and r["leg_multiplier"] == ""  # not evaluated; fixed legs
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["grid"] == [{"key": "ga.mutation_scale", "values": [0.025, 0.05, 0.1]},
+                            {"key": "body.leg_multiplier", "values": [1.0, 1.5, 2.0]}]
+    assert len(meta["results"]) == 9 and meta["baseline"] == "mutation_scale=0.05,leg_multiplier=1"
+    assert len(meta["tests"]) == 8 and all(0 < t["p"] <= 1 and t["n1"] == t["n2"] == 2 for t in meta["tests"])
+    for fig in ("sweep_heatmap.png", "sweep_lines.png", "sweep_curves.png"):
+        assert (out / fig).stat().st_size > 5000
+    report = (out / "REPORT.md").read_text()
+    assert "Baseline: `mutation_scale=0.05,leg_multiplier=1`" in report and "sweep_heatmap.png" in report
+    assert "1 batch(es)" in report
+    # analyze recognises the sweep and takes another baseline; a point not on the grid is refused.
+    assert cli.main(["analyze", str(out), "--baseline", "ga.mutation_scale=0.1,body.leg_multiplier=2"]) == 0
+    assert "sweep: 9 of 9 points finished" in capsys.readouterr().out
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["baseline"] == "mutation_scale=0.1,leg_multiplier=2"
+    assert {t["point"] for t in meta["tests"]} == {r["point"] for r in recs} - {meta["baseline"]}
+    assert cli.main(["analyze", str(out), "--baseline", "ga.mutation_scale=0.3"]) == 2
+    assert "not a point of the grid" in capsys.readouterr().err
+
+
+def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_path, capsys):
+    out, _, _ = swept
+    part = tmp_path / "part"
+    # A limit shorter than one generation: generation 0 runs, every point checkpoints, the command stops.
+    assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part), "--max-minutes", "0.0001"]) == cli.EXIT_STOPPED
+    log = capsys.readouterr().out
+    assert "1 batch(es)" in log and "ETA" in log and "continue with --resume" in log
+    assert not (part / "sweep.csv").exists()
+    assert not json.loads((part / "mutation_scale=0.025,leg_multiplier=1" / "summary.json").read_text())["complete"]
+    assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part)]) == 2  # not without --resume
+    other = ["--grid", "ga.mutation_scale=0.025,0.05", "--grid", "body.leg_multiplier=1:2:3"]
+    assert cli.main(["sweep", str(tiny_sq), *other, "--out", str(part), "--resume"]) == 2
+    assert "another sweep" in capsys.readouterr().err
+    assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part), "--resume"]) == 0
+    assert (part / "sweep.csv").read_text() == (out / "sweep.csv").read_text()
+    parts = [json.loads(x) for x in (part / "parts.jsonl").read_text().splitlines()]
+    assert len(parts) == 2 and parts[-1]["generations"]["mutation_scale=0.1,leg_multiplier=2"] == 2
