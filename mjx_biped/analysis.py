@@ -248,20 +248,20 @@ def _fmt(x, spec=".4g"):
     return "–" if x is None else format(x, spec)
 
 
-def _parts_section(exp: Path) -> list[str]:
-    """The compute sessions that made the experiment (``parts.jsonl``, one line per reproduce call)."""
+def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
+    """The compute sessions that made the experiment (``parts.jsonl``, one line per ``command`` call)."""
     p = exp / "parts.jsonl"
     if not p.is_file():
         return []
     parts = [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
-    lines = ["", "## Compute parts", "", "Each `mjx-biped reproduce` call, with the generation each condition had reached "
+    lines = ["", "## Compute parts", "", f"Each `mjx-biped {command}` call, with the generation each condition had reached "
              "when it ended.", "", "| started (UTC) | wall time | device | jax / mujoco | settings | generations reached |",
              "|---|---|---|---|---|---|"]
     for r in parts:
         over = ", ".join(f"{k}={v}" for k, v in r.get("overrides", {}).items()) or "preset defaults"
         gens = ", ".join(f"{k} {v}" for k, v in r.get("generations", {}).items()) or "none"
         lines.append(f"| {r['started']} | {r['wall_s'] / 60:.1f} min | {r['device']} | {r['jax']} / {r['mujoco']} | "
-                     f"{r.get('scale', '?')} scale; {over} | {gens} |")
+                     + (f"{r.get('scale', '?')} scale; " if command == "reproduce" else "") + f"{over} | {gens} |")
     lines.append(f"\nTotal: {len(parts)} part(s), {sum(r['wall_s'] for r in parts) / 3600:.2f} h of wall time.")
     return lines
 

@@ -271,13 +271,11 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
     Returns the analysis, or None when stopped first (``time_limit`` seconds; ``stop_after_batches``
     batches done in this call, to test resumption); ``--resume`` continues from the checkpoints.
     """
-    from . import experiment
-
     out = Path(out_dir)
     meta_path = out / "sweep.json"
     if out.exists() and any(out.iterdir()) and not resume:
         raise FileExistsError(f"--out {out}: not empty; use --resume to continue it")
-    plan_dict = p.to_dict()
+    plan_dict = json.loads(json.dumps(p.to_dict()))  # as sweep.json holds it
     if resume:
         if not meta_path.is_file():
             raise ConfigError(f"--resume: {out} holds no sweep.json (not a sweep directory)")
@@ -292,38 +290,8 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
         log(line)
     started, t0 = datetime.now(timezone.utc), time.perf_counter()
     names = tuple(pt.name for pt in p.points)
-    done_work, done_time, finished = 0.0, 0.0, False
-    work = lambda idx: sum(p.points[i].cfg.runs * p.points[i].cfg.ga.population * (p.points[i].cfg.ga.generations + 1)
-                           for i in idx)
     try:
-        todo_batches = [[i for i in b if not protocol._complete(out / p.points[i].name)] for b in p.batches]
-        left_work = sum(work(b) for b in todo_batches)
-        for k, todo in enumerate(todo_batches):
-            if not todo:
-                log(f"== batch {k + 1}/{len(p.batches)}: already complete ==")
-                continue
-            elapsed = time.perf_counter() - t0
-            eta = f", sweep ETA {experiment._fmt_eta(done_time / done_work * left_work)}" if done_work else ""
-            log(f"== batch {k + 1}/{len(p.batches)}: {len(todo)} point(s), elapsed "
-                f"{experiment._fmt_eta(elapsed)}{eta} ==")
-            left = None if time_limit is None else time_limit - elapsed
-            if left is not None and left <= 0:
-                log("time limit reached; continue with --resume")
-                break
-            tb = time.perf_counter()
-            experiment.evolve_group([p.points[i].cfg for i in todo], [out / p.points[i].name for i in todo],
-                                    resume="auto", log=log, time_limit=left, stall_timeout=stall_timeout)
-            if not all(protocol._complete(out / p.points[i].name) for i in todo):
-                break
-            done_time += time.perf_counter() - tb
-            done_work += work(todo)
-            left_work -= work(todo)
-            if stop_after_batches is not None and sum(1 for b in todo_batches[:k + 1] if b) >= stop_after_batches \
-                    and k + 1 < len(todo_batches) and any(todo_batches[k + 1:]):
-                log("stopping early (stop_after_batches); continue with --resume")
-                break
-        else:
-            finished = True
+        finished = _run_batches(p, out, log, time_limit, stall_timeout, stop_after_batches, t0)
     finally:
         protocol._log_part(out, "sweep", dict(p.overrides), started, time.perf_counter() - t0, names)
     if not finished:
@@ -331,6 +299,42 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
     result = analyze(out)
     log(f"sweep written to {out / 'sweep.csv'}, {out / 'REPORT.md'}")
     return result
+
+
+def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: float | None,
+                 stall_timeout: float | None, stop_after_batches: int | None, t0: float) -> bool:
+    """Evolve the batches still to do, one :func:`~mjx_biped.experiment.evolve_group` each, with the
+    sweep's ETA (from the worlds x generations done so far); True when every point is complete."""
+    from . import experiment
+
+    work = lambda idx: sum(p.points[i].cfg.runs * p.points[i].cfg.ga.population * (p.points[i].cfg.ga.generations + 1)
+                           for i in idx)
+    todo = [[i for i in b if not protocol._complete(out / p.points[i].name)] for b in p.batches]
+    left_work, done_work, done_time, evolved = sum(map(work, todo)), 0, 0.0, 0
+    for k, batch in enumerate(todo):
+        if not batch:
+            log(f"== batch {k + 1}/{len(todo)}: already complete ==")
+            continue
+        elapsed = time.perf_counter() - t0
+        eta = f", sweep ETA {experiment._fmt_eta(done_time / done_work * left_work)}" if done_work else ""
+        log(f"== batch {k + 1}/{len(todo)}: {len(batch)} point(s), elapsed {experiment._fmt_eta(elapsed)}{eta} ==")
+        if stop_after_batches is not None and evolved >= stop_after_batches:
+            log("stopping early (stop_after_batches); continue with --resume")
+            return False
+        left = None if time_limit is None else time_limit - elapsed
+        if left is not None and left <= 0:
+            log("time limit reached; continue with --resume")
+            return False
+        tb = time.perf_counter()
+        experiment.evolve_group([p.points[i].cfg for i in batch], [out / p.points[i].name for i in batch],
+                                resume="auto", log=log, time_limit=left, stall_timeout=stall_timeout)
+        if not all(protocol._complete(out / p.points[i].name) for i in batch):
+            return False
+        done_time += time.perf_counter() - tb
+        done_work += work(batch)
+        left_work -= work(batch)
+        evolved += 1
+    return True
 
 
 def is_sweep(d: str | Path) -> bool:
@@ -478,7 +482,7 @@ def _figures(exp: Path, meta: dict, recs: list[dict]) -> list[str]:
     ax.set_xlabel("generation")
     ax.set_ylabel("best fitness (m), mean over runs")
     ax.set_title("Best-of-generation fitness per point", fontsize=10)
-    ax.legend(fontsize=6, ncol=2)
+    ax.legend(fontsize=6, ncol=2, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(exp / "sweep_curves.png", dpi=120)
@@ -503,11 +507,11 @@ def _report(exp: Path, meta: dict, recs: list[dict], mw: list[dict], figures: li
               "No baseline point (the config's own values are not on the grid; name one with `--baseline KEY=V,...`)."),
              "", "| " + " | ".join(keys) + " | runs | generations | winner median | mean | min | max | "
              "final best (mean) | fall rate | legs | U | p | A12 |",
-             "|" + "---|" * (len(keys) + 13)]
+             "|" + "---|" * (len(keys) + 12)]
     for r in recs:
         vals = " | ".join(_fmt(r[k]) for k in keys)
         if not r["complete"]:
-            lines.append(f"| {vals} | unfinished |" + " |" * 12)
+            lines.append(f"| {vals} | unfinished |" + " |" * 11)
             continue
         s = t.get(r["point"], {})
         mark = " (baseline)" if r["point"] == base else ""
@@ -515,7 +519,7 @@ def _report(exp: Path, meta: dict, recs: list[dict], mw: list[dict], figures: li
                      f"{f(r['winner_mean'])} | {f(r['winner_min'])} | {f(r['winner_max'])} | {f(r['curve_final'])} | "
                      f"{f(r['fall_rate'], '.2f')} | {f(r['leg_multiplier'])} | {f(s.get('U'), 'g')} | "
                      f"{f(s.get('p'), '.4g')} | {f(s.get('A12'))} |")
-    lines += analysis._parts_section(exp)
+    lines += analysis._parts_section(exp, "sweep")
     if figures:
         lines += ["", "## Figures", ""] + [f"![{x}]({x})" for x in figures]
     _write_text(exp / "REPORT.md", "\n".join(lines) + "\n")

@@ -171,3 +171,22 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
     assert (part / "sweep.csv").read_text() == (out / "sweep.csv").read_text()
     parts = [json.loads(x) for x in (part / "parts.jsonl").read_text().splitlines()]
     assert len(parts) == 2 and parts[-1]["generations"]["mutation_scale=0.1,leg_multiplier=2"] == 2
+
+
+def test_points_of_another_program_get_their_own_batch_and_resume_between_batches(tiny_sq, tmp_path):
+    """sim.friction is compiled into the rollout: two batches, one program each; a stop between them resumes."""
+    p = sweep.plan(tiny_sq, ["sim.friction=5,10", "ga.mutation_scale=0.05,0.1"], {"runs": 1, "ga.generations": 1})
+    assert p.batches == ((0, 1), (2, 3))
+    logs: list[str] = []
+    with pytest.MonkeyPatch.context() as mp:
+        programs = _count_programs(mp)
+        assert sweep.run(p, tmp_path / "sw", log=logs.append, stop_after_batches=1) is None
+        done = [(tmp_path / "sw" / pt.name / "summary.json").is_file() for pt in p.points]
+        assert done == [True, True, False, False] and "stopping early" in logs[-1]
+        res = sweep.run(p, tmp_path / "sw", resume=True, log=logs.append)
+    assert len(programs) == 2 and {s[1][0] for s in programs} == {2 * 10}
+    assert any(x.startswith("== batch 2/2: 2 point(s)") and "sweep ETA" in x for x in logs)  # after batch 1
+    assert "== batch 1/2: already complete ==" in logs
+    assert res["complete"] == 4 and res["baseline"] == "friction=10,mutation_scale=0.05"
+    text = (tmp_path / "sw" / "REPORT.md").read_text()
+    assert "2 batch(es)" in text and len(json.loads((tmp_path / "sw" / "sweep.json").read_text())["tests"]) == 3
