@@ -203,7 +203,7 @@ def plan(config_path: str | Path, grid: list[str], overrides: dict | None = None
             if isinstance(v, str) and not _SAFE.match(v):
                 raise ConfigError(f"--grid {k}: {v!r} cannot be part of a directory name (letters, digits, _.+-)")
         name = point_name(values)
-        points.append(Point(name, values, config.load(config_path, {**overrides, **over, "condition": name})))
+        points.append(Point(name, values, dataclasses.replace(cfg, condition=name)))
     names = [p.name for p in points]
     if len(set(names)) != len(names):
         raise ConfigError("--grid: two points have the same values after validation (e.g. 1 and 1.0); "

@@ -70,6 +70,9 @@ def test_grid_expansion_names_ranges_and_batches(tiny_sq):
     text = "\n".join(sweep.describe(q))
     assert "2 batch(es)" in text and "own program: sim.friction" in text and "60 worlds per step" in text
     assert q.baseline == "mutation_scale=0.05,friction=10"  # the defaults the file keeps are on the grid
+    # A leg gene is per world too: fixed and evolved legs share a batch; another lifetime does not.
+    assert sweep.plan(tiny_sq, ["body.leg_gene=false,true"]).batches == ((0, 1),)
+    assert sweep.plan(tiny_sq, ["sim.lifetime=0.2,0.4", "ga.population=10,12"]).batches == ((0, 1), (2, 3))
     assert sweep.plan(tiny_sq, ["ga.mutation_scale=0.1,0.2"]).baseline is None  # 0.05 is not
 
 
@@ -109,7 +112,8 @@ def test_a_point_equals_its_condition_evolved_alone(swept, tiny_sq, tmp_path):
     out, _, _ = swept
     p = sweep.plan(tiny_sq, GRID[1::2])
     pt = p.points[7]  # mutation 0.1, legs 1.5: neither the first point nor the file's values
-    experiment.evolve(pt.cfg, tmp_path / "alone", log=lambda s: None, per_world_fields=True)
+    # As `mjx-biped evolve` runs it: one shared model built at legs 1.5 (the sweep interpolates per world).
+    experiment.evolve(pt.cfg, tmp_path / "alone", log=lambda s: None)
     for r in range(pt.cfg.runs):
         a, b = (np.load(d / f"run_{r:03d}" / "population.npz") for d in (out / pt.name, tmp_path / "alone"))
         assert np.allclose(a["fitness"], b["fitness"], atol=1e-5)
@@ -152,6 +156,19 @@ def test_sweep_csv_json_report_and_figures(swept, capsys):
     assert {t["point"] for t in meta["tests"]} == {r["point"] for r in recs} - {meta["baseline"]}
     assert cli.main(["analyze", str(out), "--baseline", "ga.mutation_scale=0.3"]) == 2
     assert "not a point of the grid" in capsys.readouterr().err
+    # Fall rates, where `mjx-biped evaluate` wrote them, enter the CSV (median over the runs evaluated).
+    point = out / recs[4]["point"]
+    for r, rate in enumerate((0.2, 0.6)):
+        (point / f"run_{r:03d}" / "fall_rate.json").write_text(json.dumps({"fall_rate": rate}))
+    try:
+        assert cli.main(["analyze", str(out)]) == 0
+        with open(out / "sweep.csv") as f:
+            falls = [r["fall_rate"] for r in csv.DictReader(f)]
+        assert falls[4] == "0.4" and falls[:4] == [""] * 4
+    finally:
+        for r in range(2):
+            (point / f"run_{r:03d}" / "fall_rate.json").unlink()
+        sweep.analyze(out, "ga.mutation_scale=0.05,body.leg_multiplier=1")  # as the sweep left it
 
 
 def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_path, capsys):
