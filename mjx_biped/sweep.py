@@ -467,7 +467,7 @@ def _figures(exp: Path, meta: dict, recs: list[dict]) -> list[str]:
     ax.set_xlabel(ka)
     ax.set_ylabel("winner fitness (m): median, band = quartiles")
     ax.set_title("Winners along " + ka + note(fixed), fontsize=9)
-    if kb is not None:
+    if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -482,7 +482,8 @@ def _figures(exp: Path, meta: dict, recs: list[dict]) -> list[str]:
     ax.set_xlabel("generation")
     ax.set_ylabel("best fitness (m), mean over runs")
     ax.set_title("Best-of-generation fitness per point", fontsize=10)
-    ax.legend(fontsize=6, ncol=2, loc="lower right")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, ncol=2, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(exp / "sweep_curves.png", dpi=120)

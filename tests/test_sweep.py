@@ -179,6 +179,9 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
     log = capsys.readouterr().out
     assert "1 batch(es)" in log and "ETA" in log and "continue with --resume" in log
     assert not (part / "sweep.csv").exists()
+    assert cli.main(["analyze", str(part)]) == 0  # an unfinished sweep is reported, not crashed on
+    assert "sweep: 0 of 9 points finished" in capsys.readouterr().out
+    assert (part / "REPORT.md").read_text().count("| unfinished |") == 9
     assert not json.loads((part / "mutation_scale=0.025,leg_multiplier=1" / "summary.json").read_text())["complete"]
     assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part)]) == 2  # not without --resume
     other = ["--grid", "ga.mutation_scale=0.025,0.05", "--grid", "body.leg_multiplier=1:2:3"]
