@@ -220,6 +220,8 @@ def find_baseline(meta: dict, text: str | None) -> str | None:
     values = dict(meta["config_values"])
     if text is not None:
         for part in (s.strip() for s in text.split(",")):
+            if "=" not in part:
+                raise ConfigError(f"--baseline {text!r}: expected KEY=V,KEY=V,... (swept: {', '.join(values)})")
             k, v = parse_override(part)
             if k not in values:
                 raise ConfigError(f"--baseline {k}: not a swept key (swept: {', '.join(values)})")
