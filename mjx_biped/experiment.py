@@ -71,9 +71,12 @@ class Evaluator:
             m, idx = model.build(cfgs[0])
         self.mx = backend.put_model(m, self.impl)
         self.data0 = mjx.make_data(m, impl="jax")  # one world's start state (rollout.data_batcher)
-        # The union over the group: every world carries every field any member varies.
-        # qpos0 always travels per world, so start poses can be perturbed (robustness.fall_rate).
-        self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields}
+        # The union over the group: every world carries every field any member varies, or in which
+        # members differ (geom_friction: sim.friction). qpos0 always travels per world, so start poses
+        # can be perturbed (robustness.fall_rate).
+        differ = {f for lf in self.legs[1:] for f in model._array_fields(m)
+                  if not np.array_equal(getattr(lf.m1, f), getattr(m, f))} if self.batched else set()
+        self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields} | differ
                                    | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
@@ -184,14 +187,18 @@ class Sharding:
         return multihost_utils.process_allgather(out, tiled=True)
 
 
+PER_WORLD_SIM = ("friction",)  # sim fields the rollout reads from the (per-world) model: geom_friction
+
+
 def _check_group(cfgs: list[ExperimentConfig]) -> None:
-    """Conditions batched together must share topology, controller and physics."""
+    """Conditions batched together must share topology, controller and physics (but for :data:`PER_WORLD_SIM`)."""
     c0 = cfgs[0]
+    compiled = lambda s: dataclasses.replace(s, **{f: getattr(c0.sim, f) for f in PER_WORLD_SIM})
     for c in cfgs[1:]:
         lateral = lambda b: (b.lateral, b.hip_roll_range, b.ankle_roll_range, b.ankle_roll_stiffness, b.ankle_roll_damping)
         for what, a, b in (("body.morphology", c.body.morphology, c0.body.morphology),
                            ("body.lateral", lateral(c.body), lateral(c0.body)),
-                           ("controller", c.controller, c0.controller), ("sim", c.sim, c0.sim)):
+                           ("controller", c.controller, c0.controller), ("sim", compiled(c.sim), c0.sim)):
             if a != b:
                 raise ConfigError(f"{what}: conditions {c0.condition!r} and {c.condition!r} differ; "
                                   "only conditions of one body topology and physics batch together")

@@ -179,7 +179,7 @@ def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.A
 
 
 def slip_friction(d: Any, prev_qvel: jax.Array, geom_size: jax.Array, idx: Indices,
-                  cfg: ExperimentConfig, hfield: jax.Array | None = None) -> jax.Array:
+                  cfg: ExperimentConfig, hfield: jax.Array | None = None, mu: jax.Array | None = None) -> jax.Array:
     """ODE's force-dependent-slip friction at q_t as generalised forces (nv,) (sim.friction_model =
     "ode_slip"), for MJX and the native replay alike.
 
@@ -196,7 +196,9 @@ def slip_friction(d: Any, prev_qvel: jax.Array, geom_size: jax.Array, idx: Indic
     ``fwd_position``, or :class:`Kinematics`); ``geom_size`` is the contact geoms' sizes (per world
     with a leg gene). On rough ground (``hfield``, ``idx.grid``) a point's depth is below the local
     ground height and its friction stays horizontal (the original has no rough ground; the solver's
-    normal rows use the true surface normals).
+    normal rows use the true surface normals). ``mu``: the contact geoms' friction coefficients, (G,)
+    (the model's ``geom_friction``, per world when conditions of different ``sim.friction`` batch
+    together); default ``sim.friction``.
     """
     s = cfg.sim
     g = jnp.asarray(idx.contact_geoms)
@@ -213,7 +215,7 @@ def slip_friction(d: Any, prev_qvel: jax.Array, geom_size: jax.Array, idx: Indic
     r = pts - d.subtree_com[idx.root_body]
     vp = twist[:, 3:] + jnp.cross(twist[:, :3], r)
     normal = jnp.maximum(0.0, (s.ode_erp / s.timestep * depth - vp[:, 2]) / s.ode_cfm)
-    cap = s.friction * normal * (depth > 0)
+    cap = (s.friction if mu is None else mu) * normal * (depth > 0)
     f_t = jnp.clip(-vp[:, :2] / s.slip, -cap[:, None], cap[:, None])
     f = jnp.concatenate([f_t, jnp.zeros_like(f_t[:, :1])], axis=-1)                  # (G, 3)
     # J^T f: dof j of a moving body gets its axis' linear part . force + angular part . torque.
@@ -264,7 +266,8 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
     if slip:
         contact = jnp.asarray(idx.contact_geoms)
-        d = d.replace(qfrc_applied=slip_friction(d, cs.prev_qvel, m.geom_size[contact], idx, cfg, hfield).astype(qvel.dtype))
+        d = d.replace(qfrc_applied=slip_friction(d, cs.prev_qvel, m.geom_size[contact], idx, cfg, hfield,
+                                                 m.geom_friction[contact, 0]).astype(qvel.dtype))
     d = _rest_of_step(m_t, d) if fused else mjx.step(m_t, d)
     if not warp:
         feet = foot_flags(d, idx)  # the step collided at q_t

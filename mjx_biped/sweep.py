@@ -38,9 +38,11 @@ from .watchdog import DEFAULT_STALL_SECONDS
 
 SWEEP_FORMAT = "mjx_biped.sweep/1"
 # Fields a batched rollout takes per world or per condition (GA state, seeds, run counts, the leg
-# multiplier through model.LegFields): points differing only in these share one compiled program.
-# Every other field (morphology, lifetime, friction, solver, ...) is compiled into the program.
-BATCHED_KEYS = ("seed", "runs", "condition", "checkpoint_every", "body.leg_multiplier", "body.leg_gene")
+# multiplier through model.LegFields, the friction coefficient through the model's geom_friction):
+# points differing only in these share one compiled program. Every other field (morphology,
+# lifetime, solver settings, ...) is compiled into the program.
+BATCHED_KEYS = ("seed", "runs", "condition", "checkpoint_every", "body.leg_multiplier", "body.leg_gene",
+                "sim.friction")
 BATCHED_PREFIXES = ("ga.",)
 UNBATCHED_GA = ("ga.generations",)  # evolve_group steps its members in lockstep
 CSV_COLUMNS = ("point", "complete", "runs", "generations", "winner_median", "winner_mean", "winner_min",

@@ -64,12 +64,13 @@ def test_grid_expansion_names_ranges_and_batches(tiny_sq):
     assert p.points[5].cfg.ga.mutation_scale == 0.05 and p.points[5].cfg.body.leg_multiplier == 2.0
     assert p.points[5].cfg.condition == p.points[5].name and p.points[5].cfg.runs == 2
     assert p.baseline == "mutation_scale=0.05,leg_multiplier=1"  # the file's own values are on the grid
-    # A compiled-in field (friction) splits the grid into one batch per value, and the plan says why.
-    q = sweep.plan(tiny_sq, ["ga.mutation_scale=0.05,0.1", "sim.friction=5,10"], {"runs": 3})
+    # A compiled-in field (solver iterations) splits the grid into one batch per value, and the plan says why.
+    q = sweep.plan(tiny_sq, ["ga.mutation_scale=0.05,0.1", "sim.iterations=4,6"], {"runs": 3})
     assert q.batches == ((0, 2), (1, 3)) and q.points[0].cfg.runs == 3
     text = "\n".join(sweep.describe(q))
-    assert "2 batch(es)" in text and "own program: sim.friction" in text and "60 worlds per step" in text
-    assert q.baseline == "mutation_scale=0.05,friction=10"  # the defaults the file keeps are on the grid
+    assert "2 batch(es)" in text and "own program: sim.iterations" in text and "60 worlds per step" in text
+    assert q.baseline == "mutation_scale=0.05,iterations=4"  # the defaults the file keeps are on the grid
+    assert sweep.plan(tiny_sq, ["sim.friction=3,10", "ga.mutation_scale=0.05,0.1"]).batches == ((0, 1, 2, 3),)
     # A leg gene is per world too: fixed and evolved legs share a batch; another lifetime does not.
     assert sweep.plan(tiny_sq, ["body.leg_gene=false,true"]).batches == ((0, 1),)
     assert sweep.plan(tiny_sq, ["sim.lifetime=0.2,0.4", "ga.population=10,12"]).batches == ((0, 1), (2, 3))
@@ -194,8 +195,8 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
 
 
 def test_points_of_another_program_get_their_own_batch_and_resume_between_batches(tiny_sq, tmp_path):
-    """sim.friction is compiled into the rollout: two batches, one program each; a stop between them resumes."""
-    p = sweep.plan(tiny_sq, ["sim.friction=5,10", "ga.mutation_scale=0.05,0.1"], {"runs": 1, "ga.generations": 1})
+    """sim.iterations is compiled into the rollout: two batches, one program each; a stop between them resumes."""
+    p = sweep.plan(tiny_sq, ["sim.iterations=4,3", "ga.mutation_scale=0.05,0.1"], {"runs": 1, "ga.generations": 1})
     assert p.batches == ((0, 1), (2, 3))
     logs: list[str] = []
     with pytest.MonkeyPatch.context() as mp:
@@ -207,6 +208,23 @@ def test_points_of_another_program_get_their_own_batch_and_resume_between_batche
     assert len(programs) == 2 and {s[1][0] for s in programs} == {2 * 10}
     assert any(x.startswith("== batch 2/2: 2 point(s)") and "sweep ETA" in x for x in logs)  # after batch 1
     assert "== batch 1/2: already complete ==" in logs
-    assert res["complete"] == 4 and res["baseline"] == "friction=10,mutation_scale=0.05"
+    assert res["complete"] == 4 and res["baseline"] == "iterations=4,mutation_scale=0.05"
     text = (tmp_path / "sw" / "REPORT.md").read_text()
     assert "2 batch(es)" in text and len(json.loads((tmp_path / "sw" / "sweep.json").read_text())["tests"]) == 3
+
+
+def test_friction_is_a_per_world_field_one_program_and_each_point_its_own_physics(tiny_sq, tmp_path):
+    """Points of different sim.friction share one program (geom_friction per world) and each equals
+    its condition evolved alone; with another friction the same genomes walk otherwise."""
+    p = sweep.plan(tiny_sq, ["sim.friction=10,0.02"], {"runs": 1, "sim.lifetime": 1.0, "ga.generations": 1})
+    assert p.batches == ((0, 1),)
+    with pytest.MonkeyPatch.context() as mp:
+        programs = _count_programs(mp)
+        sweep.run(p, tmp_path / "sw", log=lambda s: None)
+    assert len(programs) == 1 and next(iter(programs))[1][0] == 2 * 10
+    slippery = p.points[1]
+    experiment.evolve(slippery.cfg, tmp_path / "alone", log=lambda s: None)
+    curve = lambda d: np.loadtxt(d / "run_000" / "curve.csv", delimiter=",", skiprows=1)
+    assert np.allclose(curve(tmp_path / "sw" / slippery.name), curve(tmp_path / "alone"), atol=1e-5)
+    gen0 = lambda d: curve(d)[0, 1:5]  # best, mean, median, worst of generation 0: the same genomes
+    assert np.abs(gen0(tmp_path / "sw" / p.points[0].name) - gen0(tmp_path / "alone")).max() > 1e-3
