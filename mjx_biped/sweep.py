@@ -2,10 +2,10 @@
 
 ``mjx-biped sweep CONFIG --grid KEY=V1,V2 [--grid KEY=A:B:N] ...`` expands the grid (every point
 resolved and validated like ``--set`` before any compute), groups the points into batches that one
-compiled rollout can take (points that differ only in GA settings, the seed, the number of runs or
-the leg multiplier: :data:`BATCHED_KEYS`), evolves each batch with
+compiled rollout can take (points that differ only in GA settings, the seed, the number of runs,
+the leg multiplier or the friction: :data:`BATCHED_KEYS`), evolves each batch with
 :func:`~mjx_biped.experiment.evolve_group` (one directory per point, resumable), and writes
-``sweep.csv``, ``sweep.json``, the figures and REPORT.md (:func:`analyze`, JAX-free).
+``sweep.csv``, ``sweep.json``, the figures and REPORT.md (:func:`analyze`, which needs no simulator).
 
 Layout of a sweep directory::
 
@@ -40,7 +40,8 @@ SWEEP_FORMAT = "mjx_biped.sweep/1"
 # Fields a batched rollout takes per world or per condition (GA state, seeds, run counts, the leg
 # multiplier through model.LegFields, the friction coefficient through the model's geom_friction):
 # points differing only in these share one compiled program. Every other field (morphology,
-# lifetime, solver settings, ...) is compiled into the program.
+# lifetime, solver settings, ...) is compiled into the program. (sim.friction: experiment.PER_WORLD_SIM,
+# named here so that this module, and so `analyze`, need not import the simulator.)
 BATCHED_KEYS = ("seed", "runs", "condition", "checkpoint_every", "body.leg_multiplier", "body.leg_gene",
                 "sim.friction")
 BATCHED_PREFIXES = ("ga.",)
