@@ -338,6 +338,10 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Experi
     return resolve(values, overrides)
 
 
+# Sim fields the rollout reads from the model per world (sim.friction: geom_friction), so conditions that
+# differ in them still batch into one compiled program (evaluator.check_group, sweep.batch_key).
+PER_WORLD_SIM = ("friction",)
+
 # A config saved before a physics choice existed ran the model it then had: these fill saved configs
 # that lack them, so stored runs replay, resume and are analysed with their own physics.
 LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid"}

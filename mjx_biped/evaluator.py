@@ -8,13 +8,15 @@ controller, sim): the batch width comes from the arrays.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
 from . import backend, model, rollout, genotype
-from .config import ConfigError, ExperimentConfig, PhysicsSpec
+from .config import PER_WORLD_SIM, ConfigError, ExperimentConfig, PhysicsSpec
 
 
 def physics_of(c: ExperimentConfig | PhysicsSpec) -> PhysicsSpec:
@@ -51,9 +53,12 @@ class Evaluator:
             m, idx = model.build(cfgs[0])
         self.mx = backend.put_model(m, self.impl)
         self.data0 = mjx.make_data(m, impl="jax")  # one world's start state (backend.Physics.data_batcher)
-        # The union over the group: every world carries every field any member varies.
-        # qpos0 always travels per world, so start poses can be perturbed (robustness.fall_rate).
-        self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields}
+        # The union over the group: every world carries every field any member varies, or in which
+        # members differ (geom_friction: sim.friction). qpos0 always travels per world, so start poses
+        # can be perturbed (robustness.fall_rate).
+        differ = {f for lf in self.legs[1:] for f in model._array_fields(m)
+                  if not np.array_equal(getattr(lf.m1, f), getattr(m, f))} if self.batched else set()
+        self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields} | differ
                                    | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
@@ -163,13 +168,14 @@ class Sharding:
 
 
 def check_group(cfgs: list[PhysicsSpec]) -> None:
-    """Conditions batched together must share topology, controller and physics."""
+    """Conditions batched together must share topology, controller and physics (but for :data:`PER_WORLD_SIM`)."""
     c0 = cfgs[0]
+    compiled = lambda s: dataclasses.replace(s, **{f: getattr(c0.sim, f) for f in PER_WORLD_SIM})
     for c in cfgs[1:]:
         lateral = lambda b: (b.lateral, b.hip_roll_range, b.ankle_roll_range, b.ankle_roll_stiffness, b.ankle_roll_damping)
         for what, a, b in (("body.morphology", c.body.morphology, c0.body.morphology),
                            ("body.lateral", lateral(c.body), lateral(c0.body)),
-                           ("controller", c.controller, c0.controller), ("sim", c.sim, c0.sim)):
+                           ("controller", c.controller, c0.controller), ("sim", compiled(c.sim), c0.sim)):
             if a != b:
                 raise ConfigError(f"{what}: conditions {c0.name!r} and {c.name!r} differ; "
                                   "only conditions of one body topology and physics batch together")
