@@ -61,7 +61,7 @@ class BodyConfig:
 class ControllerConfig:
     """Linear reactive controllers and the velocity motors they drive (section 3)."""
 
-    speed: float = _f(25.0, lo=0.0, lo_open=True, doc="desired angle x speed = target rate")
+    speed: float = _f(25.0, lo=0.0, lo_open=True, hi=1000.0, doc="desired angle x speed = target rate (1/s)")
     force_gain: float = _f(10000.0, lo=0.0, doc="force cap = clip(gain*|y|, min, max)")
     force_min: float = _f(250.0, lo=0.0)
     force_max: float = _f(750.0, lo=0.0, lo_open=True)
@@ -81,7 +81,7 @@ class SimConfig:
     timestep: float = _f(0.005, lo=0.0005, hi=0.02)
     iterations: int = _f(4, lo=1, hi=100, doc="Newton solver iterations")
     ls_iterations: int = _f(8, lo=1, hi=100)
-    friction: float = _f(10.0, lo=0.0, doc="Coulomb friction coefficient (ODE mu = 10)")
+    friction: float = _f(10.0, lo=0.0, lo_open=True, doc="Coulomb friction coefficient (ODE mu = 10; 0 lets nothing walk)")
     # Pyramidal-cone softness grows with mu^2 at impratio 1: the feet sink (hence impratio 200).
     impratio: float = _f(200.0, lo=1.0, hi=1e4)
     contact_timeconst: float = _f(0.01, lo=0.0, lo_open=True, hi=1.0)
@@ -313,8 +313,18 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
     cfg = ExperimentConfig(**top, **sections)
     ga = cfg.ga
     if int(round(ga.parent_fraction * ga.population)) < 2:
+        # The population's real lower bound is the one that leaves 2 parents at this parent fraction.
+        need = next(p for p in range(2, 10**7) if int(round(ga.parent_fraction * p)) >= 2)
+        if "ga.population" in merged:
+            raise ConfigError(f"ga.population: {ga.population} is out of range [{need}, "
+                              f"{fields['ga.population'].metadata['hi']}] with ga.parent_fraction "
+                              f"{ga.parent_fraction} (at least 2 parents)")
         raise ConfigError(f"ga.parent_fraction: {ga.parent_fraction} x ga.population {ga.population} "
                           "gives fewer than 2 parents")
+    c = cfg.controller
+    if c.force_min > c.force_max:
+        raise ConfigError(f"controller.force_min: {c.force_min} is out of range [0, controller.force_max = "
+                          f"{c.force_max}] (the motor force range would be empty)")
     if int(ga.elite_fraction * ga.population) >= ga.population:
         raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
     if cfg.n_steps < 1:

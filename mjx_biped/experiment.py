@@ -164,6 +164,8 @@ def _generations(members: list[_Member], ev: Evaluator, n_gen: int, log: Callabl
                  stop_after: int | None, time_limit: float | None, t0: float, gen_times: list[float],
                  meta: dict, where: dict, dog: wd.Watchdog | None) -> bool:
     """The generation loop of :func:`evolve_group`; True if it stopped before the last generation."""
+    shapes: set[int] = set()   # batch sizes compiled so far (kept elites change the first one)
+    compiled: list[bool] = []  # per generation: whether it built or loaded a program (not in the ETA)
     while min(mb.gen for mb in members) <= n_gen:
         gen = min(mb.gen for mb in members)
         tg = time.perf_counter()
@@ -180,17 +182,27 @@ def _generations(members: list[_Member], ev: Evaluator, n_gen: int, log: Callabl
             n_el = ga.sizes(mb.cfg.ga)[1] if (mb.gen == gen and gen > 0 and mb.elites is not None
                                                 and not mb.cfg.ga.reevaluate_elites) else 0
             skip.append(n_el)
-        outcomes = jax.block_until_ready(ev([g[:, k:] for g, k in zip(genomes, skip)],
-                                            [b[:, k:] for b, k in zip(bodies, skip)]))
+        n_worlds = sum(int(np.prod(np.shape(g)[:2])) - np.shape(g)[0] * k for g, k in zip(genomes, skip))
+        if n_worlds not in shapes:
+            log(f"compiling the rollout for {n_worlds} worlds (or loading it from the JAX cache in "
+                f"{jax.config.jax_compilation_cache_dir}) ...")
+            shapes.add(n_worlds)
+        with runtime.compile_events() as xla:
+            outcomes = jax.block_until_ready(ev([g[:, k:] for g, k in zip(genomes, skip)],
+                                                [b[:, k:] for b, k in zip(bodies, skip)]))
+        if xla.requests:
+            log(f"  {xla.summary()}")
         outcomes = [o if k == 0 else jax.tree.map(lambda e, x: np.concatenate([e, x], axis=1), mb.elites, o)
                     for mb, o, k in zip(members, outcomes, skip)]
         dt = time.perf_counter() - tg
         gen_times.append(dt)
-        recent = gen_times[1:][-5:] or gen_times
-        eta = np.mean(recent) * (n_gen - gen)
+        compiled.append(xla.requests > 0)
+        # A generation that compiled (the first, a new batch shape) is left out of the ETA.
+        recent = [t for t, c in zip(gen_times, compiled) if not c][-5:]
+        eta = np.mean(recent) * (n_gen - gen) if recent else None
         done = gen == n_gen
         stopping = stop_after is not None and gen >= stop_after
-        if time_limit is not None and time.perf_counter() - t0 + 1.5 * np.mean(recent) > time_limit:
+        if time_limit is not None and time.perf_counter() - t0 + 1.5 * (np.mean(recent) if recent else dt) > time_limit:
             stopping = True
         for mb, g, b, o in zip(members, genomes, bodies, outcomes):
             if mb.gen != gen:
@@ -207,7 +219,7 @@ def _generations(members: list[_Member], ev: Evaluator, n_gen: int, log: Callabl
                 f"best {np.nanmax(rows[:, 1]):8.3f}  mean {np.nanmean(rows[:, 2]):8.3f}"
                 f"  fell {int(rows[:, 5].sum()):4d}/{c.runs * c.ga.population}{leg}"
                 + (f"  non-finite {nf}" if nf else "")
-                + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta)}")
+                + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta) if eta is not None else 'after the next generation'}")
             if done or stopping or gen % c.checkpoint_every == 0:
                 store.save_checkpoint(mb.out / runs.CHECKPOINT, c, mb.state, np.stack(mb.curves), mb.elapsed, mb.elites)
                 where["ckpt"][members.index(mb)] = gen

@@ -47,7 +47,9 @@ def test_evolve_command_end_to_end(tmp_path, capsys):
 
 def test_stop_and_resume_is_bit_identical(tmp_path):
     cfg = config.resolve(overrides={**TINY, "seed": 7})
-    experiment.evolve(cfg, tmp_path / "a", log=lambda s: None)
+    lines: list[str] = []
+    experiment.evolve(cfg, tmp_path / "a", log=lines.append)
+    _check_compile_message_and_eta(lines, cfg)
     experiment.evolve(cfg, tmp_path / "b", log=lambda s: None, stop_after=1)
     assert not (tmp_path / "b" / "run_000" / "winner.json").exists()
     experiment.evolve(cfg, tmp_path / "b", resume=True, log=lambda s: None)
@@ -59,6 +61,21 @@ def test_stop_and_resume_is_bit_identical(tmp_path):
         assert ca == cb
     assert json.loads((tmp_path / "a/summary.json").read_text())["runs"] == \
         json.loads((tmp_path / "b/summary.json").read_text())["runs"]
+
+
+def _check_compile_message_and_eta(lines: list[str], cfg) -> None:
+    """The compile is announced before the first generation, whose line has no ETA (it includes the
+    compile); later ETAs come from the generations that compiled nothing."""
+    import re
+
+    gens = [i for i, line in enumerate(lines) if line.startswith("gen ")]
+    worlds = cfg.runs * cfg.ga.population
+    announce = [i for i, line in enumerate(lines) if line.startswith(f"compiling the rollout for {worlds} worlds")]
+    assert announce and announce[0] < gens[0]
+    assert lines[gens[0]].endswith("ETA after the next generation")
+    m = re.search(r"(\d+\.\d+) s/gen  ETA (\d+):(\d\d):(\d\d)$", lines[gens[1]])
+    dt, eta = float(m.group(1)), 3600 * int(m.group(2)) + 60 * int(m.group(3)) + int(m.group(4))
+    assert abs(eta - dt * (cfg.ga.generations - 1)) <= 1.0  # generation 1's own time, not the compile's
 
 
 def test_resume_rejects_a_checkpoint_of_another_config(tmp_path):
