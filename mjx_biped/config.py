@@ -315,7 +315,7 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
     if int(round(ga.parent_fraction * ga.population)) < 2:
         # The population's real lower bound is the one that leaves 2 parents at this parent fraction.
         need = next(p for p in range(2, 10**7) if int(round(ga.parent_fraction * p)) >= 2)
-        if "ga.population" in merged:
+        if "ga.population" in over and "ga.parent_fraction" not in over:
             raise ConfigError(f"ga.population: {ga.population} is out of range [{need}, "
                               f"{fields['ga.population'].metadata['hi']}] with ga.parent_fraction "
                               f"{ga.parent_fraction} (at least 2 parents)")

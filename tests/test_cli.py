@@ -28,7 +28,7 @@ def no_compute(monkeypatch):
     (["--seed", "-4"], "seed: -4 is out of range"),
     (["--set", "ga.p_mutation_only=0.9"], "ga.p_mutation_only + ga.p_crossover_only"),
     (["--set", "ga.population=5"], "ga.population: 5 is out of range [8, 1000000] with ga.parent_fraction 0.2"),
-    (["--set", "ga.population=8", "--set", "ga.parent_fraction=0.1"], "fewer than 2 parents"),
+    (["--set", "ga.parent_fraction=0.001"], "ga.parent_fraction: 0.001 x ga.population 150 gives fewer than 2 parents"),
     (["--set", "sim.friction=0"], "sim.friction: 0.0 is out of range (0.0, inf]"),
     (["--set", "controller.force_min=800"], "controller.force_min: 800.0 is out of range [0, controller.force_max = 750.0]"),
     (["--set", "controller.speed=1e300"], "controller.speed: 1e+300 is out of range (0.0, 1000.0]"),
