@@ -47,9 +47,12 @@ PAPER_COMPARISONS = (
 
 # Paper Fig. 12: mean |input weight| of the 20 winners, (angle, derivative) per controller.
 PAPER_WEIGHTS = {
-    "def": ((0.03898, 0.02870), (0.03702, 0.03346), (0.02128, 0.02921), (0.03908, 0.03335), (0.02491, 0.02218), (0.03216, 0.03402)),
-    "sq-r": ((0.08215, 0.07830), (0.03332, 0.03472), (0.03051, 0.04352), (0.01694, 0.02955), (0.02696, 0.03952), (0.03133, 0.02963)),
-    "bt-r": ((0.08375, 0.07212), (0.03602, 0.03871), (0.03818, 0.01666), (0.05347, 0.05171), (0.03068, 0.03504), (0.02830, 0.02282)),
+    "def": ((0.03898, 0.02870), (0.03702, 0.03346), (0.02128, 0.02921),
+            (0.03908, 0.03335), (0.02491, 0.02218), (0.03216, 0.03402)),
+    "sq-r": ((0.08215, 0.07830), (0.03332, 0.03472), (0.03051, 0.04352),
+             (0.01694, 0.02955), (0.02696, 0.03952), (0.03133, 0.02963)),
+    "bt-r": ((0.08375, 0.07212), (0.03602, 0.03871), (0.03818, 0.01666),
+             (0.05347, 0.05171), (0.03068, 0.03504), (0.02830, 0.02282)),
 }
 
 
@@ -163,7 +166,8 @@ def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
     extra = tuple(n for n in conds if n not in CONDITIONS)
     beyond = (("def",) + extra) if extra else ()
     for fig_id, names, title in (("fig5_box", ("def", "sq", "bt"), "Winners: default vs albatross bodies (Fig. 5)"),
-                                 ("fig7_box", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Winners: incremental conditions (Fig. 7)"),
+                                 ("fig7_box", ("def", "sq-p", "sq-r", "bt-p", "bt-r"),
+                                  "Winners: incremental conditions (Fig. 7)"),
                                  ("beyond_box", beyond, "Winners: conditions beyond the paper")):
         present = [n for n in names if n in conds]
         if not present:
@@ -209,7 +213,8 @@ def _beyond_section(conds: dict, extras: dict, beyond: list, weights: dict, cros
              "Conditions found besides the paper's seven (lateral joints, terrain, controller inputs, ...), "
              "against `def`: exact two-tailed Mann-Whitney U and A12 = P(condition > def). Fall rate: the "
              "share of `mjx-biped evaluate` trials that fell, median over the runs evaluated.", "",
-             "| condition | body | ground | inputs | runs | generations | winner median | winner max | fall rate | U vs def | p | A12 |",
+             "| condition | body | ground | inputs | runs | generations | winner median | winner max | fall rate "
+             "| U vs def | p | A12 |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     tests = {r["condition"]: r for r in beyond}
     rows = ({"def": conds["def"]} if "def" in conds else {}) | extras  # def first: the baseline
@@ -225,7 +230,8 @@ def _beyond_section(conds: dict, extras: dict, beyond: list, weights: dict, cros
     n_ctl = max(c.layout.n_controllers for c in extras.values())
     lines += ["", "Mean absolute weight of each controller's own joint angle / derivative"
               + (" and, for fully connected controllers, of the other joints' inputs" if cross else "") + ":", "",
-              "| controller | " + " | ".join(f"{n} angle | {n} deriv." + (f" | {n} cross" if n in cross else "") for n in names) + " |",
+              "| controller | " + " | ".join(f"{n} angle | {n} deriv." + (f" | {n} cross" if n in cross else "")
+                                             for n in names) + " |",
               "|---|" + "".join("---|---|" + ("---|" if n in cross else "") for n in names)]
     for k in range(n_ctl):
         row = []
@@ -291,7 +297,8 @@ def analyze(exp_dir: str | Path) -> dict:
         lines += [f"Scale: {any_c.get('population')} walkers x {any_c.get('generations_target')} generations x "
                   f"{any_c.get('lifetime')} s; preset `{any_c.get('preset')}`; device {v.get('device', '?')}; "
                   f"jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}.", ""]
-    lines += ["## Conditions", "", "| condition | runs | generations | winner median | winner min | winner max | leg multiplier (median) |",
+    lines += ["## Conditions", "",
+              "| condition | runs | generations | winner median | winner min | winner max | leg multiplier (median) |",
               "|---|---|---|---|---|---|---|"]
     for n in CONDITIONS:
         if n in conds:
@@ -313,7 +320,8 @@ def analyze(exp_dir: str | Path) -> dict:
     for r in comparisons:
         n = f"{r.get('n1', '–')}, {r.get('n2', '–')}"
         lines.append(f"| {r['comparison']} | {n} | {_fmt(r['U'], 'g')} | {_fmt(r['p'], '.4g')} | {_fmt(r['A12'], '.3f')} | "
-                     f"{r['paper_U']} | {r['paper_p']:.4g} |" + ("" if r["U"] is not None else f" missing: {', '.join(r['missing'])}"))
+                     f"{r['paper_U']} | {r['paper_p']:.4g} |"
+                     + ("" if r["U"] is not None else f" missing: {', '.join(r['missing'])}"))
     lines += ["", "## Mean absolute input weights of the winners (Fig. 12)", "",
               "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in paper_conds) + " |",
               "|---|" + "---|---|" * len(paper_conds)]

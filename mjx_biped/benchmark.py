@@ -46,7 +46,8 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
     d0 = mjx.make_data(m, impl="jax")
     fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
     lay = genotype.layout_of(cfg)
-    w = jax.device_put(genotype.weights(jnp.asarray(genotype.random_genomes(np.random.default_rng(0), (batch,), lay)), lay), jax.devices()[0])
+    genomes = genotype.random_genomes(np.random.default_rng(0), (batch,), lay)
+    w = jax.device_put(genotype.weights(jnp.asarray(genomes), lay), jax.devices()[0])
     t0 = time.perf_counter()
     jax.block_until_ready(fn(mx, d0, w))
     first = time.perf_counter() - t0

@@ -191,7 +191,8 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
     segs = [
         ("thigh", p["thigh"], pose[0], p["hip"], (0.0, 1.0, 0.0), m.hip_range[i], (morph.SIDE, morph.SIDE, m.thigh), "hip"),
         ("shank", p["shank"], pose[1], p["knee"], (0.0, -1.0, 0.0), m.knee_range[i], (morph.SIDE, morph.SIDE, m.shank), "knee"),
-        ("foot", p["foot"], pose[2], p["ankle"], (0.0, -1.0, 0.0), m.ankle_range[i], (m.foot, morph.FOOT_WIDTH, morph.FOOT_HEIGHT), "ankle"),
+        ("foot", p["foot"], pose[2], p["ankle"], (0.0, -1.0, 0.0), m.ankle_range[i],
+         (m.foot, morph.FOOT_WIDTH, morph.FOOT_HEIGHT), "ankle"),
     ]
     lines: list[str] = []
     parent_pos, parent_pitch = np.zeros(3), 0.0

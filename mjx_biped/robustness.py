@@ -90,5 +90,6 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
                "fall_rate_median": float(np.median(rates)), "fall_rate_per_run": rates.tolist()}
     dest = Path(out) if out else path / f"fall_rates{suffix}.json"
     dest.write_text(json.dumps(summary, indent=2) + "\n")
-    log(f"{path}: mean fall rate {100 * summary['fall_rate_mean']:.1f} % over {len(run_dirs)} run_dirs x {trials} trials; wrote {dest}")
+    log(f"{path}: mean fall rate {100 * summary['fall_rate_mean']:.1f} % over {len(run_dirs)} runs x {trials} trials; "
+        f"wrote {dest}")
     return summary

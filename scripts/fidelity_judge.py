@@ -172,7 +172,8 @@ def main() -> None:
     meta = json.loads((data / "meta.json").read_text())
     doc = {"command": "python scripts/fidelity_judge.py " + " ".join(sys.argv[1:]),
            "date": datetime.datetime.now().isoformat(timespec="seconds"), "versions": rt.versions(),
-           "reference": {"data": str(Path(a.data).resolve().relative_to(ROOT)) if Path(a.data).resolve().is_relative_to(ROOT) else a.data,
+           "reference": {"data": str(Path(a.data).resolve().relative_to(ROOT))
+                         if Path(a.data).resolve().is_relative_to(ROOT) else a.data,
                          "made": meta.get("date"), "bodies": {b: {k: v for k, v in d.items() if k != "ga_runs"}
                                                             for b, d in meta["bodies"].items()}},
            "models": {m: MODELS[m] for m in a.models}, "rows": rows,

@@ -67,7 +67,8 @@ def test_tell_ranks_best_first_and_nonfinite_last():
     assert np.array_equal(t.genomes[2, 0], s.genomes[2, best])
     # The order returned is the one imposed: slot i holds evaluated individual order[:, i].
     assert np.array_equal(np.asarray(t.genomes), np.take_along_axis(np.asarray(s.genomes), np.asarray(order)[..., None], 1))
-    assert np.array_equal(np.asarray(t.fitness)[:, :5], np.take_along_axis(np.where(np.isfinite(fit), fit, -np.inf), np.asarray(order), 1)[:, :5])
+    ranked = np.take_along_axis(np.where(np.isfinite(fit), fit, -np.inf), np.asarray(order), 1)
+    assert np.array_equal(np.asarray(t.fitness)[:, :5], ranked[:, :5])
 
 
 def test_mutation_rates_adapt_and_stay_positive():

@@ -41,7 +41,8 @@ def test_albatross_body_tables():
     assert np.isclose(sq.geom_size[_gid(sq, "sphere"), 0], 0.4) and np.isclose(bt.geom_size[_gid(bt, "sphere"), 0], 20.0)
     assert np.allclose(2 * sq.geom_size[_gid(sq, "base")], [0.3, 0.3, 0.05])
     assert np.isclose(2 * bt.geom_size[_gid(bt, "foot_R"), 0], 0.10)  # shortened feet
-    assert np.isclose(2 * sq.geom_size[_gid(sq, "thigh_R"), 2], 0.1575) and np.isclose(2 * bt.geom_size[_gid(bt, "shank_R"), 2], 0.2457)
+    assert np.isclose(2 * sq.geom_size[_gid(sq, "thigh_R"), 2], 0.1575)
+    assert np.isclose(2 * bt.geom_size[_gid(bt, "shank_R"), 2], 0.2457)
     d = mujoco.MjData(bt)
     mujoco.mj_kinematics(bt, d)
     # bt: sphere bottom 0.1 m above the floor, counterweight between the legs at z = 0.15.
@@ -68,7 +69,8 @@ def test_attachments_never_trigger_a_fall(body):
 
     def watch(mm, dd, t):
         for i in range(dd.ncon):
-            touched.update({mujoco.mj_id2name(mm, mujoco.mjtObj.mjOBJ_GEOM, g) for g in (dd.contact[i].geom1, dd.contact[i].geom2)})
+            pair = (dd.contact[i].geom1, dd.contact[i].geom2)
+            touched.update({mujoco.mj_id2name(mm, mujoco.mjtObj.mjOBJ_GEOM, g) for g in pair})
 
     traj = native.replay(m, idx, cfg, np.zeros(114, np.float32), n_steps=300, qpos0=q, frame_callback=watch)
     assert not traj.fell and traj.steps == 300

@@ -22,7 +22,8 @@ def batched(evaluator, genomes):
 
 
 def _episode_from_trajectory(traj_fn, evaluator, idx, genome):
-    qpos, fallen = (np.asarray(a) for a in traj_fn(evaluator.mx, evaluator.data0, genotype.weights(jnp.asarray(genome), genotype.Layout())))
+    w = genotype.weights(jnp.asarray(genome), genotype.Layout())
+    qpos, fallen = (np.asarray(a) for a in traj_fn(evaluator.mx, evaluator.data0, w))
     end = int(np.argmax(fallen)) + 1 if fallen.any() else len(fallen)
     return float(rollout.hip_block_x(jnp.asarray(qpos[end]), idx)), bool(fallen.any()), end
 
