@@ -230,7 +230,10 @@ def _render(args) -> int:
     runtime.configure(rendering=True)
     from . import render
 
-    render.render(run_dir, seconds=args.seconds, frames=args.frames, video=not args.no_video, out_dir=args.out)
+    try:
+        render.render(run_dir, seconds=args.seconds, frames=args.frames, video=not args.no_video, out_dir=args.out)
+    except render.RenderError as e:
+        return _error(e)
     return 0
 
 

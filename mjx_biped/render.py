@@ -6,12 +6,33 @@ MuJoCo is first imported).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import genotype, model, native, runs
+
+
+class RenderError(RuntimeError):
+    """Headless rendering is not available here; the message says what to install or set."""
+
+
+def _renderer(m, height: int, width: int):
+    """A ``mujoco.Renderer``, or a :class:`RenderError` naming the missing OpenGL library."""
+    import os
+
+    import mujoco
+
+    try:
+        return mujoco.Renderer(m, height=height, width=width)
+    except (mujoco.FatalError, RuntimeError, AttributeError, ImportError) as e:
+        gl = os.environ.get("MUJOCO_GL", "(unset)")
+        raise RenderError(
+            f"render: no OpenGL context for headless rendering with MUJOCO_GL={gl} ({e}). On a CPU machine "
+            "install OSMesa (Debian/Ubuntu: apt-get install libosmesa6) and use MUJOCO_GL=osmesa; on a GPU "
+            "machine set MUJOCO_GL=egl (needs libEGL and the NVIDIA driver).") from e
 
 
 @dataclass(frozen=True)
@@ -25,7 +46,6 @@ class Rendered:
 def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: int = 480, height: int = 352,
            fps: int = 30, video: bool = True, out_dir: str | Path | None = None, log=print) -> Rendered:
     """Filmstrip of ``frames`` snapshots over the first ``seconds`` s, and a video of them."""
-    import mujoco
 
     run = Path(run_dir)
     out = Path(out_dir or run)
@@ -37,7 +57,7 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     n_steps = min(int(round(seconds / cfg.sim.timestep)), cfg.n_steps)
     every = max(1, int(round(1.0 / (fps * cfg.sim.timestep))))
     strip_at = set(np.linspace(0, n_steps - 1, frames).round().astype(int).tolist())
-    renderer = mujoco.Renderer(m, height=height, width=width)
+    renderer = _renderer(m, height, width)
     strip, clip = [], []
 
     def grab(mm, dd, t):
@@ -58,12 +78,20 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     vid = None
     if video:
         vid = out / "gait.mp4"
-        iio.imwrite(vid, np.stack(clip), fps=int(round(1.0 / (every * cfg.sim.timestep))), codec="libx264")
+        with warnings.catch_warnings():
+            # imageio-ffmpeg starts ffmpeg with subprocess (fork + exec): the child execs at once and runs
+            # no JAX code, so the deadlock JAX's os.fork() warning is about cannot happen here.
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+            iio.imwrite(vid, np.stack(clip), fps=int(round(1.0 / (every * cfg.sim.timestep))), codec="libx264")
     stored = float(winner["fitness"])
-    log(f"replayed fitness {full.fitness:.3f} (native MuJoCo, float64) vs stored {stored:.3f} (MJX)"
+    log(f"replayed fitness {full.fitness:.3f} (native MuJoCo, float64) vs stored {stored:.3f} (MJX, float32)"
         + (f"; fell after {full.steps * cfg.sim.timestep:.2f} s" if full.fell else ""))
     if abs(full.fitness - stored) > max(0.5, 0.1 * abs(stored)):
-        log("warning: the replay differs from the stored fitness by more than 10 %: the gait is sensitive to "
-            "float32 vs float64 rounding (chaotic contacts), so the replay shows a neighbouring trajectory")
+        log("note: the replay differs from the stored fitness by more than 10 %. That is expected for long "
+            "lifetimes: the gaits are chaotic, so float64 vs float32 rounding grows into a neighbouring "
+            "trajectory within seconds (the engines agree to float rounding over the first second, tests/); "
+            "the filmstrip shows the native replay")
+    else:
+        log("the replay agrees with the stored fitness (within 10 %: float64 vs float32 rounding)")
     log(f"wrote {film}" + (f" and {vid}" if vid else ""))
     return Rendered(film, vid, full.fitness, stored)

@@ -116,15 +116,34 @@ def test_render_filmstrip_of_expected_size(reproduction, tmp_path, capsys):
     if not _gl_available():
         pytest.skip("no headless GL backend (install libosmesa6)")
     out, _, _, _ = reproduction
-    assert cli.main(["render", str(out / "def" / "run_000"), "--seconds", "0.5", "--frames", "4",
-                     "--out", str(tmp_path)]) == 0
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert cli.main(["render", str(out / "def" / "run_000"), "--seconds", "0.5", "--frames", "4",
+                         "--out", str(tmp_path)]) == 0
+    assert not [w for w in caught if "os.fork()" in str(w.message)]  # ffmpeg's fork+exec is known safe
     import imageio.v3 as iio
 
     img = iio.imread(tmp_path / "filmstrip.png")
     assert img.shape == (352, 4 * 480, 3) and img.std() > 5
     assert (tmp_path / "gait.mp4").stat().st_size > 1000
-    assert "replayed fitness" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "replayed fitness" in printed and ("expected" in printed or "agrees" in printed)
     assert cli.main(["render", str(tmp_path)]) == 2
+
+
+def test_render_without_opengl_names_what_to_install(reproduction, tmp_path, capsys, monkeypatch):
+    import mujoco
+
+    def no_gl(*a, **k):
+        raise mujoco.FatalError("gladLoadGL error")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    out, _, _, _ = reproduction
+    assert cli.main(["render", str(out / "def" / "run_000"), "--seconds", "0.2", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "libosmesa6" in err and "MUJOCO_GL=egl" in err and "Traceback" not in err
 
 
 def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
