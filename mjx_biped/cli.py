@@ -1,4 +1,5 @@
-"""Command line: ``mjx-biped evolve CONFIG [--set KEY=VALUE ...] [--runs R] [--seed S] [--out DIR] [--resume]``."""
+"""Command line: ``mjx-biped evolve CONFIG [--set KEY=VALUE ...] [--runs R] [--seed S] [--out DIR] [--resume]``,
+``mjx-biped resume DIR [--set ga.generations=N]``, ``reproduce``, ``sweep``, ``analyze``, ... (``--help``)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,20 @@ import sys
 from pathlib import Path
 
 from . import config, runs
-from .config import ConfigError, load, parse_override
+from .config import ConfigError, ExperimentConfig, load, parse_override
 from .watchdog import DEFAULT_STALL_MINUTES
 
 EXIT_STOPPED = 3  # stopped by --max-minutes before the end, checkpoint written: --resume continues
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT): the last checkpoint is intact, --resume continues
+
+
+def _time_flags(p: argparse.ArgumentParser, again: str = "continue with --resume") -> None:
+    """--max-minutes and --stall-minutes of a command that checkpoints."""
+    p.add_argument("--max-minutes", type=float, metavar="M",
+                   help=f"checkpoint and stop before a generation would end past M minutes (exit code 3; {again})")
+    p.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
+                   help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
+                        "minutes with the process idle (default %(default)g; 0: off)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -25,21 +36,18 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out", help="experiment directory (default: runs/CONDITION)")
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
     e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
-    e.add_argument("--max-minutes", type=float, metavar="M",
-                   help="checkpoint and stop before a generation would end past M minutes (exit code 3; continue with --resume)")
-    e.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
-                   help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
-                        "minutes with the process idle (default %(default)g; 0: off)")
+    _time_flags(e)
+    rs = sub.add_parser("resume", help="continue an experiment from its directory alone (its config.json is the config)")
+    rs.add_argument("dir", help="experiment directory (the --out of evolve)")
+    rs.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help=f"only {', '.join(config.RESUME_SETTABLE)}: e.g. --set ga.generations=N extends the run to N")
+    _time_flags(rs, "resume again")
     r = sub.add_parser("reproduce", help="run the paper's protocol (7 conditions x 20 runs) and analyse it")
     r.add_argument("--out", default="runs/reproduction", help="protocol directory (default runs/reproduction)")
     r.add_argument("--scale", default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
     r.add_argument("--resume", action="store_true", help="continue a stopped protocol in --out")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    r.add_argument("--max-minutes", type=float, metavar="M",
-                   help="checkpoint and stop before a generation would end past M minutes (exit code 3; continue with --resume)")
-    r.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
-                   help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
-                        "minutes with the process idle (default %(default)g; 0: off)")
+    _time_flags(r)
     w = sub.add_parser("sweep", help="evolve every point of a parameter grid (batched by compiled program) and analyse it")
     w.add_argument("config", help="experiment file, e.g. configs/sq.toml")
     w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
@@ -51,11 +59,7 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     w.add_argument("--baseline", metavar="KEY=V,...",
                    help="the point the others are tested against (default: the config's own values, if on the grid)")
-    w.add_argument("--max-minutes", type=float, metavar="M",
-                   help="checkpoint and stop before a generation would end past M minutes (exit code 3; continue with --resume)")
-    w.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
-                   help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
-                        "minutes with the process idle (default %(default)g; 0: off)")
+    _time_flags(w)
     a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
     a.add_argument("dir", help="protocol directory holding one sub-directory per condition, or a sweep directory")
     a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
@@ -159,11 +163,22 @@ def _error(msg) -> int:
     return 2
 
 
+def _out_dir(flag_value: str | Path) -> Path:
+    """``--out``'s directory, refused (naming it) if it or a parent is a file."""
+    out = Path(flag_value)
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ConfigError(f"--out {out}: is a file" if p == out else f"--out {out}: {p} is a file")
+            break
+    return out
+
+
 def _reproduce(args) -> int:
     from . import protocol
 
     overrides = dict(parse_override(s) for s in args.overrides)
-    out = Path(args.out)
+    out = _out_dir(args.out)
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
     protocol.validate(out, args.scale, overrides=overrides)
@@ -187,7 +202,7 @@ def _sweep(args) -> int:
     if args.runs is not None:
         overrides["runs"] = args.runs
     plan = sweep.plan(args.config, args.grid, overrides, args.baseline)
-    out = Path(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
+    out = _out_dir(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
     limit, stall = _seconds(args.max_minutes), _stall_seconds(args.stall_minutes)
@@ -288,9 +303,46 @@ def _evolve(args) -> int:
             runs.read_winners(cfg.preload, cfg.runs)
         except runs.RunsError as e:
             raise ConfigError(f"preload: {e}") from e
-    out = Path(args.out or Path("runs") / cfg.condition)
+    out = _out_dir(args.out or Path("runs") / cfg.condition)
     if not args.resume and runs.holds_experiment(out):
         raise ConfigError(f"--out {out}: already holds an experiment; use --resume or another directory")
+    if args.resume and runs.is_experiment(out):
+        # The experiment's own config.json is the config. The file (and --set) may change what a resume
+        # may change (config.RESUME_SETTABLE: a longer ga.generations, say); without --set, a file that
+        # differs in more is the base config the run was started from, with --set values not repeated.
+        saved = runs.read_config(out)
+        diff = config.differences(saved, cfg, ignore=config.RESUME_SETTABLE)
+        if diff and overrides:
+            raise ConfigError(f"--resume: {out} was run with another config ({args.config} with these --set values "
+                              f"differs in {', '.join(diff)}); resume needs only the directory: mjx-biped resume {out}")
+        if diff:
+            print(f"resume: {out / runs.CONFIG} is the config (the one {out} was started with; "
+                  f"mjx-biped resume {out} does the same)")
+            cfg = saved
+    return _run_evolve(cfg, out, args)
+
+
+def _resume(args) -> int:
+    out = _out_dir(args.dir)
+    if not runs.is_experiment(out):
+        raise ConfigError(f"resume: {out} holds no {runs.CONFIG} (not an experiment directory; a protocol or "
+                          "sweep continues with its own command and --resume)")
+    overrides = dict(parse_override(s) for s in args.overrides)
+    for key in overrides:
+        if key not in config.RESUME_SETTABLE:
+            raise ConfigError(f"--set {key}: resume may change only {', '.join(config.RESUME_SETTABLE)} (the other "
+                              "fields change the results: evolve a new experiment into another --out)")
+    _seconds(args.max_minutes)
+    _stall_seconds(args.stall_minutes)
+    cfg = config.resolve(config.flatten(runs.read_config(out).to_dict()), overrides)
+    if not runs.has_checkpoint(out):
+        raise runs.CheckpointError(f"resume: no checkpoint in {out} (nothing to continue from)")
+    args.resume = True
+    return _run_evolve(cfg, out, args)
+
+
+def _run_evolve(cfg: ExperimentConfig, out: Path, args) -> int:
+    """Evolve (or continue) ``cfg`` into ``out``; exit code 0 when finished, EXIT_STOPPED when stopped."""
     from . import runtime
 
     runtime.configure()
@@ -303,10 +355,20 @@ def _evolve(args) -> int:
     return 0 if runs.read_summary(out).get("complete") else EXIT_STOPPED
 
 
-COMMANDS = {"evolve": _evolve, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze, "render": _render,
+def _continue_hint(args) -> str:
+    """How to continue the command ``args`` after a stop."""
+    if args.command == "resume":
+        return f"mjx-biped resume {args.dir}"
+    if args.command == "evolve" and args.out:
+        return f"mjx-biped resume {args.out}"
+    return "the same command with --resume"
+
+
+COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze, "render": _render,
             "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
 # What a user's input can be refused with: printed as one line, exit code 2, no traceback.
-USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, FileExistsError)
+USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, FileExistsError, NotADirectoryError)
+RESUMABLE = ("evolve", "resume", "reproduce", "sweep")  # the commands that checkpoint
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -315,6 +377,10 @@ def main(argv: list[str] | None = None) -> int:
         return COMMANDS[args.command](args)
     except USER_ERRORS as e:
         return _error(e)
+    except KeyboardInterrupt:
+        more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
+        print(f"\nmjx-biped: stopped{more}", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -134,7 +134,8 @@ class GAConfig:
     # A3: paper "initialised at 0.1"; code N(c0, 0.01) with one c0 in {0, .01, ..., .05} per run.
     init_sigma_mode: str = _f("fixed", choices=("fixed", "per_run_centre"))
     init_sigma: float = _f(0.1, lo=0.0, lo_open=True)
-    init_weight_max: float = _f(0.05, lo=0.0, doc="weights ~ U{-max..max} in steps of 0.01")
+    # ga.init draws round(max * 100) steps with an int32 randint: 1e7 keeps 2 x 1e9 + 1 steps within it.
+    init_weight_max: float = _f(0.05, lo=0.0, hi=1e7, doc="weights ~ U{-max..max} in steps of 0.01")
     # A10: code overwrites slots in place, so later children may have unevaluated parents.
     parent_pool: str = _f("frozen", choices=("frozen", "in_place"))
     # A11: code takes sigma from the individual being replaced, not from the parent.
@@ -336,6 +337,20 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Experi
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"config: cannot parse {str(p)!r}: {e}") from e
     return resolve(values, overrides)
+
+
+# Fields that change no result (only how often a checkpoint is written): a resume may change them.
+RESULT_NEUTRAL = ("checkpoint_every",)
+# What ``mjx-biped resume DIR --set`` may change: the neutral fields, and ga.generations, the run's end
+# (its winner is then drawn from the last generations of the new end: ga.retarget).
+RESUME_SETTABLE = RESULT_NEUTRAL + ("ga.generations",)
+
+
+def differences(a: ExperimentConfig, b: ExperimentConfig, ignore: tuple[str, ...] = ()) -> list[str]:
+    """The flat keys whose values differ between two configs, less ``ignore``, as ``key (a -> b)``."""
+    fa, fb = flatten(a.to_dict()), flatten(b.to_dict())
+    return [f"{k} ({fa.get(k)!r} -> {fb.get(k)!r})" for k in sorted(set(fa) | set(fb))
+            if k not in ignore and fa.get(k) != fb.get(k)]
 
 
 # Sim fields the rollout reads from the model per world (sim.friction: geom_friction), so conditions that

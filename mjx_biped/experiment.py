@@ -79,17 +79,27 @@ class _Member:
         return int(self.state.generation) + 1
 
 
-def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str) -> _Member:
-    """Open one condition: from its checkpoint (``resume``; "auto": if there is one) or fresh."""
+def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
+                 log: Callable[[str], None] = print) -> _Member:
+    """Open one condition: from its checkpoint (``resume``; "auto": if there is one) or fresh.
+
+    Resuming falls back to the checkpoint before the last if the last is damaged (saying so in
+    ``log``), and moves the run's end to ``cfg.ga.generations`` if that differs (:func:`ga.retarget`).
+    """
     out = Path(out_dir)
-    ckpt = out / runs.CHECKPOINT
     k_init, k_ask = jax.random.split(jax.random.PRNGKey(cfg.seed))
-    if resume and ckpt.is_file():
-        _, state, curves, elapsed = store.load_checkpoint(ckpt, cfg)
+    if resume and runs.has_checkpoint(out):
+        _, (saved, state, curves, elapsed), elites = store.resume_point(out, cfg, log)
+        if int(state.generation) > cfg.ga.generations:
+            raise ConfigError(f"ga.generations: {cfg.ga.generations} is below generation {int(state.generation)}, "
+                              f"which {out} has reached (resume to {int(state.generation)} or more)")
+        if saved.ga.generations != cfg.ga.generations:
+            log(f"[{cfg.condition}] end moved from generation {saved.ga.generations} to {cfg.ga.generations} "
+                f"(the winner is drawn from the last {ga.n_winner_generations(cfg.ga)} generation(s) of the new end)")
+            state = ga.retarget(state, cfg.ga)
         curves = list(curves)
-        elites = store.load_elites(ckpt)
     elif resume is True:
-        raise CheckpointError(f"--resume: no checkpoint at {ckpt}")
+        raise CheckpointError(f"--resume: no checkpoint at {out / runs.CHECKPOINT}")
     else:
         if runs.holds_experiment(out):
             raise FileExistsError(f"--out {out}: already holds an experiment; use --resume or another directory")
@@ -122,7 +132,17 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     log = log or (lambda s: print(s, flush=True) if jax.process_index() == 0 else None)
     if len({c.ga.generations for c in cfgs}) != 1:
         raise ConfigError("ga.generations: conditions batched together must evolve for the same number of generations")
-    members = [_open_member(c, o, resume) for c, o in zip(cfgs, out_dirs)]
+    with contextlib.ExitStack() as locks:
+        for o in out_dirs:  # before anything is read: a second process writing there is refused
+            locks.enter_context(store.lock(Path(o)))
+        return _evolve_locked(cfgs, out_dirs, resume, log, stop_after, per_world_fields, time_limit, stall_timeout)
+
+
+def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str, log: Callable[[str], None],
+                   stop_after: int | None, per_world_fields: bool | None, time_limit: float | None,
+                   stall_timeout: float | None) -> list[ga.GAState]:
+    """:func:`evolve_group`, its directories locked."""
+    members = [_open_member(c, o, resume, log) for c, o in zip(cfgs, out_dirs)]
     meta = {"versions": runtime.versions()}
     t0 = time.perf_counter()
     ev = Evaluator(cfgs, per_world_fields)
@@ -209,7 +229,7 @@ def _generations(members: list[_Member], ev: Evaluator, n_gen: int, log: Callabl
                 + (f"  non-finite {nf}" if nf else "")
                 + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta)}")
             if done or stopping or gen % c.checkpoint_every == 0:
-                store.save_checkpoint(mb.out / runs.CHECKPOINT, c, mb.state, np.stack(mb.curves), mb.elapsed, mb.elites)
+                store.save_checkpoint(mb.out, c, mb.state, np.stack(mb.curves), mb.elapsed, mb.elites)
                 where["ckpt"][members.index(mb)] = gen
                 store.write_results(mb.out, c, mb.state, np.stack(mb.curves), meta, final=done)
         if dog is not None:

@@ -200,3 +200,31 @@ def tell(state: GAState, genomes: jax.Array, legs: jax.Array, fitness: jax.Array
         winner_fitness=pick(fitness[:, 0], state.winner_fitness),
         winner_generation=pick(jnp.full_like(state.winner_generation, gen), state.winner_generation),
     ), order
+
+
+def retarget(state: GAState, cfg: GAConfig) -> GAState:
+    """The state of a run continued to a new end, ``cfg.generations`` (``resume --set ga.generations=N``).
+
+    The winner is drawn from the last generations of the end (:func:`n_winner_generations`), so a new
+    end moves that window. What the checkpoint knows of it is kept: the old winner if its generation
+    lies in the new window, and the last evaluated generation's best (sorted first) if that one does;
+    an earlier generation of the window is not stored. The result is the winner of an uninterrupted
+    run to the new end whenever the new window starts after the last evaluated generation (extending
+    M to N generations with N - M >= the window, e.g. 2 -> 4), or when the best fitness never falls
+    within the window (elites kept with their outcome). The population is untouched: the GA's
+    generations do not depend on the end. A no-op for an unchanged end.
+    """
+    first = cfg.generations - n_winner_generations(cfg) + 1  # first generation of the new window
+    keep = state.winner_generation >= first
+    fit = jnp.where(keep, state.winner_fitness, -jnp.inf)
+    gen = jnp.where(keep, state.winner_generation, -1)
+    last_in = state.generation >= first
+    better = last_in & (state.fitness[:, 0] >= fit)
+    pick = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)
+    return GAState(
+        genomes=state.genomes, legs=state.legs, fitness=state.fitness, generation=state.generation,
+        winner_genome=pick(state.genomes[:, 0], state.winner_genome),
+        winner_legs=pick(state.legs[:, 0], state.winner_legs),
+        winner_fitness=pick(state.fitness[:, 0], fit).astype(jnp.float32),
+        winner_generation=pick(jnp.full_like(gen, state.generation), gen).astype(jnp.int32),
+    )

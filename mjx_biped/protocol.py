@@ -131,7 +131,7 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
                 log(f"[{', '.join(group)}] already complete")
                 continue
             cfgs = [condition_config(n, exp, scale, config_dir, overrides) for n in todo]
-            started = any((exp / n / "checkpoint.npz").is_file() for n in todo)
+            started = any(runs_store.has_checkpoint(exp / n) for n in todo)
             log(f"== {'resuming' if started else 'evolving'} {', '.join(todo)} ==")
             left = None if time_limit is None else time_limit - (time.perf_counter() - t0)
             if left is not None and left <= 0:

@@ -17,6 +17,12 @@ from .config import ConfigError, ExperimentConfig, from_dict
 
 # File names of an experiment directory (mjx_biped.store writes them).
 SUMMARY, CONFIG, CHECKPOINT = "summary.json", "config.json", "checkpoint.npz"
+# The checkpoint before the last one: a new checkpoint moves the last one here, so a damaged
+# checkpoint.npz (a full disk, a flipped bit) costs a few generations, not the run.
+CHECKPOINT_PREV = "checkpoint.prev.npz"
+CHECKPOINTS = (CHECKPOINT, CHECKPOINT_PREV)  # newest first: the order --resume tries them in
+CHECKPOINT_DAMAGED = "checkpoint.damaged.npz"  # a damaged last checkpoint, set aside (kept for a look) on resume
+LOCK = ".lock"  # held (flock) by the one process writing to an experiment directory; holds its pid
 CURVE, POPULATION, WINNER = "curve.csv", "population.npz", "winner.json"
 FALL_RATE = "fall_rate.json"
 CURVE_COLUMNS = ("generation", "best", "mean", "median", "worst", "fell", "nonfinite", "mean_steps")
@@ -34,7 +40,12 @@ def is_experiment(exp_dir: str | Path) -> bool:
 
 def holds_experiment(exp_dir: str | Path) -> bool:
     """Whether ``exp_dir`` already holds an experiment (finished or not)."""
-    return (Path(exp_dir) / SUMMARY).exists() or (Path(exp_dir) / CHECKPOINT).exists()
+    return any((Path(exp_dir) / f).exists() for f in (SUMMARY, *CHECKPOINTS))
+
+
+def has_checkpoint(exp_dir: str | Path) -> bool:
+    """Whether ``exp_dir`` holds a checkpoint to resume from (the last or the one before)."""
+    return any((Path(exp_dir) / f).is_file() for f in CHECKPOINTS)
 
 
 def is_finished_run(d: str | Path) -> bool:
@@ -93,6 +104,11 @@ def read_fall_rates(exp_dir: str | Path) -> np.ndarray:
 
 class CheckpointError(ValueError):
     """A checkpoint is corrupt, foreign, or belongs to another config."""
+
+
+class DamagedCheckpoint(CheckpointError):
+    """A checkpoint file is truncated or corrupt (not: it belongs to another config); --resume falls back
+    to the one before it."""
 
 
 class RunsError(ValueError):

@@ -14,7 +14,7 @@ for c in def def-lateral def-rough def-lateral-rough; do
   cfg=configs/$c.toml
   [ "$c" = def ] && cfg=configs/def.toml
   res=()
-  [ -f "$out/$c/checkpoint.npz" ] && res=(--resume)
+  { [ -f "$out/$c/checkpoint.npz" ] || [ -f "$out/$c/checkpoint.prev.npz" ]; } && res=(--resume)
   $mb evolve "$cfg" --out "$out/$c" "${res[@]}" "${limit[@]}" --set condition=\"$c\" --set runs=20 \
     --set ga.population="$pop" --set ga.generations="$gens" --set sim.lifetime="$life" --set checkpoint_every=1
 done

@@ -97,3 +97,81 @@ def test_configs_travel_as_package_data():
     assert protocol.CONFIG_DIR.parent == Path(protocol.__file__).resolve().parent
     patterns = tomllib.loads(Path("pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["mjx_biped"]
     assert all(any(fnmatch.fnmatch(f"configs/{n}", p) for p in patterns) for n in shipped)
+
+
+def test_random_bytes_are_refused_without_the_pickle_hint(tmp_path):
+    """numpy reads non-zip bytes as a pickle and suggests allow_pickle=True: never passed on."""
+    from mjx_biped import store
+
+    p = tmp_path / "checkpoint.npz"
+    p.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(store.DamagedCheckpoint) as e:
+        store.load_checkpoint(p)
+    assert "pickle" not in str(e.value)
+    p.write_bytes(b"\x93NUMPY" + bytes(100))  # a .npy header: numpy's own message, also not passed on
+    with pytest.raises(store.DamagedCheckpoint) as e:
+        store.load_checkpoint(p)
+    assert "pickle" not in str(e.value)
+    import numpy as np
+
+    np.savez(p, format=np.array([None], dtype=object))  # a zip whose member numpy would only unpickle
+    with pytest.raises(store.DamagedCheckpoint) as e:
+        store.load_checkpoint(p)
+    assert "pickle" not in str(e.value) and "array header is damaged" in str(e.value)
+
+
+def test_out_naming_a_file_is_refused(no_compute, tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    assert cli.main(["evolve", "configs/def.toml", "--out", str(f)]) == 2
+    assert f"--out {f}: is a file" in capsys.readouterr().err
+    assert cli.main(["evolve", "configs/def.toml", "--out", str(f / "sub")]) == 2
+    assert f"{f} is a file" in capsys.readouterr().err
+    assert cli.main(["reproduce", "--scale", "tiny", "--out", str(f)]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert cli.main(["resume", str(f)]) == 2
+    assert "is a file" in capsys.readouterr().err
+
+
+def test_init_weight_max_is_bounded_by_the_int32_draw(no_compute, capsys):
+    assert cli.main(["evolve", "configs/def.toml", "--set", "ga.init_weight_max=1e30", "--out", "/nonexistent/x"]) == 2
+    assert "ga.init_weight_max: 1e+30 is out of range [0.0, 10000000.0]" in capsys.readouterr().err
+    # The bound itself draws without overflow.
+    import jax
+
+    from mjx_biped import ga, genotype
+
+    cfg = config.resolve(overrides={"ga.init_weight_max": 1e7, "ga.population": 10})
+    s = ga.init(jax.random.PRNGKey(0), cfg.ga, 1, genotype.Layout())
+    assert float(abs(s.genomes).max()) <= 1e7
+
+
+def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
+    """The lock is an flock on DIR/.lock: held here by another open file, as a second process holds it."""
+    import fcntl
+
+    from mjx_biped import runs
+
+    out = tmp_path / "exp"
+    out.mkdir()
+    with open(out / runs.LOCK, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        f.write("4242")
+        f.flush()
+        assert cli.main(["evolve", "configs/def.toml", "--set", "ga.population=10", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}: another mjx-biped process is writing to it (pid 4242)" in err
+    assert not (out / "config.json").exists()
+
+
+def test_ctrl_c_stops_with_the_resume_command(tmp_path, capsys, monkeypatch):
+    from mjx_biped import experiment
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(experiment, "evolve", interrupted)
+    out = tmp_path / "exp"
+    assert cli.main(["evolve", "configs/def.toml", "--out", str(out)]) == cli.EXIT_INTERRUPTED == 130
+    err = capsys.readouterr().err
+    assert f"mjx-biped: stopped; continue with mjx-biped resume {out}" in err and "Traceback" not in err

@@ -174,3 +174,103 @@ def test_a_kill_after_the_last_checkpoint_is_finished_by_resume(tmp_path):
     for run in ("run_000", "run_001"):
         assert json.loads((out / run / "winner.json").read_text())["generation"] >= 0
         assert np.load(out / run / "population.npz")["genomes"].shape == (10, 114)
+
+
+def _same_results(a, b, runs=2):
+    """Whether two experiment directories hold the same final populations, curves, winners and summary runs."""
+    for r in range(runs):
+        pa, pb = (np.load(x / f"run_{r:03d}" / "population.npz") for x in (a, b))
+        assert all(np.array_equal(pa[k], pb[k]) for k in ("genomes", "body", "fitness"))
+        for f in ("curve.csv", "winner.json"):
+            assert (a / f"run_{r:03d}" / f).read_text() == (b / f"run_{r:03d}" / f).read_text(), f
+    sa, sb = (json.loads((x / "summary.json").read_text()) for x in (a, b))
+    assert sa["runs"] == sb["runs"] and sa["complete"] and sb["complete"]
+
+
+def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path, capsys):
+    import shutil
+
+    cfg = config.resolve(overrides={**TINY, "seed": 7})
+    experiment.evolve(cfg, tmp_path / "a", log=lambda s: None)
+    b, c = tmp_path / "b", tmp_path / "c"
+    experiment.evolve(cfg, b, log=lambda s: None, stop_after=1)  # checkpoints at 0 (now the previous) and 1
+    shutil.copytree(b, c)
+    ckpt, prev = b / "checkpoint.npz", b / "checkpoint.prev.npz"
+    assert int(store.load_checkpoint(prev, cfg)[1].generation) == 0
+    ckpt.write_bytes(ckpt.read_bytes()[: ckpt.stat().st_size // 2])  # truncated (a full disk)
+    assert cli.main(["resume", str(b)]) == 0
+    log = capsys.readouterr().out
+    assert f"resume: {ckpt}: not a readable mjx_biped checkpoint" in log
+    assert f"resuming from {prev} at generation 0" in log
+    assert (b / "checkpoint.damaged.npz").exists()  # set aside: the next rotation keeps the good one
+    _same_results(tmp_path / "a", b)
+    # A flipped byte in the middle: refused too, the previous one taken.
+    data = bytearray((c / "checkpoint.npz").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (c / "checkpoint.npz").write_bytes(bytes(data))
+    notes = []
+    path, loaded, _ = store.resume_point(c, cfg, notes.append)
+    assert path == c / "checkpoint.prev.npz" and int(loaded[1].generation) == 0
+    assert "checkpoint.npz" in notes[0] and "at generation 0" in notes[0]
+    # Contents changed in a way the archive itself cannot tell (its CRCs rewritten): the checksum does.
+    with np.load(c / "checkpoint.prev.npz") as z:
+        members = {k: np.array(z[k]) for k in z.files}
+    members["state.genomes"][0, 0, 0] += 0.01
+    np.savez(c / "checkpoint.npz", **members)
+    with pytest.raises(store.DamagedCheckpoint, match="checksum"):
+        store.load_checkpoint(c / "checkpoint.npz", cfg)
+    # Both damaged: one clear line, exit code 2, no traceback, no hint to unpickle.
+    (c / "checkpoint.prev.npz").write_bytes(b"PK\x03\x04" + bytes(50))
+    assert cli.main(["resume", str(c)]) == 2
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if x.startswith("mjx-biped: error:")]
+    assert len(lines) == 1 and lines[0].startswith("mjx-biped: error: --resume: no usable checkpoint")
+    assert "checkpoint.npz" in err and "checkpoint.prev.npz" in err
+    assert "Traceback" not in err and "allow_pickle" not in err and "pickle" not in err
+
+
+def test_resume_needs_only_the_directory(tmp_path, capsys):
+    toml = str(_toml(tmp_path))
+    full, part = tmp_path / "full", tmp_path / "part"
+    given = ["--seed", "3", "--set", "ga.mutation_scale=0.07"]
+    assert cli.main(["evolve", toml, *given, "--out", str(full)]) == 0
+    assert cli.main(["evolve", toml, *given, "--out", str(part), "--max-minutes", "0.0001"]) == cli.EXIT_STOPPED
+    capsys.readouterr()
+    # A --set that changes the results is refused, pointing at the directory-only command.
+    assert cli.main(["evolve", toml, "--set", "ga.mutation_scale=0.08", "--out", str(part), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "ga.mutation_scale (0.07 -> 0.08)" in err and f"resume needs only the directory: mjx-biped resume {part}" in err
+    assert cli.main(["resume", str(part), "--set", "ga.population=20"]) == 2
+    assert "--set ga.population: resume may change only checkpoint_every, ga.generations" in capsys.readouterr().err
+    # The directory alone (checkpoint_every changed: it changes no result) continues bit for bit.
+    assert cli.main(["resume", str(part), "--set", "checkpoint_every=2"]) == 0
+    _same_results(full, part)
+    assert json.loads((part / "config.json").read_text())["checkpoint_every"] == 2
+    # The README's line: the config file without the --set values it was started with.
+    assert cli.main(["evolve", toml, "--out", str(part), "--resume"]) == 0
+    assert f"resume: {part / 'config.json'} is the config" in capsys.readouterr().out
+    _same_results(full, part)
+
+
+def test_a_run_is_extended_to_more_generations(tmp_path, capsys):
+    from mjx_biped import ga
+
+    short = config.resolve(overrides={**TINY, "seed": 9, "ga.generations": 2})
+    long = config.resolve(overrides={**TINY, "seed": 9, "ga.generations": 4})
+    x, y = tmp_path / "x", tmp_path / "y"
+    experiment.evolve(short, x, log=lambda s: None)
+    state = store.load_checkpoint(x / "checkpoint.npz", short)[1]
+    same = ga.retarget(state, short.ga)  # an unchanged end changes nothing
+    assert all(np.array_equal(getattr(state, k), getattr(same, k)) for k in vars(state))
+    assert cli.main(["resume", str(x), "--set", "ga.generations=4"]) == 0
+    assert "end moved from generation 2 to 4" in capsys.readouterr().out
+    s = json.loads((x / "summary.json").read_text())
+    assert s["complete"] and s["generations_target"] == 4 and all(r["generations"] == 4 for r in s["runs"])
+    # 2 -> 4 moves the winner's window (the last 10 %: generation 4) past every generation evaluated
+    # before, so the extended run is the uninterrupted 4-generation run, winners included.
+    experiment.evolve(long, y, log=lambda s: None)
+    _same_results(y, x)
+    assert all(json.loads((x / f"run_{r:03d}" / "winner.json").read_text())["generation"] == 4 for r in range(2))
+    # Not below what was evaluated.
+    assert cli.main(["resume", str(x), "--set", "ga.generations=1"]) == 2
+    assert f"ga.generations: 1 is below generation 4, which {x} has reached" in capsys.readouterr().err
