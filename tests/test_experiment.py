@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -219,6 +220,12 @@ def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path, capsys):
     np.savez(c / "checkpoint.npz", **members)
     with pytest.raises(store.DamagedCheckpoint, match="checksum"):
         store.load_checkpoint(c / "checkpoint.npz", cfg)
+    # Arrays whose shapes do not fit the config (a consistent archive, checksum and all): refused.
+    _, st, curves, elapsed = store.load_checkpoint(c / "checkpoint.prev.npz", cfg)
+    (tmp_path / "d").mkdir()
+    store.save_checkpoint(tmp_path / "d", cfg, dataclasses.replace(st, genomes=st.genomes[:, :5]), curves, elapsed)
+    with pytest.raises(store.DamagedCheckpoint, match=r"state.genomes \(2, 5, 114\) \(expected \(2, 10, 114\)\)"):
+        store.load_checkpoint(tmp_path / "d" / "checkpoint.npz", cfg)
     # Both damaged: one clear line, exit code 2, no traceback, no hint to unpickle.
     (c / "checkpoint.prev.npz").write_bytes(b"PK\x03\x04" + bytes(50))
     assert cli.main(["resume", str(c)]) == 2
@@ -262,6 +269,11 @@ def test_a_run_is_extended_to_more_generations(tmp_path, capsys):
     state = store.load_checkpoint(x / "checkpoint.npz", short)[1]
     same = ga.retarget(state, short.ga)  # an unchanged end changes nothing
     assert all(np.array_equal(getattr(state, k), getattr(same, k)) for k in vars(state))
+    # A winner of generation 2 better than anything to come: outside the new end's window, it must go.
+    ckpt = x / "checkpoint.npz"
+    _, st, curves, elapsed = store.load_checkpoint(ckpt, short)
+    store.save_checkpoint(x, short, dataclasses.replace(st, winner_fitness=st.winner_fitness + 1e6), curves,
+                          elapsed, store.load_elites(ckpt))
     assert cli.main(["resume", str(x), "--set", "ga.generations=4"]) == 0
     assert "end moved from generation 2 to 4" in capsys.readouterr().out
     s = json.loads((x / "summary.json").read_text())
