@@ -162,6 +162,17 @@ def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"--out {out}: another mjx-biped process is writing to it (pid 4242)" in err
     assert not (out / "config.json").exists()
+    # The holder writes its own pid; the lock ends with the block.
+    import os
+
+    from mjx_biped import store
+
+    with store.lock(out):
+        with pytest.raises(runs.RunsError, match=f"pid {os.getpid()}"):
+            with store.lock(out):
+                pass
+    with store.lock(out):
+        pass
 
 
 def test_ctrl_c_stops_with_the_resume_command(tmp_path, capsys, monkeypatch):

@@ -286,3 +286,30 @@ def test_a_run_is_extended_to_more_generations(tmp_path, capsys):
     # Not below what was evaluated.
     assert cli.main(["resume", str(x), "--set", "ga.generations=1"]) == 2
     assert f"ga.generations: 1 is below generation 4, which {x} has reached" in capsys.readouterr().err
+
+
+def test_ctrl_c_between_the_checkpoint_moves_loses_nothing(tmp_path, capsys, monkeypatch):
+    """Ctrl-C after the last checkpoint became the previous one, before the new one took its place:
+    exit code 130 with the command that continues, which falls back to the previous one."""
+    toml = str(_toml(tmp_path))
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    assert cli.main(["evolve", toml, "--seed", "4", "--out", str(full)]) == 0
+    real, moves = store.os.replace, []
+
+    def replace(src, dst):
+        if str(dst).endswith("checkpoint.npz"):
+            moves.append(dst)
+            if len(moves) == 3:  # generation 2's checkpoint: generation 1's is already checkpoint.prev.npz
+                raise KeyboardInterrupt
+        real(src, dst)
+
+    monkeypatch.setattr(store.os, "replace", replace)
+    assert cli.main(["evolve", toml, "--seed", "4", "--out", str(cut)]) == cli.EXIT_INTERRUPTED
+    monkeypatch.setattr(store.os, "replace", real)
+    err = capsys.readouterr().err
+    assert f"stopped; continue with mjx-biped resume {cut}" in err and "Traceback" not in err
+    assert not (cut / "checkpoint.npz").exists()
+    assert cli.main(["resume", str(cut)]) == 0
+    assert f"{cut / 'checkpoint.npz'}: missing; resuming from {cut / 'checkpoint.prev.npz'} at generation 1" \
+        in capsys.readouterr().out
+    _same_results(full, cut)
