@@ -143,10 +143,10 @@ from mjx_biped import runtime
 runtime.configure(sys.argv[2])
 from mjx_biped import config, evaluator, experiment, store
 real = store.atomic_write
-def write(path, data):  # kill -9 the moment the final results start, after the last checkpoint
+def write(path, data, **kw):  # kill -9 the moment the final results start, after the last checkpoint
     if path.name == "winner.json":
         os.kill(os.getpid(), signal.SIGKILL)
-    real(path, data)
+    real(path, data, **kw)
 store.atomic_write = write
 experiment.evolve(config.resolve(overrides={overrides!r}), sys.argv[1])
 """
