@@ -343,6 +343,9 @@ def _resume(args) -> int:
 
 def _run_evolve(cfg: ExperimentConfig, out: Path, args) -> int:
     """Evolve (or continue) ``cfg`` into ``out``; exit code 0 when finished, EXIT_STOPPED when stopped."""
+    if args.resume and _finished(out, cfg):
+        print(f"{out}: already complete (generation {cfg.ga.generations} of {cfg.ga.generations}); nothing to do")
+        return 0
     from . import runtime
 
     runtime.configure()
@@ -353,6 +356,15 @@ def _run_evolve(cfg: ExperimentConfig, out: Path, args) -> int:
                stall_timeout=_stall_seconds(args.stall_minutes))
     print(xla.summary())
     return 0 if runs.read_summary(out).get("complete") else EXIT_STOPPED
+
+
+def _finished(out: Path, cfg: ExperimentConfig) -> bool:
+    """Whether ``out`` holds the finished results of ``cfg``'s end (a resume has nothing to do)."""
+    try:
+        s = runs.read_summary(out)
+        return bool(s.get("complete")) and s.get("generations_target") == cfg.ga.generations
+    except runs.RunsError:
+        return False
 
 
 def _continue_hint(args) -> str:

@@ -255,7 +255,8 @@ def test_resume_needs_only_the_directory(tmp_path, capsys):
     assert json.loads((part / "config.json").read_text())["checkpoint_every"] == 2
     # The README's line: the config file without the --set values it was started with.
     assert cli.main(["evolve", toml, "--out", str(part), "--resume"]) == 0
-    assert f"resume: {part / 'config.json'} is the config" in capsys.readouterr().out
+    log = capsys.readouterr().out
+    assert f"resume: {part / 'config.json'} is the config" in log and f"{part}: already complete" in log
     _same_results(full, part)
 
 
