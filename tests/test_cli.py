@@ -146,6 +146,10 @@ def test_init_weight_max_is_bounded_by_the_int32_draw(no_compute, capsys):
     assert float(abs(s.genomes).max()) <= 1e7
 
 
+# Were the lock broken, these tests would evolve: a second's worth, not the paper's condition.
+_SMALL = ["--runs", "1", "--set", "ga.population=10", "--set", "ga.generations=0", "--set", "sim.lifetime=0.05"]
+
+
 def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
     """The lock is an flock on DIR/.lock: held here by another open file, as a second process holds it."""
     import fcntl
@@ -158,7 +162,7 @@ def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         f.write("4242")
         f.flush()
-        assert cli.main(["evolve", "configs/def.toml", "--set", "ga.population=10", "--out", str(out)]) == 2
+        assert cli.main(["evolve", "configs/def.toml", *_SMALL, "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert f"--out {out}: another mjx-biped process is writing to it (pid 4242)" in err
     assert not (out / "config.json").exists()
@@ -186,3 +190,28 @@ def test_ctrl_c_stops_with_the_resume_command(tmp_path, capsys, monkeypatch):
     assert cli.main(["evolve", "configs/def.toml", "--out", str(out)]) == cli.EXIT_INTERRUPTED == 130
     err = capsys.readouterr().err
     assert f"mjx-biped: stopped; continue with mjx-biped resume {out}" in err and "Traceback" not in err
+
+
+def test_the_lock_holds_across_processes(tmp_path, capsys):
+    """A real second process holding the directory: refused naming its pid; free again once it ends."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "exp"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from mjx_biped import store\n"
+         "with store.lock(Path(sys.argv[1])):\n    print('locked', flush=True); time.sleep(120)", str(out)],
+        stdout=subprocess.PIPE, text=True, cwd=root, env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert cli.main(["evolve", "configs/def.toml", *_SMALL, "--out", str(out)]) == 2
+        assert f"--out {out}: another mjx-biped process is writing to it (pid {holder.pid})" in capsys.readouterr().err
+    finally:
+        holder.kill()
+        holder.wait()
+    from mjx_biped import store
+
+    with store.lock(out):  # the kernel released it with the process
+        pass
