@@ -216,6 +216,9 @@ def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path, capsys):
     # Contents changed in a way the archive itself cannot tell (its CRCs rewritten): the checksum does.
     with np.load(c / "checkpoint.prev.npz") as z:
         members = {k: np.array(z[k]) for k in z.files}
+    # A checkpoint written before the checksum existed (same format name) still loads.
+    np.savez(c / "old.npz", **{k: v for k, v in members.items() if k != "checksum"})
+    assert int(store.load_checkpoint(c / "old.npz", cfg)[1].generation) == 0
     members["state.genomes"][0, 0, 0] += 0.01
     np.savez(c / "checkpoint.npz", **members)
     with pytest.raises(store.DamagedCheckpoint, match="checksum"):
