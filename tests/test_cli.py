@@ -101,3 +101,121 @@ def test_configs_travel_as_package_data():
     assert protocol.CONFIG_DIR.parent == Path(protocol.__file__).resolve().parent
     patterns = tomllib.loads(Path("pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["mjx_biped"]
     assert all(any(fnmatch.fnmatch(f"configs/{n}", p) for p in patterns) for n in shipped)
+
+
+def test_random_bytes_are_refused_without_the_pickle_hint(tmp_path):
+    """numpy reads non-zip bytes as a pickle and suggests allow_pickle=True: never passed on."""
+    from mjx_biped import store
+
+    p = tmp_path / "checkpoint.npz"
+    p.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(store.DamagedCheckpoint) as e:
+        store.load_checkpoint(p)
+    assert "pickle" not in str(e.value)
+    p.write_bytes(b"\x93NUMPY" + bytes(100))  # a .npy header: numpy's own message, also not passed on
+    with pytest.raises(store.DamagedCheckpoint) as e:
+        store.load_checkpoint(p)
+    assert "pickle" not in str(e.value)
+    import numpy as np
+
+    np.savez(p, format=np.array([None], dtype=object))  # a zip whose member numpy would only unpickle
+    with pytest.raises(store.DamagedCheckpoint) as e:
+        store.load_checkpoint(p)
+    assert "pickle" not in str(e.value) and "array header is damaged" in str(e.value)
+
+
+def test_out_naming_a_file_is_refused(no_compute, tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    assert cli.main(["evolve", "configs/def.toml", "--out", str(f)]) == 2
+    assert f"--out {f}: is a file" in capsys.readouterr().err
+    assert cli.main(["evolve", "configs/def.toml", "--out", str(f / "sub")]) == 2
+    assert f"{f} is a file" in capsys.readouterr().err
+    assert cli.main(["reproduce", "--scale", "tiny", "--out", str(f)]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert cli.main(["resume", str(f)]) == 2
+    assert "is a file" in capsys.readouterr().err
+
+
+def test_init_weight_max_is_bounded_by_the_int32_draw(no_compute, capsys):
+    assert cli.main(["evolve", "configs/def.toml", "--set", "ga.init_weight_max=1e30", "--out", "/nonexistent/x"]) == 2
+    assert "ga.init_weight_max: 1e+30 is out of range [0.0, 10000000.0]" in capsys.readouterr().err
+    # The bound itself draws without overflow.
+    import jax
+
+    from mjx_biped import ga, genotype
+
+    cfg = config.resolve(overrides={"ga.init_weight_max": 1e7, "ga.population": 10})
+    s = ga.init(jax.random.PRNGKey(0), cfg.ga, 1, genotype.Layout())
+    assert float(abs(s.genomes).max()) <= 1e7
+
+
+# Were the lock broken, these tests would evolve: a second's worth, not the paper's condition.
+_SMALL = ["--runs", "1", "--set", "ga.population=10", "--set", "ga.generations=0", "--set", "sim.lifetime=0.05"]
+
+
+def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
+    """The lock is an flock on DIR/.lock: held here by another open file, as a second process holds it."""
+    import fcntl
+
+    from mjx_biped import runs
+
+    out = tmp_path / "exp"
+    out.mkdir()
+    with open(out / runs.LOCK, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        f.write("4242")
+        f.flush()
+        assert cli.main(["evolve", "configs/def.toml", *_SMALL, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}: another mjx-biped process is writing to it (pid 4242)" in err
+    assert not (out / "config.json").exists()
+    # The holder writes its own pid; the lock ends with the block.
+    import os
+
+    from mjx_biped import store
+
+    with store.lock(out):
+        with pytest.raises(runs.RunsError, match=f"pid {os.getpid()}"):
+            with store.lock(out):
+                pass
+    with store.lock(out):
+        pass
+
+
+def test_ctrl_c_stops_with_the_resume_command(tmp_path, capsys, monkeypatch):
+    from mjx_biped import experiment
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(experiment, "evolve", interrupted)
+    out = tmp_path / "exp"
+    assert cli.main(["evolve", "configs/def.toml", "--out", str(out)]) == cli.EXIT_INTERRUPTED == 130
+    err = capsys.readouterr().err
+    assert f"mjx-biped: stopped; continue with mjx-biped resume {out}" in err and "Traceback" not in err
+
+
+def test_the_lock_holds_across_processes(tmp_path, capsys):
+    """A real second process holding the directory: refused naming its pid; free again once it ends."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "exp"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from mjx_biped import store\n"
+         "with store.lock(Path(sys.argv[1])):\n    print('locked', flush=True); time.sleep(120)", str(out)],
+        stdout=subprocess.PIPE, text=True, cwd=root, env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert cli.main(["evolve", "configs/def.toml", *_SMALL, "--out", str(out)]) == 2
+        assert f"--out {out}: another mjx-biped process is writing to it (pid {holder.pid})" in capsys.readouterr().err
+    finally:
+        holder.kill()
+        holder.wait()
+    from mjx_biped import store
+
+    with store.lock(out):  # the kernel released it with the process
+        pass
