@@ -51,7 +51,8 @@ def _parser() -> argparse.ArgumentParser:
     w = sub.add_parser("sweep", help="evolve every point of a parameter grid (batched by compiled program) and analyse it")
     w.add_argument("config", help="experiment file, e.g. configs/sq.toml")
     w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
-                   help="a swept config field: values, or the range KEY=A:B:N (N values from A to B); repeatable, the grid is their product")
+                   help="a swept config field: values, or the range KEY=A:B:N (N values from A to B); "
+                        "repeatable, the grid is their product")
     w.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field at every point (repeatable)")
     w.add_argument("--runs", type=int, help="independent runs per point (overrides the file)")
@@ -71,7 +72,8 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", help="output directory (default: the run directory)")
     pc = sub.add_parser("bench-physics", help="admissibility of fast solver settings: fitness ranks vs a reference")
     pc.add_argument("exp_dir", help="a finished (short) evolution whose final populations supply the genomes")
-    pc.add_argument("--settings", nargs="+", default=["2/4", "3/6", "4/8"], help="iterations/ls_iterations to test, on MJX-JAX (3/6) or MJX-Warp (warp:3/6)")
+    pc.add_argument("--settings", nargs="+", default=["2/4", "3/6", "4/8"],
+                    help="iterations/ls_iterations to test, on MJX-JAX (3/6) or MJX-Warp (warp:3/6)")
     pc.add_argument("--reference", default="8/16", help="high-accuracy setting (default 8/16)")
     pc.add_argument("--floor", metavar="SETTING",
                     help="a more accurate setting (e.g. 16/32): admissible = rho within 0.05 of rho(reference, floor)")
@@ -379,8 +381,8 @@ def _continue_hint(args) -> str:
     return "the same command with --resume"
 
 
-COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze, "render": _render,
-            "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
+COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze,
+            "render": _render, "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
 # What a user's input can be refused with: printed as one line, exit code 2, no traceback.
 USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, FileExistsError, NotADirectoryError)
 RESUMABLE = ("evolve", "resume", "reproduce", "sweep")  # the commands that checkpoint

@@ -260,7 +260,8 @@ def _check(key: str, f: dataclasses.Field, value: Any) -> Any:
         raise ConfigError(f"{key}: {value!r} is not one of {', '.join(meta['choices'])}")
     lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
-        rng = f"({lo}, {hi if hi is not None else 'inf'}]" if meta.get("lo_open") else f"[{lo}, {hi if hi is not None else 'inf'}]"
+        top = hi if hi is not None else "inf"
+        rng = f"({lo}, {top}]" if meta.get("lo_open") else f"[{lo}, {top}]"
         raise ConfigError(f"{key}: {value!r} is out of range {rng}")
     if hi is not None and value > hi:
         lb = "(" if meta.get("lo_open") else "["

@@ -291,7 +291,8 @@ def write_results(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curve
         write_json(run_dir / runs.CONFIG, {"config": cfg.to_dict(), "run": r, **meta})
         rows.append({"run": r, "winner_fitness": winner["fitness"] if final else None,
                      "winner_generation": winner["generation"] if final else None,
-                     **({"winner_leg_multiplier": winner["body"][genotype.LEG_MULTIPLIER] if final else None} if cfg.body.leg_gene else {}),
+                     **({"winner_leg_multiplier": winner["body"][genotype.LEG_MULTIPLIER] if final else None}
+                        if cfg.body.leg_gene else {}),
                      "best_fitness": float(np.nanmax(curves[:, r, 1])),
                      "generations": int(curves[-1, r, 0])})
     write_json(out_dir / runs.SUMMARY, {
