@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Tiny evolutions of three conditions (def, sq-r with the leg gene, the lateral body) from two source
+# trees, compared file by file (JSON without timing/version keys, CSV bytes, every NPZ array), to show
+# that a refactor changes no result:  scripts/bit_identity.sh OLD_TREE NEW_TREE [OUT]
+# (e.g. OLD_TREE = a `git worktree add --detach /tmp/old <commit>`). CPU only; ~5 min per tree.
+set -euo pipefail
+old=${1:?old tree} new=${2:?new tree} out=${3:-/tmp/bit-identity}
+py=${PYTHON:-$(cd "$(dirname "$0")/.." && pwd)/.venv/bin/python}
+for side in old new; do
+  tree=${!side}
+  rm -rf "$out/$side"
+  (cd "$tree" && export PYTHONPATH=$tree JAX_PLATFORMS=cpu &&
+   "$py" -m mjx_biped.cli evolve configs/def.toml --runs 2 --set ga.population=8 --set ga.generations=3 \
+       --set sim.lifetime=0.5 --out "$out/$side/def" &&
+   "$py" -m mjx_biped.cli evolve configs/sq-r.toml --runs 2 --set ga.population=8 --set ga.generations=3 \
+       --set sim.lifetime=0.5 --out "$out/$side/sq-r" &&
+   "$py" -m mjx_biped.cli evolve configs/def-lateral.toml --runs 1 --set ga.population=8 --set ga.generations=2 \
+       --set sim.lifetime=0.3 --out "$out/$side/lat") > "$out/$side.log" 2>&1
+done
+"$py" - "$out/old" "$out/new" <<'PY'
+import json, sys
+from pathlib import Path
+import numpy as np
+a, b = Path(sys.argv[1]), Path(sys.argv[2])
+skip = {"elapsed", "wall_s", "versions", "device", "started", "date"}
+def clean(o):
+    if isinstance(o, dict): return {k: clean(v) for k, v in o.items() if k not in skip}
+    if isinstance(o, list): return [clean(v) for v in o]
+    return o
+n = bad = 0
+for fa in sorted(p for p in a.rglob("*") if p.is_file() and p.name != ".lock"):
+    fb, n = b / fa.relative_to(a), n + 1
+    if not fb.exists():
+        same = False
+    elif fa.suffix == ".json":
+        same = clean(json.loads(fa.read_text())) == clean(json.loads(fb.read_text()))
+    elif fa.suffix == ".npz":
+        za, zb = np.load(fa), np.load(fb)
+        keys = [k for k in za.files if k not in ("elapsed", "checksum")]
+        same = all(k in zb.files and np.array_equal(za[k], zb[k]) for k in keys)
+    else:
+        same = fa.read_bytes() == fb.read_bytes()
+    if not same:
+        bad += 1
+        print("DIFFERS", fa.relative_to(a))
+print(f"{n} files compared, {bad} differ")
+sys.exit(1 if bad else 0)
+PY
