@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,14 +102,21 @@ def cross_weights(genomes: np.ndarray, layout: genotype.Layout) -> np.ndarray:
 
 
 def load_condition(exp_dir: Path, name: str) -> Condition | None:
+    """The finished condition ``exp_dir/name``; None if it is absent (no summary.json) or still in progress.
+
+    A condition that is there but cannot be read (a truncated summary.json, a run's curve.csv missing
+    or unparsable, a finished run's winner.json unreadable) raises :class:`~mjx_biped.runs.RunsError`
+    naming the file: it is not reported as missing.
+    """
     d = exp_dir / name
-    try:
-        winners = runs_store.read_winners(d)
-        summary = runs_store.read_summary(d)
-        curves = runs_store.read_curves(d)
-        cfg = runs_store.read_config(d)
-    except (runs_store.RunsError, OSError, KeyError, ValueError):
+    if not (d / runs_store.SUMMARY).is_file():
         return None
+    summary = runs_store.read_summary(d)
+    curves = runs_store.read_curves(d)  # an in-progress condition has its curves too
+    if not summary.get("complete"):
+        return None
+    winners = runs_store.read_winners(d)
+    cfg = runs_store.read_config(d)
     return Condition(
         name=name,
         winners=np.array([w["fitness"] for w in winners], float),
@@ -172,13 +180,14 @@ def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
         present = [n for n in names if n in conds]
         if not present:
             continue
-        fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(present), 4))
+        width = max(4.0, 1.6 + 1.3 * len(present))
+        fig, ax = plt.subplots(figsize=(width, 4))
         ax.boxplot([conds[n].winners for n in present], tick_labels=present)
         ax.set_ylabel("winner fitness: distance along +x (m)")
-        ax.set_title(title, fontsize=10)
+        ax.set_title(textwrap.fill(title, 30), fontsize=10)  # two lines where the figure is narrow
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()
-        fig.savefig(out / f"{fig_id}.png", dpi=120)
+        fig.savefig(out / f"{fig_id}.png", dpi=120, bbox_inches="tight")
         plt.close(fig)
         made.append(f"{fig_id}.png")
     for fig_id, names, title in (("fig6_curves", ("def", "sq", "bt"), "Mean best fitness over generations (Fig. 6)"),
@@ -201,7 +210,7 @@ def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
         ax.legend()
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        fig.savefig(out / f"{fig_id}.png", dpi=120)
+        fig.savefig(out / f"{fig_id}.png", dpi=120, bbox_inches="tight")
         plt.close(fig)
         made.append(f"{fig_id}.png")
     return made
@@ -270,14 +279,96 @@ def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
     return lines
 
 
-def analyze(exp_dir: str | Path) -> dict:
-    """Write REPORT.md, stats.json, weights.json and the figures into ``exp_dir``."""
+def _experiment_curves(curves: np.ndarray, name: str, out: Path) -> str:
+    """curves.png: each run's best-of-generation curve and their mean."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    g = np.arange(curves.shape[1])
+    for r, c in enumerate(curves):
+        ax.plot(g, c, lw=0.8, alpha=0.5, label="runs" if r == 0 else None)
+    ax.plot(g, curves.mean(0), lw=2.0, color="black", label=f"mean of {curves.shape[0]} runs")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("best fitness (m)")
+    ax.set_title(f"{name}: best fitness over generations", fontsize=10)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return "curves.png"
+
+
+def analyze_experiment(exp_dir: str | Path) -> dict:
+    """REPORT.md, stats.json and curves.png of one experiment directory (one condition, finished or not)."""
     exp = Path(exp_dir)
+    s = runs_store.read_summary(exp)
+    cfg = runs_store.read_config(exp)
+    curves = runs_store.read_curves(exp)
+    gen, target = runs_store.progress(exp)
+    complete = bool(s.get("complete"))
+    name = str(s.get("condition", cfg.condition))
+    leg_gene = cfg.body.leg_gene
+    winners = runs_store.read_winners(exp) if complete else []
+    fit = np.array([w["fitness"] for w in winners], float)
+    rec = {"condition": name, "complete": complete, "runs": len(runs_store.summary_runs(exp, s)),
+           "generation": gen, "generations_target": target,
+           "winners": [{"run": r, "fitness": w["fitness"], "generation": w.get("generation"),
+                        **({"leg_multiplier": w["body"][genotype.LEG_MULTIPLIER]} if leg_gene else {})}
+                       for r, w in enumerate(winners)],
+           "winner_median": float(np.median(fit)) if fit.size else None,
+           "winner_min": float(fit.min()) if fit.size else None, "winner_max": float(fit.max()) if fit.size else None,
+           "curve_final_mean": float(curves[:, -1].mean())}
+    (exp / "stats.json").write_text(json.dumps(rec, indent=2) + "\n")
+    figure = _experiment_curves(curves, name, exp)
+    v = s.get("versions", {})
+    lines = [f"# Experiment report: {name}", "",
+             f"Experiment directory: `{exp}`. Regenerate with `mjx-biped analyze {exp}`.", "",
+             f"Condition `{name}`: {'lateral ' if cfg.body.lateral else ''}{cfg.body.morphology} body"
+             f"{' with the leg gene' if leg_gene else ''}, {cfg.sim.terrain} ground, {cfg.controller.inputs} inputs; "
+             f"{cfg.ga.population} walkers x {target} generations x {cfg.sim.lifetime} s; {cfg.runs} run(s); "
+             f"preset `{cfg.ga.preset}`; seed {cfg.seed}; device {v.get('device', '?')}; "
+             f"jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}.", "",
+             f"Status: {'complete' if complete else 'in progress'}, generation {gen} of {target}.", ""]
+    if winners:
+        lines += ["## Winners", "",
+                  "| run | fitness | generation |" + (" leg multiplier |" if leg_gene else ""),
+                  "|---|---|---|" + ("---|" if leg_gene else "")]
+        for w in rec["winners"]:
+            lines.append(f"| {w['run']} | {w['fitness']:.3f} | {_fmt(w['generation'], 'd')} |"
+                         + (f" {w['leg_multiplier']:.3f} |" if leg_gene else ""))
+        lines += ["", f"Winner fitness: median {rec['winner_median']:.3f}, min {rec['winner_min']:.3f}, "
+                  f"max {rec['winner_max']:.3f} (m along +x).", ""]
+    else:
+        lines += ["No winners yet (the experiment is not finished); best fitness so far, run by run: "
+                  + ", ".join(f"{c.max():.3f}" for c in curves) + ".", ""]
+    lines += ["## Figures", "", f"![{figure}]({figure})", ""]
+    (exp / "REPORT.md").write_text("\n".join(lines))
+    return {"experiment": name, **rec, "figures": [figure]}
+
+
+def analyze(exp_dir: str | Path) -> dict:
+    """Write REPORT.md, stats.json, weights.json and the figures into ``exp_dir``.
+
+    ``exp_dir`` is a protocol directory (one sub-directory per condition) or one experiment (its
+    summary.json at the top: :func:`analyze_experiment`).
+    """
+    exp = Path(exp_dir)
+    if (exp / runs_store.SUMMARY).exists():
+        return analyze_experiment(exp)
+    if runs_store.holds_experiment(exp):
+        raise runs_store.RunsError(f"{exp}: an experiment without summary.json yet (nothing to analyze)")
     conds = {n: c for n in CONDITIONS if (c := load_condition(exp, n)) is not None}
     missing = [n for n in CONDITIONS if n not in conds]
     paper_conds = dict(conds)
     extras = {n: c for n in other_conditions(exp) if (c := load_condition(exp, n)) is not None}
     conds.update(extras)
+    if not conds and not any((exp / n / runs_store.SUMMARY).is_file() for n in CONDITIONS):
+        raise runs_store.RunsError(f"{exp}: no experiment, protocol condition or sweep found (no summary.json "
+                                   "at the top or in a condition directory)")
     comparisons = compare(paper_conds)
     beyond = [{"comparison": f"{n} vs def (two-tailed)", "condition": n, "baseline": "def",
                **two_tailed(c.winners, conds["def"].winners)} for n, c in extras.items() if "def" in conds]
@@ -320,8 +411,8 @@ def analyze(exp_dir: str | Path) -> dict:
     for r in comparisons:
         n = f"{r.get('n1', '–')}, {r.get('n2', '–')}"
         lines.append(f"| {r['comparison']} | {n} | {_fmt(r['U'], 'g')} | {_fmt(r['p'], '.4g')} | {_fmt(r['A12'], '.3f')} | "
-                     f"{r['paper_U']} | {r['paper_p']:.4g} |"
-                     + ("" if r["U"] is not None else f" missing: {', '.join(r['missing'])}"))
+                     f"{r['paper_U']} | {r['paper_p']:.4g}"
+                     + ("" if r["U"] is not None else f" (missing: {', '.join(r['missing'])})") + " |")
     lines += ["", "## Mean absolute input weights of the winners (Fig. 12)", "",
               "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in paper_conds) + " |",
               "|---|" + "---|---|" * len(paper_conds)]

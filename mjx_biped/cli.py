@@ -230,6 +230,13 @@ def _analyze(args) -> int:
     if args.baseline is not None:
         return _error(f"--baseline: {args.dir} is not a sweep directory (no sweep.json)")
     res = analysis.analyze(args.dir)
+    if "experiment" in res:  # one experiment directory
+        status = "complete" if res["complete"] else "in progress"
+        med = "" if res["winner_median"] is None else f", winner median {res['winner_median']:.3f}"
+        print(f"experiment {res['experiment']}: {status}, generation {res['generation']} of {res['generations_target']}, "
+              f"{res['runs']} run(s){med}")
+        print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json and {', '.join(res['figures'])}")
+        return 0
     print(f"conditions: {', '.join(res['conditions']) or 'none'}; missing: {', '.join(res['missing']) or 'none'}")
     print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json, weights.json and {len(res['figures'])} figures")
     return 0

@@ -120,9 +120,12 @@ def read_summary(exp_dir: str | Path) -> dict:
     if not p.is_file():
         raise RunsError(f"{exp_dir}: no summary.json (not an mjx_biped experiment directory)")
     try:
-        return json.loads(p.read_text())
-    except json.JSONDecodeError as e:
+        s = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise RunsError(f"{p}: unreadable ({e})") from e
+    if not isinstance(s, dict):
+        raise RunsError(f"{p}: unreadable (not a JSON object)")
+    return s
 
 
 def progress(exp_dir: str | Path) -> tuple[int, int]:
@@ -153,7 +156,7 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     if not s.get("complete"):
         gen, target = progress(exp_dir)
         raise RunsError(f"{exp_dir}: experiment is not finished (generation {gen} of {target})")
-    runs = sorted(s["runs"], key=lambda r: r["run"])
+    runs = summary_runs(exp_dir, s)
     if n_runs is not None and len(runs) < n_runs:
         raise RunsError(f"{exp_dir}: has {len(runs)} runs, {n_runs} needed (one winner per run)")
     expected = layout(exp_dir).genome_size
@@ -164,18 +167,40 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
             w = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise RunsError(f"{p}: missing or unreadable ({e})") from e
+        if not isinstance(w, dict) or not isinstance(w.get("fitness"), (int, float)) or "body" not in w:
+            raise RunsError(f"{p}: not a winner record (fitness, genome, body)")
         if len(w.get("genome", [])) != expected:
             raise RunsError(f"{p}: genome has {len(w.get('genome', []))} genes, expected {expected}")
         out.append(w)
     return out
 
 
+def summary_runs(exp_dir: str | Path, s: dict | None = None) -> list[dict]:
+    """The per-run records of an experiment's summary.json, in run order (RunsError if it has none)."""
+    s = read_summary(exp_dir) if s is None else s
+    try:
+        return sorted(s["runs"], key=lambda r: int(r["run"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise RunsError(f"{Path(exp_dir) / SUMMARY}: lacks the runs ({e!r})") from e
+
+
+def read_curve(p: str | Path) -> list[float]:
+    """The best-of-generation column of one run's curve.csv (RunsError naming the file if it cannot be read)."""
+    try:
+        with open(p) as f:
+            best = [float(row["best"]) for row in csv.DictReader(f)]
+    except (OSError, KeyError, TypeError, ValueError, csv.Error) as e:
+        raise RunsError(f"{p}: missing or unreadable ({e!r})") from e
+    if not best:
+        raise RunsError(f"{p}: no generations (empty or header only)")
+    return best
+
+
 def read_curves(exp_dir: str | Path) -> np.ndarray:
     """(runs, generations+1) best-of-generation fitness of every run."""
-    s = read_summary(exp_dir)
-    curves = []
-    for r in sorted(s["runs"], key=lambda r: r["run"]):
-        with open(run_dir(exp_dir, r['run']) / CURVE) as f:
-            curves.append([float(row["best"]) for row in csv.DictReader(f)])
+    rows = summary_runs(exp_dir)
+    if not rows:
+        raise RunsError(f"{Path(exp_dir) / SUMMARY}: lists no runs")
+    curves = [read_curve(run_dir(exp_dir, r["run"]) / CURVE) for r in rows]
     n = min(len(c) for c in curves)
     return np.array([c[:n] for c in curves])

@@ -177,3 +177,133 @@ def test_progress_of_an_unfinished_experiment(tmp_path):
     (tmp_path / "summary.json").write_text(json.dumps({"complete": False}))
     with pytest.raises(runs.RunsError, match="lacks"):
         runs.progress(tmp_path)
+
+
+def _fake_experiment(d, fits, gens=3, complete=True, condition="def", leg_gene=False):
+    """An experiment directory with the files mjx_biped.runs reads (no simulation)."""
+    from mjx_biped import config
+
+    cfg = config.from_dict({"condition": condition, "runs": len(fits), "body": {"leg_gene": leg_gene},
+                            "ga": {"generations": gens}})
+    d.mkdir(parents=True)
+    (d / runs.CONFIG).write_text(json.dumps(cfg.to_dict()))
+    rows = []
+    for r, f in enumerate(fits):
+        rd = runs.run_dir(d, r)
+        rd.mkdir()
+        (rd / runs.CURVE).write_text(",".join(runs.CURVE_COLUMNS) + "\n" + "".join(
+            f"{g},{f * (g + 1) / (gens + 1):.4f},0,0,0,0,0,1\n" for g in range(gens + 1)))
+        body = [1.0] * (genotype.LEG_MULTIPLIER + 1)
+        body[genotype.LEG_MULTIPLIER] = 1.0 + r / 10
+        if complete:
+            (rd / runs.WINNER).write_text(json.dumps({"run": r, "fitness": f, "generation": gens - r % 2,
+                                                      "genome": [0.01 * (r + 1)] * 114, "body": body}))
+        rows.append({"run": r, "winner_fitness": f if complete else None, "generations": gens})
+    (d / runs.SUMMARY).write_text(json.dumps({"condition": condition, "morphology": "def", "complete": complete,
+                                              "generations_target": gens, "population": 8, "lifetime": 1.0,
+                                              "runs": rows}))
+    return d
+
+
+def test_analyze_one_experiment_directory(tmp_path, capsys):
+    exp = _fake_experiment(tmp_path / "quick", [1.5, 2.25, 0.75], leg_gene=True)
+    assert cli.main(["analyze", str(exp)]) == 0
+    out = capsys.readouterr().out
+    assert "experiment def: complete, generation 3 of 3, 3 run(s), winner median 1.500" in out and "REPORT.md" in out
+    report = (exp / "REPORT.md").read_text()
+    assert "| run | fitness | generation | leg multiplier |" in report
+    assert "| 1 | 2.250 | 2 | 1.100 |" in report and "median 1.500, min 0.750, max 2.250" in report
+    assert "Status: complete, generation 3 of 3" in report and "![curves.png](curves.png)" in report
+    assert (exp / "curves.png").stat().st_size > 5000
+    stats = json.loads((exp / "stats.json").read_text())
+    assert stats["winner_max"] == 2.25 and len(stats["winners"]) == 3
+    # In progress: no winners yet, the curves so far; still exit 0.
+    part = _fake_experiment(tmp_path / "part", [1.0, 2.0], complete=False)
+    assert cli.main(["analyze", str(part)]) == 0
+    assert "Status: in progress" in (part / "REPORT.md").read_text()
+    # A directory holding nothing analyzable is an error, not an empty report.
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["analyze", str(tmp_path / "empty")]) == 2
+    assert "no experiment" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", ["truncated summary", "missing curve", "unparsable curve", "unreadable winner"])
+@pytest.mark.parametrize("where", ["protocol", "experiment"])
+def test_unreadable_files_are_errors_not_missing(tmp_path, capsys, damage, where):
+    top = tmp_path / "exp"
+    if where == "protocol":
+        _fake_experiment(top / "def", [1.0, 2.0])
+        exp = _fake_experiment(top / "sq", [3.0, 4.0], condition="sq")
+    else:
+        exp = top = _fake_experiment(top, [1.0, 2.0])
+    f = {"truncated summary": exp / "summary.json", "missing curve": exp / "run_001" / "curve.csv",
+         "unparsable curve": exp / "run_001" / "curve.csv", "unreadable winner": exp / "run_001" / "winner.json"}[damage]
+    if damage == "missing curve":
+        f.unlink()
+    elif damage == "unparsable curve":
+        f.write_text("generation,best\n0,not-a-number\n")
+    else:
+        f.write_text(f.read_text()[:20])
+    assert cli.main(["analyze", str(top)]) == 2
+    err = capsys.readouterr().err
+    assert str(f) in err and "missing:" not in err and "Traceback" not in err
+    if damage != "truncated summary":
+        with pytest.raises(runs.RunsError, match="run_001"):
+            runs.read_curves(exp) if "curve" in damage else runs.read_winners(exp)
+
+
+def _table_rows(text):
+    """(header cell count, [row cell counts]) of every Markdown table in ``text``."""
+    tables, cur = [], None
+    for line in text.splitlines() + [""]:
+        if line.startswith("|"):
+            cells = line.strip().strip("|").split("|")
+            if cur is None:
+                cur = (len(cells), [])
+                tables.append(cur)
+            elif not set(line) <= set("|-: "):
+                cur[1].append(len(cells))
+        else:
+            cur = None
+    return tables
+
+
+def test_report_tables_have_the_headers_cell_count(tmp_path):
+    exp = tmp_path / "exp"
+    _fake_experiment(exp / "def", [1.0, 2.0, 3.0])
+    _fake_experiment(exp / "sq", [3.0, 4.0, 5.0], condition="sq")
+    _fake_experiment(exp / "rough-terrain", [2.0, 2.5, 4.0], condition="rough-terrain")
+    analysis.analyze(exp)
+    tables = _table_rows((exp / "REPORT.md").read_text())
+    assert len(tables) >= 4 and all(rows for _, rows in tables)
+    for header, rows in tables:
+        assert rows == [header] * len(rows)
+    one = _fake_experiment(tmp_path / "one", [1.0, 2.0], leg_gene=True)
+    analysis.analyze(one)
+    for header, rows in _table_rows((one / "REPORT.md").read_text()):
+        assert rows == [header] * len(rows)
+
+
+def test_figure_titles_fit_their_figures(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    saved, real = [], Figure.savefig
+
+    def check(fig, path, *a, **k):
+        fig.canvas.draw()
+        box = fig.bbox
+        for ax in fig.axes:
+            t = ax.title.get_window_extent()
+            saved.append(path)
+            assert box.x0 <= t.x0 and t.x1 <= box.x1 and t.y1 <= box.y1, (path, ax.get_title())
+        return real(fig, path, *a, **k)
+
+    monkeypatch.setattr(Figure, "savefig", check)
+    exp = tmp_path / "exp"
+    _fake_experiment(exp / "def", [1.0, 2.0])
+    _fake_experiment(exp / "lateral-rough", [2.0, 3.0], condition="lateral-rough")
+    res = analysis.analyze(exp)
+    assert "beyond_box.png" in res["figures"] and any(str(p).endswith("beyond_box.png") for p in saved)
