@@ -9,6 +9,8 @@ controller, sim): the batch width comes from the arrays.
 from __future__ import annotations
 
 import dataclasses
+import os
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -184,3 +186,74 @@ def check_group(cfgs: list[PhysicsSpec]) -> None:
 def make_evaluator(cfg: ExperimentConfig | PhysicsSpec) -> Evaluator:
     """The evaluator of one condition."""
     return Evaluator([cfg])
+
+
+GiB = 2 ** 30
+# The rollout's working set per world, as a multiple of one world's mjx.Data: the scan carries the
+# state, and a step's intermediates (collision, constraint Jacobians, the solver's iterates) are
+# several copies of it. Calibrated on the compiled program's temporary buffers (memory_analysis).
+WORKING_SET = 8.0
+HOST_COPIES = 4  # the GA holds a few copies of the (worlds, genome) arrays on the host: parents, children, elites
+NO_MEMORY_CHECK = "MJX_BIPED_NO_MEMORY_CHECK"  # set to 1 to skip the check (an estimate can be wrong)
+
+
+def host_available() -> int:
+    """Bytes of RAM available to this process (MemAvailable, else free pages)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def device_memory() -> tuple[int | None, str]:
+    """(bytes one device may allocate, its name): the accelerator's limit, or the host's available RAM on CPU."""
+    d = jax.devices()[0]
+    if d.platform != "cpu":
+        try:
+            return int(d.memory_stats()["bytes_limit"]), f"{d.platform.upper()} {d.device_kind}"
+        except (AttributeError, KeyError, TypeError, RuntimeError):
+            return None, d.device_kind  # the limit is not known: nothing is refused
+    return host_available(), "host (CPU)"
+
+
+def world_bytes(cfg: ExperimentConfig | PhysicsSpec, data0: mjx.Data | None = None) -> tuple[int, int]:
+    """(device bytes, host bytes) one world of ``cfg`` needs while a batch is evaluated (an estimate)."""
+    c = physics_of(cfg)
+    m, _ = model.build(c)
+    if data0 is None:
+        data0 = mjx.make_data(m, impl="jax")
+    state = sum(int(np.asarray(x).nbytes) for x in jax.tree.leaves(data0) if hasattr(x, "nbytes"))
+    fields = m.qpos0.nbytes + (m.hfield_data.nbytes if c.sim.rough else 0)
+    if c.body.leg_gene:  # every world carries its own body fields
+        fields += sum(getattr(m, f).nbytes for f in model._array_fields(m) if f.split("_")[0] in ("body", "geom", "jnt"))
+    genome = genotype.layout_of(c).genome_size * 4
+    return int(WORKING_SET * state) + fields + 4 * genome, HOST_COPIES * (genome + 64)
+
+
+def preflight(cfgs: list[ExperimentConfig | PhysicsSpec], worlds: int, n_devices: int | None = None) -> dict:
+    """Refuse (ConfigError) a batch of ``worlds`` worlds that cannot fit in device memory, before anything
+    compiles. Returns the estimate: worlds, need and limit in bytes (limit None where unknown)."""
+    n_devices = n_devices or len(jax.devices())
+    dev, host = world_bytes(cfgs[0])
+    per_device = -(-worlds // n_devices)
+    need, (limit, what) = per_device * dev, device_memory()
+    host_need = worlds * host + (need if what == "host (CPU)" else 0)
+    est = {"worlds": worlds, "need": need, "limit": limit, "device": what, "host_need": host_need}
+    if os.environ.get(NO_MEMORY_CHECK) == "1":
+        return est
+    who = "ga.population x runs"
+    if limit is not None and need > limit:
+        fit = max(limit // dev * n_devices, 0)
+        raise ConfigError(f"{who}: {worlds} worlds need about {need / GiB:.1f} GiB"
+                          + (f" per device ({n_devices} devices)" if n_devices > 1 else "")
+                          + f", the {what} has {limit / GiB:.1f} GiB; about {fit} worlds fit: lower ga.population or "
+                          f"runs (or set {NO_MEMORY_CHECK}=1 to try anyway)")
+    avail = host_available()
+    if what != "host (CPU)" and host_need > avail:
+        raise ConfigError(f"{who}: {worlds} worlds need about {host_need / GiB:.1f} GiB of host memory for the GA, "
+                          f"the host has {avail / GiB:.1f} GiB available: lower ga.population or runs "
+                          f"(or set {NO_MEMORY_CHECK}=1 to try anyway)")
+    return est

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import genotype
-from . import backend, ga, rollout, runs, runtime, store
+from . import backend, evaluator, ga, rollout, runs, runtime, store
 from . import watchdog as wd
 from .config import ConfigError, ExperimentConfig
 from .evaluator import Evaluator
@@ -142,6 +142,8 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
                    stop_after: int | None, per_world_fields: bool | None, time_limit: float | None,
                    stall_timeout: float | None) -> list[ga.GAState]:
     """:func:`evolve_group`, its directories locked."""
+    # Before the GA state is made or anything compiles: a batch that cannot fit is refused.
+    evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
     members = [_open_member(c, o, resume, log) for c, o in zip(cfgs, out_dirs)]
     meta = {"versions": runtime.versions()}
     t0 = time.perf_counter()

@@ -334,3 +334,24 @@ def test_ctrl_c_between_the_checkpoint_moves_loses_nothing(tmp_path, capsys, mon
     assert f"{cut / 'checkpoint.npz'}: missing; resuming from {cut / 'checkpoint.prev.npz'} at generation 1" \
         in capsys.readouterr().out
     _same_results(full, cut)
+
+
+def test_a_batch_that_cannot_fit_is_refused_before_compiling(tmp_path, capsys, monkeypatch):
+    from mjx_biped import ga, rollout
+
+    def reached(*a, **k):
+        raise AssertionError("compiled or initialised a batch that cannot fit")
+
+    for mod, name in ((rollout, "make_evaluate"), (evaluator, "Evaluator"), (experiment, "Evaluator"), (ga, "init")):
+        if hasattr(mod, name):
+            monkeypatch.setattr(mod, name, reached)
+    monkeypatch.setattr(evaluator, "device_memory", lambda: (50 * 2 ** 20, "test device"))
+    monkeypatch.setattr(evaluator, "host_available", lambda: 50 * 2 ** 20)
+    out = tmp_path / "exp"
+    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--set", "ga.population=4000"]) == 2
+    err = capsys.readouterr().err
+    assert "ga.population x runs: 8000 worlds need about" in err and "the test device has 0.0 GiB" in err
+    assert "worlds fit" in err and not (out / "summary.json").exists()
+    # What fits passes, and says its estimate.
+    est = evaluator.preflight([config.resolve(overrides={"ga.population": 10})], 20)
+    assert 0 < est["need"] < 50 * 2 ** 20 and est["worlds"] == 20
