@@ -51,10 +51,12 @@ def validate(exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR, overrides
     """
     if scale not in SCALES:
         raise config.ConfigError(f"--scale: {scale!r} is not one of {', '.join(SCALES)}")
+    from . import evaluator
+
     for stage in STAGES:
         for group in stage:
-            for n in group:
-                condition_config(n, Path(exp_dir), scale, config_dir, overrides)
+            cfgs = [condition_config(n, Path(exp_dir), scale, config_dir, overrides) for n in group]
+            evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))  # fits the device
 
 
 def _complete(d: Path) -> bool:

@@ -287,6 +287,11 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
         old_plan = {k: old.get(k) for k in plan_dict if k != "baseline"}
         if old_plan != {k: v for k, v in plan_dict.items() if k != "baseline"}:
             raise ConfigError(f"--resume: {meta_path} holds another sweep (grid, config or --set differ)")
+    from . import evaluator
+
+    for batch in p.batches:  # every batch fits the device, before anything is written or compiled
+        cfgs = [p.points[i].cfg for i in batch]
+        evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
     out.mkdir(parents=True, exist_ok=True)
     if not meta_path.is_file() or json.loads(meta_path.read_text()).get("baseline") != p.baseline:
         _write_text(meta_path, json.dumps(plan_dict, indent=2) + "\n")

@@ -345,13 +345,19 @@ def test_a_batch_that_cannot_fit_is_refused_before_compiling(tmp_path, capsys, m
     for mod, name in ((rollout, "make_evaluate"), (evaluator, "Evaluator"), (experiment, "Evaluator"), (ga, "init")):
         if hasattr(mod, name):
             monkeypatch.setattr(mod, name, reached)
-    monkeypatch.setattr(evaluator, "device_memory", lambda: (50 * 2 ** 20, "test device"))
-    monkeypatch.setattr(evaluator, "host_available", lambda: 50 * 2 ** 20)
+    monkeypatch.setattr(evaluator, "device_memory", lambda: (2 ** 20, "test device"))
+    monkeypatch.setattr(evaluator, "host_available", lambda: 2 ** 20)
     out = tmp_path / "exp"
     assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--set", "ga.population=4000"]) == 2
     err = capsys.readouterr().err
     assert "ga.population x runs: 8000 worlds need about" in err and "the test device has 0.0 GiB" in err
     assert "worlds fit" in err and not (out / "summary.json").exists()
+    # The protocol and a sweep check every group / batch before writing anything.
+    assert cli.main(["reproduce", "--scale", "tiny", "--out", str(tmp_path / "rep")]) == 2
+    assert "worlds need about" in capsys.readouterr().err and not (tmp_path / "rep").exists()
+    assert cli.main(["sweep", str(_toml(tmp_path)), "--grid", "ga.mutation_scale=0.1,0.2", "--set", "ga.population=4000",
+                     "--out", str(tmp_path / "sw")]) == 2
+    assert "worlds need about" in capsys.readouterr().err and not (tmp_path / "sw").exists()
     # What fits passes, and says its estimate.
-    est = evaluator.preflight([config.resolve(overrides={"ga.population": 10})], 20)
-    assert 0 < est["need"] < 50 * 2 ** 20 and est["worlds"] == 20
+    est = evaluator.preflight([config.resolve(overrides={"ga.population": 10})], 2)
+    assert 0 < est["need"] < 2 ** 20 and est["worlds"] == 2
