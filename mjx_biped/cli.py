@@ -62,7 +62,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="the point the others are tested against (default: the config's own values, if on the grid)")
     _time_flags(w)
     a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
-    a.add_argument("dir", help="protocol directory holding one sub-directory per condition, or a sweep directory")
+    a.add_argument("dir", help="one experiment directory (summary.json at the top), a protocol directory holding "
+                   "one sub-directory per condition, or a sweep directory")
     a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
     v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000")
