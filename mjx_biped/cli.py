@@ -62,7 +62,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="the point the others are tested against (default: the config's own values, if on the grid)")
     _time_flags(w)
     a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
-    a.add_argument("dir", help="protocol directory holding one sub-directory per condition, or a sweep directory")
+    a.add_argument("dir", help="one experiment directory (summary.json at the top), a protocol directory holding "
+                   "one sub-directory per condition, or a sweep directory")
     a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
     v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000")
@@ -230,6 +231,13 @@ def _analyze(args) -> int:
     if args.baseline is not None:
         return _error(f"--baseline: {args.dir} is not a sweep directory (no sweep.json)")
     res = analysis.analyze(args.dir)
+    if "experiment" in res:  # one experiment directory
+        status = "complete" if res["complete"] else "in progress"
+        med = "" if res["winner_median"] is None else f", winner median {res['winner_median']:.3f}"
+        print(f"experiment {res['experiment']}: {status}, generation {res['generation']} of {res['generations_target']}, "
+              f"{res['runs']} run(s){med}")
+        print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json and {', '.join(res['figures'])}")
+        return 0
     print(f"conditions: {', '.join(res['conditions']) or 'none'}; missing: {', '.join(res['missing']) or 'none'}")
     print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json, weights.json and {len(res['figures'])} figures")
     return 0
