@@ -107,7 +107,7 @@ class Physics:
 
     impl: str        # "jax" | "warp"
     fused: bool
-    com_pos: bool    # the controller side needs com_pos at q_t (the ODE slip force)
+    slip: bool       # the ODE slip force is applied at q_t (sim.slip_force), which needs com_pos there
 
     @property
     def contacts_per_world(self) -> bool:
@@ -119,7 +119,7 @@ class Physics:
         if self.fused:
             return mjx.fwd_position(m, d)
         d = mjx.kinematics(m, d)
-        return mjx.com_pos(m, d) if self.com_pos else d
+        return mjx.com_pos(m, d) if self.slip else d
 
     def finish(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         return _rest_of_step(m, d) if self.fused else mjx.step(m, d)
@@ -170,5 +170,4 @@ class Physics:
 def of(cfg: Any) -> Physics:
     """The physics backend of a config (or physics spec) on this machine (``sim.impl`` resolved)."""
     impl = resolve_impl(cfg)
-    return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax",
-                   com_pos=cfg.sim.friction_model == "ode_slip")
+    return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force)

@@ -83,7 +83,7 @@ def bench_native(cfg: config.ExperimentConfig, batch: int, n_steps: int) -> dict
         run = time.perf_counter() - t0
     rec = {"engine": "native", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
            "individual_steps_per_s": batch * n_steps / run, "compile_s": 0.0, "run_s": run, "nthread": nthread}
-    if cfg.sim.friction_model == "ode_slip":
+    if cfg.sim.slip_force:
         # Open loop: the slip force, computed per step by rollout.slip_friction in replays, is not applied.
         rec["note"] = "frictionless contacts without the per-step slip force"
     return rec

@@ -115,6 +115,17 @@ class SimConfig:
         """Whether the ground is a height field (the one test of the terrain kind)."""
         return self.terrain == "rough"
 
+    @property
+    def ode_contacts(self) -> bool:
+        """Whether contacts follow ODE's (soft normal rows, box corner points): either ODE friction model."""
+        return self.friction_model != "coulomb"
+
+    @property
+    def slip_force(self) -> bool:
+        """Whether ODE's slip friction is applied as a force at q_t (rollout.slip_friction), the solver's
+        contacts being frictionless ("ode_slip"), rather than solved as friction rows."""
+        return self.friction_model == "ode_slip"
+
 
 @dataclass(frozen=True)
 class GAConfig:

@@ -58,7 +58,7 @@ class Evaluator:
         # The union over the group: every world carries every field any member varies, or in which
         # members differ (geom_friction: sim.friction). qpos0 always travels per world, so start poses
         # can be perturbed (robustness.fall_rate).
-        differ = {f for lf in self.legs[1:] for f in model._array_fields(m)
+        differ = {f for lf in self.legs[1:] for f in model.array_fields(m)
                   if not np.array_equal(getattr(lf.m1, f), getattr(m, f))} if self.batched else set()
         self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields} | differ
                                    | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
@@ -191,7 +191,8 @@ def make_evaluator(cfg: ExperimentConfig | PhysicsSpec) -> Evaluator:
 GiB = 2 ** 30
 # The rollout's working set per world, as a multiple of one world's mjx.Data: the scan carries the
 # state, and a step's intermediates (collision, constraint Jacobians, the solver's iterates) are
-# several copies of it. Calibrated on the compiled program's temporary buffers (memory_analysis).
+# several copies of it. A margin, not a calibration: on the CPU the compiled program's temporary
+# buffers (memory_analysis, 64 worlds) were ~1.5x the Data per world; not yet measured on a GPU.
 WORKING_SET = 8.0
 HOST_COPIES = 4  # the GA holds a few copies of the (worlds, genome) arrays on the host: parents, children, elites
 NO_MEMORY_CHECK = "MJX_BIPED_NO_MEMORY_CHECK"  # set to 1 to skip the check (an estimate can be wrong)
@@ -219,16 +220,15 @@ def device_memory() -> tuple[int | None, str]:
     return host_available(), "host (CPU)"
 
 
-def world_bytes(cfg: ExperimentConfig | PhysicsSpec, data0: mjx.Data | None = None) -> tuple[int, int]:
+def world_bytes(cfg: ExperimentConfig | PhysicsSpec) -> tuple[int, int]:
     """(device bytes, host bytes) one world of ``cfg`` needs while a batch is evaluated (an estimate)."""
     c = physics_of(cfg)
     m, _ = model.build(c)
-    if data0 is None:
-        data0 = mjx.make_data(m, impl="jax")
+    data0 = mjx.make_data(m, impl="jax")
     state = sum(int(np.asarray(x).nbytes) for x in jax.tree.leaves(data0) if hasattr(x, "nbytes"))
     fields = m.qpos0.nbytes + (m.hfield_data.nbytes if c.sim.rough else 0)
     if c.body.leg_gene:  # every world carries its own body fields
-        fields += sum(getattr(m, f).nbytes for f in model._array_fields(m) if f.split("_")[0] in ("body", "geom", "jnt"))
+        fields += sum(getattr(m, f).nbytes for f in model.array_fields(m) if f.split("_")[0] in ("body", "geom", "jnt"))
     genome = genotype.layout_of(c).genome_size * 4
     return int(WORKING_SET * state) + fields + 4 * genome, HOST_COPIES * (genome + 64)
 

@@ -19,11 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import genotype
-from . import backend, evaluator, ga, rollout, runs, runtime, store
+from . import backend, evaluator, ga, genotype, rollout, runs, runtime, store
 from . import watchdog as wd
 from .config import ConfigError, ExperimentConfig
-from .evaluator import Evaluator
 from .store import CheckpointError
 
 
@@ -147,7 +145,7 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     members = [_open_member(c, o, resume, log) for c, o in zip(cfgs, out_dirs)]
     meta = {"versions": runtime.versions()}
     t0 = time.perf_counter()
-    ev = Evaluator(cfgs, per_world_fields)
+    ev = evaluator.Evaluator(cfgs, per_world_fields)
     n_gen = cfgs[0].ga.generations
     worlds = sum(c.runs * c.ga.population for c in cfgs)
     for mb in members:
@@ -182,7 +180,7 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     return [mb.state for mb in members]
 
 
-def _generations(members: list[_Member], ev: Evaluator, n_gen: int, log: Callable[[str], None],
+def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, log: Callable[[str], None],
                  stop_after: int | None, time_limit: float | None, t0: float, gen_times: list[float],
                  meta: dict, where: dict, dog: wd.Watchdog | None) -> bool:
     """The generation loop of :func:`evolve_group`; True if it stopped before the last generation."""

@@ -97,13 +97,13 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
     z_h = m.hip_height(body.start_height)
     inert = body.inertia
     mass = morph.MASS
-    ode_contact = sim.friction_model != "coulomb"
+    ode_contact = sim.ode_contacts
     # The ODE contact rows are the walker geom's (priority), set after compiling (ode_rows).
     coll = 'contype="1" conaffinity="0"' + (' priority="1"' if ode_contact else "")
     cone = "elliptic" if sim.friction_model == "ode_slip_implicit" else "pyramidal"
     # ODE's friction rows: R = slip/h against the normal row's CFM/h (MuJoCo: impratio = R_normal/R_friction).
     impratio = sim.ode_cfm / sim.slip if sim.friction_model == "ode_slip_implicit" else sim.impratio
-    condim = 1 if sim.friction_model == "ode_slip" else 3
+    condim = 1 if sim.slip_force else 3
     out = []
     a = out.append
     a(f'<mujoco model="biped_{m.name}">')
@@ -216,7 +216,7 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         lines.append(f'{indent}  <inertial pos="0 0 0" mass="{ms}" '
                      f'fullinertia="{_v(morph.segment_inertia(f"{seg}_{s}", ms, size, inert))}"/>')
         collides = seg in ("shank", "foot")
-        points = collides and sim.friction_model != "coulomb"
+        points = collides and sim.ode_contacts
         gcoll = coll if collides and not points else ""
         rgba = {"thigh": "0.2 0.35 0.8 1", "shank": "0.15 0.6 0.25 1", "foot": "0.95 0.55 0.1 1"}[seg]
         lines.append(f'{indent}  <geom name="{seg}_{s}" type="box" size="{_v(np.array(size) / 2)}" rgba="{rgba}" {gcoll}/>')
@@ -283,7 +283,7 @@ def ode_rows(model: mujoco.MjModel, cfg: ExperimentConfig) -> None:
         imp = np.stack([d, d, np.full_like(d, 1e-3), np.full_like(d, 0.5), np.full_like(d, 2.0)], -1)
         return imp, np.stack([-d * s.ode_erp / h ** 2, -d / h], -1)
 
-    if s.friction_model != "coulomb":
+    if s.ode_contacts:
         g = np.flatnonzero(model.geom_contype > 0)
         model.geom_solimp[g], model.geom_solref[g] = row(model.body_invweight0[model.geom_bodyid[g], 0])
     if cfg.body.joint_compliance == "ode":
@@ -382,7 +382,7 @@ def _moving_dofs(model: mujoco.MjModel, body: int) -> np.ndarray:
 LEG_LINEAR_FIELDS = ("qpos0", "qpos_spring", "body_pos", "body_ipos", "jnt_pos", "geom_size", "geom_pos", "site_pos")
 
 
-def _array_fields(m: mujoco.MjModel) -> list[str]:
+def array_fields(m: mujoco.MjModel) -> list[str]:
     import mujoco.mjx as _mjx
 
     names = _mjx.Model.__dataclass_fields__
@@ -405,7 +405,7 @@ class LegFields:
         self.cfg = cfg
         self.m1, self.idx = build(cfg, 1.0)
         self.m2, _ = build(cfg, 2.0)
-        self.fields = tuple(f for f in _array_fields(self.m1)
+        self.fields = tuple(f for f in array_fields(self.m1)
                             if not np.array_equal(getattr(self.m1, f), getattr(self.m2, f)))
         self._scratch = copy.deepcopy(self.m1)
         self._data = mujoco.MjData(self._scratch)

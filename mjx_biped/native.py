@@ -83,7 +83,7 @@ def evaluate(m: mujoco.MjModel, idx: Indices, cfg: ExperimentConfig, genomes: np
     pol = jax.jit(jax.vmap(partial(rollout.policy, idx=idx, cfg=cfg, hfield=hfield), in_axes=(0, 0, 0, None, None)))
     hip_x = jax.jit(jax.vmap(partial(rollout.hip_block_x, idx=idx)))
     slip = jax.jit(jax.vmap(partial(rollout.slip_friction, idx=idx, cfg=cfg, hfield=hfield), in_axes=(0, 0, None))) \
-        if cfg.sim.friction_model == "ode_slip" else None
+        if cfg.sim.slip_force else None
     cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_worlds,) + x.shape), ctl.initial_state(nv=m.nv))
     live = np.ones(n_worlds, bool)
     fitness = np.full(n_worlds, np.nan)

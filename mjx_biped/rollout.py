@@ -237,7 +237,7 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     m_t = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
                     actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
     d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
-    if cfg.sim.friction_model == "ode_slip":
+    if phys.slip:
         contact = jnp.asarray(idx.contact_geoms)
         d = d.replace(qfrc_applied=slip_friction(d, cs.prev_qvel, m.geom_size[contact], idx, cfg, hfield,
                                                  m.geom_friction[contact, 0]).astype(qvel.dtype))

@@ -105,12 +105,13 @@ def _line_of(path: Path, row: int) -> int:
 
 
 def _repaired(genomes: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
-    """Mutation rates <= 0 set to the floor, as before every evaluation in the GA (ga.repair)."""
-    layout = genotype.layout_of(cfg)
-    w = genotype.weights(genomes, layout).copy()
-    s = w[..., layout.sigma]
-    w[..., layout.sigma] = np.where(s <= 0, cfg.ga.sigma_floor, s)
-    return genotype.flat(w, layout)
+    """Mutation rates <= 0 set to the floor, as before every evaluation in the GA (:func:`ga.repair`)."""
+    import jax.numpy as jnp
+
+    from . import ga
+
+    legs = jnp.ones(genomes.shape[:-1] + (2,), jnp.float32)  # the body is fixed here: only the genomes count
+    return np.asarray(ga.repair(jnp.asarray(genomes), legs, cfg.ga, genotype.layout_of(cfg))[0])
 
 
 def score(cfg: ExperimentConfig, genomes: np.ndarray, engine: str = "mjx") -> Scores:

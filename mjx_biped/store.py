@@ -32,10 +32,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import ga, genotype, rollout
-from . import config
+from . import config, ga, genotype, rollout, runs
 from .config import ConfigError, ExperimentConfig, from_dict
-from . import runs
 from .runs import CURVE_COLUMNS, CheckpointError, DamagedCheckpoint  # noqa: F401 (raised here, defined with the reader)
 
 # Format 1 gained a "checksum" member (sha256 of the other members); checkpoints without one still load.
