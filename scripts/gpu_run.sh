@@ -5,13 +5,16 @@
 #   scripts/gpu_run.sh JOB [ARGS]
 #     unpack             only unpack (and keep warp's first part for the next call)
 #     bench-jax          MJX-JAX: bench sq at 3,000 and 21,000 worlds (fused and separate step), def at
-#                        3,000; a full-size sq generation pair (20 x 150 x 60 s: generation 0, then 1 with
+#                        3,000, sq and def at 3,000 on the old physics (Coulomb, rigid joints); a full-size sq generation pair (20 x 150 x 60 s: generation 0, then 1 with
 #                        the elites kept) and def with and without elite re-simulation
 #     bench-warp         MJX-Warp: the same sq/def bench; bench-physics at 10 s on the genomes of bench-jax's
 #                        sq run: warp vs warp (determinism); warp, 3/6, 4/8 vs 8/16 with 16/32 as noise floor
 #     gen-warp           MJX-Warp: the full-size sq generation pair
 #     physics EXP_DIR    bench-physics on EXP_DIR: 3/6, warp:4/8, 4/8 against 8/16, noise floor 16/32, at 10 s
 #     reproduce MINUTES  one part of the paper's protocol (scripts/reproduce_part.sh)
+#     fidelity-evolve [SET...]  issue 27's evolution check: sq and bt, 6 runs each, the original preset,
+#                        population 150, generations 0 + 4 (60 s); extra --set KEY=VALUE arguments apply to
+#                        both; the experiments come back as $OUT/fidelity-evolve.tgz
 #   Each job writes $OUT/JOB.log (all output) and $OUT/JOB.jsonl (bench records); reproduce also
 #   $OUT/paper.tgz. A failed measurement is reported in the log and the job goes on with the next.
 #   GPU_RUN_DRY=1 prints the commands instead of running them (after unpacking; tests/test_gpu_run.py);
@@ -28,7 +31,7 @@
 # any job the same way; nothing is unpacked when .carry/ is absent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -72,6 +75,9 @@ bench() {  # bench IMPL: the issue's bench table for one implementation
     for st in fused separate; do
       mb bench --bodies sq --batches "${big[@]}" --steps "$steps" --no-native --set sim.impl=jax --set sim.step=$st --out "$rec"
     done
+    # the cost of the ODE contact and joint models: the old physics at 3,000 worlds
+    mb bench --bodies sq def --batches "$small" --steps "$steps" --no-native --set sim.impl=jax \
+      --set sim.friction_model=coulomb --set body.joint_compliance=rigid --out "$rec"
   else
     mb bench --bodies sq --batches "${big[@]}" --steps "$steps" --no-native --set sim.impl=warp --out "$rec"
   fi
@@ -112,5 +118,13 @@ case "$job" in
     if [ -n "${GPU_RUN_DRY:-}" ]; then echo "scripts/reproduce_part.sh $*"; exit 0; fi
     MJX_BIPED="$py -m mjx_biped.cli" scripts/reproduce_part.sh "${1:?usage: scripts/gpu_run.sh reproduce MINUTES}" "${@:2}" \
       2>&1 | tee "$out/$job.log" ;;
+  fidelity-evolve)
+    { for body in sq bt; do
+        rm -rf "$stash/fid-$body"
+        mb evolve "configs/$body.toml" --out "$stash/fid-$body" --runs 6 --set ga.preset=original \
+          --set ga.generations=4 "$@"
+      done
+      [ -n "${GPU_RUN_DRY:-}" ] || tar czf "$out/$job.tgz" -C "$stash" fid-sq fid-bt
+    } 2>&1 | tee "$out/$job.log" ;;
   *) echo "gpu_run: unknown job $job" >&2; exit 2 ;;
 esac

@@ -77,7 +77,10 @@ def test_two_calls_unpack_and_reassemble_then_the_jobs_are_valid_commands(tmp_pa
     assert any("configs/def.toml" in c and "ga.reevaluate_elites=true" in c for c in flat)
     assert any("sim.impl=warp" in " ".join(c) for c in warp_cmds)
     parser = cli._parser()
-    for c in jax_cmds + warp_cmds + _commands(_run(tmp_path, "gen-warp").stdout):
+    fid = _commands(_run(tmp_path, "fidelity-evolve", "--set", "sim.friction_model=coulomb").stdout)
+    assert [c[1] for c in fid] == ["configs/sq.toml", "configs/bt.toml"]
+    assert all("ga.preset=original" in c and "sim.friction_model=coulomb" in c for c in fid)
+    for c in jax_cmds + warp_cmds + fid + _commands(_run(tmp_path, "gen-warp").stdout):
         args = parser.parse_args(c)  # every command is one the CLI takes, with valid settings
         assert args.command in ("bench", "evolve", "bench-physics")
         if args.command == "evolve":
