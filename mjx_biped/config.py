@@ -55,6 +55,14 @@ class BodyConfig:
     # translational compliance (hip, knee and ankle rows in series: two sagittal slides at the hip) and
     # ODE's soft joint stops; "rigid" = MuJoCo's exact hinges (model.py, README "Physics fidelity").
     joint_compliance: str = _f("ode", choices=("ode", "rigid"))
+    # A24 (issue 27): the locked hinges (lo = hi = 0) that weld the hip blocks to the torso and to each
+    # other are soft too. "ode": each hip block pitches against the torso on a spring-damper hinge (ODE's
+    # row law, the hip blocks' mutual weld as a tendon) and their translational rows join the legs'
+    # series compliance; "rigid": one rigid pelvis group.
+    welds: str = _f("rigid", choices=("ode", "rigid"))
+    # Section 2.4: the code builds the raised left leg (def, sq) with its foot ~7.8 mm up the shank,
+    # which shortens that leg for good; "mirrored" = the right leg mirrored (the text's body).
+    left_leg: str = _f("mirrored", choices=("mirrored", "literal"))
 
 
 @dataclass(frozen=True)
@@ -71,6 +79,9 @@ class ControllerConfig:
     normalisation: str = _f("minmax", choices=("minmax", "fixed"))
     # A28: the paper's local configuration, or Solomon's fully connected one (every joint angle and rate).
     inputs: str = _f("local", choices=("local", "full"))
+    # ODE's powered joint at a stop (joint.cpp addLimot): at or past its stop the motor row is dropped
+    # and FMax is applied as a plain torque toward the target rate ("ode"); "servo" keeps the servo.
+    at_stop: str = _f("servo", choices=("ode", "servo"))
 
 
 @dataclass(frozen=True)
@@ -217,6 +228,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "ga.parent_pool": "frozen",
         "ga.sigma_source": "parent",
         "body.start_height": "flush",
+        "body.left_leg": "mirrored",
     },
     # The authors' code, quirks included.
     "original": {
@@ -226,6 +238,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "ga.parent_pool": "in_place",
         "ga.sigma_source": "slot",
         "body.start_height": "literal",
+        "body.left_leg": "literal",
     },
 }
 

@@ -187,7 +187,7 @@ def joint_commands(y: jax.Array, stance_left: jax.Array, c: ControllerConfig) ->
 
 
 def motor(target: jax.Array, qvel: jax.Array, fmax: jax.Array, invweight: jax.Array, cfm: float,
-          dt: float) -> tuple[jax.Array, jax.Array, jax.Array]:
+          dt: float, stop: jax.Array | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
     """ODE hinge-motor emulation.
 
     ODE solves one soft row: lambda = (v* - qdot) / (CFM + h/I), clipped to +-FMax inside the
@@ -196,12 +196,21 @@ def motor(target: jax.Array, qvel: jax.Array, fmax: jax.Array, invweight: jax.Ar
     implicitfast is exactly that ODE row); otherwise it is a pure motor of exactly +-FMax.
     A clamped <velocity> actuator would instead deliver only FMax I/(I + h kv) in MJX.
 
+    ``stop`` (controller.at_stop = "ode"): per joint -1 / +1 at or past its low / high stop, else 0.
+    There ODE drops the motor row (joint.cpp, addLimot) and adds FMax as a plain torque toward the
+    target rate (at a zero target: into the stop), its fudge factor being 1; the stop's row holds.
+
     Returns (ctrl, gain, bias_velocity) per actuator: force = gain * ctrl + bias_velocity * qdot.
     """
     kv = 1.0 / cfm
     lam = (target - qvel) / (cfm + dt * invweight)
     saturated = jnp.abs(lam) > fmax
     ctrl = jnp.where(saturated, jnp.sign(lam) * fmax, target)
+    if stop is not None:
+        at = stop != 0
+        push = jnp.where(target > 0, 1.0, jnp.where(target < 0, -1.0, stop.astype(fmax.dtype)))
+        saturated = saturated | at
+        ctrl = jnp.where(at, push * fmax, ctrl)
     gain = jnp.where(saturated, 1.0, kv)
     bias = jnp.where(saturated, 0.0, -kv)
     return ctrl, gain, bias

@@ -44,6 +44,7 @@ PASSIVE_JOINTS = ("ankle_roll_L", "ankle_roll_R")
 FALL_GEOMS = ("torso", "hip_L", "hip_R", "thigh_L", "thigh_R")
 FOOT_GEOMS = ("foot_L", "foot_R")
 LEG_SLIDES = ("sag_x", "sag_z")  # body.joint_compliance = "ode": per leg, suffix _L / _R
+WELD_PITCH = "weld_pitch"  # body.welds = "ode": hip block L against the torso (_L), R against L (_LR)
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,8 @@ class Indices:
     floor_geom: int
     hip_block_L: np.ndarray   # (3,) left hip-block centre in the root frame (fitness point, A21)
     passive_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # passive lateral ankles
+    # (n, 2) the actuated joints' stops (controller.at_stop: ODE drops the motor row at a stop)
+    jnt_range: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     # The geoms that collide with the floor (with the ODE contact models: the boxes' corner points and
     # the sphere attachments), for the slip force (rollout.slip_friction), and (G, nv) 0/1: the dofs
     # that move each geom's body.
@@ -146,28 +149,59 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
       f'fullinertia="{_v(morph.segment_inertia("torso", mass["torso"], tsize, inert))}"/>')
     a(f'        <geom name="torso" type="box" size="{_v(np.array(tsize) / 2)}" rgba="0.7 0.15 0.15 1"/>')
     a('      </body>')
+    soft_welds = body.welds == "ode"
+    # Soft welds: the three locked hinges of the hip blocks (ODE joint[0], [7], [8]) as pitch springs,
+    # with block R a child of block L so that all three act within one branch of the tree (implicitfast
+    # keeps only the damping terms inside the mass matrix's sparsity: a tendon across two branches
+    # would lose its coupling). Each leg then hangs from its hip block, which its pitch moves.
+    hip_indent = "      "
     for s, side in (("L", 1), ("R", -1)):
-        a(f'      <body name="hipblock_{s}" pos="0 {side * morph.HIP_BLOCK_Y:.9g} 0">')
-        a(f'        <inertial pos="0 0 0" mass="{mass["hip"]}" '
+        pos = side * morph.HIP_BLOCK_Y if not (soft_welds and s == "R") else -2 * morph.HIP_BLOCK_Y
+        a(f'{hip_indent}<body name="hipblock_{s}" pos="0 {pos:.9g} 0">')
+        if soft_welds:  # the welds' anchor is the pelvis centre, on the blocks' y axis
+            a(f'{hip_indent}  {_weld_pitch(WELD_PITCH + ("_L" if s == "L" else "_LR"), sim)}')
+        a(f'{hip_indent}  <inertial pos="0 0 0" mass="{mass["hip"]}" '
           f'fullinertia="{_v(morph.segment_inertia("hip_" + s, mass["hip"], morph.HIP_BLOCK, inert))}"/>')
-        a(f'        <geom name="hip_{s}" type="box" size="{_v(np.array(morph.HIP_BLOCK) / 2)}"/>')
+        a(f'{hip_indent}  <geom name="hip_{s}" type="box" size="{_v(np.array(morph.HIP_BLOCK) / 2)}"/>')
+        if soft_welds:
+            a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body, sim,
+                       origin=np.array([0.0, side * morph.HIP_BLOCK_Y, 0.0]), indent=hip_indent + "  "))
+            if s == "L":
+                hip_indent += "  "
+                continue
+        a(f'{hip_indent}</body>')
+    if soft_welds:
         a('      </body>')
-    for att in m.attachments:
-        a(f'      <body name="{att.name}" pos="{_v(att.pos)}">')
-        a(f'        <inertial pos="0 0 0" mass="{att.mass:.9g}" diaginertia="{_v(att.inertia)}"/>')
+    def attachment(att: morph.Attachment, origin: np.ndarray, indent: str) -> None:
+        a(f'{indent}<body name="{att.name}" pos="{_v(np.asarray(att.pos) - origin)}">')
+        if soft_welds and att.carrier:
+            a(f'{indent}  {_weld_joints(att, sim)}')
+        a(f'{indent}  <inertial pos="0 0 0" mass="{att.mass:.9g}" diaginertia="{_v(att.inertia)}"/>')
         size = att.size if att.kind == "sphere" else np.array(att.size) / 2
         # Large attachments are drawn translucent (the 20 m bt sphere invisible) so the legs show.
         alpha = 0.0 if max(att.size) > 5 else 0.25
         box_points = ode_contact and att.kind == "box"
-        a(f'        <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" rgba="0.9 0.8 0.5 {alpha}" '
+        a(f'{indent}  <geom name="{att.name}" type="{att.kind}" size="{_v(size)}" rgba="0.9 0.8 0.5 {alpha}" '
           f'{"" if box_points else coll}/>')
         if box_points:
-            out.extend(_corner_points(att.name, size, coll, "        "))
-        a('      </body>')
+            out.extend(_corner_points(att.name, size, coll, indent + "  "))
+        for rider in m.attachments:
+            if soft_welds and rider.rides_on == att.name:
+                attachment(rider, np.asarray(att.pos), indent + "  ")
+        a(f'{indent}</body>')
+
+    for att in m.attachments:
+        if not (soft_welds and att.rides_on):
+            attachment(att, np.zeros(3), "      ")
     for s, side in (("L", 1), ("R", -1)):
-        a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body, sim))
+        if not soft_welds:
+            a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body, sim))
     a('    </body>')
     a('  </worldbody>')
+    if soft_welds:  # block R's weld to the torso acts on its pitch against the torso: L's + L-R's
+        k, b = _row_spring(sim)
+        a(f'  <tendon><fixed name="{WELD_PITCH}_R" stiffness="{k:.9g}" damping="{b:.9g}">'
+          f'<joint joint="{WELD_PITCH}_L" coef="1"/><joint joint="{WELD_PITCH}_LR" coef="1"/></fixed></tendon>')
     a('  <actuator>')
     for j in JOINTS + (LATERAL_JOINTS if body.lateral else ()):
         a(f'    <velocity name="{j}" joint="{j}" kv="{motor_kv:.9g}"/>')
@@ -183,8 +217,11 @@ def terrain_grid(m: morph.Morphology, sim: SimConfig) -> terrain.Grid | None:
 
 
 def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: str, coll: str,
-             body: BodyConfig, sim: SimConfig) -> str:
-    """Nested thigh -> shank -> foot bodies, each framed at its box centre with the pose's pitch."""
+             body: BodyConfig, sim: SimConfig, origin: np.ndarray | None = None, indent: str = "      ") -> str:
+    """Nested thigh -> shank -> foot bodies, each framed at its box centre with the pose's pitch.
+
+    ``anchor`` is in the pelvis frame; ``origin`` is the parent body's origin in that frame (the
+    pelvis, or a hip block with soft welds)."""
     p = morph.leg_points(m, side, anchor)
     pose = m.pose[0 if side > 0 else 1]
     i = 0 if side > 0 else 1
@@ -195,8 +232,7 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
          (m.foot, morph.FOOT_WIDTH, morph.FOOT_HEIGHT), "ankle"),
     ]
     lines: list[str] = []
-    parent_pos, parent_pitch = np.zeros(3), 0.0
-    indent = "      "
+    parent_pos, parent_pitch = (np.zeros(3) if origin is None else np.asarray(origin, float)), 0.0
     for k, (seg, centre, pitch, jpos, axis, rng, size, jname) in enumerate(segs):
         r_parent = morph.rot_y(parent_pitch)
         local = r_parent.T @ (centre - parent_pos)
@@ -205,7 +241,7 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         jlocal = r_self.T @ (jpos - centre)
         lines.append(f'{indent}<body name="{seg}_{s}" pos="{_v(local)}" quat="{_v(_quat_y(rel))}">')
         if seg == "thigh" and body.joint_compliance == "ode":
-            lines += [f'{indent}  {j}' for j in _leg_slides(s, sim)]
+            lines += [f'{indent}  {j}' for j in _leg_slides(s, sim, body.welds)]
         lines.append(f'{indent}  <joint name="{jname}_{s}" pos="{_v(jlocal)}" axis="{_v(axis)}" range="{_v(rng)}"/>')
         if seg == "foot" and body.lateral:
             # Passive lateral ankle: a spring-damper roll hinge at the ankle anchor, unactuated.
@@ -233,6 +269,7 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
 
 
 CORNER_RADIUS = 1e-5  # the corner points' spheres: a contact point, not a shape
+STOP_MARGIN = 1e-6  # rad: joint stops engage at the stop itself (controller.at_stop = "ode")
 
 
 def _corner_points(name: str, half: np.ndarray, coll: str, indent: str) -> list[str]:
@@ -249,7 +286,40 @@ def _corner_points(name: str, half: np.ndarray, coll: str, indent: str) -> list[
             for k, (sx, sy, sz) in enumerate((a, b, c) for a in (-1, 1) for b in (-1, 1) for c in (-1, 1))]
 
 
-def _leg_slides(s: str, sim: SimConfig) -> list[str]:
+def _row_spring(sim: SimConfig) -> tuple[float, float]:
+    """ODE's soft row as a MuJoCo spring-damper: lambda = -(ERP/(h CFM)) x - v_new/CFM.
+
+    A joint or tendon spring acts on x_t and implicitfast integrates its damping on v_new: the same
+    law, stable for any mass for the same reason ODE's step is (ERP of the error is removed per step).
+    """
+    return sim.ode_erp / (sim.timestep * sim.ode_cfm), 1.0 / sim.ode_cfm
+
+
+def _weld_pitch(name: str, sim: SimConfig) -> str:
+    """A hip block's pitch against its parent (the torso, or block L) through their locked hinge."""
+    k, b = _row_spring(sim)
+    return (f'<joint name="{name}" type="hinge" axis="0 1 0" pos="0 0 0" limited="false" '
+            f'stiffness="{k:.9g}" damping="{b:.9g}"/>')
+
+
+def _weld_joints(att: morph.Attachment, sim: SimConfig) -> str:
+    """A carrier attachment's sagittal compliance against the torso (body.welds = "ode").
+
+    The code welds it to the massless sphere and the sphere to the torso (two locked hinges, [CODE-SQ]
+    l.709-721, [CODE-BT] l.730-742): two ODE rows in series per direction, a spring-damper of half a
+    row (k/2, b/2: equal k/b, so exact). Slides along x and z, and pitch about the first weld's anchor,
+    the pelvis centre."""
+    k, b = _row_spring(sim)
+    k, b = k / 2.0, b / 2.0
+    anchor = -np.asarray(att.pos)
+    joints = [f'<joint name="{att.name}_{ax}" type="slide" axis="{v}" limited="false" stiffness="{k:.9g}" '
+              f'damping="{b:.9g}"/>' for ax, v in (("x", "1 0 0"), ("z", "0 0 1"))]
+    joints.append(f'<joint name="{att.name}_pitch" type="hinge" axis="0 1 0" pos="{_v(anchor)}" limited="false" '
+                  f'stiffness="{k:.9g}" damping="{b:.9g}"/>')
+    return " ".join(joints)
+
+
+def _leg_slides(s: str, sim: SimConfig, welds: str = "rigid") -> list[str]:
     """ODE's translational joint compliance of one leg, lumped at the hip (body.joint_compliance = "ode").
 
     Each ODE hinge row is a soft constraint, lambda = -(ERP/(h CFM)) x - v_new/CFM: a spring of
@@ -258,10 +328,37 @@ def _leg_slides(s: str, sim: SimConfig) -> list[str]:
     damping (on v_new) is the same law. The hip, knee and ankle rows act in series: one third of
     each per leg, along x and z of the thigh (before its hinge, so the hip anchor moves with it).
     """
-    k = sim.ode_erp / (sim.timestep * sim.ode_cfm) / 3.0
-    b = 1.0 / (3.0 * sim.ode_cfm)
+    # With soft welds the hip block's translational rows join the series: its weld to the torso in
+    # parallel with the path through the other block (two welds), 1 / (1 + 1/2) of a row.
+    n = 3.0 + (1.0 / 1.5 if welds == "ode" else 0.0)
+    k0, b0 = _row_spring(sim)
+    k, b = k0 / n, b0 / n
     return [f'<joint name="{LEG_SLIDES[i]}_{s}" type="slide" axis="{ax}" limited="false" stiffness="{k:.9g}" '
             f'damping="{b:.9g}"/>' for i, ax in enumerate(("1 0 0", "0 0 1"))]
+
+
+def motor_invweight(model: mujoco.MjModel, h: float) -> None:
+    """The actuated hinges' ``dof_invweight0`` as one implicit step sees them, in place (soft welds).
+
+    The motor emulation (controller.motor) takes ODE's saturation test with the joint's inverse
+    inertia. ODE's motor row meets the welds' soft rows in one LCP, where a row of CFM acts on
+    the step like a damper of 1/CFM: the inertia the motor drives is (M + h D)'s (D: the dof and
+    tendon dampers), not M's, in which a light hip block on a weld hinge would be free. Only the
+    saturation test and the joint stops' impedance read this field, and the stops' rows (ode_rows)
+    come out the same for any value.
+    """
+    d = mujoco.MjData(model)
+    mujoco.mj_forward(model, d)
+    m = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, d, m)
+    m += h * np.diag(model.dof_damping)
+    if model.ntendon:
+        jt = np.zeros((model.ntendon, model.nv))
+        mujoco.mju_sparse2dense(jt, d.ten_J, model.ten_J_rownnz, model.ten_J_rowadr, model.ten_J_colind)
+        m += h * jt.T @ np.diag(model.tendon_damping) @ jt
+    diag = np.diag(np.linalg.inv(m))
+    dofs = model.jnt_dofadr[[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in JOINTS]]
+    model.dof_invweight0[dofs] = diag[dofs]
 
 
 def ode_rows(model: mujoco.MjModel, cfg: ExperimentConfig) -> None:
@@ -286,15 +383,20 @@ def ode_rows(model: mujoco.MjModel, cfg: ExperimentConfig) -> None:
     if s.ode_contacts:
         g = np.flatnonzero(model.geom_contype > 0)
         model.geom_solimp[g], model.geom_solref[g] = row(model.body_invweight0[model.geom_bodyid[g], 0])
+    j = np.flatnonzero((model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (model.jnt_limited > 0))
     if cfg.body.joint_compliance == "ode":
-        j = np.flatnonzero((model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (model.jnt_limited > 0))
         model.jnt_solimp[j], model.jnt_solref[j] = row(model.dof_invweight0[model.jnt_dofadr[j]])
+    if cfg.controller.at_stop == "ode":
+        # ODE's stop row is on from angle == stop (hinge.cpp: angle <= lo or >= hi), MuJoCo's from
+        # beyond it: a margin of STOP_MARGIN turns it on at the stop (its error shifts by as much).
+        model.jnt_margin[j] = STOP_MARGIN
 
 
 def morphology_of(cfg: ExperimentConfig, leg_multiplier: float | None = None) -> morph.Morphology:
     b = cfg.body
     return morph.get(b.morphology, b.leg_multiplier if leg_multiplier is None else leg_multiplier,
-                     incremental=b.leg_gene, start_height=b.start_height, counterweight=b.counterweight)
+                     incremental=b.leg_gene, start_height=b.start_height, counterweight=b.counterweight,
+                     left_leg=b.left_leg)
 
 
 def build(cfg: ExperimentConfig, leg_multiplier: float | None = None, run: int = 0) -> tuple[mujoco.MjModel, Indices]:
@@ -315,6 +417,8 @@ def build_morphology(m: morph.Morphology, cfg: ExperimentConfig, run: int = 0) -
     ref = morphology_of(cfg, cfg.body.leg_multiplier)
     xml = mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm, terrain_grid(ref, cfg.sim))
     model = mujoco.MjModel.from_xml_string(xml)
+    if cfg.body.welds == "ode":
+        motor_invweight(model, cfg.sim.timestep)
     ode_rows(model, cfg)
     if cfg.sim.rough:
         model.hfield_data[:] = terrain_data(cfg, np.array([run]))[0]
@@ -346,6 +450,7 @@ def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
     return Indices(
         jnt_qpos=model.jnt_qposadr[j].astype(np.int32),
         jnt_dof=model.jnt_dofadr[j].astype(np.int32),
+        jnt_range=model.jnt_range[j].astype(np.float64),
         torso_body=bid("torso"),
         thigh_body=np.array([bid("thigh_L"), bid("thigh_R")]),
         foot_body=np.array([bid("foot_L"), bid("foot_R")]),

@@ -48,6 +48,11 @@ class Attachment:
     mass: float
     pos: tuple[float, float, float]  # relative to the pelvis centre (0, 0, z_h)
     inertia: tuple[float, float, float]  # diagonal, kg m^2
+    # With soft welds (body.welds = "ode"): the attachment that hangs on the code's two locked hinges
+    # in series through the massless sphere (torso - sphere - base / counterweight), and the one that
+    # rides rigidly on another attachment ("" = on the torso).
+    carrier: bool = False
+    rides_on: str = ""
 
 
 @dataclass(frozen=True)
@@ -71,6 +76,10 @@ class Morphology:
     incremental: bool = False      # built by the code's incremental (leg-gene) variant
     # bt keeps the code's 0.33 m even in "flush" mode: its feet then start ~1 cm up and drop.
     flush_start: bool = True
+    # The raised left leg as the code builds it (THDINIT, [CODE-SQ] l.557-680: def and sq only),
+    # or as the right leg mirrored (body.left_leg).
+    left_leg: str = "mirrored"
+    code_left_leg: bool = False    # this body has the code's straight raised-left-leg construction
 
     @property
     def leg_length(self) -> float:
@@ -110,6 +119,21 @@ def leg_points(m: Morphology, side: int, anchor: np.ndarray) -> dict[str, np.nda
     th, sh, ft = m.pose[0 if side > 0 else 1]
     rt, rs, rf = rot_y(th), rot_y(sh), rot_y(ft)
     medial = np.array([0.0, -side * KNEE_DY, 0.0])
+    if side > 0 and m.left_leg == "literal" and m.code_left_leg:
+        # The code's raised left leg (all three segments at one pitch): the knee on the thigh line,
+        # the shank KNEE_DX forward of it, the ankle KNEE_DX forward in world x, and the foot's centre
+        # level with the shank's end (no -FOOT_HEIGHT/2): its sole is ~7.8 mm nearer the ankle than
+        # the right foot's, for the whole episode (reference A-quirk of section 2.4).
+        knee = anchor + rt @ np.array([0.0, 0.0, -m.thigh]) + medial
+        foot_dx = 0.053 if m.foot > 0.15 else 0.0
+        return {
+            "hip": anchor,
+            "thigh": anchor + rt @ np.array([0.0, 0.0, -m.thigh / 2]),
+            "knee": knee,
+            "shank": knee + rs @ np.array([KNEE_DX, 0.0, -m.shank / 2]),
+            "ankle": knee + rs @ np.array([0.0, 0.0, -m.shank]) + np.array([KNEE_DX, 0.0, 0.0]),
+            "foot": knee + rs @ np.array([0.0, 0.0, -m.shank]) + rf @ np.array([foot_dx, 0.0, 0.0]),
+        }
     knee = anchor + rt @ np.array([KNEE_DX, 0.0, -m.thigh]) + medial
     ankle = knee + rs @ np.array([0.0, 0.0, -m.shank])
     # 0.2 m foot: ankle 4.7 cm from the heel; the bt 0.1 m foot is centred under the ankle.
@@ -143,15 +167,20 @@ _HUMAN = dict(
     pose=((-0.8, -0.8, -0.8), (0.0, 0.0, 0.0)),
 )
 
-DEFAULT = Morphology(name="def", thigh=0.3155, shank=0.2915, foot=0.20, hip_height_literal=0.641, **_HUMAN)
+DEFAULT = Morphology(name="def", thigh=0.3155, shank=0.2915, foot=0.20, hip_height_literal=0.641, code_left_leg=True,
+                     **_HUMAN)
 
 # Square base: half-length legs, an r = 0.4 m sphere around the torso and a 0.3 x 0.3 x 0.05 m base
 # whose bottom is flush with the sphere's ([CODE-SQ l.700-721]). The base inertia is the code's
 # (x and z swapped against a true box; tiny effect).
-_SPHERE_SQ = Attachment("sphere", "sphere", (0.40,), 0.001, (0.0, 0.0, 0.15), (0.4 * 0.001 * 0.16,) * 3)
-_BASE_SQ = Attachment("base", "box", (0.3, 0.3, 0.05), 5.0, (0.0, 0.0, 0.15 - 0.375), (0.0747, 0.0384, 0.0384))
+# With soft welds the massless sphere rides on the base: both touch the floor at the same level, so
+# both floor contacts load the welds (the sphere's own weld to the torso is the one left out).
+_SPHERE_SQ = Attachment("sphere", "sphere", (0.40,), 0.001, (0.0, 0.0, 0.15), (0.4 * 0.001 * 0.16,) * 3,
+                        rides_on="base")
+_BASE_SQ = Attachment("base", "box", (0.3, 0.3, 0.05), 5.0, (0.0, 0.0, 0.15 - 0.375), (0.0747, 0.0384, 0.0384),
+                      carrier=True)
 SQUARE_BASE = Morphology(name="sq", thigh=0.1575, shank=0.1457, foot=0.20, hip_height_literal=0.33,
-                         attachments=(_SPHERE_SQ, _BASE_SQ), **_HUMAN)
+                         attachments=(_SPHERE_SQ, _BASE_SQ), code_left_leg=True, **_HUMAN)
 
 # Big-tucked: a 20 m sphere whose bottom is 0.1 m above the floor, a 10 kg counterweight between
 # the legs, inverted knees, 0.1 m feet and a crouched start pose ([CODE-BT l.49-56, 587-742]).
@@ -184,14 +213,14 @@ def _bt_attachments(z_h: float, incremental: bool, counterweight: str) -> tuple[
     ci = 0.4 * COUNTERWEIGHT_MASS * COUNTERWEIGHT_RADIUS ** 2
     return (Attachment("sphere", "sphere", (SPHERE_BT_RADIUS,), SPHERE_BT_MASS, (0.0, 0.0, sphere_z - z_h), (si,) * 3),
             Attachment("counterweight", "sphere", (COUNTERWEIGHT_RADIUS,), COUNTERWEIGHT_MASS,
-                       (0.0, 0.0, cw_z - z_h), (ci,) * 3))
+                       (0.0, 0.0, cw_z - z_h), (ci,) * 3, carrier=True))
 
 
 TABLE = {"def": DEFAULT, "sq": SQUARE_BASE, "bt": BIG_TUCKED}
 
 
 def get(name: str, leg_multiplier: float = 1.0, incremental: bool = False, start_height: str = "flush",
-        counterweight: str = "literal") -> Morphology:
+        counterweight: str = "literal", left_leg: str = "mirrored") -> Morphology:
     """The named morphology with thigh and shank scaled by ``leg_multiplier`` (1 = the table's length).
 
     ``incremental`` selects the code's leg-gene variant (its start-height formula and, for bt, its
@@ -201,7 +230,7 @@ def get(name: str, leg_multiplier: float = 1.0, incremental: bool = False, start
         raise ValueError(f"body.morphology: {name!r} is not one of {', '.join(TABLE)}")
     base = TABLE[name]
     m = replace(base, thigh=base.thigh * leg_multiplier, shank=base.shank * leg_multiplier,
-                leg_multiplier=leg_multiplier, incremental=incremental)
+                leg_multiplier=leg_multiplier, incremental=incremental, left_leg=left_leg)
     if name == "bt":
         m = replace(m, attachments=_bt_attachments(m.hip_height(start_height), incremental, counterweight))
     return m

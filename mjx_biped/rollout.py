@@ -162,7 +162,11 @@ def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.A
     y = ctl.outputs(weights, ctl.normalise(x, c.normalisation, layout), layout)
     target, fmax = ctl.joint_commands(y, cs.stance_left, c)
     qvel = d.qvel[jnp.asarray(idx.jnt_dof)]
-    ctrl, gain, bias = ctl.motor(target, qvel, fmax, invweight, c.motor_cfm, dt)
+    stop = None
+    if c.at_stop == "ode":  # ODE's limit test at q_t (hinge.cpp: angle <= lo or >= hi)
+        q, rng = d.qpos[jnp.asarray(idx.jnt_qpos)], jnp.asarray(idx.jnt_range, d.qpos.dtype)
+        stop = jnp.where(q >= rng[:, 1], 1, jnp.where(q <= rng[:, 0], -1, 0))
+    ctrl, gain, bias = ctl.motor(target, qvel, fmax, invweight, c.motor_cfm, dt, stop)
     fall = jnp.asarray(idx.fall_geoms)
     geom_xmat = jnp.reshape(d.geom_xmat, (-1, 3, 3))
     if idx.grid is None:

@@ -146,3 +146,16 @@ def test_motor_matches_the_analytic_ode_row(target, fmax):
     row = (target - v0) / (cfm + h / inertia)
     force = np.clip(row, -fmax, fmax)
     assert np.isclose(v1, v0 + h * force / inertia, rtol=1e-5, atol=1e-6)
+
+
+def test_motor_at_a_stop_is_odes_plain_fmax_torque():
+    """controller.at_stop = "ode": a joint at or past a stop gets +-FMax toward its target rate as a
+    plain torque (gain 1, no velocity term), into the stop when the target is zero; others keep the
+    servo (joint.cpp, addLimot)."""
+    target = jnp.array([2.0, -2.0, 0.0, 0.0, 0.5])
+    fmax = jnp.full(5, 100.0)
+    stop = jnp.array([1, 1, 1, -1, 0])
+    ctrl, gain, bias = ctl.motor(target, jnp.zeros(5), fmax, jnp.ones(5), 0.005, 0.005, stop)
+    np.testing.assert_allclose(ctrl, [100.0, -100.0, 100.0, -100.0, 0.5])
+    np.testing.assert_allclose(gain, [1, 1, 1, 1, 200.0])
+    np.testing.assert_allclose(bias, [0, 0, 0, 0, -200.0])

@@ -198,11 +198,16 @@ def test_ode_rows_are_odes_soft_constraints():
         np.testing.assert_allclose(iwk * (1 - dk) / dk, s.ode_cfm / h, rtol=1e-6)
 
 
-@pytest.mark.parametrize("friction", ["ode_slip", "ode_slip_implicit"])
-def test_mjx_matches_native_with_the_ode_models(friction):
+@pytest.mark.parametrize("friction, extra", [("ode_slip", {}), ("ode_slip_implicit", {}),
+                                             ("ode_slip", {"body.welds": "ode", "controller.at_stop": "ode",
+                                                           "body.left_leg": "literal"})])
+def test_mjx_matches_native_with_the_ode_models(friction, extra):
     """The ODE models in MJX (float32, batched) and native MuJoCo (float64): the sq walker, whose
-    sphere and base also take contacts, over 0.5 s of random controllers."""
-    cfg = _cfg("sq", **{"sim.friction_model": friction, "body.joint_compliance": "ode", "sim.lifetime": 0.5})
+    sphere and base also take contacts, over 0.5 s of random controllers; also with soft welds (the
+    hip blocks' triangle as a tendon, the base on slides), ODE's rule at the stops and the code's
+    left leg."""
+    cfg = _cfg("sq", **{"sim.friction_model": friction, "body.joint_compliance": "ode", "sim.lifetime": 0.5,
+                        **extra})
     ev = evaluator.make_evaluator(cfg)
     m, idx = model.build(cfg)
     traj = rollout.make_trajectory(cfg, idx, cfg.n_steps)
@@ -212,3 +217,112 @@ def test_mjx_matches_native_with_the_ode_models(friction):
         err = np.abs(q_mjx - nat.qpos)
         assert err[:, :3].max() < 1e-4
         assert err[:, 7:].max() < 1e-3
+
+
+# Issue 27: per-body traces of the original (scripts/fidelity_trace_data.sh): reference walker 38 on
+# the ground and, with the start height 1 m up, in the air (no contacts: joints, welds, motors only).
+TRACE = DATA / "trace_sq.npz"
+ODE_GEOM = {"body.start_height": "literal", "body.left_leg": "literal"}
+FAITHFUL = {**ODE, **ODE_GEOM, "body.welds": "ode", "controller.at_stop": "ode"}
+
+
+def _body_ids(m, names):
+    return [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, str(n)) for n in names]
+
+
+@pytest.mark.parametrize("left_leg, welds", [("literal", "rigid"), ("literal", "ode"), ("mirrored", "rigid")])
+def test_start_pose_is_the_originals_body_by_body(left_leg, welds):
+    """With the code's raised left leg every body of sq starts where the original's does (soft welds or
+    not); mirrored from the right leg, the left foot sits ~7 mm off (the code's foot is level with
+    the shank's end, 7.8 mm up along the shank, for the whole episode)."""
+    t = np.load(TRACE)
+    cfg = _cfg("sq", **{**ODE_GEOM, "body.left_leg": left_leg, "body.welds": welds})
+    m, _ = model.build(cfg)
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    err = np.linalg.norm(d.xpos[_body_ids(m, t["bodies"])] - t["ground_start_pos"], axis=1)
+    foot_l = list(t["bodies"]).index("foot_L")
+    if left_leg == "literal":
+        assert err.max() < 2e-4, dict(zip(t["bodies"], err.round(5)))
+    else:
+        assert err[foot_l] > 5e-3 and np.delete(err, [foot_l, foot_l - 2]).max() < 2e-4
+
+
+def _first_step_in_the_air(over):
+    """Angular velocity (11, 3) of every body after the first step of walker 38, started 1 m up."""
+    t = np.load(TRACE)
+    cfg = _cfg("sq", **{**over, "sim.lifetime": 0.01})
+    m, idx = model.build(cfg)
+    g = np.load(DATA / "sq.npz")["genomes"][int(t["genome_index"])].astype(np.float64)
+    g = np.where(np.arange(g.size) % 19 == 18, np.where(g <= 0, 0.01, g), g).astype(np.float32)
+    ids, out = _body_ids(m, t["bodies"]), []
+
+    def cb(mm, d, step):
+        if step == 0:
+            mujoco.mj_forward(mm, d)  # velocities of the state after the step
+            v = np.zeros((len(ids), 6))
+            for k, b in enumerate(ids):
+                mujoco.mj_objectVelocity(mm, d, mujoco.mjtObj.mjOBJ_BODY, b, v[k], 0)
+            out.append(v[:, :3])
+
+    q0 = m.qpos0.copy()
+    q0[2] += 1.0
+    native.replay(m, idx, cfg, g, n_steps=1, stop_on_done=False, frame_callback=cb, qpos0=q0)
+    return out[0], t["air_bodies"][0, :, 10:]
+
+
+def test_first_step_in_the_air_follows_the_originals_welds_and_stop_rule():
+    """In the air, the first step of the original: each hip block pitches against the torso at 0.87 rad/s
+    (its locked hinges are ODE rows: body.welds = "ode"), and the right leg, whose knee starts at its
+    stop, moves as ODE's rule for a powered joint at a stop says (controller.at_stop = "ode"), to 1e-3
+    rad/s. Rigid welds keep the blocks still; the servo at the stop gets the right leg wrong by 0.1."""
+    names = list(np.load(TRACE)["bodies"])
+    matched = [names.index(n) for n in ("hipblock_L", "hipblock_R", "torso", "thigh_R", "shank_R", "foot_R")]
+    w, ref = _first_step_in_the_air(FAITHFUL)
+    assert np.abs(w[matched, 1] - ref[matched, 1]).max() < 2e-3
+    assert abs(ref[names.index("hipblock_L"), 1]) > 0.8
+    w, _ = _first_step_in_the_air({**FAITHFUL, "body.welds": "rigid"})
+    assert np.abs(w[[names.index("hipblock_L"), names.index("hipblock_R")], 1]).max() < 1e-2
+    w, _ = _first_step_in_the_air({**FAITHFUL, "controller.at_stop": "servo"})
+    assert np.abs(w[names.index("shank_R"), 1] - ref[names.index("shank_R"), 1]) > 0.1
+
+
+def test_soft_welds_are_the_hip_blocks_weld_triangle():
+    """body.welds = "ode": each hip block's pitch meets its weld to the torso and the blocks' mutual weld,
+    ODE rows of k = ERP/(h CFM), b = 1/CFM; after one step of a hip torque tau on a resting, weightless
+    walker a block turns at h tau / (I + 3 h b) when the hips push apart and h tau / (I + h b) when
+    together (the mutual weld idle). The base hangs on two welds in series (k/2, b/2)."""
+    cfg = _cfg("sq", **FAITHFUL)
+    s = cfg.sim
+    k, b, h = s.ode_erp / (s.timestep * s.ode_cfm), 1 / s.ode_cfm, s.timestep
+    m, _ = model.build(cfg)
+    jid = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in
+           ("weld_pitch_L", "weld_pitch_LR", "hip_L", "hip_R", "base_x", "base_z", "base_pitch")}
+    np.testing.assert_allclose(m.jnt_stiffness[[jid["weld_pitch_L"], jid["weld_pitch_LR"]]], k)
+    np.testing.assert_allclose(m.tendon_stiffness, [k])
+    np.testing.assert_allclose(m.jnt_stiffness[[jid["base_x"], jid["base_z"], jid["base_pitch"]]], k / 2)
+    np.testing.assert_allclose(m.dof_damping[m.jnt_dofadr[[jid["base_x"], jid["base_pitch"]]]], b / 2)
+    m.opt.gravity[:] = 0
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_LIMIT
+    m.actuator_gainprm[:, 0] = 0
+    m.actuator_biasprm[:, 2] = 0
+    i_y = _pitch_inertia(m, "hipblock_L")
+    tau = 500.0
+    for sign, damping in ((-1, 3 * b), (1, b)):
+        d = mujoco.MjData(m)
+        d.qfrc_applied[m.jnt_dofadr[jid["hip_L"]]] = tau
+        d.qfrc_applied[m.jnt_dofadr[jid["hip_R"]]] = sign * tau
+        mujoco.mj_step(m, d)
+        left = d.qvel[m.jnt_dofadr[jid["weld_pitch_L"]]]
+        right = left + d.qvel[m.jnt_dofadr[jid["weld_pitch_LR"]]]
+        np.testing.assert_allclose([left, right], [-h * tau / (i_y + h * damping), -sign * h * tau / (i_y + h * damping)],
+                                   rtol=2e-3)
+
+
+def _pitch_inertia(m, body):
+    """A body's moment of inertia about its frame's y axis (from MuJoCo's principal axes)."""
+    b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body)
+    r = np.zeros(9)
+    mujoco.mju_quat2Mat(r, m.body_iquat[b])
+    r = r.reshape(3, 3)
+    return float((r @ np.diag(m.body_inertia[b]) @ r.T)[1, 1])
