@@ -80,6 +80,7 @@ def test_presets_resolve_every_named_difference():
     assert (p.ga.elite_fraction, o.ga.elite_fraction) == (0.2, 0.15)
     assert (p.ga.crossover, o.ga.crossover) == ("single_point", "uniform")
     assert (p.ga.init_sigma_mode, o.ga.init_sigma_mode) == ("fixed", "per_run_centre")
+    assert (p.body.left_leg, o.body.left_leg) == ("mirrored", "literal")
     # A single difference can be ablated on top of a preset.
     a = config.resolve(overrides={"ga.preset": "original", "ga.crossover": "single_point"})
     assert a.ga.crossover == "single_point" and a.ga.elite_fraction == 0.15
