@@ -394,7 +394,8 @@ PER_WORLD_SIM = ("friction",)
 
 # A config saved before a physics choice existed ran the model it then had: these fill saved configs
 # that lack them, so stored runs replay, resume and are analysed with their own physics.
-LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid"}
+LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "body.welds": "rigid",
+          "body.left_leg": "mirrored", "controller.at_stop": "servo"}
 
 
 def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:

@@ -85,6 +85,12 @@ def test_presets_resolve_every_named_difference():
     a = config.resolve(overrides={"ga.preset": "original", "ga.crossover": "single_point"})
     assert a.ga.crossover == "single_point" and a.ga.elite_fraction == 0.15
     assert config.from_dict(o.to_dict()) == o
+    # A config saved before a physics choice existed keeps the physics it ran with (config.LEGACY),
+    # even where its preset now names another value (the original preset's left leg).
+    old = o.to_dict()
+    del old["body"]["left_leg"], old["body"]["welds"], old["controller"]["at_stop"]
+    back = config.from_dict(old)
+    assert (back.body.left_leg, back.body.welds, back.controller.at_stop) == ("mirrored", "rigid", "servo")
 
 
 def test_configs_travel_as_package_data():
