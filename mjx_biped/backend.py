@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from mujoco import mjx
 
 from .config import ConfigError, ExperimentConfig
@@ -82,7 +83,8 @@ def warp_capacity(mj_model: Any) -> tuple[int, int]:
 
 def _rest_of_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     """``mjx.step`` after its position stage (``mjx.fwd_position``): velocity, actuation,
-    acceleration, constraint solve and the implicitfast integration, as ``mjx.forward`` + ``mjx.step``."""
+    acceleration, constraint solve and the integration (implicitfast, or Euler with
+    ``sim.dampers = "solver"``), as ``mjx.forward`` + ``mjx.step``."""
     d = mjx.sensor_pos(m, d)
     d = mjx.fwd_velocity(m, d)
     d = mjx.sensor_vel(m, d)
@@ -92,7 +94,7 @@ def _rest_of_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
         d = d.replace(qacc=d.qacc_smooth)
     else:
         d = mjx.sensor_acc(m, mjx.solve(m, d))
-    return mjx.implicit(m, d)
+    return mjx.euler(m, d) if m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER else mjx.implicit(m, d)
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,7 @@ class Physics:
     impl: str        # "jax" | "warp"
     fused: bool
     slip: bool       # the ODE slip force is applied at q_t (sim.slip_force), which needs com_pos there
+    remass: bool = False  # the controller changes the armature each step (sim.dampers = "solver")
 
     @property
     def contacts_per_world(self) -> bool:
@@ -122,7 +125,13 @@ class Physics:
         return mjx.com_pos(m, d) if self.slip else d
 
     def finish(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
-        return _rest_of_step(m, d) if self.fused else mjx.step(m, d)
+        """The rest of the step with ``m`` (the step's actuator gains and, with ``remass``, armature:
+        the fused position stage's mass matrix is then rebuilt and factorised with it)."""
+        if not self.fused:
+            return mjx.step(m, d)
+        if self.remass:
+            d = mjx.factor_m(m, mjx.tendon_armature(m, mjx.crb(m, d)))
+        return _rest_of_step(m, d)
 
     def foot_contacts(self, d: mjx.Data, foot_geoms: jax.Array) -> jax.Array:
         """(2,) bool: any penetrating floor contact of foot L / R's geoms ``foot_geoms`` (2, K), read
@@ -170,4 +179,5 @@ class Physics:
 def of(cfg: Any) -> Physics:
     """The physics backend of a config (or physics spec) on this machine (``sim.impl`` resolved)."""
     impl = resolve_impl(cfg)
-    return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force)
+    return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force,
+                   remass=cfg.sim.dampers == "solver")

@@ -54,7 +54,8 @@ class BodyConfig:
     # A24: ODE's joints are soft (every row ERP sim.ode_erp / CFM sim.ode_cfm): "ode" adds each leg's
     # translational compliance (hip, knee and ankle rows in series: two sagittal slides at the hip) and
     # ODE's soft joint stops; "rigid" = MuJoCo's exact hinges (model.py, README "Physics fidelity").
-    joint_compliance: str = _f("ode", choices=("ode", "rigid"))
+    # "ode_each" (issue 27): each hinge's own two sagittal rows as slides at that joint instead.
+    joint_compliance: str = _f("ode", choices=("ode", "ode_each", "rigid"))
     # A24 (issue 27): the locked hinges (lo = hi = 0) that weld the hip blocks to the torso and to each
     # other are soft too. "ode": each hip block pitches against the torso on a spring-damper hinge (ODE's
     # row law, the hip blocks' mutual weld as a tendon) and their translational rows join the legs'
@@ -101,6 +102,11 @@ class SimConfig:
     # "ode_slip" = frictionless solver contacts + the slip force at ODE's box-plane contact points
     # (rollout.slip_friction); "ode_slip_implicit" = elliptic cones whose friction rows are ODE's slip rows.
     friction_model: str = _f("ode_slip", choices=("ode_slip", "ode_slip_implicit", "coulomb"))
+    # Issue 27: where the dampers of ODE's soft rows (joint and weld compliance, the motors' servo)
+    # act. "implicit": implicitfast integrates them after the constraint solve, which then sees only
+    # M; "solver": each enters the mass matrix as armature h b and acts explicitly (Euler), an exact
+    # rewrite of the same step in which contacts and stops are solved against M + h D, as in ODE's one LCP.
+    dampers: str = _f("implicit", choices=("implicit", "solver"))
     slip: float = _f(0.1, lo=0.0, lo_open=True, hi=100.0, doc="ODE dContactSlip1/2: (m/s)/N per friction row and point")
     # ODE's world ERP and CFM (also the contacts' soft_erp / soft_cfm and the stops'): the ODE models' rows.
     ode_erp: float = _f(0.8, lo=0.0, lo_open=True, hi=1.0)
@@ -395,7 +401,7 @@ PER_WORLD_SIM = ("friction",)
 # A config saved before a physics choice existed ran the model it then had: these fill saved configs
 # that lack them, so stored runs replay, resume and are analysed with their own physics.
 LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "body.welds": "rigid",
-          "body.left_leg": "mirrored", "controller.at_stop": "servo"}
+          "body.left_leg": "mirrored", "controller.at_stop": "servo", "sim.dampers": "implicit"}
 
 
 def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:

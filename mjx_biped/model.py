@@ -20,6 +20,13 @@ Modelling choices against the ODE original (docs/deviations.md, A16, A24):
 - Joints (``body.joint_compliance``, A24): "rigid" hinges, or "ode": each leg's translational
   compliance (ODE's soft hip, knee and ankle rows in series) as two sagittal slides at the hip, and
   ODE's soft joint stops.
+- Welds (``body.welds``, A24, issue 27): the pelvis group rigid, or "ode": the code's locked hinges
+  as ODE rows: the hip blocks pitch against the torso and each other (block R a child of block L,
+  so all three welds stay in one tree branch), and the heavy attachment (sq base, bt counterweight)
+  hangs on two welds in series (sagittal slides and pitch); the motors' saturation test then sees
+  the dampers (:func:`motor_invweight`).
+- The raised left leg (``body.left_leg``, section 2.4): mirrored from the right, or "literal", as
+  the code builds it (def and sq: its foot 7.8 mm up the shank, for good).
 - Joint zeros are the start pose, and each hinge axis is chosen so that MuJoCo qpos/qvel equal
   ODE's hinge angle/rate (section 2.3): hips +y (thigh relative to pelvis), knees and ankles -y
   (parent relative to child).
@@ -111,7 +118,8 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
     a = out.append
     a(f'<mujoco model="biped_{m.name}">')
     a('  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>')
-    a(f'  <option timestep="{sim.timestep:.9g}" integrator="implicitfast" solver="Newton" '
+    integrator = "Euler" if sim.dampers == "solver" else "implicitfast"  # eulerdamp off: explicit dampers
+    a(f'  <option timestep="{sim.timestep:.9g}" integrator="{integrator}" solver="Newton" '
       f'iterations="{sim.iterations}" ls_iterations="{sim.ls_iterations}" cone="{cone}" '
       f'impratio="{impratio:.9g}"><flag eulerdamp="disable"/></option>')
     a('  <default>')
@@ -242,6 +250,8 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         lines.append(f'{indent}<body name="{seg}_{s}" pos="{_v(local)}" quat="{_v(_quat_y(rel))}">')
         if seg == "thigh" and body.joint_compliance == "ode":
             lines += [f'{indent}  {j}' for j in _leg_slides(s, sim, body.welds)]
+        elif body.joint_compliance == "ode_each":
+            lines += [f'{indent}  {j}' for j in _joint_slides(jname, s, sim, body.welds, jlocal)]
         lines.append(f'{indent}  <joint name="{jname}_{s}" pos="{_v(jlocal)}" axis="{_v(axis)}" range="{_v(rng)}"/>')
         if seg == "foot" and body.lateral:
             # Passive lateral ankle: a spring-damper roll hinge at the ankle anchor, unactuated.
@@ -319,6 +329,16 @@ def _weld_joints(att: morph.Attachment, sim: SimConfig) -> str:
     return " ".join(joints)
 
 
+def _joint_slides(jname: str, s: str, sim: SimConfig, welds: str, pos: np.ndarray) -> list[str]:
+    """body.joint_compliance = "ode_each": one hinge's two sagittal translational rows as slides of the
+    child before its hinge (at the hip the hip block's rows in series too, with soft welds), so that
+    each segment moves on its own joint's compliance (a light foot on its ankle rows) as in ODE."""
+    n = 1.0 + (1.0 / 1.5 if jname == "hip" and welds == "ode" else 0.0)
+    k0, b0 = _row_spring(sim)
+    return [f'<joint name="{jname}_s{ax}_{s}" type="slide" axis="{v}" pos="{_v(pos)}" limited="false" '
+            f'stiffness="{k0 / n:.9g}" damping="{b0 / n:.9g}"/>' for ax, v in (("x", "1 0 0"), ("z", "0 0 1"))]
+
+
 def _leg_slides(s: str, sim: SimConfig, welds: str = "rigid") -> list[str]:
     """ODE's translational joint compliance of one leg, lumped at the hip (body.joint_compliance = "ode").
 
@@ -337,8 +357,9 @@ def _leg_slides(s: str, sim: SimConfig, welds: str = "rigid") -> list[str]:
             f'damping="{b:.9g}"/>' for i, ax in enumerate(("1 0 0", "0 0 1"))]
 
 
-def motor_invweight(model: mujoco.MjModel, h: float) -> None:
-    """The actuated hinges' ``dof_invweight0`` as one implicit step sees them, in place (soft welds).
+def motor_invweight(model: mujoco.MjModel, h: float, add_dampers: bool = True) -> None:
+    """The actuated hinges' ``dof_invweight0`` as one step sees them, in place (soft welds, or the
+    dampers as armature: then M holds h D already, ``add_dampers=False``).
 
     The motor emulation (controller.motor) takes ODE's saturation test with the joint's inverse
     inertia. ODE's motor row meets the welds' soft rows in one LCP, where a row of CFM acts on
@@ -351,8 +372,9 @@ def motor_invweight(model: mujoco.MjModel, h: float) -> None:
     mujoco.mj_forward(model, d)
     m = np.zeros((model.nv, model.nv))
     mujoco.mj_fullM(model, d, m)
-    m += h * np.diag(model.dof_damping)
-    if model.ntendon:
+    if add_dampers:
+        m += h * np.diag(model.dof_damping)
+    if model.ntendon and add_dampers:
         jt = np.zeros((model.ntendon, model.nv))
         mujoco.mju_sparse2dense(jt, d.ten_J, model.ten_J_rownnz, model.ten_J_rowadr, model.ten_J_colind)
         m += h * jt.T @ np.diag(model.tendon_damping) @ jt
@@ -384,7 +406,7 @@ def ode_rows(model: mujoco.MjModel, cfg: ExperimentConfig) -> None:
         g = np.flatnonzero(model.geom_contype > 0)
         model.geom_solimp[g], model.geom_solref[g] = row(model.body_invweight0[model.geom_bodyid[g], 0])
     j = np.flatnonzero((model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (model.jnt_limited > 0))
-    if cfg.body.joint_compliance == "ode":
+    if cfg.body.joint_compliance != "rigid":
         model.jnt_solimp[j], model.jnt_solref[j] = row(model.dof_invweight0[model.jnt_dofadr[j]])
     if cfg.controller.at_stop == "ode":
         # ODE's stop row is on from angle == stop (hinge.cpp: angle <= lo or >= hi), MuJoCo's from
@@ -417,8 +439,12 @@ def build_morphology(m: morph.Morphology, cfg: ExperimentConfig, run: int = 0) -
     ref = morphology_of(cfg, cfg.body.leg_multiplier)
     xml = mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm, terrain_grid(ref, cfg.sim))
     model = mujoco.MjModel.from_xml_string(xml)
-    if cfg.body.welds == "ode":
-        motor_invweight(model, cfg.sim.timestep)
+    h = cfg.sim.timestep
+    if cfg.sim.dampers == "solver":  # the dampers as armature (their forces stay explicit: Euler)
+        model.dof_armature[:] += h * model.dof_damping
+        model.tendon_armature[:] += h * model.tendon_damping
+    if cfg.body.welds == "ode" or cfg.sim.dampers == "solver":
+        motor_invweight(model, h, add_dampers=cfg.sim.dampers != "solver")
     ode_rows(model, cfg)
     if cfg.sim.rough:
         model.hfield_data[:] = terrain_data(cfg, np.array([run]))[0]

@@ -85,6 +85,7 @@ def evaluate(m: mujoco.MjModel, idx: Indices, cfg: ExperimentConfig, genomes: np
     slip = jax.jit(jax.vmap(partial(rollout.slip_friction, idx=idx, cfg=cfg, hfield=hfield), in_axes=(0, 0, None))) \
         if cfg.sim.slip_force else None
     cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_worlds,) + x.shape), ctl.initial_state(nv=m.nv))
+    solver_dampers, armature0 = cfg.sim.dampers == "solver", m.dof_armature[idx.jnt_dof].copy()
     live = np.ones(n_worlds, bool)
     fitness = np.full(n_worlds, np.nan)
     fell, nonfinite = np.zeros(n_worlds, bool), np.zeros(n_worlds, bool)
@@ -109,6 +110,8 @@ def evaluate(m: mujoco.MjModel, idx: Indices, cfg: ExperimentConfig, genomes: np
                 continue
             mm.actuator_gainprm[:, 0] = gain[i]
             mm.actuator_biasprm[:, 2] = bias[i]
+            if solver_dampers:  # rollout.world_step: a servo's damper as armature
+                mm.dof_armature[idx.jnt_dof] = armature0 - bias[i] * cfg.sim.timestep
             d.ctrl[:] = ctrl[i]
             if qfrc is not None:
                 d.qfrc_applied[:] = qfrc[i]

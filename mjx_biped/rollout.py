@@ -240,6 +240,8 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     # enter only the actuation and the implicit integration, after the position stage.
     m_t = m.replace(actuator_gainprm=m.actuator_gainprm.at[:, 0].set(gain),
                     actuator_biasprm=m.actuator_biasprm.at[:, 2].set(bias))
+    if cfg.sim.dampers == "solver":  # a servo's damper kv = -bias as armature h kv (its force explicit)
+        m_t = m_t.replace(dof_armature=m.dof_armature.at[dof].add(-bias * cfg.sim.timestep))
     d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
     if phys.slip:
         contact = jnp.asarray(idx.contact_geoms)

@@ -42,6 +42,11 @@ MODELS = {
     "geom_welds": {**AFTER, **GEOM, "body.welds": "ode"},
     "geom_stop": {**AFTER, **GEOM, "controller.at_stop": "ode"},
     "geom_welds_stop": {**AFTER, **GEOM, "body.welds": "ode", "controller.at_stop": "ode"},
+    # ... and ODE's one solve: the dampers in the mass matrix, each hinge's own compliance.
+    "faithful": {**AFTER, **GEOM, "body.welds": "ode", "controller.at_stop": "ode", "sim.dampers": "solver",
+                 "body.joint_compliance": "ode_each"},
+    "geom_stop_solver": {**AFTER, **GEOM, "controller.at_stop": "ode", "sim.dampers": "solver",
+                         "body.joint_compliance": "ode_each"},
 }
 BODIES = ("sq", "bt")
 

@@ -23,6 +23,13 @@ DATA = Path(__file__).parent / "data" / "fidelity"
 ODE = {"sim.friction_model": "ode_slip", "body.joint_compliance": "ode"}
 OLD = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid"}
 
+# Issue 27: per-body traces of the original (scripts/fidelity_trace_data.sh): reference walker 38 on
+# the ground and, with the start height 1 m up, in the air (no contacts: joints, welds, motors only).
+TRACE = DATA / "trace_sq.npz"
+ODE_GEOM = {"body.start_height": "literal", "body.left_leg": "literal"}
+FAITHFUL = {**ODE, **ODE_GEOM, "body.welds": "ode", "controller.at_stop": "ode", "sim.dampers": "solver",
+            "body.joint_compliance": "ode_each"}
+
 
 def _cfg(body, **over):
     return config.resolve(overrides={"body.morphology": body, **over})
@@ -199,13 +206,13 @@ def test_ode_rows_are_odes_soft_constraints():
 
 
 @pytest.mark.parametrize("friction, extra", [("ode_slip", {}), ("ode_slip_implicit", {}),
-                                             ("ode_slip", {"body.welds": "ode", "controller.at_stop": "ode",
-                                                           "body.left_leg": "literal"})])
+                                             ("ode_slip", {k: v for k, v in FAITHFUL.items()
+                                                           if k != "sim.friction_model"})])
 def test_mjx_matches_native_with_the_ode_models(friction, extra):
     """The ODE models in MJX (float32, batched) and native MuJoCo (float64): the sq walker, whose
-    sphere and base also take contacts, over 0.5 s of random controllers; also with soft welds (the
-    hip blocks' triangle as a tendon, the base on slides), ODE's rule at the stops and the code's
-    left leg."""
+    sphere and base also take contacts, over 0.5 s of random controllers; also with the faithful set
+    (soft welds: the hip blocks' triangle with a tendon, the base on slides; ODE's rule at the stops;
+    the dampers in the solve, the armature changing every step; each joint's own compliance)."""
     cfg = _cfg("sq", **{"sim.friction_model": friction, "body.joint_compliance": "ode", "sim.lifetime": 0.5,
                         **extra})
     ev = evaluator.make_evaluator(cfg)
@@ -217,13 +224,6 @@ def test_mjx_matches_native_with_the_ode_models(friction, extra):
         err = np.abs(q_mjx - nat.qpos)
         assert err[:, :3].max() < 1e-4
         assert err[:, 7:].max() < 1e-3
-
-
-# Issue 27: per-body traces of the original (scripts/fidelity_trace_data.sh): reference walker 38 on
-# the ground and, with the start height 1 m up, in the air (no contacts: joints, welds, motors only).
-TRACE = DATA / "trace_sq.npz"
-ODE_GEOM = {"body.start_height": "literal", "body.left_leg": "literal"}
-FAITHFUL = {**ODE, **ODE_GEOM, "body.welds": "ode", "controller.at_stop": "ode"}
 
 
 def _body_ids(m, names):
@@ -248,8 +248,9 @@ def test_start_pose_is_the_originals_body_by_body(left_leg, welds):
         assert err[foot_l] > 5e-3 and np.delete(err, [foot_l, foot_l - 2]).max() < 2e-4
 
 
-def _first_step_in_the_air(over):
-    """Angular velocity (11, 3) of every body after the first step of walker 38, started 1 m up."""
+def _first_step(over, where="air"):
+    """Angular velocity (11, 3) and position (11, 3) of every body after the first step of walker 38,
+    on the ground or started 1 m up, and the original's."""
     t = np.load(TRACE)
     cfg = _cfg("sq", **{**over, "sim.lifetime": 0.01})
     m, idx = model.build(cfg)
@@ -263,28 +264,35 @@ def _first_step_in_the_air(over):
             v = np.zeros((len(ids), 6))
             for k, b in enumerate(ids):
                 mujoco.mj_objectVelocity(mm, d, mujoco.mjtObj.mjOBJ_BODY, b, v[k], 0)
-            out.append(v[:, :3])
+            out.append((v[:, :3], d.xpos[ids].copy()))
 
     q0 = m.qpos0.copy()
-    q0[2] += 1.0
+    q0[2] += 1.0 if where == "air" else 0.0
     native.replay(m, idx, cfg, g, n_steps=1, stop_on_done=False, frame_callback=cb, qpos0=q0)
-    return out[0], t["air_bodies"][0, :, 10:]
+    ref = t[f"{where}_bodies"][0]
+    return out[0][0], out[0][1], ref[:, 10:], ref[:, :3]
 
 
-def test_first_step_in_the_air_follows_the_originals_welds_and_stop_rule():
-    """In the air, the first step of the original: each hip block pitches against the torso at 0.87 rad/s
-    (its locked hinges are ODE rows: body.welds = "ode"), and the right leg, whose knee starts at its
-    stop, moves as ODE's rule for a powered joint at a stop says (controller.at_stop = "ode"), to 1e-3
-    rad/s. Rigid welds keep the blocks still; the servo at the stop gets the right leg wrong by 0.1."""
+@pytest.mark.parametrize("where", ["air", "ground"])
+def test_first_step_is_the_originals_body_by_body(where):
+    """The first step of the original, every body to 2e-3 rad/s and 0.1 mm, in the air and on the ground
+    (the stance foot starts 12 mm in the floor; 0.5 mm there), with the faithful set: the hip blocks pitch at 0.87
+    rad/s (body.welds), the knees start at their stops (controller.at_stop), the dampers are in the
+    solve as in ODE's LCP (sim.dampers) and each joint has its own compliance (the light stance foot
+    pops out alone). Dropping any one of them misses the original by far more."""
     names = list(np.load(TRACE)["bodies"])
-    matched = [names.index(n) for n in ("hipblock_L", "hipblock_R", "torso", "thigh_R", "shank_R", "foot_R")]
-    w, ref = _first_step_in_the_air(FAITHFUL)
-    assert np.abs(w[matched, 1] - ref[matched, 1]).max() < 2e-3
-    assert abs(ref[names.index("hipblock_L"), 1]) > 0.8
-    w, _ = _first_step_in_the_air({**FAITHFUL, "body.welds": "rigid"})
-    assert np.abs(w[[names.index("hipblock_L"), names.index("hipblock_R")], 1]).max() < 1e-2
-    w, _ = _first_step_in_the_air({**FAITHFUL, "controller.at_stop": "servo"})
-    assert np.abs(w[names.index("shank_R"), 1] - ref[names.index("shank_R"), 1]) > 0.1
+    w, x, w_ref, x_ref = _first_step(FAITHFUL, where)
+    assert np.abs(w[:, 1] - w_ref[:, 1]).max() < 2e-3, dict(zip(names, (w[:, 1] - w_ref[:, 1]).round(4)))
+    assert np.abs(x - x_ref).max() < (1e-4 if where == "air" else 5e-4)
+    assert abs(w_ref[names.index("hipblock_L"), 1]) > 0.8
+    ablations = {"body.welds": ("rigid", "hipblock_L", 0.5), "controller.at_stop": ("servo", "shank_R", 0.1),
+                 "sim.dampers": ("implicit", "shank_L", 0.1)}
+    for key, (value, body, miss) in ablations.items():
+        w, _, _, _ = _first_step({**FAITHFUL, key: value}, where)
+        assert abs(w[names.index(body), 1] - w_ref[names.index(body), 1]) > miss, key
+    if where == "ground":
+        _, x, _, _ = _first_step({**FAITHFUL, "body.joint_compliance": "ode"}, where)
+        assert np.abs(x - x_ref)[names.index("foot_R"), 2] > 1e-3
 
 
 def test_soft_welds_are_the_hip_blocks_weld_triangle():
