@@ -61,9 +61,10 @@ class BodyConfig:
     # row law, the hip blocks' mutual weld as a tendon) and their translational rows join the legs'
     # series compliance; "rigid": one rigid pelvis group.
     welds: str = _f("rigid", choices=("ode", "rigid"))
-    # Section 2.4: the code builds the raised left leg (def, sq) with its foot ~7.8 mm up the shank,
-    # which shortens that leg for good; "mirrored" = the right leg mirrored (the text's body).
-    left_leg: str = _f("mirrored", choices=("mirrored", "literal"))
+    # Section 2.4: the legs as the code builds them ("code": def and sq's raised left leg has its foot
+    # ~7.8 mm up the shank, which shortens it for good; bt's shanks sit 14 mm further in, its ankles and
+    # feet a few mm off), or as the body table says, the left leg the right one mirrored ("clean").
+    leg_geometry: str = _f("clean", choices=("clean", "code"))
 
 
 @dataclass(frozen=True)
@@ -234,7 +235,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "ga.parent_pool": "frozen",
         "ga.sigma_source": "parent",
         "body.start_height": "flush",
-        "body.left_leg": "mirrored",
+        "body.leg_geometry": "clean",
     },
     # The authors' code, quirks included.
     "original": {
@@ -244,7 +245,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "ga.parent_pool": "in_place",
         "ga.sigma_source": "slot",
         "body.start_height": "literal",
-        "body.left_leg": "literal",
+        "body.leg_geometry": "code",
     },
 }
 
@@ -401,7 +402,7 @@ PER_WORLD_SIM = ("friction",)
 # A config saved before a physics choice existed ran the model it then had: these fill saved configs
 # that lack them, so stored runs replay, resume and are analysed with their own physics.
 LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "body.welds": "rigid",
-          "body.left_leg": "mirrored", "controller.at_stop": "servo", "sim.dampers": "implicit"}
+          "body.leg_geometry": "clean", "controller.at_stop": "servo", "sim.dampers": "implicit"}
 
 
 def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:

@@ -25,7 +25,7 @@ Modelling choices against the ODE original (docs/deviations.md, A16, A24):
   so all three welds stay in one tree branch), and the heavy attachment (sq base, bt counterweight)
   hangs on two welds in series (sagittal slides and pitch); the motors' saturation test then sees
   the dampers (:func:`motor_invweight`).
-- The raised left leg (``body.left_leg``, section 2.4): mirrored from the right, or "literal", as
+- The raised left leg (``body.leg_geometry``, section 2.4): mirrored from the right, or "literal", as
   the code builds it (def and sq: its foot 7.8 mm up the shank, for good).
 - Joint zeros are the start pose, and each hinge axis is chosen so that MuJoCo qpos/qvel equal
   ODE's hinge angle/rate (section 2.3): hips +y (thigh relative to pelvis), knees and ankles -y
@@ -418,7 +418,7 @@ def morphology_of(cfg: ExperimentConfig, leg_multiplier: float | None = None) ->
     b = cfg.body
     return morph.get(b.morphology, b.leg_multiplier if leg_multiplier is None else leg_multiplier,
                      incremental=b.leg_gene, start_height=b.start_height, counterweight=b.counterweight,
-                     left_leg=b.left_leg)
+                     leg_geometry=b.leg_geometry)
 
 
 def build(cfg: ExperimentConfig, leg_multiplier: float | None = None, run: int = 0) -> tuple[mujoco.MjModel, Indices]:

@@ -76,10 +76,11 @@ class Morphology:
     incremental: bool = False      # built by the code's incremental (leg-gene) variant
     # bt keeps the code's 0.33 m even in "flush" mode: its feet then start ~1 cm up and drop.
     flush_start: bool = True
-    # The raised left leg as the code builds it (THDINIT, [CODE-SQ] l.557-680: def and sq only),
-    # or as the right leg mirrored (body.left_leg).
-    left_leg: str = "mirrored"
-    code_left_leg: bool = False    # this body has the code's straight raised-left-leg construction
+    # The legs as the code builds them, or as the table says (body.leg_geometry: "code" / "clean"), and
+    # which construction the code uses: "straight" (def, sq: [CODE-SQ] l.557-680, the raised left
+    # leg built apart) or "crouched" (bt: [CODE-BT] l.560-715, both legs).
+    leg_geometry: str = "clean"
+    code_legs: str = ""
 
     @property
     def leg_length(self) -> float:
@@ -119,7 +120,22 @@ def leg_points(m: Morphology, side: int, anchor: np.ndarray) -> dict[str, np.nda
     th, sh, ft = m.pose[0 if side > 0 else 1]
     rt, rs, rf = rot_y(th), rot_y(sh), rot_y(ft)
     medial = np.array([0.0, -side * KNEE_DY, 0.0])
-    if side > 0 and m.left_leg == "literal" and m.code_left_leg:
+    if m.leg_geometry == "code" and m.code_legs == "crouched":
+        # The code's bt legs: the knee on the thigh line, the shank 14 mm further in than knee and
+        # foot and KNEE_DX off its line (+x sin in z, not a rotation), the ankle KNEE_DX back in world
+        # x, the foot's centre h/2 along (sin, -cos) of its pitch from the ankle (x mirrored).
+        knee = anchor + rt @ np.array([0.0, 0.0, -m.thigh]) + medial
+        s_, c_ = np.sin(sh), np.cos(sh)
+        ankle = knee + rs @ np.array([0.0, 0.0, -m.shank]) + np.array([-KNEE_DX, 0.0, 0.0])
+        return {
+            "hip": anchor,
+            "thigh": anchor + rt @ np.array([0.0, 0.0, -m.thigh / 2]),
+            "knee": knee,
+            "shank": knee + np.array([-m.shank / 2 * s_ + KNEE_DX * c_, -side * KNEE_DY, -m.shank / 2 * c_ + KNEE_DX * s_]),
+            "ankle": ankle,
+            "foot": ankle + np.array([np.sin(ft), 0.0, -np.cos(ft)]) * FOOT_HEIGHT / 2,
+        }
+    if side > 0 and m.leg_geometry == "code" and m.code_legs == "straight":
         # The code's raised left leg (all three segments at one pitch): the knee on the thigh line,
         # the shank KNEE_DX forward of it, the ankle KNEE_DX forward in world x, and the foot's centre
         # level with the shank's end (no -FOOT_HEIGHT/2): its sole is ~7.8 mm nearer the ankle than
@@ -167,7 +183,7 @@ _HUMAN = dict(
     pose=((-0.8, -0.8, -0.8), (0.0, 0.0, 0.0)),
 )
 
-DEFAULT = Morphology(name="def", thigh=0.3155, shank=0.2915, foot=0.20, hip_height_literal=0.641, code_left_leg=True,
+DEFAULT = Morphology(name="def", thigh=0.3155, shank=0.2915, foot=0.20, hip_height_literal=0.641, code_legs="straight",
                      **_HUMAN)
 
 # Square base: half-length legs, an r = 0.4 m sphere around the torso and a 0.3 x 0.3 x 0.05 m base
@@ -180,7 +196,7 @@ _SPHERE_SQ = Attachment("sphere", "sphere", (0.40,), 0.001, (0.0, 0.0, 0.15), (0
 _BASE_SQ = Attachment("base", "box", (0.3, 0.3, 0.05), 5.0, (0.0, 0.0, 0.15 - 0.375), (0.0747, 0.0384, 0.0384),
                       carrier=True)
 SQUARE_BASE = Morphology(name="sq", thigh=0.1575, shank=0.1457, foot=0.20, hip_height_literal=0.33,
-                         attachments=(_SPHERE_SQ, _BASE_SQ), code_left_leg=True, **_HUMAN)
+                         attachments=(_SPHERE_SQ, _BASE_SQ), code_legs="straight", **_HUMAN)
 
 # Big-tucked: a 20 m sphere whose bottom is 0.1 m above the floor, a 10 kg counterweight between
 # the legs, inverted knees, 0.1 m feet and a crouched start pose ([CODE-BT l.49-56, 587-742]).
@@ -191,6 +207,7 @@ BIG_TUCKED = Morphology(
     ankle_range=((-20 * DEG, 120 * DEG), (-25 * DEG, 115 * DEG)),
     pose=((15 * DEG, -60 * DEG, -10 * DEG), (45 * DEG, -45 * DEG, 0.0)),
     flush_start=False,
+    code_legs="crouched",
 )
 
 SPHERE_BT_RADIUS, SPHERE_BT_MASS = 20.0, 1e-5
@@ -220,7 +237,7 @@ TABLE = {"def": DEFAULT, "sq": SQUARE_BASE, "bt": BIG_TUCKED}
 
 
 def get(name: str, leg_multiplier: float = 1.0, incremental: bool = False, start_height: str = "flush",
-        counterweight: str = "literal", left_leg: str = "mirrored") -> Morphology:
+        counterweight: str = "literal", leg_geometry: str = "clean") -> Morphology:
     """The named morphology with thigh and shank scaled by ``leg_multiplier`` (1 = the table's length).
 
     ``incremental`` selects the code's leg-gene variant (its start-height formula and, for bt, its
@@ -230,7 +247,7 @@ def get(name: str, leg_multiplier: float = 1.0, incremental: bool = False, start
         raise ValueError(f"body.morphology: {name!r} is not one of {', '.join(TABLE)}")
     base = TABLE[name]
     m = replace(base, thigh=base.thigh * leg_multiplier, shank=base.shank * leg_multiplier,
-                leg_multiplier=leg_multiplier, incremental=incremental, left_leg=left_leg)
+                leg_multiplier=leg_multiplier, incremental=incremental, leg_geometry=leg_geometry)
     if name == "bt":
         m = replace(m, attachments=_bt_attachments(m.hip_height(start_height), incremental, counterweight))
     return m

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 # The physics models compared: "before" is the model the project had, "after" the faithful default.
 AFTER = {"sim.friction_model": "ode_slip", "body.joint_compliance": "ode"}
-GEOM = {"body.start_height": "literal", "body.left_leg": "literal"}
+GEOM = {"body.start_height": "literal", "body.leg_geometry": "code"}
 MODELS = {
     "before": {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid"},
     "after": {"sim.friction_model": "ode_slip", "body.joint_compliance": "ode"},
@@ -37,6 +37,7 @@ MODELS = {
     "after_literal": {"sim.friction_model": "ode_slip", "body.joint_compliance": "ode", "body.start_height": "literal"},
     "slip_rigid": {"sim.friction_model": "ode_slip", "body.joint_compliance": "rigid"},
     "coulomb_ode": {"sim.friction_model": "coulomb", "body.joint_compliance": "ode"},
+    "stop": {**AFTER, "controller.at_stop": "ode"},
     # Issue 27's candidates, on the original's own geometry ("geom": its start height and raised left leg).
     "geom": {**AFTER, **GEOM},
     "geom_welds": {**AFTER, **GEOM, "body.welds": "ode"},

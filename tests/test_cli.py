@@ -80,17 +80,17 @@ def test_presets_resolve_every_named_difference():
     assert (p.ga.elite_fraction, o.ga.elite_fraction) == (0.2, 0.15)
     assert (p.ga.crossover, o.ga.crossover) == ("single_point", "uniform")
     assert (p.ga.init_sigma_mode, o.ga.init_sigma_mode) == ("fixed", "per_run_centre")
-    assert (p.body.left_leg, o.body.left_leg) == ("mirrored", "literal")
+    assert (p.body.leg_geometry, o.body.leg_geometry) == ("clean", "code")
     # A single difference can be ablated on top of a preset.
     a = config.resolve(overrides={"ga.preset": "original", "ga.crossover": "single_point"})
     assert a.ga.crossover == "single_point" and a.ga.elite_fraction == 0.15
     assert config.from_dict(o.to_dict()) == o
     # A config saved before a physics choice existed keeps the physics it ran with (config.LEGACY),
-    # even where its preset now names another value (the original preset's left leg).
+    # even where its preset now names another value (the original preset's leg geometry).
     old = o.to_dict()
-    del old["body"]["left_leg"], old["body"]["welds"], old["controller"]["at_stop"]
+    del old["body"]["leg_geometry"], old["body"]["welds"], old["controller"]["at_stop"], old["sim"]["dampers"]
     back = config.from_dict(old)
-    assert (back.body.left_leg, back.body.welds, back.controller.at_stop) == ("mirrored", "rigid", "servo")
+    assert (back.body.leg_geometry, back.body.welds, back.controller.at_stop) == ("clean", "rigid", "servo")
 
 
 def test_configs_travel_as_package_data():

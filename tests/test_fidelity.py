@@ -26,7 +26,7 @@ OLD = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid"}
 # Issue 27: per-body traces of the original (scripts/fidelity_trace_data.sh): reference walker 38 on
 # the ground and, with the start height 1 m up, in the air (no contacts: joints, welds, motors only).
 TRACE = DATA / "trace_sq.npz"
-ODE_GEOM = {"body.start_height": "literal", "body.left_leg": "literal"}
+ODE_GEOM = {"body.start_height": "literal", "body.leg_geometry": "code"}
 FAITHFUL = {**ODE, **ODE_GEOM, "body.welds": "ode", "controller.at_stop": "ode", "sim.dampers": "solver",
             "body.joint_compliance": "ode_each"}
 
@@ -230,22 +230,26 @@ def _body_ids(m, names):
     return [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, str(n)) for n in names]
 
 
-@pytest.mark.parametrize("left_leg, welds", [("literal", "rigid"), ("literal", "ode"), ("mirrored", "rigid")])
-def test_start_pose_is_the_originals_body_by_body(left_leg, welds):
-    """With the code's raised left leg every body of sq starts where the original's does (soft welds or
-    not); mirrored from the right leg, the left foot sits ~7 mm off (the code's foot is level with
-    the shank's end, 7.8 mm up along the shank, for the whole episode)."""
-    t = np.load(TRACE)
-    cfg = _cfg("sq", **{**ODE_GEOM, "body.left_leg": left_leg, "body.welds": welds})
+@pytest.mark.parametrize("body, legs, welds", [("sq", "code", "rigid"), ("sq", "code", "ode"), ("sq", "clean", "rigid"),
+                                              ("bt", "code", "ode"), ("bt", "clean", "rigid")])
+def test_start_pose_is_the_originals_body_by_body(body, legs, welds):
+    """With the legs as the code builds them every body starts where the original's does (soft welds or
+    not). The table's clean legs miss: sq's left foot by ~7 mm (the code's is level with the shank's
+    end, 7.8 mm up the shank, for the whole episode), bt's shanks by 14 mm (further in)."""
+    t = np.load(DATA / f"trace_{body}.npz")
+    cfg = _cfg(body, **{**ODE_GEOM, "body.leg_geometry": legs, "body.welds": welds})
     m, _ = model.build(cfg)
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
-    err = np.linalg.norm(d.xpos[_body_ids(m, t["bodies"])] - t["ground_start_pos"], axis=1)
-    foot_l = list(t["bodies"]).index("foot_L")
-    if left_leg == "literal":
-        assert err.max() < 2e-4, dict(zip(t["bodies"], err.round(5)))
-    else:
+    names = list(t["bodies"])
+    err = np.linalg.norm(d.xpos[_body_ids(m, names)] - t["ground_start_pos"], axis=1)
+    if legs == "code":
+        assert err.max() < 2e-4, dict(zip(names, err.round(5)))
+    elif body == "sq":
+        foot_l = names.index("foot_L")
         assert err[foot_l] > 5e-3 and np.delete(err, [foot_l, foot_l - 2]).max() < 2e-4
+    else:
+        assert err[[names.index("shank_L"), names.index("shank_R")]].min() > 0.013
 
 
 def _first_step(over, where="air"):
