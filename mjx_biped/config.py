@@ -82,8 +82,9 @@ class ControllerConfig:
     # A28: the paper's local configuration, or Solomon's fully connected one (every joint angle and rate).
     inputs: str = _f("local", choices=("local", "full"))
     # ODE's powered joint at a stop (joint.cpp addLimot): at or past its stop the motor row is dropped
-    # and FMax is applied as a plain torque toward the target rate ("ode"); "servo" keeps the servo.
-    at_stop: str = _f("servo", choices=("ode", "servo"))
+    # and FMax is applied as a plain torque toward the target rate ("ode", issue 27: sq's walkers of
+    # the original keep 98 % of their distance, against 82 % with "servo", which keeps the servo).
+    at_stop: str = _f("ode", choices=("ode", "servo"))
 
 
 @dataclass(frozen=True)

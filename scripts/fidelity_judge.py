@@ -49,6 +49,9 @@ MODELS = {
     "geom_stop_solver": {**AFTER, **GEOM, "controller.at_stop": "ode", "sim.dampers": "solver",
                          "body.joint_compliance": "ode_each"},
 }
+# Each model names every physics choice it was measured with: the fields it leaves out are the ones
+# that existed before issue 27 (controller.at_stop was "servo" then, "ode" is today's default).
+MODELS = {k: {"controller.at_stop": "servo", **v} for k, v in MODELS.items()}
 BODIES = ("sq", "bt")
 
 

@@ -21,7 +21,7 @@ from mjx_biped import config, evaluator, model, native, rollout, genotype
 
 DATA = Path(__file__).parent / "data" / "fidelity"
 ODE = {"sim.friction_model": "ode_slip", "body.joint_compliance": "ode"}
-OLD = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid"}
+OLD = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "controller.at_stop": "servo"}
 
 # Issue 27: per-body traces of the original (scripts/fidelity_trace_data.sh): reference walker 38 on
 # the ground and, with the start height 1 m up, in the air (no contacts: joints, welds, motors only).
