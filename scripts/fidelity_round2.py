@@ -48,9 +48,11 @@ def main() -> None:
             f, foot = np.asarray(d["fitness"]), np.asarray(d["foot_share"])
             extra = {k: v for k, v in MODELS[model].items() if k not in ("sim.friction_model",)}
             names = ", ".join(f"{k.split('.')[1]}={v}" for k, v in extra.items())
-            rows.append(f"| {body} | {model} | {names} | {100 * np.mean(f[ev] >= 0.75 * o[ev]):.0f} % ({100 * keep_o:.0f} %) | "
-                        f"{np.median(f[ev]):.2f} m ({np.median(o[ev]):.2f}) | {np.mean(foot[ev]):.2f} ({np.mean(ref['foot_share'][ev]):.2f}) | "
-                        f"{spearmanr(f, o)[0]:.3f} / {spearmanr(f[ev], o[ev])[0]:.3f} ({floor[0]:.3f} / {floor[1]:.3f}) |")
+            keep = 100 * np.mean(f[ev] >= 0.75 * o[ev])
+            feet = f"{np.mean(foot[ev]):.2f} ({np.mean(ref['foot_share'][ev]):.2f})"
+            rho = f"{spearmanr(f, o)[0]:.3f} / {spearmanr(f[ev], o[ev])[0]:.3f} ({floor[0]:.3f} / {floor[1]:.3f})"
+            rows.append(f"| {body} | {model} | {names} | {keep:.0f} % ({100 * keep_o:.0f} %) | "
+                        f"{np.median(f[ev]):.2f} m ({np.median(o[ev]):.2f}) | {feet} | {rho} |")
     text = ("# Physics fidelity, round 2 (issue 27): native MuJoCo, 60 s, the reference set\n\n"
             f"`python scripts/fidelity_round2.py` ({datetime.date.today().isoformat()}), from the cells of "
             "`scripts/fidelity_judge.py --engines native --models MODEL --bodies BODY`. keep = evolved walkers keeping "
