@@ -39,7 +39,8 @@ def resolve_impl(cfg: ExperimentConfig) -> str:
     if cfg.sim.impl != "auto":
         return cfg.sim.impl
     nvidia = jax.default_backend() == "gpu" and "nvidia" in jax.devices()[0].device_kind.lower()
-    if nvidia and jax.device_count() == 1 and not cfg.sim.rough and warp_installed():
+    # sim.dampers = "solver" changes the armature every step: tested on MJX-JAX (and native) only.
+    if nvidia and jax.device_count() == 1 and not cfg.sim.rough and cfg.sim.dampers != "solver" and warp_installed():
         return "warp"
     return "jax"
 
