@@ -143,8 +143,12 @@ def test_lateral_mjx_matches_native(ground, tol_pelvis, tol_joints):
     0.26 rad after 1 s; with Coulomb box contacts 1 cm): MJX collides a geom with the field's prisms
     through its convex-convex path, MuJoCo C through its own height-field routine, so the contact
     sets differ from the first steps on. The terrain's geometry itself is checked exactly above.
+    With ODE's rule at the stops (the default since issue 27: FMax as a plain torque at a stop) the
+    two part faster still on the height field (0.38 m after 0.5 s on these genomes), so the rough
+    case keeps the servo at the stops that its tolerance was measured with; flat ground is the default.
     """
-    cfg = config.resolve(overrides={**LATERAL_ROUGH, "sim.terrain": ground})
+    cfg = config.resolve(overrides={**LATERAL_ROUGH, "sim.terrain": ground,
+                                    **({"controller.at_stop": "servo"} if ground == "rough" else {})})
     m, idx = model.build(cfg)
     ev = evaluator.Evaluator([cfg], per_world_fields=False)
     traj = rollout.make_trajectory(cfg, idx, 100)
