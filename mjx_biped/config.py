@@ -57,9 +57,9 @@ class BodyConfig:
     # "ode_each" (issue 27): each hinge's own two sagittal rows as slides at that joint instead.
     joint_compliance: str = _f("ode", choices=("ode", "ode_each", "rigid"))
     # A24 (issue 27): the locked hinges (lo = hi = 0) that weld the hip blocks to the torso and to each
-    # other are soft too. "ode": each hip block pitches against the torso on a spring-damper hinge (ODE's
-    # row law, the hip blocks' mutual weld as a tendon) and their translational rows join the legs'
-    # series compliance; "rigid": one rigid pelvis group.
+    # other are soft too. "ode": the hip blocks pitch against the torso and each other on spring-damper
+    # hinges (ODE's row law; block R's weld to the torso as a tendon), their translational rows join the
+    # legs' series compliance, the sq base / bt counterweight hangs on two welds; "rigid": one pelvis group.
     welds: str = _f("rigid", choices=("ode", "rigid"))
     # Section 2.4: the legs as the code builds them ("code": def and sq's raised left leg has its foot
     # ~7.8 mm up the shank, which shortens it for good; bt's shanks sit 14 mm further in, its ankles and
@@ -82,8 +82,9 @@ class ControllerConfig:
     # A28: the paper's local configuration, or Solomon's fully connected one (every joint angle and rate).
     inputs: str = _f("local", choices=("local", "full"))
     # ODE's powered joint at a stop (joint.cpp addLimot): at or past its stop the motor row is dropped
-    # and FMax is applied as a plain torque toward the target rate ("ode", issue 27: sq's walkers of
-    # the original keep 98 % of their distance, against 82 % with "servo", which keeps the servo).
+    # and FMax is applied as a plain torque toward the target rate ("ode", issue 27: 97 % of sq's and
+    # 95 % of bt's walkers of the original keep 75 % of their distance, against 85 / 77 % with "servo",
+    # which keeps the servo; results/fidelity/round2.md).
     at_stop: str = _f("ode", choices=("ode", "servo"))
 
 

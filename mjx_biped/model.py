@@ -25,8 +25,9 @@ Modelling choices against the ODE original (docs/deviations.md, A16, A24):
   so all three welds stay in one tree branch), and the heavy attachment (sq base, bt counterweight)
   hangs on two welds in series (sagittal slides and pitch); the motors' saturation test then sees
   the dampers (:func:`motor_invweight`).
-- The raised left leg (``body.leg_geometry``, section 2.4): mirrored from the right, or "literal", as
-  the code builds it (def and sq: its foot 7.8 mm up the shank, for good).
+- The legs (``body.leg_geometry``, section 2.4): as the body table says ("clean", the left leg the
+  right one mirrored), or as the code builds them ("code": def and sq's raised left foot 7.8 mm up
+  its shank, for good; bt's shanks 14 mm further in).
 - Joint zeros are the start pose, and each hinge axis is chosen so that MuJoCo qpos/qvel equal
   ODE's hinge angle/rate (section 2.3): hips +y (thigh relative to pelvis), knees and ankles -y
   (parent relative to child).
@@ -329,14 +330,25 @@ def _weld_joints(att: morph.Attachment, sim: SimConfig) -> str:
     return " ".join(joints)
 
 
+# With soft welds a hip block's translational rows are in series with the leg: its weld to the torso
+# in parallel with the path through the other block (two welds), 1 / (1 + 1/2) of a row.
+HIP_BLOCK_ROWS = 1.0 / 1.5
+
+
+def _sagittal_slides(names: tuple[str, str], rows: float, sim: SimConfig, pos: np.ndarray | None = None) -> list[str]:
+    """Slides along x and z named ``names``: ``rows`` ODE rows in series (k and b of one row / rows)."""
+    k, b = _row_spring(sim)
+    at = f' pos="{_v(pos)}"' if pos is not None else ""
+    return [f'<joint name="{n}" type="slide" axis="{v}"{at} limited="false" stiffness="{k / rows:.9g}" '
+            f'damping="{b / rows:.9g}"/>' for n, v in zip(names, ("1 0 0", "0 0 1"))]
+
+
 def _joint_slides(jname: str, s: str, sim: SimConfig, welds: str, pos: np.ndarray) -> list[str]:
     """body.joint_compliance = "ode_each": one hinge's two sagittal translational rows as slides of the
     child before its hinge (at the hip the hip block's rows in series too, with soft welds), so that
     each segment moves on its own joint's compliance (a light foot on its ankle rows) as in ODE."""
-    n = 1.0 + (1.0 / 1.5 if jname == "hip" and welds == "ode" else 0.0)
-    k0, b0 = _row_spring(sim)
-    return [f'<joint name="{jname}_s{ax}_{s}" type="slide" axis="{v}" pos="{_v(pos)}" limited="false" '
-            f'stiffness="{k0 / n:.9g}" damping="{b0 / n:.9g}"/>' for ax, v in (("x", "1 0 0"), ("z", "0 0 1"))]
+    rows = 1.0 + (HIP_BLOCK_ROWS if jname == "hip" and welds == "ode" else 0.0)
+    return _sagittal_slides((f"{jname}_sx_{s}", f"{jname}_sz_{s}"), rows, sim, pos)
 
 
 def _leg_slides(s: str, sim: SimConfig, welds: str = "rigid") -> list[str]:
@@ -346,15 +358,11 @@ def _leg_slides(s: str, sim: SimConfig, welds: str = "rigid") -> list[str]:
     ERP/(h CFM) (32 000 N/m) and, integrated implicitly, a damper of 1/CFM (200 N s/m) on the
     end-of-step velocity. A MuJoCo joint spring (explicit, on x_t) with implicitfast's implicit joint
     damping (on v_new) is the same law. The hip, knee and ankle rows act in series: one third of
-    each per leg, along x and z of the thigh (before its hinge, so the hip anchor moves with it).
+    each per leg, along x and z of the thigh (before its hinge, so the hip anchor moves with it); with
+    soft welds the hip block's rows too (HIP_BLOCK_ROWS).
     """
-    # With soft welds the hip block's translational rows join the series: its weld to the torso in
-    # parallel with the path through the other block (two welds), 1 / (1 + 1/2) of a row.
-    n = 3.0 + (1.0 / 1.5 if welds == "ode" else 0.0)
-    k0, b0 = _row_spring(sim)
-    k, b = k0 / n, b0 / n
-    return [f'<joint name="{LEG_SLIDES[i]}_{s}" type="slide" axis="{ax}" limited="false" stiffness="{k:.9g}" '
-            f'damping="{b:.9g}"/>' for i, ax in enumerate(("1 0 0", "0 0 1"))]
+    rows = 3.0 + (HIP_BLOCK_ROWS if welds == "ode" else 0.0)
+    return _sagittal_slides(tuple(f"{n}_{s}" for n in LEG_SLIDES), rows, sim)
 
 
 def motor_invweight(model: mujoco.MjModel, h: float, add_dampers: bool = True) -> None:
@@ -374,10 +382,10 @@ def motor_invweight(model: mujoco.MjModel, h: float, add_dampers: bool = True) -
     mujoco.mj_fullM(model, d, m)
     if add_dampers:
         m += h * np.diag(model.dof_damping)
-    if model.ntendon and add_dampers:
-        jt = np.zeros((model.ntendon, model.nv))
-        mujoco.mju_sparse2dense(jt, d.ten_J, model.ten_J_rownnz, model.ten_J_rowadr, model.ten_J_colind)
-        m += h * jt.T @ np.diag(model.tendon_damping) @ jt
+        if model.ntendon:
+            jt = np.zeros((model.ntendon, model.nv))
+            mujoco.mju_sparse2dense(jt, d.ten_J, model.ten_J_rownnz, model.ten_J_rowadr, model.ten_J_colind)
+            m += h * jt.T @ np.diag(model.tendon_damping) @ jt
     diag = np.diag(np.linalg.inv(m))
     dofs = model.jnt_dofadr[[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in JOINTS]]
     model.dof_invweight0[dofs] = diag[dofs]
