@@ -86,20 +86,25 @@ def metrics(ref: dict, fit: np.ndarray, foot: np.ndarray) -> dict:
 
 
 def cell(body: str, model: str, engine: str, lifetime: float, data: Path, cells: Path) -> dict:
-    path = cells / f"{body}_{model}_{engine}_{lifetime:g}s.json"
+    """The reference set's walkers under one model (cached in CELLS)."""
+    return scored(cells / f"{body}_{model}_{engine}_{lifetime:g}s.json", body, model, engine, lifetime,
+                  lambda: np.load(data / f"{body}.npz")["genomes"])
+
+
+def scored(path: Path, body: str, model: str, engine: str, lifetime: float, genomes) -> dict:
+    """``genomes()`` scored by ``mjx_biped.score`` under one model, cached as JSON at ``path``."""
     if path.exists():
         return json.loads(path.read_text())
     from mjx_biped import config, score
 
-    ref = np.load(data / f"{body}.npz")
     cfg = config.resolve(overrides={"body.morphology": body, "sim.lifetime": lifetime, **MODELS[model]})
-    s = score.score(cfg, ref["genomes"].astype(np.float32), engine)
+    s = score.score(cfg, np.asarray(genomes(), np.float32), engine)
     res = {"body": body, "model": model, "engine": engine, "lifetime": lifetime, "overrides": MODELS[model],
            "seconds": s.seconds, "fitness": s.fitness.tolist(), "foot_share": s.foot_share.tolist(),
            "fell": s.fell.tolist(), "nonfinite": s.nonfinite.tolist()}
-    cells.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res) + "\n")
-    print(f"{body} {model} {engine}: {s.seconds:.0f} s", flush=True)
+    print(f"{path.name}: {s.seconds:.0f} s", flush=True)
     return res
 
 

@@ -27,22 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
-from fidelity_judge import BODIES, MODELS  # noqa: E402
-
-
-def _score(body: str, model: str, engine: str, genomes: np.ndarray, path: Path) -> dict:
-    if path.exists():
-        return json.loads(path.read_text())
-    from mjx_biped import config, score
-
-    cfg = config.resolve(overrides={"body.morphology": body, "sim.lifetime": 60.0, **MODELS[model]})
-    s = score.score(cfg, genomes.astype(np.float32), engine)
-    res = {"body": body, "model": model, "engine": engine, "overrides": MODELS[model], "seconds": s.seconds,
-           "fitness": s.fitness.tolist(), "foot_share": s.foot_share.tolist()}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(res) + "\n")
-    print(f"{path.name}: {s.seconds:.0f} s", flush=True)
-    return res
+from fidelity_judge import BODIES, MODELS, cell, scored  # noqa: E402
 
 
 def lineages(body: str, data: Path) -> dict[str, dict[str, np.ndarray]]:
@@ -94,7 +79,7 @@ def main() -> None:
         lins = lineages(body, data)
         for model in a.models:
             for engine in a.engines:
-                main_cell = _score(body, model, engine, ref["genomes"], cells / f"{body}_{model}_{engine}_60s.json")
+                main_cell = cell(body, model, engine, 60.0, data, cells)
                 f_main = np.asarray(main_cell["fitness"])
                 foot_main = np.asarray(main_cell["foot_share"])
                 random_fit = f_main[~ev]
@@ -103,8 +88,8 @@ def main() -> None:
                     if "index" in lin:
                         fit, foot = f_main[lin["index"]], foot_main[lin["index"]]
                     else:
-                        c = _score(body, model, engine, lin["genomes"],
-                                   cells / f"{body}_lineage{name}_{model}_{engine}_60s.json")
+                        c = scored(cells / f"{body}_lineage{name}_{model}_{engine}_60s.json", body, model, engine,
+                                   60.0, lambda lin=lin: lin["genomes"])
                         fit, foot = np.asarray(c["fitness"]), np.asarray(c["foot_share"])
                     res.append({"body": body, "model": model, "engine": engine, "lineage": name,
                                 **marks(fit, foot, lin, random_fit)})
