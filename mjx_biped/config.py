@@ -148,10 +148,34 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class Strategy:
+    """An optimiser ``ga.strategy`` can name; mjx_biped.strategies runs it (and says which genes it optimises)."""
+
+    family: str           # "paper" (mjx_biped.ga), or evosax's "distribution" (a sampled search distribution) / "population"
+    even: bool = False    # antithetic sampling: ga.population must be even
+    optimizer: str = ""   # how es.learning_rate moves the mean: "adam", "clipup" (max step 2 x rate); "": its own update
+
+
+# The supported optimisers, each tested (tests/test_strategies.py): the paper's GA, and evosax strategies
+# (the optional extra: pip install "mjx-biped[strategies]").
+STRATEGIES = {
+    "paper_ga": Strategy("paper"),
+    "CMA_ES": Strategy("distribution"), "Sep_CMA_ES": Strategy("distribution"),
+    "SNES": Strategy("distribution"), "xNES": Strategy("distribution"),
+    "Open_ES": Strategy("distribution", even=True, optimizer="adam"),
+    "PGPE": Strategy("distribution", even=True, optimizer="clipup"),
+    "SimpleGA": Strategy("population"), "SAMR_GA": Strategy("population"), "GESMR_GA": Strategy("population"),
+}
+
+
+@dataclass(frozen=True)
 class GAConfig:
     """The self-adaptive genetic algorithm (section 5). Preset fields default per ``preset``."""
 
     preset: str = _f("paper", choices=("paper", "original"))
+    # Beyond the paper: the optimiser (STRATEGIES). The fields below are the paper GA's; an evosax strategy has its
+    # own under [es] and uses only population, generations and the winner rule of these.
+    strategy: str = _f("paper_ga", choices=tuple(STRATEGIES), doc="the paper's GA or an evosax strategy")
     population: int = _f(150, lo=4, hi=1_000_000)
     generations: int = _f(500, lo=0, hi=1_000_000)
     parent_fraction: float = _f(0.2, lo=0.0, lo_open=True, hi=1.0)
@@ -179,6 +203,19 @@ class GAConfig:
 
 
 @dataclass(frozen=True)
+class ESConfig:
+    """The evosax strategy's parameters (``ga.strategy`` other than paper_ga; mjx_biped.strategies)."""
+
+    # About the spread of the paper GA's initial weights (U{-0.05..0.05}: sd 0.029).
+    std_init: float = _f(0.03, lo=0.0, lo_open=True, hi=10.0, doc="initial search standard deviation, in gene units")
+    learning_rate: float = _f(0.01, lo=0.0, lo_open=True, hi=10.0,
+                              doc="the mean's step (Open_ES: Adam; PGPE: ClipUp); the others adapt their own")
+    # "read": the genes the controllers read (genotype.Layout.mask) but sigma: 6 x 3 = 18 in the paper's layout;
+    # "all": every weight but sigma (6 x 18). The others keep their initial values. Plus the leg with body.leg_gene.
+    genes: str = _f("read", choices=("read", "all"), doc="which controller genes an evosax strategy optimises")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """One condition: ``runs`` independent GA runs batched into one rollout."""
 
@@ -192,6 +229,7 @@ class ExperimentConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     ga: GAConfig = field(default_factory=GAConfig)
+    es: ESConfig = field(default_factory=ESConfig)
 
     @property
     def n_steps(self) -> int:
@@ -251,7 +289,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
-_SECTIONS = {"body": BodyConfig, "controller": ControllerConfig, "sim": SimConfig, "ga": GAConfig}
+_SECTIONS = {"body": BodyConfig, "controller": ControllerConfig, "sim": SimConfig, "ga": GAConfig, "es": ESConfig}
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -364,6 +402,9 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
     if cfg.n_steps < 1:
         raise ConfigError(f"sim.lifetime: {cfg.sim.lifetime} is shorter than one sim.timestep")
+    if STRATEGIES[ga.strategy].even and ga.population % 2:
+        raise ConfigError(f"ga.population: {ga.population} must be even with ga.strategy {ga.strategy!r} "
+                          "(antithetic sampling: pairs of mirrored samples)")
     if cfg.sim.impl == "warp" and cfg.sim.rough:
         # MJX-Warp keeps one height-field array for all worlds; the runs' own terrains need per-world data.
         raise ConfigError("sim.impl: 'warp' supports sim.terrain = 'flat' only (allowed with rough: 'jax')")

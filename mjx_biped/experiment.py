@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import backend, evaluator, ga, genotype, rollout, runs, runtime, store
+from . import backend, evaluator, ga, genotype, rollout, runs, runtime, store, strategies
 from . import watchdog as wd
 from .config import ConfigError, ExperimentConfig
 from .store import CheckpointError
@@ -94,7 +94,7 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
         if saved.ga.generations != cfg.ga.generations:
             log(f"[{cfg.condition}] end moved from generation {saved.ga.generations} to {cfg.ga.generations} "
                 f"(the winner is drawn from the last {ga.n_winner_generations(cfg.ga)} generation(s) of the new end)")
-            state = ga.retarget(state, cfg.ga)
+            state = strategies.retarget(state, cfg.ga)
         curves = list(curves)
     elif resume is True:
         raise CheckpointError(f"--resume: no checkpoint at {out / runs.CHECKPOINT}")
@@ -102,7 +102,7 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
         if runs.holds_experiment(out):
             raise FileExistsError(f"--out {out}: already holds an experiment; use --resume or another directory")
         seed = preload_genomes(cfg)
-        state = ga.init(k_init, cfg.ga, cfg.runs, genotype.layout_of(cfg), None if seed is None else jnp.asarray(seed))
+        state = strategies.init(k_init, cfg, None if seed is None else jnp.asarray(seed))
         curves, elapsed, elites = [], 0.0, None
     out.mkdir(parents=True, exist_ok=True)
     store.write_json(out / runs.CONFIG, cfg.to_dict())
@@ -130,6 +130,7 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     log = log or (lambda s: print(s, flush=True) if jax.process_index() == 0 else None)
     if len({c.ga.generations for c in cfgs}) != 1:
         raise ConfigError("ga.generations: conditions batched together must evolve for the same number of generations")
+    strategies.require(cfgs)
     with contextlib.ExitStack() as locks:
         for o in out_dirs:  # before anything is read: a second process writing there is refused
             locks.enter_context(store.lock(Path(o)))
@@ -143,7 +144,7 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     # Before the GA state is made or anything compiles: a batch that cannot fit is refused.
     evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
     members = [_open_member(c, o, resume, log) for c, o in zip(cfgs, out_dirs)]
-    meta = {"versions": runtime.versions()}
+    meta = {"versions": {**runtime.versions(), **strategies.versions(cfgs)}}
     t0 = time.perf_counter()
     ev = evaluator.Evaluator(cfgs, per_world_fields)
     n_gen = cfgs[0].ga.generations
@@ -151,7 +152,9 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     for mb in members:
         c = mb.cfg
         log(f"[{c.condition}] {c.runs} run(s) x {c.ga.population} walkers, {n_gen} generations, "
-            f"{c.sim.lifetime:g} s lifetime, preset {c.ga.preset}" + (f", preloaded from {c.preload}" if c.preload else ""))
+            f"{c.sim.lifetime:g} s lifetime, preset {c.ga.preset}"
+            + (f", strategy {c.ga.strategy}" if c.ga.strategy != strategies.PAPER else "")
+            + (f", preloaded from {c.preload}" if c.preload else ""))
     meta["impl"] = ev.impl
     log(f"{worlds} worlds per batched step on {meta['versions']['device']} ({backend.NAMES[ev.impl]})"
         + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else ""))
@@ -189,18 +192,20 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
     while min(mb.gen for mb in members) <= n_gen:
         gen = min(mb.gen for mb in members)
         tg = time.perf_counter()
-        genomes, bodies, skip = [], [], []
+        genomes, bodies, skip, asked = [], [], [], []
         for mb in members:
+            s = mb.state
             if gen == 0 or mb.gen != gen:  # a member ahead (after a partial stop) re-scores its population
-                g, b = mb.state.genomes, mb.state.legs
+                g, b = s.genomes, s.legs
             else:
-                g, b = ga.ask(jax.random.fold_in(mb.keys[1], gen), mb.state, mb.cfg.ga, genotype.layout_of(mb.cfg))
+                g, b, s = strategies.ask(jax.random.fold_in(mb.keys[1], gen), s, mb.cfg)
             genomes.append(g)
             bodies.append(b)
+            asked.append(s)  # the state that asked for them (an evosax strategy's changes as it asks)
             # ga.ask keeps the elites in the first slots, unchanged: with reevaluate_elites off their
             # stored outcomes stand in for a second, identical simulation (the rollout is deterministic).
-            n_el = ga.sizes(mb.cfg.ga)[1] if (mb.gen == gen and gen > 0 and mb.elites is not None
-                                                and not mb.cfg.ga.reevaluate_elites) else 0
+            n_el = strategies.kept_elites(mb.cfg.ga) if (mb.gen == gen and gen > 0 and mb.elites is not None
+                                                         and not mb.cfg.ga.reevaluate_elites) else 0
             skip.append(n_el)
         n_worlds = sum(int(np.prod(np.shape(g)[:2])) - np.shape(g)[0] * k for g, k in zip(genomes, skip))
         if n_worlds not in shapes:
@@ -224,11 +229,11 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
         stopping = stop_after is not None and gen >= stop_after
         if time_limit is not None and time.perf_counter() - t0 + 1.5 * (np.mean(recent) if recent else dt) > time_limit:
             stopping = True
-        for mb, g, b, o in zip(members, genomes, bodies, outcomes):
+        for mb, g, b, o, s in zip(members, genomes, bodies, outcomes, asked):
             if mb.gen != gen:
                 continue
-            mb.state, order = ga.tell(mb.state, g, b, o.fitness, mb.cfg.ga)
-            mb.elites = elite_outcomes(o, np.asarray(order)[:, :ga.sizes(mb.cfg.ga)[1]])
+            mb.state, order = strategies.tell(s, g, b, o.fitness, mb.cfg)
+            mb.elites = elite_outcomes(o, np.asarray(order)[:, :strategies.kept_elites(mb.cfg.ga)])
             rows = store.curve_rows(gen, o)
             mb.curves.append(rows)
             mb.elapsed += dt

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import config, ga, genotype, rollout, runs
+from . import config, ga, genotype, rollout, runs, strategies
 from .config import ConfigError, ExperimentConfig, from_dict
 from .runs import CURVE_COLUMNS, CheckpointError, DamagedCheckpoint  # noqa: F401 (raised here, defined with the reader)
 
@@ -108,7 +108,8 @@ _ON_DISK = {"legs": "body", "winner_legs": "winner_body"}
 
 
 def _state_arrays(state: ga.GAState) -> dict[str, np.ndarray]:
-    return {f"state.{_ON_DISK.get(k, k)}": np.asarray(v) for k, v in vars(state).items()}
+    record = {f"state.{_ON_DISK.get(k, k)}": np.asarray(getattr(state, k)) for k in ga.GAState.__dataclass_fields__}
+    return {**record, **strategies.state_arrays(state)}  # an evosax strategy's own state too
 
 
 def _checksum(arrays: dict[str, np.ndarray]) -> str:
@@ -172,7 +173,7 @@ def _expected_shapes(cfg: ExperimentConfig) -> dict[str, tuple[int, ...]]:
     r, p, g = cfg.runs, cfg.ga.population, genotype.layout_of(cfg).genome_size
     shapes = {"genomes": (r, p, g), "legs": (r, p, 2), "fitness": (r, p), "generation": (),
               "winner_genome": (r, g), "winner_legs": (r, 2), "winner_fitness": (r,), "winner_generation": (r,)}
-    return {f"state.{_ON_DISK.get(k, k)}": v for k, v in shapes.items()}
+    return {**{f"state.{_ON_DISK.get(k, k)}": v for k, v in shapes.items()}, **strategies.state_shapes(cfg)}
 
 
 def load_elites(path: Path) -> rollout.Outcome | None:
@@ -206,18 +207,19 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig | None = None) -> tuple[Ex
             bad.append(f"generation {gen} (expected -1 to {saved.ga.generations})")
         if not bad and curves.shape != (gen + 1, saved.runs, len(CURVE_COLUMNS)):
             bad.append(f"curves {curves.shape} (expected {(gen + 1, saved.runs, len(CURVE_COLUMNS))})")
-        n_elites = (saved.runs, ga.sizes(saved.ga)[1])
+        n_elites = (saved.runs, strategies.kept_elites(saved.ga))
         bad += [f"{k} {z[k].shape} (expected {n_elites} first)" for k in z
                 if k.startswith("elites.") and z[k].shape[:2] != n_elites]
         if bad:
             raise DamagedCheckpoint(f"{path}: damaged or foreign: array shapes do not match its config "
                                     f"(runs={saved.runs}, population={saved.ga.population}): {'; '.join(bad)}")
+        fields = ga.GAState.__dataclass_fields__
+        state = ga.GAState(**{k: jnp.asarray(z[f"state.{_ON_DISK.get(k, k)}"]) for k in fields})
+        state = strategies.restore(saved, state, z)
     except CheckpointError:
         raise
     except (ValueError, KeyError, TypeError, ConfigError) as e:
         raise DamagedCheckpoint(f"{path}: not a readable mjx_biped checkpoint ({_damage(e)})") from e
-    fields = ga.GAState.__dataclass_fields__
-    state = ga.GAState(**{k: jnp.asarray(z[f"state.{_ON_DISK.get(k, k)}"]) for k in fields})
     if cfg is not None:
         diff = config.differences(saved, cfg, ignore=config.RESUME_SETTABLE)
         if diff:

@@ -43,7 +43,7 @@ SWEEP_FORMAT = "mjx_biped.sweep/1"
 # lifetime, solver settings, ...) is compiled into the program.
 BATCHED_KEYS = ("seed", "runs", "condition", "checkpoint_every", "body.leg_multiplier", "body.leg_gene",
                 *(f"sim.{f}" for f in config.PER_WORLD_SIM))
-BATCHED_PREFIXES = ("ga.",)
+BATCHED_PREFIXES = ("ga.", "es.")  # the optimiser (ga.strategy) and its parameters: per condition
 UNBATCHED_GA = ("ga.generations",)  # evolve_group steps its members in lockstep
 CSV_COLUMNS = ("point", "complete", "runs", "generations", "winner_median", "winner_mean", "winner_min",
                "winner_max", "curve_final", "fall_rate", "leg_multiplier")

@@ -6,6 +6,7 @@
 set -euo pipefail
 old=${1:?old tree} new=${2:?new tree} out=${3:-/tmp/bit-identity}
 py=${PYTHON:-$(cd "$(dirname "$0")/.." && pwd)/.venv/bin/python}
+mkdir -p "$out"
 for side in old new; do
   tree=${!side}
   rm -rf "$out/$side"
