@@ -59,14 +59,25 @@ def put_model(m: Any, impl: str) -> mjx.Model:
                               "allowed without it: 'jax', 'auto'")
         from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
 
-        mx = mjx.put_model(m, impl=impl)
+        mx = mjx.put_model(m, impl=impl, device=local_device())
         # A solver that stops at its iteration limit is the fixed-cost setting we chose (as in MJX-JAX,
         # which is silent about it); buffer overflows still warn.
         quiet = int(mx.opt._impl.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
         return mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=quiet)))
     if impl != "jax":
         raise ValueError(f"put_model: resolve sim.impl {impl!r} first (backend.concrete)")
-    return mjx.put_model(m, impl=impl)
+    return mjx.put_model(m, impl=impl, device=local_device())
+
+
+def make_data(m: Any) -> mjx.Data:
+    """One world's MJX-JAX ``mjx.Data`` on this process's first device."""
+    return mjx.make_data(m, impl="jax", device=local_device())
+
+
+def local_device() -> jax.Device:
+    """This process's first device. MJX's default, ``jax.devices()[0]``, belongs to process 0 in a
+    multi-host run, where the other processes cannot address it."""
+    return jax.local_devices()[0]
 
 
 def check_devices(impl: str, n_devices: int) -> None:
@@ -78,7 +89,7 @@ def check_devices(impl: str, n_devices: int) -> None:
 def warp_capacity(mj_model: Any) -> tuple[int, int]:
     """(contacts, constraint rows) per world for MJX-Warp's buffers: twice what MJX-JAX allocates
     statically for the same model (the maxima of its collision functions), so nothing overflows."""
-    d = mjx.make_data(mj_model, impl="jax")
+    d = make_data(mj_model)
     return 2 * int(d._impl.contact.dist.shape[0]), 2 * int(d._impl.efc_J.shape[0])
 
 

@@ -18,7 +18,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
 from . import backend, config, model, rollout, runs, runtime, genotype
 
@@ -43,7 +42,7 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
     cfg = backend.concrete(cfg)
     m, idx = model.build(cfg)
     mx = backend.put_model(m, cfg.sim.impl)
-    d0 = mjx.make_data(m, impl="jax")
+    d0 = backend.make_data(m)
     fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
     lay = genotype.layout_of(cfg)
     genomes = genotype.random_genomes(np.random.default_rng(0), (batch,), lay)

@@ -54,7 +54,7 @@ class Evaluator:
             self.legs = None
             m, idx = model.build(cfgs[0])
         self.mx = backend.put_model(m, self.impl)
-        self.data0 = mjx.make_data(m, impl="jax")  # one world's start state (backend.Physics.data_batcher)
+        self.data0 = backend.make_data(m)  # one world's start state (backend.Physics.data_batcher)
         # The union over the group: every world carries every field any member varies, or in which
         # members differ (geom_friction: sim.friction). qpos0 always travels per world, so start poses
         # can be perturbed (robustness.fall_rate).
@@ -119,11 +119,15 @@ class Evaluator:
         if self.batched:
             mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields
                                   if f != "hfield_data"})  # the terrains are placed once (_terrains)
+        self.shard.compile_together(self.fn, mx, self.data0, weights)
         out = self.shard.gather(self.fn(mx, self.data0, weights))
         out = jax.tree.map(lambda x: np.asarray(x)[:n], out)  # host arrays: the GA state lives on one device
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
         return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
                 for a, b, s in zip(sizes[:-1], sizes[1:], shapes)]
+
+
+BARRIER_TIMEOUT_S = 3600  # how long a process waits for the others to compile (multi-process runs)
 
 
 class Sharding:
@@ -140,16 +144,38 @@ class Sharding:
 
         self.devices = jax.devices()
         self.n_devices = len(self.devices)
+        self._compiled: set = set()  # shapes compiled by compile_together
         if self.n_devices > 1:
             mesh = Mesh(np.array(self.devices), ("worlds",))
             self.sharding = NamedSharding(mesh, PartitionSpec("worlds"))
             self.replicated = NamedSharding(mesh, PartitionSpec())
 
+    def compile_together(self, fn, *args) -> None:
+        """Multi-process: compile ``fn`` for these shapes, then wait until every process has.
+
+        The processes' first collective (CPU: gloo) gives up after 30 s, and on shared cores one
+        process may compile its program for longer than that behind the other. A barrier of the
+        distributed runtime's key-value store (as JAX's own array serialization uses) waits longer.
+        """
+        if jax.process_count() == 1:
+            return
+        shapes = tuple(np.shape(x) for x in jax.tree.leaves(args))
+        if shapes in self._compiled:
+            return
+        fn.lower(*args).compile()
+        from jax._src import distributed  # the runtime's client: no public barrier without a collective
+
+        distributed.global_state.client.wait_at_barrier(f"mjx_biped_compiled_{len(self._compiled)}",
+                                                        timeout_in_ms=BARRIER_TIMEOUT_S * 1000)
+        self._compiled.add(shapes)
+
     def replicate(self, tree):
         """Shared inputs (model, initial data): a full copy on every device."""
         if self.n_devices == 1:
             return tree
-        return jax.device_put(tree, self.replicated)
+        # From host values: each process supplies its own devices' copies (no cross-host transfer).
+        return jax.tree.map(lambda x: jax.make_array_from_callback(np.shape(x), self.replicated,
+                                                                   lambda i, h=np.asarray(x): h[i]), tree)
 
     def put(self, x: np.ndarray) -> jax.Array:
         """The batch ``x`` (worlds first) on the device(s), padded to a multiple of the device count."""
@@ -224,7 +250,7 @@ def world_bytes(cfg: ExperimentConfig | PhysicsSpec) -> tuple[int, int]:
     """(device bytes, host bytes) one world of ``cfg`` needs while a batch is evaluated (an estimate)."""
     c = physics_of(cfg)
     m, _ = model.build(c)
-    data0 = mjx.make_data(m, impl="jax")
+    data0 = backend.make_data(m)
     state = sum(int(np.asarray(x).nbytes) for x in jax.tree.leaves(data0) if hasattr(x, "nbytes"))
     fields = m.qpos0.nbytes + (m.hfield_data.nbytes if c.sim.rough else 0)
     if c.body.leg_gene:  # every world carries its own body fields

@@ -104,9 +104,9 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
         seed = preload_genomes(cfg)
         state = strategies.init(k_init, cfg, None if seed is None else jnp.asarray(seed))
         curves, elapsed, elites = [], 0.0, None
-    out.mkdir(parents=True, exist_ok=True)
+    store.make_dir(out)
     store.write_json(out / runs.CONFIG, cfg.to_dict())
-    return _Member(cfg, out, jax.device_put(state, jax.devices()[0]), curves, elapsed, (k_init, k_ask), elites)
+    return _Member(cfg, out, jax.device_put(state, backend.local_device()), curves, elapsed, (k_init, k_ask), elites)
 
 
 def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str = False,

@@ -41,6 +41,12 @@ CHECKPOINT_FORMAT = "mjx_biped.checkpoint/1"
 _ZIP_MAGIC = b"PK\x03\x04"
 
 
+def make_dir(path: Path) -> None:
+    """``mkdir -p``, on process 0 only: in a multi-host run the other processes write nothing."""
+    if jax.process_index() == 0:
+        path.mkdir(parents=True, exist_ok=True)
+
+
 def atomic_write(path: Path, data: bytes, keep: Path | None = None) -> None:
     """Write ``path`` whole or not at all; ``keep``: first move the file it replaces there.
 
@@ -260,7 +266,7 @@ def resume_point(out_dir: Path, cfg: ExperimentConfig, log) -> tuple[Path, tuple
 def write_curves(out_dir: Path, curves: np.ndarray) -> None:
     for r in range(curves.shape[1]):
         run_dir = runs.run_dir(out_dir, r)
-        run_dir.mkdir(parents=True, exist_ok=True)
+        make_dir(run_dir)
         s = io.StringIO()
         w = csv.writer(s, lineterminator="\n")
         w.writerow(CURVE_COLUMNS)

@@ -1,13 +1,16 @@
-"""A sharded evolution (4 CPU devices) gives the same results as an unsharded one."""
+"""A sharded evolution gives the same results as an unsharded one: 4 CPU devices in one process, and
+two processes joined by ``jax.distributed`` (the multi-host path, on localhost)."""
 
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 SCRIPT = """
 import sys
@@ -16,29 +19,78 @@ runtime.configure(sys.argv[2])
 import jax
 from mjx_biped import config, experiment
 over = {"runs": 3, "ga.population": 10, "ga.generations": 2, "sim.lifetime": 0.5, "sim.chunk_steps": 50,
-        "body.morphology": "sq", "body.leg_gene": True}
+        "body.morphology": "sq", "body.leg_gene": True,
+        "ga.reevaluate_elites": True}  # every generation 30 worlds: one program to compile per device layout
 experiment.evolve(config.resolve(overrides=over), sys.argv[1])
 print("devices", jax.device_count())
 """
 
 
-def _run(out: Path, devices: int, cache: str) -> str:
-    env = dict(os.environ)
+def _env(devices: int, **extra: str) -> dict:
+    env = dict(os.environ, **extra)
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}" if devices > 1 else ""
-    r = subprocess.run([sys.executable, "-c", SCRIPT, str(out), cache], env=env, capture_output=True, text=True,
-                       timeout=900)
+    return env
+
+
+def _run(out: Path, devices: int, cache: str) -> str:
+    r = subprocess.run([sys.executable, "-c", SCRIPT, str(out), cache], env=_env(devices), capture_output=True,
+                       text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout
 
 
-def test_sharded_evolution_equals_unsharded(tmp_path):
-    cache = os.environ.get("MJX_BIPED_CACHE") or str(Path(__file__).resolve().parents[1] / ".jax_cache")
-    one = _run(tmp_path / "one", 1, cache)
-    four = _run(tmp_path / "four", 4, cache)
-    assert "devices 1" in one and "devices 4" in four
-    assert "sharded over 4 devices" in four and "sharded over" not in one
+def _cache() -> str:
+    return os.environ.get("MJX_BIPED_CACHE") or str(Path(__file__).resolve().parents[1] / ".jax_cache")
+
+
+@pytest.fixture(scope="module")
+def one_device(tmp_path_factory) -> tuple[Path, str]:
+    """The unsharded reference run: its directory and output."""
+    out = tmp_path_factory.mktemp("sharding") / "one"
+    stdout = _run(out, 1, _cache())
+    assert "devices 1" in stdout and "sharded over" not in stdout
+    return out, stdout
+
+
+def _same_evolution(a_dir: Path, b_dir: Path) -> None:
     for r in range(3):
-        a, b = (np.load(tmp_path / d / f"run_{r:03d}" / "population.npz") for d in ("one", "four"))
+        a, b = (np.load(d / f"run_{r:03d}" / "population.npz") for d in (a_dir, b_dir))
         # 30 worlds do not divide 4 devices: the batch is padded to 32 and the padding dropped.
         assert np.array_equal(a["genomes"], b["genomes"]) and np.array_equal(a["body"], b["body"])
         assert np.allclose(a["fitness"], b["fitness"], rtol=1e-4, atol=1e-4)
+
+
+def test_sharded_evolution_equals_unsharded(tmp_path, one_device):
+    four = _run(tmp_path / "four", 4, _cache())
+    assert "devices 4" in four and "sharded over 4 devices" in four
+    _same_evolution(one_device[0], tmp_path / "four")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_equal_one(tmp_path, one_device):
+    """Two processes of 2 CPU devices each, joined by JAX's distributed runtime (CPU collectives: gloo)
+    through the README's MJX_BIPED_* variables, evolve what one process does; only process 0 writes."""
+    coordinator = f"127.0.0.1:{_free_port()}"
+    outs = [tmp_path / "p0", tmp_path / "p1"]  # a shared --out in real use; apart here to see who writes
+    procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(o), _cache()], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True,
+                              env=_env(2, MJX_BIPED_COORDINATOR=coordinator, MJX_BIPED_NUM_PROCESSES="2",
+                                       MJX_BIPED_PROCESS_ID=str(i)))
+             for i, o in enumerate(outs)]
+    try:
+        done = [p.communicate(timeout=900) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    for p, (stdout, stderr) in zip(procs, done):
+        assert p.returncode == 0, stderr[-3000:]
+        assert "devices 4" in stdout
+    assert "sharded over 4 devices" in done[0][0]
+    assert "best" not in done[1][0]  # progress is printed by process 0 only
+    assert not outs[1].exists(), sorted(str(f) for f in outs[1].rglob("*"))
+    _same_evolution(one_device[0], outs[0])
