@@ -3,6 +3,8 @@
 # trees, compared file by file (JSON without timing/version keys, CSV bytes, every NPZ array), to show
 # that a refactor changes no result:  scripts/bit_identity.sh OLD_TREE NEW_TREE [OUT]
 # (e.g. OLD_TREE = a `git worktree add --detach /tmp/old <commit>`). CPU only; ~5 min per tree.
+# Config fields that only NEW has (a new option, at its default in these commands) are left out of the
+# comparison of configs and listed with their values.
 set -euo pipefail
 old=${1:?old tree} new=${2:?new tree} out=${3:-/tmp/bit-identity}
 py=${PYTHON:-$(cd "$(dirname "$0")/.." && pwd)/.venv/bin/python}
@@ -28,22 +30,37 @@ def clean(o):
     if isinstance(o, dict): return {k: clean(v) for k, v in o.items() if k not in skip}
     if isinstance(o, list): return [clean(v) for v in o]
     return o
+added = {}
+def prune(new, old, at=""):
+    """NEW's config less the fields OLD's lacks (options NEW added), each noted in ``added``."""
+    if not (isinstance(new, dict) and isinstance(old, dict)): return new
+    for k in set(new) - set(old): added[at + k] = json.dumps(new[k])
+    return {k: prune(v, old[k], f"{at}{k}.") for k, v in new.items() if k in old}
+def configs(fa, ja, jb):
+    """The two sides of a config.json, NEW's pruned (a run's config.json holds it under "config")."""
+    if fa.name == "config.json" and "config" in ja and "config" in jb: jb = {**jb, "config": prune(jb["config"], ja["config"])}
+    elif fa.name == "config.json": jb = prune(jb, ja)
+    return ja, jb
 n = bad = 0
 for fa in sorted(p for p in a.rglob("*") if p.is_file() and p.name != ".lock"):
     fb, n = b / fa.relative_to(a), n + 1
     if not fb.exists():
         same = False
     elif fa.suffix == ".json":
-        same = clean(json.loads(fa.read_text())) == clean(json.loads(fb.read_text()))
+        ja, jb = configs(fa, json.loads(fa.read_text()), json.loads(fb.read_text()))
+        same = clean(ja) == clean(jb)
     elif fa.suffix == ".npz":
         za, zb = np.load(fa), np.load(fb)
         keys = [k for k in za.files if k not in ("elapsed", "checksum")]
-        same = all(k in zb.files and np.array_equal(za[k], zb[k]) for k in keys)
+        cfg = lambda z: json.loads(str(z["config"]))
+        same = all(k in zb.files and (prune(cfg(zb), cfg(za)) == cfg(za) if k == "config" else np.array_equal(za[k], zb[k]))
+                   for k in keys)
     else:
         same = fa.read_bytes() == fb.read_bytes()
     if not same:
         bad += 1
         print("DIFFERS", fa.relative_to(a))
+for k, v in sorted(added.items()): print(f"only in NEW's configs (not compared): {k} = {v}")
 print(f"{n} files compared, {bad} differ")
 sys.exit(1 if bad else 0)
 PY

@@ -4,6 +4,7 @@ paper's GA is called unchanged."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import shutil
@@ -164,7 +165,10 @@ def test_damaged_and_foreign_strategy_checkpoints_are_refused(tmp_path, scorer):
     cfg = config.resolve(overrides={**SMALL, "ga.strategy": "SNES"})
     experiment.evolve(cfg, tmp_path / "a", log=lambda s: None, stall_timeout=None)
     ckpt = tmp_path / "a/checkpoint.npz"
-    assert isinstance(store.load_checkpoint(ckpt, cfg)[1], strategies.StrategyState)
+    state = store.load_checkpoint(ckpt, cfg)[1]
+    assert isinstance(state, strategies.StrategyState)
+    longer = strategies.retarget(state, dataclasses.replace(cfg.ga, generations=30))  # resume --set ga.generations=30
+    assert isinstance(longer, strategies.StrategyState) and longer.es is state.es and int(longer.winner_generation[0]) == -1
     other = config.resolve(overrides={**SMALL, "ga.strategy": "CMA_ES"})
     with pytest.raises(store.CheckpointError, match=r"belongs to another config \(differs in ga.strategy"):
         store.load_checkpoint(ckpt, other)
