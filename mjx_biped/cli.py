@@ -4,7 +4,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
+import tempfile
 from pathlib import Path
 
 from . import config, runs
@@ -123,8 +127,8 @@ def _score(args) -> int:
 
     cfg = config.resolve(overrides=overrides)
     genomes = score.load_genomes(args.genomes, genotype.layout_of(cfg).genome_size)
-    if args.out and not Path(args.out).resolve().parent.is_dir():
-        raise ConfigError(f"--out {args.out}: its directory does not exist")
+    if args.out:
+        _out_file(args.out)
     from . import runtime
 
     runtime.configure()
@@ -140,6 +144,8 @@ def _bench(args) -> int:
         config.resolve(overrides={"body.morphology": body, **overrides})
     if any(b < 1 for b in args.batches) or args.steps < 1:
         raise ConfigError("--batches/--steps: must be >= 1")
+    if args.out:
+        _out_file(args.out, make_parent=True)
     from . import runtime
 
     runtime.configure()
@@ -166,14 +172,50 @@ def _error(msg) -> int:
     return 2
 
 
-def _out_dir(flag_value: str | Path) -> Path:
-    """``--out``'s directory, refused (naming it) if it or a parent is a file."""
+def _out_dir(flag_value: str | Path, flag: str = "--out") -> Path:
+    """``flag``'s output directory (or file), refused (naming it) where the file system cannot hold or write
+    it: it or a parent is a file, a name in it is too long, or the directory that would hold it is not writable."""
     out = Path(flag_value)
-    for p in (out, *out.parents):
-        if p.exists():
-            if not p.is_dir():
-                raise ConfigError(f"--out {out}: is a file" if p == out else f"--out {out}: {p} is a file")
-            break
+    base = next(p for p in (out, *out.parents) if os.path.exists(p))  # False, not an error, for a too-long name
+    if not base.is_dir():
+        raise ConfigError(f"{flag} {out}: is a file" if base == out else f"{flag} {out}: {base} is a file")
+    name_max = _pathconf(base, "PC_NAME_MAX", 255)
+    for part in out.relative_to(base).parts:
+        if len(os.fsencode(part)) > name_max:
+            shown = part if len(part) <= 40 else f"{part[:30]}... ({len(os.fsencode(part))} bytes)"
+            raise ConfigError(f"{flag}: the name {shown} is longer than the {name_max} bytes the file system "
+                              "allows in one path component")
+    if len(os.fsencode(os.path.abspath(out))) >= _pathconf(base, "PC_PATH_MAX", 4096):
+        raise ConfigError(f"{flag}: the path is longer than the file system allows")
+    try:  # a probe, not os.access: read-only mounts and root's permissions count as they will
+        fd, probe = tempfile.mkstemp(dir=base, prefix=".mjx-biped-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ConfigError(f"{flag} {out}: {base} is not writable ({e.strerror})") from None
+    return out
+
+
+def _pathconf(p: Path, name: str, default: int) -> int:
+    try:
+        return os.pathconf(p, name)
+    except (OSError, ValueError):
+        return default
+
+
+def _out_file(flag_value: str | Path, flag: str = "--out", make_parent: bool = False) -> Path:
+    """``flag``'s output file, refused (naming it) where it cannot be written (see :func:`_out_dir`)."""
+    out = Path(flag_value)
+    if os.path.isdir(out):
+        raise ConfigError(f"{flag} {out}: is a directory (a file name is needed)")
+    if not make_parent and not os.path.isdir(out.parent):
+        raise ConfigError(f"{flag} {out}: its directory does not exist")
+    if not os.path.exists(out):
+        return _out_dir(out, flag)
+    try:
+        open(out, "ab").close()
+    except OSError as e:
+        raise ConfigError(f"{flag} {out}: not writable ({e.strerror})") from None
     return out
 
 
@@ -223,6 +265,7 @@ def _analyze(args) -> int:
 
     if not Path(args.dir).is_dir():
         return _error(f"analyze: {args.dir!r} is not a directory")
+    _out_dir(args.dir, "analyze")  # the report is written there
     if sweep.is_sweep(args.dir):
         res = sweep.analyze(args.dir, args.baseline)
         print(f"sweep: {res['complete']} of {res['points']} points finished; baseline {res['baseline'] or 'none'}")
@@ -250,6 +293,7 @@ def _render(args) -> int:
     config.check("sim.lifetime", args.seconds, "--seconds")
     if args.frames < 1:
         return _error(f"--frames: {args.frames} is out of range [1, inf)")
+    _out_dir(args.out or run_dir)
     from . import runtime
 
     runtime.configure(rendering=True)
@@ -275,6 +319,13 @@ def _evaluate(args) -> int:
         config.check("sim.lifetime", args.lifetime, "--lifetime")
     if not 0 <= args.terrain_seed <= 2**31 - 1 - args.trials:
         return _error(f"--terrain-seed: {args.terrain_seed} is out of range [0, {2**31 - 1 - args.trials}]")
+    finished = runs.finished_runs(run_dir)
+    if args.out:
+        _out_file(args.out)
+    # Each run's result goes beside its winner, a condition's beside its runs; --out takes the one result.
+    single = finished == [run_dir]
+    for d in ([] if single and args.out else finished) + ([] if single or args.out else [run_dir]):
+        _out_dir(d, "evaluate")
     from . import runtime
 
     runtime.configure()
@@ -292,6 +343,8 @@ def _bench_physics(args) -> int:
 
     for s in [args.reference, *args.settings, *([args.floor] if args.floor else [])]:
         benchmark.parse_setting(s)
+    if args.out:
+        _out_file(args.out, make_parent=True)
     from . import runtime
 
     runtime.configure()
@@ -336,7 +389,7 @@ def _evolve(args) -> int:
 
 
 def _resume(args) -> int:
-    out = _out_dir(args.dir)
+    out = _out_dir(args.dir, "resume")
     if not runs.is_experiment(out):
         raise ConfigError(f"resume: {out} holds no {runs.CONFIG} (not an experiment directory; a protocol or "
                           "sweep continues with its own command and --resume)")
@@ -391,16 +444,23 @@ def _continue_hint(args) -> str:
 
 COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze,
             "render": _render, "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
-# What a user's input can be refused with: printed as one line, exit code 2, no traceback.
-USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, FileExistsError, NotADirectoryError)
+# What a user's input or the file system can refuse a command with: one line, exit code 2, no traceback
+# (runs.StorageError: a write failed after compute started; the line says what was kept).
+USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, OSError)
 RESUMABLE = ("evolve", "resume", "reproduce", "sweep")  # the commands that checkpoint
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    with contextlib.suppress(ValueError, AttributeError):  # not in the main thread; no such signal
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file-size limit then fails the write (EFBIG): reported
     try:
         return COMMANDS[args.command](args)
     except USER_ERRORS as e:
+        if isinstance(e, runs.StorageError) and e.resumable and args.command in RESUMABLE:
+            return _error(f"{e}; make room, then continue with {_continue_hint(args)}")
+        if isinstance(e, OSError) and e.filename and e.strerror:
+            return _error(f"{e.filename}: {e.strerror}")
         return _error(e)
     except KeyboardInterrupt:
         more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""

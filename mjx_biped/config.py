@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +24,15 @@ class ConfigError(ValueError):
     """A config value, file or override is invalid; the message names the field."""
 
 
-def _f(default, *, lo=None, hi=None, choices=None, lo_open=False, doc=""):
-    meta = {"lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open, "doc": doc}
+def _f(default, *, lo=None, hi=None, choices=None, lo_open=False, pattern=None, doc=""):
+    meta = {"lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open, "pattern": pattern, "doc": doc}
     return field(default=default, metadata=meta)
+
+
+# A condition names the default directory (runs/CONDITION, runs/sweep-CONDITION) and leads progress
+# lines: a short name of characters every file system takes (sweep point names use = and ,).
+CONDITION_MAX = 200
+_CONDITION = re.compile(rf"[A-Za-z0-9_.+,=-]{{1,{CONDITION_MAX}}}")
 
 
 @dataclass(frozen=True)
@@ -219,7 +226,8 @@ class ESConfig:
 class ExperimentConfig:
     """One condition: ``runs`` independent GA runs batched into one rollout."""
 
-    condition: str = _f("def", doc="label written to summary.json")
+    condition: str = _f("def", pattern=(_CONDITION, f"1-{CONDITION_MAX} letters, digits or _.+,=-"),
+                        doc="label written to summary.json")
     runs: int = _f(1, lo=1, hi=100_000)
     seed: int = _f(0, lo=0, hi=2**31 - 1)
     checkpoint_every: int = _f(5, lo=1, hi=1_000_000)
@@ -329,6 +337,9 @@ def _check(key: str, f: dataclasses.Field, value: Any) -> Any:
         raise ConfigError(f"{key}: expected {kind.__name__}, got {value!r}")
     if meta.get("choices") and value not in meta["choices"]:
         raise ConfigError(f"{key}: {value!r} is not one of {', '.join(meta['choices'])}")
+    if meta.get("pattern") and not meta["pattern"][0].fullmatch(value):
+        shown = repr(value) if len(value) <= 60 else f"{value[:40]!r}... ({len(value)} characters)"
+        raise ConfigError(f"{key}: {shown} is not {meta['pattern'][1]}")
     lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
         top = hi if hi is not None else "inf"

@@ -171,11 +171,17 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     with contextlib.ExitStack() as guard:
         dog = guard.enter_context(wd.Watchdog(stall_timeout, describe, require_idle=jax.default_backend() == "cpu")) \
             if stall_timeout else None
-        stopped = _generations(members, ev, n_gen, log, stop_after, time_limit, t0, gen_times, meta, where, dog)
+        try:
+            stopped = _generations(members, ev, n_gen, log, stop_after, time_limit, t0, gen_times, meta, where, dog)
+            if not stopped:
+                for mb in at_target:
+                    store.write_results(mb.out, mb.cfg, mb.state, np.stack(mb.curves), meta, final=True)
+        except runs.StorageError as e:  # a full disk, a file-size limit: what was kept, for the resume
+            kept = max(where["ckpt"]) >= 0
+            raise runs.StorageError(f"{e}; stopped in {describe()}" + ("; those checkpoints are intact" if kept else ""),
+                                    resumable=kept) from e
     if stopped:
         return [mb.state for mb in members]
-    for mb in at_target:
-        store.write_results(mb.out, mb.cfg, mb.state, np.stack(mb.curves), meta, final=True)
     for mb in members:
         log(f"[{mb.cfg.condition}] done: winners "
             f"{', '.join(f'{float(f):.3f}' for f in np.asarray(mb.state.winner_fitness))} -> {mb.out}")

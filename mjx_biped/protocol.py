@@ -8,6 +8,7 @@ Every group resumes from its checkpoints, so the protocol can be stopped at any 
 from __future__ import annotations
 
 import json
+import sys
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -114,8 +115,12 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
     rec = {"started": started.isoformat(timespec="seconds"), "wall_s": round(wall_s, 1), "scale": scale,
            "overrides": overrides or {}, "device": v["device"], "jax": v["jax"], "mujoco": v["mujoco"],
            "generations": gens}
-    with open(exp / "parts.jsonl", "a") as f:
-        f.write(json.dumps(rec) + "\n")
+    try:
+        with open(exp / "parts.jsonl", "a") as f:
+            f.write(json.dumps(rec) + "\n")
+    except OSError as e:  # a log of the sessions: its loss is said, not raised over the error that stopped the run
+        print(f"mjx-biped: warning: {exp / 'parts.jsonl'}: this call's record not written ({e.strerror or e})",
+              file=sys.stderr)
 
 
 def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None, log: Callable[[str], None],

@@ -115,6 +115,17 @@ class RunsError(ValueError):
     """A stored experiment is missing, incomplete or unreadable; the message says which."""
 
 
+class StorageError(RunsError):
+    """A file could not be written (no space left, a file-size limit); the message names it and what was kept.
+
+    ``resumable``: a checkpoint was kept that a resume continues from.
+    """
+
+    def __init__(self, message: str, resumable: bool = False):
+        super().__init__(message)
+        self.resumable = resumable
+
+
 def read_summary(exp_dir: str | Path) -> dict:
     p = Path(exp_dir) / SUMMARY
     if not p.is_file():

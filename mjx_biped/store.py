@@ -51,17 +51,24 @@ def atomic_write(path: Path, data: bytes, keep: Path | None = None) -> None:
     """Write ``path`` whole or not at all; ``keep``: first move the file it replaces there.
 
     A crash between the two moves leaves ``keep`` alone (the reader falls back to it).
+    Raises :class:`~mjx_biped.runs.StorageError` where the file system refuses (no space left, a
+    file-size limit): the last complete file stays (``path``, or ``keep`` after a failed second move).
     """
     if jax.process_index() != 0:  # multi-host: every process computes the same; one writes
         return
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    if keep is not None and path.exists():
-        os.replace(path, keep)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        if keep is not None and path.exists():
+            os.replace(path, keep)
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise runs.StorageError(f"{path}: cannot be written ({e.strerror or e})") from e
 
 
 @contextlib.contextmanager

@@ -1,0 +1,179 @@
+"""Failures the file system, damaged files or the machine cause: one clear line (exit code 2), nothing
+misreported, nothing finished lost. The GA loop runs here with :class:`FakeEvaluator` (no simulation)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_biped import cli, config, runs, runtime
+
+ROOT = Path(__file__).resolve().parents[1]
+# One run of 8 walkers; the fake evaluator makes the lifetime irrelevant.
+SMALL = ["--runs", "1", "--set", "ga.population=8", "--set", "ga.generations=3", "--set", "checkpoint_every=1",
+         "--set", "ga.reevaluate_elites=true"]
+
+
+_jitted = {}
+
+
+def _fitness(genomes):
+    """The sum of each genome's genes, by a jitted program (built once per shape)."""
+    import jax
+
+    fn = _jitted.setdefault("sum", jax.jit(lambda g: g.sum(-1)))
+    return fn(genomes)
+
+
+class FakeEvaluator:
+    """Scores without simulating (fitness: the sum of a genome's genes, one small program compiled per
+    batch shape, as the rollout is), for tests of the loop around it."""
+
+    impl = "jax"
+
+    def __init__(self, cfgs, per_world_fields=None):
+        self.shard = types.SimpleNamespace(n_devices=1)
+
+    def __call__(self, genomes, bodies):
+        from mjx_biped import rollout
+
+        out = []
+        for g in genomes:
+            f = np.asarray(_fitness(g), np.float32)
+            no = np.zeros(f.shape, bool)
+            out.append(rollout.Outcome(fitness=f, fell=no, nonfinite=no, steps=np.ones(f.shape, np.int32),
+                                       foot_steps=np.zeros(f.shape, np.int32)))
+        return out
+
+
+@pytest.fixture
+def no_compute(monkeypatch):
+    def boom(*a, **k):
+        raise AssertionError("compute started before the input was validated")
+
+    monkeypatch.setattr(runtime, "configure", boom)
+
+
+def _writable(d: Path) -> bool:
+    try:
+        tempfile.TemporaryFile(dir=d).close()
+        return True
+    except OSError:
+        return False
+
+
+@pytest.fixture
+def read_only(tmp_path):
+    """A directory this process cannot write to (root writes through permissions: then /sys)."""
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o555)
+    if not _writable(d):
+        yield d
+    elif Path("/sys").is_dir() and not _writable(Path("/sys")):
+        yield Path("/sys")
+    else:
+        pytest.skip("no directory this process cannot write to")
+    d.chmod(0o755)
+
+
+def _fake_run(d: Path, genome=None, body=(1.0, 0.05)) -> Path:
+    """A finished run directory of the paper's layout (no simulation)."""
+    cfg = config.resolve(overrides={"ga.population": 8})
+    d.mkdir(parents=True)
+    (d / runs.CONFIG).write_text(json.dumps({"config": cfg.to_dict(), "run": 0}))
+    (d / runs.WINNER).write_text(json.dumps({"run": 0, "fitness": 1.0, "generation": 3, "body": list(body),
+                                             "genome": [0.01] * 114 if genome is None else genome}))
+    return d
+
+
+def test_unwritable_outputs_are_refused_before_compute(no_compute, read_only, tmp_path, capsys):
+    run = _fake_run(tmp_path / "run_000")
+    exp = tmp_path / "exp"
+    exp.mkdir()
+    (exp / runs.CONFIG).write_text(json.dumps(config.resolve().to_dict()))
+    genomes = tmp_path / "g.txt"
+    genomes.write_text(" ".join(["0.01"] * 114) + "\n")
+    for args in (["evolve", "configs/def.toml", "--out", str(read_only / "x")],
+                 ["sweep", "configs/sq.toml", "--grid", "ga.mutation_scale=0.1,0.2", "--out", str(read_only / "x")],
+                 ["reproduce", "--scale", "tiny", "--out", str(read_only / "x")],
+                 ["evaluate", str(run), "--out", str(read_only / "fall.json")],
+                 ["score", str(genomes), "--body", "def", "--out", str(read_only / "s.csv")],
+                 ["bench", "--out", str(read_only / "b.jsonl")]):
+        assert cli.main(args) == 2, args
+        err = capsys.readouterr().err
+        assert f"{read_only} is not writable" in err and "Traceback" not in err, args
+    if read_only.name == "ro":  # an experiment (or a run) that is there but cannot be written to
+        for d in (exp, run):
+            d.chmod(0o555)
+        assert cli.main(["resume", str(exp)]) == 2
+        assert f"resume {exp}: {exp} is not writable" in capsys.readouterr().err
+        assert cli.main(["evaluate", str(run)]) == 2
+        assert f"evaluate {run}: {run} is not writable" in capsys.readouterr().err
+        for d in (exp, run):
+            d.chmod(0o755)
+
+
+def test_names_the_file_system_cannot_hold_are_refused_before_compute(no_compute, tmp_path, capsys):
+    long = "x" * 300
+    assert cli.main(["evolve", "configs/def.toml", "--out", str(tmp_path / long / "exp")]) == 2
+    assert "is longer than the 255 bytes the file system allows" in capsys.readouterr().err
+    assert cli.main(["evaluate", str(_fake_run(tmp_path / "run")), "--out", str(tmp_path / f"{long}.json")]) == 2
+    assert "longer than" in capsys.readouterr().err
+    # A condition names the default directory and leads every progress line: short, plain characters.
+    for bad in ("c" * 20_000, "a b", "a/b", ""):
+        assert cli.main(["evolve", "configs/def.toml", "--set", f"condition={bad!r}"]) == 2
+        err = capsys.readouterr().err
+        assert "condition: " in err and "is not 1-200 letters, digits or _.+,=-" in err and len(err) < 200
+    assert cli.main(["sweep", "configs/sq.toml", "--grid", "ga.mutation_scale=0.1,0.2",
+                     "--set", f"condition={'c' * 300}"]) == 2
+    assert "condition: " in capsys.readouterr().err
+    assert config.resolve(overrides={"condition": "mutation_scale=0.05,leg_multiplier=1.5"})  # a sweep point's
+
+
+def test_a_full_disk_stops_with_one_line_the_checkpoint_kept_and_the_resume_command(tmp_path, monkeypatch, capsys):
+    """From generation 2 on no file may grow past 2 kB (RLIMIT_FSIZE, as a full disk): the checkpoint of
+    generation 2 cannot be written; the one of generation 1 stays, and resume finishes the run."""
+    out = tmp_path / "exp"
+    child = f"""
+import resource, sys
+sys.path.insert(0, {str(ROOT / 'tests')!r})
+from test_failures import FakeEvaluator
+from mjx_biped import cli, evaluator
+
+class Limited(FakeEvaluator):
+    calls = 0
+
+    def __call__(self, genomes, bodies):
+        Limited.calls += 1
+        if Limited.calls == 3:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (2048, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+        return super().__call__(genomes, bodies)
+
+evaluator.Evaluator = Limited
+sys.exit(cli.main(sys.argv[1:]))
+"""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MJX_BIPED_NO_MEMORY_CHECK": "1",
+           "MJX_BIPED_CACHE": os.environ.get("MJX_BIPED_CACHE") or str(ROOT / ".jax_cache")}
+    r = subprocess.run([sys.executable, "-c", child, "evolve", "configs/def.toml", *SMALL, "--out", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"{out / runs.CHECKPOINT}: cannot be written (File too large)" in r.stderr
+    assert f"{out / runs.CHECKPOINT} at generation 1); those checkpoints are intact" in r.stderr
+    assert r.stderr.strip().endswith(f"continue with mjx-biped resume {out}")
+    assert not list(out.rglob("*.tmp"))
+    from mjx_biped import experiment, store
+
+    assert int(store.load_checkpoint(out / runs.CHECKPOINT)[1].generation) == 1
+    monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
+    assert cli.main(["resume", str(out)]) == 0
+    assert runs.read_summary(out)["complete"] and "gen    3/3" in capsys.readouterr().out
