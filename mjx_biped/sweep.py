@@ -13,7 +13,9 @@ Layout of a sweep directory::
     DIR/sweep.csv       one row per point
     DIR/REPORT.md       the table, exact two-tailed Mann-Whitney tests against the baseline, figures
     DIR/parts.jsonl     one record per sweep call (as reproduce writes it)
-    DIR/<point name>/   an experiment directory (summary.json, run_NNN/, checkpoint.npz)
+    DIR/p000/ ...       each point's experiment directory (summary.json, run_NNN/, checkpoint.npz), by
+                        the point's index; sweep.json and sweep.csv give its name and values (sweeps made
+                        before this scheme named the directory by the point's name: they resume and analyse)
 """
 
 from __future__ import annotations
@@ -34,9 +36,11 @@ import numpy as np
 
 from . import analysis, config, protocol
 from .config import ConfigError, ExperimentConfig, flatten, parse_override
+from .runs import RunsError
 from .watchdog import DEFAULT_STALL_SECONDS
 
 SWEEP_FORMAT = "mjx_biped.sweep/1"
+SWEEP = "sweep.json"
 # Fields a batched rollout takes per world or per condition (GA state, seeds, run counts, the leg
 # multiplier through model.LegFields, the friction coefficient through the model's geom_friction):
 # points differing only in these share one compiled program. Every other field (morphology,
@@ -48,6 +52,8 @@ UNBATCHED_GA = ("ga.generations",)  # evolve_group steps its members in lockstep
 CSV_COLUMNS = ("point", "complete", "runs", "generations", "winner_median", "winner_mean", "winner_min",
                "winner_max", "curve_final", "fall_rate", "leg_multiplier")
 _SAFE = re.compile(r"^[A-Za-z0-9_.+-]+$")
+# Not sweepable: the label the sweep gives each point, and the fields that change no result.
+UNSWEPT = ("condition", *config.RESULT_NEUTRAL)
 
 
 @dataclass(frozen=True)
@@ -60,11 +66,13 @@ class Axis:
 
 @dataclass(frozen=True)
 class Point:
-    """One grid point: its name, swept values (validated, as the config holds them) and resolved config."""
+    """One grid point: its name, swept values (validated, as the config holds them), resolved config and
+    directory (a short index: a name of many axes could pass the file system's 255 bytes)."""
 
     name: str
     values: tuple[tuple[str, Any], ...]
     cfg: ExperimentConfig
+    dir: str
 
 
 @dataclass(frozen=True)
@@ -84,7 +92,7 @@ class Plan:
         return {"format": SWEEP_FORMAT, "config": self.config, "overrides": dict(self.overrides),
                 "grid": [{"key": a.key, "values": _axis_values(self, a)} for a in self.axes],
                 "config_values": dict(self.base_values),
-                "points": [{"name": p.name, "values": dict(p.values), "batch": _batch_of(self, i)}
+                "points": [{"name": p.name, "dir": p.dir, "values": dict(p.values), "batch": _batch_of(self, i)}
                            for i, p in enumerate(self.points)],
                 "batches": [[self.points[i].name for i in b] for b in self.batches],
                 "baseline": self.baseline}
@@ -187,12 +195,15 @@ def plan(config_path: str | Path, grid: list[str], overrides: dict | None = None
     for k in keys:
         if keys.count(k) > 1:
             raise ConfigError(f"--grid {k}: given twice (one axis per key)")
-        if k == "condition":
-            raise ConfigError("--grid condition: the sweep names each point itself (not a sweepable key)")
+        if k in UNSWEPT:
+            why = "the sweep names each point itself" if k == "condition" else \
+                "changes no result (every point would be the same run)"
+            raise ConfigError(f"--grid {k}: {why}; sweepable: {_sweepable()}")
         if k in overrides:
             raise ConfigError(f"--grid {k}: also given with --set (choose one)")
     flat_base = flatten(config.load(config_path, overrides).to_dict())  # the file's own errors first
     points = []
+    width = max(3, len(str(math.prod(len(a.values) for a in axes) - 1)))
     for combo in itertools.product(*(a.values for a in axes)):
         over = dict(zip(keys, combo))
         try:
@@ -204,8 +215,8 @@ def plan(config_path: str | Path, grid: list[str], overrides: dict | None = None
         for k, v in values:
             if isinstance(v, str) and not _SAFE.match(v):
                 raise ConfigError(f"--grid {k}: {v!r} cannot be part of a directory name (letters, digits, _.+-)")
-        name = point_name(values)
-        points.append(Point(name, values, dataclasses.replace(cfg, condition=name)))
+        name, d = point_name(values), f"p{len(points):0{width}d}"
+        points.append(Point(name, values, dataclasses.replace(cfg, condition=_label(name, d)), d))
     names = [p.name for p in points]
     if len(set(names)) != len(names):
         raise ConfigError("--grid: two points have the same values after validation (e.g. 1 and 1.0); "
@@ -214,6 +225,21 @@ def plan(config_path: str | Path, grid: list[str], overrides: dict | None = None
     p = Plan(str(config_path), tuple(overrides.items()), axes, points, group(points),
              tuple((k, flat_base[k]) for k in keys), None)
     return dataclasses.replace(p, baseline=find_baseline(p.to_dict(), baseline))
+
+
+def _label(name: str, d: str) -> str:
+    """A point's condition label: its name, or its directory where the name is too long to be one."""
+    try:
+        return config.check("condition", name)
+    except ConfigError:
+        return d
+
+
+def _sweepable() -> str:
+    """The config fields a grid may sweep, in short."""
+    flat = flatten(config.resolve().to_dict())
+    top = [k for k in flat if "." not in k and k not in UNSWEPT]
+    return ", ".join(top + sorted({f"{k.split('.')[0]}.*" for k in flat if "." in k}))
 
 
 def find_baseline(meta: dict, text: str | None) -> str | None:
@@ -257,7 +283,7 @@ def describe(p: Plan) -> list[str]:
             diff = sorted(key for key, v in own.items() if ref.get(key) != v)
             why = f" [own program: {', '.join(diff)}]" if diff else ""
         lines.append(f"  batch {k + 1}: {len(b)} point(s), {worlds} worlds per step{why}: "
-                     + "; ".join(p.points[i].name for i in b))
+                     + "; ".join(f"{p.points[i].dir} {p.points[i].name}" for i in b))
     return lines
 
 
@@ -273,41 +299,58 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
     """Evolve (or continue) every point of ``p`` into ``out_dir``, then :func:`analyze` it.
 
     Returns the analysis, or None when stopped first (``time_limit`` seconds; ``stop_after_batches``
-    batches done in this call, to test resumption); ``--resume`` continues from the checkpoints.
+    batches done in this call, to test resumption); ``--resume`` continues from the checkpoints, in
+    the point directories sweep.json names (an older sweep's too).
     """
     out = Path(out_dir)
-    meta_path = out / "sweep.json"
+    meta_path = out / SWEEP
     if out.exists() and any(out.iterdir()) and not resume:
         raise FileExistsError(f"--out {out}: not empty; use --resume to continue it")
-    plan_dict = json.loads(json.dumps(p.to_dict()))  # as sweep.json holds it
+    old = None
     if resume:
         if not meta_path.is_file():
-            raise ConfigError(f"--resume: {out} holds no sweep.json (not a sweep directory)")
-        old = json.loads(meta_path.read_text())
-        old_plan = {k: old.get(k) for k in plan_dict if k != "baseline"}
-        if old_plan != {k: v for k, v in plan_dict.items() if k != "baseline"}:
+            raise ConfigError(f"--resume: {out} holds no {SWEEP} (not a sweep directory)")
+        old = read_sweep(out)
+        if _plan_part(old) != _plan_part(json.loads(json.dumps(p.to_dict()))):
             raise ConfigError(f"--resume: {meta_path} holds another sweep (grid, config or --set differ)")
+        p = dataclasses.replace(p, points=tuple(dataclasses.replace(pt, dir=d)
+                                                for pt, d in zip(p.points, point_dirs(old))))
+    plan_dict = json.loads(json.dumps(p.to_dict()))  # as sweep.json holds it
     from . import evaluator
 
     for batch in p.batches:  # every batch fits the device, before anything is written or compiled
         cfgs = [p.points[i].cfg for i in batch]
         evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
     out.mkdir(parents=True, exist_ok=True)
-    if not meta_path.is_file() or json.loads(meta_path.read_text()).get("baseline") != p.baseline:
+    if old is None or old.get("baseline") != p.baseline or "dir" not in old["points"][0]:
         _write_text(meta_path, json.dumps(plan_dict, indent=2) + "\n")
     for line in describe(p):
         log(line)
     started, t0 = datetime.now(timezone.utc), time.perf_counter()
-    names = tuple(pt.name for pt in p.points)
     try:
         finished = _run_batches(p, out, log, time_limit, stall_timeout, stop_after_batches, t0)
     finally:
-        protocol._log_part(out, "sweep", dict(p.overrides), started, time.perf_counter() - t0, names)
+        protocol._log_part(out, "sweep", dict(p.overrides), started, time.perf_counter() - t0,
+                           tuple(pt.dir for pt in p.points))
     if not finished:
         return None
     result = analyze(out)
     log(f"sweep written to {out / 'sweep.csv'}, {out / 'REPORT.md'}")
     return result
+
+
+def _plan_part(meta: dict) -> dict:
+    """What two sweeps must share for one to resume the other: the plan, less the baseline and the
+    point directories (named by index now, by point name in older sweeps)."""
+    keys = ("format", "config", "overrides", "grid", "config_values", "points", "batches")
+    part = {k: meta.get(k) for k in keys}
+    part["points"] = [{k: v for k, v in pt.items() if k != "dir"} for pt in part["points"] or []]
+    return part
+
+
+def point_dirs(meta: dict) -> list[str]:
+    """Each point's directory, in grid order: sweep.json's ``dir``, or its name (sweeps before the index scheme)."""
+    return [pt.get("dir", pt["name"]) for pt in meta["points"]]
 
 
 def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: float | None,
@@ -318,7 +361,7 @@ def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: flo
 
     work = lambda idx: sum(p.points[i].cfg.runs * p.points[i].cfg.ga.population * (p.points[i].cfg.ga.generations + 1)
                            for i in idx)
-    todo = [[i for i in b if not protocol._complete(out / p.points[i].name)] for b in p.batches]
+    todo = [[i for i in b if not protocol._complete(out / p.points[i].dir)] for b in p.batches]
     left_work, done_work, done_time, evolved = sum(map(work, todo)), 0, 0.0, 0
     for k, batch in enumerate(todo):
         if not batch:
@@ -335,9 +378,9 @@ def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: flo
             log("time limit reached; continue with --resume")
             return False
         tb = time.perf_counter()
-        experiment.evolve_group([p.points[i].cfg for i in batch], [out / p.points[i].name for i in batch],
+        experiment.evolve_group([p.points[i].cfg for i in batch], [out / p.points[i].dir for i in batch],
                                 resume="auto", log=log, time_limit=left, stall_timeout=stall_timeout)
-        if not all(protocol._complete(out / p.points[i].name) for i in batch):
+        if not all(protocol._complete(out / p.points[i].dir) for i in batch):
             return False
         done_time += time.perf_counter() - tb
         done_work += work(batch)
@@ -347,20 +390,68 @@ def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: flo
 
 
 def is_sweep(d: str | Path) -> bool:
-    """Whether ``d`` is a sweep directory (a sweep.json of this format at the top)."""
-    p = Path(d) / "sweep.json"
+    """Whether ``d`` is a sweep directory (a sweep.json at the top: :func:`read_sweep` checks it)."""
+    return (Path(d) / SWEEP).is_file()
+
+
+def read_sweep(d: str | Path) -> dict:
+    """The sweep.json of a sweep directory, checked; :class:`~mjx_biped.runs.RunsError` naming the file
+    if it is unreadable (truncated, say) or not a sweep's."""
+    p = Path(d) / SWEEP
     try:
-        return p.is_file() and json.loads(p.read_text()).get("format") == SWEEP_FORMAT
-    except json.JSONDecodeError:
-        return False
+        meta = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RunsError(f"{p}: missing or unreadable ({e})") from e
+    problem = _sweep_problem(meta)
+    if problem:
+        raise RunsError(f"{p}: not a readable mjx_biped sweep ({problem})")
+    return meta
 
 
-def rows(exp: Path, meta: dict) -> list[dict]:
+def _sweep_problem(meta: Any) -> str | None:
+    """What is wrong with a parsed sweep.json, or None."""
+    if not isinstance(meta, dict):
+        return "not a JSON object"
+    if meta.get("format") != SWEEP_FORMAT:
+        return f"format {meta.get('format')!r}, expected {SWEEP_FORMAT!r}"
+    grid, points = meta.get("grid"), meta.get("points")
+    if not (isinstance(grid, list) and grid and all(
+            isinstance(a, dict) and isinstance(a.get("key"), str) and isinstance(a.get("values"), list) for a in grid)):
+        return "its grid is not a list of axes (key, values)"
+    keys = {a["key"] for a in grid}
+    if not isinstance(points, list) or len(points) != math.prod(len(a["values"]) for a in grid):
+        return "its points do not match its grid"
+    for i, pt in enumerate(points):
+        if not (isinstance(pt, dict) and isinstance(pt.get("name"), str) and isinstance(pt.get("values"), dict)
+                and set(pt["values"]) == keys):
+            return f"point {i} lacks its name or values"
+        d = pt.get("dir", pt["name"])
+        if not isinstance(d, str) or d in ("", ".", "..") or "/" in d:
+            return f"point {i}: directory {d!r}"
+    names = [pt["name"] for pt in points]
+    if len(set(names)) != len(names) or len(set(point_dirs(meta))) != len(names):
+        return "two points share a name or directory"
+    if not isinstance(meta.get("config_values"), dict) or set(meta["config_values"]) != keys:
+        return "config_values do not match its grid"
+    if not isinstance(meta.get("batches"), list) or not isinstance(meta.get("overrides"), dict) \
+            or not isinstance(meta.get("config"), str):
+        return "lacks its batches, overrides or config"
+    if meta.get("baseline") is not None and meta["baseline"] not in names:
+        return f"baseline {meta['baseline']!r} is not one of its points"
+    return None
+
+
+def _conditions(exp: Path, meta: dict) -> dict[str, analysis.Condition | None]:
+    """Each point's finished condition by point name (None where unfinished), read once."""
+    return {pt["name"]: analysis.load_condition(exp, d) for pt, d in zip(meta["points"], point_dirs(meta))}
+
+
+def rows(meta: dict, conds: dict) -> list[dict]:
     """One record per point: swept values and the statistics of its runs (None where unfinished)."""
     out = []
-    for pt in meta["points"]:
-        c = analysis.load_condition(exp, pt["name"])
-        rec = {"point": pt["name"], **pt["values"], "complete": c is not None}
+    for pt, d in zip(meta["points"], point_dirs(meta)):
+        c = conds[pt["name"]]
+        rec = {"point": pt["name"], "dir": d, **pt["values"], "complete": c is not None}
         if c is None:
             rec.update({k: None for k in CSV_COLUMNS[2:]})
         else:
@@ -374,20 +465,16 @@ def rows(exp: Path, meta: dict) -> list[dict]:
     return out
 
 
-def tests(exp: Path, meta: dict, baseline: str | None) -> list[dict]:
+def tests(meta: dict, conds: dict, baseline: str | None) -> list[dict]:
     """Exact two-tailed Mann-Whitney U (and A12) of every finished point's winners against the baseline's."""
-    if baseline is None or (b := analysis.load_condition(exp, baseline)) is None:
+    if baseline is None or (b := conds.get(baseline)) is None:
         return []
-    out = []
-    for pt in meta["points"]:
-        if pt["name"] == baseline or (c := analysis.load_condition(exp, pt["name"])) is None:
-            continue
-        out.append({"point": pt["name"], "baseline": baseline, **analysis.two_tailed(c.winners, b.winners)})
-    return out
+    return [{"point": pt["name"], "baseline": baseline, **analysis.two_tailed(c.winners, b.winners)}
+            for pt in meta["points"] if pt["name"] != baseline and (c := conds[pt["name"]]) is not None]
 
 
 def _write_csv(path: Path, keys: list[str], recs: list[dict]) -> None:
-    cols = ["point", *keys, *CSV_COLUMNS[1:]]
+    cols = ["point", "dir", *keys, *CSV_COLUMNS[1:]]
     with open(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(cols)
@@ -401,15 +488,16 @@ def analyze(exp_dir: str | Path, baseline: str | None = None) -> dict:
     ``baseline`` (``KEY=V,...``) replaces the baseline stored in sweep.json.
     """
     exp = Path(exp_dir)
-    meta = json.loads((exp / "sweep.json").read_text())
+    meta = read_sweep(exp)
     base = find_baseline(meta, baseline) if baseline is not None else meta.get("baseline")
     keys = [a["key"] for a in meta["grid"]]
-    recs = rows(exp, meta)
-    mw = tests(exp, meta, base)
+    conds = _conditions(exp, meta)
+    recs = rows(meta, conds)
+    mw = tests(meta, conds, base)
     _write_csv(exp / "sweep.csv", keys, recs)
     meta = {**meta, "baseline": base, "results": recs, "tests": mw}
-    _write_text(exp / "sweep.json", json.dumps(meta, indent=2, allow_nan=True) + "\n")
-    figures = _figures(exp, meta, recs)
+    _write_text(exp / SWEEP, json.dumps(meta, indent=2, allow_nan=True) + "\n")
+    figures = _figures(exp, meta, recs, conds)
     _report(exp, meta, recs, mw, figures)
     return {"points": len(recs), "complete": sum(r["complete"] for r in recs), "baseline": base,
             "figures": figures, "tests": mw}
@@ -422,7 +510,7 @@ def _fixed(meta: dict, recs: list[dict], free: list[str]) -> tuple[dict, list[di
     return fixed, [r for r in recs if all(_same(r[k], v) for k, v in fixed.items())]
 
 
-def _figures(exp: Path, meta: dict, recs: list[dict]) -> list[str]:
+def _figures(exp: Path, meta: dict, recs: list[dict], conds: dict) -> list[str]:
     """Heatmap of the winners' median over the first two axes, lines with an interquartile band over the
     first axis (one line per value of the second), and every point's mean best-fitness curve."""
     import matplotlib
@@ -432,7 +520,7 @@ def _figures(exp: Path, meta: dict, recs: list[dict]) -> list[str]:
 
     axes = meta["grid"]
     made = []
-    winners = {r["point"]: c.winners for r in recs if (c := analysis.load_condition(exp, r["point"])) is not None}
+    winners = {name: c.winners for name, c in conds.items() if c is not None}
     note = lambda fixed: ("; " + ", ".join(f"{k}={_fmt(v)}" for k, v in fixed.items())) if fixed else ""
     if len(axes) >= 2:
         (ka, va), (kb, vb) = ((a["key"], a["values"]) for a in axes[:2])
@@ -486,7 +574,7 @@ def _figures(exp: Path, meta: dict, recs: list[dict]) -> list[str]:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for r in recs:
         if r["complete"]:
-            c = analysis.load_condition(exp, r["point"]).curves
+            c = conds[r["point"]].curves
             ax.plot(np.arange(c.shape[1]), c.mean(0), label=r["point"])
     ax.set_xlabel("generation")
     ax.set_ylabel("best fitness (m), mean over runs")
@@ -515,11 +603,11 @@ def _report(exp: Path, meta: dict, recs: list[dict], mw: list[dict], figures: li
              (f"Baseline: `{base}`; every other point's winners against its winners: exact two-tailed "
               "Mann-Whitney U, A12 = P(point > baseline), no correction for multiple tests." if base else
               "No baseline point (the config's own values are not on the grid; name one with `--baseline KEY=V,...`)."),
-             "", "| " + " | ".join(keys) + " | runs | generations | winner median | mean | min | max | "
+             "", "| dir | " + " | ".join(keys) + " | runs | generations | winner median | mean | min | max | "
              "final best (mean) | fall rate | legs | U | p | A12 |",
-             "|" + "---|" * (len(keys) + 12)]
+             "|" + "---|" * (len(keys) + 13)]
     for r in recs:
-        vals = " | ".join(_fmt(r[k]) for k in keys)
+        vals = f"{r['dir']} | " + " | ".join(_fmt(r[k]) for k in keys)
         if not r["complete"]:
             lines.append(f"| {vals} | unfinished |" + " |" * 11)
             continue

@@ -85,6 +85,8 @@ def test_grid_expansion_names_ranges_and_batches(tiny_sq):
     (["ga.mutation_scale=0.1,,0.2"], "empty value"),
     (["ga.mutation_scale=0.1", "ga.mutation_scale=0.2"], "given twice"),
     (["sim.iterations=2:8:0"], "a range is A:B:N"),
+    (["checkpoint_every=1,2"], "checkpoint_every: changes no result (every point would be the same run); "
+                               "sweepable: runs, seed, preload, body.*"),
 ])
 def test_bad_grid_is_refused_before_any_compute(tiny_sq, tmp_path, capsys, monkeypatch, grid, message):
     def no_compute(*a, **k):
@@ -106,7 +108,7 @@ def test_the_3x3_ga_by_leg_sweep_compiles_one_rollout(swept):
     assert next(iter(programs))[1][0] == 9 * 2 * 10
     meta = json.loads((out / "sweep.json").read_text())
     assert len(meta["batches"]) == 1 and len(meta["batches"][0]) == 9
-    assert all(json.loads((out / pt["name"] / "summary.json").read_text())["complete"] for pt in meta["points"])
+    assert all(json.loads((out / pt["dir"] / "summary.json").read_text())["complete"] for pt in meta["points"])
 
 
 def test_a_point_equals_its_condition_evolved_alone(swept, tiny_sq, tmp_path):
@@ -116,13 +118,13 @@ def test_a_point_equals_its_condition_evolved_alone(swept, tiny_sq, tmp_path):
     # As `mjx-biped evolve` runs it: one shared model built at legs 1.5 (the sweep interpolates per world).
     experiment.evolve(pt.cfg, tmp_path / "alone", log=lambda s: None)
     for r in range(pt.cfg.runs):
-        a, b = (np.load(d / f"run_{r:03d}" / "population.npz") for d in (out / pt.name, tmp_path / "alone"))
+        a, b = (np.load(d / f"run_{r:03d}" / "population.npz") for d in (out / pt.dir, tmp_path / "alone"))
         assert np.allclose(a["fitness"], b["fitness"], atol=1e-5)
         assert np.allclose(a["genomes"], b["genomes"], atol=1e-6)
         ca, cb = (np.loadtxt(d / f"run_{r:03d}" / "curve.csv", delimiter=",", skiprows=1)
-                  for d in (out / pt.name, tmp_path / "alone"))
+                  for d in (out / pt.dir, tmp_path / "alone"))
         assert np.allclose(ca, cb, atol=1e-5)
-    other = np.load(out / p.points[1].name / "run_000" / "population.npz")["fitness"]
+    other = np.load(out / p.points[1].dir / "run_000" / "population.npz")["fitness"]
     assert not np.allclose(other, np.load(tmp_path / "alone" / "run_000" / "population.npz")["fitness"])
 
 
@@ -130,12 +132,12 @@ def test_sweep_csv_json_report_and_figures(swept, capsys):
     out, _, _ = swept
     with open(out / "sweep.csv") as f:
         recs = list(csv.DictReader(f))
-    assert list(recs[0]) == ["point", "ga.mutation_scale", "body.leg_multiplier", "complete", "runs", "generations",
+    assert list(recs[0]) == ["point", "dir", "ga.mutation_scale", "body.leg_multiplier", "complete", "runs", "generations",
                              "winner_median", "winner_mean", "winner_min", "winner_max", "curve_final", "fall_rate",
                              "leg_multiplier"]
     assert len(recs) == 9 and [float(r["body.leg_multiplier"]) for r in recs[:3]] == [1.0, 1.5, 2.0]
     for r in recs:
-        w = [json.loads((out / r["point"] / f"run_{k:03d}" / "winner.json").read_text())["fitness"] for k in range(2)]
+        w = [json.loads((out / r["dir"] / f"run_{k:03d}" / "winner.json").read_text())["fitness"] for k in range(2)]
         assert np.isclose(float(r["winner_median"]), np.median(w), rtol=1e-5)
         assert float(r["winner_min"]) <= float(r["winner_mean"]) <= float(r["winner_max"])
         assert r["fall_rate"] == "" and r["leg_multiplier"] == ""  # not evaluated; fixed legs
@@ -158,7 +160,7 @@ def test_sweep_csv_json_report_and_figures(swept, capsys):
     assert cli.main(["analyze", str(out), "--baseline", "ga.mutation_scale=0.3"]) == 2
     assert "not a point of the grid" in capsys.readouterr().err
     # Fall rates, where `mjx-biped evaluate` wrote them, enter the CSV (median over the runs evaluated).
-    point = out / recs[4]["point"]
+    point = out / recs[4]["dir"]
     for r, rate in enumerate((0.2, 0.6)):
         (point / f"run_{r:03d}" / "fall_rate.json").write_text(json.dumps({"fall_rate": rate}))
     try:
@@ -183,7 +185,7 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
     assert cli.main(["analyze", str(part)]) == 0  # an unfinished sweep is reported, not crashed on
     assert "sweep: 0 of 9 points finished" in capsys.readouterr().out
     assert (part / "REPORT.md").read_text().count("| unfinished |") == 9
-    assert not json.loads((part / "mutation_scale=0.025,leg_multiplier=1" / "summary.json").read_text())["complete"]
+    assert not json.loads((part / "p000" / "summary.json").read_text())["complete"]
     assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part)]) == 2  # not without --resume
     other = ["--grid", "ga.mutation_scale=0.025,0.05", "--grid", "body.leg_multiplier=1:2:3"]
     assert cli.main(["sweep", str(tiny_sq), *other, "--out", str(part), "--resume"]) == 2
@@ -191,7 +193,7 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
     assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part), "--resume"]) == 0
     assert (part / "sweep.csv").read_text() == (out / "sweep.csv").read_text()
     parts = [json.loads(x) for x in (part / "parts.jsonl").read_text().splitlines()]
-    assert len(parts) == 2 and parts[-1]["generations"]["mutation_scale=0.1,leg_multiplier=2"] == 2
+    assert len(parts) == 2 and parts[-1]["generations"]["p008"] == 2  # mutation_scale=0.1,leg_multiplier=2
 
 
 def test_points_of_another_program_get_their_own_batch_and_resume_between_batches(tiny_sq, tmp_path):
@@ -202,7 +204,7 @@ def test_points_of_another_program_get_their_own_batch_and_resume_between_batche
     with pytest.MonkeyPatch.context() as mp:
         programs = _count_programs(mp)
         assert sweep.run(p, tmp_path / "sw", log=logs.append, stop_after_batches=1) is None
-        done = [(tmp_path / "sw" / pt.name / "summary.json").is_file() for pt in p.points]
+        done = [(tmp_path / "sw" / pt.dir / "summary.json").is_file() for pt in p.points]
         assert done == [True, True, False, False] and "stopping early" in logs[-1]
         res = sweep.run(p, tmp_path / "sw", resume=True, log=logs.append)
     assert len(programs) == 2 and {s[1][0] for s in programs} == {2 * 10}
@@ -225,6 +227,65 @@ def test_friction_is_a_per_world_field_one_program_and_each_point_its_own_physic
     slippery = p.points[1]
     experiment.evolve(slippery.cfg, tmp_path / "alone", log=lambda s: None)
     curve = lambda d: np.loadtxt(d / "run_000" / "curve.csv", delimiter=",", skiprows=1)
-    assert np.allclose(curve(tmp_path / "sw" / slippery.name), curve(tmp_path / "alone"), atol=1e-5)
+    assert np.allclose(curve(tmp_path / "sw" / slippery.dir), curve(tmp_path / "alone"), atol=1e-5)
     gen0 = lambda d: curve(d)[0, 1:5]  # best, mean, median, worst of generation 0: the same genomes
-    assert np.abs(gen0(tmp_path / "sw" / p.points[0].name) - gen0(tmp_path / "alone")).max() > 1e-3
+    assert np.abs(gen0(tmp_path / "sw" / p.points[0].dir) - gen0(tmp_path / "alone")).max() > 1e-3
+
+
+def test_point_directories_are_short_whatever_the_grid(tiny_sq):
+    """Eleven axes name a point in more than the 255 bytes a directory name may have: the directory is the
+    point's index, its name and values are in sweep.json (and sweep.csv); the label falls back to it."""
+    keys = ["ga.mutation_scale", "ga.elite_fraction", "ga.p_mutation_only", "ga.p_crossover_only", "ga.init_sigma",
+            "ga.sigma_floor", "ga.winner_last_fraction", "ga.init_weight_max", "controller.motor_cfm", "sim.slip"]
+    grid = [f"{k}=0.0123456789{i}" for i, k in enumerate(keys)] + ["body.leg_multiplier=1.25,1.75"]
+    p = sweep.plan(tiny_sq, grid)
+    assert all(len(pt.name.encode()) > 255 for pt in p.points)
+    assert [pt.dir for pt in p.points] == ["p000", "p001"]
+    assert [pt.cfg.condition for pt in p.points] == ["p000", "p001"]  # the name is too long for a label
+    assert [(pt["name"], pt["dir"]) for pt in p.to_dict()["points"]] == [(pt.name, pt.dir) for pt in p.points]
+    assert sweep.plan(tiny_sq, GRID[1::2]).points[4].cfg.condition == "mutation_scale=0.05,leg_multiplier=1.5"
+
+
+def test_a_sweep_of_the_old_directory_scheme_resumes_and_analyses(swept, tiny_sq, tmp_path, capsys):
+    """Sweeps made before the index scheme named each point's directory by the point's name: they analyse
+    and resume as they are."""
+    import shutil
+
+    out, _, _ = swept
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    meta = json.loads((old / "sweep.json").read_text())
+    for pt in meta["points"]:
+        (old / pt.pop("dir")).rename(old / pt["name"])
+    meta.pop("results"), meta.pop("tests")
+    (old / "sweep.json").write_text(json.dumps(meta))
+    assert cli.main(["analyze", str(old)]) == 0
+    assert "sweep: 9 of 9 points finished" in capsys.readouterr().out
+    with open(old / "sweep.csv") as f, open(out / "sweep.csv") as g:
+        a, b = list(csv.DictReader(f)), list(csv.DictReader(g))
+    assert [r["dir"] for r in a] == [r["point"] for r in a]
+    assert [r["winner_median"] for r in a] == [r["winner_median"] for r in b]
+    assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(old), "--resume"]) == 0  # complete: nothing to evolve
+    assert capsys.readouterr().out.count("already complete") == 1
+    assert sweep.point_dirs(json.loads((old / "sweep.json").read_text())) == [pt["name"] for pt in meta["points"]]
+
+
+def test_a_damaged_sweep_json_is_refused_naming_it(swept, tiny_sq, tmp_path, capsys):
+    """A truncated (or foreign) sweep.json: not taken for a protocol directory (a report of seven missing
+    conditions over the sweep's own), and no traceback on --resume."""
+    import shutil
+
+    out, _, _ = swept
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    report = (bad / "REPORT.md").read_text()
+    text = (bad / "sweep.json").read_text()
+    for damaged, needle in ((text[:len(text) // 2], "sweep.json: missing or unreadable"),
+                            (json.dumps({**json.loads(text), "points": []}), "its points do not match its grid"),
+                            (json.dumps({"format": "other/1"}), "format 'other/1'")):
+        (bad / "sweep.json").write_text(damaged)
+        for args in (["analyze", str(bad)], ["sweep", str(tiny_sq), *GRID, "--out", str(bad), "--resume"]):
+            assert cli.main(args) == 2
+            err = capsys.readouterr().err
+            assert f"{bad / 'sweep.json'}: " in err and needle in err and "Traceback" not in err
+        assert (bad / "REPORT.md").read_text() == report
