@@ -266,16 +266,31 @@ def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
     p = exp / "parts.jsonl"
     if not p.is_file():
         return []
-    parts = [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+    parts, damaged = [], []
+    for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            ok = isinstance(rec, dict) and isinstance(rec.get("wall_s"), (int, float)) and all(
+                isinstance(rec.get(k, {}), dict) for k in ("overrides", "generations"))
+        except ValueError:
+            ok = False
+        if ok:
+            parts.append(rec)
+        else:  # a record cut short by a kill or a full disk: said, not fatal
+            damaged.append(n)
     lines = ["", "## Compute parts", "", f"Each `mjx-biped {command}` call, with the generation each condition had reached "
              "when it ended.", "", "| started (UTC) | wall time | device | jax / mujoco | settings | generations reached |",
              "|---|---|---|---|---|---|"]
     for r in parts:
         over = ", ".join(f"{k}={v}" for k, v in r.get("overrides", {}).items()) or "preset defaults"
         gens = ", ".join(f"{k} {v}" for k, v in r.get("generations", {}).items()) or "none"
-        lines.append(f"| {r['started']} | {r['wall_s'] / 60:.1f} min | {r['device']} | {r['jax']} / {r['mujoco']} | "
+        lines.append(f"| {r.get('started', '?')} | {r['wall_s'] / 60:.1f} min | {r.get('device', '?')} | "
+                     f"{r.get('jax', '?')} / {r.get('mujoco', '?')} | "
                      + (f"{r.get('scale', '?')} scale; " if command == "reproduce" else "") + f"{over} | {gens} |")
-    lines.append(f"\nTotal: {len(parts)} part(s), {sum(r['wall_s'] for r in parts) / 3600:.2f} h of wall time.")
+    lines.append(f"\nTotal: {len(parts)} part(s), {sum(r['wall_s'] for r in parts) / 3600:.2f} h of wall time."
+                 + (f" Unreadable and left out: {p.name} line(s) {', '.join(map(str, damaged))}." if damaged else ""))
     return lines
 
 

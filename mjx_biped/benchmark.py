@@ -158,7 +158,9 @@ def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top:
         ev = evaluator.Evaluator([config.resolve(base.to_dict(), over).physics])
         t0 = time.perf_counter()
         o = jax.block_until_ready(ev([jnp.asarray(genomes)[None]], [jnp.asarray(body)[None]]))[0]
-        log(f"  {setting}: {time.perf_counter() - t0:.1f} s")
+        nonfinite = int(np.asarray(o.nonfinite).sum())
+        log(f"  {setting}: {time.perf_counter() - t0:.1f} s"
+            + (f"; {nonfinite} of {len(genomes)} genomes non-finite (fitness -inf, ranked last)" if nonfinite else ""))
         return np.asarray(o.fitness)[0]
 
     ref = fitness(reference)

@@ -293,6 +293,7 @@ def _render(args) -> int:
     config.check("sim.lifetime", args.seconds, "--seconds")
     if args.frames < 1:
         return _error(f"--frames: {args.frames} is out of range [1, inf)")
+    runs.read_run(run_dir)  # a damaged winner or config is refused before compute
     _out_dir(args.out or run_dir)
     from . import runtime
 
@@ -320,6 +321,8 @@ def _evaluate(args) -> int:
     if not 0 <= args.terrain_seed <= 2**31 - 1 - args.trials:
         return _error(f"--terrain-seed: {args.terrain_seed} is out of range [0, {2**31 - 1 - args.trials}]")
     finished = runs.finished_runs(run_dir)
+    for d in finished:  # a damaged winner or config is refused before compute
+        runs.read_run(d)
     if args.out:
         _out_file(args.out)
     # Each run's result goes beside its winner, a condition's beside its runs; --out takes the one result.
@@ -343,6 +346,7 @@ def _bench_physics(args) -> int:
 
     for s in [args.reference, *args.settings, *([args.floor] if args.floor else [])]:
         benchmark.parse_setting(s)
+    runs.read_populations(args.exp_dir, args.top)  # damaged populations are refused before compute
     if args.out:
         _out_file(args.out, make_parent=True)
     from . import runtime

@@ -50,6 +50,7 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     run = Path(run_dir)
     out = Path(out_dir or run)
     cfg, winner = runs.read_run(run)
+    out.mkdir(parents=True, exist_ok=True)
     leg = winner["body"][genotype.LEG_MULTIPLIER] if cfg.body.leg_gene else None
     m, idx = model.build(cfg, leg, run=int(winner.get("run", 0)))  # on rough ground: the run's own terrain
     genome = np.asarray(winner["genome"], np.float32)
@@ -86,7 +87,12 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     stored = float(winner["fitness"])
     log(f"replayed fitness {full.fitness:.3f} (native MuJoCo, float64) vs stored {stored:.3f} (MJX, float32)"
         + (f"; fell after {full.steps * cfg.sim.timestep:.2f} s" if full.fell else ""))
-    if abs(full.fitness - stored) > max(0.5, 0.1 * abs(stored)):
+    if full.nonfinite or not np.isfinite(stored):
+        which = "the native replay" if full.nonfinite else "the stored MJX episode"
+        log(f"note: {which} reached a non-finite state (the simulation diverged"
+            + (f" after {full.steps * cfg.sim.timestep:.2f} s" if full.nonfinite else "") + "): the fitnesses "
+            "are not comparable; the filmstrip shows the native replay")
+    elif abs(full.fitness - stored) > max(0.5, 0.1 * abs(stored)):
         log("note: the replay differs from the stored fitness by more than 10 %. That is expected for long "
             "lifetimes: the gaits are chaotic, so float64 vs float32 rounding grows into a neighbouring "
             "trajectory within seconds (the engines agree to float rounding over the first second, tests/); "

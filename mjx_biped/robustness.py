@@ -67,29 +67,37 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
     steps = np.asarray(o.steps).reshape(len(run_dirs), trials)
     nonfinite = np.asarray(o.nonfinite).reshape(len(run_dirs), trials)
     results = []
+    finite_or_none = lambda x: float(x) if np.isfinite(x) else None  # JSON has no infinities
     for k, (run, w) in enumerate(zip(run_dirs, winners)):
-        f = fit[k]
+        f, ok = fit[k], ~nonfinite[k]
+        n_ok, n_fell = int(ok.sum()), int(fell[k][ok].sum())
         res = {"run_dir": str(run), "trials": trials, "noise_rad": noise, "seed": seed, "lifetime": cfg.sim.lifetime,
                "terrain": cfg.sim.terrain, "terrain_seeds": [int(seeds[0]), int(seeds[-1])] if rough else None,
-               "fell": int(fell[k].sum()), "fall_rate": float(fell[k].mean()), "nonfinite": int(nonfinite[k].sum()),
+               "fell": n_fell, "fall_rate": n_fell / n_ok if n_ok else None, "nonfinite": trials - n_ok,
                "fitness_mean": float(np.mean(f[np.isfinite(f)])) if np.isfinite(f).any() else None,
-               "fitness_unperturbed": float(f[0]), "stored_fitness": float(w["fitness"]),
-               "fell_per_trial": fell[k].astype(int).tolist(), "steps_per_trial": steps[k].tolist()}
+               "fitness_unperturbed": finite_or_none(f[0]), "stored_fitness": finite_or_none(w["fitness"]),
+               "fell_per_trial": (fell[k] & ok).astype(int).tolist(), "nonfinite_per_trial": (~ok).astype(int).tolist(),
+               "steps_per_trial": steps[k].tolist()}
         suffix = "" if terrain is None else f"_{terrain}"  # on other ground: kept beside the run's own
         dest = Path(out) if out and len(run_dirs) == 1 else run / f"fall_rate{suffix}.json"
-        dest.write_text(json.dumps(res, indent=2) + "\n")
+        dest.write_text(json.dumps(res, indent=2, allow_nan=False) + "\n")
         results.append(res)
-        log(f"{run.name}: fall rate {res['fell']}/{trials} = {100 * res['fall_rate']:.1f} % within "
-            f"{cfg.sim.lifetime:g} s on {cfg.sim.terrain} ground (joint noise {noise} rad); "
-            f"mean fitness {res['fitness_mean']}; wrote {dest}")
+        rate = (f"fall rate {n_fell}/{n_ok} = {100 * res['fall_rate']:.1f} %" if n_ok else "no fall rate")
+        bad = f" ({trials - n_ok} of {trials} trials non-finite, not counted)" if n_ok < trials else ""
+        log(f"{run.name}: {rate}{bad} within {cfg.sim.lifetime:g} s on {cfg.sim.terrain} ground "
+            f"(joint noise {noise} rad); mean fitness {res['fitness_mean']}; wrote {dest}")
     if run_dirs == [path]:
         return results[0]
-    rates = np.array([r["fall_rate"] for r in results])
+    rates = np.array([r["fall_rate"] for r in results if r["fall_rate"] is not None])
     summary = {"condition_dir": str(path), "runs": len(run_dirs), "trials": trials, "terrain": cfg.sim.terrain,
-               "noise_rad": noise, "lifetime": cfg.sim.lifetime, "fall_rate_mean": float(rates.mean()),
-               "fall_rate_median": float(np.median(rates)), "fall_rate_per_run": rates.tolist()}
+               "noise_rad": noise, "lifetime": cfg.sim.lifetime,
+               "fall_rate_mean": float(rates.mean()) if rates.size else None,
+               "fall_rate_median": float(np.median(rates)) if rates.size else None,
+               "fall_rate_per_run": [r["fall_rate"] for r in results],
+               "nonfinite": sum(r["nonfinite"] for r in results)}
     dest = Path(out) if out else path / f"fall_rates{suffix}.json"
-    dest.write_text(json.dumps(summary, indent=2) + "\n")
-    log(f"{path}: mean fall rate {100 * summary['fall_rate_mean']:.1f} % over {len(run_dirs)} runs x {trials} trials; "
-        f"wrote {dest}")
+    dest.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    bad = f"; {summary['nonfinite']} trial(s) non-finite, not counted" if summary["nonfinite"] else ""
+    mean = f"mean fall rate {100 * summary['fall_rate_mean']:.1f} %" if rates.size else "no fall rate"
+    log(f"{path}: {mean} over {len(run_dirs)} runs x {trials} trials{bad}; wrote {dest}")
     return summary

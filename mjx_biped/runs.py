@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from .config import ConfigError, ExperimentConfig, from_dict
+from .genotype import layout_of
 
 # File names of an experiment directory (mjx_biped.store writes them).
 SUMMARY, CONFIG, CHECKPOINT = "summary.json", "config.json", "checkpoint.npz"
@@ -71,35 +73,78 @@ def read_config(exp_dir: str | Path) -> ExperimentConfig:
 
 
 def read_run(d: str | Path) -> tuple[ExperimentConfig, dict]:
-    """(config, winner record) of a finished run directory."""
+    """(config, winner record) of a finished run directory, both checked (:func:`read_winner`)."""
     d = Path(d)
     try:
-        meta = json.loads((d / CONFIG).read_text())
-        winner = json.loads((d / WINNER).read_text())
-        return from_dict(meta["config"]), winner
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
-        raise RunsError(f"{d}: not a readable finished run ({e})") from e
+        cfg = from_dict(json.loads((d / CONFIG).read_text())["config"])
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
+        raise RunsError(f"{d / CONFIG}: not a readable run config ({e})") from e
+    return cfg, read_winner(d / WINNER, layout_of(cfg).genome_size)
+
+
+def _number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def read_winner(p: str | Path, genes: int) -> dict:
+    """A winner record (run, fitness, generation, genome of ``genes`` genes, leg genotype), checked;
+    :class:`RunsError` naming the file for anything a simulation of it would trip over."""
+    try:
+        w = json.loads(Path(p).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RunsError(f"{p}: missing or unreadable ({e})") from e
+    if not isinstance(w, dict) or not _number(w.get("fitness")) or math.isnan(w["fitness"]):
+        raise RunsError(f"{p}: not a winner record (a fitness, genome and body)")
+    genome, body = w.get("genome"), w.get("body")
+    if not isinstance(genome, list) or not all(_number(v) for v in genome):
+        raise RunsError(f"{p}: its genome is not a list of numbers")
+    if len(genome) != genes:
+        raise RunsError(f"{p}: genome has {len(genome)} genes, expected {genes}")
+    bad = next((i for i, v in enumerate(genome) if not math.isfinite(v)), None)
+    if bad is not None:
+        raise RunsError(f"{p}: gene {bad} of its genome is {genome[bad]} (every gene must be finite)")
+    if not (isinstance(body, list) and len(body) == 2 and all(_number(v) and math.isfinite(v) for v in body)):
+        raise RunsError(f"{p}: its body is not the leg genotype (two finite numbers)")
+    return w
 
 
 def read_populations(exp_dir: str | Path, top: int) -> tuple[ExperimentConfig, np.ndarray, np.ndarray]:
     """The config, and the ``top`` best genomes and body genes of every run's final population."""
     cfg = read_config(exp_dir)
+    genes = layout_of(cfg).genome_size
     g, b = [], []
     for r in range(cfg.runs):
         p = run_dir(exp_dir, r) / POPULATION
         try:
             with np.load(p, allow_pickle=False) as pop:
-                g.append(pop["genomes"][:top])
-                b.append(pop["body"][:top])
-        except (OSError, ValueError, KeyError) as e:
-            raise RunsError(f"{p}: missing or unreadable ({e})") from e
+                genomes, body, fitness = (np.asarray(pop[k]) for k in ("genomes", "body", "fitness"))
+        except Exception as e:  # a damaged archive raises what its damage provokes (BadZipFile, zlib.error, ...)
+            raise RunsError(f"{p}: missing or unreadable ({type(e).__name__}: {e})") from e
+        n = len(genomes)
+        if genomes.shape != (n, genes) or body.shape != (n, 2) or fitness.shape != (n,) or not n:
+            raise RunsError(f"{p}: arrays of shapes genomes {genomes.shape}, body {body.shape}, fitness "
+                            f"{fitness.shape}; expected (P, {genes}), (P, 2), (P,)")
+        if {genomes.dtype.kind, body.dtype.kind} != {"f"} or not (np.isfinite(genomes).all() and np.isfinite(body).all()):
+            raise RunsError(f"{p}: non-finite or non-numeric genes")
+        g.append(genomes[:top])
+        b.append(body[:top])
     return cfg, np.concatenate(g), np.concatenate(b)
 
 
 def read_fall_rates(exp_dir: str | Path) -> np.ndarray:
-    """The fall rates ``evaluate`` stored for the runs of an experiment (those it has)."""
-    return np.array([json.loads(f.read_text())["fall_rate"]
-                     for f in sorted(Path(exp_dir).glob(f"run_*/{FALL_RATE}"))], float)
+    """The fall rates ``evaluate`` stored for the runs of an experiment (those it has; a run whose every
+    trial was non-finite has none)."""
+    rates = []
+    for f in sorted(Path(exp_dir).glob(f"run_*/{FALL_RATE}")):
+        try:
+            rate = json.loads(f.read_text())["fall_rate"]
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as e:
+            raise RunsError(f"{f}: missing or unreadable ({e!r})") from e
+        if rate is not None and not (_number(rate) and 0 <= rate <= 1):
+            raise RunsError(f"{f}: fall_rate {rate!r} is not a fraction in [0, 1]")
+        if rate is not None:
+            rates.append(rate)
+    return np.array(rates, float)
 
 
 class CheckpointError(ValueError):
@@ -136,7 +181,17 @@ def read_summary(exp_dir: str | Path) -> dict:
         raise RunsError(f"{p}: unreadable ({e})") from e
     if not isinstance(s, dict):
         raise RunsError(f"{p}: unreadable (not a JSON object)")
+    rows, target = s.get("runs"), s.get("generations_target")
+    if not (isinstance(rows, list) and all(isinstance(r, dict) and _count(r.get("run")) and _count(r.get("generations"))
+                                           for r in rows)):
+        raise RunsError(f"{p}: lacks the runs (a list of records with run and generations)")
+    if not (isinstance(s.get("complete", False), bool) and (target is None or _count(target))):
+        raise RunsError(f"{p}: lacks a true/false complete or a generations_target count")
     return s
+
+
+def _count(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
 
 
 def progress(exp_dir: str | Path) -> tuple[int, int]:
@@ -149,16 +204,10 @@ def progress(exp_dir: str | Path) -> tuple[int, int]:
 
 
 def layout(exp_dir: str | Path):
-    """The experiment's :class:`~mjx_biped.controller.Layout`, from its config.json (the paper's if absent)."""
-    from .controller import Layout
+    """The experiment's :class:`~mjx_biped.genotype.Layout`, from its config.json (the paper's if it has none)."""
+    from .genotype import Layout
 
-    p = Path(exp_dir) / CONFIG
-    try:
-        cfg = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
-        return Layout()
-    return Layout(lateral=bool(cfg.get("body", {}).get("lateral", False)),
-                  inputs=cfg.get("controller", {}).get("inputs", "local"))
+    return layout_of(read_config(exp_dir)) if is_experiment(exp_dir) else Layout()
 
 
 def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
@@ -171,19 +220,7 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     if n_runs is not None and len(runs) < n_runs:
         raise RunsError(f"{exp_dir}: has {len(runs)} runs, {n_runs} needed (one winner per run)")
     expected = layout(exp_dir).genome_size
-    out = []
-    for r in runs[:n_runs]:
-        p = run_dir(exp_dir, r['run']) / WINNER
-        try:
-            w = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise RunsError(f"{p}: missing or unreadable ({e})") from e
-        if not isinstance(w, dict) or not isinstance(w.get("fitness"), (int, float)) or "body" not in w:
-            raise RunsError(f"{p}: not a winner record (fitness, genome, body)")
-        if len(w.get("genome", [])) != expected:
-            raise RunsError(f"{p}: genome has {len(w.get('genome', []))} genes, expected {expected}")
-        out.append(w)
-    return out
+    return [read_winner(run_dir(exp_dir, r["run"]) / WINNER, expected) for r in runs[:n_runs]]
 
 
 def summary_runs(exp_dir: str | Path, s: dict | None = None) -> list[dict]:
@@ -199,12 +236,14 @@ def read_curve(p: str | Path) -> list[float]:
     """The best-of-generation column of one run's curve.csv (RunsError naming the file if it cannot be read)."""
     try:
         with open(p) as f:
-            best = [float(row["best"]) for row in csv.DictReader(f)]
+            rows = [(int(row["generation"]), float(row["best"])) for row in csv.DictReader(f)]
     except (OSError, KeyError, TypeError, ValueError, csv.Error) as e:
         raise RunsError(f"{p}: missing or unreadable ({e!r})") from e
-    if not best:
+    if not rows:
         raise RunsError(f"{p}: no generations (empty or header only)")
-    return best
+    if [g for g, _ in rows] != list(range(len(rows))):
+        raise RunsError(f"{p}: its generations are not 0, 1, 2, ... in order")
+    return [b for _, b in rows]
 
 
 def read_curves(exp_dir: str | Path) -> np.ndarray:

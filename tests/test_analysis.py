@@ -155,6 +155,13 @@ def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
     res = json.loads((tmp_path / "a.json").read_text())
     assert res["trials"] == 6 and res["fell"] == sum(res["fell_per_trial"]) and 0 <= res["fall_rate"] <= 1
     assert "fall rate" in capsys.readouterr().out
+    # A start the physics cannot take (NaN angles): every trial non-finite, counted as such, not as walking.
+    logs = []
+    blown = robustness.fall_rate(run, 6, 0.1, start_offset=np.full(model.build(runs.read_run(run)[0])[0].nq, np.nan),
+                                 out=tmp_path / "c.json", log=logs.append)
+    assert blown["nonfinite"] == 6 and blown["fell"] == 0 and blown["fall_rate"] is None
+    assert "no fall rate (6 of 6 trials non-finite, not counted)" in logs[-1]
+    json.loads((tmp_path / "c.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
     # Sunk 0.5 m into the floor, every trial's thighs touch it on the first step: all fall.
     sink = np.zeros(model.build(runs.read_run(run)[0])[0].nq)
     sink[2] = -0.5
@@ -193,7 +200,7 @@ def _fake_experiment(d, fits, gens=3, complete=True, condition="def", leg_gene=F
         rd.mkdir()
         (rd / runs.CURVE).write_text(",".join(runs.CURVE_COLUMNS) + "\n" + "".join(
             f"{g},{f * (g + 1) / (gens + 1):.4f},0,0,0,0,0,1\n" for g in range(gens + 1)))
-        body = [1.0] * (genotype.LEG_MULTIPLIER + 1)
+        body = [1.0, 0.05]  # the leg genotype: multiplier, its mutation rate
         body[genotype.LEG_MULTIPLIER] = 1.0 + r / 10
         if complete:
             (rd / runs.WINNER).write_text(json.dumps({"run": r, "fitness": f, "generation": gens - r % 2,

@@ -177,3 +177,74 @@ sys.exit(cli.main(sys.argv[1:]))
     monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
     assert cli.main(["resume", str(out)]) == 0
     assert runs.read_summary(out)["complete"] and "gen    3/3" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("damage, needle", [
+    ({"genome": [0.01] * 113 + [float("nan")]}, "gene 113 of its genome is nan"),
+    ({"genome": [0.01] * 100}, "genome has 100 genes, expected 114"),
+    ({"genome": ["a"] * 114}, "its genome is not a list of numbers"),
+    ({"body": [1.0]}, "its body is not the leg genotype"),
+    ({"fitness": float("nan")}, "not a winner record"),
+])
+def test_a_damaged_winner_is_refused_naming_it(no_compute, tmp_path, capsys, damage, needle):
+    run = _fake_run(tmp_path / "run_000")
+    w = {**json.loads((run / runs.WINNER).read_text()), **damage}
+    (run / runs.WINNER).write_text(json.dumps(w))
+    with pytest.raises(runs.RunsError, match=needle):
+        runs.read_run(run)
+    for args in (["evaluate", str(run), "--trials", "4"], ["render", str(run)]):
+        assert cli.main(args) == 2
+        err = capsys.readouterr().err
+        assert f"{run / runs.WINNER}: " in err and needle in err and "Traceback" not in err
+
+
+def test_every_file_read_back_is_checked_naming_it(tmp_path):
+    import shutil
+
+    exp = tmp_path / "exp"
+    exp.mkdir()
+    cfg = config.resolve(overrides={"runs": 1, "ga.population": 8, "ga.generations": 1})
+    (exp / runs.CONFIG).write_text(json.dumps(cfg.to_dict()))
+    rd = runs.run_dir(exp, 0)
+    rd.mkdir()
+    summary = {"complete": True, "generations_target": 1, "runs": [{"run": 0, "generations": 1}]}
+    for bad in ({**summary, "runs": [{"run": "0"}]}, {**summary, "complete": "yes"}, [summary]):
+        (exp / runs.SUMMARY).write_text(json.dumps(bad))
+        with pytest.raises(runs.RunsError, match="summary.json"):
+            runs.read_summary(exp)
+    (exp / runs.SUMMARY).write_text(json.dumps(summary))
+    assert runs.progress(exp) == (1, 1)
+    # A curve.csv with a generation missing (rows cut out, appended twice): not the run's curve.
+    (rd / runs.CURVE).write_text(",".join(runs.CURVE_COLUMNS) + "\n0,1,0,0,0,0,0,1\n2,1,0,0,0,0,0,1\n")
+    with pytest.raises(runs.RunsError, match="curve.csv: its generations are not 0, 1, 2"):
+        runs.read_curves(exp)
+    # Populations: the wrong genome width, a non-finite gene, a damaged archive.
+    pop = rd / runs.POPULATION
+    for genomes, needle in ((np.zeros((8, 113), np.float32), "arrays of shapes"),
+                            (np.full((8, 114), np.nan, np.float32), "non-finite")):
+        np.savez(pop, genomes=genomes, body=np.ones((8, 2), np.float32), fitness=np.zeros(8, np.float32))
+        with pytest.raises(runs.RunsError, match=needle):
+            runs.read_populations(exp, 3)
+    pop.write_bytes(pop.read_bytes()[:200])
+    with pytest.raises(runs.RunsError, match="population.npz: missing or unreadable"):
+        runs.read_populations(exp, 3)
+    # A config.json that is there but damaged is an error, not the paper's layout.
+    shutil.copy(exp / runs.CONFIG, tmp_path / "config.bak")
+    (exp / runs.CONFIG).write_text("{")
+    with pytest.raises(runs.RunsError, match="config.json"):
+        runs.layout(exp)
+    # Fall rates: a damaged file is named; a run without a finite trial has no rate (not 0).
+    (rd / runs.FALL_RATE).write_text('{"fall_rate": 3}')
+    with pytest.raises(runs.RunsError, match="fall_rate.json: fall_rate 3"):
+        runs.read_fall_rates(exp)
+    (rd / runs.FALL_RATE).write_text('{"fall_rate": null}')
+    assert runs.read_fall_rates(exp).size == 0
+
+
+def test_a_cut_parts_record_is_left_out_and_said(tmp_path):
+    from mjx_biped import analysis
+
+    rec = {"started": "2026-12-17T00:00:00+00:00", "wall_s": 60.0, "device": "cpu", "jax": "0", "mujoco": "0"}
+    (tmp_path / "parts.jsonl").write_text(json.dumps(rec) + "\n" + json.dumps(rec)[:25] + "\n")
+    text = "\n".join(analysis._parts_section(tmp_path))
+    assert "Total: 1 part(s)" in text and "Unreadable and left out: parts.jsonl line(s) 2" in text
