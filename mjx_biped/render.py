@@ -1,7 +1,7 @@
 """Replay a stored winner in native MuJoCo and draw its gait: a filmstrip PNG and an mp4.
 
-Headless: EGL where a GPU is, OSMesa on CPU (``MUJOCO_GL``, set by :func:`runtime.configure` before
-MuJoCo is first imported).
+Headless: the first OpenGL back-end that works here, EGL (on a GPU or, through Mesa, a CPU) or OSMesa
+(``MUJOCO_GL``, chosen by :func:`runtime.choose_gl` before MuJoCo is first imported).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import genotype, model, native, runs
+from . import genotype, model, native, runs, runtime
 
 
 class RenderError(RuntimeError):
@@ -20,19 +20,19 @@ class RenderError(RuntimeError):
 
 
 def _renderer(m, height: int, width: int):
-    """A ``mujoco.Renderer``, or a :class:`RenderError` naming the missing OpenGL library."""
+    """A ``mujoco.Renderer``, or a :class:`RenderError` saying which OpenGL back-ends were tried."""
     import os
 
     import mujoco
 
+    if os.environ.get("MUJOCO_GL") == "disable":
+        raise RenderError(f"render: {runtime.gl_note()}")
     try:
         return mujoco.Renderer(m, height=height, width=width)
     except (mujoco.FatalError, RuntimeError, AttributeError, ImportError) as e:
-        gl = os.environ.get("MUJOCO_GL", "(unset)")
-        raise RenderError(
-            f"render: no OpenGL context for headless rendering with MUJOCO_GL={gl} ({e}). On a CPU machine "
-            "install OSMesa (Debian/Ubuntu: apt-get install libosmesa6) and use MUJOCO_GL=osmesa; on a GPU "
-            "machine set MUJOCO_GL=egl (needs libEGL and the NVIDIA driver).") from e
+        raise RenderError(f"render: no OpenGL context with MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')} "
+                          f"({e}); {runtime.gl_note()}; set MUJOCO_GL to another back-end ({', '.join(runtime.GL_BACKENDS)}) "
+                          f"or {runtime.GL_INSTALL}") from e
 
 
 @dataclass(frozen=True)
@@ -59,6 +59,7 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     every = max(1, int(round(1.0 / (fps * cfg.sim.timestep))))
     strip_at = set(np.linspace(0, n_steps - 1, frames).round().astype(int).tolist())
     renderer = _renderer(m, height, width)
+    log(runtime.gl_note())
     strip, clip = [], []
 
     def grab(mm, dd, t):

@@ -9,10 +9,54 @@ from dataclasses import dataclass
 from pathlib import Path
 
 
-def _gl_library_present(name: str) -> bool:
-    import ctypes.util
+# Headless OpenGL back-ends of MuJoCo, tried in this order: EGL works on a GPU and, through Mesa, on a CPU.
+GL_BACKENDS = ("egl", "osmesa")
+GL_INSTALL = ("install Mesa's EGL, which needs no GPU (Debian/Ubuntu: apt-get install libegl1 libgl1-mesa-dri), "
+              "or OSMesa (apt-get install libosmesa6)")
+_gl: dict = {}  # what choose_gl found: the back-end used (or None) and a note on what was tried
 
-    return ctypes.util.find_library(name) is not None
+
+def _gl_problem(backend: str) -> str | None:
+    """None if MuJoCo makes an OpenGL context with ``MUJOCO_GL=backend`` here, else the error's last line.
+
+    Tried in a child process: MuJoCo and PyOpenGL fix their back-end at their first import.
+    """
+    import subprocess
+    import sys
+
+    code = "import mujoco; c = mujoco.GLContext(8, 8); c.make_current(); c.free()"
+    env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
+    try:
+        r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.SubprocessError) as e:
+        return str(e)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    return None if r.returncode == 0 else (lines[-1] if lines else f"exit code {r.returncode}")
+
+
+def choose_gl() -> str | None:
+    """Set ``MUJOCO_GL`` (before MuJoCo's import) to the first back-end that works here, the user's own
+    first; returns it (None if none works: rendering is then disabled and :func:`gl_note` says why)."""
+    user = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if _gl.get("backend") and _gl["backend"] == user:  # chosen before in this process
+        return user
+    tried = []
+    for backend in dict.fromkeys([b for b in (user,) if b] + list(GL_BACKENDS)):
+        problem = _gl_problem(backend)
+        if problem is None:
+            os.environ["MUJOCO_GL"] = os.environ["PYOPENGL_PLATFORM"] = backend
+            note = f"; {'; '.join(tried)}" if tried else ""
+            _gl.update(backend=backend, note=f"rendering with MUJOCO_GL={backend}{note}")
+            return backend
+        tried.append(f"MUJOCO_GL={backend} does not work here ({problem})")
+    os.environ["MUJOCO_GL"] = "disable"  # MuJoCo imports without a back-end; rendering is refused instead
+    _gl.update(backend=None, note="no OpenGL back-end works here: " + "; ".join(tried) + f"; {GL_INSTALL}")
+    return None
+
+
+def gl_note() -> str:
+    """What :func:`choose_gl` found: the back-end used and the ones that failed, or why none works."""
+    return _gl.get("note", "no OpenGL back-end chosen (runtime.configure(rendering=True) was not called)")
 
 
 def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = False,
@@ -25,21 +69,17 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
 
     - ``--xla_cpu_multi_thread_eigen=false``: a vmapped ``mjx.step`` inside ``lax.scan`` wedges
       XLA-CPU's Eigen pool at batch >= 600. It only affects CPU.
-    - ``MUJOCO_GL`` (``rendering=True``): headless rendering, EGL with a GPU, else OSMesa, unless set.
+    - ``MUJOCO_GL`` (``rendering=True``): headless rendering, the first back-end that works here
+      (:func:`choose_gl`: the user's own, else EGL, else OSMesa).
     - ``MJX_BIPED_COORDINATOR`` (host:port), ``MJX_BIPED_NUM_PROCESSES``, ``MJX_BIPED_PROCESS_ID``:
       when set, ``jax.distributed.initialize`` joins this process to a multi-host run.
     - The persistent cache (``MJX_BIPED_CACHE`` or ``~/.cache/mjx_biped/jax``) makes a second
       run of the same shapes skip the 7-40 s MJX compile; MJX-Warp's compiled kernels go to its
       ``warp`` subfolder (``WARP_CACHE_PATH``, unless set).
     """
-    # Headless rendering backend, read when MuJoCo is first imported: EGL on a GPU, else OSMesa.
-    # Only where the library exists: MuJoCo's import fails for a backend whose library is missing.
-    if rendering and "MUJOCO_GL" not in os.environ:
-        for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
-            if (backend != "egl" or Path("/dev/nvidia0").exists()) and _gl_library_present(lib):
-                os.environ["MUJOCO_GL"] = backend
-                os.environ.setdefault("PYOPENGL_PLATFORM", backend)
-                break
+    # Headless rendering back-end, read when MuJoCo is first imported (which fails for a broken one).
+    if rendering:
+        choose_gl()
     flag = "--xla_cpu_multi_thread_eigen=false"
     flags = os.environ.get("XLA_FLAGS", "")
     if flag not in flags:

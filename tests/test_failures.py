@@ -248,3 +248,39 @@ def test_a_cut_parts_record_is_left_out_and_said(tmp_path):
     (tmp_path / "parts.jsonl").write_text(json.dumps(rec) + "\n" + json.dumps(rec)[:25] + "\n")
     text = "\n".join(analysis._parts_section(tmp_path))
     assert "Total: 1 part(s)" in text and "Unreadable and left out: parts.jsonl line(s) 2" in text
+
+
+@pytest.mark.parametrize("missing, used", [("egl", "osmesa"), ("osmesa", "egl"), ("egl osmesa", None)])
+def test_rendering_tries_the_gl_back_ends_in_order(monkeypatch, missing, used):
+    tried = []
+
+    def problem(backend):
+        tried.append(backend)
+        return f"lib{backend} not found" if backend in missing.split() else None
+
+    monkeypatch.setattr(runtime, "_gl_problem", problem)
+    monkeypatch.setattr(runtime, "_gl", {})
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
+    assert runtime.choose_gl() == used
+    note = runtime.gl_note()
+    if used:
+        assert os.environ["MUJOCO_GL"] == os.environ["PYOPENGL_PLATFORM"] == used
+        assert note.startswith(f"rendering with MUJOCO_GL={used}")
+        assert ("MUJOCO_GL=egl does not work here (libegl not found)" in note) == (used == "osmesa")
+        assert tried == ["egl"] if used == "egl" else ["egl", "osmesa"]
+    else:
+        assert os.environ["MUJOCO_GL"] == "disable"  # MuJoCo still imports; rendering is refused with the note
+        assert "no OpenGL back-end works here" in note and "apt-get install libegl1" in note
+    # The user's own choice comes first; where it does not work, the next that does is used, and said.
+    monkeypatch.setattr(runtime, "_gl", {})
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    tried.clear()
+    runtime.choose_gl()
+    assert tried[0] == "osmesa"
+    if "osmesa" in missing and used:
+        assert "MUJOCO_GL=osmesa does not work here" in runtime.gl_note() and os.environ["MUJOCO_GL"] == "egl"
+
+
+def test_a_gl_back_end_that_cannot_work_is_found_out():
+    assert "invalid value for environment variable MUJOCO_GL" in runtime._gl_problem("no-such-gl")
