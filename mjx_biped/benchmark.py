@@ -102,6 +102,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                     "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
                     **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.rough else {})}
         for b in batches:
+            log(runtime.compiling(f"the {body} rollout for {b} worlds"))
             recs = [bench_mjx(cfg, b, n_steps)]
             if native:
                 recs.append(bench_native(cfg, b, n_steps))
@@ -156,6 +157,7 @@ def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top:
     def fitness(setting: str) -> np.ndarray:
         over = {**parse_setting(setting), **({"sim.lifetime": lifetime} if lifetime else {})}
         ev = evaluator.Evaluator([config.resolve(base.to_dict(), over).physics])
+        log(runtime.compiling(f"the {setting} rollout for {len(genomes)} worlds"))
         t0 = time.perf_counter()
         o = jax.block_until_ready(ev([jnp.asarray(genomes)[None]], [jnp.asarray(body)[None]]))[0]
         nonfinite = int(np.asarray(o.nonfinite).sum())

@@ -132,6 +132,8 @@ def _score(args) -> int:
     from . import runtime
 
     runtime.configure()
+    if args.engine == "mjx":
+        print(runtime.compiling(f"the rollout for {len(genomes)} worlds"), file=sys.stderr, flush=True)
     res = score.score(cfg, genomes, args.engine)
     score.write_csv(args.out or sys.stdout, res)
     print(score.summary(res, cfg, args.engine), file=sys.stderr if not args.out else sys.stdout)

@@ -198,27 +198,27 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
     while min(mb.gen for mb in members) <= n_gen:
         gen = min(mb.gen for mb in members)
         tg = time.perf_counter()
-        genomes, bodies, skip, asked = [], [], [], []
-        for mb in members:
-            s = mb.state
-            if gen == 0 or mb.gen != gen:  # a member ahead (after a partial stop) re-scores its population
-                g, b = s.genomes, s.legs
-            else:
-                g, b, s = strategies.ask(jax.random.fold_in(mb.keys[1], gen), s, mb.cfg)
-            genomes.append(g)
-            bodies.append(b)
-            asked.append(s)  # the state that asked for them (an evosax strategy's changes as it asks)
-            # ga.ask keeps the elites in the first slots, unchanged: with reevaluate_elites off their
-            # stored outcomes stand in for a second, identical simulation (the rollout is deterministic).
-            n_el = strategies.kept_elites(mb.cfg.ga) if (mb.gen == gen and gen > 0 and mb.elites is not None
-                                                         and not mb.cfg.ga.reevaluate_elites) else 0
-            skip.append(n_el)
-        n_worlds = sum(int(np.prod(np.shape(g)[:2])) - np.shape(g)[0] * k for g, k in zip(genomes, skip))
-        if n_worlds not in shapes:
-            log(f"compiling the rollout for {n_worlds} worlds (or loading it from the JAX cache in "
-                f"{jax.config.jax_compilation_cache_dir}) ...")
-            shapes.add(n_worlds)
+        # Every program the generation builds or loads (the GA's ask too) keeps it out of the ETA.
         with runtime.compile_events() as xla:
+            genomes, bodies, skip, asked = [], [], [], []
+            for mb in members:
+                s = mb.state
+                if gen == 0 or mb.gen != gen:  # a member ahead (after a partial stop) re-scores its population
+                    g, b = s.genomes, s.legs
+                else:
+                    g, b, s = strategies.ask(jax.random.fold_in(mb.keys[1], gen), s, mb.cfg)
+                genomes.append(g)
+                bodies.append(b)
+                asked.append(s)  # the state that asked for them (an evosax strategy's changes as it asks)
+                # ga.ask keeps the elites in the first slots, unchanged: with reevaluate_elites off their
+                # stored outcomes stand in for a second, identical simulation (the rollout is deterministic).
+                n_el = strategies.kept_elites(mb.cfg.ga) if (mb.gen == gen and gen > 0 and mb.elites is not None
+                                                             and not mb.cfg.ga.reevaluate_elites) else 0
+                skip.append(n_el)
+            n_worlds = sum(int(np.prod(np.shape(g)[:2])) - np.shape(g)[0] * k for g, k in zip(genomes, skip))
+            if n_worlds not in shapes:
+                log(runtime.compiling(f"the rollout for {n_worlds} worlds"))
+                shapes.add(n_worlds)
             outcomes = jax.block_until_ready(ev([g[:, k:] for g, k in zip(genomes, skip)],
                                                 [b[:, k:] for b, k in zip(bodies, skip)]))
         if xla.requests:

@@ -105,6 +105,13 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+def compiling(what: str) -> str:
+    """The line said before a program is first run: building one takes seconds to a minute."""
+    import jax
+
+    return f"compiling {what} (or loading it from the JAX cache in {jax.config.jax_compilation_cache_dir}) ..."
+
+
 @dataclass
 class CompileEvents:
     """XLA compilations and persistent-cache loads seen while a :func:`compile_events` block ran."""

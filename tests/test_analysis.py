@@ -154,7 +154,8 @@ def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
     assert cli.main(["evaluate", str(run), "--trials", "6", "--noise", "0.1", "--out", str(tmp_path / "a.json")]) == 0
     res = json.loads((tmp_path / "a.json").read_text())
     assert res["trials"] == 6 and res["fell"] == sum(res["fell_per_trial"]) and 0 <= res["fall_rate"] <= 1
-    assert "fall rate" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "fall rate" in printed and "compiling the rollout for 6 worlds" in printed  # not a silent wait
     # A start the physics cannot take (NaN angles): every trial non-finite, counted as such, not as walking.
     logs = []
     blown = robustness.fall_rate(run, 6, 0.1, start_offset=np.full(model.build(runs.read_run(run)[0])[0].nq, np.nan),

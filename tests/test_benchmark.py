@@ -19,7 +19,8 @@ def test_bench_writes_valid_records(tmp_path, capsys):
         assert KEYS <= set(r) and r["batch"] == 4 and r["steps"] == 20 and r["body"] == "def"
         assert r["latency_ms"] > 0 and r["individual_steps_per_s"] > 0
         assert r["physics"]["iterations"] == 4
-    assert "ms/step" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "ms/step" in printed and "compiling the def rollout for 4 worlds" in printed  # not a silent wait
 
 
 def test_bench_rejects_bad_values(capsys):

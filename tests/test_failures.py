@@ -284,3 +284,19 @@ def test_rendering_tries_the_gl_back_ends_in_order(monkeypatch, missing, used):
 
 def test_a_gl_back_end_that_cannot_work_is_found_out():
     assert "invalid value for environment variable MUJOCO_GL" in runtime._gl_problem("no-such-gl")
+
+
+def test_a_generation_that_builds_the_gas_programs_is_left_out_of_the_eta(tmp_path, monkeypatch):
+    """Generation 1 is the first to ask the GA for children (its programs compile then): it is not a
+    measure of the generations to come, so the first ETA waits for generation 2."""
+    from mjx_biped import experiment
+
+    monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
+    logs: list[str] = []
+    # A shape no other test asks the GA for, so its programs are built (or loaded) here.
+    cfg = config.load("configs/def.toml", {"runs": 1, "ga.population": 9, "ga.generations": 3,
+                                           "ga.reevaluate_elites": True, "seed": 11})
+    experiment.evolve(cfg, tmp_path / "exp", log=logs.append)
+    gens = [line for line in logs if line.startswith("gen ")]
+    assert "ETA after the next generation" in gens[1], gens
+    assert "XLA:" in logs[logs.index(gens[1]) - 1] and "ETA 0:" in gens[2]

@@ -79,12 +79,13 @@ def test_bad_arguments_are_refused_before_compute(no_compute, tmp_path, capsys, 
 
 
 @pytest.mark.parametrize("engine", ["native", "mjx"])
-def test_rows_equal_a_direct_evaluation(tmp_path, genomes, engine):
+def test_rows_equal_a_direct_evaluation(tmp_path, genomes, engine, capsys):
     p = tmp_path / "g.npy"
     np.save(p, genomes)
     out = tmp_path / "s.csv"
     assert cli.main(["score", str(p), "--body", "sq", "--lifetime", str(LIFETIME), "--engine", engine,
                      "--out", str(out)]) == 0
+    assert ("compiling the rollout for 3 worlds" in capsys.readouterr().err) == (engine == "mjx")  # not a silent wait
     rows = _rows(out)
     assert [int(r["index"]) for r in rows] == [0, 1, 2]
     cfg = config.resolve(overrides={"body.morphology": "sq", "sim.lifetime": LIFETIME})
