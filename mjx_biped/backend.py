@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
+from . import runtime
 from .config import ConfigError, ExperimentConfig
 
 NAMES = {"jax": "MJX-JAX", "warp": "MJX-Warp"}
@@ -55,8 +56,10 @@ def put_model(m: Any, impl: str) -> mjx.Model:
     """``mjx.put_model`` for a concrete ``sim.impl``; a missing warp-lang is reported as a config error."""
     if impl == "warp":
         if not warp_installed():
-            raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]'); "
-                              "allowed without it: 'jax', 'auto'")
+            why = runtime.warp_missing()
+            raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]')"
+                              + (f", which MJX could not import here ({why})" if why else "")
+                              + "; allowed without it: 'jax', 'auto'")
         from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
 
         mx = mjx.put_model(m, impl=impl, device=local_device())

@@ -103,6 +103,32 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     # Every program is cached, however quick to build, so a second run of the same shapes compiles nothing.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    _import_mjx()
+
+
+_warp_missing: list[str] = []  # why MJX could not import warp-lang here (its own lines), if it could not
+
+
+def _import_mjx() -> None:
+    """Import MJX, holding back the ``Failed to import warp`` lines it prints where warp-lang is absent:
+    MJX-JAX needs no Warp, and ``sim.impl = "warp"`` says it needs warp-lang, with this reason
+    (:func:`warp_missing`), only where it is asked for."""
+    import contextlib
+    import io
+
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        from mujoco import mjx  # noqa: F401
+    lines = printed.getvalue().splitlines()
+    _warp_missing[:] = [ln for ln in lines if ln.startswith("Failed to import")]
+    for ln in lines:  # anything else it printed
+        if ln not in _warp_missing:
+            print(ln)
+
+
+def warp_missing() -> str:
+    """Why warp-lang could not be imported here ("" if it was, or if MJX was imported before :func:`configure`)."""
+    return "; ".join(_warp_missing)
 
 
 def compiling(what: str) -> str:

@@ -286,6 +286,28 @@ def test_a_gl_back_end_that_cannot_work_is_found_out():
     assert "invalid value for environment variable MUJOCO_GL" in runtime._gl_problem("no-such-gl")
 
 
+def test_no_warp_lines_where_warp_is_missing(tmp_path):
+    """Without warp-lang (an import of it that fails), MJX prints 'Failed to import warp' at its import:
+    held back by runtime.configure, and said only where sim.impl = "warp" asks for it."""
+    (tmp_path / "warp.py").write_text("raise ImportError('No module named warp (test)')\n")
+    child = """
+import mujoco
+from mjx_biped import config, runtime
+runtime.configure()  # as every command that computes does, before MJX's first import
+from mjx_biped import backend
+try:
+    backend.put_model(mujoco.MjModel.from_xml_string('<mujoco/>'), 'warp')
+except config.ConfigError as e:
+    print('refused:', e)
+"""
+    r = subprocess.run([sys.executable, "-c", child], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}",
+                            "MJX_BIPED_CACHE": str(tmp_path / "cache")})
+    out = r.stdout.splitlines()
+    assert len(out) == 1 and out[0].startswith("refused: sim.impl: 'warp' needs warp-lang"), r.stdout + r.stderr
+    assert "could not import here (Failed to import warp: No module named warp (test)" in out[0]
+
+
 def test_a_generation_that_builds_the_gas_programs_is_left_out_of_the_eta(tmp_path, monkeypatch):
     """Generation 1 is the first to ask the GA for children (its programs compile then): it is not a
     measure of the generations to come, so the first ETA waits for generation 2."""
