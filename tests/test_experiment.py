@@ -66,7 +66,8 @@ def test_stop_and_resume_is_bit_identical(tmp_path):
 
 def _check_compile_message_and_eta(lines: list[str], cfg) -> None:
     """The compile is announced before the first generation, whose line has no ETA (it includes the
-    compile); later ETAs come from the generations that compiled nothing."""
+    compile), nor has any generation that built or loaded a program (an XLA line before it, e.g. the
+    GA's ask at generation 1); the first ETA is the first generation that compiled nothing's own time."""
     import re
 
     gens = [i for i, line in enumerate(lines) if line.startswith("gen ")]
@@ -74,9 +75,12 @@ def _check_compile_message_and_eta(lines: list[str], cfg) -> None:
     announce = [i for i, line in enumerate(lines) if line.startswith(f"compiling the rollout for {worlds} worlds")]
     assert announce and announce[0] < gens[0]
     assert lines[gens[0]].endswith("ETA after the next generation")
-    m = re.search(r"(\d+\.\d+) s/gen  ETA (\d+):(\d\d):(\d\d)$", lines[gens[1]])
-    dt, eta = float(m.group(1)), 3600 * int(m.group(2)) + 60 * int(m.group(3)) + int(m.group(4))
-    assert abs(eta - dt * (cfg.ga.generations - 1)) <= 1.0  # generation 1's own time, not the compile's
+    first = next(i for i in gens if not lines[i].endswith("ETA after the next generation"))
+    assert all("XLA:" in lines[i - 1] for i in gens if i < first)
+    m = re.search(r"gen +(\d+)/.* (\d+\.\d+) s/gen  ETA (\d+):(\d\d):(\d\d)$", lines[first])
+    gen, dt = int(m.group(1)), float(m.group(2))
+    eta = 3600 * int(m.group(3)) + 60 * int(m.group(4)) + int(m.group(5))
+    assert abs(eta - dt * (cfg.ga.generations - gen)) <= 1.0  # that generation's own time, not a compile's
 
 
 def test_resume_rejects_a_checkpoint_of_another_config(tmp_path):
