@@ -181,7 +181,7 @@ class GAConfig:
 
     preset: str = _f("paper", choices=("paper", "original"))
     # Beyond the paper: the optimiser (STRATEGIES). The fields below are the paper GA's; an evosax strategy has its
-    # own under [es] and uses only population, generations and the winner rule of these.
+    # own under [es] and uses of these the population, generations, winner rule and initial draw (where it starts).
     strategy: str = _f("paper_ga", choices=tuple(STRATEGIES), doc="the paper's GA or an evosax strategy")
     population: int = _f(150, lo=4, hi=1_000_000)
     generations: int = _f(500, lo=0, hi=1_000_000)

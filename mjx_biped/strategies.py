@@ -124,7 +124,7 @@ def _algorithm(s: Search):
         kwargs["optimizer"] = optax.adam(s.learning_rate)
     elif opt == "clipup":
         kwargs["optimizer"] = clipup(learning_rate=s.learning_rate, max_velocity=2 * s.learning_rate)
-    with jax.ensure_compile_time_eval():  # built once, outside any trace that may call it first
+    with jax.ensure_compile_time_eval():  # concrete arrays, whether or not a trace calls this first
         return cls(population_size=s.population, solution=np.zeros(s.dims, np.float32), **kwargs)
 
 
@@ -172,9 +172,7 @@ def init(key: jax.Array, cfg: ExperimentConfig, controller_seed: jax.Array | Non
     base = ga.init(key, cfg.ga, cfg.runs, layout, controller_seed)
     if cfg.ga.strategy == PAPER:
         return base
-    s = search(cfg)
-    _algorithm(s)
-    return _es_init(jax.random.fold_in(key, 1), base, s, cfg.ga, layout)
+    return _es_init(jax.random.fold_in(key, 1), base, search(cfg), cfg.ga, layout)
 
 
 @partial(jax.jit, static_argnames=("s", "cfg", "layout"))
@@ -198,9 +196,7 @@ def ask(key: jax.Array, state: ga.GAState, cfg: ExperimentConfig) -> tuple[jax.A
     layout = genotype.layout_of(cfg)
     if cfg.ga.strategy == PAPER:
         return (*ga.ask(key, state, cfg.ga, layout), state)
-    s = search(cfg)
-    _algorithm(s)
-    return _es_ask(key, state, s, cfg.ga, layout)
+    return _es_ask(key, state, search(cfg), cfg.ga, layout)
 
 
 @partial(jax.jit, static_argnames=("s", "cfg", "layout"))
@@ -218,9 +214,7 @@ def tell(state: ga.GAState, genomes: jax.Array, legs: jax.Array, fitness: jax.Ar
     strategy, tell it the fitness (negated) of the genotypes it asked for."""
     if cfg.ga.strategy == PAPER:
         return ga.tell(state, genomes, legs, fitness, cfg.ga)
-    s = search(cfg)
-    _algorithm(s)
-    return _es_tell(state, genomes, legs, fitness, s, cfg.ga)
+    return _es_tell(state, genomes, legs, fitness, search(cfg), cfg.ga)
 
 
 @partial(jax.jit, static_argnames=("s", "cfg"))

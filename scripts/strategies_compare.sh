@@ -58,6 +58,11 @@ lines = [
     f"the {len(strategies.genes(cfg))} weights the controllers read, the rest fixed at the run's first "
     f"individual's (module `mjx_biped.strategies`); evosax's defaults with `es.std_init = {cfg.es.std_init}`, "
     f"Open_ES with Adam at `es.learning_rate = {cfg.es.learning_rate}`.",
+    f"- Step sizes: the paper GA mutates a gene by N(0, {cfg.ga.mutation_scale} x sigma), sigma starting at "
+    f"{cfg.ga.init_sigma}: {cfg.ga.mutation_scale * cfg.ga.init_sigma:g}, {cfg.es.std_init / (cfg.ga.mutation_scale * cfg.ga.init_sigma):.0f}x "
+    f"less than the strategies' initial {cfg.es.std_init}; over {gens} generations this compares step sizes as much as "
+    "optimisers. The evosax strategies keep no elite, so their best-of-generation curves are not monotone; the "
+    "winner rule (best of the last 10 % of generations) is the same for all.",
     "- Tests: exact two-tailed Mann-Whitney U of each strategy's winners against paper_ga's, A12 = P(strategy > "
     "paper_ga), as the sweep's REPORT.md (per body below) computes them; no correction for multiple tests.", ""]
 for body in ("def", "sq"):
