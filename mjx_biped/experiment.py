@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import backend, evaluator, ga, genotype, rollout, runs, runtime, store, strategies
+from . import backend, checkpoint, evaluator, ga, genotype, rollout, runs, runtime, store, strategies
 from . import watchdog as wd
 from .config import ConfigError, ExperimentConfig
 from .store import CheckpointError
@@ -87,7 +87,7 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
     out = Path(out_dir)
     k_init, k_ask = jax.random.split(jax.random.PRNGKey(cfg.seed))
     if resume and runs.has_checkpoint(out):
-        _, (saved, state, curves, elapsed), elites = store.resume_point(out, cfg, log)
+        _, (saved, state, curves, elapsed), elites = checkpoint.resume_point(out, cfg, log)
         if int(state.generation) > cfg.ga.generations:
             raise ConfigError(f"ga.generations: {cfg.ga.generations} is below generation {int(state.generation)}, "
                               f"which {out} has reached (resume to {int(state.generation)} or more)")
@@ -175,7 +175,7 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
             stopped = _generations(members, ev, n_gen, log, stop_after, time_limit, t0, gen_times, meta, where, dog)
             if not stopped:
                 for mb in at_target:
-                    store.write_results(mb.out, mb.cfg, mb.state, np.stack(mb.curves), meta, final=True)
+                    checkpoint.write_results(mb.out, mb.cfg, mb.state, np.stack(mb.curves), meta, final=True)
         except runs.StorageError as e:  # a full disk, a file-size limit: what was kept, for the resume
             kept = max(where["ckpt"]) >= 0
             raise runs.StorageError(f"{e}; stopped in {describe()}" + ("; those checkpoints are intact" if kept else ""),
@@ -252,9 +252,9 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
                 + (f"  non-finite {nf}" if nf else "")
                 + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta) if eta is not None else 'after the next generation'}")
             if done or stopping or gen % c.checkpoint_every == 0:
-                store.save_checkpoint(mb.out, c, mb.state, np.stack(mb.curves), mb.elapsed, mb.elites)
+                checkpoint.save_checkpoint(mb.out, c, mb.state, np.stack(mb.curves), mb.elapsed, mb.elites)
                 where["ckpt"][members.index(mb)] = gen
-                store.write_results(mb.out, c, mb.state, np.stack(mb.curves), meta, final=done)
+                checkpoint.write_results(mb.out, c, mb.state, np.stack(mb.curves), meta, final=done)
         if dog is not None:
             dog.progress()
         where["gen"] = min(mb.gen for mb in members)

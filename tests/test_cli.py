@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from mjx_biped import cli, config, runtime
+from mjx_biped import checkpoint, cli, config, runtime
 
 
 @pytest.fixture
@@ -65,12 +65,12 @@ def test_corrupt_or_foreign_checkpoint(tmp_path, capsys):
     (out / "checkpoint.npz").write_bytes(b"not a zip file")
     cfg = config.load("configs/def.toml")
     with pytest.raises(store.CheckpointError, match="not a readable mjx_biped checkpoint"):
-        store.load_checkpoint(out / "checkpoint.npz", cfg)
+        checkpoint.load_checkpoint(out / "checkpoint.npz", cfg)
     import numpy as np
 
     np.savez(out / "checkpoint.npz", format=np.array("someone-else/3"))
     with pytest.raises(store.CheckpointError, match="format 'someone-else/3'"):
-        store.load_checkpoint(out / "checkpoint.npz", cfg)
+        checkpoint.load_checkpoint(out / "checkpoint.npz", cfg)
     assert cli.main(["evolve", "configs/def.toml", "--out", str(tmp_path / "none"), "--resume"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
 
@@ -117,17 +117,17 @@ def test_random_bytes_are_refused_without_the_pickle_hint(tmp_path):
     p = tmp_path / "checkpoint.npz"
     p.write_bytes(bytes(range(256)) * 4)
     with pytest.raises(store.DamagedCheckpoint) as e:
-        store.load_checkpoint(p)
+        checkpoint.load_checkpoint(p)
     assert "pickle" not in str(e.value)
     p.write_bytes(b"\x93NUMPY" + bytes(100))  # a .npy header: numpy's own message, also not passed on
     with pytest.raises(store.DamagedCheckpoint) as e:
-        store.load_checkpoint(p)
+        checkpoint.load_checkpoint(p)
     assert "pickle" not in str(e.value)
     import numpy as np
 
     np.savez(p, format=np.array([None], dtype=object))  # a zip whose member numpy would only unpickle
     with pytest.raises(store.DamagedCheckpoint) as e:
-        store.load_checkpoint(p)
+        checkpoint.load_checkpoint(p)
     assert "pickle" not in str(e.value) and "array header is damaged" in str(e.value)
 
 

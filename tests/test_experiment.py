@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import TINY
-from mjx_biped import cli, config, evaluator, experiment, store
+from mjx_biped import checkpoint, cli, config, evaluator, experiment, store
 
 
 def _toml(tmp_path, body=""):
@@ -189,7 +189,7 @@ def test_a_kill_after_the_last_checkpoint_is_finished_by_resume(tmp_path):
     assert not (out / "run_000" / "winner.json").exists()
     assert not json.loads((out / "summary.json").read_text())["complete"]
     cfg = config.resolve(overrides=over)
-    assert int(store.load_checkpoint(out / "checkpoint.npz", cfg)[1].generation) == cfg.ga.generations
+    assert int(checkpoint.load_checkpoint(out / "checkpoint.npz", cfg)[1].generation) == cfg.ga.generations
     experiment.evolve(cfg, out, resume=True, log=lambda s: None)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] and all(r["winner_fitness"] is not None for r in summary["runs"])
@@ -218,7 +218,7 @@ def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path, capsys):
     experiment.evolve(cfg, b, log=lambda s: None, stop_after=1)  # checkpoints at 0 (now the previous) and 1
     shutil.copytree(b, c)
     ckpt, prev = b / "checkpoint.npz", b / "checkpoint.prev.npz"
-    assert int(store.load_checkpoint(prev, cfg)[1].generation) == 0
+    assert int(checkpoint.load_checkpoint(prev, cfg)[1].generation) == 0
     ckpt.write_bytes(ckpt.read_bytes()[: ckpt.stat().st_size // 2])  # truncated (a full disk)
     assert cli.main(["resume", str(b)]) == 0
     log = capsys.readouterr().out
@@ -231,7 +231,7 @@ def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path, capsys):
     data[len(data) // 2] ^= 0xFF
     (c / "checkpoint.npz").write_bytes(bytes(data))
     notes = []
-    path, loaded, _ = store.resume_point(c, cfg, notes.append)
+    path, loaded, _ = checkpoint.resume_point(c, cfg, notes.append)
     assert path == c / "checkpoint.prev.npz" and int(loaded[1].generation) == 0
     assert "checkpoint.npz" in notes[0] and "at generation 0" in notes[0]
     # Contents changed in a way the archive itself cannot tell (its CRCs rewritten): the checksum does.
@@ -239,17 +239,17 @@ def test_a_damaged_checkpoint_falls_back_to_the_one_before(tmp_path, capsys):
         members = {k: np.array(z[k]) for k in z.files}
     # A checkpoint written before the checksum existed (same format name) still loads.
     np.savez(c / "old.npz", **{k: v for k, v in members.items() if k != "checksum"})
-    assert int(store.load_checkpoint(c / "old.npz", cfg)[1].generation) == 0
+    assert int(checkpoint.load_checkpoint(c / "old.npz", cfg)[1].generation) == 0
     members["state.genomes"][0, 0, 0] += 0.01
     np.savez(c / "checkpoint.npz", **members)
     with pytest.raises(store.DamagedCheckpoint, match="checksum"):
-        store.load_checkpoint(c / "checkpoint.npz", cfg)
+        checkpoint.load_checkpoint(c / "checkpoint.npz", cfg)
     # Arrays whose shapes do not fit the config (a consistent archive, checksum and all): refused.
-    _, st, curves, elapsed = store.load_checkpoint(c / "checkpoint.prev.npz", cfg)
+    _, st, curves, elapsed = checkpoint.load_checkpoint(c / "checkpoint.prev.npz", cfg)
     (tmp_path / "d").mkdir()
-    store.save_checkpoint(tmp_path / "d", cfg, dataclasses.replace(st, genomes=st.genomes[:, :5]), curves, elapsed)
+    checkpoint.save_checkpoint(tmp_path / "d", cfg, dataclasses.replace(st, genomes=st.genomes[:, :5]), curves, elapsed)
     with pytest.raises(store.DamagedCheckpoint, match=r"state.genomes \(2, 5, 114\) \(expected \(2, 10, 114\)\)"):
-        store.load_checkpoint(tmp_path / "d" / "checkpoint.npz", cfg)
+        checkpoint.load_checkpoint(tmp_path / "d" / "checkpoint.npz", cfg)
     # Both damaged: one clear line, exit code 2, no traceback, no hint to unpickle.
     (c / "checkpoint.prev.npz").write_bytes(b"PK\x03\x04" + bytes(50))
     assert cli.main(["resume", str(c)]) == 2
@@ -291,14 +291,14 @@ def test_a_run_is_extended_to_more_generations(tmp_path, capsys):
     long = config.resolve(overrides={**TINY, "seed": 9, "ga.generations": 4})
     x, y = tmp_path / "x", tmp_path / "y"
     experiment.evolve(short, x, log=lambda s: None)
-    state = store.load_checkpoint(x / "checkpoint.npz", short)[1]
+    state = checkpoint.load_checkpoint(x / "checkpoint.npz", short)[1]
     same = ga.retarget(state, short.ga)  # an unchanged end changes nothing
     assert all(np.array_equal(getattr(state, k), getattr(same, k)) for k in vars(state))
     # A winner of generation 2 better than anything to come: outside the new end's window, it must go.
     ckpt = x / "checkpoint.npz"
-    _, st, curves, elapsed = store.load_checkpoint(ckpt, short)
-    store.save_checkpoint(x, short, dataclasses.replace(st, winner_fitness=st.winner_fitness + 1e6), curves,
-                          elapsed, store.load_elites(ckpt))
+    _, st, curves, elapsed = checkpoint.load_checkpoint(ckpt, short)
+    checkpoint.save_checkpoint(x, short, dataclasses.replace(st, winner_fitness=st.winner_fitness + 1e6), curves,
+                          elapsed, checkpoint.load_elites(ckpt))
     assert cli.main(["resume", str(x), "--set", "ga.generations=4"]) == 0
     assert "end moved from generation 2 to 4" in capsys.readouterr().out
     s = json.loads((x / "summary.json").read_text())

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_biped import cli, config, runs, runtime
+from mjx_biped import checkpoint, cli, config, runs, runtime
 
 ROOT = Path(__file__).resolve().parents[1]
 # One run of 8 walkers; the fake evaluator makes the lifetime irrelevant.
@@ -171,9 +171,9 @@ sys.exit(cli.main(sys.argv[1:]))
     assert f"{out / runs.CHECKPOINT} at generation 1); those checkpoints are intact" in r.stderr
     assert r.stderr.strip().endswith(f"continue with mjx-biped resume {out}")
     assert not list(out.rglob("*.tmp"))
-    from mjx_biped import experiment, store
+    from mjx_biped import experiment
 
-    assert int(store.load_checkpoint(out / runs.CHECKPOINT)[1].generation) == 1
+    assert int(checkpoint.load_checkpoint(out / runs.CHECKPOINT)[1].generation) == 1
     monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
     assert cli.main(["resume", str(out)]) == 0
     assert runs.read_summary(out)["complete"] and "gen    3/3" in capsys.readouterr().out

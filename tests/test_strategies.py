@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import TINY
-from mjx_biped import cli, config, evaluator, experiment, ga, genotype, rollout, store, strategies, sweep
+from mjx_biped import checkpoint, cli, config, evaluator, experiment, ga, genotype, rollout, store, strategies, sweep
 
 EVOSAX = [name for name, s in config.STRATEGIES.items() if s.family != "paper"]
 # A tiny evolution: 2 runs x 8, 3 generations, a checkpoint every generation.
@@ -165,13 +165,13 @@ def test_damaged_and_foreign_strategy_checkpoints_are_refused(tmp_path, scorer):
     cfg = config.resolve(overrides={**SMALL, "ga.strategy": "SNES"})
     experiment.evolve(cfg, tmp_path / "a", log=lambda s: None, stall_timeout=None)
     ckpt = tmp_path / "a/checkpoint.npz"
-    state = store.load_checkpoint(ckpt, cfg)[1]
+    state = checkpoint.load_checkpoint(ckpt, cfg)[1]
     assert isinstance(state, strategies.StrategyState)
     longer = strategies.retarget(state, dataclasses.replace(cfg.ga, generations=30))  # resume --set ga.generations=30
     assert isinstance(longer, strategies.StrategyState) and longer.es is state.es and int(longer.winner_generation[0]) == -1
     other = config.resolve(overrides={**SMALL, "ga.strategy": "CMA_ES"})
     with pytest.raises(store.CheckpointError, match=r"belongs to another config \(differs in ga.strategy"):
-        store.load_checkpoint(ckpt, other)
+        checkpoint.load_checkpoint(ckpt, other)
     z = dict(np.load(ckpt))
     for name, change, why in (("lacks", lambda z: z.pop("state.es.std"), "lacks state.es.std"),
                               ("shape", lambda z: z.update({"state.es.std": z["state.es.std"][:1]}), "state.es.std (1,"),
@@ -183,10 +183,10 @@ def test_damaged_and_foreign_strategy_checkpoints_are_refused(tmp_path, scorer):
         d["checksum"] = np.array(store._checksum(d))  # a consistent but foreign file, not a flipped byte
         np.savez(tmp_path / f"{name}.npz", **d)
         with pytest.raises(store.DamagedCheckpoint, match=re.escape(why)):
-            store.load_checkpoint(tmp_path / f"{name}.npz", cfg)
+            checkpoint.load_checkpoint(tmp_path / f"{name}.npz", cfg)
     shutil.copy(ckpt, tmp_path / "a/checkpoint.prev.npz")  # the fallback still resumes
     (tmp_path / "a/checkpoint.npz").write_bytes(b"PK\x03\x04 damaged")
-    _, (_, state, _, _), _ = store.resume_point(tmp_path / "a", cfg, lambda s: None)
+    _, (_, state, _, _), _ = checkpoint.resume_point(tmp_path / "a", cfg, lambda s: None)
     assert isinstance(state, strategies.StrategyState)
 
 

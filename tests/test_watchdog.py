@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from conftest import TINY
-from mjx_biped import config, experiment, store, watchdog
+from mjx_biped import checkpoint, config, experiment, watchdog
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,7 +77,7 @@ def test_a_wedged_generation_ends_the_run_then_resume_finishes_it(tmp_path):
     assert "no progress" in r.stderr and "--resume" in r.stderr and "generation 2 of tiny" in r.stderr
     assert f"{out / 'checkpoint.npz'} at generation 1" in r.stderr
     assert "gen    1/3" in r.stdout and "gen    2/3" not in r.stdout
-    saved, state, curves, _ = store.load_checkpoint(out / "checkpoint.npz", cfg)
+    saved, state, curves, _ = checkpoint.load_checkpoint(out / "checkpoint.npz", cfg)
     assert int(state.generation) == 1 and curves.shape[0] == 2
     assert time.monotonic() - t0 < 300
     experiment.evolve(cfg, out, resume=True, log=lambda s: None)  # resumption is bit-exact (test_experiment)
