@@ -11,9 +11,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-from . import config, runs
+from . import config
 from .config import ConfigError, ExperimentConfig, load, parse_override
-from .watchdog import DEFAULT_STALL_MINUTES
+from .storage import runs
+from .evolution.watchdog import DEFAULT_STALL_MINUTES
 
 EXIT_STOPPED = 3  # stopped by --max-minutes before the end, checkpoint written: --resume continues
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT): the last checkpoint is intact, --resume continues
@@ -115,7 +116,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _score(args) -> int:
-    from . import score
+    from .outputs import score
 
     overrides = {"body.morphology": args.body, **dict(parse_override(o) for o in args.overrides)}
     score.check_args(args.leg, args.lifetime)
@@ -151,7 +152,7 @@ def _bench(args) -> int:
     from . import runtime
 
     runtime.configure()
-    from . import benchmark
+    from .outputs import benchmark
 
     benchmark.run(args.bodies, args.batches, args.steps, args.out, native=not args.no_native, overrides=overrides)
     return 0
@@ -222,7 +223,7 @@ def _out_file(flag_value: str | Path, flag: str = "--out", make_parent: bool = F
 
 
 def _reproduce(args) -> int:
-    from . import protocol
+    from .studies import protocol
 
     overrides = dict(parse_override(s) for s in args.overrides)
     out = _out_dir(args.out)
@@ -243,7 +244,7 @@ def _reproduce(args) -> int:
 
 
 def _sweep(args) -> int:
-    from . import sweep
+    from .studies import sweep
 
     overrides = dict(parse_override(s) for s in args.overrides)
     if args.runs is not None:
@@ -263,7 +264,8 @@ def _sweep(args) -> int:
 
 
 def _analyze(args) -> int:
-    from . import analysis, sweep
+    from .outputs import analysis
+    from .studies import sweep
 
     if not Path(args.dir).is_dir():
         return _error(f"analyze: {args.dir!r} is not a directory")
@@ -300,7 +302,7 @@ def _render(args) -> int:
     from . import runtime
 
     runtime.configure(rendering=True)
-    from . import render
+    from .outputs import render
 
     try:
         render.render(run_dir, seconds=args.seconds, frames=args.frames, video=not args.no_video, out_dir=args.out)
@@ -334,7 +336,7 @@ def _evaluate(args) -> int:
     from . import runtime
 
     runtime.configure()
-    from . import robustness
+    from .outputs import robustness
 
     robustness.fall_rate(run_dir, args.trials, args.noise, args.seed, args.lifetime, out=args.out,
                          terrain=args.terrain, terrain_seed=args.terrain_seed)
@@ -344,7 +346,7 @@ def _evaluate(args) -> int:
 def _bench_physics(args) -> int:
     if not runs.is_experiment(args.exp_dir):
         return _error(f"bench-physics: {args.exp_dir} is not an experiment directory")
-    from . import benchmark
+    from .outputs import benchmark
 
     for s in [args.reference, *args.settings, *([args.floor] if args.floor else [])]:
         benchmark.parse_setting(s)
@@ -421,7 +423,7 @@ def _run_evolve(cfg: ExperimentConfig, out: Path, args) -> int:
     from . import runtime
 
     runtime.configure()
-    from .experiment import evolve
+    from .evolution.experiment import evolve
 
     with runtime.compile_events() as xla:
         evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes),

@@ -37,7 +37,7 @@ _CONDITION = re.compile(rf"[A-Za-z0-9_.+,=-]{{1,{CONDITION_MAX}}}")
 
 @dataclass(frozen=True)
 class BodyConfig:
-    """Morphology of the walker (the original code's body table; mjx_biped.morphology)."""
+    """Morphology of the walker (the original code's body table; mjx_biped.physics.morphology)."""
 
     morphology: str = _f("def", choices=("def", "sq", "bt"), doc="body topology")
     # A14: the code's hard-coded hip height puts the stance foot 5-12 mm into the floor.
@@ -156,9 +156,9 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class Strategy:
-    """An optimiser ``ga.strategy`` can name; mjx_biped.strategies runs it (and says which genes it optimises)."""
+    """An optimiser ``ga.strategy`` can name; mjx_biped.evolution.strategies runs it (and says which genes it optimises)."""
 
-    family: str           # "paper" (mjx_biped.ga), or evosax's "distribution" (a sampled search distribution) / "population"
+    family: str           # "paper" (evolution.ga), or evosax's "distribution" (a sampled search distribution) / "population"
     even: bool = False    # antithetic sampling: ga.population must be even
     optimizer: str = ""   # how es.learning_rate moves the mean: "adam", "clipup" (max step 2 x rate); "": its own update
 
@@ -211,7 +211,7 @@ class GAConfig:
 
 @dataclass(frozen=True)
 class ESConfig:
-    """The evosax strategy's parameters (``ga.strategy`` other than paper_ga; mjx_biped.strategies)."""
+    """The evosax strategy's parameters (``ga.strategy`` other than paper_ga; mjx_biped.evolution.strategies)."""
 
     # About the spread of the paper GA's initial weights (U{-0.05..0.05}: sd 0.029).
     std_init: float = _f(0.03, lo=0.0, lo_open=True, hi=10.0, doc="initial search standard deviation, in gene units")

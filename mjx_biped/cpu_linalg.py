@@ -6,7 +6,7 @@ batch over XLA's intra-op thread pool and blocking the calling pool worker until
 done (``ParallelBatchMap`` -> ``absl::BlockingCounter::Wait``). When every worker is inside such
 a call, nothing is left to run the pieces and the process waits forever at 0 % CPU. MJX's Newton
 solver factorises every world's Hessian (and its mass matrix) in such a batched call, so a vmapped
-rollout on a 2-core machine wedges at random (issue 13; ``scripts/cpu_hang_stress.py`` shows it).
+rollout on a 2-core machine wedges at random (issue 13; ``scripts/evidence/cpu_hang_stress.py`` shows it).
 
 Fix: :func:`install` registers, for the CPU platform only, lowerings of the two primitives written
 in plain ``jax.numpy`` (unrolled over the static matrix size, vectorised over the batch). They

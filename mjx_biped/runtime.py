@@ -65,7 +65,7 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
 
     - CPU Cholesky / triangular solves without LAPACK (:mod:`mjx_biped.cpu_linalg`): jaxlib's
       batched LAPACK calls can deadlock XLA-CPU's thread pool (issue 13). ``cpu_lapack=True``
-      keeps JAX's LAPACK path, only to reproduce that (``scripts/cpu_hang_stress.py``).
+      keeps JAX's LAPACK path, only to reproduce that (``scripts/evidence/cpu_hang_stress.py``).
 
     - ``--xla_cpu_multi_thread_eigen=false``: a vmapped ``mjx.step`` inside ``lax.scan`` wedges
       XLA-CPU's Eigen pool at batch >= 600. It only affects CPU.

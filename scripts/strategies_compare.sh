@@ -56,7 +56,7 @@ lines = [
     "GA its offspring, its 20 % elites keeping their outcome (its default), so it spends 80 % of the simulations.",
     f"- What is optimised: the paper GA every gene (its self-adaptive mutation rates included); an evosax strategy "
     f"the {len(strategies.genes(cfg))} weights the controllers read, the rest fixed at the run's first "
-    f"individual's (module `mjx_biped.strategies`); evosax's defaults with `es.std_init = {cfg.es.std_init}`, "
+    f"individual's (module `mjx_biped.evolution.strategies`); evosax's defaults with `es.std_init = {cfg.es.std_init}`, "
     f"Open_ES with Adam at `es.learning_rate = {cfg.es.learning_rate}`.",
     f"- Step sizes: the paper GA mutates a gene by N(0, {cfg.ga.mutation_scale} x sigma), sigma starting at "
     f"{cfg.ga.init_sigma}: {cfg.ga.mutation_scale * cfg.ga.init_sigma:g}, {cfg.es.std_init / (cfg.ga.mutation_scale * cfg.ga.init_sigma):.0f}x "

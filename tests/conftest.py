@@ -28,21 +28,21 @@ def tiny_cfg():
 
 @pytest.fixture(scope="session")
 def built(tiny_cfg):
-    from mjx_biped import model
+    from mjx_biped.physics import model
 
     return model.build(tiny_cfg)
 
 
 @pytest.fixture(scope="session")
 def evaluator(tiny_cfg):
-    from mjx_biped.evaluator import make_evaluator
+    from mjx_biped.evolution.evaluator import make_evaluator
 
     return make_evaluator(tiny_cfg)
 
 
 @pytest.fixture(scope="session")
 def trajectory(tiny_cfg, built):
-    from mjx_biped import rollout
+    from mjx_biped.physics import rollout
 
     return rollout.make_trajectory(tiny_cfg, built[1], tiny_cfg.n_steps)
 

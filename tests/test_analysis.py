@@ -8,7 +8,11 @@ import shutil
 import numpy as np
 import pytest
 
-from mjx_biped import analysis, cli, genotype, model, protocol, runs
+from mjx_biped.outputs import analysis
+from mjx_biped import cli, genotype
+from mjx_biped.physics import model
+from mjx_biped.studies import protocol
+from mjx_biped.storage import runs
 
 
 @pytest.mark.parametrize("u,p", [(0, 7.254e-12), (10, 1.008e-09), (36, 6.835e-07), (14, 3.685e-09), (48, 5.68e-06)])
@@ -147,7 +151,7 @@ def test_render_without_opengl_names_what_to_install(reproduction, tmp_path, cap
 
 
 def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
-    from mjx_biped import robustness
+    from mjx_biped.outputs import robustness
 
     out, _, _, _ = reproduction
     run = out / "def" / "run_000"
@@ -173,7 +177,7 @@ def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
 
 
 def test_progress_of_an_unfinished_experiment(tmp_path):
-    from mjx_biped import runs
+    from mjx_biped.storage import runs
 
     (tmp_path / "summary.json").write_text(json.dumps(
         {"complete": False, "generations_target": 500, "runs": [{"run": 0, "generations": 7}, {"run": 1, "generations": 6}]}))
@@ -188,7 +192,7 @@ def test_progress_of_an_unfinished_experiment(tmp_path):
 
 
 def _fake_experiment(d, fits, gens=3, complete=True, condition="def", leg_gene=False):
-    """An experiment directory with the files mjx_biped.runs reads (no simulation)."""
+    """An experiment directory with the files mjx_biped.storage.runs reads (no simulation)."""
     from mjx_biped import config
 
     cfg = config.from_dict({"condition": condition, "runs": len(fits), "body": {"leg_gene": leg_gene},

@@ -36,7 +36,8 @@ def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg)
     import pytest
 
     from conftest import random_genomes
-    from mjx_biped import benchmark, config
+    from mjx_biped.outputs import benchmark
+    from mjx_biped import config
 
     pytest.importorskip("warp")
     exp = tmp_path / "exp"

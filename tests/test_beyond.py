@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 from conftest import TINY
-from mjx_biped import config, evaluator, experiment, ga, model, native, rollout, terrain, genotype
-from mjx_biped import controller as ctl
+from mjx_biped import config, genotype
+from mjx_biped.evolution import evaluator, experiment, ga
+from mjx_biped.physics import model, native, rollout, terrain
+from mjx_biped.physics import controller as ctl
 
 LATERAL_ROUGH = {**TINY, "body.lateral": True, "sim.terrain": "rough", "condition": "tiny-lateral-rough"}
 
@@ -167,7 +169,7 @@ def test_lateral_mjx_matches_native(ground, tol_pelvis, tol_joints):
 
 
 def test_cross_joint_weights_of_fully_connected_controllers():
-    from mjx_biped import analysis
+    from mjx_biped.outputs import analysis
 
     full = genotype.Layout(inputs="full")
     g = np.zeros((1, 114))
@@ -179,7 +181,8 @@ def test_cross_joint_weights_of_fully_connected_controllers():
 
 
 def test_beyond_conditions_evolve_evaluate_on_other_ground_and_analyze(tmp_path, capsys):
-    from mjx_biped import analysis, cli, robustness
+    from mjx_biped.outputs import analysis, robustness
+    from mjx_biped import cli
 
     exp = tmp_path / "exp"
     tiny = [f"--set={k}={v}" for k, v in (("runs", 2), ("ga.population", 10), ("ga.generations", 1),

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from mjx_biped import checkpoint, cli, config, runtime
+from mjx_biped.evolution import checkpoint
+from mjx_biped import cli, config, runtime
 
 
 @pytest.fixture
@@ -58,7 +59,7 @@ def test_cli_flags_are_validated_by_argparse(no_compute, capsys):
 
 
 def test_corrupt_or_foreign_checkpoint(tmp_path, capsys):
-    from mjx_biped import store
+    from mjx_biped.storage import store
 
     out = tmp_path / "exp"
     out.mkdir()
@@ -101,7 +102,7 @@ def test_configs_travel_as_package_data():
     import tomllib
     from importlib import resources
 
-    from mjx_biped import protocol
+    from mjx_biped.studies import protocol
 
     shipped = sorted(p.name for p in (resources.files("mjx_biped") / "configs").iterdir() if p.name.endswith(".toml"))
     assert {"def.toml", "sq.toml", "bt.toml", "sq-p.toml", "bt-r.toml", "quick.toml"} <= set(shipped)
@@ -112,7 +113,7 @@ def test_configs_travel_as_package_data():
 
 def test_random_bytes_are_refused_without_the_pickle_hint(tmp_path):
     """numpy reads non-zip bytes as a pickle and suggests allow_pickle=True: never passed on."""
-    from mjx_biped import store
+    from mjx_biped.storage import store
 
     p = tmp_path / "checkpoint.npz"
     p.write_bytes(bytes(range(256)) * 4)
@@ -150,7 +151,8 @@ def test_init_weight_max_is_bounded_by_the_int32_draw(no_compute, capsys):
     # The bound itself draws without overflow.
     import jax
 
-    from mjx_biped import ga, genotype
+    from mjx_biped.evolution import ga
+    from mjx_biped import genotype
 
     cfg = config.resolve(overrides={"ga.init_weight_max": 1e7, "ga.population": 10})
     s = ga.init(jax.random.PRNGKey(0), cfg.ga, 1, genotype.Layout())
@@ -165,7 +167,7 @@ def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
     """The lock is an flock on DIR/.lock: held here by another open file, as a second process holds it."""
     import fcntl
 
-    from mjx_biped import runs
+    from mjx_biped.storage import runs
 
     out = tmp_path / "exp"
     out.mkdir()
@@ -180,7 +182,7 @@ def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
     # The holder writes its own pid; the lock ends with the block.
     import os
 
-    from mjx_biped import store
+    from mjx_biped.storage import store
 
     with store.lock(out):
         with pytest.raises(runs.RunsError, match=f"pid {os.getpid()}"):
@@ -191,7 +193,7 @@ def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
 
 
 def test_ctrl_c_stops_with_the_resume_command(tmp_path, capsys, monkeypatch):
-    from mjx_biped import experiment
+    from mjx_biped.evolution import experiment
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
@@ -222,7 +224,7 @@ def test_the_lock_holds_across_processes(tmp_path, capsys):
     finally:
         holder.kill()
         holder.wait()
-    from mjx_biped import store
+    from mjx_biped.storage import store
 
     with store.lock(out):  # the kernel released it with the process
         pass

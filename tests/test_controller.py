@@ -9,7 +9,7 @@ import pytest
 from mujoco import mjx
 
 from mjx_biped import config, genotype
-from mjx_biped import controller as ctl
+from mjx_biped.physics import controller as ctl
 
 CFG = config.resolve().controller
 

@@ -53,7 +53,9 @@ def test_triangular_solve_every_form(left_side, lower, transpose_a):
 def test_the_400_world_batch_that_hung_compiles_without_lapack_and_runs():
     """The sq + sq-r batch of the smoke protocol (400 worlds, per-world legs), which wedged XLA-CPU:
     its program holds no LAPACK call (so no pool worker can block waiting on the pool) and runs."""
-    from mjx_biped import evaluator, protocol, genotype
+    from mjx_biped.evolution import evaluator
+    from mjx_biped.studies import protocol
+    from mjx_biped import genotype
 
     cfgs = [protocol.condition_config(n, Path("unused"), "smoke", overrides={"sim.lifetime": 0.1})
             for n in ("sq", "sq-r")]

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from conftest import TINY
-from mjx_biped import checkpoint, cli, config, evaluator, experiment, store
+from mjx_biped.evolution import checkpoint, evaluator, experiment
+from mjx_biped import cli, config
+from mjx_biped.storage import store
 
 
 def _toml(tmp_path, body=""):
@@ -162,7 +164,9 @@ _KILL_AT_THE_END = """
 import os, signal, sys
 from mjx_biped import runtime
 runtime.configure(sys.argv[2])
-from mjx_biped import config, evaluator, experiment, store
+from mjx_biped import config
+from mjx_biped.evolution import evaluator, experiment
+from mjx_biped.storage import store
 real = store.atomic_write
 def write(path, data, **kw):  # kill -9 the moment the final results start, after the last checkpoint
     if path.name == "winner.json":
@@ -285,7 +289,7 @@ def test_resume_needs_only_the_directory(tmp_path, capsys):
 
 
 def test_a_run_is_extended_to_more_generations(tmp_path, capsys):
-    from mjx_biped import ga
+    from mjx_biped.evolution import ga
 
     short = config.resolve(overrides={**TINY, "seed": 9, "ga.generations": 2})
     long = config.resolve(overrides={**TINY, "seed": 9, "ga.generations": 4})
@@ -341,7 +345,8 @@ def test_ctrl_c_between_the_checkpoint_moves_loses_nothing(tmp_path, capsys, mon
 
 
 def test_a_batch_that_cannot_fit_is_refused_before_compiling(tmp_path, capsys, monkeypatch):
-    from mjx_biped import ga, rollout
+    from mjx_biped.evolution import ga
+    from mjx_biped.physics import rollout
 
     def reached(*a, **k):
         raise AssertionError("compiled or initialised a batch that cannot fit")

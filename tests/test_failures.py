@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_biped import checkpoint, cli, config, runs, runtime
+from mjx_biped.evolution import checkpoint
+from mjx_biped import cli, config, runtime
+from mjx_biped.storage import runs
 
 ROOT = Path(__file__).resolve().parents[1]
 # One run of 8 walkers; the fake evaluator makes the lifetime irrelevant.
@@ -43,7 +45,7 @@ class FakeEvaluator:
         self.shard = types.SimpleNamespace(n_devices=1)
 
     def __call__(self, genomes, bodies):
-        from mjx_biped import rollout
+        from mjx_biped.physics import rollout
 
         out = []
         for g in genomes:
@@ -147,7 +149,8 @@ def test_a_full_disk_stops_with_one_line_the_checkpoint_kept_and_the_resume_comm
 import resource, sys
 sys.path.insert(0, {str(ROOT / 'tests')!r})
 from test_failures import FakeEvaluator
-from mjx_biped import cli, evaluator
+from mjx_biped import cli
+from mjx_biped.evolution import evaluator
 
 class Limited(FakeEvaluator):
     calls = 0
@@ -171,7 +174,7 @@ sys.exit(cli.main(sys.argv[1:]))
     assert f"{out / runs.CHECKPOINT} at generation 1); those checkpoints are intact" in r.stderr
     assert r.stderr.strip().endswith(f"continue with mjx-biped resume {out}")
     assert not list(out.rglob("*.tmp"))
-    from mjx_biped import experiment
+    from mjx_biped.evolution import experiment
 
     assert int(checkpoint.load_checkpoint(out / runs.CHECKPOINT)[1].generation) == 1
     monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
@@ -242,7 +245,7 @@ def test_every_file_read_back_is_checked_naming_it(tmp_path):
 
 
 def test_a_cut_parts_record_is_left_out_and_said(tmp_path):
-    from mjx_biped import analysis
+    from mjx_biped.outputs import analysis
 
     rec = {"started": "2026-12-17T00:00:00+00:00", "wall_s": 60.0, "device": "cpu", "jax": "0", "mujoco": "0"}
     (tmp_path / "parts.jsonl").write_text(json.dumps(rec) + "\n" + json.dumps(rec)[:25] + "\n")
@@ -294,7 +297,7 @@ def test_no_warp_lines_where_warp_is_missing(tmp_path):
 import mujoco
 from mjx_biped import config, runtime
 runtime.configure()  # as every command that computes does, before MJX's first import
-from mjx_biped import backend
+from mjx_biped.physics import backend
 try:
     backend.put_model(mujoco.MjModel.from_xml_string('<mujoco/>'), 'warp')
 except config.ConfigError as e:
@@ -311,7 +314,7 @@ except config.ConfigError as e:
 def test_a_generation_that_builds_the_gas_programs_is_left_out_of_the_eta(tmp_path, monkeypatch):
     """Generation 1 is the first to ask the GA for children (its programs compile then): it is not a
     measure of the generations to come, so the first ETA waits for generation 2."""
-    from mjx_biped import experiment
+    from mjx_biped.evolution import experiment
 
     monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
     logs: list[str] = []

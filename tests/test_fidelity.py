@@ -1,8 +1,8 @@
 """Physics fidelity (issue 19): the ODE contact and joint models, and walkers of the original program.
 
-The reference set (tests/data/fidelity, scripts/fidelity_reference.sh) holds walkers evolved by the
+The reference set (tests/data/fidelity, scripts/evidence/fidelity_reference.sh) holds walkers evolved by the
 original program and random ones, with the original's numbers. The full 60 s judgement is
-scripts/fidelity_judge.py (results/fidelity/); here a few of them over 10 s.
+scripts/evidence/fidelity_judge.py (results/fidelity/); here a few of them over 10 s.
 """
 
 from __future__ import annotations
@@ -17,13 +17,15 @@ import numpy as np
 import pytest
 
 from conftest import random_genomes
-from mjx_biped import config, evaluator, model, native, rollout, genotype
+from mjx_biped import config, genotype
+from mjx_biped.evolution import evaluator
+from mjx_biped.physics import model, native, rollout
 
 DATA = Path(__file__).parent / "data" / "fidelity"
 ODE = {"sim.friction_model": "ode_slip", "body.joint_compliance": "ode"}
 OLD = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "controller.at_stop": "servo"}
 
-# Issue 27: per-body traces of the original (scripts/fidelity_trace_data.sh): reference walker 38 on
+# Issue 27: per-body traces of the original (scripts/evidence/fidelity_trace_data.sh): reference walker 38 on
 # the ground and, with the start height 1 m up, in the air (no contacts: joints, welds, motors only).
 TRACE = DATA / "trace_sq.npz"
 ODE_GEOM = {"body.start_height": "literal", "body.leg_geometry": "code"}

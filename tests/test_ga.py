@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_biped import config, ga, genotype
+from mjx_biped import config, genotype
+from mjx_biped.evolution import ga
 
 SIG = slice(18, 114, 19)
 PAPER = genotype.Layout()

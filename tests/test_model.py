@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_biped import controller as ctl
-from mjx_biped import model, morphology, rollout
+from mjx_biped.physics import controller as ctl
+from mjx_biped.physics import model, morphology, rollout
 
 
 def _pitch_y(q):

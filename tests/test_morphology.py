@@ -12,7 +12,9 @@ import pytest
 from mujoco import mjx
 
 from conftest import TINY, random_genomes
-from mjx_biped import config, experiment, model, native, rollout, genotype
+from mjx_biped import config, genotype
+from mjx_biped.evolution import experiment
+from mjx_biped.physics import model, native, rollout
 
 MULTS = (1.0, 1.37, 1.81, 2.0)
 

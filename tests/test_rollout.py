@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import random_genomes
-from mjx_biped import native, rollout, genotype
+from mjx_biped.physics import native, rollout
+from mjx_biped import genotype
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from conftest import random_genomes
-from mjx_biped import cli, config, model, native, runtime, score
+from mjx_biped import cli, config, runtime
+from mjx_biped.physics import model, native
+from mjx_biped.outputs import score
 
 LIFETIME = 0.1  # 20 steps
 

@@ -17,7 +17,8 @@ import sys
 from mjx_biped import runtime
 runtime.configure(sys.argv[2])
 import jax
-from mjx_biped import config, experiment
+from mjx_biped import config
+from mjx_biped.evolution import experiment
 over = {"runs": 3, "ga.population": 10, "ga.generations": 2, "sim.lifetime": 0.5, "sim.chunk_steps": 50,
         "body.morphology": "sq", "body.leg_gene": True,
         "ga.reevaluate_elites": True}  # every generation 30 worlds: one program to compile per device layout

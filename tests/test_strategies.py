@@ -1,4 +1,4 @@
-"""Other optimisers (ga.strategy, mjx_biped.strategies): every evosax strategy evolves, checkpoints and resumes
+"""Other optimisers (ga.strategy, mjx_biped.evolution.strategies): every evosax strategy evolves, checkpoints and resumes
 bit for bit through the real generation loop; bad names and parameters are refused before compute; the
 paper's GA is called unchanged."""
 
@@ -16,7 +16,11 @@ import numpy as np
 import pytest
 
 from conftest import TINY
-from mjx_biped import checkpoint, cli, config, evaluator, experiment, ga, genotype, rollout, store, strategies, sweep
+from mjx_biped.evolution import checkpoint, evaluator, experiment, ga, strategies
+from mjx_biped import cli, config, genotype
+from mjx_biped.physics import rollout
+from mjx_biped.storage import store
+from mjx_biped.studies import sweep
 
 EVOSAX = [name for name, s in config.STRATEGIES.items() if s.family != "paper"]
 # A tiny evolution: 2 runs x 8, 3 generations, a checkpoint every generation.

@@ -9,7 +9,10 @@ import json
 import numpy as np
 import pytest
 
-from mjx_biped import cli, experiment, rollout, sweep
+from mjx_biped import cli
+from mjx_biped.evolution import experiment
+from mjx_biped.physics import rollout
+from mjx_biped.studies import sweep
 
 # sq body, 2 runs x 10 walkers x 2 generations x 0.2 s: 3 x 3 points = 180 worlds per batched step.
 TINY_SQ = ('condition = "sq"\nruns = 2\nseed = 5\ncheckpoint_every = 1\n[body]\nmorphology = "sq"\n'

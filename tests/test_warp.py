@@ -16,8 +16,9 @@ from mujoco import mjx
 from scipy import stats
 
 from conftest import TINY, random_genomes
-from mjx_biped import backend, config, model, rollout, controller as ctl, genotype
-from mjx_biped.evaluator import Evaluator
+from mjx_biped.physics import backend, model, rollout, controller as ctl
+from mjx_biped import config, genotype
+from mjx_biped.evolution.evaluator import Evaluator
 
 warp = pytest.importorskip("warp", reason="warp-lang is part of the test extra (pyproject.toml)")
 

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from conftest import TINY
-from mjx_biped import checkpoint, config, experiment, watchdog
+from mjx_biped.evolution import checkpoint, experiment, watchdog
+from mjx_biped import config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,7 +52,9 @@ _HANG = """
 import sys, threading
 from mjx_biped import runtime
 runtime.configure(sys.argv[2])
-from mjx_biped import config, evaluator, experiment, store
+from mjx_biped import config
+from mjx_biped.evolution import evaluator, experiment
+from mjx_biped.storage import store
 cfg = config.resolve(overrides={overrides!r})
 real = evaluator.Evaluator.__call__
 calls = []

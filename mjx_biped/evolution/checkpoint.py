@@ -1,0 +1,170 @@
+"""What the GA loop saves and restores: checkpoints of its state, and the results of its runs.
+
+A checkpoint (``DIR/checkpoint.npz``, :data:`~mjx_biped.storage.store.CHECKPOINT_FORMAT`) holds the config, the
+curves so far, the optimiser's state (the paper GA's :class:`~mjx_biped.evolution.ga.GAState`, an evosax
+strategy's own state beside it) and the elites' outcomes; :mod:`mjx_biped.storage.store` writes and checks the
+archive, this module says what is in it. The results are each run's winner, final population and
+config, and the experiment's summary (the file layout: :mod:`mjx_biped.storage.store`).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import config, genotype
+from ..config import ConfigError, ExperimentConfig, from_dict
+from ..physics import rollout
+from ..storage import runs, store
+from ..storage.runs import CURVE_COLUMNS, CheckpointError, DamagedCheckpoint
+from . import ga, strategies
+
+
+# GAState fields under their file names (format 1 named the leg genotype "body").
+_ON_DISK = {"legs": "body", "winner_legs": "winner_body"}
+
+
+def _state_arrays(state: ga.GAState) -> dict[str, np.ndarray]:
+    record = {f"state.{_ON_DISK.get(k, k)}": np.asarray(getattr(state, k)) for k in ga.GAState.__dataclass_fields__}
+    return {**record, **strategies.state_arrays(state)}  # an evosax strategy's own state too
+
+
+def save_checkpoint(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curves: np.ndarray,
+                    elapsed: float, elites: rollout.Outcome | None = None) -> None:
+    """Write ``out_dir``'s checkpoint, the last one kept as the previous one (runs.CHECKPOINT_PREV).
+
+    ``elites``: the outcomes of the current elites (kept so they need not be simulated again).
+    """
+    extra = {} if elites is None else {f"elites.{k}": np.asarray(v) for k, v in vars(elites).items()}
+    arrays = {"config": np.array(json.dumps(cfg.to_dict())), "curves": np.asarray(curves),
+              "elapsed": np.array(elapsed), **_state_arrays(state), **extra}
+    store.write_checkpoint(out_dir / runs.CHECKPOINT, arrays, keep=out_dir / runs.CHECKPOINT_PREV)
+
+
+def _expected_shapes(cfg: ExperimentConfig) -> dict[str, tuple[int, ...]]:
+    r, p, g = cfg.runs, cfg.ga.population, genotype.layout_of(cfg).genome_size
+    shapes = {"genomes": (r, p, g), "legs": (r, p, 2), "fitness": (r, p), "generation": (),
+              "winner_genome": (r, g), "winner_legs": (r, 2), "winner_fitness": (r,), "winner_generation": (r,)}
+    return {**{f"state.{_ON_DISK.get(k, k)}": v for k, v in shapes.items()}, **strategies.state_shapes(cfg)}
+
+
+def load_elites(path: Path) -> rollout.Outcome | None:
+    """The elites' outcomes stored with a checkpoint, if any."""
+    z = store.read_checkpoint(path)
+    if "elites.fitness" not in z:
+        return None
+    # Checkpoints written before the foot-step count existed lack it (zeros: unknown).
+    zero = np.zeros_like(z["elites.steps"])
+    return rollout.Outcome(**{k: z.get(f"elites.{k}", zero) for k in rollout.Outcome.__dataclass_fields__})
+
+
+def load_checkpoint(path: Path, cfg: ExperimentConfig | None = None) -> tuple[ExperimentConfig, ga.GAState, np.ndarray, float]:
+    """Read and check a checkpoint; with ``cfg``, it must belong to that config.
+
+    "Belongs": equal but for the fields a resume may change (config.RESUME_SETTABLE; the caller moves
+    the run's end, ga.retarget). Raises :class:`DamagedCheckpoint` for a file that is damaged, whatever
+    the damage, and :class:`CheckpointError` for one of another config or program.
+    """
+    z = store.read_checkpoint(path)
+    try:
+        saved = from_dict(json.loads(str(z["config"])))
+        shapes = _expected_shapes(saved)
+        missing = [k for k in ("curves", "elapsed", *shapes) if k not in z]
+        if missing:
+            raise DamagedCheckpoint(f"{path}: damaged (lacks {', '.join(missing)})")
+        bad = [f"{k} {z[k].shape} (expected {v})" for k, v in shapes.items() if z[k].shape != v]
+        curves, elapsed = z["curves"], float(z["elapsed"])
+        gen = int(z["state.generation"]) if not bad else -2
+        if not bad and not -1 <= gen <= saved.ga.generations:
+            bad.append(f"generation {gen} (expected -1 to {saved.ga.generations})")
+        if not bad and curves.shape != (gen + 1, saved.runs, len(CURVE_COLUMNS)):
+            bad.append(f"curves {curves.shape} (expected {(gen + 1, saved.runs, len(CURVE_COLUMNS))})")
+        n_elites = (saved.runs, strategies.kept_elites(saved.ga))
+        bad += [f"{k} {z[k].shape} (expected {n_elites} first)" for k in z
+                if k.startswith("elites.") and z[k].shape[:2] != n_elites]
+        if bad:
+            raise DamagedCheckpoint(f"{path}: damaged or foreign: array shapes do not match its config "
+                                    f"(runs={saved.runs}, population={saved.ga.population}): {'; '.join(bad)}")
+        fields = ga.GAState.__dataclass_fields__
+        state = ga.GAState(**{k: jnp.asarray(z[f"state.{_ON_DISK.get(k, k)}"]) for k in fields})
+        state = strategies.restore(saved, state, z)
+    except CheckpointError:
+        raise
+    except (ValueError, KeyError, TypeError, ConfigError) as e:
+        raise DamagedCheckpoint(f"{path}: not a readable mjx_biped checkpoint ({store.damage(e)})") from e
+    if cfg is not None:
+        diff = config.differences(saved, cfg, ignore=config.RESUME_SETTABLE)
+        if diff:
+            raise CheckpointError(f"{path}: belongs to another config (differs in {', '.join(diff)})")
+    return saved, state, curves, elapsed
+
+
+def resume_point(out_dir: Path, cfg: ExperimentConfig, log) -> tuple[Path, tuple, rollout.Outcome | None]:
+    """The newest good checkpoint of ``out_dir`` for ``cfg``: the last one, else the one before it.
+
+    Returns (its path, :func:`load_checkpoint`'s tuple, the elites' outcomes). A damaged last checkpoint
+    is named in ``log`` with the one resumed from, and set aside (runs.CHECKPOINT_DAMAGED: the next
+    checkpoint then keeps the good one as the previous); with no good one left, raises :class:`CheckpointError`
+    naming each file and what is wrong with it. A checkpoint of another config is refused, not skipped.
+    """
+    problems = []
+    for name in runs.CHECKPOINTS:
+        path = out_dir / name
+        if not path.is_file():
+            problems.append(f"{path}: missing")
+            continue
+        try:
+            loaded = load_checkpoint(path, cfg)
+        except DamagedCheckpoint as e:
+            problems.append(str(e))
+            continue
+        if problems:
+            log(f"resume: {'; '.join(problems)}; resuming from {path} at generation {int(loaded[1].generation)}")
+            last = out_dir / runs.CHECKPOINT
+            if last.exists() and jax.process_index() == 0:
+                # Set aside, so that the next checkpoint's rotation keeps this good one as the previous.
+                os.replace(last, out_dir / runs.CHECKPOINT_DAMAGED)
+                log(f"resume: {last} moved to {out_dir / runs.CHECKPOINT_DAMAGED}")
+        return path, loaded, load_elites(path)
+    raise DamagedCheckpoint(f"--resume: no usable checkpoint in {out_dir} ({'; '.join(problems)})")
+
+
+def write_results(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curves: np.ndarray,
+                   meta: dict[str, Any], final: bool) -> None:
+    store.write_curves(out_dir, curves)
+    rows = []
+    for r in range(cfg.runs):
+        run_dir = runs.run_dir(out_dir, r)
+        winner = {
+            "run": r,
+            "fitness": float(state.winner_fitness[r]),
+            "generation": int(state.winner_generation[r]),
+            "genome": np.asarray(state.winner_genome[r]).tolist(),
+            "body": np.asarray(state.winner_legs[r]).tolist(),  # the leg genotype
+        }
+        if final:
+            store.write_json(run_dir / runs.WINNER, winner)
+            buf = io.BytesIO()
+            np.savez(buf, genomes=np.asarray(state.genomes[r]), body=np.asarray(state.legs[r]),
+                     fitness=np.asarray(state.fitness[r]))
+            store.atomic_write(run_dir / runs.POPULATION, buf.getvalue())
+        store.write_json(run_dir / runs.CONFIG, {"config": cfg.to_dict(), "run": r, **meta})
+        rows.append({"run": r, "winner_fitness": winner["fitness"] if final else None,
+                     "winner_generation": winner["generation"] if final else None,
+                     **({"winner_leg_multiplier": winner["body"][genotype.LEG_MULTIPLIER] if final else None}
+                        if cfg.body.leg_gene else {}),
+                     "best_fitness": float(np.nanmax(curves[:, r, 1])),
+                     "generations": int(curves[-1, r, 0])})
+    store.write_json(out_dir / runs.SUMMARY, {
+        "condition": cfg.condition, "preset": cfg.ga.preset, "seed": cfg.seed, "morphology": cfg.body.morphology,
+        "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain, "inputs": cfg.controller.inputs,
+        "population": cfg.ga.population, "lifetime": cfg.sim.lifetime, "complete": final,
+        "generations_target": cfg.ga.generations, "runs": rows, **meta,
+    })

@@ -1,0 +1,268 @@
+"""The generation loop: R independent GA runs of one or more conditions, evolved in lockstep.
+
+Each condition keeps its own GA state, seed and directory (written by :mod:`mjx_biped.storage.store`);
+the conditions of one body topology are scored together by one :class:`~mjx_biped.evolution.evaluator.Evaluator`.
+Checkpointed every few generations, resumable, stoppable by a time limit; a watchdog ends a stalled
+run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import genotype, runtime
+from ..config import ConfigError, ExperimentConfig
+from ..physics import backend, rollout
+from ..storage import runs, store
+from ..storage.store import CheckpointError
+from . import checkpoint, evaluator, ga, strategies
+from . import watchdog as wd
+
+
+def preload_genomes(cfg: ExperimentConfig) -> np.ndarray | None:
+    """(runs, G) controllers of the source experiment's winners for a preloaded condition."""
+    if not cfg.preload:
+        return None
+    try:
+        winners = runs.read_winners(cfg.preload, cfg.runs)
+    except runs.RunsError as e:
+        raise ConfigError(f"preload: {e}") from e
+    genomes = np.array([w["genome"] for w in winners], np.float32)
+    size = genotype.layout_of(cfg).genome_size
+    if genomes.shape[1] != size:
+        raise ConfigError(f"preload: the winners in {cfg.preload} have {genomes.shape[1]} genes, this condition's "
+                          f"controllers {size} (body.lateral / controller layout differ)")
+    return genomes
+
+
+def elite_outcomes(out: rollout.Outcome, elites: np.ndarray) -> rollout.Outcome:
+    """The outcomes of each run's elites, ``elites`` (R, E) being the first E of :func:`ga.tell`'s order."""
+    return jax.tree.map(lambda x: np.take_along_axis(np.asarray(x), elites, axis=1), out)
+
+
+def _fmt_eta(s: float) -> str:
+    s = int(max(0, s))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def evolve(cfg: ExperimentConfig, out_dir: str | os.PathLike, resume: bool = False,
+           log: Callable[[str], None] | None = None, stop_after: int | None = None,
+           per_world_fields: bool | None = None, time_limit: float | None = None,
+           stall_timeout: float | None = wd.DEFAULT_STALL_SECONDS) -> ga.GAState:
+    """Evolve ``cfg.runs`` runs of one condition into ``out_dir`` (see :func:`evolve_group`)."""
+    return evolve_group([cfg], [out_dir], resume=resume, log=log, stop_after=stop_after,
+                        per_world_fields=per_world_fields, time_limit=time_limit, stall_timeout=stall_timeout)[0]
+
+
+@dataclass
+class _Member:
+    """One condition of a group: its config, directory, GA state and progress."""
+
+    cfg: ExperimentConfig
+    out: Path
+    state: ga.GAState
+    curves: list
+    elapsed: float
+    keys: tuple
+    elites: rollout.Outcome | None = None  # outcomes of the current elites (ga.reevaluate_elites = false)
+
+    @property
+    def gen(self) -> int:
+        return int(self.state.generation) + 1
+
+
+def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
+                 log: Callable[[str], None] = print) -> _Member:
+    """Open one condition: from its checkpoint (``resume``; "auto": if there is one) or fresh.
+
+    Resuming falls back to the checkpoint before the last if the last is damaged (saying so in
+    ``log``), and moves the run's end to ``cfg.ga.generations`` if that differs (:func:`ga.retarget`).
+    """
+    out = Path(out_dir)
+    k_init, k_ask = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    if resume and runs.has_checkpoint(out):
+        _, (saved, state, curves, elapsed), elites = checkpoint.resume_point(out, cfg, log)
+        if int(state.generation) > cfg.ga.generations:
+            raise ConfigError(f"ga.generations: {cfg.ga.generations} is below generation {int(state.generation)}, "
+                              f"which {out} has reached (resume to {int(state.generation)} or more)")
+        if saved.ga.generations != cfg.ga.generations:
+            log(f"[{cfg.condition}] end moved from generation {saved.ga.generations} to {cfg.ga.generations} "
+                f"(the winner is drawn from the last {ga.n_winner_generations(cfg.ga)} generation(s) of the new end)")
+            state = strategies.retarget(state, cfg.ga)
+        curves = list(curves)
+    elif resume is True:
+        raise CheckpointError(f"--resume: no checkpoint at {out / runs.CHECKPOINT}")
+    else:
+        if runs.holds_experiment(out):
+            raise FileExistsError(f"--out {out}: already holds an experiment; use --resume or another directory")
+        seed = preload_genomes(cfg)
+        state = strategies.init(k_init, cfg, None if seed is None else jnp.asarray(seed))
+        curves, elapsed, elites = [], 0.0, None
+    store.make_dir(out)
+    store.write_json(out / runs.CONFIG, cfg.to_dict())
+    return _Member(cfg, out, jax.device_put(state, backend.local_device()), curves, elapsed, (k_init, k_ask), elites)
+
+
+def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str = False,
+                 log: Callable[[str], None] | None = None, stop_after: int | None = None,
+                 per_world_fields: bool | None = None, time_limit: float | None = None,
+                 stall_timeout: float | None = wd.DEFAULT_STALL_SECONDS) -> list[ga.GAState]:
+    """Evolve several conditions of one body topology in lockstep, batched into one rollout.
+
+    Each condition keeps its own GA state, seed and directory, so the results are those of
+    running it alone (bit for bit on CPU when that also gives every world its own model fields,
+    ``per_world_fields=True``; a fixed body alone otherwise shares one model, which is faster and
+    agrees to float rounding). ``resume`` continues each from its checkpoint (a condition that is ahead
+    waits for the others). ``stop_after`` stops (with a checkpoint) after that generation index,
+    as a kill would; used to test resumption. ``time_limit`` (seconds from the call) stops the same
+    way, with a checkpoint, before a generation that would likely end past it: for machines lent
+    by the command (each GPU call here is at most 10 minutes). ``stall_timeout`` (seconds; None or
+    0: off) arms a :class:`~mjx_biped.evolution.watchdog.Watchdog`: a generation that makes no progress for
+    that long (and 10x the previous generation's time, with the process idle on a CPU) ends the
+    process with a message and exit code :data:`~mjx_biped.evolution.watchdog.EXIT_STALLED`.
+    """
+    log = log or (lambda s: print(s, flush=True) if jax.process_index() == 0 else None)
+    if len({c.ga.generations for c in cfgs}) != 1:
+        raise ConfigError("ga.generations: conditions batched together must evolve for the same number of generations")
+    strategies.require(cfgs)
+    with contextlib.ExitStack() as locks:
+        for o in out_dirs:  # before anything is read: a second process writing there is refused
+            locks.enter_context(store.lock(Path(o)))
+        return _evolve_locked(cfgs, out_dirs, resume, log, stop_after, per_world_fields, time_limit, stall_timeout)
+
+
+def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str, log: Callable[[str], None],
+                   stop_after: int | None, per_world_fields: bool | None, time_limit: float | None,
+                   stall_timeout: float | None) -> list[ga.GAState]:
+    """:func:`evolve_group`, its directories locked."""
+    # Before the GA state is made or anything compiles: a batch that cannot fit is refused.
+    evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
+    members = [_open_member(c, o, resume, log) for c, o in zip(cfgs, out_dirs)]
+    meta = {"versions": {**runtime.versions(), **strategies.versions(cfgs)}}
+    t0 = time.perf_counter()
+    ev = evaluator.Evaluator(cfgs, per_world_fields)
+    n_gen = cfgs[0].ga.generations
+    worlds = sum(c.runs * c.ga.population for c in cfgs)
+    for mb in members:
+        c = mb.cfg
+        log(f"[{c.condition}] {c.runs} run(s) x {c.ga.population} walkers, {n_gen} generations, "
+            f"{c.sim.lifetime:g} s lifetime, preset {c.ga.preset}"
+            + (f", strategy {c.ga.strategy}" if c.ga.strategy != strategies.PAPER else "")
+            + (f", preloaded from {c.preload}" if c.preload else ""))
+    meta["impl"] = ev.impl
+    log(f"{worlds} worlds per batched step on {meta['versions']['device']} ({backend.NAMES[ev.impl]})"
+        + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else ""))
+    t_setup = time.perf_counter() - t0
+    gen_times: list[float] = []
+    # Resumed at the last generation (a stop or kill after its checkpoint, before its results were
+    # written): the results are written from the checkpoint below, so nothing finished stays unfinished.
+    at_target = [mb for mb in members if mb.gen > n_gen]
+    names = ", ".join(c.condition for c in cfgs)
+    where = {"gen": min(mb.gen for mb in members), "ckpt": [mb.gen - 1 for mb in members]}
+    describe = lambda: (f"generation {where['gen']} of {names} (last checkpoints: "
+                        + ", ".join(f"{mb.out / runs.CHECKPOINT} at generation {g}" if g >= 0 else f"none in {mb.out}"
+                                    for mb, g in zip(members, where["ckpt"])) + ")")
+    with contextlib.ExitStack() as guard:
+        dog = guard.enter_context(wd.Watchdog(stall_timeout, describe, require_idle=jax.default_backend() == "cpu")) \
+            if stall_timeout else None
+        try:
+            stopped = _generations(members, ev, n_gen, log, stop_after, time_limit, t0, gen_times, meta, where, dog)
+            if not stopped:
+                for mb in at_target:
+                    checkpoint.write_results(mb.out, mb.cfg, mb.state, np.stack(mb.curves), meta, final=True)
+        except runs.StorageError as e:  # a full disk, a file-size limit: what was kept, for the resume
+            kept = max(where["ckpt"]) >= 0
+            raise runs.StorageError(f"{e}; stopped in {describe()}" + ("; those checkpoints are intact" if kept else ""),
+                                    resumable=kept) from e
+    if stopped:
+        return [mb.state for mb in members]
+    for mb in members:
+        log(f"[{mb.cfg.condition}] done: winners "
+            f"{', '.join(f'{float(f):.3f}' for f in np.asarray(mb.state.winner_fitness))} -> {mb.out}")
+    log(f"setup {t_setup:.1f} s, evolution {sum(gen_times):.1f} s")
+    return [mb.state for mb in members]
+
+
+def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, log: Callable[[str], None],
+                 stop_after: int | None, time_limit: float | None, t0: float, gen_times: list[float],
+                 meta: dict, where: dict, dog: wd.Watchdog | None) -> bool:
+    """The generation loop of :func:`evolve_group`; True if it stopped before the last generation."""
+    shapes: set[int] = set()   # batch sizes compiled so far (kept elites change the first one)
+    compiled: list[bool] = []  # per generation: whether it built or loaded a program (not in the ETA)
+    while min(mb.gen for mb in members) <= n_gen:
+        gen = min(mb.gen for mb in members)
+        tg = time.perf_counter()
+        # Every program the generation builds or loads (the GA's ask too) keeps it out of the ETA.
+        with runtime.compile_events() as xla:
+            genomes, bodies, skip, asked = [], [], [], []
+            for mb in members:
+                s = mb.state
+                if gen == 0 or mb.gen != gen:  # a member ahead (after a partial stop) re-scores its population
+                    g, b = s.genomes, s.legs
+                else:
+                    g, b, s = strategies.ask(jax.random.fold_in(mb.keys[1], gen), s, mb.cfg)
+                genomes.append(g)
+                bodies.append(b)
+                asked.append(s)  # the state that asked for them (an evosax strategy's changes as it asks)
+                # ga.ask keeps the elites in the first slots, unchanged: with reevaluate_elites off their
+                # stored outcomes stand in for a second, identical simulation (the rollout is deterministic).
+                n_el = strategies.kept_elites(mb.cfg.ga) if (mb.gen == gen and gen > 0 and mb.elites is not None
+                                                             and not mb.cfg.ga.reevaluate_elites) else 0
+                skip.append(n_el)
+            n_worlds = sum(int(np.prod(np.shape(g)[:2])) - np.shape(g)[0] * k for g, k in zip(genomes, skip))
+            if n_worlds not in shapes:
+                log(runtime.compiling(f"the rollout for {n_worlds} worlds"))
+                shapes.add(n_worlds)
+            outcomes = jax.block_until_ready(ev([g[:, k:] for g, k in zip(genomes, skip)],
+                                                [b[:, k:] for b, k in zip(bodies, skip)]))
+        if xla.requests:
+            log(f"  {xla.summary()}")
+        outcomes = [o if k == 0 else jax.tree.map(lambda e, x: np.concatenate([e, x], axis=1), mb.elites, o)
+                    for mb, o, k in zip(members, outcomes, skip)]
+        dt = time.perf_counter() - tg
+        gen_times.append(dt)
+        compiled.append(xla.requests > 0)
+        # A generation that compiled (the first, a new batch shape) is left out of the ETA.
+        recent = [t for t, c in zip(gen_times, compiled) if not c][-5:]
+        eta = np.mean(recent) * (n_gen - gen) if recent else None
+        done = gen == n_gen
+        stopping = stop_after is not None and gen >= stop_after
+        if time_limit is not None and time.perf_counter() - t0 + 1.5 * (np.mean(recent) if recent else dt) > time_limit:
+            stopping = True
+        for mb, g, b, o, s in zip(members, genomes, bodies, outcomes, asked):
+            if mb.gen != gen:
+                continue
+            mb.state, order = strategies.tell(s, g, b, o.fitness, mb.cfg)
+            mb.elites = elite_outcomes(o, np.asarray(order)[:, :strategies.kept_elites(mb.cfg.ga)])
+            rows = store.curve_rows(gen, o)
+            mb.curves.append(rows)
+            mb.elapsed += dt
+            c = mb.cfg
+            nf = int(rows[:, 6].sum())
+            leg = f"  legs {float(np.mean(np.asarray(b)[..., genotype.LEG_MULTIPLIER])):.2f}" if c.body.leg_gene else ""
+            log(f"{('[' + c.condition + '] ') if len(members) > 1 else ''}gen {gen:4d}/{n_gen}  "
+                f"best {np.nanmax(rows[:, 1]):8.3f}  mean {np.nanmean(rows[:, 2]):8.3f}"
+                f"  fell {int(rows[:, 5].sum()):4d}/{c.runs * c.ga.population}{leg}"
+                + (f"  non-finite {nf}" if nf else "")
+                + f"  {dt:7.2f} s/gen  ETA {_fmt_eta(eta) if eta is not None else 'after the next generation'}")
+            if done or stopping or gen % c.checkpoint_every == 0:
+                checkpoint.save_checkpoint(mb.out, c, mb.state, np.stack(mb.curves), mb.elapsed, mb.elites)
+                where["ckpt"][members.index(mb)] = gen
+                checkpoint.write_results(mb.out, c, mb.state, np.stack(mb.curves), meta, final=done)
+        if dog is not None:
+            dog.progress()
+        where["gen"] = min(mb.gen for mb in members)
+        if stopping and not done:
+            why = "time limit reached" if stop_after is None or gen < stop_after else "stopped"
+            log(f"{why} after generation {gen}; continue with --resume")
+            return True
+    return False

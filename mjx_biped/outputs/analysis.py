@@ -1,0 +1,448 @@
+"""From stored runs to the paper's outputs: statistics, figures, tables and REPORT.md.
+
+Regenerates, for the conditions present in an experiment directory (one sub-directory per
+condition, as ``mjx-biped reproduce`` writes them): box plots of the winners (paper Fig. 5, 7),
+mean best-fitness curves with a spread band (Fig. 6, 8), the mean absolute input-weight table of
+the six controllers (Fig. 12), the winners' leg multipliers, and the paper's 14 one-tailed
+Mann-Whitney U comparisons with exact p-values and Vargha-Delaney A12 beside the paper's numbers.
+Any other condition directory (e.g. the lateral-joint and rough-terrain conditions) is reported in
+a section of its own: winners, fall rates where ``mjx-biped evaluate`` wrote them, a two-tailed
+comparison against ``def``, its weight table (seven controllers with the lateral hip; the
+cross-joint weights of fully connected controllers), and figures.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import textwrap
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from .. import genotype
+from ..physics import controller as ctl
+from ..storage import runs as runs_store
+
+CONDITIONS = ("def", "sq", "bt", "sq-p", "sq-r", "bt-p", "bt-r")
+
+# (comparison id, condition, baseline, quantity, paper U, paper p). Quantity "fitness" or
+# (controller index, "angle" | "derivative"): |weight| of the 20 winners. All one-tailed, cond > base.
+PAPER_COMPARISONS = (
+    ("sq > def", "sq", "def", "fitness", 10, 1.008e-09),
+    ("bt > def", "bt", "def", "fitness", 0, 7.254e-12),
+    ("sq-p > def", "sq-p", "def", "fitness", 0, 7.254e-12),
+    ("sq-r > def", "sq-r", "def", "fitness", 0, 7.254e-12),
+    ("bt-p > def", "bt-p", "def", "fitness", 36, 6.835e-07),
+    ("bt-r > def", "bt-r", "def", "fitness", 0, 7.254e-12),
+    ("sq-r > sq-p", "sq-r", "sq-p", "fitness", 14, 3.685e-09),
+    ("bt-r > bt-p", "bt-r", "bt-p", "fitness", 0, 7.254e-12),
+    ("weight: sq-r upper-body angle > def", "sq-r", "def", (ctl.UB, "angle"), 1, 1.451e-11),
+    ("weight: sq-r upper-body derivative > def", "sq-r", "def", (ctl.UB, "derivative"), 0, 7.254e-12),
+    ("weight: bt-r upper-body angle > def", "bt-r", "def", (ctl.UB, "angle"), 1, 1.451e-11),
+    ("weight: bt-r upper-body derivative > def", "bt-r", "def", (ctl.UB, "derivative"), 8, 4.86e-10),
+    ("weight: bt-r swing-knee angle > def", "bt-r", "def", (ctl.SWK, "angle"), 48, 5.68e-06),
+    ("weight: bt-r swing-knee derivative > def", "bt-r", "def", (ctl.SWK, "derivative"), 48, 5.68e-06),
+)
+
+# Paper Fig. 12: mean |input weight| of the 20 winners, (angle, derivative) per controller.
+PAPER_WEIGHTS = {
+    "def": ((0.03898, 0.02870), (0.03702, 0.03346), (0.02128, 0.02921),
+            (0.03908, 0.03335), (0.02491, 0.02218), (0.03216, 0.03402)),
+    "sq-r": ((0.08215, 0.07830), (0.03332, 0.03472), (0.03051, 0.04352),
+             (0.01694, 0.02955), (0.02696, 0.03952), (0.03133, 0.02963)),
+    "bt-r": ((0.08375, 0.07212), (0.03602, 0.03871), (0.03818, 0.01666),
+             (0.05347, 0.05171), (0.03068, 0.03504), (0.02830, 0.02282)),
+}
+
+
+@dataclass(frozen=True)
+class Condition:
+    """The stored results of one condition."""
+
+    name: str
+    winners: np.ndarray      # (runs,) winner fitness
+    genomes: np.ndarray      # (runs, 114)
+    legs: np.ndarray         # (runs,) winner leg multiplier (1 for fixed bodies... as stored)
+    curves: np.ndarray       # (runs, generations + 1) best of generation
+    leg_gene: bool
+    summary: dict
+    layout: genotype.Layout
+    fall_rates: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per evaluated run
+
+
+def mann_whitney(x: np.ndarray, y: np.ndarray) -> dict:
+    """One-tailed test that x is stochastically greater than y, exact null distribution.
+
+    Returns U = min(U1, U2) (the paper's convention: U = 0 is full separation), the exact
+    one-tailed p (scipy ``method='exact'``) and Vargha-Delaney A12 = P(X > Y) + P(X = Y)/2.
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    res = stats.mannwhitneyu(x, y, alternative="greater", method="exact")
+    u1 = float(res.statistic)
+    return {"U": min(u1, x.size * y.size - u1), "U1": u1, "p": float(res.pvalue), "A12": u1 / (x.size * y.size),
+            "n1": int(x.size), "n2": int(y.size)}
+
+
+def local_weights(genomes: np.ndarray, layout: genotype.Layout) -> np.ndarray:
+    """(runs, C, 2) weights of each controller's own joint angle and derivative."""
+    w = genotype.weights(np.asarray(genomes), layout).reshape(-1, layout.n_controllers, layout.n_inputs)
+    c, li = np.arange(layout.n_controllers), layout.local_inputs
+    return np.stack([w[:, c, li[:, 0]], w[:, c, li[:, 1]]], axis=-1)
+
+
+def cross_weights(genomes: np.ndarray, layout: genotype.Layout) -> np.ndarray:
+    """(runs, C) mean |weight| of the other joints' inputs each controller reads (0 when local)."""
+    w = np.abs(genotype.weights(np.asarray(genomes), layout)).reshape(-1, layout.n_controllers, layout.n_inputs)
+    mask = layout.mask()[:, :layout.n_sensors].copy()
+    mask[np.arange(layout.n_controllers)[:, None], layout.local_inputs] = 0.0
+    n = np.maximum(mask.sum(1), 1.0)
+    return (w[..., :layout.n_sensors] * mask).sum(-1) / n
+
+
+def load_condition(exp_dir: Path, name: str) -> Condition | None:
+    """The finished condition ``exp_dir/name``; None if it is absent (no summary.json) or still in progress.
+
+    A condition that is there but cannot be read (a truncated summary.json, a run's curve.csv missing
+    or unparsable, a finished run's winner.json unreadable) raises :class:`~mjx_biped.storage.runs.RunsError`
+    naming the file: it is not reported as missing.
+    """
+    d = exp_dir / name
+    if not (d / runs_store.SUMMARY).is_file():
+        return None
+    summary = runs_store.read_summary(d)
+    curves = runs_store.read_curves(d)  # an in-progress condition has its curves too
+    if not summary.get("complete"):
+        return None
+    winners = runs_store.read_winners(d)
+    cfg = runs_store.read_config(d)
+    return Condition(
+        name=name,
+        winners=np.array([w["fitness"] for w in winners], float),
+        genomes=np.array([w["genome"] for w in winners], float),
+        legs=np.array([w["body"][genotype.LEG_MULTIPLIER] for w in winners], float),
+        curves=curves, leg_gene=cfg.body.leg_gene, summary=summary,
+        layout=runs_store.layout(d), fall_rates=runs_store.read_fall_rates(d),
+    )
+
+
+def other_conditions(exp: Path) -> list[str]:
+    """Condition directories beyond the paper's seven, sorted by name."""
+    if not exp.is_dir():
+        return []
+    return sorted(p.name for p in exp.iterdir() if p.is_dir() and p.name not in CONDITIONS
+                  and (p / runs_store.SUMMARY).is_file())
+
+
+def two_tailed(x: np.ndarray, y: np.ndarray) -> dict:
+    """Exact two-tailed Mann-Whitney U test and A12 of x against y (for conditions beyond the paper)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    res = stats.mannwhitneyu(x, y, alternative="two-sided", method="exact")
+    u1 = float(res.statistic)
+    return {"U": min(u1, x.size * y.size - u1), "p": float(res.pvalue), "A12": u1 / (x.size * y.size),
+            "n1": int(x.size), "n2": int(y.size)}
+
+
+def compare(conds: dict[str, Condition]) -> list[dict]:
+    """The paper's 14 comparisons for the conditions present (missing ones are marked)."""
+    out = []
+    for cid, a, b, qty, pu, pp in PAPER_COMPARISONS:
+        rec = {"comparison": cid, "condition": a, "baseline": b, "paper_U": pu, "paper_p": pp}
+        if a not in conds or b not in conds:
+            rec.update({"U": None, "p": None, "A12": None, "missing": [c for c in (a, b) if c not in conds]})
+        else:
+            if qty == "fitness":
+                x, y = conds[a].winners, conds[b].winners
+            else:
+                c, kind = qty
+                k = 0 if kind == "angle" else 1
+                x = np.abs(local_weights(conds[a].genomes, conds[a].layout)[:, c, k])
+                y = np.abs(local_weights(conds[b].genomes, conds[b].layout)[:, c, k])
+            rec.update(mann_whitney(x, y))
+        out.append(rec)
+    return out
+
+
+def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made = []
+    extra = tuple(n for n in conds if n not in CONDITIONS)
+    beyond = (("def",) + extra) if extra else ()
+    for fig_id, names, title in (("fig5_box", ("def", "sq", "bt"), "Winners: default vs albatross bodies (Fig. 5)"),
+                                 ("fig7_box", ("def", "sq-p", "sq-r", "bt-p", "bt-r"),
+                                  "Winners: incremental conditions (Fig. 7)"),
+                                 ("beyond_box", beyond, "Winners: conditions beyond the paper")):
+        present = [n for n in names if n in conds]
+        if not present:
+            continue
+        width = max(4.0, 1.6 + 1.3 * len(present))
+        fig, ax = plt.subplots(figsize=(width, 4))
+        ax.boxplot([conds[n].winners for n in present], tick_labels=present)
+        ax.set_ylabel("winner fitness: distance along +x (m)")
+        ax.set_title(textwrap.fill(title, 30), fontsize=10)  # two lines where the figure is narrow
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / f"{fig_id}.png", dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        made.append(f"{fig_id}.png")
+    for fig_id, names, title in (("fig6_curves", ("def", "sq", "bt"), "Mean best fitness over generations (Fig. 6)"),
+                                 ("fig8_curves", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Incremental conditions (Fig. 8)"),
+                                 ("beyond_curves", beyond, "Conditions beyond the paper")):
+        present = [n for n in names if n in conds]
+        if not present:
+            continue
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for n in present:
+            c = conds[n].curves
+            mean = c.mean(0)
+            se = c.std(0, ddof=1) / math.sqrt(c.shape[0]) if c.shape[0] > 1 else np.zeros_like(mean)
+            g = np.arange(c.shape[1])
+            ax.plot(g, mean, label=n)
+            ax.fill_between(g, mean - se, mean + se, alpha=0.25)
+        ax.set_xlabel("generation")
+        ax.set_ylabel("best fitness (m), mean over runs ± SE")
+        ax.set_title(title, fontsize=10)
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / f"{fig_id}.png", dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        made.append(f"{fig_id}.png")
+    return made
+
+
+def _beyond_section(conds: dict, extras: dict, beyond: list, weights: dict, cross: dict) -> list[str]:
+    """REPORT.md lines for the conditions beyond the paper's seven."""
+    lines = ["## Beyond the paper", "",
+             "Conditions found besides the paper's seven (lateral joints, terrain, controller inputs, ...), "
+             "against `def`: exact two-tailed Mann-Whitney U and A12 = P(condition > def). Fall rate: the "
+             "share of `mjx-biped evaluate` trials that fell, median over the runs evaluated.", "",
+             "| condition | body | ground | inputs | runs | generations | winner median | winner max | fall rate "
+             "| U vs def | p | A12 |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    tests = {r["condition"]: r for r in beyond}
+    rows = ({"def": conds["def"]} if "def" in conds else {}) | extras  # def first: the baseline
+    for n, c in rows.items():
+        cfg = c.summary
+        t = tests.get(n, {})
+        body = ("lateral " if c.layout.lateral else "") + str(cfg.get("morphology", "?"))
+        fr = f"{np.median(c.fall_rates):.2f} ({c.fall_rates.size} runs)" if c.fall_rates.size else "–"
+        lines.append(f"| {n} | {body} | {cfg.get('terrain', 'flat')} | {c.layout.inputs} | {c.winners.size} | "
+                     f"{c.curves.shape[1] - 1} | {np.median(c.winners):.3f} | {c.winners.max():.3f} | {fr} | "
+                     f"{_fmt(t.get('U'), 'g')} | {_fmt(t.get('p'))} | {_fmt(t.get('A12'), '.3f')} |")
+    names = list(extras)
+    n_ctl = max(c.layout.n_controllers for c in extras.values())
+    lines += ["", "Mean absolute weight of each controller's own joint angle / derivative"
+              + (" and, for fully connected controllers, of the other joints' inputs" if cross else "") + ":", "",
+              "| controller | " + " | ".join(f"{n} angle | {n} deriv." + (f" | {n} cross" if n in cross else "")
+                                             for n in names) + " |",
+              "|---|" + "".join("---|---|" + ("---|" if n in cross else "") for n in names)]
+    for k in range(n_ctl):
+        row = []
+        for n in names:
+            w = weights[n]
+            row += [f"{w[k][0]:.4f}", f"{w[k][1]:.4f}"] if k < len(w) else ["", ""]
+            if n in cross:
+                row.append(f"{cross[n][k]:.4f}" if k < len(cross[n]) else "")
+        name = (CONTROLLERS_ALL[k] if k < len(CONTROLLERS_ALL) else str(k))
+        lines.append(f"| {name} | " + " | ".join(row) + " |")
+    return lines + [""]
+
+
+CONTROLLERS_ALL = genotype.Layout(lateral=True).controllers
+
+
+def _fmt(x, spec=".4g"):
+    return "–" if x is None else format(x, spec)
+
+
+def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
+    """The compute sessions that made the experiment (``parts.jsonl``, one line per ``command`` call)."""
+    p = exp / "parts.jsonl"
+    if not p.is_file():
+        return []
+    parts, damaged = [], []
+    for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            ok = isinstance(rec, dict) and isinstance(rec.get("wall_s"), (int, float)) and all(
+                isinstance(rec.get(k, {}), dict) for k in ("overrides", "generations"))
+        except ValueError:
+            ok = False
+        if ok:
+            parts.append(rec)
+        else:  # a record cut short by a kill or a full disk: said, not fatal
+            damaged.append(n)
+    lines = ["", "## Compute parts", "", f"Each `mjx-biped {command}` call, with the generation each condition had reached "
+             "when it ended.", "", "| started (UTC) | wall time | device | jax / mujoco | settings | generations reached |",
+             "|---|---|---|---|---|---|"]
+    for r in parts:
+        over = ", ".join(f"{k}={v}" for k, v in r.get("overrides", {}).items()) or "preset defaults"
+        gens = ", ".join(f"{k} {v}" for k, v in r.get("generations", {}).items()) or "none"
+        lines.append(f"| {r.get('started', '?')} | {r['wall_s'] / 60:.1f} min | {r.get('device', '?')} | "
+                     f"{r.get('jax', '?')} / {r.get('mujoco', '?')} | "
+                     + (f"{r.get('scale', '?')} scale; " if command == "reproduce" else "") + f"{over} | {gens} |")
+    lines.append(f"\nTotal: {len(parts)} part(s), {sum(r['wall_s'] for r in parts) / 3600:.2f} h of wall time."
+                 + (f" Unreadable and left out: {p.name} line(s) {', '.join(map(str, damaged))}." if damaged else ""))
+    return lines
+
+
+def _experiment_curves(curves: np.ndarray, name: str, out: Path) -> str:
+    """curves.png: each run's best-of-generation curve and their mean."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    g = np.arange(curves.shape[1])
+    for r, c in enumerate(curves):
+        ax.plot(g, c, lw=0.8, alpha=0.5, label="runs" if r == 0 else None)
+    ax.plot(g, curves.mean(0), lw=2.0, color="black", label=f"mean of {curves.shape[0]} runs")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("best fitness (m)")
+    ax.set_title(f"{name}: best fitness over generations", fontsize=10)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return "curves.png"
+
+
+def analyze_experiment(exp_dir: str | Path) -> dict:
+    """REPORT.md, stats.json and curves.png of one experiment directory (one condition, finished or not)."""
+    exp = Path(exp_dir)
+    s = runs_store.read_summary(exp)
+    cfg = runs_store.read_config(exp)
+    curves = runs_store.read_curves(exp)
+    gen, target = runs_store.progress(exp)
+    complete = bool(s.get("complete"))
+    name = str(s.get("condition", cfg.condition))
+    leg_gene = cfg.body.leg_gene
+    winners = runs_store.read_winners(exp) if complete else []
+    fit = np.array([w["fitness"] for w in winners], float)
+    rec = {"condition": name, "complete": complete, "runs": len(runs_store.summary_runs(exp, s)),
+           "generation": gen, "generations_target": target,
+           "winners": [{"run": r, "fitness": w["fitness"], "generation": w.get("generation"),
+                        **({"leg_multiplier": w["body"][genotype.LEG_MULTIPLIER]} if leg_gene else {})}
+                       for r, w in enumerate(winners)],
+           "winner_median": float(np.median(fit)) if fit.size else None,
+           "winner_min": float(fit.min()) if fit.size else None, "winner_max": float(fit.max()) if fit.size else None,
+           "curve_final_mean": float(curves[:, -1].mean())}
+    (exp / "stats.json").write_text(json.dumps(rec, indent=2) + "\n")
+    figure = _experiment_curves(curves, name, exp)
+    v = s.get("versions", {})
+    lines = [f"# Experiment report: {name}", "",
+             f"Experiment directory: `{exp}`. Regenerate with `mjx-biped analyze {exp}`.", "",
+             f"Condition `{name}`: {'lateral ' if cfg.body.lateral else ''}{cfg.body.morphology} body"
+             f"{' with the leg gene' if leg_gene else ''}, {cfg.sim.terrain} ground, {cfg.controller.inputs} inputs; "
+             f"{cfg.ga.population} walkers x {target} generations x {cfg.sim.lifetime} s; {cfg.runs} run(s); "
+             f"preset `{cfg.ga.preset}`; seed {cfg.seed}; device {v.get('device', '?')}; "
+             f"jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}.", "",
+             f"Status: {'complete' if complete else 'in progress'}, generation {gen} of {target}.", ""]
+    if winners:
+        lines += ["## Winners", "",
+                  "| run | fitness | generation |" + (" leg multiplier |" if leg_gene else ""),
+                  "|---|---|---|" + ("---|" if leg_gene else "")]
+        for w in rec["winners"]:
+            lines.append(f"| {w['run']} | {w['fitness']:.3f} | {_fmt(w['generation'], 'd')} |"
+                         + (f" {w['leg_multiplier']:.3f} |" if leg_gene else ""))
+        lines += ["", f"Winner fitness: median {rec['winner_median']:.3f}, min {rec['winner_min']:.3f}, "
+                  f"max {rec['winner_max']:.3f} (m along +x).", ""]
+    else:
+        lines += ["No winners yet (the experiment is not finished); best fitness so far, run by run: "
+                  + ", ".join(f"{c.max():.3f}" for c in curves) + ".", ""]
+    lines += ["## Figures", "", f"![{figure}]({figure})", ""]
+    (exp / "REPORT.md").write_text("\n".join(lines))
+    return {"experiment": name, **rec, "figures": [figure]}
+
+
+def analyze(exp_dir: str | Path) -> dict:
+    """Write REPORT.md, stats.json, weights.json and the figures into ``exp_dir``.
+
+    ``exp_dir`` is a protocol directory (one sub-directory per condition) or one experiment (its
+    summary.json at the top: :func:`analyze_experiment`).
+    """
+    exp = Path(exp_dir)
+    if (exp / runs_store.SUMMARY).exists():
+        return analyze_experiment(exp)
+    if runs_store.holds_experiment(exp):
+        raise runs_store.RunsError(f"{exp}: an experiment without summary.json yet (nothing to analyze)")
+    conds = {n: c for n in CONDITIONS if (c := load_condition(exp, n)) is not None}
+    missing = [n for n in CONDITIONS if n not in conds]
+    paper_conds = dict(conds)
+    extras = {n: c for n in other_conditions(exp) if (c := load_condition(exp, n)) is not None}
+    conds.update(extras)
+    if not conds and not any((exp / n / runs_store.SUMMARY).is_file() for n in CONDITIONS):
+        raise runs_store.RunsError(f"{exp}: no experiment, protocol condition or sweep found (no summary.json "
+                                   "at the top or in a condition directory)")
+    comparisons = compare(paper_conds)
+    beyond = [{"comparison": f"{n} vs def (two-tailed)", "condition": n, "baseline": "def",
+               **two_tailed(c.winners, conds["def"].winners)} for n, c in extras.items() if "def" in conds]
+    (exp / "stats.json").write_text(json.dumps(comparisons + beyond, indent=2) + "\n")
+    weights = {n: np.abs(local_weights(c.genomes, c.layout)).mean(0).round(5).tolist() for n, c in conds.items()}
+    cross = {n: np.abs(cross_weights(c.genomes, c.layout)).mean(0).round(5).tolist()
+             for n, c in conds.items() if c.layout.inputs == "full"}
+    (exp / "weights.json").write_text(json.dumps({**weights, **{f"{n} (cross-joint)": v for n, v in cross.items()}},
+                                                 indent=2) + "\n")
+    figures = _plots(conds, exp) if conds else []
+
+    lines = ["# Reproduction report", "",
+             f"Experiment directory: `{exp}`. Regenerate with `mjx-biped analyze {exp}`.", ""]
+    if conds:
+        any_c = next(iter(conds.values())).summary
+        v = any_c.get("versions", {})
+        lines += [f"Scale: {any_c.get('population')} walkers x {any_c.get('generations_target')} generations x "
+                  f"{any_c.get('lifetime')} s; preset `{any_c.get('preset')}`; device {v.get('device', '?')}; "
+                  f"jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}.", ""]
+    lines += ["## Conditions", "",
+              "| condition | runs | generations | winner median | winner min | winner max | leg multiplier (median) |",
+              "|---|---|---|---|---|---|---|"]
+    for n in CONDITIONS:
+        if n in conds:
+            c = conds[n]
+            leg = f"{np.median(c.legs):.3f}" if c.leg_gene else "fixed"
+            lines.append(f"| {n} | {c.winners.size} | {c.curves.shape[1] - 1} | {np.median(c.winners):.3f} | "
+                         f"{c.winners.min():.3f} | {c.winners.max():.3f} | {leg} |")
+        else:
+            try:
+                gen, target = runs_store.progress(exp / n)  # stopped mid-way: how far it got
+                lines.append(f"| {n} | in progress | {gen} of {target} | | | | |")
+            except runs_store.RunsError:
+                lines.append(f"| {n} | missing | | | | | |")
+    if missing:
+        lines += ["", f"Missing conditions (not found or not finished): {', '.join(missing)}."]
+    lines += _parts_section(exp)
+    lines += ["", "## Mann-Whitney U tests (one-tailed, exact, no correction)", "",
+              "| comparison | n1, n2 | U | p | A12 | paper U | paper p |", "|---|---|---|---|---|---|---|"]
+    for r in comparisons:
+        n = f"{r.get('n1', '–')}, {r.get('n2', '–')}"
+        lines.append(f"| {r['comparison']} | {n} | {_fmt(r['U'], 'g')} | {_fmt(r['p'], '.4g')} | {_fmt(r['A12'], '.3f')} | "
+                     f"{r['paper_U']} | {r['paper_p']:.4g}"
+                     + ("" if r["U"] is not None else f" (missing: {', '.join(r['missing'])})") + " |")
+    lines += ["", "## Mean absolute input weights of the winners (Fig. 12)", "",
+              "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in paper_conds) + " |",
+              "|---|" + "---|---|" * len(paper_conds)]
+    for c in range(genotype.N_CONTROLLERS):
+        row = []
+        for n in paper_conds:
+            a, d = weights[n][c]
+            pa = PAPER_WEIGHTS.get(n)
+            row += [f"{a:.4f}" + (f" ({pa[c][0]:.4f})" if pa else ""), f"{d:.4f}" + (f" ({pa[c][1]:.4f})" if pa else "")]
+        lines.append(f"| {genotype.CONTROLLERS[c]} | " + " | ".join(row) + " |")
+    lines += ["", "Paper values in parentheses.", ""]
+    if extras:
+        lines += _beyond_section(conds, extras, beyond, weights, cross)
+    if figures:
+        lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    (exp / "REPORT.md").write_text("\n".join(lines))
+    return {"conditions": list(conds), "missing": missing, "comparisons": comparisons, "figures": figures}

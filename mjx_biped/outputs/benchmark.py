@@ -1,0 +1,191 @@
+"""Speed of the real evolution rollout: batched-step latency and individual-steps/s.
+
+Measured inside the same jitted episode the GA uses (controller, role swap, fall test, motor
+emulation), with early exit disabled so every world runs every step; and the same model stepped
+by native MuJoCo (``mujoco.rollout``, all CPU cores) for the ratio. Records are JSON lines.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import config, runtime, genotype
+from ..physics import backend, model, rollout
+from ..storage import runs
+
+
+def _stamp() -> dict:
+    """Date and command of a record."""
+    return {"date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "command": "mjx-biped " + shlex.join(sys.argv[1:])}
+
+
+def _append(out: str | None, records: list[dict]) -> None:
+    """Append records to a JSON-lines file (one measurement per line)."""
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        with open(out, "a") as f:
+            for r in records:
+                f.write(json.dumps(r) + "\n")
+
+
+def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2) -> dict:
+    """One record: compile time and per-step latency of the full rollout at ``batch`` worlds."""
+    cfg = backend.concrete(cfg)
+    m, idx = model.build(cfg)
+    mx = backend.put_model(m, cfg.sim.impl)
+    d0 = backend.make_data(m)
+    fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
+    lay = genotype.layout_of(cfg)
+    genomes = genotype.random_genomes(np.random.default_rng(0), (batch,), lay)
+    w = jax.device_put(genotype.weights(jnp.asarray(genomes), lay), jax.devices()[0])
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(mx, d0, w))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(mx, d0, w))
+        times.append(time.perf_counter() - t0)
+    run = float(np.median(times))
+    assert int(np.asarray(out.steps).max()) == n_steps
+    return {"engine": "mjx", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
+            "individual_steps_per_s": batch * n_steps / run, "compile_s": max(first - run, 0.0),
+            "run_s": run, "fell_fraction": float(np.asarray(out.fell).mean())}
+
+
+def bench_native(cfg: config.ExperimentConfig, batch: int, n_steps: int) -> dict:
+    """Native MuJoCo C on all cores, same model, open-loop servo targets (no Python per step)."""
+    import mujoco
+    from mujoco import rollout as mrollout
+
+    m, _ = model.build(cfg)
+    nthread = os.cpu_count() or 1
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    state0 = np.zeros((batch, mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
+    mujoco.mj_getState(m, datas[0], state0[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state0[:] = state0[0]
+    rng = np.random.default_rng(0)
+    ctrl = rng.uniform(-2, 2, size=(batch, n_steps, m.nu))
+    with mrollout.Rollout(nthread=nthread) as r:
+        r.rollout([m] * batch, datas, state0, ctrl)  # warm-up
+        t0 = time.perf_counter()
+        r.rollout([m] * batch, datas, state0, ctrl)
+        run = time.perf_counter() - t0
+    rec = {"engine": "native", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
+           "individual_steps_per_s": batch * n_steps / run, "compile_s": 0.0, "run_s": run, "nthread": nthread}
+    if cfg.sim.slip_force:
+        # Open loop: the slip force, computed per step by rollout.slip_friction in replays, is not applied.
+        rec["note"] = "frictionless contacts without the per-step slip force"
+    return rec
+
+
+def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, native: bool = True,
+        overrides: dict | None = None, log=print) -> list[dict]:
+    meta = runtime.versions()
+    records = []
+    for body in bodies:
+        cfg = backend.concrete(config.resolve(overrides={"body.morphology": body, **(overrides or {})}))
+        settings = {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
+                    "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
+                    "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
+                    "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else "warp",
+                    "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
+                    "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
+                    **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.rough else {})}
+        for b in batches:
+            log(runtime.compiling(f"the {body} rollout for {b} worlds"))
+            recs = [bench_mjx(cfg, b, n_steps)]
+            if native:
+                recs.append(bench_native(cfg, b, n_steps))
+            for r in recs:
+                dev = meta["device"] if r["engine"] == "mjx" else f"cpu x{os.cpu_count()}"
+                r.update({**_stamp(), "device": dev,
+                          "jax": meta["jax"], "mujoco": meta["mujoco"], "body": body, "physics": settings})
+                records.append(r)
+                engine = r["engine"] + ("-warp" if r["engine"] == "mjx" and cfg.sim.impl == "warp" else "")
+                log(f"{body:4s} {engine:8s} batch {b:6d}  {r['latency_ms']:8.3f} ms/step  "
+                    f"{r['individual_steps_per_s']:12.0f} indiv-steps/s  compile {r['compile_s']:6.1f} s")
+            _append(out, recs)
+    return records
+
+
+def parse_setting(text: str) -> dict:
+    """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp."""
+    impl, _, its = text.rpartition(":")
+    try:
+        it, ls = (int(x) for x in its.split("/"))
+    except ValueError:
+        raise config.ConfigError(f"--settings {text!r}: expected ITERATIONS/LS_ITERATIONS, optionally "
+                                 "prefixed by an implementation (jax: or warp:)") from None
+    if impl not in ("", "jax", "warp"):
+        raise config.ConfigError(f"--settings {text!r}: implementation {impl!r} is not one of jax, warp")
+    return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": impl or "jax"}
+
+
+FLOOR_MARGIN = 0.05  # how far under the reference's own noise floor a setting may rank
+
+
+def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top: int, out: str | None,
+                  lifetime: float | None = None, log=print, floor: str | None = None) -> list[dict]:
+    """Fitness of evolved genomes under fast solver settings vs a high-accuracy reference.
+
+    The GA only needs the ranking, so a setting is judged by the Spearman rank correlation of its
+    fitness with the reference's. Chaotic walkers (sq, bt over 60 s) rank differently even between
+    two high-accuracy settings, so with ``floor`` (a second, more accurate setting) the reference's
+    own noise floor, rho(reference, floor), is measured too, and a setting is admissible when its rho
+    is at least that floor minus :data:`FLOOR_MARGIN`; without it, when rho >= 0.9. Reported with
+    the median relative difference.
+    """
+    from scipy import stats
+
+    from ..evolution import evaluator
+
+    for s in [reference, *settings, *([floor] if floor else [])]:  # refuse a malformed setting before any compute
+        parse_setting(s)
+    base, genomes, body = runs.read_populations(exp_dir, top)
+    meta = runtime.versions()
+
+    def fitness(setting: str) -> np.ndarray:
+        over = {**parse_setting(setting), **({"sim.lifetime": lifetime} if lifetime else {})}
+        ev = evaluator.Evaluator([config.resolve(base.to_dict(), over).physics])
+        log(runtime.compiling(f"the {setting} rollout for {len(genomes)} worlds"))
+        t0 = time.perf_counter()
+        o = jax.block_until_ready(ev([jnp.asarray(genomes)[None]], [jnp.asarray(body)[None]]))[0]
+        nonfinite = int(np.asarray(o.nonfinite).sum())
+        log(f"  {setting}: {time.perf_counter() - t0:.1f} s"
+            + (f"; {nonfinite} of {len(genomes)} genomes non-finite (fitness -inf, ranked last)" if nonfinite else ""))
+        return np.asarray(o.fitness)[0]
+
+    ref = fitness(reference)
+    noise = None
+    if floor:
+        noise = float(stats.spearmanr(fitness(floor), ref).statistic)
+        log(f"{base.body.morphology:4s} noise floor: {reference} vs {floor}: spearman {noise:.3f}")
+    need = 0.9 if noise is None else noise - FLOOR_MARGIN
+    records = []
+    for s in settings:
+        f = fitness(s)
+        rho = float(stats.spearmanr(f, ref).statistic)
+        rel = float(np.median(np.abs(f - ref) / np.maximum(np.abs(ref), 1e-3)))
+        identical = float(np.mean(f == ref))
+        rec = {**_stamp(), "device": meta["device"], "jax": meta["jax"], "mujoco": meta["mujoco"],
+               "body": base.body.morphology, "setting": s,
+               "reference": reference, "n_genomes": int(len(f)), "lifetime": lifetime or base.sim.lifetime,
+               "spearman": rho, "median_rel_diff": rel, "identical_fraction": identical,
+               "floor_setting": floor, "floor_spearman": noise, "required_spearman": need, "admissible": rho >= need}
+        records.append(rec)
+        log(f"{base.body.morphology:4s} {s:>6s} vs {reference}: spearman {rho:.3f}  median rel diff {rel:.3f}  "
+            f"identical {identical:.0%}  {'admissible' if rho >= need else 'NOT admissible'} (needs {need:.3f})")
+        _append(out, [rec])
+    return records

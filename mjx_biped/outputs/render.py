@@ -1,0 +1,106 @@
+"""Replay a stored winner in native MuJoCo and draw its gait: a filmstrip PNG and an mp4.
+
+Headless: the first OpenGL back-end that works here, EGL (on a GPU or, through Mesa, a CPU) or OSMesa
+(``MUJOCO_GL``, chosen by :func:`runtime.choose_gl` before MuJoCo is first imported).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import genotype, runtime
+from ..physics import model, native
+from ..storage import runs
+
+
+class RenderError(RuntimeError):
+    """Headless rendering is not available here; the message says what to install or set."""
+
+
+def _renderer(m, height: int, width: int):
+    """A ``mujoco.Renderer``, or a :class:`RenderError` saying which OpenGL back-ends were tried."""
+    import os
+
+    import mujoco
+
+    if os.environ.get("MUJOCO_GL") == "disable":
+        raise RenderError(f"render: {runtime.gl_note()}")
+    try:
+        return mujoco.Renderer(m, height=height, width=width)
+    except (mujoco.FatalError, RuntimeError, AttributeError, ImportError) as e:
+        raise RenderError(f"render: no OpenGL context with MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')} "
+                          f"({e}); {runtime.gl_note()}; set MUJOCO_GL to another back-end ({', '.join(runtime.GL_BACKENDS)}) "
+                          f"or {runtime.GL_INSTALL}") from e
+
+
+@dataclass(frozen=True)
+class Rendered:
+    filmstrip: Path
+    video: Path | None
+    replayed_fitness: float
+    stored_fitness: float
+
+
+def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: int = 480, height: int = 352,
+           fps: int = 30, video: bool = True, out_dir: str | Path | None = None, log=print) -> Rendered:
+    """Filmstrip of ``frames`` snapshots over the first ``seconds`` s, and a video of them."""
+
+    run = Path(run_dir)
+    out = Path(out_dir or run)
+    cfg, winner = runs.read_run(run)
+    out.mkdir(parents=True, exist_ok=True)
+    leg = winner["body"][genotype.LEG_MULTIPLIER] if cfg.body.leg_gene else None
+    m, idx = model.build(cfg, leg, run=int(winner.get("run", 0)))  # on rough ground: the run's own terrain
+    genome = np.asarray(winner["genome"], np.float32)
+    full = native.replay(m, idx, cfg, genome)
+    n_steps = min(int(round(seconds / cfg.sim.timestep)), cfg.n_steps)
+    every = max(1, int(round(1.0 / (fps * cfg.sim.timestep))))
+    strip_at = set(np.linspace(0, n_steps - 1, frames).round().astype(int).tolist())
+    renderer = _renderer(m, height, width)
+    log(runtime.gl_note())
+    strip, clip = [], []
+
+    def grab(mm, dd, t):
+        if t % every == 0 or t in strip_at:
+            renderer.update_scene(dd, camera="side")
+            img = renderer.render().copy()
+            if t % every == 0:
+                clip.append(img)
+            if t in strip_at:
+                strip.append(img)
+
+    native.replay(m, idx, cfg, genome, n_steps=n_steps, stop_on_done=False, frame_callback=grab)
+    renderer.close()
+    import imageio.v3 as iio
+
+    film = out / "filmstrip.png"
+    iio.imwrite(film, np.concatenate(strip, axis=1))
+    vid = None
+    if video:
+        vid = out / "gait.mp4"
+        with warnings.catch_warnings():
+            # imageio-ffmpeg starts ffmpeg with subprocess (fork + exec): the child execs at once and runs
+            # no JAX code, so the deadlock JAX's os.fork() warning is about cannot happen here.
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+            iio.imwrite(vid, np.stack(clip), fps=int(round(1.0 / (every * cfg.sim.timestep))), codec="libx264")
+    stored = float(winner["fitness"])
+    log(f"replayed fitness {full.fitness:.3f} (native MuJoCo, float64) vs stored {stored:.3f} (MJX, float32)"
+        + (f"; fell after {full.steps * cfg.sim.timestep:.2f} s" if full.fell else ""))
+    if full.nonfinite or not np.isfinite(stored):
+        which = "the native replay" if full.nonfinite else "the stored MJX episode"
+        log(f"note: {which} reached a non-finite state (the simulation diverged"
+            + (f" after {full.steps * cfg.sim.timestep:.2f} s" if full.nonfinite else "") + "): the fitnesses "
+            "are not comparable; the filmstrip shows the native replay")
+    elif abs(full.fitness - stored) > max(0.5, 0.1 * abs(stored)):
+        log("note: the replay differs from the stored fitness by more than 10 %. That is expected for long "
+            "lifetimes: the gaits are chaotic, so float64 vs float32 rounding grows into a neighbouring "
+            "trajectory within seconds (the engines agree to float rounding over the first second, tests/); "
+            "the filmstrip shows the native replay")
+    else:
+        log("the replay agrees with the stored fitness (within 10 %: float64 vs float32 rounding)")
+    log(f"wrote {film}" + (f" and {vid}" if vid else ""))
+    return Rendered(film, vid, full.fitness, stored)

@@ -1,0 +1,167 @@
+"""Score given genomes: ``mjx-biped score GENOMES --body sq|bt|def [--leg L] [--lifetime S] [--engine mjx|native]``.
+
+For walkers that come from elsewhere (the original program, another run, a paper's appendix) and for
+the physics-fidelity check (results/fidelity/). GENOMES is a text file with one genome per line
+(whitespace-separated numbers: the ODE harness's input format; ``#`` starts a comment), a ``.npy``
+array (G genes, or N x G) or a ``.json`` list (of genomes, or one genome). Genes are in the
+project's layout, which is the original's: 19 weights per controller, the last one its mutation rate.
+As the GA (and the original program) does before every evaluation, a mutation rate <= 0 is set to
+``ga.sigma_floor``. One CSV row per genome: index, fitness, fell, steps, foot_share (the fraction
+of steps lived with a foot on the floor).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from .. import config, genotype
+from ..config import ConfigError, ExperimentConfig
+
+ENGINES = ("mjx", "native")
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Per-genome results of :func:`score`."""
+
+    fitness: np.ndarray
+    fell: np.ndarray
+    nonfinite: np.ndarray
+    steps: np.ndarray
+    foot_share: np.ndarray
+    seconds: float  # wall time of the evaluation
+
+
+def _text_rows(path: Path) -> list[list[float]]:
+    rows = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        try:
+            rows.append([float(v) for v in line.replace(",", " ").split()])
+        except ValueError as e:
+            raise ConfigError(f"GENOMES {str(path)!r} line {n}: not a number ({e})") from None
+    return rows
+
+
+def load_genomes(path: str | Path, genes: int) -> np.ndarray:
+    """(N, genes) float32 genomes from a text, ``.npy`` or ``.json`` file; every problem is a
+    :class:`ConfigError` naming the file (and line or row) before anything is computed."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"GENOMES {str(p)!r}: file not found")
+    try:
+        if p.suffix == ".npy":
+            a = np.load(p, allow_pickle=False)
+            if a.dtype.kind not in "fiu":
+                raise ConfigError(f"GENOMES {str(p)!r}: expected a numeric array, got dtype {a.dtype}")
+            rows = np.atleast_2d(a)
+            if rows.ndim != 2:
+                raise ConfigError(f"GENOMES {str(p)!r}: expected a 1-D or 2-D array, got shape {a.shape}")
+        elif p.suffix == ".json":
+            data = json.loads(p.read_text())
+            if isinstance(data, list) and data and all(isinstance(v, (int, float)) for v in data):
+                data = [data]
+            if not isinstance(data, list) or not all(isinstance(r, list) for r in data):
+                raise ConfigError(f"GENOMES {str(p)!r}: expected a JSON list of genomes (lists of numbers)")
+            for i, r in enumerate(data):
+                if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r):
+                    raise ConfigError(f"GENOMES {str(p)!r} genome {i}: not a list of numbers")
+            rows = data
+        else:
+            rows = _text_rows(p)
+    except (ValueError, UnicodeDecodeError, OSError) as e:
+        raise ConfigError(f"GENOMES {str(p)!r}: cannot read it ({e})") from None
+    if len(rows) == 0:
+        raise ConfigError(f"GENOMES {str(p)!r}: no genomes in the file")
+    for i, r in enumerate(rows):
+        if len(r) != genes:
+            where = f"line {_line_of(p, i)}" if p.suffix not in (".npy", ".json") else f"genome {i}"
+            raise ConfigError(f"GENOMES {str(p)!r} {where}: {len(r)} numbers, expected {genes} per genome")
+    g = np.asarray(rows, np.float64)
+    bad = np.flatnonzero(~np.all(np.isfinite(g), axis=1))
+    if bad.size:
+        raise ConfigError(f"GENOMES {str(p)!r} genome {int(bad[0])}: non-finite gene")
+    return g.astype(np.float32)
+
+
+def _line_of(path: Path, row: int) -> int:
+    """The 1-based line number of the row-th genome of a text file."""
+    k = -1
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if line.split("#", 1)[0].strip():
+            k += 1
+            if k == row:
+                return n
+    return row + 1
+
+
+def _repaired(genomes: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
+    """Mutation rates <= 0 set to the floor, as before every evaluation in the GA (:func:`ga.repair`)."""
+    import jax.numpy as jnp
+
+    from ..evolution import ga
+
+    legs = jnp.ones(genomes.shape[:-1] + (2,), jnp.float32)  # the body is fixed here: only the genomes count
+    return np.asarray(ga.repair(jnp.asarray(genomes), legs, cfg.ga, genotype.layout_of(cfg))[0])
+
+
+def score(cfg: ExperimentConfig, genomes: np.ndarray, engine: str = "mjx") -> Scores:
+    """Episodes of ``genomes`` (N, G) on ``cfg``'s body and physics, in one batch of N worlds."""
+    if engine not in ENGINES:
+        raise ConfigError(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
+    g = _repaired(np.asarray(genomes, np.float32), cfg)
+    t0 = time.perf_counter()
+    if engine == "mjx":
+        import jax.numpy as jnp
+
+        from ..evolution import evaluator
+
+        out = evaluator.make_evaluator(cfg)([jnp.asarray(g[None])], [None])[0]
+        res = {k: np.asarray(getattr(out, k))[0] for k in ("fitness", "fell", "nonfinite", "steps", "foot_steps")}
+    else:
+        from ..physics import model, native
+
+        m, idx = model.build(cfg)
+        ep, _ = native.evaluate(m, idx, cfg, g)
+        res = {k: np.asarray(getattr(ep, k)) for k in ("fitness", "fell", "nonfinite", "steps", "foot_steps")}
+    steps = res["steps"].astype(np.int64)
+    return Scores(res["fitness"].astype(np.float64), res["fell"].astype(bool), res["nonfinite"].astype(bool),
+                  steps, res["foot_steps"] / np.maximum(steps, 1), time.perf_counter() - t0)
+
+
+def write_csv(out: str | Path | IO[str], s: Scores) -> None:
+    """One row per genome (index, fitness, fell, steps, foot_share) to a path or an open text file."""
+    if isinstance(out, (str, Path)):
+        with open(out, "w", newline="") as f:
+            return write_csv(f, s)
+    w = csv.writer(out)
+    w.writerow(["index", "fitness", "fell", "steps", "foot_share"])
+    for i in range(len(s.fitness)):
+        w.writerow([i, f"{s.fitness[i]:.9g}", int(s.fell[i]), int(s.steps[i]), f"{s.foot_share[i]:.6f}"])
+
+
+def summary(s: Scores, cfg: ExperimentConfig, engine: str) -> str:
+    f = s.fitness[np.isfinite(s.fitness)]
+    stats = (f"median {np.median(f):.3f} m, mean {np.mean(f):.3f} m, best {np.max(f):.3f} m" if f.size
+             else "no finite fitness")
+    return (f"{len(s.fitness)} genomes on {cfg.body.morphology} (legs x{cfg.body.leg_multiplier:g}), "
+            f"{cfg.sim.lifetime:g} s, {engine} ({cfg.sim.friction_model}, joints {cfg.body.joint_compliance}): "
+            f"{stats}; fell {int(s.fell.sum())}, non-finite {int(s.nonfinite.sum())}, "
+            f"foot on the floor {100 * float(np.mean(s.foot_share)):.1f} % of steps; {s.seconds:.1f} s")
+
+
+def check_args(leg: float | None, lifetime: float | None) -> None:
+    """The flags' ranges, named as the user typed them."""
+    if leg is not None:
+        config.check("body.leg_multiplier", leg, "--leg")
+    if lifetime is not None:
+        config.check("sim.lifetime", lifetime, "--lifetime")

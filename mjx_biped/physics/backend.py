@@ -1,0 +1,198 @@
+"""The physics backend: which MJX implementation runs a config here, and everything that differs
+between them.
+
+``sim.impl = "auto"`` (the default) resolves here, once per evaluator: MJX-Warp on one NVIDIA GPU
+when warp-lang is installed and the config supports Warp (flat ground), MJX-JAX otherwise. The
+experiment's saved config keeps "auto"; the implementation used is in each run's config.json
+(``impl``) and in the progress header.
+
+:class:`Physics` holds the rest: model and data placement, the position stage and the rest of
+the step (``sim.step`` fused or separate; Warp always steps whole), where the foot contacts are
+read, Warp's buffer capacities and overflow counters, and the one-device rule. Nothing else in
+the package branches on ``sim.impl`` or touches MJX's private ``_impl`` fields.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from .. import runtime
+from ..config import ConfigError, ExperimentConfig
+
+NAMES = {"jax": "MJX-JAX", "warp": "MJX-Warp"}
+
+
+def warp_installed() -> bool:
+    from mujoco.mjx import warp as mjx_warp
+
+    return bool(mjx_warp.WARP_INSTALLED)
+
+
+def resolve_impl(cfg: ExperimentConfig) -> str:
+    """The concrete implementation ("jax" or "warp") for ``cfg.sim.impl`` on this process's devices."""
+    if cfg.sim.impl != "auto":
+        return cfg.sim.impl
+    nvidia = jax.default_backend() == "gpu" and "nvidia" in jax.devices()[0].device_kind.lower()
+    # sim.dampers = "solver" changes the armature every step: tested on MJX-JAX (and native) only.
+    if nvidia and jax.device_count() == 1 and not cfg.sim.rough and cfg.sim.dampers != "solver" and warp_installed():
+        return "warp"
+    return "jax"
+
+
+def concrete(cfg: ExperimentConfig) -> ExperimentConfig:
+    """``cfg`` with ``sim.impl`` resolved."""
+    impl = resolve_impl(cfg)
+    return cfg if impl == cfg.sim.impl else dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, impl=impl))
+
+
+def put_model(m: Any, impl: str) -> mjx.Model:
+    """``mjx.put_model`` for a concrete ``sim.impl``; a missing warp-lang is reported as a config error."""
+    if impl == "warp":
+        if not warp_installed():
+            why = runtime.warp_missing()
+            raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]')"
+                              + (f", which MJX could not import here ({why})" if why else "")
+                              + "; allowed without it: 'jax', 'auto'")
+        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+        mx = mjx.put_model(m, impl=impl, device=local_device())
+        # A solver that stops at its iteration limit is the fixed-cost setting we chose (as in MJX-JAX,
+        # which is silent about it); buffer overflows still warn.
+        quiet = int(mx.opt._impl.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        return mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=quiet)))
+    if impl != "jax":
+        raise ValueError(f"put_model: resolve sim.impl {impl!r} first (backend.concrete)")
+    return mjx.put_model(m, impl=impl, device=local_device())
+
+
+def make_data(m: Any) -> mjx.Data:
+    """One world's MJX-JAX ``mjx.Data`` on this process's first device."""
+    return mjx.make_data(m, impl="jax", device=local_device())
+
+
+def local_device() -> jax.Device:
+    """This process's first device. MJX's default, ``jax.devices()[0]``, belongs to process 0 in a
+    multi-host run, where the other processes cannot address it."""
+    return jax.local_devices()[0]
+
+
+def check_devices(impl: str, n_devices: int) -> None:
+    """MJX-Warp runs on one device (its contact buffer is shared by the worlds of one call)."""
+    if impl == "warp" and n_devices > 1:
+        raise ConfigError(f"sim.impl: 'warp' runs on one device (found {n_devices}); allowed on several: 'jax'")
+
+
+def warp_capacity(mj_model: Any) -> tuple[int, int]:
+    """(contacts, constraint rows) per world for MJX-Warp's buffers: twice what MJX-JAX allocates
+    statically for the same model (the maxima of its collision functions), so nothing overflows."""
+    d = make_data(mj_model)
+    return 2 * int(d._impl.contact.dist.shape[0]), 2 * int(d._impl.efc_J.shape[0])
+
+
+def _rest_of_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """``mjx.step`` after its position stage (``mjx.fwd_position``): velocity, actuation,
+    acceleration, constraint solve and the integration (implicitfast, or Euler with
+    ``sim.dampers = "solver"``), as ``mjx.forward`` + ``mjx.step``."""
+    d = mjx.sensor_pos(m, d)
+    d = mjx.fwd_velocity(m, d)
+    d = mjx.sensor_vel(m, d)
+    d = mjx.fwd_actuation(m, d)
+    d = mjx.fwd_acceleration(m, d)
+    if d._impl.efc_J.size == 0:
+        d = d.replace(qacc=d.qacc_smooth)
+    else:
+        d = mjx.sensor_acc(m, mjx.solve(m, d))
+    return mjx.euler(m, d) if m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER else mjx.implicit(m, d)
+
+
+@dataclass(frozen=True)
+class Physics:
+    """How one world's step is computed by a concrete implementation (see :func:`of`).
+
+    A step is :meth:`position` (kinematics at q_t, which the controller reads), then
+    :meth:`finish` (the rest of the step). ``fused`` (``sim.step = "fused"``, MJX-JAX only) runs
+    MJX's whole position stage (kinematics, collisions, constraints) once and finishes from there;
+    otherwise the kinematics are computed for the controller and ``mjx.step`` computes them again.
+    """
+
+    impl: str        # "jax" | "warp"
+    fused: bool
+    slip: bool       # the ODE slip force is applied at q_t (sim.slip_force), which needs com_pos there
+    remass: bool = False  # the controller changes the armature each step (sim.dampers = "solver")
+
+    @property
+    def contacts_per_world(self) -> bool:
+        """Whether each world's contacts can be read after its step (MJX-Warp keeps one buffer for
+        all worlds, so the feet are read geometrically instead: rollout.feet_touching)."""
+        return self.impl == "jax"
+
+    def position(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        if self.fused:
+            return mjx.fwd_position(m, d)
+        d = mjx.kinematics(m, d)
+        return mjx.com_pos(m, d) if self.slip else d
+
+    def finish(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """The rest of the step with ``m`` (the step's actuator gains and, with ``remass``, armature:
+        the fused position stage's mass matrix is then rebuilt and factorised with it)."""
+        if not self.fused:
+            return mjx.step(m, d)
+        if self.remass:
+            d = mjx.factor_m(m, mjx.tendon_armature(m, mjx.crb(m, d)))
+        return _rest_of_step(m, d)
+
+    def foot_contacts(self, d: mjx.Data, foot_geoms: jax.Array) -> jax.Array:
+        """(2,) bool: any penetrating floor contact of foot L / R's geoms ``foot_geoms`` (2, K), read
+        from a world's contacts after its step (it collided at q_t); MJX-JAX only."""
+        c = d._impl.contact
+        active = c.dist < 0.0
+        hit = jnp.any((c.geom[:, 0, None, None] == foot_geoms) | (c.geom[:, 1, None, None] == foot_geoms), axis=-1)
+        return jnp.any(active[:, None] & hit, axis=0)
+
+    def data_batcher(self, mj_model: Any = None) -> Callable[[mjx.Data, int], mjx.Data]:
+        """``batch(data0, n)``: ``n`` copies of one world's initial data, for use inside jit.
+
+        MJX-Warp data is allocated under ``vmap`` from the compiled ``mj_model`` (one contact buffer
+        serves all worlds); its start state (qpos, qvel) is taken from ``data0``.
+        """
+        def broadcast(x, n):
+            return jnp.broadcast_to(x, (n,) + jnp.shape(x))
+
+        if self.impl == "jax":
+            return lambda data0, n: jax.tree.map(lambda x: broadcast(x, n), data0)
+        if mj_model is None:
+            raise ValueError("sim.impl = 'warp' needs the compiled MjModel (mj_model=...)")
+        ncon, nefc = warp_capacity(mj_model)
+
+        def batch(data0: mjx.Data, n: int) -> mjx.Data:
+            d = jax.vmap(lambda _: mjx.make_data(mj_model, impl="warp", naconmax=n * ncon, njmax=nefc))(jnp.arange(n))
+            return d.replace(qpos=broadcast(data0.qpos, n).astype(d.qpos.dtype),
+                             qvel=broadcast(data0.qvel, n).astype(d.qvel.dtype))
+
+        return batch
+
+    def overflowed(self, d: mjx.Data) -> jax.Array:
+        """Whether a batch's shared buffers overflowed this step: Warp's per-world overflow bitmask
+        (broadphase, narrowphase, constraint rows, ...; the solver's iteration limits are not buffer
+        overflows) or its counters past their capacity; always False with MJX-JAX's static buffers."""
+        if self.impl != "warp":
+            return jnp.array(False)
+        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+        buffers = sum(int(f) for f in OverflowType) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        return (jnp.any((d._impl.overflow & buffers) != 0) | jnp.any(d._impl.nacon > d._impl.naconmax)
+                | jnp.any(d._impl.nefc > d._impl.njmax))
+
+
+def of(cfg: Any) -> Physics:
+    """The physics backend of a config (or physics spec) on this machine (``sim.impl`` resolved)."""
+    impl = resolve_impl(cfg)
+    return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force,
+                   remass=cfg.sim.dampers == "solver")

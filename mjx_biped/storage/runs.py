@@ -1,0 +1,256 @@
+"""Reading stored experiment directories (no JAX): configs, summaries, curves, winners, populations.
+
+The one reader of what :mod:`mjx_biped.storage.store` writes (the directory layout is in its docstring):
+the preloaded conditions, ``render``, ``evaluate``, ``bench-physics``, the analysis and the CLI
+all read experiments through here.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ConfigError, ExperimentConfig, from_dict
+from ..genotype import layout_of
+
+# File names of an experiment directory (mjx_biped.storage.store writes them).
+SUMMARY, CONFIG, CHECKPOINT = "summary.json", "config.json", "checkpoint.npz"
+# The checkpoint before the last one: a new checkpoint moves the last one here, so a damaged
+# checkpoint.npz (a full disk, a flipped bit) costs a few generations, not the run.
+CHECKPOINT_PREV = "checkpoint.prev.npz"
+CHECKPOINTS = (CHECKPOINT, CHECKPOINT_PREV)  # newest first: the order --resume tries them in
+CHECKPOINT_DAMAGED = "checkpoint.damaged.npz"  # a damaged last checkpoint, set aside (kept for a look) on resume
+LOCK = ".lock"  # held (flock) by the one process writing to an experiment directory; holds its pid
+CURVE, POPULATION, WINNER = "curve.csv", "population.npz", "winner.json"
+FALL_RATE = "fall_rate.json"
+CURVE_COLUMNS = ("generation", "best", "mean", "median", "worst", "fell", "nonfinite", "mean_steps")
+
+
+def run_dir(exp_dir: str | Path, r: int) -> Path:
+    """The directory of run ``r`` of an experiment."""
+    return Path(exp_dir) / f"run_{r:03d}"
+
+
+def is_experiment(exp_dir: str | Path) -> bool:
+    """Whether ``exp_dir`` is an experiment directory (it has the config it was run with)."""
+    return (Path(exp_dir) / CONFIG).is_file()
+
+
+def holds_experiment(exp_dir: str | Path) -> bool:
+    """Whether ``exp_dir`` already holds an experiment (finished or not)."""
+    return any((Path(exp_dir) / f).exists() for f in (SUMMARY, *CHECKPOINTS))
+
+
+def has_checkpoint(exp_dir: str | Path) -> bool:
+    """Whether ``exp_dir`` holds a checkpoint to resume from (the last or the one before)."""
+    return any((Path(exp_dir) / f).is_file() for f in CHECKPOINTS)
+
+
+def is_finished_run(d: str | Path) -> bool:
+    """Whether ``d`` is a run directory with a winner (and the config that made it)."""
+    return (Path(d) / WINNER).is_file() and (Path(d) / CONFIG).is_file()
+
+
+def finished_runs(path: str | Path) -> list[Path]:
+    """The finished run directories of an experiment, or ``[path]`` if it is one itself."""
+    path = Path(path)
+    if is_finished_run(path):
+        return [path]
+    return sorted(p for p in path.glob("run_*") if is_finished_run(p))
+
+
+def read_config(exp_dir: str | Path) -> ExperimentConfig:
+    """The resolved config an experiment was run with (its config.json)."""
+    p = Path(exp_dir) / CONFIG
+    try:
+        return from_dict(json.loads(p.read_text()))
+    except (OSError, json.JSONDecodeError, ConfigError) as e:
+        raise RunsError(f"{p}: missing or unreadable ({e})") from e
+
+
+def read_run(d: str | Path) -> tuple[ExperimentConfig, dict]:
+    """(config, winner record) of a finished run directory, both checked (:func:`read_winner`)."""
+    d = Path(d)
+    try:
+        cfg = from_dict(json.loads((d / CONFIG).read_text())["config"])
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
+        raise RunsError(f"{d / CONFIG}: not a readable run config ({e})") from e
+    return cfg, read_winner(d / WINNER, layout_of(cfg).genome_size)
+
+
+def _number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def read_winner(p: str | Path, genes: int) -> dict:
+    """A winner record (run, fitness, generation, genome of ``genes`` genes, leg genotype), checked;
+    :class:`RunsError` naming the file for anything a simulation of it would trip over."""
+    try:
+        w = json.loads(Path(p).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RunsError(f"{p}: missing or unreadable ({e})") from e
+    if not isinstance(w, dict) or not _number(w.get("fitness")) or math.isnan(w["fitness"]):
+        raise RunsError(f"{p}: not a winner record (a fitness, genome and body)")
+    genome, body = w.get("genome"), w.get("body")
+    if not isinstance(genome, list) or not all(_number(v) for v in genome):
+        raise RunsError(f"{p}: its genome is not a list of numbers")
+    if len(genome) != genes:
+        raise RunsError(f"{p}: genome has {len(genome)} genes, expected {genes}")
+    bad = next((i for i, v in enumerate(genome) if not math.isfinite(v)), None)
+    if bad is not None:
+        raise RunsError(f"{p}: gene {bad} of its genome is {genome[bad]} (every gene must be finite)")
+    if not (isinstance(body, list) and len(body) == 2 and all(_number(v) and math.isfinite(v) for v in body)):
+        raise RunsError(f"{p}: its body is not the leg genotype (two finite numbers)")
+    return w
+
+
+def read_populations(exp_dir: str | Path, top: int) -> tuple[ExperimentConfig, np.ndarray, np.ndarray]:
+    """The config, and the ``top`` best genomes and body genes of every run's final population."""
+    cfg = read_config(exp_dir)
+    genes = layout_of(cfg).genome_size
+    g, b = [], []
+    for r in range(cfg.runs):
+        p = run_dir(exp_dir, r) / POPULATION
+        try:
+            with np.load(p, allow_pickle=False) as pop:
+                genomes, body, fitness = (np.asarray(pop[k]) for k in ("genomes", "body", "fitness"))
+        except Exception as e:  # a damaged archive raises what its damage provokes (BadZipFile, zlib.error, ...)
+            raise RunsError(f"{p}: missing or unreadable ({type(e).__name__}: {e})") from e
+        n = len(genomes)
+        if genomes.shape != (n, genes) or body.shape != (n, 2) or fitness.shape != (n,) or not n:
+            raise RunsError(f"{p}: arrays of shapes genomes {genomes.shape}, body {body.shape}, fitness "
+                            f"{fitness.shape}; expected (P, {genes}), (P, 2), (P,)")
+        if {genomes.dtype.kind, body.dtype.kind} != {"f"} or not (np.isfinite(genomes).all() and np.isfinite(body).all()):
+            raise RunsError(f"{p}: non-finite or non-numeric genes")
+        g.append(genomes[:top])
+        b.append(body[:top])
+    return cfg, np.concatenate(g), np.concatenate(b)
+
+
+def read_fall_rates(exp_dir: str | Path) -> np.ndarray:
+    """The fall rates ``evaluate`` stored for the runs of an experiment (those it has; a run whose every
+    trial was non-finite has none)."""
+    rates = []
+    for f in sorted(Path(exp_dir).glob(f"run_*/{FALL_RATE}")):
+        try:
+            rate = json.loads(f.read_text())["fall_rate"]
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as e:
+            raise RunsError(f"{f}: missing or unreadable ({e!r})") from e
+        if rate is not None and not (_number(rate) and 0 <= rate <= 1):
+            raise RunsError(f"{f}: fall_rate {rate!r} is not a fraction in [0, 1]")
+        if rate is not None:
+            rates.append(rate)
+    return np.array(rates, float)
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is corrupt, foreign, or belongs to another config."""
+
+
+class DamagedCheckpoint(CheckpointError):
+    """A checkpoint file is truncated or corrupt (not: it belongs to another config); --resume falls back
+    to the one before it."""
+
+
+class RunsError(ValueError):
+    """A stored experiment is missing, incomplete or unreadable; the message says which."""
+
+
+class StorageError(RunsError):
+    """A file could not be written (no space left, a file-size limit); the message names it and what was kept.
+
+    ``resumable``: a checkpoint was kept that a resume continues from.
+    """
+
+    def __init__(self, message: str, resumable: bool = False):
+        super().__init__(message)
+        self.resumable = resumable
+
+
+def read_summary(exp_dir: str | Path) -> dict:
+    p = Path(exp_dir) / SUMMARY
+    if not p.is_file():
+        raise RunsError(f"{exp_dir}: no summary.json (not an mjx_biped experiment directory)")
+    try:
+        s = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RunsError(f"{p}: unreadable ({e})") from e
+    if not isinstance(s, dict):
+        raise RunsError(f"{p}: unreadable (not a JSON object)")
+    rows, target = s.get("runs"), s.get("generations_target")
+    if not (isinstance(rows, list) and all(isinstance(r, dict) and _count(r.get("run")) and _count(r.get("generations"))
+                                           for r in rows)):
+        raise RunsError(f"{p}: lacks the runs (a list of records with run and generations)")
+    if not (isinstance(s.get("complete", False), bool) and (target is None or _count(target))):
+        raise RunsError(f"{p}: lacks a true/false complete or a generations_target count")
+    return s
+
+
+def _count(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+
+def progress(exp_dir: str | Path) -> tuple[int, int]:
+    """(last generation evaluated, generations target) of an experiment, finished or not."""
+    s = read_summary(exp_dir)
+    try:
+        return max((r["generations"] for r in s["runs"]), default=0), int(s["generations_target"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise RunsError(f"{exp_dir}: summary.json lacks runs/generations ({e})") from e
+
+
+def layout(exp_dir: str | Path):
+    """The experiment's :class:`~mjx_biped.genotype.Layout`, from its config.json (the paper's if it has none)."""
+    from ..genotype import Layout
+
+    return layout_of(read_config(exp_dir)) if is_experiment(exp_dir) else Layout()
+
+
+def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
+    """Winner records (genome, body, fitness, ...) of a finished experiment, run by run."""
+    s = read_summary(exp_dir)
+    if not s.get("complete"):
+        gen, target = progress(exp_dir)
+        raise RunsError(f"{exp_dir}: experiment is not finished (generation {gen} of {target})")
+    runs = summary_runs(exp_dir, s)
+    if n_runs is not None and len(runs) < n_runs:
+        raise RunsError(f"{exp_dir}: has {len(runs)} runs, {n_runs} needed (one winner per run)")
+    expected = layout(exp_dir).genome_size
+    return [read_winner(run_dir(exp_dir, r["run"]) / WINNER, expected) for r in runs[:n_runs]]
+
+
+def summary_runs(exp_dir: str | Path, s: dict | None = None) -> list[dict]:
+    """The per-run records of an experiment's summary.json, in run order (RunsError if it has none)."""
+    s = read_summary(exp_dir) if s is None else s
+    try:
+        return sorted(s["runs"], key=lambda r: int(r["run"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise RunsError(f"{Path(exp_dir) / SUMMARY}: lacks the runs ({e!r})") from e
+
+
+def read_curve(p: str | Path) -> list[float]:
+    """The best-of-generation column of one run's curve.csv (RunsError naming the file if it cannot be read)."""
+    try:
+        with open(p) as f:
+            rows = [(int(row["generation"]), float(row["best"])) for row in csv.DictReader(f)]
+    except (OSError, KeyError, TypeError, ValueError, csv.Error) as e:
+        raise RunsError(f"{p}: missing or unreadable ({e!r})") from e
+    if not rows:
+        raise RunsError(f"{p}: no generations (empty or header only)")
+    if [g for g, _ in rows] != list(range(len(rows))):
+        raise RunsError(f"{p}: its generations are not 0, 1, 2, ... in order")
+    return [b for _, b in rows]
+
+
+def read_curves(exp_dir: str | Path) -> np.ndarray:
+    """(runs, generations+1) best-of-generation fitness of every run."""
+    rows = summary_runs(exp_dir)
+    if not rows:
+        raise RunsError(f"{Path(exp_dir) / SUMMARY}: lists no runs")
+    curves = [read_curve(run_dir(exp_dir, r["run"]) / CURVE) for r in rows]
+    n = min(len(c) for c in curves)
+    return np.array([c[:n] for c in curves])

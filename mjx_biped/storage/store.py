@@ -1,0 +1,179 @@
+"""The on-disk format of an experiment: every file the GA loop writes, written atomically.
+
+Layout of an experiment directory::
+
+    DIR/summary.json            condition, preset, seed, per run: run, winner_fitness, generations
+    DIR/config.json             the resolved config (every field)
+    DIR/checkpoint.npz          GA state + curves (+ the elites' outcomes, a sha256), the resume point
+    DIR/checkpoint.prev.npz     the checkpoint before it (--resume falls back to it if the last is damaged)
+    DIR/checkpoint.damaged.npz  a damaged last checkpoint, set aside by the resume that fell back
+    DIR/.lock                   flock of the process writing to DIR (its pid)
+    DIR/run_000/config.json     resolved config, versions and device of this run
+    DIR/run_000/curve.csv       one row per evaluated generation from 0 (:data:`CURVE_COLUMNS`)
+    DIR/run_000/population.npz  final population (genomes, body genes, fitness)
+    DIR/run_000/winner.json     the winner's genotypes and fitness
+
+The reading side, free of JAX, is :mod:`mjx_biped.storage.runs`; file names live there.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import fcntl
+import hashlib
+import io
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from ..physics import rollout
+from . import runs
+from .runs import CURVE_COLUMNS, CheckpointError, DamagedCheckpoint  # noqa: F401 (raised here, defined with the reader)
+
+# Format 1 gained a "checksum" member (sha256 of the other members); checkpoints without one still load.
+CHECKPOINT_FORMAT = "mjx_biped.checkpoint/1"
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def make_dir(path: Path) -> None:
+    """``mkdir -p``, on process 0 only: in a multi-host run the other processes write nothing."""
+    if jax.process_index() == 0:
+        path.mkdir(parents=True, exist_ok=True)
+
+
+def atomic_write(path: Path, data: bytes, keep: Path | None = None) -> None:
+    """Write ``path`` whole or not at all; ``keep``: first move the file it replaces there.
+
+    A crash between the two moves leaves ``keep`` alone (the reader falls back to it).
+    Raises :class:`~mjx_biped.storage.runs.StorageError` where the file system refuses (no space left, a
+    file-size limit): the last complete file stays (``path``, or ``keep`` after a failed second move).
+    """
+    if jax.process_index() != 0:  # multi-host: every process computes the same; one writes
+        return
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        if keep is not None and path.exists():
+            os.replace(path, keep)
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise runs.StorageError(f"{path}: cannot be written ({e.strerror or e})") from e
+
+
+@contextlib.contextmanager
+def lock(out_dir: Path):
+    """Hold ``out_dir``'s lock file for the block: one process writes to an experiment directory.
+
+    Two at once would overwrite each other's files (and race on their temporary files); the second
+    is refused naming the first one's pid. The lock ends with the process, however it ends.
+    """
+    if jax.process_index() != 0:
+        yield
+        return
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / runs.LOCK, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            pid = f.read().strip() or "unknown"
+            raise runs.RunsError(f"--out {out_dir}: another mjx-biped process is writing to it (pid {pid})") from None
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def write_json(path: Path, obj: Any) -> None:
+    atomic_write(path, (json.dumps(obj, indent=2, allow_nan=True) + "\n").encode())
+
+
+def curve_rows(gen: int, out: rollout.Outcome) -> np.ndarray:
+    """(R, len(CURVE_COLUMNS)) statistics of one evaluated generation, per run."""
+    f = np.asarray(out.fitness, np.float64)
+    fin = np.where(np.isfinite(f), f, np.nan)
+    with np.errstate(all="ignore"):
+        rows = np.stack([
+            np.full(f.shape[0], gen, np.float64),
+            np.nanmax(fin, axis=1), np.nanmean(fin, axis=1), np.nanmedian(fin, axis=1), np.nanmin(fin, axis=1),
+            np.asarray(out.fell).sum(1), np.asarray(out.nonfinite).sum(1), np.asarray(out.steps).mean(1),
+        ], axis=1)
+    return rows
+
+
+def _checksum(arrays: dict[str, np.ndarray]) -> str:
+    """sha256 of the members (names, dtypes, shapes, bytes): a damaged checkpoint that still unzips."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def write_checkpoint(path: Path, arrays: dict[str, np.ndarray], keep: Path) -> None:
+    """Write a checkpoint archive of ``arrays``, with its format and their sha256, atomically (the file it
+    replaces moved to ``keep``). What the arrays hold is the GA loop's (:mod:`mjx_biped.evolution.checkpoint`)."""
+    arrays = {"format": np.array(CHECKPOINT_FORMAT), **arrays}
+    buf = io.BytesIO()
+    np.savez(buf, checksum=np.array(_checksum(arrays)), **arrays)
+    atomic_write(path, buf.getvalue(), keep=keep)
+
+
+def damage(e: BaseException) -> str:
+    """What is wrong with a damaged archive, in words (never numpy's hint to unpickle a file)."""
+    text = str(e)
+    if "pickle" in text:
+        return "an array header is damaged"
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def read_checkpoint(path: Path) -> dict[str, np.ndarray]:
+    """Every member of a checkpoint, read and checked whole; raises :class:`DamagedCheckpoint`."""
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(len(_ZIP_MAGIC))
+    except OSError as e:
+        raise DamagedCheckpoint(f"{path}: not a readable mjx_biped checkpoint ({damage(e)})") from e
+    if magic != _ZIP_MAGIC:
+        raise DamagedCheckpoint(f"{path}: not a readable mjx_biped checkpoint (not an .npz archive)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: np.array(z[k]) for k in z.files}
+    except Exception as e:  # a damaged archive raises what its damage provokes: BadZipFile, zlib.error, ...
+        raise DamagedCheckpoint(f"{path}: not a readable mjx_biped checkpoint ({damage(e)})") from e
+    if "format" not in arrays:
+        raise DamagedCheckpoint(f"{path}: not a readable mjx_biped checkpoint (no format member)")
+    fmt = str(arrays["format"])
+    if fmt != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: format {fmt!r}, expected {CHECKPOINT_FORMAT!r}")
+    stored = arrays.pop("checksum", None)
+    if stored is not None and str(stored) != _checksum(arrays):
+        raise DamagedCheckpoint(f"{path}: damaged (its sha256 checksum does not match its contents)")
+    return arrays
+
+
+def write_curves(out_dir: Path, curves: np.ndarray) -> None:
+    for r in range(curves.shape[1]):
+        run_dir = runs.run_dir(out_dir, r)
+        make_dir(run_dir)
+        s = io.StringIO()
+        w = csv.writer(s, lineterminator="\n")
+        w.writerow(CURVE_COLUMNS)
+        for row in curves[:, r]:
+            w.writerow([int(row[0])] + [f"{x:.6g}" for x in row[1:5]] + [int(row[5]), int(row[6]), f"{row[7]:.1f}"])
+        atomic_write(run_dir / runs.CURVE, s.getvalue().encode())

@@ -1,0 +1,1 @@
+"""Many conditions at once: the paper's protocol and parameter sweeps."""

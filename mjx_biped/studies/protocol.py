@@ -1,0 +1,156 @@
+"""The paper's protocol: seven conditions x 20 runs, in dependency order, batched by topology.
+
+Stage 1 evolves def, {sq, sq-r} and {bt, bt-r} (each group of one body topology in one batched
+rollout); stage 2 evolves the preloaded conditions sq-p and bt-p from stage 1's sq and bt winners.
+Every group resumes from its checkpoints, so the protocol can be stopped at any point.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+from .. import config
+from ..config import ExperimentConfig
+from ..storage import runs as runs_store
+from ..evolution.watchdog import DEFAULT_STALL_SECONDS
+from ..outputs import analysis
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data (configs/ at the root links here)
+
+STAGES = ((("def",), ("sq", "sq-r"), ("bt", "bt-r")), (("sq-p",), ("bt-p",)))
+PRELOAD_SOURCE = {"sq-p": "sq", "bt-p": "bt"}
+CONDITIONS_IN_ORDER = tuple(n for stage in STAGES for group in stage for n in group)
+
+SCALES = {
+    # The paper: 20 runs x 150 walkers x 500 generations x 60 s (as in configs/*.toml).
+    "paper": {},
+    # Statistically complete (20 runs per condition) but tiny: a few minutes on a 2-core CPU. At these
+    # sizes compiling a second batch shape costs more than re-simulating the elites, so they are.
+    "smoke": {"runs": 20, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0, "checkpoint_every": 1,
+              "ga.reevaluate_elites": True},
+    # The smallest that exercises every step (used by the tests).
+    "tiny": {"runs": 2, "ga.population": 10, "ga.generations": 1, "sim.lifetime": 1.0, "sim.chunk_steps": 50,
+             "checkpoint_every": 1, "ga.reevaluate_elites": True},
+}
+
+
+def condition_config(name: str, exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR,
+                     overrides: dict | None = None) -> ExperimentConfig:
+    over = {**SCALES[scale], **(overrides or {})}
+    if name in PRELOAD_SOURCE:
+        over["preload"] = str(exp_dir / PRELOAD_SOURCE[name])
+    return config.load(config_dir / f"{name}.toml", over)
+
+
+def validate(exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR, overrides: dict | None = None) -> None:
+    """Resolve every condition's config before any compute; raises ConfigError naming the field.
+
+    (The preloaded conditions' sources are only checked when their stage starts.)
+    """
+    if scale not in SCALES:
+        raise config.ConfigError(f"--scale: {scale!r} is not one of {', '.join(SCALES)}")
+    from ..evolution import evaluator
+
+    for stage in STAGES:
+        for group in stage:
+            cfgs = [condition_config(n, Path(exp_dir), scale, config_dir, overrides) for n in group]
+            evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))  # fits the device
+
+
+def _complete(d: Path) -> bool:
+    try:
+        return bool(runs_store.read_summary(d).get("complete"))
+    except runs_store.RunsError:
+        return False
+
+
+def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, config_dir: Path = CONFIG_DIR,
+              overrides: dict | None = None, log: Callable[[str], None] = print,
+              stop_after_groups: int | None = None, time_limit: float | None = None,
+              stall_timeout: float | None = DEFAULT_STALL_SECONDS) -> dict | None:
+    """Run (or continue) the protocol into ``exp_dir`` and finish with the analysis.
+
+    ``stop_after_groups`` stops after that many groups have been evolved in this call (to test
+    resumption); ``time_limit`` (seconds) stops with checkpoints when the next generation would
+    likely end past it. Either way the function then returns None. ``stall_timeout``: see
+    :func:`~mjx_biped.evolution.experiment.evolve_group`.
+    """
+    import time
+
+    exp = Path(exp_dir)
+    if exp.exists() and any(exp.iterdir()) and not resume:
+        raise FileExistsError(f"--out {exp}: not empty; use --resume to continue it")
+    validate(exp, scale, config_dir, overrides)
+    exp.mkdir(parents=True, exist_ok=True)
+    started = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    try:
+        finished = _run_stages(exp, scale, config_dir, overrides, log, stop_after_groups, time_limit, t0,
+                               stall_timeout)
+    finally:
+        _log_part(exp, scale, overrides, started, time.perf_counter() - t0)
+    if not finished:
+        return None
+    result = analysis.analyze(exp)
+    log(f"analysis written to {exp / 'REPORT.md'}")
+    return result
+
+
+def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, wall_s: float,
+              names: tuple[str, ...] = CONDITIONS_IN_ORDER) -> None:
+    """Append this call's record to ``parts.jsonl``: when, how long, on what, and how far each condition
+    (sub-directory ``names``) got (a full-scale protocol or sweep spans many machine sessions; REPORT.md lists them)."""
+    from .. import runtime
+
+    v = runtime.versions()
+    gens = {}
+    for n in names:
+        try:
+            gens[n] = runs_store.progress(exp / n)[0]
+        except runs_store.RunsError:
+            continue
+    rec = {"started": started.isoformat(timespec="seconds"), "wall_s": round(wall_s, 1), "scale": scale,
+           "overrides": overrides or {}, "device": v["device"], "jax": v["jax"], "mujoco": v["mujoco"],
+           "generations": gens}
+    try:
+        with open(exp / "parts.jsonl", "a") as f:
+            f.write(json.dumps(rec) + "\n")
+    except OSError as e:  # a log of the sessions: its loss is said, not raised over the error that stopped the run
+        print(f"mjx-biped: warning: {exp / 'parts.jsonl'}: this call's record not written ({e.strerror or e})",
+              file=sys.stderr)
+
+
+def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None, log: Callable[[str], None],
+                stop_after_groups: int | None, time_limit: float | None, t0: float,
+                stall_timeout: float | None = DEFAULT_STALL_SECONDS) -> bool:
+    """Evolve the groups still to do; True when every condition is complete."""
+    import time
+    from ..evolution import experiment
+
+    done_groups = 0
+    for stage in STAGES:
+        for group in stage:
+            todo = [n for n in group if not _complete(exp / n)]
+            if not todo:
+                log(f"[{', '.join(group)}] already complete")
+                continue
+            cfgs = [condition_config(n, exp, scale, config_dir, overrides) for n in todo]
+            started = any(runs_store.has_checkpoint(exp / n) for n in todo)
+            log(f"== {'resuming' if started else 'evolving'} {', '.join(todo)} ==")
+            left = None if time_limit is None else time_limit - (time.perf_counter() - t0)
+            if left is not None and left <= 0:
+                log("time limit reached; continue with --resume")
+                return False
+            experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left,
+                                    stall_timeout=stall_timeout)
+            if not all(_complete(exp / n) for n in todo):
+                return False
+            done_groups += 1
+            if stop_after_groups is not None and done_groups >= stop_after_groups:
+                log("stopping early (stop_after_groups); continue with --resume")
+                return False
+    return True

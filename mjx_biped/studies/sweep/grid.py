@@ -1,0 +1,274 @@
+"""The grid of a sweep: axes parsed, expanded into points, validated, grouped into batches that one
+compiled rollout can take, and the baseline point found."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ... import config
+from ...config import ConfigError, ExperimentConfig, flatten, parse_override
+
+
+SWEEP_FORMAT = "mjx_biped.sweep/1"
+
+
+SWEEP = "sweep.json"
+
+
+# Fields a batched rollout takes per world or per condition (GA state, seeds, run counts, the leg
+# multiplier through model.LegFields, the friction coefficient through the model's geom_friction):
+# points differing only in these share one compiled program. Every other field (morphology,
+# lifetime, solver settings, ...) is compiled into the program.
+BATCHED_KEYS = ("seed", "runs", "condition", "checkpoint_every", "body.leg_multiplier", "body.leg_gene",
+                *(f"sim.{f}" for f in config.PER_WORLD_SIM))
+
+
+BATCHED_PREFIXES = ("ga.", "es.")  # the optimiser (ga.strategy) and its parameters: per condition
+
+
+UNBATCHED_GA = ("ga.generations",)  # evolve_group steps its members in lockstep
+
+
+_SAFE = re.compile(r"^[A-Za-z0-9_.+-]+$")
+
+
+# Not sweepable: the label the sweep gives each point, and the fields that change no result.
+UNSWEPT = ("condition", *config.RESULT_NEUTRAL)
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One ``--grid`` axis: a config key and its values (as TOML parses them, before validation)."""
+
+    key: str
+    values: tuple
+
+
+@dataclass(frozen=True)
+class Point:
+    """One grid point: its name, swept values (validated, as the config holds them), resolved config and
+    directory (a short index: a name of many axes could pass the file system's 255 bytes)."""
+
+    name: str
+    values: tuple[tuple[str, Any], ...]
+    cfg: ExperimentConfig
+    dir: str
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validated sweep: the grid, its points, how they batch, and the baseline point (or None)."""
+
+    config: str
+    overrides: tuple[tuple[str, Any], ...]
+    axes: tuple[Axis, ...]
+    points: tuple[Point, ...]
+    batches: tuple[tuple[int, ...], ...]
+    base_values: tuple[tuple[str, Any], ...]  # the config's own value of every swept key
+    baseline: str | None
+
+    def to_dict(self) -> dict:
+        """The plan part of sweep.json (compared on --resume)."""
+        return {"format": SWEEP_FORMAT, "config": self.config, "overrides": dict(self.overrides),
+                "grid": [{"key": a.key, "values": _axis_values(self, a)} for a in self.axes],
+                "config_values": dict(self.base_values),
+                "points": [{"name": p.name, "dir": p.dir, "values": dict(p.values), "batch": _batch_of(self, i)}
+                           for i, p in enumerate(self.points)],
+                "batches": [[self.points[i].name for i in b] for b in self.batches],
+                "baseline": self.baseline}
+
+
+def _axis_values(plan: Plan, axis: Axis) -> list:
+    """The validated values of one axis, in grid order."""
+    seen = []
+    for p in plan.points:
+        v = dict(p.values)[axis.key]
+        if v not in seen:
+            seen.append(v)
+    return seen
+
+
+def _batch_of(plan: Plan, i: int) -> int:
+    return next(k for k, b in enumerate(plan.batches) if i in b)
+
+
+def parse_axis(text: str) -> Axis:
+    """``KEY=V1,V2,...`` or the range ``KEY=A:B:N`` (N evenly spaced values from A to B) -> :class:`Axis`.
+
+    Values are read as ``--set`` reads them (TOML, else a bare string); validation against the
+    field's type and range happens in :func:`plan` through :func:`~mjx_biped.config.resolve`.
+    """
+    if "=" not in text:
+        raise ConfigError(f"--grid {text!r}: expected KEY=V1,V2,... or KEY=A:B:N")
+    key, raw = (s.strip() for s in text.split("=", 1))
+    parts = [s.strip() for s in raw.split(",")]
+    if not key or not raw or any(not s for s in parts):
+        raise ConfigError(f"--grid {text!r}: the axis {key or '?'} has an empty value (every axis needs >= 1 value)")
+    if len(parts) == 1 and raw.count(":") == 2:
+        return Axis(key, _range(key, raw))
+    values = tuple(parse_override(f"{key}={s}")[1] for s in parts)
+    if len(set(map(repr, values))) != len(values):
+        raise ConfigError(f"--grid {key}: repeated values in {raw!r}")
+    return Axis(key, values)
+
+
+def _range(key: str, raw: str) -> tuple:
+    """``A:B:N`` -> N evenly spaced values from A to B inclusive (integers when A, B and the step are)."""
+    a, b, n = (parse_override(f"{key}={s}")[1] for s in raw.split(":"))
+    num = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)
+    if not (num(a) and num(b) and isinstance(n, int) and not isinstance(n, bool)) or n < 1 or (n == 1 and a != b):
+        raise ConfigError(f"--grid {key}={raw}: a range is A:B:N with numbers A, B and a count N >= 2 "
+                          "(N = 1 only with A = B)")
+    if n == 1:
+        return (a,)
+    step = (b - a) / (n - 1)
+    if isinstance(a, int) and isinstance(b, int) and float(step).is_integer():
+        return tuple(int(a + k * int(step)) for k in range(n))
+    return tuple(float(f"{a + k * step:.12g}") for k in range(n))
+
+
+def fmt_value(v: Any) -> str:
+    """A value as it appears in a point name."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:.12g}"
+    return str(v)
+
+
+def point_name(values: tuple[tuple[str, Any], ...]) -> str:
+    """``mutation_scale=0.05,leg_multiplier=1.5``: the last part of each key (the whole key where two
+    axes share it) and its value."""
+    tails = [k.split(".")[-1] for k, _ in values]
+    return ",".join(f"{t if tails.count(t) == 1 else k}={fmt_value(v)}" for t, (k, v) in zip(tails, values))
+
+
+def batch_key(cfg: ExperimentConfig) -> str:
+    """What must be equal for two points to share one compiled rollout (everything not batched)."""
+    flat = flatten(cfg.to_dict())
+    kept = {k: v for k, v in flat.items() if k in UNBATCHED_GA or not (
+        k in BATCHED_KEYS or k.startswith(BATCHED_PREFIXES))}
+    return json.dumps(kept, sort_keys=True)
+
+
+def group(points: tuple[Point, ...]) -> tuple[tuple[int, ...], ...]:
+    """Point indices grouped into as few batches as possible (one per distinct :func:`batch_key`)."""
+    keys: dict[str, list[int]] = {}
+    for i, p in enumerate(points):
+        keys.setdefault(batch_key(p.cfg), []).append(i)
+    return tuple(tuple(v) for v in keys.values())
+
+
+def plan(config_path: str | Path, grid: list[str], overrides: dict | None = None,
+         baseline: str | None = None) -> Plan:
+    """Parse, expand and validate a sweep before any compute; raises ConfigError naming the field.
+
+    Every point is ``config.load(config_path, {**overrides, **point})``: the same validation as
+    ``--set``. ``baseline`` (``KEY=V,...``; keys left out take the config's own values) names the
+    point the others are tested against; by default the config's own values if they are on the grid.
+    """
+    overrides = dict(overrides or {})
+    if not grid:
+        raise ConfigError("--grid: at least one axis KEY=V1,V2,... is needed")
+    axes = tuple(parse_axis(g) for g in grid)
+    keys = [a.key for a in axes]
+    for k in keys:
+        if keys.count(k) > 1:
+            raise ConfigError(f"--grid {k}: given twice (one axis per key)")
+        if k in UNSWEPT:
+            why = "the sweep names each point itself" if k == "condition" else \
+                "changes no result (every point would be the same run)"
+            raise ConfigError(f"--grid {k}: {why}; sweepable: {_sweepable()}")
+        if k in overrides:
+            raise ConfigError(f"--grid {k}: also given with --set (choose one)")
+    flat_base = flatten(config.load(config_path, overrides).to_dict())  # the file's own errors first
+    points = []
+    width = max(3, len(str(math.prod(len(a.values) for a in axes) - 1)))
+    for combo in itertools.product(*(a.values for a in axes)):
+        over = dict(zip(keys, combo))
+        try:
+            cfg = config.load(config_path, {**overrides, **over})
+        except ConfigError as e:
+            raise ConfigError(f"--grid {e}") from e
+        flat = flatten(cfg.to_dict())
+        values = tuple((k, flat[k]) for k in keys)
+        for k, v in values:
+            if isinstance(v, str) and not _SAFE.match(v):
+                raise ConfigError(f"--grid {k}: {v!r} cannot be part of a directory name (letters, digits, _.+-)")
+        name, d = point_name(values), f"p{len(points):0{width}d}"
+        points.append(Point(name, values, dataclasses.replace(cfg, condition=_label(name, d)), d))
+    names = [p.name for p in points]
+    if len(set(names)) != len(names):
+        raise ConfigError("--grid: two points have the same values after validation (e.g. 1 and 1.0); "
+                          "give each value once")
+    points = tuple(points)
+    p = Plan(str(config_path), tuple(overrides.items()), axes, points, group(points),
+             tuple((k, flat_base[k]) for k in keys), None)
+    return dataclasses.replace(p, baseline=find_baseline(p.to_dict(), baseline))
+
+
+def _label(name: str, d: str) -> str:
+    """A point's condition label: its name, or its directory where the name is too long to be one."""
+    try:
+        return config.check("condition", name)
+    except ConfigError:
+        return d
+
+
+def _sweepable() -> str:
+    """The config fields a grid may sweep, in short."""
+    flat = flatten(config.resolve().to_dict())
+    top = [k for k in flat if "." not in k and k not in UNSWEPT]
+    return ", ".join(top + sorted({f"{k.split('.')[0]}.*" for k in flat if "." in k}))
+
+
+def find_baseline(meta: dict, text: str | None) -> str | None:
+    """The name of the baseline point: ``text`` (``KEY=V,...``) or, when None, the config's own values
+    (None if those are not on the grid). Works on sweep.json's plan, so ``analyze`` needs no config."""
+    values = dict(meta["config_values"])
+    if text is not None:
+        for part in (s.strip() for s in text.split(",")):
+            if "=" not in part:
+                raise ConfigError(f"--baseline {text!r}: expected KEY=V,KEY=V,... (swept: {', '.join(values)})")
+            k, v = parse_override(part)
+            if k not in values:
+                raise ConfigError(f"--baseline {k}: not a swept key (swept: {', '.join(values)})")
+            values[k] = v
+    for p in meta["points"]:
+        if all(same_value(p["values"][k], v) for k, v in values.items()):
+            return p["name"]
+    if text is not None:
+        raise ConfigError(f"--baseline {text}: not a point of the grid "
+                          f"({', '.join(f'{k}={fmt_value(v)}' for k, v in values.items())})")
+    return None
+
+
+def same_value(a: Any, b: Any) -> bool:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and not isinstance(b, bool):
+        return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
+    return a == b
+
+
+def describe(p: Plan) -> list[str]:
+    """How the sweep is grouped into compiled programs, said before it starts."""
+    shape = " x ".join(str(len(a.values)) for a in p.axes)
+    lines = [f"sweep of {', '.join(a.key for a in p.axes)}: {shape} = {len(p.points)} points, "
+             f"{len(p.batches)} batch(es) (one compiled rollout each)"]
+    for k, b in enumerate(p.batches):
+        worlds = sum(p.points[i].cfg.runs * p.points[i].cfg.ga.population for i in b)
+        why = ""
+        if len(p.batches) > 1:
+            ref = flatten(p.points[p.batches[0][0]].cfg.to_dict())
+            own = json.loads(batch_key(p.points[b[0]].cfg))
+            diff = sorted(key for key, v in own.items() if ref.get(key) != v)
+            why = f" [own program: {', '.join(diff)}]" if diff else ""
+        lines.append(f"  batch {k + 1}: {len(b)} point(s), {worlds} worlds per step{why}: "
+                     + "; ".join(f"{p.points[i].dir} {p.points[i].name}" for i in b))
+    return lines

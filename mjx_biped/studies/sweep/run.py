@@ -1,0 +1,107 @@
+"""Running a sweep: every batch evolved (resumably) into its point directories, then analysed."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+from ...config import ConfigError
+from ...evolution.watchdog import DEFAULT_STALL_SECONDS
+from .. import protocol
+from .grid import SWEEP, Plan, describe
+from .report import analyze, point_dirs, read_sweep, write_text
+
+
+def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str], None] = print,
+        time_limit: float | None = None, stall_timeout: float | None = DEFAULT_STALL_SECONDS,
+        stop_after_batches: int | None = None) -> dict | None:
+    """Evolve (or continue) every point of ``p`` into ``out_dir``, then :func:`analyze` it.
+
+    Returns the analysis, or None when stopped first (``time_limit`` seconds; ``stop_after_batches``
+    batches done in this call, to test resumption); ``--resume`` continues from the checkpoints, in
+    the point directories sweep.json names (an older sweep's too).
+    """
+    out = Path(out_dir)
+    meta_path = out / SWEEP
+    if out.exists() and any(out.iterdir()) and not resume:
+        raise FileExistsError(f"--out {out}: not empty; use --resume to continue it")
+    old = None
+    if resume:
+        if not meta_path.is_file():
+            raise ConfigError(f"--resume: {out} holds no {SWEEP} (not a sweep directory)")
+        old = read_sweep(out)
+        if _plan_part(old) != _plan_part(json.loads(json.dumps(p.to_dict()))):
+            raise ConfigError(f"--resume: {meta_path} holds another sweep (grid, config or --set differ)")
+        p = dataclasses.replace(p, points=tuple(dataclasses.replace(pt, dir=d)
+                                                for pt, d in zip(p.points, point_dirs(old))))
+    plan_dict = json.loads(json.dumps(p.to_dict()))  # as sweep.json holds it
+    from ...evolution import evaluator
+
+    for batch in p.batches:  # every batch fits the device, before anything is written or compiled
+        cfgs = [p.points[i].cfg for i in batch]
+        evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
+    out.mkdir(parents=True, exist_ok=True)
+    if old is None or old.get("baseline") != p.baseline or "dir" not in old["points"][0]:
+        write_text(meta_path, json.dumps(plan_dict, indent=2) + "\n")
+    for line in describe(p):
+        log(line)
+    started, t0 = datetime.now(timezone.utc), time.perf_counter()
+    try:
+        finished = _run_batches(p, out, log, time_limit, stall_timeout, stop_after_batches, t0)
+    finally:
+        protocol._log_part(out, "sweep", dict(p.overrides), started, time.perf_counter() - t0,
+                           tuple(pt.dir for pt in p.points))
+    if not finished:
+        return None
+    result = analyze(out)
+    log(f"sweep written to {out / 'sweep.csv'}, {out / 'REPORT.md'}")
+    return result
+
+
+def _plan_part(meta: dict) -> dict:
+    """What two sweeps must share for one to resume the other: the plan, less the baseline and the
+    point directories (named by index now, by point name in older sweeps)."""
+    keys = ("format", "config", "overrides", "grid", "config_values", "points", "batches")
+    part = {k: meta.get(k) for k in keys}
+    part["points"] = [{k: v for k, v in pt.items() if k != "dir"} for pt in part["points"] or []]
+    return part
+
+
+def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: float | None,
+                 stall_timeout: float | None, stop_after_batches: int | None, t0: float) -> bool:
+    """Evolve the batches still to do, one :func:`~mjx_biped.evolution.experiment.evolve_group` each, with the
+    sweep's ETA (from the worlds x generations done so far); True when every point is complete."""
+    from ...evolution import experiment
+
+    work = lambda idx: sum(p.points[i].cfg.runs * p.points[i].cfg.ga.population * (p.points[i].cfg.ga.generations + 1)
+                           for i in idx)
+    todo = [[i for i in b if not protocol._complete(out / p.points[i].dir)] for b in p.batches]
+    left_work, done_work, done_time, evolved = sum(map(work, todo)), 0, 0.0, 0
+    for k, batch in enumerate(todo):
+        if not batch:
+            log(f"== batch {k + 1}/{len(todo)}: already complete ==")
+            continue
+        elapsed = time.perf_counter() - t0
+        eta = f", sweep ETA {experiment._fmt_eta(done_time / done_work * left_work)}" if done_work else ""
+        log(f"== batch {k + 1}/{len(todo)}: {len(batch)} point(s), elapsed {experiment._fmt_eta(elapsed)}{eta} ==")
+        if stop_after_batches is not None and evolved >= stop_after_batches:
+            log("stopping early (stop_after_batches); continue with --resume")
+            return False
+        left = None if time_limit is None else time_limit - elapsed
+        if left is not None and left <= 0:
+            log("time limit reached; continue with --resume")
+            return False
+        tb = time.perf_counter()
+        experiment.evolve_group([p.points[i].cfg for i in batch], [out / p.points[i].dir for i in batch],
+                                resume="auto", log=log, time_limit=left, stall_timeout=stall_timeout)
+        if not all(protocol._complete(out / p.points[i].dir) for i in batch):
+            return False
+        done_time += time.perf_counter() - tb
+        done_work += work(batch)
+        left_work -= work(batch)
+        evolved += 1
+    return True
