@@ -29,7 +29,8 @@ import json, sys
 from datetime import date
 from math import comb
 from pathlib import Path
-from mjx_biped import config, strategies
+from mjx_biped import config
+from mjx_biped.evolution import strategies
 work, out = Path(sys.argv[1]), Path(sys.argv[2])
 runs, pop, gens, life, names = sys.argv[3:8]
 v = next(m["versions"] for f in sorted((work / "def").glob("*/run_000/config.json"))

@@ -240,7 +240,7 @@ def retarget(state: ga.GAState, cfg: GAConfig) -> ga.GAState:
     return record if type(state) is ga.GAState else dataclasses.replace(state, **vars(record))
 
 
-# Checkpoints (mjx_biped.storage.store): an evosax state adds the members "state.key" and "state.es<path>", one per leaf.
+# Checkpoints (mjx_biped.evolution.checkpoint): an evosax state adds the members "state.key" and "state.es<path>", one per leaf.
 
 def state_arrays(state: ga.GAState) -> dict[str, np.ndarray]:
     """The checkpoint members an evosax state adds to the record's (none for the paper GA)."""
