@@ -19,7 +19,7 @@ from ..storage import runs as runs_store
 from ..evolution.watchdog import DEFAULT_STALL_SECONDS
 from ..outputs import analysis
 
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data (configs/ at the root links here)
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"  # package data (configs/ at the root links here)
 
 STAGES = ((("def",), ("sq", "sq-r"), ("bt", "bt-r")), (("sq-p",), ("bt-p",)))
 PRELOAD_SOURCE = {"sq-p": "sq", "bt-p": "bt"}
