@@ -57,3 +57,26 @@ def test_every_module_sits_in_a_layer():
     assert ground == {"cli", "config", "genotype", "runtime", "cpu_linalg"}, ground
     folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
     assert folders <= set(LAYERS), folders - set(LAYERS)
+
+
+LEGACY = Path(__file__).resolve().parent / "data" / "legacy" / "def-e05b54a"
+
+
+def test_an_experiment_saved_before_the_layout_change_still_loads():
+    """tests/data/legacy/def-e05b54a: a finished tiny def evolution (2 runs x 8 x 3 generations) written by
+    the flat package of commit e05b54a; its checkpoint, config and results read back under the layers."""
+    import numpy as np
+
+    from mjx_biped.evolution import checkpoint
+    from mjx_biped.outputs import analysis
+    from mjx_biped.storage import runs
+
+    cfg = runs.read_config(LEGACY)
+    saved, state, curves, _ = checkpoint.load_checkpoint(LEGACY / runs.CHECKPOINT, cfg)
+    assert saved == cfg and int(state.generation) == cfg.ga.generations == 3 and curves.shape == (4, 2, 8)
+    cond = analysis.load_condition(LEGACY.parent, LEGACY.name)
+    assert cond is not None and cond.winners.shape == (2,)
+    for r, w in enumerate(runs.read_winners(LEGACY)):
+        assert np.float32(w["fitness"]) == state.winner_fitness[r]
+        with np.load(LEGACY / f"run_{r:03d}" / "population.npz") as pop:
+            assert np.array_equal(pop["genomes"], np.asarray(state.genomes[r]))
