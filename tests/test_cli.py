@@ -214,7 +214,7 @@ def test_the_lock_holds_across_processes(tmp_path, capsys):
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "exp"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pathlib import Path; from mjx_biped import store\n"
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from mjx_biped.storage import store\n"
          "with store.lock(Path(sys.argv[1])):\n    print('locked', flush=True); time.sleep(120)", str(out)],
         stdout=subprocess.PIPE, text=True, cwd=root, env={**__import__("os").environ, "PYTHONPATH": str(root)})
     try:
