@@ -242,13 +242,17 @@ def retarget(state: ga.GAState, cfg: GAConfig) -> ga.GAState:
 
 # Checkpoints (mjx_biped.evolution.checkpoint): an evosax state adds the members "state.key" and "state.es<path>", one per leaf.
 
+def _members(st: StrategyState) -> list[tuple[str, Any]]:
+    """The checkpoint members of an evosax state, named, with their leaves: "state.key", then "state.es<path>"."""
+    leaves = jax.tree_util.tree_flatten_with_path(st.es)[0]
+    return [("state.key", st.key)] + [("state.es" + jax.tree_util.keystr(p), x) for p, x in leaves]
+
+
 def state_arrays(state: ga.GAState) -> dict[str, np.ndarray]:
     """The checkpoint members an evosax state adds to the record's (none for the paper GA)."""
     if not isinstance(state, StrategyState):
         return {}
-    leaves = jax.tree_util.tree_flatten_with_path(state.es)[0]
-    return {"state.key": np.asarray(state.key),
-            **{"state.es" + jax.tree_util.keystr(p): np.asarray(leaf) for p, leaf in leaves}}
+    return {name: np.asarray(x) for name, x in _members(state)}
 
 
 def _shape_of(cfg: ExperimentConfig) -> StrategyState:
@@ -261,9 +265,7 @@ def state_shapes(cfg: ExperimentConfig) -> dict[str, tuple[int, ...]]:
     if cfg.ga.strategy == PAPER:
         return {}
     require([cfg])
-    st = _shape_of(cfg)
-    leaves = jax.tree_util.tree_flatten_with_path(st.es)[0]
-    return {"state.key": st.key.shape, **{"state.es" + jax.tree_util.keystr(p): leaf.shape for p, leaf in leaves}}
+    return {name: x.shape for name, x in _members(_shape_of(cfg))}
 
 
 def restore(cfg: ExperimentConfig, record: ga.GAState, arrays: Mapping[str, np.ndarray]) -> ga.GAState:
@@ -272,11 +274,10 @@ def restore(cfg: ExperimentConfig, record: ga.GAState, arrays: Mapping[str, np.n
     if cfg.ga.strategy == PAPER:
         return record
     st = _shape_of(cfg)
-    leaves, tree = jax.tree_util.tree_flatten_with_path(st.es)
     out = []
-    for name, leaf in [("state.key", st.key)] + [("state.es" + jax.tree_util.keystr(p), x) for p, x in leaves]:
+    for name, leaf in _members(st):
         a = np.asarray(arrays[name])
         if a.dtype != leaf.dtype:
             raise ValueError(f"{name} is {a.dtype}, expected {leaf.dtype}")
         out.append(jnp.asarray(a))
-    return StrategyState(**vars(record), es=jax.tree_util.tree_unflatten(tree, out[1:]), key=out[0])
+    return StrategyState(**vars(record), es=jax.tree_util.tree_unflatten(jax.tree.structure(st.es), out[1:]), key=out[0])
