@@ -102,11 +102,12 @@ def test_configs_travel_as_package_data():
     import tomllib
     from importlib import resources
 
+    import mjx_biped
     from mjx_biped.studies import protocol
 
     shipped = sorted(p.name for p in (resources.files("mjx_biped") / "configs").iterdir() if p.name.endswith(".toml"))
     assert {"def.toml", "sq.toml", "bt.toml", "sq-p.toml", "bt-r.toml", "quick.toml"} <= set(shipped)
-    assert protocol.CONFIG_DIR.parent == Path(protocol.__file__).resolve().parent
+    assert protocol.CONFIG_DIR == Path(mjx_biped.__file__).resolve().parent / "configs"
     patterns = tomllib.loads(Path("pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["mjx_biped"]
     assert all(any(fnmatch.fnmatch(f"configs/{n}", p) for p in patterns) for n in shipped)
 
