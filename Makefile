@@ -16,5 +16,6 @@ install: $(BIN)/.installed
 run: $(BIN)/.installed
 	$(BIN)/mjx-biped evolve configs/quick.toml --out runs/quick-$$(date +%Y%m%d-%H%M%S)
 
+# One worker per core (at most 4); a test file stays on one worker, so its module fixtures build once.
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile
