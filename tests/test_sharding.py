@@ -29,7 +29,8 @@ print("devices", jax.device_count())
 
 def _env(devices: int, **extra: str) -> dict:
     env = dict(os.environ, **extra)
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}" if devices > 1 else ""
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if not f.startswith("--xla_force_host_platform_device_count")]
+    env["XLA_FLAGS"] = " ".join(flags + ([f"--xla_force_host_platform_device_count={devices}"] if devices > 1 else []))
     return env
 
 
