@@ -59,6 +59,13 @@ def gl_note() -> str:
     return _gl.get("note", "no OpenGL back-end chosen (runtime.configure(rendering=True) was not called)")
 
 
+def add_xla_flag(flag: str) -> None:
+    """Append ``flag`` to ``XLA_FLAGS`` unless it is there already (read by XLA when JAX first starts a backend)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if flag not in flags.split():
+        os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
+
+
 def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = False,
               cpu_lapack: bool = False) -> None:
     """Set XLA flags, CPU linear algebra and JAX's persistent compilation cache.
@@ -80,10 +87,7 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     # Headless rendering back-end, read when MuJoCo is first imported (which fails for a broken one).
     if rendering:
         choose_gl()
-    flag = "--xla_cpu_multi_thread_eigen=false"
-    flags = os.environ.get("XLA_FLAGS", "")
-    if flag not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
+    add_xla_flag("--xla_cpu_multi_thread_eigen=false")
     import jax
 
     if not cpu_lapack:

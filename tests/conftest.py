@@ -11,10 +11,10 @@ from mjx_biped import runtime
 
 # Tests build dozens of small programs and run each for a few hundred steps: LLVM at -O0 builds a tiny
 # evolution's rollout in 41 s instead of 60 s and runs it ~3x slower (1.0 -> 3.5 s a generation), a net gain
-# at these sizes. Same HLO, same IEEE float32 arithmetic; child processes inherit it through XLA_FLAGS.
-# MJX_BIPED_TEST_FULL_OPT=1 keeps XLA's default optimisation.
+# at these sizes (results/cpu/test-suite-times.md). The same HLO; the tiny run printed the same fitness. Child
+# processes and xdist workers inherit it through XLA_FLAGS. MJX_BIPED_TEST_FULL_OPT=1 keeps XLA's default.
 if not os.environ.get("MJX_BIPED_TEST_FULL_OPT"):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+    runtime.add_xla_flag("--xla_backend_optimization_level=0")
 runtime.configure(os.environ.get("MJX_BIPED_CACHE") or Path(__file__).resolve().parents[1] / ".jax_cache",
                   rendering=True)
 
