@@ -350,6 +350,7 @@ def _bench_physics(args) -> int:
 
     for s in [args.reference, *args.settings, *([args.floor] if args.floor else [])]:
         benchmark.parse_setting(s)
+    benchmark.check_settings([args.reference, *args.settings, *([args.floor] if args.floor else [])])
     runs.read_populations(args.exp_dir, args.top)  # damaged populations are refused before compute
     if args.out:
         _out_file(args.out, make_parent=True)

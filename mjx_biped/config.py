@@ -129,6 +129,9 @@ class SimConfig:
     # so sim.step does not apply to it, and it reads foot contacts geometrically (rollout.feet_touching).
     # "auto": resolved per machine by backend.resolve_impl.
     impl: str = _f("auto", choices=("auto", "jax", "warp"))
+    # MJX-Warp's atomics in a fixed order (warp-lang's wp.config.deterministic = RUN_TO_RUN): bit-exact
+    # repeats on one GPU where warp-lang supports the pattern, at a cost (results/bench, docs). No effect on "jax".
+    warp_deterministic: bool = False
     # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
     terrain: str = _f("flat", choices=("flat", "rough"))
     terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,

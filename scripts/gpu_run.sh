@@ -12,9 +12,15 @@
 #     gen-warp           MJX-Warp: the full-size sq generation pair
 #     physics EXP_DIR    bench-physics on EXP_DIR: 3/6, warp:4/8, 4/8 against 8/16, noise floor 16/32, at 10 s
 #     reproduce MINUTES  one part of the paper's protocol (scripts/reproduce_part.sh)
-#     fidelity-evolve [SET...]  issue 27's evolution check: sq and bt, 6 runs each, the original preset,
-#                        population 150, generations 0 + 4 (60 s); extra --set KEY=VALUE arguments apply to
-#                        both; the experiments come back as $OUT/fidelity-evolve.tgz
+#     fidelity-evolve [SET...]  the fidelity evolution check: def, sq and bt (BODIES="def sq bt"), 6 runs each
+#                        (RUNS=6), the original preset, population 150, generations 0 + 4 (60 s); extra
+#                        --set KEY=VALUE arguments apply to all; the experiments come back as
+#                        $OUT/fidelity-evolve.tgz (fid-BODY/)
+#     warp-det EXP_DIR   MJX-Warp with sim.warp_deterministic: the sq bench at 3,000 and 21,000 worlds (its
+#                        cost), and bench-physics warp_det:4/8 twice on EXP_DIR's genomes (bit-identical?)
+#     ode-ga LIMIT_S BODY:N...  runs of the original programs' GA on this machine's CPUs (the static builds
+#                        of scripts/evidence/fidelity_def_program.sh, carried xz'd in .carry/g2/ode/), one per
+#                        core (scripts/evidence/ode_ga_parallel.sh); they come back as $OUT/ode-ga.tgz
 #   Each job writes $OUT/JOB.log (all output) and $OUT/JOB.jsonl (bench records); reproduce also
 #   $OUT/paper.tgz. A failed measurement is reported in the log and the job goes on with the next.
 #   GPU_RUN_DRY=1 prints the commands instead of running them (after unpacking; tests/test_gpu_run.py);
@@ -31,7 +37,7 @@
 # any job the same way; nothing is unpacked when .carry/ is absent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -119,12 +125,26 @@ case "$job" in
     MJX_BIPED="$py -m mjx_biped.cli" scripts/reproduce_part.sh "${1:?usage: scripts/gpu_run.sh reproduce MINUTES}" "${@:2}" \
       2>&1 | tee "$out/$job.log" ;;
   fidelity-evolve)
-    { for body in sq bt; do
+    bodies=(${BODIES:-def sq bt})
+    { for body in "${bodies[@]}"; do
         rm -rf "$stash/fid-$body"
-        mb evolve "configs/$body.toml" --out "$stash/fid-$body" --runs 6 --set ga.preset=original \
+        mb evolve "configs/$body.toml" --out "$stash/fid-$body" --runs "${RUNS:-6}" --set ga.preset=original \
           --set ga.generations=4 "$@"
       done
-      [ -n "${GPU_RUN_DRY:-}" ] || tar czf "$out/$job.tgz" -C "$stash" fid-sq fid-bt
+      [ -n "${GPU_RUN_DRY:-}" ] || tar czf "$out/$job.tgz" -C "$stash" "${bodies[@]/#/fid-}"
     } 2>&1 | tee "$out/$job.log" ;;
+  warp-det)
+    exp=${1:?usage: scripts/gpu_run.sh warp-det EXP_DIR}
+    { mb bench --bodies sq --batches "${big[@]}" --steps "$steps" --no-native --set sim.impl=warp \
+        --set sim.warp_deterministic=true --out "$out/$job.jsonl"
+      mb bench-physics "$exp" --top 20 --lifetime "$life" --settings warp_det:4/8 --reference warp_det:4/8 --out "$out/$job.jsonl"
+    } 2>&1 | tee "$out/$job.log" ;;
+  ode-ga)
+    limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift
+    if [ -n "${GPU_RUN_DRY:-}" ]; then echo "scripts/evidence/ode_ga_parallel.sh $stash/ode $out/ode $limit $*"; exit 0; fi
+    mkdir -p "$stash/ode"
+    for f in "$carry"/g2/ode/*.xz; do unxz < "$f" > "$stash/ode/$(basename "$f" .xz)"; chmod +x "$stash/ode/$(basename "$f" .xz)"; done
+    scripts/evidence/ode_ga_parallel.sh "$stash/ode" "$out/ode" "$limit" "$@" 2>&1 | tee "$out/$job.log"
+    tar czf "$out/$job.tgz" -C "$out" ode && rm -rf "$out/ode" ;;
   *) echo "gpu_run: unknown job $job" >&2; exit 2 ;;
 esac

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 
-from mjx_biped import cli
+import pytest
+
+from mjx_biped import cli, config
+from mjx_biped.outputs import benchmark
 
 KEYS = {"date", "device", "jax", "mujoco", "body", "batch", "latency_ms", "individual_steps_per_s", "compile_s",
         "physics", "engine", "command"}
@@ -33,11 +36,8 @@ def test_bench_rejects_bad_values(capsys):
 def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg):
     """bench-physics on a stored experiment: MJX-Warp 4/8 against MJX-JAX 4/8 on the same genomes."""
     import numpy as np
-    import pytest
 
     from conftest import random_genomes
-    from mjx_biped.outputs import benchmark
-    from mjx_biped import config
 
     pytest.importorskip("warp")
     exp = tmp_path / "exp"
@@ -68,6 +68,18 @@ def test_bench_physics_refuses_bad_settings_before_compute(tmp_path, capsys, mon
 
     monkeypatch.setattr(runtime, "configure", lambda *a, **k: (_ for _ in ()).throw(AssertionError("compute")))
     (tmp_path / "config.json").write_text("{}")
-    for bad in (["--settings", "4-8"], ["--settings", "cuda:4/8"], ["--reference", "x"]):
+    for bad in (["--settings", "4-8"], ["--settings", "cuda:4/8"], ["--reference", "x"], ["--settings", "0/8"],
+                ["--settings", "warp:4/8", "--reference", "warp_det:8/16"]):
         assert cli.main(["bench-physics", str(tmp_path), *bad]) == 2
         assert "--settings" in capsys.readouterr().err
+
+
+def test_warp_det_setting_is_warp_with_its_determinism_mode():
+    assert benchmark.parse_setting("warp_det:4/8") == {"sim.iterations": 4, "sim.ls_iterations": 8, "sim.impl": "warp",
+                                                      "sim.warp_deterministic": True}
+    assert benchmark.parse_setting("3/6")["sim.warp_deterministic"] is False
+    benchmark.check_settings(["warp_det:4/8", "warp_det:8/16", "4/8"])  # MJX-JAX beside either mode is fine
+    cfg = config.resolve(overrides={"sim.warp_deterministic": True})
+    assert cfg.sim.warp_deterministic is True
+    with pytest.raises(config.ConfigError, match="sim.warp_deterministic"):
+        config.resolve(overrides={"sim.warp_deterministic": "yes"})

@@ -27,7 +27,6 @@ OLD = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "contr
 
 # Issue 27: per-body traces of the original (scripts/evidence/fidelity_trace_data.sh): reference walker 38 on
 # the ground and, with the start height 1 m up, in the air (no contacts: joints, welds, motors only).
-TRACE = DATA / "trace_sq.npz"
 ODE_GEOM = {"body.start_height": "literal", "body.leg_geometry": "code"}
 FAITHFUL = {**ODE, **ODE_GEOM, "body.welds": "ode", "controller.at_stop": "ode", "sim.dampers": "solver",
             "body.joint_compliance": "ode_each"}
@@ -233,11 +232,13 @@ def _body_ids(m, names):
 
 
 @pytest.mark.parametrize("body, legs, welds", [("sq", "code", "rigid"), ("sq", "code", "ode"), ("sq", "clean", "rigid"),
-                                              ("bt", "code", "ode"), ("bt", "clean", "rigid")])
+                                              ("bt", "code", "ode"), ("bt", "clean", "rigid"),
+                                              ("def", "code", "ode"), ("def", "clean", "rigid")])
 def test_start_pose_is_the_originals_body_by_body(body, legs, welds):
     """With the legs as the code builds them every body starts where the original's does (soft welds or
-    not). The table's clean legs miss: sq's left foot by ~7 mm (the code's is level with the shank's
-    end, 7.8 mm up the shank, for the whole episode), bt's shanks by 14 mm (further in)."""
+    not). The table's clean legs miss: sq's and def's left foot by ~7 mm (the code's is level with the
+    shank's end, 7.8 mm up the shank, for the whole episode), bt's shanks by 14 mm (further in). def's
+    original is scripts/evidence/fidelity_def_program.sh's (the sq program without sphere and base)."""
     t = np.load(DATA / f"trace_{body}.npz")
     cfg = _cfg(body, **{**ODE_GEOM, "body.leg_geometry": legs, "body.welds": welds})
     m, _ = model.build(cfg)
@@ -247,18 +248,18 @@ def test_start_pose_is_the_originals_body_by_body(body, legs, welds):
     err = np.linalg.norm(d.xpos[_body_ids(m, names)] - t["ground_start_pos"], axis=1)
     if legs == "code":
         assert err.max() < 2e-4, dict(zip(names, err.round(5)))
-    elif body == "sq":
+    elif body in ("sq", "def"):
         foot_l = names.index("foot_L")
         assert err[foot_l] > 5e-3 and np.delete(err, [foot_l, foot_l - 2]).max() < 2e-4
     else:
         assert err[[names.index("shank_L"), names.index("shank_R")]].min() > 0.013
 
 
-def _first_step(over, where="air"):
-    """Angular velocity (11, 3) and position (11, 3) of every body after the first step of walker 38,
+def _first_step(over, where="air", body="sq"):
+    """Angular velocity (bodies, 3) and position (bodies, 3) of every body after the first step of walker 38,
     on the ground or started 1 m up, and the original's."""
-    t = np.load(TRACE)
-    cfg = _cfg("sq", **{**over, "sim.lifetime": 0.01})
+    t = np.load(DATA / f"trace_{body}.npz")
+    cfg = _cfg(body, **{**over, "sim.lifetime": 0.01})
     m, idx = model.build(cfg)
     g = np.load(DATA / "sq.npz")["genomes"][int(t["genome_index"])].astype(np.float64)
     g = np.where(np.arange(g.size) % 19 == 18, np.where(g <= 0, 0.01, g), g).astype(np.float32)
@@ -279,24 +280,25 @@ def _first_step(over, where="air"):
     return out[0][0], out[0][1], ref[:, 10:], ref[:, :3]
 
 
-@pytest.mark.parametrize("where", ["air", "ground"])
-def test_first_step_is_the_originals_body_by_body(where):
+@pytest.mark.parametrize("body, where", [("sq", "air"), ("sq", "ground"), ("def", "air"), ("def", "ground")])
+def test_first_step_is_the_originals_body_by_body(body, where):
     """The first step of the original, every body to 2e-3 rad/s and 0.1 mm, in the air and on the ground
     (the stance foot starts 12 mm in the floor; 0.5 mm there), with the faithful set: the hip blocks pitch at 0.87
     rad/s (body.welds), the knees start at their stops (controller.at_stop), the dampers are in the
     solve as in ODE's LCP (sim.dampers) and each joint has its own compliance (the light stance foot
-    pops out alone). Dropping any one of them misses the original by far more."""
-    names = list(np.load(TRACE)["bodies"])
-    w, x, w_ref, x_ref = _first_step(FAITHFUL, where)
+    pops out alone). Dropping any one of them misses the original by far more. def: the same against the
+    original's default body (scripts/evidence/fidelity_def_program.sh: the sq program without sphere and base)."""
+    names = list(np.load(DATA / f"trace_{body}.npz")["bodies"])
+    w, x, w_ref, x_ref = _first_step(FAITHFUL, where, body)
     assert np.abs(w[:, 1] - w_ref[:, 1]).max() < 2e-3, dict(zip(names, (w[:, 1] - w_ref[:, 1]).round(4)))
     assert np.abs(x - x_ref).max() < (1e-4 if where == "air" else 5e-4)
     assert abs(w_ref[names.index("hipblock_L"), 1]) > 0.8
     ablations = {"body.welds": ("rigid", "hipblock_L", 0.5), "controller.at_stop": ("servo", "shank_R", 0.1),
                  "sim.dampers": ("implicit", "shank_L", 0.1)}
-    for key, (value, body, miss) in ablations.items():
-        w, _, _, _ = _first_step({**FAITHFUL, key: value}, where)
-        assert abs(w[names.index(body), 1] - w_ref[names.index(body), 1]) > miss, key
-    if where == "ground":
+    for key, (value, part, miss) in ablations.items():
+        w, _, _, _ = _first_step({**FAITHFUL, key: value}, where, body)
+        assert abs(w[names.index(part), 1] - w_ref[names.index(part), 1]) > miss, key
+    if where == "ground" and body == "sq":
         _, x, _, _ = _first_step({**FAITHFUL, "body.joint_compliance": "ode"}, where)
         assert np.abs(x - x_ref)[names.index("foot_R"), 2] > 1e-3
 

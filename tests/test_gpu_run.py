@@ -78,7 +78,7 @@ def test_two_calls_unpack_and_reassemble_then_the_jobs_are_valid_commands(tmp_pa
     assert any("sim.impl=warp" in " ".join(c) for c in warp_cmds)
     parser = cli._parser()
     fid = _commands(_run(tmp_path, "fidelity-evolve", "--set", "sim.friction_model=coulomb").stdout)
-    assert [c[1] for c in fid] == ["configs/sq.toml", "configs/bt.toml"]
+    assert [c[1] for c in fid] == ["configs/def.toml", "configs/sq.toml", "configs/bt.toml"]
     assert all("ga.preset=original" in c and "sim.friction_model=coulomb" in c for c in fid)
     for c in jax_cmds + warp_cmds + fid + _commands(_run(tmp_path, "gen-warp").stdout):
         args = parser.parse_args(c)  # every command is one the CLI takes, with valid settings

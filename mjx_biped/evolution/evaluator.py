@@ -54,7 +54,7 @@ class Evaluator:
         else:
             self.legs = None
             m, idx = model.build(cfgs[0])
-        self.mx = backend.put_model(m, self.impl)
+        self.mx = backend.put_model(m, self.impl, cfgs[0].sim.warp_deterministic)
         self.data0 = backend.make_data(m)  # one world's start state (backend.Physics.data_batcher)
         # The union over the group: every world carries every field any member varies, or in which
         # members differ (geom_friction: sim.friction). qpos0 always travels per world, so start poses

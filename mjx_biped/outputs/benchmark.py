@@ -43,7 +43,7 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
     """One record: compile time and per-step latency of the full rollout at ``batch`` worlds."""
     cfg = backend.concrete(cfg)
     m, idx = model.build(cfg)
-    mx = backend.put_model(m, cfg.sim.impl)
+    mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic)
     d0 = backend.make_data(m)
     fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
     lay = genotype.layout_of(cfg)
@@ -121,16 +121,32 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
 
 
 def parse_setting(text: str) -> dict:
-    """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp."""
+    """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp;
+    'warp_det:3/6' -> on MJX-Warp with ``sim.warp_deterministic``."""
     impl, _, its = text.rpartition(":")
     try:
         it, ls = (int(x) for x in its.split("/"))
     except ValueError:
         raise config.ConfigError(f"--settings {text!r}: expected ITERATIONS/LS_ITERATIONS, optionally "
-                                 "prefixed by an implementation (jax: or warp:)") from None
-    if impl not in ("", "jax", "warp"):
-        raise config.ConfigError(f"--settings {text!r}: implementation {impl!r} is not one of jax, warp")
-    return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": impl or "jax"}
+                                 f"prefixed by an implementation ({', '.join(f'{i}:' for i in SETTING_IMPLS)})") from None
+    if impl not in ("", *SETTING_IMPLS):
+        raise config.ConfigError(f"--settings {text!r}: implementation {impl!r} is not one of {', '.join(SETTING_IMPLS)}")
+    if it < 1 or ls < 1:
+        raise config.ConfigError(f"--settings {text!r}: iterations and ls_iterations must be >= 1")
+    return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": "warp" if impl == "warp_det" else impl or "jax",
+            "sim.warp_deterministic": impl == "warp_det"}
+
+
+SETTING_IMPLS = ("jax", "warp", "warp_det")
+
+
+def check_settings(settings: list[str]) -> None:
+    """Warp's determinism mode is process-wide (warp-lang builds its kernels once per process): one
+    bench-physics call takes either warp: or warp_det: settings, not both."""
+    modes = {parse_setting(s)["sim.warp_deterministic"] for s in settings if parse_setting(s)["sim.impl"] == "warp"}
+    if len(modes) > 1:
+        raise config.ConfigError("--settings: warp: and warp_det: settings run in separate bench-physics calls "
+                                 "(warp-lang's determinism mode is set once per process)")
 
 
 FLOOR_MARGIN = 0.05  # how far under the reference's own noise floor a setting may rank

@@ -52,14 +52,19 @@ def concrete(cfg: ExperimentConfig) -> ExperimentConfig:
     return cfg if impl == cfg.sim.impl else dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, impl=impl))
 
 
-def put_model(m: Any, impl: str) -> mjx.Model:
-    """``mjx.put_model`` for a concrete ``sim.impl``; a missing warp-lang is reported as a config error."""
+def put_model(m: Any, impl: str, deterministic: bool = False) -> mjx.Model:
+    """``mjx.put_model`` for a concrete ``sim.impl``; a missing warp-lang is reported as a config error.
+
+    ``deterministic`` (``sim.warp_deterministic``) switches warp-lang's atomics to their fixed-order
+    mode before any Warp kernel is built; it is process-wide, as warp-lang's config is.
+    """
     if impl == "warp":
         if not warp_installed():
             why = runtime.warp_missing()
             raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]')"
                               + (f", which MJX could not import here ({why})" if why else "")
                               + "; allowed without it: 'jax', 'auto'")
+        set_warp_determinism(deterministic)
         from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
 
         mx = mjx.put_model(m, impl=impl, device=local_device())
@@ -70,6 +75,19 @@ def put_model(m: Any, impl: str) -> mjx.Model:
     if impl != "jax":
         raise ValueError(f"put_model: resolve sim.impl {impl!r} first (backend.concrete)")
     return mjx.put_model(m, impl=impl, device=local_device())
+
+
+def set_warp_determinism(on: bool) -> None:
+    """warp-lang's determinism mode for this process (RUN_TO_RUN or its default, NOT_GUARANTEED)."""
+    import warp as wp
+
+    mode = getattr(wp, "DeterministicMode", None)
+    if mode is None:
+        if on:
+            raise ConfigError(f"sim.warp_deterministic: warp-lang {wp.__version__} has no deterministic mode "
+                              "(it needs warp-lang >= 1.15); allowed: false")
+        return
+    wp.config.deterministic = mode.RUN_TO_RUN if on else mode.NOT_GUARANTEED
 
 
 def make_data(m: Any) -> mjx.Data:

@@ -43,8 +43,9 @@ int main(int argc, char **argv) {
         Walker *w = new Walker(k, g);
         w->iswinner = true;  // the program's final-winner path: finalset() instead of kill(), world kept
         w->init();
+        const int nb = w->exbody[0] ? 11 : 9;  // the default body (fidelity_def_program.sh) has no sphere or base
         if (getenv("MASSDUMP")) {  // MASSDUMP: every body's mass, centre and inertia, and rotation at start
-            for (int b = 0; b < 11; b++) {
+            for (int b = 0; b < nb; b++) {
                 dBodyID id = b < 9 ? w->body[b] : w->exbody[b - 9]; dMass mm; dBodyGetMass(id, &mm);
                 const dReal *R = dBodyGetRotation(id);
                 const dReal *P = dBodyGetPosition(id); printf("body %d pos %.9g %.9g %.9g m %.5g c %.4g %.4g %.4g I %.5g %.5g %.5g  %.5g %.5g %.5g  %.5g %.5g %.5g R %.4g %.4g %.4g %.4g %.4g %.4g %.4g %.4g %.4g\n", b, P[0], P[1], P[2], mm.mass, mm.c[0], mm.c[1], mm.c[2],
@@ -63,7 +64,7 @@ int main(int argc, char **argv) {
             if (k == trace_k && tr && w->age <= trace_n) {
                 // every body: position, quaternion, linear and angular velocity (world frame)
                 fprintf(tr, "%d", w->age);
-                for (int b = 0; b < 11; b++) {
+                for (int b = 0; b < nb; b++) {
                     dBodyID id = b < 9 ? w->body[b] : w->exbody[b - 9];
                     const dReal *x = dBodyGetPosition(id), *q = dBodyGetQuaternion(id);
                     const dReal *v = dBodyGetLinearVel(id), *om = dBodyGetAngularVel(id);
