@@ -18,6 +18,12 @@
 #                        $OUT/fidelity-evolve.tgz (fid-BODY/)
 #     warp-det EXP_DIR   MJX-Warp with sim.warp_deterministic: the sq bench at 3,000 and 21,000 worlds (its
 #                        cost), and bench-physics warp_det:4/8 twice on EXP_DIR's genomes (bit-identical?)
+#     measure SQ_EXP DEF_EXP  the figures still missing, on MJX-Warp (warp needs both carries): the sq bench at
+#                        3,000 and 21,000 worlds (the baseline beside warp-det on this card), the old physics
+#                        (Coulomb, rigid joints, servo at the stops) at 3,000 on Warp and JAX, warp:4/8 twice on DEF_EXP's genomes,
+#                        warp:3/6 and warp:4/8 against warp:8/16 with warp:16/32 as noise floor on SQ_EXP's, and
+#                        the protocol's topology groups (sq, bt: generation 0 + 1, full size) one after another
+#                        against side by side in two processes (wall times in $OUT/measure.log)
 #     ode-ga LIMIT_S BODY:N...  runs of the original programs' GA on this machine's CPUs (the static builds
 #                        of scripts/evidence/fidelity_def_program.sh, carried xz'd in .carry/g2/ode/), one per
 #                        core (scripts/evidence/ode_ga_parallel.sh); they come back as $OUT/ode-ga.tgz
@@ -138,6 +144,30 @@ case "$job" in
     { mb bench --bodies sq --batches "${big[@]}" --steps "$steps" --no-native --set sim.impl=warp \
         --set sim.warp_deterministic=true --out "$out/$job.jsonl"
       mb bench-physics "$exp" --top 20 --lifetime "$life" --settings warp_det:4/8 --reference warp_det:4/8 --out "$out/$job.jsonl"
+    } 2>&1 | tee "$out/$job.log" ;;
+  measure)
+    sqx=${1:?usage: scripts/gpu_run.sh measure SQ_EXP DEF_EXP}; defx=${2:?usage: scripts/gpu_run.sh measure SQ_EXP DEF_EXP}
+    rec=$out/$job.jsonl
+    {
+      mb bench --bodies sq --batches "${big[@]}" --steps "$steps" --no-native --set sim.impl=warp --out "$rec"
+      for impl in warp jax; do
+        mb bench --bodies sq def --batches "$small" --steps "$steps" --no-native --set sim.impl=$impl \
+          --set sim.friction_model=coulomb --set body.joint_compliance=rigid --set controller.at_stop=servo --out "$rec"
+      done
+      mb bench-physics "$defx" --top 20 --lifetime "$life" --settings warp:4/8 --reference warp:4/8 --out "$rec"
+      mb bench-physics "$sqx" --top 20 --lifetime "$life" --settings warp:3/6 warp:4/8 --reference warp:8/16 \
+        --floor warp:16/32 --out "$rec"
+      if [ -z "${GPU_RUN_DRY:-}" ]; then
+        groups() { for b in sq bt; do rm -rf "$stash/grp-$1-$b"; done; }
+        groups seq; t0=$(date +%s.%N)
+        for b in sq bt; do mb evolve "configs/$b.toml" --out "$stash/grp-seq-$b" --set ga.generations=1 --set sim.impl=warp; done
+        t1=$(date +%s.%N)
+        groups par
+        for b in sq bt; do mb evolve "configs/$b.toml" --out "$stash/grp-par-$b" --set ga.generations=1 --set sim.impl=warp & done
+        wait; t2=$(date +%s.%N)
+        echo "gpu_run: topology groups sq + bt (20 x 150, generation 0 + 1, warp): one after another" \
+          "$("$py" -c "print(round($t1 - $t0, 1))") s, side by side $("$py" -c "print(round($t2 - $t1, 1))") s"
+      fi
     } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift
