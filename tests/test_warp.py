@@ -141,3 +141,18 @@ def test_warp_buffer_overflow_fails_loudly(monkeypatch, warp_cfg, genomes):
     ev = Evaluator([warp_cfg])
     with pytest.raises(rollout.BufferOverflowError, match="overflowed"):
         ev([jnp.asarray(genomes)], [None])
+
+
+def test_warp_runs_say_they_are_not_bit_deterministic_and_the_mode_reaches_warp_lang():
+    """MJX-Warp's atomics make reruns differ in the last digits (measured on the GPU: results/bench); every
+    evolve on Warp says so and names the bit-exact choice. sim.warp_deterministic sets warp-lang's mode."""
+    assert backend.determinism_note("jax", False) is None
+    note = backend.determinism_note("warp", False)
+    assert "not bit-deterministic" in note and "sim.impl = 'jax'" in note
+    assert "even in warp-lang's deterministic mode" in backend.determinism_note("warp", True)
+    try:
+        backend.set_warp_determinism(True)
+        assert warp.config.deterministic == warp.DeterministicMode.RUN_TO_RUN
+    finally:
+        backend.set_warp_determinism(False)
+    assert warp.config.deterministic == warp.DeterministicMode.NOT_GUARANTEED

@@ -161,6 +161,8 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     meta["impl"] = ev.impl
     log(f"{worlds} worlds per batched step on {meta['versions']['device']} ({backend.NAMES[ev.impl]})"
         + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else ""))
+    if note := backend.determinism_note(ev.impl, cfgs[0].sim.warp_deterministic):
+        log(note)
     t_setup = time.perf_counter() - t0
     gen_times: list[float] = []
     # Resumed at the last generation (a stop or kill after its checkpoint, before its results were

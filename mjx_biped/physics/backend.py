@@ -46,6 +46,21 @@ def resolve_impl(cfg: ExperimentConfig) -> str:
     return "jax"
 
 
+def determinism_note(impl: str, deterministic: bool) -> str | None:
+    """What a user must know about repeating a run on ``impl`` (None where a rerun is bit-identical).
+
+    MuJoCo Warp hands out contact and constraint slots and sums forces with GPU atomics, whose order
+    changes from run to run: the same genomes agree to ~1e-4 but not bit for bit, and warp-lang's
+    deterministic mode (``sim.warp_deterministic``) costs ~4x and still leaves some walkers differing
+    (results/bench/2026-12-21-h100-warp-det.jsonl).
+    """
+    if impl != "warp":
+        return None
+    return ("MJX-Warp is not bit-deterministic" + (" even in warp-lang's deterministic mode" if deterministic else "")
+            + ": a repeated or resumed run continues the same GA, its fitness equal to ~1e-4, not bit for bit; "
+            "sim.impl = 'jax' is bit-exact")
+
+
 def concrete(cfg: ExperimentConfig) -> ExperimentConfig:
     """``cfg`` with ``sim.impl`` resolved."""
     impl = resolve_impl(cfg)

@@ -52,6 +52,8 @@ MODELS = {
 # Each model names every physics choice it was measured with: the fields it leaves out are the ones
 # that existed before issue 27 (controller.at_stop was "servo" then, "ode" is today's default).
 MODELS = {k: {"controller.at_stop": "servo", **v} for k, v in MODELS.items()}
+# The defaults as they are today (no overrides): what `mjx-biped score` uses.
+MODELS["default"] = {}
 BODIES = ("sq", "bt")
 
 

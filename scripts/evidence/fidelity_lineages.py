@@ -2,7 +2,8 @@
 evaluated by the original program.
 
     python scripts/evidence/fidelity_lineages.py --body sq --ga GA_DIR --runs 3 4 ... --harness ODE/harness2_sqbase \
-        --startz-harness ODE-STARTZ/harness_sqbase [--top 20] [--out tests/data/fidelity/lineages_sq.npz]
+        --startz-harness ODE-STARTZ/harness_sqbase [--top 20] [--out tests/data/fidelity/lineages_sq.npz] \
+        [--generation 4] [--as-runs 7 8 ...] [--append]
 
 GA_DIR/BODY_R holds run R of the original program's own GA (its main unmodified, population 150,
 generation 0 + 4; built and run as scripts/evidence/fidelity_reference.sh does: ``walkers.txt`` = the last
@@ -13,6 +14,11 @@ moved up by 1 micrometre (its own chaos floor, per walker). Written: genomes, ru
 fitness, steps, fell, x, foot_share, sphere_share, fitness_startz, and per run the GA's own numbers
 (the whole last generation's fitness: best and median; best per generation; seed; start epoch).
 Only genomes and the original's outputs are written, never its code.
+
+``--generation G`` reads generation G's walkers (``walkers_gen{G}.txt``, written by the GA drivers of
+scripts/evidence/fidelity_def_program.sh, which also builds def's harnesses) instead of ``walkers.txt``, so a
+longer run gives its generation-4 lineage too; ``--as-runs`` stores the runs under other numbers, and
+``--append`` adds them to the set already in OUT (runs already there are refused).
 """
 
 from __future__ import annotations
@@ -53,35 +59,59 @@ def evaluate(harness: str, genomes: np.ndarray) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--body", required=True, choices=("sq", "bt"))
+    p.add_argument("--body", required=True, choices=("def", "sq", "bt"))
     p.add_argument("--ga", required=True)
     p.add_argument("--runs", type=int, nargs="+", required=True)
     p.add_argument("--harness", required=True)
     p.add_argument("--startz-harness", required=True)
     p.add_argument("--top", type=int, default=20)
     p.add_argument("--out", default="")
+    p.add_argument("--generation", type=int, help="read walkers_gen{G}.txt (default: walkers.txt)")
+    p.add_argument("--as-runs", type=int, nargs="+", help="store the runs under these numbers")
+    p.add_argument("--append", action="store_true", help="add to the runs already in OUT")
     a = p.parse_args()
+    ids = a.as_runs or a.runs
+    if len(ids) != len(a.runs):
+        raise SystemExit("--as-runs: one number per --runs entry")
     out = Path(a.out or Path(__file__).resolve().parents[2] / "tests" / "data" / "fidelity" / f"lineages_{a.body}.npz")
     rows, run_ids, ga_runs = [], [], {}
-    for r in a.runs:
-        w = _walkers(Path(a.ga) / f"{a.body}_{r}")
+    for r, rid in zip(a.runs, ids):
+        d = Path(a.ga) / f"{a.body}_{r}"
+        w = _walkers(d, a.generation)
         best = distinct_best(w, a.top)
         rows.append(best)
-        run_ids += [r] * len(best)
-        ga_runs[str(r)] = {**_run_meta(Path(a.ga) / f"{a.body}_{r}"), "last_generation_best": float(w[0, 0]),
-                           "last_generation_median": float(np.median(w[:, 0])), "population": int(len(w))}
+        run_ids += [rid] * len(best)
+        meta = _run_meta(d)
+        if a.generation is not None:  # every generation's walkers: the best of each up to G
+            meta["best_per_generation"] = [float(_walkers(d, g)[0, 0]) for g in range(a.generation + 1)]
+            meta["generation"] = a.generation
+        ga_runs[str(rid)] = {**meta, "last_generation_best": float(w[0, 0]),
+                             "last_generation_median": float(np.median(w[:, 0])), "population": int(len(w))}
     sel = np.concatenate(rows)
     genomes = sel[:, 1:]
     assert genomes.shape[1] == GENES
     ref = evaluate(a.harness, genomes)
     z = evaluate(a.startz_harness, genomes)
-    np.savez_compressed(out, genomes=genomes, run=np.array(run_ids, np.int16), ga_fitness=sel[:, 0],
-                        fitness_startz=z["fitness"], **ref)
+    new = dict(genomes=genomes, run=np.array(run_ids, np.int16), ga_fitness=sel[:, 0], fitness_startz=z["fitness"], **ref)
     meta = out.with_suffix(".json")
-    meta.write_text(json.dumps({"made_by": "scripts/evidence/fidelity_lineages.py " + " ".join(sys.argv[1:]),
-                                "body": a.body, "top_per_run": a.top, "ga_runs": ga_runs}, indent=1) + "\n")
+    made_by = ["scripts/evidence/fidelity_lineages.py " + " ".join(sys.argv[1:])]
+    if a.append and out.exists():
+        old_meta = json.loads(meta.read_text())
+        if clash := sorted(set(ga_runs) & set(old_meta["ga_runs"])):
+            raise SystemExit(f"{out}: runs {', '.join(clash)} are there already (--as-runs renumbers)")
+        with np.load(out) as old:
+            if set(old.files) != set(new):
+                raise SystemExit(f"{out}: its arrays {sorted(old.files)} differ from these {sorted(new)}")
+            new = {k: np.concatenate([old[k], new[k]]) for k in new}
+        ga_runs = {**old_meta["ga_runs"], **ga_runs}
+        prev = old_meta["made_by"]
+        made_by = (prev if isinstance(prev, list) else [prev]) + made_by
+    np.savez_compressed(out, **new)
+    meta.write_text(json.dumps({"made_by": made_by if len(made_by) > 1 else made_by[0], "body": a.body,
+                                "top_per_run": a.top, "ga_runs": ga_runs}, indent=1) + "\n")
+    genomes, ref, z = new["genomes"], {k: new[k] for k in ref}, {"fitness": new["fitness_startz"]}
     keep = z["fitness"] >= 0.75 * ref["fitness"]
-    print(f"{out}: {len(genomes)} walkers of runs {a.runs}; original median {np.median(ref['fitness']):.2f} m, "
+    print(f"{out}: {len(genomes)} walkers of runs {sorted(ga_runs, key=int)}; original median {np.median(ref['fitness']):.2f} m, "
           f"1 um floor keeps {keep.sum()} of {len(keep)}")
 
 

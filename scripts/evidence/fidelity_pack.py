@@ -32,11 +32,13 @@ def random_genomes(n: int, body: str) -> np.ndarray:
     return g
 
 
-def _walkers(run_dir: Path) -> np.ndarray:
-    """(P, 1 + 114): the GA's own fitness and genes of the final generation, best first."""
-    a = np.loadtxt(run_dir / "walkers.txt", comments="#", ndmin=2)
+def _walkers(run_dir: Path, generation: int | None = None) -> np.ndarray:
+    """(P, 1 + 114): the GA's own fitness and genes of the final generation (or of ``generation``, from the
+    per-generation files of scripts/evidence/fidelity_def_program.sh's drivers), best first."""
+    f = run_dir / ("walkers.txt" if generation is None else f"walkers_gen{generation}.txt")
+    a = np.loadtxt(f, comments="#", ndmin=2)
     if a.shape[1] != 1 + GENES:
-        raise SystemExit(f"{run_dir}/walkers.txt: expected {1 + GENES} columns, got {a.shape[1]}")
+        raise SystemExit(f"{f}: expected {1 + GENES} columns, got {a.shape[1]}")
     return a
 
 
