@@ -67,7 +67,9 @@ class BodyConfig:
     # other are soft too. "ode": the hip blocks pitch against the torso and each other on spring-damper
     # hinges (ODE's row law; block R's weld to the torso as a tendon), their translational rows join the
     # legs' series compliance, the sq base / bt counterweight hangs on two welds; "rigid": one pelvis group.
-    welds: str = _f("rigid", choices=("ode", "rigid"))
+    # "ode_3d": the welds' roll and yaw rows too (the same ODE row law about x and z: the hip blocks roll
+    # and yaw against the torso and each other as in the original, where the sagittal model keeps them rigid).
+    welds: str = _f("rigid", choices=("ode", "ode_3d", "rigid"))
     # Section 2.4: the legs as the code builds them ("code": def and sq's raised left leg has its foot
     # ~7.8 mm up the shank, which shortens it for good; bt's shanks sit 14 mm further in, its ankles and
     # feet a few mm off), or as the body table says, the left leg the right one mirrored ("clean").

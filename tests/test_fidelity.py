@@ -342,3 +342,24 @@ def _pitch_inertia(m, body):
     mujoco.mju_quat2Mat(r, m.body_iquat[b])
     r = r.reshape(3, 3)
     return float((r @ np.diag(m.body_inertia[b]) @ r.T)[1, 1])
+
+
+def test_ode_3d_welds_add_the_roll_and_yaw_rows_with_odes_row_law():
+    """body.welds = "ode_3d": each hip block also rolls and yaws against its parent (block R against the
+    torso through a tendon per axis), each row ODE's spring-damper (k = ERP/(h CFM), b = 1/CFM), and the
+    first step still matches the original's in pitch (the sagittal rows are the same)."""
+    cfg = _cfg("sq", **{**FAITHFUL, "body.welds": "ode_3d"})
+    m, _ = model.build(cfg)
+    k, b = cfg.sim.ode_erp / (cfg.sim.timestep * cfg.sim.ode_cfm), 1.0 / cfg.sim.ode_cfm
+    for axis, name in ((0, "weld_roll"), (2, "weld_yaw"), (1, "weld_pitch")):
+        for part in ("_L", "_LR"):
+            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name + part)
+            assert j >= 0 and m.jnt_axis[j][axis] == 1.0
+            assert np.isclose(m.jnt_stiffness[j], k) and np.isclose(m.dof_damping[m.jnt_dofadr[j]], b)
+        t = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TENDON, name + "_R")
+        assert t >= 0 and np.isclose(m.tendon_stiffness[t], k)
+    m2, _ = model.build(_cfg("sq", **FAITHFUL))
+    assert m.nv == m2.nv + 4
+    names = list(np.load(DATA / "trace_sq.npz")["bodies"])
+    w, _, w_ref, _ = _first_step({**FAITHFUL, "body.welds": "ode_3d"}, "air")
+    assert np.abs(w[:, 1] - w_ref[:, 1]).max() < 2e-3, dict(zip(names, (w[:, 1] - w_ref[:, 1]).round(4)))

@@ -54,6 +54,14 @@ FALL_GEOMS = ("torso", "hip_L", "hip_R", "thigh_L", "thigh_R")
 FOOT_GEOMS = ("foot_L", "foot_R")
 LEG_SLIDES = ("sag_x", "sag_z")  # body.joint_compliance = "ode": per leg, suffix _L / _R
 WELD_PITCH = "weld_pitch"  # body.welds = "ode": hip block L against the torso (_L), R against L (_LR)
+# body.welds = "ode_3d" adds the welds' other two rows as hinges of their own, named like the pitch's:
+# yaw, a rotational row like pitch, and roll, the locked hinge's own axis (x, [CODE-SQ] l.527-548), held by
+# its stops lo = hi = 0, which ODE makes one bilateral row (joint.cpp addLimot: lo = -inf, hi = inf) of the
+# same ERP and CFM: all three the same spring-damper.
+WELD_ROLL = "weld_roll"
+WELD_AXES = {"ode": ((WELD_PITCH, "0 1 0"),),
+             "ode_3d": ((WELD_PITCH, "0 1 0"), (WELD_ROLL, "1 0 0"), ("weld_yaw", "0 0 1"))}
+SOFT_WELDS = tuple(WELD_AXES)
 
 
 @dataclass(frozen=True)
@@ -159,7 +167,7 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
       f'fullinertia="{_v(morph.segment_inertia("torso", mass["torso"], tsize, inert))}"/>')
     a(f'        <geom name="torso" type="box" size="{_v(np.array(tsize) / 2)}" rgba="0.7 0.15 0.15 1"/>')
     a('      </body>')
-    soft_welds = body.welds == "ode"
+    soft_welds = body.welds in SOFT_WELDS
     # Soft welds: the three locked hinges of the hip blocks (ODE joint[0], [7], [8]) as pitch springs,
     # with block R a child of block L so that all three act within one branch of the tree (implicitfast
     # keeps only the damping terms inside the mass matrix's sparsity: a tendon across two branches
@@ -169,7 +177,8 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
         pos = side * morph.HIP_BLOCK_Y if not (soft_welds and s == "R") else -2 * morph.HIP_BLOCK_Y
         a(f'{hip_indent}<body name="hipblock_{s}" pos="0 {pos:.9g} 0">')
         if soft_welds:  # the welds' anchor is the pelvis centre, on the blocks' y axis
-            a(f'{hip_indent}  {_weld_pitch(WELD_PITCH + ("_L" if s == "L" else "_LR"), sim)}')
+            for name, axis in WELD_AXES[body.welds]:
+                a(f'{hip_indent}  {_weld_hinge(name + ("_L" if s == "L" else "_LR"), axis, sim)}')
         a(f'{hip_indent}  <inertial pos="0 0 0" mass="{mass["hip"]}" '
           f'fullinertia="{_v(morph.segment_inertia("hip_" + s, mass["hip"], morph.HIP_BLOCK, inert))}"/>')
         a(f'{hip_indent}  <geom name="hip_{s}" type="box" size="{_v(np.array(morph.HIP_BLOCK) / 2)}"/>')
@@ -208,10 +217,11 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
             a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body, sim))
     a('    </body>')
     a('  </worldbody>')
-    if soft_welds:  # block R's weld to the torso acts on its pitch against the torso: L's + L-R's
+    if soft_welds:  # block R's weld to the torso acts on its angle against the torso: L's + L-R's, per axis
         k, b = _row_spring(sim)
-        a(f'  <tendon><fixed name="{WELD_PITCH}_R" stiffness="{k:.9g}" damping="{b:.9g}">'
-          f'<joint joint="{WELD_PITCH}_L" coef="1"/><joint joint="{WELD_PITCH}_LR" coef="1"/></fixed></tendon>')
+        a('  <tendon>' + "".join(f'<fixed name="{n}_R" stiffness="{k:.9g}" damping="{b:.9g}">'
+                                 f'<joint joint="{n}_L" coef="1"/><joint joint="{n}_LR" coef="1"/></fixed>'
+                                 for n, _ in WELD_AXES[body.welds]) + '</tendon>')
     a('  <actuator>')
     for j in JOINTS + (LATERAL_JOINTS if body.lateral else ()):
         a(f'    <velocity name="{j}" joint="{j}" kv="{motor_kv:.9g}"/>')
@@ -307,10 +317,11 @@ def _row_spring(sim: SimConfig) -> tuple[float, float]:
     return sim.ode_erp / (sim.timestep * sim.ode_cfm), 1.0 / sim.ode_cfm
 
 
-def _weld_pitch(name: str, sim: SimConfig) -> str:
-    """A hip block's pitch against its parent (the torso, or block L) through their locked hinge."""
+def _weld_hinge(name: str, axis: str, sim: SimConfig) -> str:
+    """A hip block's rotation about ``axis`` against its parent (the torso, or block L) through their locked
+    hinge, one ODE row as a spring-damper."""
     k, b = _row_spring(sim)
-    return (f'<joint name="{name}" type="hinge" axis="0 1 0" pos="0 0 0" limited="false" '
+    return (f'<joint name="{name}" type="hinge" axis="{axis}" pos="0 0 0" limited="false" '
             f'stiffness="{k:.9g}" damping="{b:.9g}"/>')
 
 
@@ -348,7 +359,7 @@ def _joint_slides(jname: str, s: str, sim: SimConfig, welds: str, pos: np.ndarra
     """body.joint_compliance = "ode_each": one hinge's two sagittal translational rows as slides of the
     child before its hinge (at the hip the hip block's rows in series too, with soft welds), so that
     each segment moves on its own joint's compliance (a light foot on its ankle rows) as in ODE."""
-    rows = 1.0 + (HIP_BLOCK_ROWS if jname == "hip" and welds == "ode" else 0.0)
+    rows = 1.0 + (HIP_BLOCK_ROWS if jname == "hip" and welds in SOFT_WELDS else 0.0)
     return _sagittal_slides((f"{jname}_sx_{s}", f"{jname}_sz_{s}"), rows, sim, pos)
 
 
@@ -362,7 +373,7 @@ def _leg_slides(s: str, sim: SimConfig, welds: str = "rigid") -> list[str]:
     each per leg, along x and z of the thigh (before its hinge, so the hip anchor moves with it); with
     soft welds the hip block's rows too (HIP_BLOCK_ROWS).
     """
-    rows = 3.0 + (HIP_BLOCK_ROWS if welds == "ode" else 0.0)
+    rows = 3.0 + (HIP_BLOCK_ROWS if welds in SOFT_WELDS else 0.0)
     return _sagittal_slides(tuple(f"{n}_{s}" for n in LEG_SLIDES), rows, sim)
 
 
@@ -452,7 +463,7 @@ def build_morphology(m: morph.Morphology, cfg: ExperimentConfig, run: int = 0) -
     if cfg.sim.dampers == "solver":  # the dampers as armature (their forces stay explicit: Euler)
         model.dof_armature[:] += h * model.dof_damping
         model.tendon_armature[:] += h * model.tendon_damping
-    if cfg.body.welds == "ode" or cfg.sim.dampers == "solver":
+    if cfg.body.welds in SOFT_WELDS or cfg.sim.dampers == "solver":
         motor_invweight(model, h, add_dampers=cfg.sim.dampers != "solver")
     ode_rows(model, cfg)
     if cfg.sim.rough:

@@ -82,8 +82,6 @@ def reference_runs(ref: Path, body: str, gens: int) -> list[dict]:
         sources.append((lin.name, json.loads(lin.read_text())["ga_runs"]))
     for name, ga_runs in sources:
         for r, v in ga_runs.items():
-            if v.get("source_dir"):  # written from a walkers_gen run that is listed on its own
-                continue
             best = v["best_per_generation"][: gens + 1]
             if len(best) == gens + 1:
                 runs.append({"source": f"{name} run {r}", "best": best,
@@ -137,9 +135,11 @@ def main() -> None:
     for spec in a.original_ga:
         body, d = spec.split("=", 1)
         original.setdefault(body, []).extend(original_runs(Path(d), body, gens))
-    if a.reference_json:
+    if a.reference_json:  # runs kept there that are not also given as GA directories (same curve)
         for body in BODIES:
-            original.setdefault(body, []).extend(reference_runs(Path(a.reference_json), body, gens))
+            have = {tuple(np.round(r["best"], 4)) for r in original.get(body, [])}
+            original.setdefault(body, []).extend(r for r in reference_runs(Path(a.reference_json), body, gens)
+                                                 if tuple(np.round(r["best"], 4)) not in have)
 
     results = {}
     lines = ["# Evolution against evolution: the project's GA and the original's, generation 0 + 4", "",

@@ -54,6 +54,9 @@ MODELS = {
 MODELS = {k: {"controller.at_stop": "servo", **v} for k, v in MODELS.items()}
 # The defaults as they are today (no overrides): what `mjx-biped score` uses.
 MODELS["default"] = {}
+# ... with the hip-block welds' roll and yaw rows too (body.welds = "ode_3d"), alone and in the faithful set.
+MODELS["default_3d"] = {"body.welds": "ode_3d"}
+MODELS["faithful_3d"] = {**MODELS["faithful"], "body.welds": "ode_3d", "controller.at_stop": "ode"}
 BODIES = ("sq", "bt")
 
 
