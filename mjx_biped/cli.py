@@ -348,8 +348,6 @@ def _bench_physics(args) -> int:
         return _error(f"bench-physics: {args.exp_dir} is not an experiment directory")
     from .outputs import benchmark
 
-    for s in [args.reference, *args.settings, *([args.floor] if args.floor else [])]:
-        benchmark.parse_setting(s)
     benchmark.check_settings([args.reference, *args.settings, *([args.floor] if args.floor else [])])
     runs.read_populations(args.exp_dir, args.top)  # damaged populations are refused before compute
     if args.out:

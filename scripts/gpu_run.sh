@@ -68,8 +68,11 @@ unpack() {
       echo "gpu_run: warp part 1 is not on this machine (it was given back after call 1): carry .carry/g1 again" >&2
       exit 3
     fi
-    cat "$stash/warpso.xz.1" "$carry/g2/warpso.xz.2" | unxz > "$site/warp/bin/warp.so.tmp"
-    mv "$site/warp/bin/warp.so.tmp" "$site/warp/bin/warp.so"
+    # A temporary file of this process's own: two jobs started together (ode-ga beside another) both
+    # reassemble, and the second rename just replaces the first's identical file.
+    part=$(mktemp "$site/warp/bin/warp.so.XXXXXX")
+    cat "$stash/warpso.xz.1" "$carry/g2/warpso.xz.2" | unxz > "$part"
+    mv -f "$part" "$site/warp/bin/warp.so"
   fi
   if [ -f "$site/.base" ]; then export PYTHONPATH=$site:$PWD; else export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}; fi
   export PYTHONUNBUFFERED=1 MJX_BIPED_CACHE=${MJX_BIPED_CACHE:-$stash/cache}
@@ -163,7 +166,9 @@ case "$job" in
         for b in sq bt; do mb evolve "configs/$b.toml" --out "$stash/grp-seq-$b" --set ga.generations=1 --set sim.impl=warp; done
         t1=$(date +%s.%N)
         groups par
-        for b in sq bt; do mb evolve "configs/$b.toml" --out "$stash/grp-par-$b" --set ga.generations=1 --set sim.impl=warp & done
+        # Each process would preallocate 75 % of the GPU's memory; the second then runs out of it.
+        for b in sq bt; do XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 \
+          mb evolve "configs/$b.toml" --out "$stash/grp-par-$b" --set ga.generations=1 --set sim.impl=warp & done
         wait; t2=$(date +%s.%N)
         echo "gpu_run: topology groups sq + bt (20 x 150, generation 0 + 1, warp): one after another" \
           "$("$py" -c "print(round($t1 - $t0, 1))") s, side by side $("$py" -c "print(round($t2 - $t1, 1))") s"

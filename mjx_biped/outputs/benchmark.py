@@ -141,9 +141,11 @@ SETTING_IMPLS = ("jax", "warp", "warp_det")
 
 
 def check_settings(settings: list[str]) -> None:
-    """Warp's determinism mode is process-wide (warp-lang builds its kernels once per process): one
-    bench-physics call takes either warp: or warp_det: settings, not both."""
-    modes = {parse_setting(s)["sim.warp_deterministic"] for s in settings if parse_setting(s)["sim.impl"] == "warp"}
+    """Every setting of one bench-physics call parses (:func:`parse_setting`), and they share one Warp
+    determinism mode: warp-lang's is process-wide (it builds its kernels once per process), so a call
+    takes either warp: or warp_det: settings, not both."""
+    parsed = [parse_setting(s) for s in settings]
+    modes = {p["sim.warp_deterministic"] for p in parsed if p["sim.impl"] == "warp"}
     if len(modes) > 1:
         raise config.ConfigError("--settings: warp: and warp_det: settings run in separate bench-physics calls "
                                  "(warp-lang's determinism mode is set once per process)")

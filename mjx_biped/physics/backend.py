@@ -93,16 +93,11 @@ def put_model(m: Any, impl: str, deterministic: bool = False) -> mjx.Model:
 
 
 def set_warp_determinism(on: bool) -> None:
-    """warp-lang's determinism mode for this process (RUN_TO_RUN or its default, NOT_GUARANTEED)."""
+    """warp-lang's determinism mode for this process (RUN_TO_RUN or its default, NOT_GUARANTEED; the
+    pinned warp-lang 1.18 has both)."""
     import warp as wp
 
-    mode = getattr(wp, "DeterministicMode", None)
-    if mode is None:
-        if on:
-            raise ConfigError(f"sim.warp_deterministic: warp-lang {wp.__version__} has no deterministic mode "
-                              "(it needs warp-lang >= 1.15); allowed: false")
-        return
-    wp.config.deterministic = mode.RUN_TO_RUN if on else mode.NOT_GUARANTEED
+    wp.config.deterministic = wp.DeterministicMode.RUN_TO_RUN if on else wp.DeterministicMode.NOT_GUARANTEED
 
 
 def make_data(m: Any) -> mjx.Data:

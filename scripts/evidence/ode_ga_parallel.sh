@@ -22,7 +22,8 @@ for spec in "$@"; do
   for _ in $(seq 1 "$n"); do
     while [ -e "$out/${body}_$r" ]; do r=$((r + 1)); done
     d=$out/${body}_$r; mkdir -p "$d"; date +%s > "$d/start_epoch.txt"
-    (cd "$d" && timeout "$limit" "$bin/gadrv_${prog[$body]}" > stdout.log 2>&1; echo $? > rc.txt) &
+    # rc 124: stopped at LIMIT_S (the subshell inherits set -e, so the status is caught, not fatal)
+    (cd "$d" && { rc=0; timeout "$limit" "$bin/gadrv_${prog[$body]}" > stdout.log 2>&1 || rc=$?; echo "$rc" > rc.txt; }) &
     sleep 1.2
   done
 done
