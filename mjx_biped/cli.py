@@ -18,6 +18,15 @@ from .evolution.watchdog import DEFAULT_STALL_MINUTES
 
 EXIT_STOPPED = 3  # stopped by --max-minutes before the end, checkpoint written: --resume continues
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT): the last checkpoint is intact, --resume continues
+EXIT_TERMINATED = 143  # SIGTERM (128 + 15), stopped as Ctrl-C stops
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a batch system's stop, ``kill``), raised in the main thread: handled as Ctrl-C is."""
+
+
+def _terminate(signum, frame):
+    raise Terminated
 
 
 def _time_flags(p: argparse.ArgumentParser, again: str = "continue with --resume") -> None:
@@ -29,8 +38,23 @@ def _time_flags(p: argparse.ArgumentParser, again: str = "continue with --resume
                         "minutes with the process idle (default %(default)g; 0: off)")
 
 
+def _version() -> str:
+    """This package's version and the installed versions of what it runs on (read without importing them)."""
+    from importlib import metadata
+
+    def v(dist: str) -> str:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    deps = ", ".join(f"{d} {v(d)}" for d in ("mujoco", "mujoco-mjx", "jax", "jaxlib", "warp-lang"))
+    return f"mjx-biped {v('mjx_biped')} ({deps})"
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mjx-biped", description=__doc__)
+    p = argparse.ArgumentParser(prog="mjx-biped", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", required=True)
     e = sub.add_parser("evolve", help="evolve one condition (all its runs batched in one rollout)")
     e.add_argument("config", help="experiment file, e.g. configs/def.toml")
@@ -461,7 +485,11 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     with contextlib.suppress(ValueError, AttributeError):  # not in the main thread; no such signal
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file-size limit then fails the write (EFBIG): reported
+        signal.signal(signal.SIGTERM, _terminate)
     try:
+        from . import runtime
+
+        runtime.multihost()  # the multi-host variables, checked together before anything starts
         return COMMANDS[args.command](args)
     except USER_ERRORS as e:
         if isinstance(e, runs.StorageError) and e.resumable and args.command in RESUMABLE:
@@ -469,10 +497,11 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(e, OSError) and e.filename and e.strerror:
             return _error(f"{e.filename}: {e.strerror}")
         return _error(e)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
-        print(f"\nmjx-biped: stopped{more}", file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
+        term = isinstance(e, Terminated)
+        print(f"\nmjx-biped: stopped{' (SIGTERM)' if term else ''}{more}", file=sys.stderr, flush=True)
+        return EXIT_TERMINATED if term else EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

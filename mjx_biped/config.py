@@ -60,7 +60,7 @@ class BodyConfig:
     ankle_roll_damping: float = _f(1.0, lo=0.0, doc="N m s/rad, damper of the passive lateral ankles")
     # A24: ODE's joints are soft (every row ERP sim.ode_erp / CFM sim.ode_cfm): "ode" adds each leg's
     # translational compliance (hip, knee and ankle rows in series: two sagittal slides at the hip) and
-    # ODE's soft joint stops; "rigid" = MuJoCo's exact hinges (model.py, README "Physics fidelity").
+    # ODE's soft joint stops; "rigid" = MuJoCo's exact hinges (model.py, docs/physics-fidelity.md).
     # "ode_each" (issue 27): each hinge's own two sagittal rows as slides at that joint instead.
     joint_compliance: str = _f("ode", choices=("ode", "ode_each", "rigid"))
     # A24 (issue 27): the locked hinges (lo = hi = 0) that weld the hip blocks to the torso and to each
@@ -99,7 +99,7 @@ class ControllerConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Episode and physics settings (the original's ODE world, README "Physics fidelity")."""
+    """Episode and physics settings (the original's ODE world, docs/physics-fidelity.md)."""
 
     lifetime: float = _f(60.0, lo=0.0, lo_open=True, hi=600.0, doc="seconds")
     timestep: float = _f(0.005, lo=0.0005, hi=0.02)

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import math
 import os
 import platform
+import sys
+from collections.abc import Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+
+from .config import ConfigError
 
 
 # Headless OpenGL back-ends of MuJoCo, tried in this order: EGL works on a GPU and, through Mesa, on a CPU.
@@ -79,7 +84,7 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     - ``MUJOCO_GL`` (``rendering=True``): headless rendering, the first back-end that works here
       (:func:`choose_gl`: the user's own, else EGL, else OSMesa).
     - ``MJX_BIPED_COORDINATOR`` (host:port), ``MJX_BIPED_NUM_PROCESSES``, ``MJX_BIPED_PROCESS_ID``:
-      when set, ``jax.distributed.initialize`` joins this process to a multi-host run.
+      when set, :func:`join` makes this process one of a multi-host run (:func:`multihost`).
     - The persistent cache (``MJX_BIPED_CACHE`` or ``~/.cache/mjx_biped/jax``) makes a second
       run of the same shapes skip the 7-40 s MJX compile; MJX-Warp's compiled kernels go to its
       ``warp`` subfolder (``WARP_CACHE_PATH``, unless set).
@@ -95,11 +100,9 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
 
         cpu_linalg.install()
     # Multi-host: every process runs the same command; JAX joins them into one device mesh.
-    coordinator = os.environ.get("MJX_BIPED_COORDINATOR")
-    if coordinator:
-        jax.distributed.initialize(coordinator_address=coordinator,
-                                   num_processes=int(os.environ["MJX_BIPED_NUM_PROCESSES"]),
-                                   process_id=int(os.environ["MJX_BIPED_PROCESS_ID"]))
+    launch = multihost()
+    if launch is not None:
+        join(launch)
     path = Path(cache_dir or os.environ.get("MJX_BIPED_CACHE") or Path.home() / ".cache" / "mjx_biped" / "jax")
     path.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("WARP_CACHE_PATH", str(path / "warp"))
@@ -109,6 +112,98 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     _import_mjx()
 
+
+
+MULTIHOST_VARS = ("MJX_BIPED_COORDINATOR", "MJX_BIPED_NUM_PROCESSES", "MJX_BIPED_PROCESS_ID")
+CONNECT_TIMEOUT_VAR = "MJX_BIPED_CONNECT_TIMEOUT"
+DEFAULT_CONNECT_TIMEOUT = 300.0  # seconds a process waits for its coordinator and peers
+EXIT_CONNECT = 2  # exit code of a process whose coordinator or peers did not all join in time
+
+
+@dataclass(frozen=True)
+class MultiHost:
+    """One process's place in a multi-host run, from the ``MJX_BIPED_*`` variables."""
+
+    coordinator: str  # host:port of process 0's coordination service
+    num_processes: int
+    process_id: int
+    timeout: float  # seconds to wait for every process to join
+
+
+def multihost(env: Mapping[str, str] = os.environ) -> MultiHost | None:
+    """The multi-host launch ``env`` asks for (None: a single process), its variables checked together.
+
+    Raises:
+        ConfigError: naming the variable, where one of the three is set without the others, a count or id
+            is not an integer, the count is below 1, the id outside ``[0, count)``, the coordinator not
+            ``host:port`` with a port in 1-65535, or ``MJX_BIPED_CONNECT_TIMEOUT`` not a number > 0.
+    """
+    raw = env.get(CONNECT_TIMEOUT_VAR, "").strip()
+    try:
+        timeout = float(raw) if raw else DEFAULT_CONNECT_TIMEOUT
+    except ValueError:
+        timeout = math.nan
+    if not (0 < timeout < math.inf):
+        raise ConfigError(f"{CONNECT_TIMEOUT_VAR}={raw}: not a number of seconds in (0, inf)")
+    given = {v: env[v].strip() for v in MULTIHOST_VARS if env.get(v, "").strip()}
+    if not given:
+        return None
+    missing = [v for v in MULTIHOST_VARS if v not in given]
+    if missing:
+        raise ConfigError(f"{missing[0]} is not set, but {', '.join(given)} {'is' if len(given) == 1 else 'are'}: "
+                          f"a multi-host run needs all three of {', '.join(MULTIHOST_VARS)} (docs/multi-host.md)")
+    host, colon, port = given[MULTIHOST_VARS[0]].rpartition(":")
+    if not (host and colon and port.isdigit() and 1 <= int(port) <= 65535):
+        raise ConfigError(f"{MULTIHOST_VARS[0]}={given[MULTIHOST_VARS[0]]}: not host:port with a port in 1-65535")
+    count, pid = (_integer(v, given[v]) for v in MULTIHOST_VARS[1:])
+    if count < 1:
+        raise ConfigError(f"{MULTIHOST_VARS[1]}={count}: out of range [1, inf) (the number of processes)")
+    if not 0 <= pid < count:
+        raise ConfigError(f"{MULTIHOST_VARS[2]}={pid}: out of range [0, {count}) ({MULTIHOST_VARS[1]}={count})")
+    return MultiHost(given[MULTIHOST_VARS[0]], count, pid, timeout)
+
+
+def _integer(name: str, value: str) -> int:
+    try:
+        return int(value)
+    except ValueError:
+        raise ConfigError(f"{name}={value}: not an integer") from None
+
+
+def join(launch: MultiHost) -> None:
+    """Join the multi-host run ``launch`` (``jax.distributed.initialize``), saying at once whom it waits for.
+
+    JAX's own deadline aborts the process with a C++ stack trace; a timer thread (the wait releases the GIL)
+    ends it first, after ``launch.timeout`` seconds, with one line and :data:`EXIT_CONNECT`.
+    """
+    import inspect
+    import threading
+
+    import jax
+
+    who = f"process {launch.process_id} of {launch.num_processes}"
+    print(f"mjx-biped: {who}: joining the coordinator at {launch.coordinator}, waiting for all "
+          f"{launch.num_processes} processes (at most {launch.timeout:g} s, {CONNECT_TIMEOUT_VAR})",
+          file=sys.stderr, flush=True)
+
+    def give_up() -> None:
+        print(f"mjx-biped: error: {who}: not every process joined the coordinator at {launch.coordinator} within "
+              f"{launch.timeout:g} s ({CONNECT_TIMEOUT_VAR}); start all {launch.num_processes} with the same "
+              f"{MULTIHOST_VARS[0]} and {MULTIHOST_VARS[1]} and ids 0 to {launch.num_processes - 1}",
+              file=sys.stderr, flush=True)
+        os._exit(EXIT_CONNECT)
+
+    timer = threading.Timer(launch.timeout, give_up)
+    timer.daemon = True
+    timer.start()
+    extra = {}
+    if "initialization_timeout" in inspect.signature(jax.distributed.initialize).parameters:
+        extra["initialization_timeout"] = int(launch.timeout) + 60  # JAX's abort comes after ours
+    try:
+        jax.distributed.initialize(coordinator_address=launch.coordinator, num_processes=launch.num_processes,
+                                   process_id=launch.process_id, **extra)
+    finally:
+        timer.cancel()
 
 _warp_missing: list[str] = []  # why MJX could not import warp-lang here (its own lines), if it could not
 

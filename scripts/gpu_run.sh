@@ -11,7 +11,8 @@
 #                        sq run: warp vs warp (determinism); warp, 3/6, 4/8 vs 8/16 with 16/32 as noise floor
 #     gen-warp           MJX-Warp: the full-size sq generation pair
 #     physics EXP_DIR    bench-physics on EXP_DIR: 3/6, warp:4/8, 4/8 against 8/16, noise floor 16/32, at 10 s
-#     reproduce MINUTES  one part of the paper's protocol (scripts/reproduce_part.sh)
+#     reproduce MINUTES  one part of the paper's protocol (scripts/reproduce_part.sh) in the machine's copy of
+#                        results/paper (kept for the next warm call); $OUT/paper.tgz holds it as results/paper
 #     fidelity-evolve [SET...]  the fidelity evolution check: def, sq and bt (BODIES="def sq bt"), 6 runs each
 #                        (RUNS=6), the original preset, population 150, generations 0 + 4 (60 s); extra
 #                        --set KEY=VALUE arguments apply to all; the experiments come back as
@@ -130,9 +131,13 @@ case "$job" in
     { mb bench-physics "$exp" --top 20 --lifetime "$life" --settings 3/6 warp:4/8 4/8 --reference 8/16 --floor 16/32 --out "$out/$job.jsonl"
     } 2>&1 | tee "$out/$job.log" ;;
   reproduce)
-    if [ -n "${GPU_RUN_DRY:-}" ]; then echo "scripts/reproduce_part.sh $*"; exit 0; fi
-    MJX_BIPED="$py -m mjx_biped.cli" scripts/reproduce_part.sh "${1:?usage: scripts/gpu_run.sh reproduce MINUTES}" "${@:2}" \
-      2>&1 | tee "$out/$job.log" ;;
+    # The protocol continues in the machine's own copy ($stash/paper, made from the tree's results/paper on
+    # the first call): a later call on the same warm machine goes on from there, whatever the tree it carries.
+    work=${PAPER_DIR:-$stash/paper}
+    if [ -n "${GPU_RUN_DRY:-}" ]; then echo "PAPER_DIR=$work scripts/reproduce_part.sh $*"; exit 0; fi
+    [ -d "$work" ] || cp -a results/paper "$work"
+    PAPER_DIR=$work MJX_BIPED="$py -m mjx_biped.cli" scripts/reproduce_part.sh \
+      "${1:?usage: scripts/gpu_run.sh reproduce MINUTES}" "${@:2}" 2>&1 | tee "$out/$job.log" ;;
   fidelity-evolve)
     bodies=(${BODIES:-def sq bt})
     { for body in "${bodies[@]}"; do

@@ -15,4 +15,5 @@ rc=0
 "${mb[@]}" reproduce --out "$dir" "${res[@]}" --max-minutes "$minutes" "$@" || rc=$?
 [ "$rc" = 0 ] || [ "$rc" = 3 ] || exit "$rc"  # 3: stopped at the time limit, checkpoints written
 "${mb[@]}" analyze "$dir"
-if [ -n "${OUT:-}" ]; then tar czf "$OUT/paper.tgz" "$dir"; fi
+# The archive holds the protocol as results/paper wherever it ran: tar xzf paper.tgz in the project root.
+if [ -n "${OUT:-}" ]; then tar czf "$OUT/paper.tgz" -C "$(dirname "$dir")" --transform "s,^$(basename "$dir"),results/paper," "$(basename "$dir")"; fi

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The paper's GA against evosax strategies at the same budget (README "Beyond the paper: other optimisers"):
+# The paper's GA against evosax strategies at the same budget (docs/strategies.md):
 # per body (def, sq) one sweep over ga.strategy, all strategies in one batched rollout, each point RUNS runs x
 # POP walkers x GENS generations x LIFE s from the same seeds; the sweep's own analysis (exact two-tailed
 # Mann-Whitney U and A12 of each strategy's winners against paper_ga's, the curves figure). Its outputs, less
@@ -7,7 +7,7 @@
 #   scripts/strategies_compare.sh [RUNS POP GENS LIFE STRATEGIES WORK OUT]
 # Defaults: 5 16 20 3 paper_ga,CMA_ES,Open_ES runs/strategies results/cpu/strategies (~15 min per body on a
 # shared 2-core CPU; 5 x 32 x 20 x 5 s took 2 min per generation there); a second call resumes what a stop
-# left. Full size on a GPU: README.
+# left. Full size on a GPU: docs/strategies.md.
 set -euo pipefail
 runs=${1:-5} pop=${2:-16} gens=${3:-20} life=${4:-3} strategies=${5:-paper_ga,CMA_ES,Open_ES}
 work=${6:-runs/strategies} out=${7:-results/cpu/strategies}

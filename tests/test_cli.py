@@ -229,3 +229,39 @@ def test_the_lock_holds_across_processes(tmp_path, capsys):
 
     with store.lock(out):  # the kernel released it with the process
         pass
+
+
+def test_version_names_the_package_and_what_it_runs_on(capsys):
+    from importlib import metadata
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0
+    line = capsys.readouterr().out.strip()
+    assert line.startswith(f"mjx-biped {metadata.version('mjx_biped')} (")
+    assert f"mujoco {metadata.version('mujoco')}" in line and f"jax {metadata.version('jax')}" in line
+    assert "\n" not in line
+
+
+def test_sigterm_stops_as_ctrl_c_does(tmp_path):
+    """A real process sent SIGTERM mid-command: one line with the command that continues it, exit code 143."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "exp"
+    code = ("import sys, time\nfrom mjx_biped import cli\nfrom mjx_biped.evolution import experiment\n"
+            "def slow(*a, **k):\n    print('ready', flush=True)\n    time.sleep(120)\n"
+            "experiment.evolve = slow\nsys.exit(cli.main(['evolve', 'configs/quick.toml', '--out', sys.argv[1]]))\n")
+    p = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    try:
+        assert p.stdout.readline().strip() == "ready"
+        time.sleep(0.2)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == cli.EXIT_TERMINATED == 143, err
+    assert f"mjx-biped: stopped (SIGTERM); continue with mjx-biped resume {out}" in err and "Traceback" not in err

@@ -89,3 +89,18 @@ def test_two_calls_unpack_and_reassemble_then_the_jobs_are_valid_commands(tmp_pa
             over = dict(config.parse_override(s) for s in args.overrides)
             for body in args.bodies:
                 config.resolve(overrides={"body.morphology": body, **over})
+
+
+def test_reproduce_part_archive_holds_results_paper(tmp_path):
+    """Wherever the part ran (the GPU machine's own copy), paper.tgz unpacks as results/paper in the project."""
+    work = tmp_path / "stash" / "paper"
+    (work / "def").mkdir(parents=True)
+    (work / "def" / "curve.csv").write_text("generation,best\n")
+    (tmp_path / "out").mkdir()
+    env = {**os.environ, "PAPER_DIR": str(work), "MJX_BIPED": "true", "OUT": str(tmp_path / "out")}
+    r = subprocess.run(["bash", str(ROOT / "scripts" / "reproduce_part.sh"), "1"], capture_output=True, text=True,
+                       env=env, timeout=60)
+    assert r.returncode == 0, r.stderr
+    with tarfile.open(tmp_path / "out" / "paper.tgz") as tar:
+        names = tar.getnames()
+    assert "results/paper/def/curve.csv" in names and all(n.startswith("results/paper") for n in names), names

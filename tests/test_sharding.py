@@ -76,7 +76,7 @@ def _free_port() -> int:
 
 def test_two_processes_equal_one(tmp_path, one_device):
     """Two processes of 2 CPU devices each, joined by JAX's distributed runtime (CPU collectives: gloo)
-    through the README's MJX_BIPED_* variables, evolve what one process does; only process 0 writes."""
+    through the MJX_BIPED_* variables of docs/multi-host.md, evolve what one process does; only process 0 writes."""
     coordinator = f"127.0.0.1:{_free_port()}"
     outs = [tmp_path / "p0", tmp_path / "p1"]  # a shared --out in real use; apart here to see who writes
     procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(o), _cache()], stdout=subprocess.PIPE,
@@ -96,3 +96,53 @@ def test_two_processes_equal_one(tmp_path, one_device):
     assert "best" not in done[1][0]  # progress is printed by process 0 only
     assert not outs[1].exists(), sorted(str(f) for f in outs[1].rglob("*"))
     _same_evolution(one_device[0], outs[0])
+
+
+@pytest.mark.parametrize("env, message", [
+    ({"MJX_BIPED_NUM_PROCESSES": "2"}, "MJX_BIPED_COORDINATOR is not set, but MJX_BIPED_NUM_PROCESSES is"),
+    ({"MJX_BIPED_COORDINATOR": "h:1", "MJX_BIPED_NUM_PROCESSES": "2"}, "MJX_BIPED_PROCESS_ID is not set"),
+    ({"MJX_BIPED_COORDINATOR": "h:1", "MJX_BIPED_NUM_PROCESSES": "two", "MJX_BIPED_PROCESS_ID": "0"},
+     "MJX_BIPED_NUM_PROCESSES=two: not an integer"),
+    ({"MJX_BIPED_COORDINATOR": "h:1", "MJX_BIPED_NUM_PROCESSES": "0", "MJX_BIPED_PROCESS_ID": "0"},
+     "MJX_BIPED_NUM_PROCESSES=0: out of range [1, inf)"),
+    ({"MJX_BIPED_COORDINATOR": "h:1", "MJX_BIPED_NUM_PROCESSES": "2", "MJX_BIPED_PROCESS_ID": "2"},
+     "MJX_BIPED_PROCESS_ID=2: out of range [0, 2)"),
+    ({"MJX_BIPED_COORDINATOR": "h:1", "MJX_BIPED_NUM_PROCESSES": "2", "MJX_BIPED_PROCESS_ID": "-1"},
+     "MJX_BIPED_PROCESS_ID=-1: out of range [0, 2)"),
+    ({"MJX_BIPED_COORDINATOR": "host", "MJX_BIPED_NUM_PROCESSES": "2", "MJX_BIPED_PROCESS_ID": "0"},
+     "MJX_BIPED_COORDINATOR=host: not host:port"),
+    ({"MJX_BIPED_COORDINATOR": "h:70000", "MJX_BIPED_NUM_PROCESSES": "2", "MJX_BIPED_PROCESS_ID": "0"},
+     "MJX_BIPED_COORDINATOR=h:70000: not host:port with a port in 1-65535"),
+    ({"MJX_BIPED_CONNECT_TIMEOUT": "soon"}, "MJX_BIPED_CONNECT_TIMEOUT=soon: not a number of seconds in (0, inf)"),
+    ({"MJX_BIPED_CONNECT_TIMEOUT": "0"}, "MJX_BIPED_CONNECT_TIMEOUT=0: not a number"),
+])
+def test_multihost_variables_refused_before_anything_starts(tmp_path, monkeypatch, capsys, env, message):
+    """One line naming the variable, exit code 2, before the command does anything (nothing is written)."""
+    from mjx_biped import cli
+
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    out = tmp_path / "never"
+    assert cli.main(["evolve", "configs/quick.toml", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("present", [0, 1])
+def test_a_process_whose_partner_never_comes_says_so_and_gives_up(tmp_path, present):
+    """Only process ``present`` of two is started (on localhost): it says at once whom it waits for, then
+    gives up after MJX_BIPED_CONNECT_TIMEOUT with one line and exit code 2, having written no results."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "mjx_biped.cli", "evolve", "configs/quick.toml", "--out", str(out),
+           "--set", "ga.generations=1"]
+    env = _env(1, MJX_BIPED_COORDINATOR=f"127.0.0.1:{_free_port()}", MJX_BIPED_NUM_PROCESSES="2",
+               MJX_BIPED_PROCESS_ID=str(present), MJX_BIPED_CONNECT_TIMEOUT="4")
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("mjx-biped:")]
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert f"process {present} of 2: joining the coordinator at 127.0.0.1:" in lines[0]
+    assert "waiting for all 2 processes (at most 4 s, MJX_BIPED_CONNECT_TIMEOUT)" in lines[0]
+    assert "error: " in lines[-1] and "within 4 s" in lines[-1], r.stderr[-2000:]
+    assert "Check failure" not in r.stderr  # JAX's own deadline (a C++ abort) never fires first
+    assert not (out / "checkpoint.npz").exists()

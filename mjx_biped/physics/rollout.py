@@ -189,7 +189,7 @@ def slip_friction(d: Any, prev_qvel: jax.Array, geom_size: jax.Array, idx: Indic
     points (model._corner_points: ODE's box-plane points) and the sphere attachments. The end-of-step
     velocity is extrapolated from the last two steps, v_t + (v_t - v_{t-1}), so the force acts on the
     motion this step makes (an unextrapolated, explicit force lags one step and lets the walkers go
-    15-30 % farther than ODE; README "Physics fidelity"). The normal force for the cap is ODE's
+    15-30 % farther than ODE; docs/physics-fidelity.md). The normal force for the cap is ODE's
     normal row at that velocity, max(0, (ERP depth/h - v_z)/CFM); the normal rows themselves are
     MuJoCo's (model.ode_rows). ``d`` has kinematics and com_pos at q_t (MJX data after
     ``fwd_position``, or :class:`Kinematics`); ``geom_size`` is the contact geoms' sizes (per world
