@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import signal
 import sys
@@ -29,11 +30,70 @@ def _terminate(signum, frame):
     raise Terminated
 
 
+def _flag_error(e: ConfigError, key: str = "") -> argparse.ArgumentTypeError:
+    """argparse names the flag; the message keeps what follows the field's own name."""
+    text = str(e)
+    return argparse.ArgumentTypeError(text[len(key) + 2:] if key and text.startswith(f"{key}: ") else text)
+
+
+def _field(key: str):
+    """The type of a flag that sets config field ``key``: the field's own type and bounds (config.check)."""
+    kind = type(config.default(key))
+
+    def parse(text: str):
+        try:
+            return config.check(key, kind(text))
+        except ValueError as e:
+            raise _flag_error(e, key) if isinstance(e, ConfigError) else \
+                argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+
+    parse.__name__ = kind.__name__  # argparse: "invalid int value: ..."
+    return parse
+
+
+def _bounded(kind: type, lo: float, hi: float = math.inf, lo_open: bool = False, unit: str = ""):
+    """The type of a numeric flag with its range, [lo, hi] (lo excluded with ``lo_open``)."""
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        if not (v > lo if lo_open else v >= lo) or not v <= hi:
+            top = "inf" if hi == math.inf else f"{hi:g}"
+            raise argparse.ArgumentTypeError(f"{v:g} is out of range {'(' if lo_open else '['}{lo:g}, {top}]{unit}")
+        return v
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _setting(text: str) -> str:
+    """A bench-physics solver setting, ``[IMPL:]ITERATIONS/LS_ITERATIONS`` (config.parse_setting)."""
+    try:
+        config.parse_setting(text)
+    except ConfigError as e:
+        raise _flag_error(e) from None
+    return text
+
+
+def _scale(text: str) -> str:
+    from .studies.protocol import SCALES
+
+    if text not in SCALES:
+        raise argparse.ArgumentTypeError(f"{text!r} is not one of {', '.join(SCALES)}")
+    return text
+
+
+SEED = _field("seed")
+LIFETIME = _field("sim.lifetime")
+COUNT = _bounded(int, 1)
+
+
 def _time_flags(p: argparse.ArgumentParser, again: str = "continue with --resume") -> None:
     """--max-minutes and --stall-minutes of a command that checkpoints."""
-    p.add_argument("--max-minutes", type=float, metavar="M",
+    p.add_argument("--max-minutes", type=_bounded(float, 0, lo_open=True), metavar="M",
                    help=f"checkpoint and stop before a generation would end past M minutes (exit code 3; {again})")
-    p.add_argument("--stall-minutes", type=float, default=DEFAULT_STALL_MINUTES, metavar="M",
+    p.add_argument("--stall-minutes", type=_bounded(float, 0), default=DEFAULT_STALL_MINUTES, metavar="M",
                    help="end the run (exit code 75, checkpoint intact) if a generation makes no progress for M "
                         "minutes with the process idle (default %(default)g; 0: off)")
 
@@ -60,8 +120,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("config", help="experiment file, e.g. configs/def.toml")
     e.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set ga.population=30 (repeatable)")
-    e.add_argument("--runs", type=int, help="independent runs (overrides the file)")
-    e.add_argument("--seed", type=int, help="random seed (overrides the file)")
+    e.add_argument("--runs", type=_field("runs"), help="independent runs (overrides the file)")
+    e.add_argument("--seed", type=SEED, help="random seed (overrides the file)")
     e.add_argument("--out", help="experiment directory (default: runs/CONDITION)")
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
     e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
@@ -73,7 +133,7 @@ def _parser() -> argparse.ArgumentParser:
     _time_flags(rs, "resume again")
     r = sub.add_parser("reproduce", help="run the paper's protocol (7 conditions x 20 runs) and analyse it")
     r.add_argument("--out", default="runs/reproduction", help="protocol directory (default runs/reproduction)")
-    r.add_argument("--scale", default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
+    r.add_argument("--scale", type=_scale, default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
     r.add_argument("--resume", action="store_true", help="continue a stopped protocol in --out")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     _time_flags(r)
@@ -84,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
                         "repeatable, the grid is their product")
     w.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field at every point (repeatable)")
-    w.add_argument("--runs", type=int, help="independent runs per point (overrides the file)")
+    w.add_argument("--runs", type=_field("runs"), help="independent runs per point (overrides the file)")
     w.add_argument("--out", help="sweep directory (default: runs/sweep-CONDITION)")
     w.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     w.add_argument("--baseline", metavar="KEY=V,...",
@@ -96,43 +156,44 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
     v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000")
-    v.add_argument("--seconds", type=float, default=5.0, help="time span of the filmstrip (default 5 s)")
-    v.add_argument("--frames", type=int, default=8, help="snapshots in the filmstrip (default 8)")
+    v.add_argument("--seconds", type=LIFETIME, default=5.0, help="time span of the filmstrip (default 5 s)")
+    v.add_argument("--frames", type=_bounded(int, 1, 1000), default=8, help="snapshots in the filmstrip (default 8)")
     v.add_argument("--no-video", action="store_true", help="skip the mp4")
     v.add_argument("--out", help="output directory (default: the run directory)")
     pc = sub.add_parser("bench-physics", help="admissibility of fast solver settings: fitness ranks vs a reference")
     pc.add_argument("exp_dir", help="a finished (short) evolution whose final populations supply the genomes")
-    pc.add_argument("--settings", nargs="+", default=["2/4", "3/6", "4/8"],
+    pc.add_argument("--settings", nargs="+", type=_setting, default=["2/4", "3/6", "4/8"],
                     help="iterations/ls_iterations to test, on MJX-JAX (3/6) or MJX-Warp (warp:3/6)")
-    pc.add_argument("--reference", default="8/16", help="high-accuracy setting (default 8/16)")
-    pc.add_argument("--floor", metavar="SETTING",
+    pc.add_argument("--reference", type=_setting, default="8/16", help="high-accuracy setting (default 8/16)")
+    pc.add_argument("--floor", type=_setting, metavar="SETTING",
                     help="a more accurate setting (e.g. 16/32): admissible = rho within 0.05 of rho(reference, floor)")
-    pc.add_argument("--top", type=int, default=3, help="genomes taken per run (best first)")
-    pc.add_argument("--lifetime", type=float, help="episode length in s (default: the experiment's)")
+    pc.add_argument("--top", type=COUNT, default=3, help="genomes taken per run (best first)")
+    pc.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default: the experiment's)")
     pc.add_argument("--out", help="append JSON records to this file")
     ev = sub.add_parser("evaluate", help="fall rate of a run's winner (or every run's) under perturbed starts")
     ev.add_argument("run_dir", help="a finished run directory (runs/def/run_000) or condition directory (runs/def)")
-    ev.add_argument("--trials", type=int, default=100, help="number of starts (default 100)")
-    ev.add_argument("--noise", type=float, default=0.05, help="s.d. of the start joint-angle noise in rad (default 0.05)")
-    ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--lifetime", type=float, help="episode length in s (default: the run's)")
+    ev.add_argument("--trials", type=_bounded(int, 2, 1_000_000), default=100, help="number of starts (default 100)")
+    ev.add_argument("--noise", type=_bounded(float, 0, 3.2, unit=" rad"), default=0.05,
+                    help="s.d. of the start joint-angle noise in rad (default 0.05)")
+    ev.add_argument("--seed", type=SEED, default=0, help="seed of the start noise (default 0)")
+    ev.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default: the run's)")
     ev.add_argument("--out", help="JSON result file (default RUN_DIR/fall_rate.json)")
     ev.add_argument("--terrain", choices=("flat", "rough"), help="ground to test on (default: the run's own)")
-    ev.add_argument("--terrain-seed", type=int, default=10_000,
+    ev.add_argument("--terrain-seed", type=SEED, default=10_000,
                     help="trial i walks on the rough terrain of seed S + i (default 10000: held out from evolution)")
     sc = sub.add_parser("score", help="fitness of given genomes (text file of 114-number lines, .npy or .json)")
     sc.add_argument("genomes", help="GENOMES: one genome per line (harness format), a .npy array or a JSON list")
     sc.add_argument("--body", required=True, choices=("def", "sq", "bt"), help="body topology")
-    sc.add_argument("--leg", type=float, help="leg multiplier in [1, 2] (default 1)")
-    sc.add_argument("--lifetime", type=float, help="episode length in s (default 60)")
+    sc.add_argument("--leg", type=_field("body.leg_multiplier"), help="leg multiplier in [1, 2] (default 1)")
+    sc.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default 60)")
     sc.add_argument("--engine", default="mjx", choices=("mjx", "native"), help="MJX (batched) or native MuJoCo")
     sc.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config field, e.g. --set sim.friction_model=coulomb (repeatable)")
     sc.add_argument("--out", help="CSV file: index,fitness,fell,steps,foot_share (default: stdout)")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
-    b.add_argument("--bodies", nargs="+", default=["def"], help="body topologies (default: def)")
-    b.add_argument("--batches", nargs="+", type=int, default=[150, 3000, 21000], help="worlds per batched step")
-    b.add_argument("--steps", type=int, default=1000, help="physics steps per timing (default 1000)")
+    b.add_argument("--bodies", nargs="+", type=_field("body.morphology"), default=["def"], help="body topologies (default: def)")
+    b.add_argument("--batches", nargs="+", type=COUNT, default=[150, 3000, 21000], help="worlds per batched step")
+    b.add_argument("--steps", type=COUNT, default=1000, help="physics steps per timing (default 1000)")
     b.add_argument("--no-native", action="store_true", help="skip the native MuJoCo comparison")
     b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     b.add_argument("--out", help="append JSON records to this file")
@@ -143,7 +204,6 @@ def _score(args) -> int:
     from .outputs import score
 
     overrides = {"body.morphology": args.body, **dict(parse_override(o) for o in args.overrides)}
-    score.check_args(args.leg, args.lifetime)
     if args.leg is not None:
         overrides["body.leg_multiplier"] = args.leg
     if args.lifetime is not None:
@@ -169,8 +229,6 @@ def _bench(args) -> int:
     overrides = dict(parse_override(s) for s in args.overrides)
     for body in args.bodies:
         config.resolve(overrides={"body.morphology": body, **overrides})
-    if any(b < 1 for b in args.batches) or args.steps < 1:
-        raise ConfigError("--batches/--steps: must be >= 1")
     if args.out:
         _out_file(args.out, make_parent=True)
     from . import runtime
@@ -183,15 +241,11 @@ def _bench(args) -> int:
 
 
 def _seconds(minutes: float | None) -> float | None:
-    if minutes is not None and not (minutes > 0):
-        raise ConfigError(f"--max-minutes: {minutes} is out of range (0, inf)")
     return None if minutes is None else 60.0 * minutes
 
 
 def _stall_seconds(minutes: float) -> float | None:
-    if not minutes >= 0:
-        raise ConfigError(f"--stall-minutes: {minutes} is out of range [0, inf) (0 turns the check off)")
-    return 60.0 * minutes or None
+    return 60.0 * minutes or None  # 0: the check is off
 
 
 def _error(msg) -> int:
@@ -318,9 +372,6 @@ def _render(args) -> int:
     run_dir = Path(args.run_dir)
     if not runs.is_finished_run(run_dir):
         return _error(f"render: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
-    config.check("sim.lifetime", args.seconds, "--seconds")
-    if args.frames < 1:
-        return _error(f"--frames: {args.frames} is out of range [1, inf)")
     runs.read_run(run_dir)  # a damaged winner or config is refused before compute
     _out_dir(args.out or run_dir)
     from . import runtime
@@ -340,12 +391,6 @@ def _evaluate(args) -> int:
     if not runs.finished_runs(run_dir):
         return _error(f"evaluate: {run_dir} is neither a finished run directory nor a condition holding one "
                       "(winner.json/config.json)")
-    if not 2 <= args.trials <= 1_000_000:
-        return _error(f"--trials: {args.trials} is out of range [2, 1000000]")
-    if not 0 <= args.noise <= 3.2:
-        return _error(f"--noise: {args.noise} is out of range [0, 3.2] rad")
-    if args.lifetime is not None:
-        config.check("sim.lifetime", args.lifetime, "--lifetime")
     if not 0 <= args.terrain_seed <= 2**31 - 1 - args.trials:
         return _error(f"--terrain-seed: {args.terrain_seed} is out of range [0, {2**31 - 1 - args.trials}]")
     finished = runs.finished_runs(run_dir)
@@ -432,9 +477,12 @@ def _resume(args) -> int:
     _seconds(args.max_minutes)
     _stall_seconds(args.stall_minutes)
     cfg = config.resolve(config.flatten(runs.read_config(out).to_dict()), overrides)
-    if not runs.has_checkpoint(out):
-        raise runs.CheckpointError(f"resume: no checkpoint in {out} (nothing to continue from)")
-    args.resume = True
+    # Stopped before its first checkpoint (the stop's own hint is this command): nothing evolved is lost
+    # by starting again from generation 0 with the same config.
+    args.resume = runs.has_checkpoint(out)
+    if not args.resume:
+        print(f"resume: {out} holds no checkpoint yet (stopped before the first): starting it from generation 0 "
+              f"with its {runs.CONFIG}")
     return _run_evolve(cfg, out, args)
 
 

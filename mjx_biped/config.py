@@ -367,6 +367,31 @@ def check(key: str, value: Any, flag: str | None = None) -> Any:
         raise ConfigError(f"{flag}{str(e)[len(key):]}") from None
 
 
+def default(key: str) -> Any:
+    """The default value of config field ``key`` (dotted, e.g. ``sim.lifetime``)."""
+    return _all_fields()[key].default
+
+
+SETTING_IMPLS = ("jax", "warp", "warp_det")
+
+
+def parse_setting(text: str) -> dict:
+    """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp;
+    'warp_det:3/6' -> on MJX-Warp with ``sim.warp_deterministic`` (bench-physics settings, as overrides)."""
+    impl, _, its = text.rpartition(":")
+    try:
+        it, ls = (int(x) for x in its.split("/"))
+    except ValueError:
+        raise ConfigError(f"{text!r}: expected ITERATIONS/LS_ITERATIONS, optionally prefixed by an implementation "
+                          f"({', '.join(f'{i}:' for i in SETTING_IMPLS)})") from None
+    if impl not in ("", *SETTING_IMPLS):
+        raise ConfigError(f"{text!r}: implementation {impl!r} is not one of {', '.join(SETTING_IMPLS)}")
+    for key, n in (("sim.iterations", it), ("sim.ls_iterations", ls)):
+        check(key, n, f"{text!r}: {key.split('.')[1]}")
+    return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": "warp" if impl == "warp_det" else impl or "jax",
+            "sim.warp_deterministic": impl == "warp_det"}
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse one ``KEY=VALUE`` override; VALUE is read as TOML, else as a bare string."""
     if "=" not in text:

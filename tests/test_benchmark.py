@@ -26,11 +26,10 @@ def test_bench_writes_valid_records(tmp_path, capsys):
     assert "ms/step" in printed and "compiling the def rollout for 4 worlds" in printed  # not a silent wait
 
 
-def test_bench_rejects_bad_values(capsys):
-    assert cli.main(["bench", "--batches", "0"]) == 2
-    assert "--batches" in capsys.readouterr().err
-    assert cli.main(["bench", "--bodies", "emu"]) == 2
-    assert "body.morphology" in capsys.readouterr().err
+def test_bench_rejects_bad_set_values(capsys):
+    """--set values are config fields, checked before compute (the flags' own ranges: test_cli)."""
+    assert cli.main(["bench", "--set", "sim.lifetime=0"]) == 2
+    assert "sim.lifetime: 0.0 is out of range" in capsys.readouterr().err
 
 
 def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg):
@@ -59,7 +58,7 @@ def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg)
     assert same["identical_fraction"] == 1.0 and np.isclose(same["floor_spearman"], 1.0)
     assert np.isclose(same["required_spearman"], 1.0 - benchmark.FLOOR_MARGIN)
     assert r["admissible"] == (r["spearman"] >= r["required_spearman"])
-    with pytest.raises(config.ConfigError, match="--settings"):
+    with pytest.raises(config.ConfigError, match="'four/eight': expected ITERATIONS/LS_ITERATIONS"):
         benchmark.physics_check(exp, ["four/eight"], "4/8", top=5, out=None)
 
 
@@ -68,10 +67,17 @@ def test_bench_physics_refuses_bad_settings_before_compute(tmp_path, capsys, mon
 
     monkeypatch.setattr(runtime, "configure", lambda *a, **k: (_ for _ in ()).throw(AssertionError("compute")))
     (tmp_path / "config.json").write_text("{}")
-    for bad in (["--settings", "4-8"], ["--settings", "cuda:4/8"], ["--reference", "x"], ["--settings", "0/8"],
-                ["--settings", "warp:4/8", "--reference", "warp_det:8/16"]):
-        assert cli.main(["bench-physics", str(tmp_path), *bad]) == 2
-        assert "--settings" in capsys.readouterr().err
+    for bad, needle in ((["--settings", "4-8"], "argument --settings: '4-8': expected ITERATIONS/LS_ITERATIONS"),
+                        (["--settings", "cuda:4/8"], "argument --settings: 'cuda:4/8': implementation 'cuda' is not"),
+                        (["--reference", "x"], "argument --reference: 'x': expected"),
+                        (["--floor", "4/0"], "argument --floor: '4/0': ls_iterations: 0 is out of range [1, 100]"),
+                        (["--settings", "0/8"], "argument --settings: '0/8': iterations: 0 is out of range [1, 100]")):
+        with pytest.raises(SystemExit) as e:  # refused by the parser, naming the flag
+            cli.main(["bench-physics", str(tmp_path), *bad])
+        assert e.value.code == 2 and needle in capsys.readouterr().err
+    # Settings that parse one by one but not together: refused before compute, naming --settings.
+    assert cli.main(["bench-physics", str(tmp_path), "--settings", "warp:4/8", "--reference", "warp_det:8/16"]) == 2
+    assert "--settings" in capsys.readouterr().err
 
 
 def test_warp_det_setting_is_warp_with_its_determinism_mode():

@@ -25,8 +25,6 @@ def no_compute(monkeypatch):
     (["--set", "population=10"], "did you mean ga.population"),
     (["--set", "ga.crossover=two_point"], "ga.crossover"),
     (["--set", "novalue"], "expected KEY=VALUE"),
-    (["--runs", "0"], "runs: 0 is out of range [1, 100000]"),
-    (["--seed", "-4"], "seed: -4 is out of range"),
     (["--set", "ga.p_mutation_only=0.9"], "ga.p_mutation_only + ga.p_crossover_only"),
     (["--set", "ga.population=5"], "ga.population: 5 is out of range [8, 1000000] with ga.parent_fraction 0.2"),
     (["--set", "ga.parent_fraction=0.001"], "ga.parent_fraction: 0.001 x ga.population 150 gives fewer than 2 parents"),
@@ -52,10 +50,39 @@ def test_missing_and_corrupt_files(no_compute, tmp_path, capsys):
     assert "sim.lifetime: expected float" in capsys.readouterr().err
 
 
-def test_cli_flags_are_validated_by_argparse(no_compute, capsys):
+@pytest.mark.parametrize("argv,needle", [
+    (["evolve", "C", "--runs", "many"], "argument --runs: expected int, got 'many'"),
+    (["evolve", "C", "--runs", "0"], "argument --runs: 0 is out of range [1, 100000]"),
+    (["evolve", "C", "--seed", "-4"], "argument --seed: -4 is out of range [0, 2147483647]"),
+    (["evolve", "C", "--max-minutes", "0"], "argument --max-minutes: 0 is out of range (0, inf]"),
+    (["evolve", "C", "--max-minutes", "nan"], "argument --max-minutes: nan is out of range"),
+    (["resume", "D", "--stall-minutes", "-1"], "argument --stall-minutes: -1 is out of range [0, inf]"),
+    (["reproduce", "--scale", "huge"], "argument --scale: 'huge' is not one of paper, smoke, tiny"),
+    (["reproduce", "--max-minutes", "-5"], "argument --max-minutes: -5 is out of range (0, inf]"),
+    (["sweep", "C", "--runs", "-1"], "argument --runs: -1 is out of range [1, 100000]"),
+    (["render", "R", "--seconds", "0"], "argument --seconds: 0.0 is out of range (0.0, 600.0]"),
+    (["render", "R", "--frames", "0"], "argument --frames: 0 is out of range [1, 1000]"),
+    (["bench-physics", "E", "--top", "0"], "argument --top: 0 is out of range [1, inf]"),
+    (["bench-physics", "E", "--lifetime", "inf"], "argument --lifetime: expected float"),
+    (["evaluate", "R", "--trials", "1"], "argument --trials: 1 is out of range [2, 1e+06]"),
+    (["evaluate", "R", "--noise", "4"], "argument --noise: 4 is out of range [0, 3.2] rad"),
+    (["evaluate", "R", "--seed", "-1"], "argument --seed: -1 is out of range"),
+    (["evaluate", "R", "--terrain-seed", "x"], "argument --terrain-seed: expected int"),
+    (["evaluate", "R", "--lifetime", "700"], "argument --lifetime: 700.0 is out of range (0.0, 600.0]"),
+    (["score", "G", "--body", "def", "--leg", "3"], "argument --leg: 3.0 is out of range [1.0, 2.0]"),
+    (["score", "G", "--body", "def", "--lifetime", "-2"], "argument --lifetime: -2.0 is out of range"),
+    (["bench", "--bodies", "dog"], "argument --bodies: 'dog' is not one of def, sq, bt"),
+    (["bench", "--batches", "150", "0"], "argument --batches: 0 is out of range [1, inf]"),
+    (["bench", "--steps", "-3"], "argument --steps: -3 is out of range [1, inf]"),
+])
+def test_every_flag_value_is_refused_by_the_parser(no_compute, capsys, argv, needle):
+    """Each command's numeric and named flags are checked by argparse (exit 2, naming the flag) before the
+    command reads a file or compiles anything; a flag that sets a config field shares its bounds."""
     with pytest.raises(SystemExit) as e:
-        cli.main(["evolve", "configs/def.toml", "--runs", "many"])
-    assert e.value.code == 2 and "--runs" in capsys.readouterr().err
+        cli.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert needle in err, err
 
 
 def test_corrupt_or_foreign_checkpoint(tmp_path, capsys):

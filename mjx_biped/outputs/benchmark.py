@@ -120,24 +120,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
     return records
 
 
-def parse_setting(text: str) -> dict:
-    """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp;
-    'warp_det:3/6' -> on MJX-Warp with ``sim.warp_deterministic``."""
-    impl, _, its = text.rpartition(":")
-    try:
-        it, ls = (int(x) for x in its.split("/"))
-    except ValueError:
-        raise config.ConfigError(f"--settings {text!r}: expected ITERATIONS/LS_ITERATIONS, optionally "
-                                 f"prefixed by an implementation ({', '.join(f'{i}:' for i in SETTING_IMPLS)})") from None
-    if impl not in ("", *SETTING_IMPLS):
-        raise config.ConfigError(f"--settings {text!r}: implementation {impl!r} is not one of {', '.join(SETTING_IMPLS)}")
-    if it < 1 or ls < 1:
-        raise config.ConfigError(f"--settings {text!r}: iterations and ls_iterations must be >= 1")
-    return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": "warp" if impl == "warp_det" else impl or "jax",
-            "sim.warp_deterministic": impl == "warp_det"}
-
-
-SETTING_IMPLS = ("jax", "warp", "warp_det")
+parse_setting = config.parse_setting  # the settings' grammar lives with the config fields they set
 
 
 def check_settings(settings: list[str]) -> None:

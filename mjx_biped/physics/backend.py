@@ -67,6 +67,21 @@ def concrete(cfg: ExperimentConfig) -> ExperimentConfig:
     return cfg if impl == cfg.sim.impl else dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, impl=impl))
 
 
+def require(cfgs: list[ExperimentConfig]) -> None:
+    """Refuse (ConfigError) a ``sim.impl = "warp"`` condition where warp-lang is missing, before anything is
+    written: a refused command must leave nothing that blocks it once the extra is installed."""
+    if any(c.sim.impl == "warp" for c in cfgs):
+        _require_warp()
+
+
+def _require_warp() -> None:
+    if not warp_installed():
+        why = runtime.warp_missing()
+        raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]')"
+                          + (f", which MJX could not import here ({why})" if why else "")
+                          + "; allowed without it: 'jax', 'auto'")
+
+
 def put_model(m: Any, impl: str, deterministic: bool = False) -> mjx.Model:
     """``mjx.put_model`` for a concrete ``sim.impl``; a missing warp-lang is reported as a config error.
 
@@ -74,11 +89,7 @@ def put_model(m: Any, impl: str, deterministic: bool = False) -> mjx.Model:
     mode before any Warp kernel is built; it is process-wide, as warp-lang's config is.
     """
     if impl == "warp":
-        if not warp_installed():
-            why = runtime.warp_missing()
-            raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]')"
-                              + (f", which MJX could not import here ({why})" if why else "")
-                              + "; allowed without it: 'jax', 'auto'")
+        _require_warp()
         set_warp_determinism(deterministic)
         from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
 

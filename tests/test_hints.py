@@ -1,0 +1,50 @@
+"""Whatever a stopped or refused command tells the user to run next works when run."""
+
+from __future__ import annotations
+
+import re
+import shlex
+
+import pytest
+
+from conftest import TINY
+from mjx_biped import cli
+from mjx_biped.physics import backend
+from mjx_biped.storage import runs
+
+TINY_SET = [a for k, v in TINY.items() for a in ("--set", f"{k}={str(v).lower() if isinstance(v, bool) else v}")]
+
+
+@pytest.mark.parametrize("command", [
+    ["evolve", "configs/quick.toml", "--set", "sim.impl=warp"],
+    ["reproduce", "--scale", "tiny", "--set", "sim.impl=warp"],
+    ["sweep", "configs/quick.toml", "--grid", "ga.population=10,12", "--set", "sim.impl=warp"],
+])
+def test_a_command_refused_for_a_missing_extra_leaves_nothing_that_blocks_it(tmp_path, monkeypatch, capsys, command):
+    """Refused for warp-lang before anything is written: once it is installed, the same command is not
+    refused for the directory ("not empty; use --resume" / "already holds an experiment")."""
+    monkeypatch.setattr(backend, "warp_installed", lambda: False)
+    out = tmp_path / "out"
+    assert cli.main([*command, "--out", str(out)]) == 2
+    assert "sim.impl: 'warp' needs warp-lang" in capsys.readouterr().err
+    left = sorted(p.name for p in out.rglob("*")) if out.exists() else []
+    assert left in ([], [".lock"]), left  # a free lock file is all a refusal may leave
+    assert not runs.holds_experiment(out)
+
+
+def test_a_stop_before_the_first_checkpoint_continues_with_its_hint(tmp_path, monkeypatch, capsys):
+    """Ctrl-C while generation 0 is being built (config.json written, no checkpoint yet): the printed
+    command runs the experiment to its end."""
+    from mjx_biped.evolution import experiment
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    out = tmp_path / "exp"
+    with monkeypatch.context() as m:
+        m.setattr(experiment, "_generations", interrupted)
+        assert cli.main(["evolve", "configs/def.toml", *TINY_SET, "--out", str(out)]) == cli.EXIT_INTERRUPTED
+    assert (out / runs.CONFIG).is_file() and not runs.has_checkpoint(out)
+    hint = re.search(r"continue with (mjx-biped .+)$", capsys.readouterr().err.strip()).group(1)
+    assert cli.main(shlex.split(hint)[1:]) == 0
+    assert runs.read_summary(out)["complete"]
