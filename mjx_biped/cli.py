@@ -479,7 +479,7 @@ def _resume(args) -> int:
     cfg = config.resolve(config.flatten(runs.read_config(out).to_dict()), overrides)
     # Stopped before its first checkpoint (the stop's own hint is this command): nothing evolved is lost
     # by starting again from generation 0 with the same config.
-    args.resume = runs.has_checkpoint(out)
+    args.resume = runs.holds_experiment(out)
     if not args.resume:
         print(f"resume: {out} holds no checkpoint yet (stopped before the first): starting it from generation 0 "
               f"with its {runs.CONFIG}")
@@ -504,12 +504,9 @@ def _run_evolve(cfg: ExperimentConfig, out: Path, args) -> int:
 
 
 def _finished(out: Path, cfg: ExperimentConfig) -> bool:
-    """Whether ``out`` holds the finished results of ``cfg``'s end (a resume has nothing to do)."""
-    try:
-        s = runs.read_summary(out)
-        return bool(s.get("complete")) and s.get("generations_target") == cfg.ga.generations
-    except runs.RunsError:
-        return False
+    """Whether ``out`` holds the finished results of ``cfg``'s end, every final file intact (a resume has
+    nothing to do; results lost after the end are rebuilt from the checkpoint by the resume)."""
+    return runs.finished(out, cfg.ga.generations)
 
 
 def _continue_hint(args) -> str:

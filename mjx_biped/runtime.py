@@ -163,6 +163,13 @@ def multihost(env: Mapping[str, str] = os.environ) -> MultiHost | None:
     return MultiHost(given[MULTIHOST_VARS[0]], count, pid, timeout)
 
 
+def process_index() -> int:
+    """This process's index in the multi-host run (0 in a single process), from the ``MJX_BIPED_*`` variables:
+    equal to ``jax.process_index()`` once joined, without starting a JAX backend (file writers ask it)."""
+    launch = multihost()
+    return 0 if launch is None else launch.process_id
+
+
 def _integer(name: str, value: str) -> int:
     try:
         return int(value)

@@ -172,8 +172,9 @@ def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
     sink[2] = -0.5
     forced = robustness.fall_rate(run, 6, 0.1, start_offset=sink, out=tmp_path / "b.json", log=lambda s: None)
     assert forced["fell"] == 6 and forced["fall_rate"] == 1.0 and set(forced["steps_per_trial"]) == {1}
-    assert cli.main(["evaluate", str(run), "--trials", "0"]) == 2
-    assert "--trials" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # refused by the parser, naming the flag (test_cli has every flag)
+        cli.main(["evaluate", str(run), "--trials", "0"])
+    assert e.value.code == 2 and "argument --trials" in capsys.readouterr().err
 
 
 def test_progress_of_an_unfinished_experiment(tmp_path):
@@ -318,4 +319,4 @@ def test_figure_titles_fit_their_figures(tmp_path, monkeypatch):
     _fake_experiment(exp / "def", [1.0, 2.0])
     _fake_experiment(exp / "lateral-rough", [2.0, 3.0], condition="lateral-rough")
     res = analysis.analyze(exp)
-    assert "beyond_box.png" in res["figures"] and any(str(p).endswith("beyond_box.png") for p in saved)
+    assert "beyond_box.png" in res["figures"] and len(saved) == len(res["figures"])  # one axes per figure, each checked

@@ -209,7 +209,7 @@ def test_beyond_conditions_evolve_evaluate_on_other_ground_and_analyze(tmp_path,
     forced = robustness.fall_rate(cond, 3, start_offset=sink, out=tmp_path / "sunk.json", log=lambda s: None)
     assert forced["fall_rate_per_run"] == [1.0, 1.0]
     assert set(json.loads((cond / "run_001" / "fall_rate.json").read_text())["steps_per_trial"]) == {1}
-    assert cli.main(["evaluate", str(cond), "--trials", "3", "--terrain-seed", "-1"]) == 2
+    assert cli.main(["evaluate", str(cond), "--trials", "3", "--terrain-seed", str(2**31 - 3)]) == 2  # seed + trials
     # The analysis reports the extra condition against def.
     res = analysis.analyze(exp)
     assert "def-lateral-rough" in res["conditions"] and "beyond_box.png" in res["figures"]

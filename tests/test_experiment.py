@@ -103,8 +103,9 @@ def test_max_minutes_checkpoints_and_stops_then_resumes(tmp_path, capsys):
     assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--resume"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] and summary["runs"][0]["generations"] == 3
-    assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(tmp_path / "x"), "--max-minutes", "-1"]) == 2
-    assert "--max-minutes" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        cli.main(["evolve", str(_toml(tmp_path)), "--out", str(tmp_path / "x"), "--max-minutes", "-1"])
+    assert e.value.code == 2 and "argument --max-minutes" in capsys.readouterr().err
 
 
 def test_elites_keep_their_outcome_instead_of_a_second_simulation(tmp_path, monkeypatch):

@@ -72,12 +72,15 @@ def test_bad_arguments_are_refused_before_compute(no_compute, tmp_path, capsys, 
     np.save(tmp_path / "wide.npy", np.zeros((2, 3, 114)))
     for args, needle in [([str(tmp_path / "none.txt")], "file not found"),
                          ([str(tmp_path / "wide.npy")], "1-D or 2-D array"),
-                         ([str(p), "--leg", "3"], "--leg: 3.0 is out of range [1.0, 2.0]"),
-                         ([str(p), "--lifetime", "0"], "--lifetime: 0.0 is out of range"),
                          ([str(p), "--set", "sim.friction_model=stick"], "sim.friction_model: 'stick' is not one of"),
                          ([str(p), "--out", str(tmp_path / "no" / "x.csv")], "directory does not exist")]:
         assert cli.main(["score", *args, "--body", "sq"]) == 2
         assert needle in capsys.readouterr().err
+    for args, needle in [(["--leg", "3"], "argument --leg: 3.0 is out of range [1.0, 2.0]"),
+                         (["--lifetime", "0"], "argument --lifetime: 0.0 is out of range")]:
+        with pytest.raises(SystemExit) as e:  # the flags' ranges: refused by the parser
+            cli.main(["score", str(p), *args, "--body", "sq"])
+        assert e.value.code == 2 and needle in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("engine", ["native", "mjx"])

@@ -109,31 +109,89 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig | None = None) -> tuple[Ex
 def resume_point(out_dir: Path, cfg: ExperimentConfig, log) -> tuple[Path, tuple, rollout.Outcome | None]:
     """The newest good checkpoint of ``out_dir`` for ``cfg``: the last one, else the one before it.
 
-    Returns (its path, :func:`load_checkpoint`'s tuple, the elites' outcomes). A damaged last checkpoint
-    is named in ``log`` with the one resumed from, and set aside (runs.CHECKPOINT_DAMAGED: the next
-    checkpoint then keeps the good one as the previous); with no good one left, raises :class:`CheckpointError`
-    naming each file and what is wrong with it. A checkpoint of another config is refused, not skipped.
+    Returns (its path, :func:`load_checkpoint`'s tuple, the elites' outcomes). A last checkpoint that is damaged,
+    or was written by another experiment (its config differs from ``cfg``: copied in from elsewhere), is named
+    in ``log`` with the one resumed from, and set aside (runs.CHECKPOINT_DAMAGED, runs.CHECKPOINT_FOREIGN: the
+    next checkpoint then keeps the good one as the previous). With no good one left, raises naming the file to
+    blame (:func:`_no_match`): :class:`CheckpointError` for damaged or foreign checkpoints, ``ConfigError`` for a
+    config.json changed since its checkpoints were written.
     """
-    problems = []
+    notes, foreign = [], []  # what is wrong with each file passed over; the readable ones of another config
     for name in runs.CHECKPOINTS:
         path = out_dir / name
         if not path.is_file():
-            problems.append(f"{path}: missing")
+            notes.append(f"{path}: missing")
             continue
         try:
-            loaded = load_checkpoint(path, cfg)
+            loaded = load_checkpoint(path)
         except DamagedCheckpoint as e:
-            problems.append(str(e))
+            notes.append(str(e))
             continue
-        if problems:
-            log(f"resume: {'; '.join(problems)}; resuming from {path} at generation {int(loaded[1].generation)}")
+        if config.differences(loaded[0], cfg, ignore=config.RESUME_SETTABLE):
+            foreign.append((path, loaded[0]))
+            notes.append(f"{path}: written by another experiment (its config differs from {out_dir / runs.CONFIG}'s: "
+                         f"{_fields(loaded[0], path.name, cfg, runs.CONFIG)})")
+            continue
+        if notes:
+            log(f"resume: {'; '.join(notes)}; resuming from {path} at generation {int(loaded[1].generation)}")
             last = out_dir / runs.CHECKPOINT
             if last.exists() and jax.process_index() == 0:
                 # Set aside, so that the next checkpoint's rotation keeps this good one as the previous.
-                os.replace(last, out_dir / runs.CHECKPOINT_DAMAGED)
-                log(f"resume: {last} moved to {out_dir / runs.CHECKPOINT_DAMAGED}")
+                aside = out_dir / (runs.CHECKPOINT_FOREIGN if any(p == last for p, _ in foreign) else runs.CHECKPOINT_DAMAGED)
+                os.replace(last, aside)
+                log(f"resume: {last} moved to {aside}")
         return path, loaded, load_elites(path)
-    raise DamagedCheckpoint(f"--resume: no usable checkpoint in {out_dir} ({'; '.join(problems)})")
+    if foreign:
+        raise _no_match(out_dir, cfg, foreign, notes)
+    raise DamagedCheckpoint(f"--resume: no usable checkpoint in {out_dir} ({'; '.join(notes)})")
+
+
+def _fields(a: ExperimentConfig, a_name: str, b: ExperimentConfig, b_name: str) -> str:
+    """``field ga.mutation_scale (config.json: 0.1, checkpoint.npz: 0.05)``: the fields a resume may not change
+    in which two configs differ, with both values."""
+    fa, fb = config.flatten(a.to_dict()), config.flatten(b.to_dict())
+    keys = [k for k in sorted(set(fa) | set(fb)) if k not in config.RESUME_SETTABLE and fa.get(k) != fb.get(k)]
+    return ("field " if len(keys) == 1 else "fields ") + ", ".join(
+        f"{k} ({a_name}: {fa.get(k)!r}, {b_name}: {fb.get(k)!r})" for k in keys)
+
+
+def _no_match(out_dir: Path, cfg: ExperimentConfig, foreign: list, notes: list[str]) -> ValueError:
+    """The error for a directory none of whose readable checkpoints belongs to ``cfg``, blaming the file that
+    changed. ``cfg`` not the directory's own config.json (a caller's other config): the checkpoint belongs to
+    another config. Else the runs' own records (run_NNN/config.json) arbitrate: where they agree with the
+    checkpoint, config.json was edited; where they agree with config.json, the checkpoint came from elsewhere."""
+    path, saved = foreign[0]
+    cfg_path = out_dir / runs.CONFIG
+    same = lambda a, b: not config.differences(a, b, ignore=config.RESUME_SETTABLE)
+    try:
+        own = same(runs.read_config(out_dir), cfg)
+    except runs.RunsError:
+        own = False
+    if not own:
+        diff = config.differences(saved, cfg, ignore=config.RESUME_SETTABLE)
+        return CheckpointError(f"{path}: belongs to another config (differs in {', '.join(diff)})")
+    recorded = runs.recorded_configs(out_dir)
+    with_ckpt = [p for p, c in recorded if same(c, saved)]
+    with_cfg = [p for p, c in recorded if same(c, cfg)]
+    if with_ckpt and not with_cfg:
+        fields = _fields(cfg, runs.CONFIG, saved, path.name)
+        return ConfigError(
+            f"{cfg_path} differs from the config the checkpoint was written with: {fields} (the runs recorded the "
+            f"checkpoint's: {with_ckpt[0].relative_to(out_dir)}); put the checkpoint's "
+            f"{'value' if fields.startswith('field ') else 'values'} back (a resume may change only "
+            f"{', '.join(config.RESUME_SETTABLE)}: mjx-biped resume {out_dir} --set KEY=VALUE), or evolve the "
+            "changed config into a new directory")
+    if with_cfg and not with_ckpt:
+        mine = notes[[n.startswith(f"{path}: ") for n in notes].index(True)]
+        others = "; ".join(n for n in notes if n is not mine)
+        return CheckpointError(
+            f"{mine}, and no checkpoint of this experiment is left in {out_dir} to resume from ({others}); copy this "
+            f"experiment's own checkpoint back, or evolve it again into a new directory: mjx-biped evolve {cfg_path} "
+            "--out NEW_DIR")
+    return CheckpointError(
+        f"{cfg_path} and {path} disagree in {_fields(cfg, runs.CONFIG, saved, path.name)}, and no run record "
+        f"says which is this experiment's: restore {runs.CONFIG} if it was edited, or the experiment's own "
+        f"checkpoint if {path.name} was copied from another one")
 
 
 def write_results(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curves: np.ndarray,

@@ -23,7 +23,7 @@ from .. import genotype, runtime
 from ..config import ConfigError, ExperimentConfig
 from ..physics import backend, rollout
 from ..storage import runs, store
-from ..storage.store import CheckpointError
+from ..storage.store import CheckpointError, DamagedCheckpoint
 from . import checkpoint, evaluator, ga, strategies
 from . import watchdog as wd
 
@@ -74,6 +74,7 @@ class _Member:
     elapsed: float
     keys: tuple
     elites: rollout.Outcome | None = None  # outcomes of the current elites (ga.reevaluate_elites = false)
+    source: Path | None = None  # the checkpoint it was opened from (None: fresh)
 
     @property
     def gen(self) -> int:
@@ -89,8 +90,13 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
     """
     out = Path(out_dir)
     k_init, k_ask = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    source = None
     if resume and runs.has_checkpoint(out):
-        _, (saved, state, curves, elapsed), elites = checkpoint.resume_point(out, cfg, log)
+        try:
+            source, (saved, state, curves, elapsed), elites = checkpoint.resume_point(out, cfg, log)
+        except DamagedCheckpoint as e:
+            _refuse_unrebuildable(out, e)
+            raise
         if int(state.generation) > cfg.ga.generations:
             raise ConfigError(f"ga.generations: {cfg.ga.generations} is below generation {int(state.generation)}, "
                               f"which {out} has reached (resume to {int(state.generation)} or more)")
@@ -109,7 +115,20 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
         curves, elapsed, elites = [], 0.0, None
     store.make_dir(out)
     store.write_json(out / runs.CONFIG, cfg.to_dict())
-    return _Member(cfg, out, jax.device_put(state, backend.local_device()), curves, elapsed, (k_init, k_ask), elites)
+    return _Member(cfg, out, jax.device_put(state, backend.local_device()), curves, elapsed, (k_init, k_ask), elites,
+                   source)
+
+
+def _refuse_unrebuildable(out: Path, e: DamagedCheckpoint) -> None:
+    """A finished experiment whose results are missing or damaged and whose checkpoints are unusable: raise
+    :class:`~mjx_biped.storage.runs.RunsError` naming the results (what is lost) as well as the checkpoints."""
+    try:
+        done = runs.read_summary(out).get("complete") is True
+        problems = runs.result_problems(out) if done else {}
+    except runs.RunsError:
+        return
+    if problems:
+        raise runs.unrebuildable(out, problems, str(e).removeprefix("--resume: ")) from e
 
 
 def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str = False,
@@ -148,9 +167,11 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
     members = [_open_member(c, o, resume, log) for c, o in zip(cfgs, out_dirs)]
     meta = {"versions": {**runtime.versions(), **strategies.versions(cfgs)}}
+    n_gen = cfgs[0].ga.generations
+    if all(mb.gen > n_gen for mb in members):  # every one finished: nothing to evolve, nothing to compile
+        return _rewrite_results(members, meta, log)
     t0 = time.perf_counter()
     ev = evaluator.Evaluator(cfgs, per_world_fields)
-    n_gen = cfgs[0].ga.generations
     worlds = sum(c.runs * c.ga.population for c in cfgs)
     for mb in members:
         c = mb.cfg
@@ -191,6 +212,28 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
         log(f"[{mb.cfg.condition}] done: winners "
             f"{', '.join(f'{float(f):.3f}' for f in np.asarray(mb.state.winner_fitness))} -> {mb.out}")
     log(f"setup {t_setup:.1f} s, evolution {sum(gen_times):.1f} s")
+    return [mb.state for mb in members]
+
+
+def _rewrite_results(members: list[_Member], meta: dict, log: Callable[[str], None]) -> list[ga.GAState]:
+    """The final results of finished conditions, written again from the checkpoints they were opened from (the
+    final GA state and curves), with the versions and device recorded by the process that computed them where a
+    record is left (:func:`~mjx_biped.storage.runs.recorded_meta`): the same files, byte for byte. A resume of a
+    finished experiment whose results are missing or damaged rebuilds them so; one stopped or killed after its
+    last checkpoint, before its results, finishes so."""
+    meta["impl"] = backend.concrete(evaluator.physics_of(members[0].cfg)).sim.impl  # as evaluator.Evaluator does
+    for mb in members:
+        problems = {}
+        if jax.process_index() == 0:
+            with contextlib.suppress(runs.RunsError):
+                problems = runs.result_problems(mb.out)
+        own = runs.recorded_meta(mb.out, mb.cfg) or meta
+        try:
+            checkpoint.write_results(mb.out, mb.cfg, mb.state, np.stack(mb.curves), own, final=True)
+        except runs.StorageError as e:
+            raise runs.StorageError(f"{e}; {mb.source} is intact", resumable=True) from e
+        fixed = f"; rebuilt {runs.describe_problems(mb.out, problems)}" if problems else ""
+        log(f"[{mb.cfg.condition}] finished at generation {mb.gen - 1}: results written from {mb.source}{fixed}")
     return [mb.state for mb in members]
 
 

@@ -9,10 +9,16 @@ Any other condition directory (e.g. the lateral-joint and rough-terrain conditio
 a section of its own: winners, fall rates where ``mjx-biped evaluate`` wrote them, a two-tailed
 comparison against ``def``, its weight table (seven controllers with the lateral hip; the
 cross-joint weights of fully connected controllers), and figures.
+
+Every file is made in memory first and written whole or not at all (:func:`store.atomic_write
+<mjx_biped.storage.store.atomic_write>`: a temporary file beside it, fsync, rename), figures first and
+REPORT.md last: a full disk or a refused write is a :class:`~mjx_biped.storage.runs.StorageError` naming
+the file, and the files of the last analysis that it would have replaced stay as they were.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import textwrap
@@ -25,6 +31,7 @@ from scipy import stats
 from .. import genotype
 from ..physics import controller as ctl
 from ..storage import runs as runs_store
+from ..storage import store
 
 CONDITIONS = ("def", "sq", "bt", "sq-p", "sq-r", "bt-p", "bt-r")
 
@@ -165,13 +172,34 @@ def compare(conds: dict[str, Condition]) -> list[dict]:
     return out
 
 
-def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
+def _png(fig) -> bytes:
+    """The figure as PNG bytes (written by :func:`_write`), closed."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _write(exp: Path, files: dict[str, bytes]) -> None:
+    """Each of ``files`` (name -> bytes, in order) into ``exp``, whole or not at all."""
+    for name, data in files.items():
+        store.atomic_write(exp / name, data)
+
+
+def _json(obj) -> bytes:
+    return (json.dumps(obj, indent=2) + "\n").encode()
+
+
+def _plots(conds: dict[str, Condition]) -> dict[str, bytes]:
+    """The figures of ``conds``: file name -> PNG bytes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    made = []
+    made = {}
     extra = tuple(n for n in conds if n not in CONDITIONS)
     beyond = (("def",) + extra) if extra else ()
     for fig_id, names, title in (("fig5_box", ("def", "sq", "bt"), "Winners: default vs albatross bodies (Fig. 5)"),
@@ -188,9 +216,7 @@ def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
         ax.set_title(textwrap.fill(title, 30), fontsize=10)  # two lines where the figure is narrow
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()
-        fig.savefig(out / f"{fig_id}.png", dpi=120, bbox_inches="tight")
-        plt.close(fig)
-        made.append(f"{fig_id}.png")
+        made[f"{fig_id}.png"] = _png(fig)
     for fig_id, names, title in (("fig6_curves", ("def", "sq", "bt"), "Mean best fitness over generations (Fig. 6)"),
                                  ("fig8_curves", ("def", "sq-p", "sq-r", "bt-p", "bt-r"), "Incremental conditions (Fig. 8)"),
                                  ("beyond_curves", beyond, "Conditions beyond the paper")):
@@ -211,9 +237,7 @@ def _plots(conds: dict[str, Condition], out: Path) -> list[str]:
         ax.legend()
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        fig.savefig(out / f"{fig_id}.png", dpi=120, bbox_inches="tight")
-        plt.close(fig)
-        made.append(f"{fig_id}.png")
+        made[f"{fig_id}.png"] = _png(fig)
     return made
 
 
@@ -295,8 +319,8 @@ def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
     return lines
 
 
-def _experiment_curves(curves: np.ndarray, name: str, out: Path) -> str:
-    """curves.png: each run's best-of-generation curve and their mean."""
+def _experiment_curves(curves: np.ndarray, name: str) -> bytes:
+    """curves.png (its PNG bytes): each run's best-of-generation curve and their mean."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -313,9 +337,7 @@ def _experiment_curves(curves: np.ndarray, name: str, out: Path) -> str:
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "curves.png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return "curves.png"
+    return _png(fig)
 
 
 def analyze_experiment(exp_dir: str | Path) -> dict:
@@ -338,8 +360,8 @@ def analyze_experiment(exp_dir: str | Path) -> dict:
            "winner_median": float(np.median(fit)) if fit.size else None,
            "winner_min": float(fit.min()) if fit.size else None, "winner_max": float(fit.max()) if fit.size else None,
            "curve_final_mean": float(curves[:, -1].mean())}
-    (exp / "stats.json").write_text(json.dumps(rec, indent=2) + "\n")
-    figure = _experiment_curves(curves, name, exp)
+    figure = "curves.png"
+    png = _experiment_curves(curves, name)
     v = s.get("versions", {})
     lines = [f"# Experiment report: {name}", "",
              f"Experiment directory: `{exp}`. Regenerate with `mjx-biped analyze {exp}`.", "",
@@ -362,7 +384,7 @@ def analyze_experiment(exp_dir: str | Path) -> dict:
         lines += ["No winners yet (the experiment is not finished); best fitness so far, run by run: "
                   + ", ".join(f"{c.max():.3f}" for c in curves) + ".", ""]
     lines += ["## Figures", "", f"![{figure}]({figure})", ""]
-    (exp / "REPORT.md").write_text("\n".join(lines))
+    _write(exp, {figure: png, "stats.json": _json(rec), "REPORT.md": "\n".join(lines).encode()})
     return {"experiment": name, **rec, "figures": [figure]}
 
 
@@ -388,13 +410,11 @@ def analyze(exp_dir: str | Path) -> dict:
     comparisons = compare(paper_conds)
     beyond = [{"comparison": f"{n} vs def (two-tailed)", "condition": n, "baseline": "def",
                **two_tailed(c.winners, conds["def"].winners)} for n, c in extras.items() if "def" in conds]
-    (exp / "stats.json").write_text(json.dumps(comparisons + beyond, indent=2) + "\n")
     weights = {n: np.abs(local_weights(c.genomes, c.layout)).mean(0).round(5).tolist() for n, c in conds.items()}
     cross = {n: np.abs(cross_weights(c.genomes, c.layout)).mean(0).round(5).tolist()
              for n, c in conds.items() if c.layout.inputs == "full"}
-    (exp / "weights.json").write_text(json.dumps({**weights, **{f"{n} (cross-joint)": v for n, v in cross.items()}},
-                                                 indent=2) + "\n")
-    figures = _plots(conds, exp) if conds else []
+    pngs = _plots(conds) if conds else {}
+    figures = list(pngs)
 
     lines = ["# Reproduction report", "",
              f"Experiment directory: `{exp}`. Regenerate with `mjx-biped analyze {exp}`.", ""]
@@ -444,5 +464,7 @@ def analyze(exp_dir: str | Path) -> dict:
         lines += _beyond_section(conds, extras, beyond, weights, cross)
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
-    (exp / "REPORT.md").write_text("\n".join(lines))
+    _write(exp, {**pngs, "stats.json": _json(comparisons + beyond),
+                 "weights.json": _json({**weights, **{f"{n} (cross-joint)": v for n, v in cross.items()}}),
+                 "REPORT.md": "\n".join(lines).encode()})
     return {"conditions": list(conds), "missing": missing, "comparisons": comparisons, "figures": figures}

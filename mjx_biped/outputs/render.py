@@ -2,10 +2,15 @@
 
 Headless: the first OpenGL back-end that works here, EGL (on a GPU or, through Mesa, a CPU) or OSMesa
 (``MUJOCO_GL``, chosen by :func:`runtime.choose_gl` before MuJoCo is first imported).
+
+Both files are written whole or not at all: where the file system refuses, a
+:class:`~mjx_biped.storage.runs.StorageError` names the file and the one there before stays.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +19,7 @@ import numpy as np
 
 from .. import genotype, runtime
 from ..physics import model, native
-from ..storage import runs
+from ..storage import runs, store
 
 
 class RenderError(RuntimeError):
@@ -78,15 +83,11 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     import imageio.v3 as iio
 
     film = out / "filmstrip.png"
-    iio.imwrite(film, np.concatenate(strip, axis=1))
+    store.atomic_write(film, iio.imwrite("<bytes>", np.concatenate(strip, axis=1), extension=".png"))
     vid = None
     if video:
         vid = out / "gait.mp4"
-        with warnings.catch_warnings():
-            # imageio-ffmpeg starts ffmpeg with subprocess (fork + exec): the child execs at once and runs
-            # no JAX code, so the deadlock JAX's os.fork() warning is about cannot happen here.
-            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
-            iio.imwrite(vid, np.stack(clip), fps=int(round(1.0 / (every * cfg.sim.timestep))), codec="libx264")
+        _write_video(vid, np.stack(clip), fps=int(round(1.0 / (every * cfg.sim.timestep))))
     stored = float(winner["fitness"])
     log(f"replayed fitness {full.fitness:.3f} (native MuJoCo, float64) vs stored {stored:.3f} (MJX, float32)"
         + (f"; fell after {full.steps * cfg.sim.timestep:.2f} s" if full.fell else ""))
@@ -104,3 +105,43 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
         log("the replay agrees with the stored fitness (within 10 %: float64 vs float32 rounding)")
     log(f"wrote {film}" + (f" and {vid}" if vid else ""))
     return Rendered(film, vid, full.fitness, stored)
+
+
+def _write_video(path: Path, frames: np.ndarray, fps: int) -> None:
+    """An H.264 mp4 of ``frames`` at ``path``, whole or not at all.
+
+    ffmpeg (a child process) writes the file by name, so it writes a temporary one beside ``path``, renamed
+    into place once its frames are counted back: where ffmpeg's writes fail (no space left, a file-size
+    limit) it may stop without an error and leave a truncated video. The temporary file never stays.
+    """
+    import imageio.v3 as iio
+    import imageio_ffmpeg
+
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # the suffix tells ffmpeg the container
+    try:
+        with warnings.catch_warnings():
+            # imageio-ffmpeg starts ffmpeg with subprocess (fork + exec): the child execs at once and runs
+            # no JAX code, so the deadlock JAX's os.fork() warning is about cannot happen here.
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+            try:
+                iio.imwrite(tmp, frames, fps=fps, codec="libx264")
+            except OSError as e:  # ffmpeg ended early (a broken pipe): the reason is in its output, not here
+                why = (str(e).splitlines() or [type(e).__name__])[0]
+                raise runs.StorageError(f"{path}: cannot be written (ffmpeg stopped: {why}; "
+                                        "no space left or a file-size limit?)") from e
+            try:
+                n = imageio_ffmpeg.count_frames_and_secs(str(tmp))[0]
+            except RuntimeError:
+                n = 0
+        if n != len(frames):
+            raise runs.StorageError(f"{path}: cannot be written (ffmpeg's video came out incomplete, {n} of "
+                                    f"{len(frames)} frames readable: no space left or a file-size limit?)")
+        try:
+            with open(tmp, "rb") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except OSError as e:
+            raise runs.StorageError(f"{path}: cannot be written ({e.strerror or e})") from e
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)

@@ -6,6 +6,9 @@ Each trial starts from the winner's start pose with every hinge angle perturbed 
 or ``terrain="rough"`` for a walker evolved on flat ground) trial i walks on the terrain of seed
 ``terrain_seed + i``: by default seeds from 10 000 on, which no evolution run walked on. All trials
 run as one batch.
+
+Each result file is written whole or not at all (:func:`~mjx_biped.storage.store.atomic_write`): where the
+file system refuses, a :class:`~mjx_biped.storage.runs.StorageError` names the file and the one there stays.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import config, runtime
-from ..storage import runs
+from ..storage import runs, store
 from ..evolution import evaluator
 
 
@@ -83,7 +86,7 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
                "steps_per_trial": steps[k].tolist()}
         suffix = "" if terrain is None else f"_{terrain}"  # on other ground: kept beside the run's own
         dest = Path(out) if out and len(run_dirs) == 1 else run / f"fall_rate{suffix}.json"
-        dest.write_text(json.dumps(res, indent=2, allow_nan=False) + "\n")
+        store.atomic_write(dest, _json(res))
         results.append(res)
         rate = (f"fall rate {n_fell}/{n_ok} = {100 * res['fall_rate']:.1f} %" if n_ok else "no fall rate")
         bad = f" ({trials - n_ok} of {trials} trials non-finite, not counted)" if n_ok < trials else ""
@@ -99,8 +102,12 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
                "fall_rate_per_run": [r["fall_rate"] for r in results],
                "nonfinite": sum(r["nonfinite"] for r in results)}
     dest = Path(out) if out else path / f"fall_rates{suffix}.json"
-    dest.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    store.atomic_write(dest, _json(summary))
     bad = f"; {summary['nonfinite']} trial(s) non-finite, not counted" if summary["nonfinite"] else ""
     mean = f"mean fall rate {100 * summary['fall_rate_mean']:.1f} %" if rates.size else "no fall rate"
     log(f"{path}: {mean} over {len(run_dirs)} runs x {trials} trials{bad}; wrote {dest}")
     return summary
+
+
+def _json(obj) -> bytes:
+    return (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode()  # strict JSON: non-finite values are None above

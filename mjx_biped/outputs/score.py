@@ -13,6 +13,7 @@ of steps lived with a foot on the floor).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import time
 from dataclasses import dataclass
@@ -21,7 +22,7 @@ from typing import IO
 
 import numpy as np
 
-from .. import config, genotype
+from .. import genotype
 from ..config import ConfigError, ExperimentConfig
 
 ENGINES = ("mjx", "native")
@@ -139,10 +140,18 @@ def score(cfg: ExperimentConfig, genomes: np.ndarray, engine: str = "mjx") -> Sc
 
 
 def write_csv(out: str | Path | IO[str], s: Scores) -> None:
-    """One row per genome (index, fitness, fell, steps, foot_share) to a path or an open text file."""
+    """One row per genome (index, fitness, fell, steps, foot_share) to a path or an open text file.
+
+    A path is written whole or not at all (:func:`~mjx_biped.storage.store.atomic_write`): where the file
+    system refuses, a :class:`~mjx_biped.storage.runs.StorageError` names the file and the one there stays.
+    """
     if isinstance(out, (str, Path)):
-        with open(out, "w", newline="") as f:
-            return write_csv(f, s)
+        from ..storage import store
+
+        buf = io.StringIO(newline="")
+        write_csv(buf, s)
+        store.atomic_write(Path(out), buf.getvalue().encode())
+        return
     w = csv.writer(out)
     w.writerow(["index", "fitness", "fell", "steps", "foot_share"])
     for i in range(len(s.fitness)):
@@ -157,11 +166,3 @@ def summary(s: Scores, cfg: ExperimentConfig, engine: str) -> str:
             f"{cfg.sim.lifetime:g} s, {engine} ({cfg.sim.friction_model}, joints {cfg.body.joint_compliance}): "
             f"{stats}; fell {int(s.fell.sum())}, non-finite {int(s.nonfinite.sum())}, "
             f"foot on the floor {100 * float(np.mean(s.foot_share)):.1f} % of steps; {s.seconds:.1f} s")
-
-
-def check_args(leg: float | None, lifetime: float | None) -> None:
-    """The flags' ranges, named as the user typed them."""
-    if leg is not None:
-        config.check("body.leg_multiplier", leg, "--leg")
-    if lifetime is not None:
-        config.check("sim.lifetime", lifetime, "--lifetime")

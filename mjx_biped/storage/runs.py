@@ -11,10 +11,11 @@ import csv
 import json
 import math
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from ..config import ConfigError, ExperimentConfig, from_dict
+from ..config import RESUME_SETTABLE, ConfigError, ExperimentConfig, differences, from_dict
 from ..genotype import layout_of
 
 # File names of an experiment directory (mjx_biped.storage.store writes them).
@@ -24,6 +25,8 @@ SUMMARY, CONFIG, CHECKPOINT = "summary.json", "config.json", "checkpoint.npz"
 CHECKPOINT_PREV = "checkpoint.prev.npz"
 CHECKPOINTS = (CHECKPOINT, CHECKPOINT_PREV)  # newest first: the order --resume tries them in
 CHECKPOINT_DAMAGED = "checkpoint.damaged.npz"  # a damaged last checkpoint, set aside (kept for a look) on resume
+# A checkpoint.npz of another experiment (copied in), set aside on the resume that fell back to checkpoint.prev.npz.
+CHECKPOINT_FOREIGN = "checkpoint.foreign.npz"
 LOCK = ".lock"  # held (flock) by the one process writing to an experiment directory; holds its pid
 CURVE, POPULATION, WINNER = "curve.csv", "population.npz", "winner.json"
 FALL_RATE = "fall_rate.json"
@@ -108,24 +111,32 @@ def read_winner(p: str | Path, genes: int) -> dict:
     return w
 
 
+def read_population(p: str | Path, genes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(genomes, body genes, fitness) of one run's final population (population.npz), checked; :class:`RunsError`
+    naming the file for a damaged archive, arrays of the wrong shapes or non-finite genes."""
+    try:
+        with np.load(p, allow_pickle=False) as pop:
+            genomes, body, fitness = (np.asarray(pop[k]) for k in ("genomes", "body", "fitness"))
+    except Exception as e:  # a damaged archive raises what its damage provokes (BadZipFile, zlib.error, ...)
+        # Never numpy's hint to unpickle a file that is not an archive (what it says of any such bytes).
+        why = "not an .npz archive" if "pickle" in str(e) else f"{type(e).__name__}: {e}"
+        raise RunsError(f"{p}: missing or unreadable ({why})") from e
+    n = len(genomes)
+    if genomes.shape != (n, genes) or body.shape != (n, 2) or fitness.shape != (n,) or not n:
+        raise RunsError(f"{p}: arrays of shapes genomes {genomes.shape}, body {body.shape}, fitness "
+                        f"{fitness.shape}; expected (P, {genes}), (P, 2), (P,)")
+    if {genomes.dtype.kind, body.dtype.kind} != {"f"} or not (np.isfinite(genomes).all() and np.isfinite(body).all()):
+        raise RunsError(f"{p}: non-finite or non-numeric genes")
+    return genomes, body, fitness
+
+
 def read_populations(exp_dir: str | Path, top: int) -> tuple[ExperimentConfig, np.ndarray, np.ndarray]:
     """The config, and the ``top`` best genomes and body genes of every run's final population."""
     cfg = read_config(exp_dir)
     genes = layout_of(cfg).genome_size
     g, b = [], []
     for r in range(cfg.runs):
-        p = run_dir(exp_dir, r) / POPULATION
-        try:
-            with np.load(p, allow_pickle=False) as pop:
-                genomes, body, fitness = (np.asarray(pop[k]) for k in ("genomes", "body", "fitness"))
-        except Exception as e:  # a damaged archive raises what its damage provokes (BadZipFile, zlib.error, ...)
-            raise RunsError(f"{p}: missing or unreadable ({type(e).__name__}: {e})") from e
-        n = len(genomes)
-        if genomes.shape != (n, genes) or body.shape != (n, 2) or fitness.shape != (n,) or not n:
-            raise RunsError(f"{p}: arrays of shapes genomes {genomes.shape}, body {body.shape}, fitness "
-                            f"{fitness.shape}; expected (P, {genes}), (P, 2), (P,)")
-        if {genomes.dtype.kind, body.dtype.kind} != {"f"} or not (np.isfinite(genomes).all() and np.isfinite(body).all()):
-            raise RunsError(f"{p}: non-finite or non-numeric genes")
+        genomes, body, _ = read_population(run_dir(exp_dir, r) / POPULATION, genes)
         g.append(genomes[:top])
         b.append(body[:top])
     return cfg, np.concatenate(g), np.concatenate(b)
@@ -254,3 +265,150 @@ def read_curves(exp_dir: str | Path) -> np.ndarray:
     curves = [read_curve(run_dir(exp_dir, r["run"]) / CURVE) for r in rows]
     n = min(len(c) for c in curves)
     return np.array([c[:n] for c in curves])
+
+
+def _run_config(p: Path) -> ExperimentConfig:
+    """The config recorded in a run's config.json (RunsError naming it)."""
+    try:
+        rec = json.loads(p.read_text())
+        return from_dict(rec["config"])
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
+        raise RunsError(f"{p}: not a readable run config ({e!r})") from e
+
+
+def recorded_configs(exp_dir: str | Path) -> list[tuple[Path, ExperimentConfig]]:
+    """(file, config) of each readable run config.json of an experiment: the config its runs were made with."""
+    found = []
+    for p in sorted(Path(exp_dir).glob(f"run_*/{CONFIG}")):
+        try:
+            found.append((p, _run_config(p)))
+        except RunsError:
+            pass
+    return found
+
+
+def recorded_meta(exp_dir: str | Path, cfg: ExperimentConfig) -> dict | None:
+    """The versions and implementation the experiment's results were computed with (``{"versions": ..., "impl":
+    ...}``), from the first intact record of ``cfg`` among its run config.json files and its summary.json; None
+    where none is left. Results rebuilt on another machine keep them (and so their bytes)."""
+    exp_dir = Path(exp_dir)
+    for p in [*sorted(exp_dir.glob(f"run_*/{CONFIG}")), exp_dir / SUMMARY]:
+        try:
+            rec = json.loads(p.read_text())
+            if p.name == CONFIG and differences(from_dict(rec["config"]), cfg, ignore=RESUME_SETTABLE):
+                continue
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError):
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("versions"), dict) and isinstance(rec.get("impl"), str):
+            return {"versions": rec["versions"], "impl": rec["impl"]}
+    return None
+
+
+def result_problems(exp_dir: str | Path) -> dict[Path, str]:
+    """What is missing or damaged among the final results of a finished experiment, file by file: summary.json,
+    and each run's winner.json, population.npz, curve.csv and config.json, checked by the readers above against
+    the experiment's config.json (its runs, population, genome size and generations; a config.json that differs
+    from the one every run recorded is named itself). Empty where every one is intact. Raises :class:`RunsError`
+    where config.json itself cannot be read."""
+    exp_dir = Path(exp_dir)
+    cfg = read_config(exp_dir)
+    genes, n_gen, pop = layout_of(cfg).genome_size, cfg.ga.generations, cfg.ga.population
+    problems: dict[Path, str] = {}
+
+    def check(p: Path, read: Callable[[Path], str | None]) -> None:
+        """Record what is wrong with ``p``: missing, a reader's refusal, or ``read``'s own finding."""
+        if not p.is_file():
+            problems[p] = "missing"
+            return
+        try:
+            why = read(p)
+        except RunsError as e:
+            why = str(e).removeprefix(f"{p}: ")
+        if why:
+            problems[p] = why
+
+    def summary(p: Path) -> str | None:
+        s = read_summary(exp_dir)
+        rows = summary_runs(exp_dir, s)
+        if s.get("complete") is not True or s.get("generations_target") != n_gen:
+            return (f"not the summary of the finished experiment (complete: {s.get('complete')}, generations_target: "
+                    f"{s.get('generations_target')}; config.json's ga.generations: {n_gen})")
+        if [r["run"] for r in rows] != list(range(cfg.runs)) or any(
+                r["generations"] != n_gen or not _number(r.get("winner_fitness")) for r in rows):
+            return f"lacks the records of runs 0 to {cfg.runs - 1} at generation {n_gen} with their winners"
+        return None
+
+    def winner(p: Path) -> None:
+        read_winner(p, genes)
+
+    def population(p: Path) -> str | None:
+        n = len(read_population(p, genes)[0])
+        return None if n == pop else f"holds {n} individuals, expected ga.population = {pop}"
+
+    def curve(p: Path) -> str | None:
+        n = len(read_curve(p))
+        return None if n == n_gen + 1 else f"holds {n} generations, expected {n_gen + 1} (0 to {n_gen})"
+
+    recorded: dict[int, ExperimentConfig] = {}
+
+    def run_config(p: Path) -> None:
+        recorded[int(p.parent.name.removeprefix("run_"))] = _run_config(p)
+
+    check(exp_dir / SUMMARY, summary)
+    for r in range(cfg.runs):
+        d = run_dir(exp_dir, r)
+        for name, read in ((WINNER, winner), (POPULATION, population), (CURVE, curve), (CONFIG, run_config)):
+            check(d / name, read)
+    differ = {r: differences(c, cfg, ignore=RESUME_SETTABLE) for r, c in recorded.items()}
+    if len(recorded) == cfg.runs and all(differ.values()) and len({tuple(v) for v in differ.values()}) == 1:
+        # Every run recorded the same other config: config.json is the file that changed.
+        problems[exp_dir / CONFIG] = (f"differs from the config its runs were made with ({run_dir(exp_dir, 0) / CONFIG}):"
+                                      f" {', '.join(differ[0])}")
+    else:
+        for r, diff in differ.items():
+            if diff:
+                problems[run_dir(exp_dir, r) / CONFIG] = f"differs from {exp_dir / CONFIG} in {', '.join(diff)}"
+    return problems
+
+
+def missing_results(exp_dir: str | Path) -> list[Path]:
+    """The final result files of a finished experiment that are missing or damaged (:func:`result_problems`)."""
+    return list(result_problems(exp_dir))
+
+
+def describe_problems(exp_dir: str | Path, problems: dict[Path, str]) -> str:
+    """``run_000/winner.json (missing), summary.json (...)``: the files, relative to ``exp_dir``, and what is wrong."""
+    def name(p: Path) -> str:
+        try:
+            return str(p.relative_to(exp_dir))
+        except ValueError:
+            return str(p)
+
+    return ", ".join(f"{name(p)} ({why})" for p, why in problems.items())
+
+
+def unrebuildable(exp_dir: str | Path, problems: dict[Path, str], why: str) -> RunsError:
+    """The one-line refusal for a finished experiment whose missing or damaged results no checkpoint can rebuild
+    (``why``: what is wrong with the checkpoints)."""
+    exp_dir = Path(exp_dir)
+    return RunsError(f"{exp_dir}: finished, but results are missing or damaged: {describe_problems(exp_dir, problems)}; "
+                     f"they cannot be rebuilt ({why}); restore them from a copy, or evolve the experiment again into "
+                     f"a new directory: mjx-biped evolve {exp_dir / CONFIG} --out NEW_DIR")
+
+
+def finished(exp_dir: str | Path, generations: int) -> bool:
+    """Whether ``exp_dir`` holds the finished results of a run to ``generations``, every final file intact
+    (:func:`result_problems`): then a resume has nothing to do. False where it is unfinished, or finished with
+    results missing or damaged that a checkpoint is there to rebuild (a resume rewrites them from it); raises
+    :class:`RunsError` naming them where no checkpoint is left to do so."""
+    exp_dir = Path(exp_dir)
+    try:
+        s = read_summary(exp_dir)
+        if not (s.get("complete") and s.get("generations_target") == generations):
+            return False
+        problems = result_problems(exp_dir)
+    except RunsError:
+        return False  # no readable summary (or config): the checkpoint says how far it got; resume rewrites it
+    if problems and not has_checkpoint(exp_dir):
+        raise unrebuildable(exp_dir, problems, f"no {CHECKPOINT} or {CHECKPOINT_PREV} is left to rebuild them from")
+    return not problems

@@ -5,15 +5,19 @@ Layout of an experiment directory::
     DIR/summary.json            condition, preset, seed, per run: run, winner_fitness, generations
     DIR/config.json             the resolved config (every field)
     DIR/checkpoint.npz          GA state + curves (+ the elites' outcomes, a sha256), the resume point
-    DIR/checkpoint.prev.npz     the checkpoint before it (--resume falls back to it if the last is damaged)
+    DIR/checkpoint.prev.npz     the checkpoint before it (--resume falls back to it if the last is damaged
+                                or another experiment's)
     DIR/checkpoint.damaged.npz  a damaged last checkpoint, set aside by the resume that fell back
+    DIR/checkpoint.foreign.npz  a last checkpoint of another experiment (copied in), set aside so too
     DIR/.lock                   flock of the process writing to DIR (its pid)
     DIR/run_000/config.json     resolved config, versions and device of this run
     DIR/run_000/curve.csv       one row per evaluated generation from 0 (:data:`CURVE_COLUMNS`)
     DIR/run_000/population.npz  final population (genomes, body genes, fitness)
     DIR/run_000/winner.json     the winner's genotypes and fitness
 
-The reading side, free of JAX, is :mod:`mjx_biped.storage.runs`; file names live there.
+The reading side, free of JAX, is :mod:`mjx_biped.storage.runs`; file names live there, and so does the
+check that a finished experiment's results are all there and intact (:func:`~mjx_biped.storage.runs.finished`;
+a resume rewrites missing or damaged ones from the final checkpoint).
 """
 
 from __future__ import annotations
@@ -28,9 +32,9 @@ import os
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 
+from .. import runtime
 from ..physics import rollout
 from . import runs
 from .runs import CURVE_COLUMNS, CheckpointError, DamagedCheckpoint  # noqa: F401 (raised here, defined with the reader)
@@ -42,7 +46,7 @@ _ZIP_MAGIC = b"PK\x03\x04"
 
 def make_dir(path: Path) -> None:
     """``mkdir -p``, on process 0 only: in a multi-host run the other processes write nothing."""
-    if jax.process_index() == 0:
+    if runtime.process_index() == 0:
         path.mkdir(parents=True, exist_ok=True)
 
 
@@ -53,7 +57,7 @@ def atomic_write(path: Path, data: bytes, keep: Path | None = None) -> None:
     Raises :class:`~mjx_biped.storage.runs.StorageError` where the file system refuses (no space left, a
     file-size limit): the last complete file stays (``path``, or ``keep`` after a failed second move).
     """
-    if jax.process_index() != 0:  # multi-host: every process computes the same; one writes
+    if runtime.process_index() != 0:  # multi-host: every process computes the same; one writes
         return
     tmp = path.with_name(path.name + ".tmp")
     try:
@@ -77,7 +81,7 @@ def lock(out_dir: Path):
     Two at once would overwrite each other's files (and race on their temporary files); the second
     is refused naming the first one's pid. The lock ends with the process, however it ends.
     """
-    if jax.process_index() != 0:
+    if runtime.process_index() != 0:
         yield
         return
     out_dir.mkdir(parents=True, exist_ok=True)

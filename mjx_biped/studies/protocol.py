@@ -62,10 +62,13 @@ def validate(exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR, overrides
 
 
 def _complete(d: Path) -> bool:
+    """Whether condition (or sweep point) ``d`` is finished with every final file intact: one whose results
+    were lost after its end is not, and its resume rebuilds them from the checkpoint (runs.finished)."""
     try:
-        return bool(runs_store.read_summary(d).get("complete"))
+        s = runs_store.read_summary(d)
     except runs_store.RunsError:
         return False
+    return bool(s.get("complete")) and runs_store.finished(d, s.get("generations_target", -1))
 
 
 def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, config_dir: Path = CONFIG_DIR,
