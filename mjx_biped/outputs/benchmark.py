@@ -7,9 +7,7 @@ by native MuJoCo (``mujoco.rollout``, all CPU cores) for the ratio. Records are 
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
-import fcntl
 import json
 import os
 import shlex
@@ -33,34 +31,11 @@ def _stamp() -> dict:
 
 
 def _append(out: str | None, records: list[dict]) -> None:
-    """Append records to a JSON-lines file (one measurement per line).
-
-    The file is rewritten whole, its lines and then the new ones (:func:`store.atomic_write`), not appended
-    to in place: a full disk, a file-size limit or a kill mid-write never leaves a half line, and a refused
-    write (a :class:`~mjx_biped.storage.runs.StorageError` naming the file) keeps the file as it was. Two
-    processes appending to one file take turns (a lock on its directory), so neither's records are lost.
-    """
-    if not out:
-        return
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with _turn(path.parent):
-        old = path.read_bytes() if path.exists() else b""
-        if old and not old.endswith(b"\n"):
-            old += b"\n"  # a line cut short before (by an older version) stays a line of its own
-        store.atomic_write(path, old + "".join(json.dumps(r) + "\n" for r in records).encode())
-
-
-@contextlib.contextmanager
-def _turn(directory: Path):
-    """An exclusive flock on ``directory`` for the block, where the file system has flock (else none)."""
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        with contextlib.suppress(OSError):
-            fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)  # and the lock with it
+    """Append records to a JSON-lines file (one measurement per line; :func:`store.append_lines`: never a half
+    line, and a refused write keeps the file as it was)."""
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        store.append_lines(Path(out), [json.dumps(r) for r in records])
 
 
 def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2) -> dict:

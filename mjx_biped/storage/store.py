@@ -74,6 +74,40 @@ def atomic_write(path: Path, data: bytes, keep: Path | None = None) -> None:
         raise runs.StorageError(f"{path}: cannot be written ({e.strerror or e})") from e
 
 
+def append_lines(path: Path, lines: list[str]) -> None:
+    """Append ``lines`` (each without its newline) to the text file ``path`` (a JSON-lines log, say).
+
+    The file is rewritten whole, its lines and then the new ones (:func:`atomic_write`), not appended to in
+    place: a full disk, a file-size limit or a kill mid-write never leaves a half line, and a refused write (a
+    :class:`~mjx_biped.storage.runs.StorageError` naming the file) keeps the file as it was. A line cut short
+    before (by an older version) is ended first, so the new ones stay lines of their own. Two processes
+    appending to one file take turns (a lock on its directory), so neither's lines are lost. In a multi-host
+    run only process 0 writes (as every result file).
+    """
+    if runtime.process_index() != 0:
+        return
+    try:
+        with turn(path.parent):
+            old = path.read_bytes() if path.exists() else b""
+            if old and not old.endswith(b"\n"):
+                old += b"\n"
+            atomic_write(path, old + "".join(line + "\n" for line in lines).encode())
+    except OSError as e:  # the directory or the old file unreadable: refused as a write is
+        raise runs.StorageError(f"{path}: cannot be written ({e.strerror or e})") from e
+
+
+@contextlib.contextmanager
+def turn(directory: Path):
+    """An exclusive flock on ``directory`` for the block, where the file system has flock (else none)."""
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # and the lock with it
+
+
 @contextlib.contextmanager
 def lock(out_dir: Path):
     """Hold ``out_dir``'s lock file for the block: one process writes to an experiment directory.

@@ -16,6 +16,7 @@ from typing import Callable
 from .. import config
 from ..config import ExperimentConfig
 from ..storage import runs as runs_store
+from ..storage import store
 from ..evolution.watchdog import DEFAULT_STALL_SECONDS
 from ..outputs import analysis
 
@@ -120,11 +121,10 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
            "overrides": overrides or {}, "device": v["device"], "jax": v["jax"], "mujoco": v["mujoco"],
            "generations": gens}
     try:
-        with open(exp / "parts.jsonl", "a") as f:
-            f.write(json.dumps(rec) + "\n")
-    except OSError as e:  # a log of the sessions: its loss is said, not raised over the error that stopped the run
-        print(f"mjx-biped: warning: {exp / 'parts.jsonl'}: this call's record not written ({e.strerror or e})",
-              file=sys.stderr)
+        store.append_lines(exp / "parts.jsonl", [json.dumps(rec)])
+    except runs_store.StorageError as e:
+        # A log of the sessions: its loss is said, not raised over the error that stopped the run.
+        print(f"mjx-biped: warning: {e}; this call's record not written, the file kept as it was", file=sys.stderr)
 
 
 def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None, log: Callable[[str], None],

@@ -1,9 +1,16 @@
 """Reading a sweep back: sweep.json checked, each point's results, the Mann-Whitney tests against the
-baseline, sweep.csv, the figures and REPORT.md (no simulator needed)."""
+baseline, sweep.csv, the figures and REPORT.md (no simulator needed).
+
+Every file is made in memory first and then written whole or not at all (:func:`store.atomic_write
+<mjx_biped.storage.store.atomic_write>`), figures first, then sweep.csv, sweep.json and REPORT.md: a full
+disk or a refused write is a :class:`~mjx_biped.storage.runs.StorageError` naming the file, and every file of
+the last analysis it would have replaced stays as it was (never a truncated or empty one, no temporary file).
+"""
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from pathlib import Path
@@ -12,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ...outputs import analysis
+from ...storage import store
 from ...storage.runs import RunsError
 from .grid import SWEEP, SWEEP_FORMAT, find_baseline, fmt_value, same_value
 
@@ -21,9 +29,9 @@ CSV_COLUMNS = ("point", "complete", "runs", "generations", "winner_median", "win
 
 
 def write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    """``text`` into ``path``, whole or not at all (:func:`store.atomic_write <mjx_biped.storage.store.atomic_write>`;
+    a refused write raises :class:`~mjx_biped.storage.runs.StorageError` naming ``path``)."""
+    store.atomic_write(path, text.encode())
 
 
 def point_dirs(meta: dict) -> list[str]:
@@ -115,19 +123,23 @@ def tests(meta: dict, conds: dict, baseline: str | None) -> list[dict]:
             for pt in meta["points"] if pt["name"] != baseline and (c := conds[pt["name"]]) is not None]
 
 
-def _write_csv(path: Path, keys: list[str], recs: list[dict]) -> None:
+def _csv(keys: list[str], recs: list[dict]) -> bytes:
+    """sweep.csv's bytes: one row per point."""
     cols = ["point", "dir", *keys, *CSV_COLUMNS[1:]]
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(cols)
-        for r in recs:
-            w.writerow(["" if r[c] is None else (f"{r[c]:.6g}" if isinstance(r[c], float) else r[c]) for c in cols])
+    s = io.StringIO()
+    w = csv.writer(s, lineterminator="\n")
+    w.writerow(cols)
+    for r in recs:
+        w.writerow(["" if r[c] is None else (f"{r[c]:.6g}" if isinstance(r[c], float) else r[c]) for c in cols])
+    return s.getvalue().encode()
 
 
 def analyze(exp_dir: str | Path, baseline: str | None = None) -> dict:
     """(Re)write sweep.csv, sweep.json (plan + results + tests), the figures and REPORT.md.
 
-    ``baseline`` (``KEY=V,...``) replaces the baseline stored in sweep.json.
+    ``baseline`` (``KEY=V,...``) replaces the baseline stored in sweep.json. Every file is made before any
+    is written, and each is written whole or not at all (a refused one: a
+    :class:`~mjx_biped.storage.runs.StorageError` naming it; the files not yet rewritten stay as they were).
     """
     exp = Path(exp_dir)
     meta = read_sweep(exp)
@@ -136,13 +148,15 @@ def analyze(exp_dir: str | Path, baseline: str | None = None) -> dict:
     conds = _conditions(exp, meta)
     recs = rows(meta, conds)
     mw = tests(meta, conds, base)
-    _write_csv(exp / "sweep.csv", keys, recs)
     meta = {**meta, "baseline": base, "results": recs, "tests": mw}
-    write_text(exp / SWEEP, json.dumps(meta, indent=2, allow_nan=True) + "\n")
-    figures = _figures(exp, meta, recs, conds)
-    _report(exp, meta, recs, mw, figures)
+    pngs = _figures(meta, recs, conds)
+    files = {**pngs, "sweep.csv": _csv(keys, recs),
+             SWEEP: (json.dumps(meta, indent=2, allow_nan=True) + "\n").encode(),
+             "REPORT.md": _report(exp, meta, recs, mw, list(pngs))}
+    for name, data in files.items():  # figures first, REPORT.md (which shows them) last
+        store.atomic_write(exp / name, data)
     return {"points": len(recs), "complete": sum(r["complete"] for r in recs), "baseline": base,
-            "figures": figures, "tests": mw}
+            "figures": list(pngs), "tests": mw}
 
 
 def _fixed(meta: dict, recs: list[dict], free: list[str]) -> tuple[dict, list[dict]]:
@@ -152,16 +166,27 @@ def _fixed(meta: dict, recs: list[dict], free: list[str]) -> tuple[dict, list[di
     return fixed, [r for r in recs if all(same_value(r[k], v) for k, v in fixed.items())]
 
 
-def _figures(exp: Path, meta: dict, recs: list[dict], conds: dict) -> list[str]:
+def _png(fig) -> bytes:
+    """The figure as PNG bytes (as ``savefig(path, dpi=120)`` wrote it), closed."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _figures(meta: dict, recs: list[dict], conds: dict) -> dict[str, bytes]:
     """Heatmap of the winners' median over the first two axes, lines with an interquartile band over the
-    first axis (one line per value of the second), and every point's mean best-fitness curve."""
+    first axis (one line per value of the second), and every point's mean best-fitness curve: file name ->
+    PNG bytes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     axes = meta["grid"]
-    made = []
+    made: dict[str, bytes] = {}
     winners = {name: c.winners for name, c in conds.items() if c is not None}
     note = lambda fixed: ("; " + ", ".join(f"{k}={fmt_value(v)}" for k, v in fixed.items())) if fixed else ""
     if len(axes) >= 2:
@@ -184,9 +209,7 @@ def _figures(exp: Path, meta: dict, recs: list[dict], conds: dict) -> list[str]:
         fig.colorbar(im, ax=ax, label="winner fitness, median over runs (m)")
         ax.set_title("Winners' median" + note(fixed), fontsize=9)
         fig.tight_layout()
-        fig.savefig(exp / "sweep_heatmap.png", dpi=120)
-        plt.close(fig)
-        made.append("sweep_heatmap.png")
+        made["sweep_heatmap.png"] = _png(fig)
     ka, va = axes[0]["key"], axes[0]["values"]
     kb, vb = (axes[1]["key"], axes[1]["values"]) if len(axes) > 1 else (None, [None])
     fixed, sel = _fixed(meta, recs, [ka] + ([kb] if kb else []))
@@ -211,9 +234,7 @@ def _figures(exp: Path, meta: dict, recs: list[dict], conds: dict) -> list[str]:
         ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(exp / "sweep_lines.png", dpi=120)
-    plt.close(fig)
-    made.append("sweep_lines.png")
+    made["sweep_lines.png"] = _png(fig)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for r in recs:
         if r["complete"]:
@@ -226,13 +247,12 @@ def _figures(exp: Path, meta: dict, recs: list[dict], conds: dict) -> list[str]:
         ax.legend(fontsize=6, ncol=2, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(exp / "sweep_curves.png", dpi=120)
-    plt.close(fig)
-    made.append("sweep_curves.png")
+    made["sweep_curves.png"] = _png(fig)
     return made
 
 
-def _report(exp: Path, meta: dict, recs: list[dict], mw: list[dict], figures: list[str]) -> None:
+def _report(exp: Path, meta: dict, recs: list[dict], mw: list[dict], figures: list[str]) -> bytes:
+    """REPORT.md's bytes."""
     keys = [a["key"] for a in meta["grid"]]
     f = lambda x, spec=".3f": "–" if x is None else format(x, spec)
     t = {r["point"]: r for r in mw}
@@ -263,4 +283,4 @@ def _report(exp: Path, meta: dict, recs: list[dict], mw: list[dict], figures: li
     lines += analysis._parts_section(exp, "sweep")
     if figures:
         lines += ["", "## Figures", ""] + [f"![{x}]({x})" for x in figures]
-    write_text(exp / "REPORT.md", "\n".join(lines) + "\n")
+    return ("\n".join(lines) + "\n").encode()
