@@ -62,7 +62,9 @@ class BodyConfig:
     # translational compliance (hip, knee and ankle rows in series: two sagittal slides at the hip) and
     # ODE's soft joint stops; "rigid" = MuJoCo's exact hinges (model.py, docs/physics-fidelity.md).
     # "ode_each" (issue 27): each hinge's own two sagittal rows as slides at that joint instead.
-    joint_compliance: str = _f("ode", choices=("ode", "ode_each", "rigid"))
+    # "ode_3d": all five locked rows of each hinge (three slides, two turns across its axis) as ODE's
+    # spring-dampers; "ode_rows": the same rows as ODE's soft rows in the solver (joint equalities).
+    joint_compliance: str = _f("ode", choices=("ode", "ode_each", "ode_3d", "ode_rows", "rigid"))
     # A24 (issue 27): the locked hinges (lo = hi = 0) that weld the hip blocks to the torso and to each
     # other are soft too. "ode": the hip blocks pitch against the torso and each other on spring-damper
     # hinges (ODE's row law; block R's weld to the torso as a tendon), their translational rows join the

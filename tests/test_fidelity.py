@@ -208,12 +208,14 @@ def test_ode_rows_are_odes_soft_constraints():
 
 @pytest.mark.parametrize("friction, extra", [("ode_slip", {}), ("ode_slip_implicit", {}),
                                              ("ode_slip", {k: v for k, v in FAITHFUL.items()
-                                                           if k != "sim.friction_model"})])
+                                                           if k != "sim.friction_model"}),
+                                             ("ode_slip", {"body.joint_compliance": "ode_rows"})])
 def test_mjx_matches_native_with_the_ode_models(friction, extra):
     """The ODE models in MJX (float32, batched) and native MuJoCo (float64): the sq walker, whose
     sphere and base also take contacts, over 0.5 s of random controllers; also with the faithful set
     (soft welds: the hip blocks' triangle with a tendon, the base on slides; ODE's rule at the stops;
-    the dampers in the solve, the armature changing every step; each joint's own compliance)."""
+    the dampers in the solve, the armature changing every step; each joint's own compliance); and with
+    every hinge's five locked rows as joint equalities in the solve (ode_rows)."""
     cfg = _cfg("sq", **{"sim.friction_model": friction, "body.joint_compliance": "ode", "sim.lifetime": 0.5,
                         **extra})
     ev = evaluator.make_evaluator(cfg)
@@ -363,3 +365,28 @@ def test_ode_3d_welds_add_the_roll_and_yaw_rows_with_odes_row_law():
     names = list(np.load(DATA / "trace_sq.npz")["bodies"])
     w, _, w_ref, _ = _first_step({**FAITHFUL, "body.welds": "ode_3d"}, "air")
     assert np.abs(w[:, 1] - w_ref[:, 1]).max() < 2e-3, dict(zip(names, (w[:, 1] - w_ref[:, 1]).round(4)))
+
+
+def test_ode_rows_hold_each_hinge_by_its_five_soft_rows():
+    """body.joint_compliance = "ode_rows": each leg hinge's five locked rows (slides along x, y, z and turns
+    about x and z, across its own axis) are joints held at 0 by joint equalities whose solver rows are
+    ODE's (R = CFM/h, as the stops'). The original's def walkers rest on those rows (its program with them
+    stiff keeps 42 % of them: results/fidelity/ode-variants.md); in the faithful set they bring def's first
+    step closer to the original's, in the air and on the ground."""
+    rows = {**FAITHFUL, "body.joint_compliance": "ode_rows"}
+    cfg = _cfg("def", **rows)
+    m, _ = model.build(cfg)
+    names = model.compliance_joints(cfg.body)
+    assert m.neq == len(names) == 30
+    assert list(m.eq_obj1id) == [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in names]
+    assert (m.eq_type == mujoco.mjtEq.mjEQ_JOINT).all() and (m.eq_obj2id == -1).all()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    eq = d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+    assert eq.sum() == 30
+    np.testing.assert_allclose(d.efc_R[eq], cfg.sim.ode_cfm / cfg.sim.timestep, rtol=1e-6)
+    for where in ("air", "ground"):
+        w, _, w_ref, _ = _first_step(rows, where, "def")
+        w0, _, _, _ = _first_step(FAITHFUL, where, "def")
+        err, err0 = np.abs(w - w_ref).max(), np.abs(w0 - w_ref).max()
+        assert err < 0.008 and err < 0.6 * err0, (where, err, err0)

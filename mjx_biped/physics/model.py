@@ -222,6 +222,8 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
         a('  <tendon>' + "".join(f'<fixed name="{n}_R" stiffness="{k:.9g}" damping="{b:.9g}">'
                                  f'<joint joint="{n}_L" coef="1"/><joint joint="{n}_LR" coef="1"/></fixed>'
                                  for n, _ in WELD_AXES[body.welds]) + '</tendon>')
+    if rows := compliance_joints(body):  # held at 0 by soft solver rows (ode_rows sets their impedance)
+        a('  <equality>' + "".join(f'<joint joint1="{j}"/>' for j in rows) + '</equality>')
     a('  <actuator>')
     for j in JOINTS + (LATERAL_JOINTS if body.lateral else ()):
         a(f'    <velocity name="{j}" joint="{j}" kv="{motor_kv:.9g}"/>')
@@ -264,6 +266,9 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
             lines += [f'{indent}  {j}' for j in _leg_slides(s, sim, body.welds)]
         elif body.joint_compliance == "ode_each":
             lines += [f'{indent}  {j}' for j in _joint_slides(jname, s, sim, body.welds, jlocal)]
+        elif body.joint_compliance in ROW_COMPLIANCE:
+            lines += [f'{indent}  {j}' for j in _joint_rows(jname, s, sim, body.welds, jlocal,
+                                                              springs=body.joint_compliance == "ode_3d")]
         lines.append(f'{indent}  <joint name="{jname}_{s}" pos="{_v(jlocal)}" axis="{_v(axis)}" range="{_v(rng)}"/>')
         if seg == "foot" and body.lateral:
             # Passive lateral ankle: a spring-damper roll hinge at the ankle anchor, unactuated.
@@ -363,6 +368,35 @@ def _joint_slides(jname: str, s: str, sim: SimConfig, welds: str, pos: np.ndarra
     return _sagittal_slides((f"{jname}_sx_{s}", f"{jname}_sz_{s}"), rows, sim, pos)
 
 
+ROW_COMPLIANCE = ("ode_3d", "ode_rows")  # body.joint_compliance with every hinge's five locked rows
+ROW_AXES = (("sx", "slide", "1 0 0"), ("sy", "slide", "0 1 0"), ("sz", "slide", "0 0 1"),
+            ("rx", "hinge", "1 0 0"), ("rz", "hinge", "0 0 1"))
+
+
+def compliance_joints(body: BodyConfig) -> list[str]:
+    """The joints of ``body.joint_compliance = "ode_rows"``, each held at 0 by an ODE row in the solver."""
+    if body.joint_compliance != "ode_rows":
+        return []
+    return [f"{j}_{a}_{s}" for s in ("L", "R") for j in ("hip", "knee", "ankle") for a, _, _ in ROW_AXES]
+
+
+def _joint_rows(jname: str, s: str, sim: SimConfig, welds: str, pos: np.ndarray, springs: bool = True) -> list[str]:
+    """body.joint_compliance = "ode_3d": all five locked rows of one hinge, each its own ODE spring-damper:
+    slides along x, y and z (with soft welds at the hip the hip block's rows in series, as in
+    :func:`_joint_slides`) and hinges about x and z, the axes across the hinge's own (y). The original's
+    def walkers need them: its program with these rows stiff (world CFM 1e-7) keeps 42 % of them
+    (results/fidelity/ode-variants.md)."""
+    rows = 1.0 + (HIP_BLOCK_ROWS if jname == "hip" and welds in SOFT_WELDS else 0.0)
+    k, b = _row_spring(sim)
+    at = _v(pos)
+    out = []
+    for a, kind, v in ROW_AXES:
+        n = rows if kind == "slide" else 1.0
+        spring = f' stiffness="{k / n:.9g}" damping="{b / n:.9g}"' if springs else ""
+        out.append(f'<joint name="{jname}_{a}_{s}" type="{kind}" axis="{v}" pos="{at}" limited="false"{spring}/>')
+    return out
+
+
 def _leg_slides(s: str, sim: SimConfig, welds: str = "rigid") -> list[str]:
     """ODE's translational joint compliance of one leg, lumped at the hip (body.joint_compliance = "ode").
 
@@ -428,6 +462,9 @@ def ode_rows(model: mujoco.MjModel, cfg: ExperimentConfig) -> None:
     j = np.flatnonzero((model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (model.jnt_limited > 0))
     if cfg.body.joint_compliance != "rigid":
         model.jnt_solimp[j], model.jnt_solref[j] = row(model.dof_invweight0[model.jnt_dofadr[j]])
+    if model.neq:  # ode_rows: each locked row of a hinge, at its own dof's inverse weight
+        dofs = model.jnt_dofadr[model.eq_obj1id]
+        model.eq_solimp[:], model.eq_solref[:] = row(model.dof_invweight0[dofs])
     if cfg.controller.at_stop == "ode":
         # ODE's stop row is on from angle == stop (hinge.cpp: angle <= lo or >= hi), MuJoCo's from
         # beyond it: a margin of STOP_MARGIN turns it on at the stop (its error shifts by as much).

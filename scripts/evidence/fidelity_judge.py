@@ -57,6 +57,8 @@ MODELS["default"] = {}
 # ... with the hip-block welds' roll and yaw rows too (body.welds = "ode_3d"), alone and in the faithful set.
 MODELS["default_3d"] = {"body.welds": "ode_3d"}
 MODELS["faithful_3d"] = {**MODELS["faithful"], "body.welds": "ode_3d", "controller.at_stop": "ode"}
+# ... with every hinge's five locked rows as ODE's soft rows in the solver (body.joint_compliance = "ode_rows").
+MODELS["default_rows"] = {"body.joint_compliance": "ode_rows"}
 BODIES = ("sq", "bt")
 
 
