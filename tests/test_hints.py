@@ -15,18 +15,36 @@ from mjx_biped.storage import runs
 TINY_SET = [a for k, v in TINY.items() for a in ("--set", f"{k}={str(v).lower() if isinstance(v, bool) else v}")]
 
 
+def _no_evosax(name):
+    from importlib import metadata
+
+    if name == "evosax":
+        raise metadata.PackageNotFoundError(name)
+    return "0"
+
+
+EXTRAS = {"warp": (["--set", "sim.impl=warp"], "sim.impl: 'warp' needs warp-lang"),
+          "evosax": (["--set", "ga.strategy=CMA_ES"], "ga.strategy: 'CMA_ES' needs evosax, an optional extra")}
+
+
+@pytest.mark.parametrize("extra", sorted(EXTRAS))
 @pytest.mark.parametrize("command", [
-    ["evolve", "configs/quick.toml", "--set", "sim.impl=warp"],
-    ["reproduce", "--scale", "tiny", "--set", "sim.impl=warp"],
-    ["sweep", "configs/quick.toml", "--grid", "ga.population=10,12", "--set", "sim.impl=warp"],
+    ["evolve", "configs/quick.toml"],
+    ["reproduce", "--scale", "tiny"],
+    ["sweep", "configs/quick.toml", "--grid", "ga.population=10,12"],
 ])
-def test_a_command_refused_for_a_missing_extra_leaves_nothing_that_blocks_it(tmp_path, monkeypatch, capsys, command):
-    """Refused for warp-lang before anything is written: once it is installed, the same command is not
-    refused for the directory ("not empty; use --resume" / "already holds an experiment")."""
+def test_a_command_refused_for_a_missing_extra_leaves_nothing_that_blocks_it(tmp_path, monkeypatch, capsys, command,
+                                                                             extra):
+    """Refused for warp-lang or evosax before anything is written: once it is installed, the same command is
+    not refused for the directory ("not empty; use --resume" / "already holds an experiment")."""
+    from mjx_biped.evolution import strategies
+
     monkeypatch.setattr(backend, "warp_installed", lambda: False)
+    monkeypatch.setattr(strategies.metadata, "version", _no_evosax)
+    flags, message = EXTRAS[extra]
     out = tmp_path / "out"
-    assert cli.main([*command, "--out", str(out)]) == 2
-    assert "sim.impl: 'warp' needs warp-lang" in capsys.readouterr().err
+    assert cli.main([*command, *flags, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
     left = sorted(p.name for p in out.rglob("*")) if out.exists() else []
     assert left in ([], [".lock"]), left  # a free lock file is all a refusal may leave
     assert not runs.holds_experiment(out)

@@ -261,10 +261,13 @@ def world_bytes(cfg: ExperimentConfig | PhysicsSpec) -> tuple[int, int]:
 
 
 def preflight(cfgs: list[ExperimentConfig | PhysicsSpec], worlds: int, n_devices: int | None = None) -> dict:
-    """Refuse (ConfigError) a batch of ``worlds`` worlds that cannot fit in device memory, or that needs
-    warp-lang where it is missing, before anything is written or compiles. Returns the estimate: worlds,
-    need and limit in bytes (limit None where unknown)."""
+    """Refuse (ConfigError) a batch of ``worlds`` worlds that cannot fit in device memory, or that needs an
+    optional extra where it is missing (warp-lang, evosax), before anything is written or compiles. Returns
+    the estimate: worlds, need and limit in bytes (limit None where unknown)."""
+    from . import strategies
+
     backend.require(cfgs)
+    strategies.require([c for c in cfgs if isinstance(c, ExperimentConfig)])
     n_devices = n_devices or len(jax.devices())
     dev, host = world_bytes(cfgs[0])
     per_device = -(-worlds // n_devices)
