@@ -59,6 +59,7 @@ MODELS["default_3d"] = {"body.welds": "ode_3d"}
 MODELS["faithful_3d"] = {**MODELS["faithful"], "body.welds": "ode_3d", "controller.at_stop": "ode"}
 # ... with every hinge's five locked rows as ODE's soft rows in the solver (body.joint_compliance = "ode_rows").
 MODELS["default_rows"] = {"body.joint_compliance": "ode_rows"}
+MODELS["default_rows_welds"] = {"body.joint_compliance": "ode_rows", "body.welds": "ode"}
 BODIES = ("sq", "bt")
 
 
