@@ -42,10 +42,13 @@ def _field(key: str):
 
     def parse(text: str):
         try:
-            return config.check(key, kind(text))
-        except ValueError as e:
-            raise _flag_error(e, key) if isinstance(e, ConfigError) else \
-                argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        try:
+            return config.check(key, value)
+        except ConfigError as e:
+            raise _flag_error(e, key) from None
 
     parse.__name__ = kind.__name__  # argparse: "invalid int value: ..."
     return parse
@@ -308,8 +311,6 @@ def _reproduce(args) -> int:
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
     protocol.validate(out, args.scale, overrides=overrides)
-    _seconds(args.max_minutes)
-    _stall_seconds(args.stall_minutes)
     from . import runtime
 
     runtime.configure()
@@ -438,8 +439,6 @@ def _evolve(args) -> int:
     if args.preload is not None:
         overrides["preload"] = args.preload
     cfg = load(args.config, overrides)
-    _seconds(args.max_minutes)
-    _stall_seconds(args.stall_minutes)
     if cfg.preload and not args.resume:
         try:
             runs.read_winners(cfg.preload, cfg.runs)
@@ -474,8 +473,6 @@ def _resume(args) -> int:
         if key not in config.RESUME_SETTABLE:
             raise ConfigError(f"--set {key}: resume may change only {', '.join(config.RESUME_SETTABLE)} (the other "
                               "fields change the results: evolve a new experiment into another --out)")
-    _seconds(args.max_minutes)
-    _stall_seconds(args.stall_minutes)
     cfg = config.resolve(config.flatten(runs.read_config(out).to_dict()), overrides)
     # Stopped before its first checkpoint (the stop's own hint is this command): nothing evolved is lost
     # by starting again from generation 0 with the same config.

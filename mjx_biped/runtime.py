@@ -113,7 +113,6 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     _import_mjx()
 
 
-
 MULTIHOST_VARS = ("MJX_BIPED_COORDINATOR", "MJX_BIPED_NUM_PROCESSES", "MJX_BIPED_PROCESS_ID")
 CONNECT_TIMEOUT_VAR = "MJX_BIPED_CONNECT_TIMEOUT"
 DEFAULT_CONNECT_TIMEOUT = 300.0  # seconds a process waits for its coordinator and peers
@@ -211,6 +210,7 @@ def join(launch: MultiHost) -> None:
                                    process_id=launch.process_id, **extra)
     finally:
         timer.cancel()
+
 
 _warp_missing: list[str] = []  # why MJX could not import warp-lang here (its own lines), if it could not
 

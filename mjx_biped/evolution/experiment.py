@@ -152,7 +152,9 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     log = log or (lambda s: print(s, flush=True) if jax.process_index() == 0 else None)
     if len({c.ga.generations for c in cfgs}) != 1:
         raise ConfigError("ga.generations: conditions batched together must evolve for the same number of generations")
-    strategies.require(cfgs)
+    # Before anything is written (its lock included) or compiles: a batch that cannot fit, or that needs a
+    # missing optional extra, is refused.
+    evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
     with contextlib.ExitStack() as locks:
         for o in out_dirs:  # before anything is read: a second process writing there is refused
             locks.enter_context(store.lock(Path(o)))
@@ -163,8 +165,6 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
                    stop_after: int | None, per_world_fields: bool | None, time_limit: float | None,
                    stall_timeout: float | None) -> list[ga.GAState]:
     """:func:`evolve_group`, its directories locked."""
-    # Before the GA state is made or anything compiles: a batch that cannot fit is refused.
-    evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
     members = [_open_member(c, o, resume, log) for c, o in zip(cfgs, out_dirs)]
     meta = {"versions": {**runtime.versions(), **strategies.versions(cfgs)}}
     n_gen = cfgs[0].ga.generations

@@ -381,9 +381,10 @@ def compliance_joints(body: BodyConfig) -> list[str]:
 
 
 def _joint_rows(jname: str, s: str, sim: SimConfig, welds: str, pos: np.ndarray, springs: bool = True) -> list[str]:
-    """body.joint_compliance = "ode_3d": all five locked rows of one hinge, each its own ODE spring-damper:
-    slides along x, y and z (with soft welds at the hip the hip block's rows in series, as in
-    :func:`_joint_slides`) and hinges about x and z, the axes across the hinge's own (y). The original's
+    """The joints of all five locked rows of one hinge: slides along x, y and z and hinges about x and z, the
+    axes across the hinge's own (y). ``springs`` (body.joint_compliance = "ode_3d"): each its own ODE
+    spring-damper (with soft welds at the hip the hip block's rows in series, as in :func:`_joint_slides`);
+    without ("ode_rows") they are free, held by the joint equalities of :func:`compliance_joints`. The original's
     def walkers need them: its program with these rows stiff (world CFM 1e-7) keeps 42 % of them
     (results/fidelity/ode-variants.md)."""
     rows = 1.0 + (HIP_BLOCK_ROWS if jname == "hip" and welds in SOFT_WELDS else 0.0)
