@@ -87,6 +87,15 @@ def _scale(text: str) -> str:
     return text
 
 
+def _lane(text: str) -> tuple[str, ...]:
+    from .studies.protocol import check_only
+
+    try:
+        return check_only(tuple(n.strip() for n in text.split(",") if n.strip()))
+    except ConfigError as e:
+        raise _flag_error(e, "--only") from None
+
+
 SEED = _field("seed")
 LIFETIME = _field("sim.lifetime")
 COUNT = _bounded(int, 1)
@@ -139,6 +148,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--scale", type=_scale, default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
     r.add_argument("--resume", action="store_true", help="continue a stopped protocol in --out")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--only", type=_lane, metavar="COND,...",
+                   help="evolve only these conditions (a lane: several processes can share one GPU, e.g. def | "
+                        "sq,sq-r,sq-p | bt,bt-r,bt-p, each preloaded condition starting once its source is done)")
     _time_flags(r)
     w = sub.add_parser("sweep", help="evolve every point of a parameter grid (batched by compiled program) and analyse it")
     w.add_argument("config", help="experiment file, e.g. configs/sq.toml")
@@ -317,7 +329,7 @@ def _reproduce(args) -> int:
     with runtime.compile_events() as xla:
         result = protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
                                     time_limit=_seconds(args.max_minutes),
-                                    stall_timeout=_stall_seconds(args.stall_minutes))
+                                    stall_timeout=_stall_seconds(args.stall_minutes), only=args.only)
     print(xla.summary())
     return 0 if result is not None else EXIT_STOPPED
 

@@ -13,6 +13,11 @@
 #     physics EXP_DIR    bench-physics on EXP_DIR: 3/6, warp:4/8, 4/8 against 8/16, noise floor 16/32, at 10 s
 #     reproduce MINUTES  one part of the paper's protocol (scripts/reproduce_part.sh) in the machine's copy of
 #                        results/paper (kept for the next warm call); $OUT/paper.tgz holds it as results/paper
+#     lanes MINUTES LANE... [-- OPTIONS]  the protocol's lanes side by side on one GPU, one process each
+#                        (reproduce --only LANE, e.g. def sq,sq-r,sq-p bt,bt-r,bt-p), in the machine's copy of
+#                        results/paper as reproduce does; each process gets XLA_PYTHON_CLIENT_MEM_FRACTION
+#                        0.75 / lanes (LANE_MEM_FRACTION sets it); then analyze and $OUT/paper.tgz; per lane
+#                        $OUT/lane-N.log. OPTIONS go to every reproduce (e.g. --set sim.impl=warp)
 #     fidelity-evolve [SET...]  the fidelity evolution check: def, sq and bt (BODIES="def sq bt"), 6 runs each
 #                        (RUNS=6), the original preset, population 150, generations 0 + 4 (60 s); extra
 #                        --set KEY=VALUE arguments apply to all; the experiments come back as
@@ -138,6 +143,31 @@ case "$job" in
     [ -d "$work" ] || cp -a results/paper "$work"
     PAPER_DIR=$work MJX_BIPED="$py -m mjx_biped.cli" scripts/reproduce_part.sh \
       "${1:?usage: scripts/gpu_run.sh reproduce MINUTES}" "${@:2}" 2>&1 | tee "$out/$job.log" ;;
+  lanes)
+    minutes=${1:?usage: scripts/gpu_run.sh lanes MINUTES LANE... [-- OPTIONS]}; shift
+    lanes=(); while [ $# -gt 0 ] && [ "$1" != -- ]; do lanes+=("$1"); shift; done
+    [ "${1:-}" != -- ] || shift
+    [ ${#lanes[@]} -gt 0 ] || { echo "gpu_run: lanes: name at least one lane, e.g. def sq,sq-r,sq-p" >&2; exit 2; }
+    work=${PAPER_DIR:-$stash/paper}
+    frac=${LANE_MEM_FRACTION:-$(awk "BEGIN { printf \"%.3f\", 0.75 / ${#lanes[@]} }")}
+    if [ -n "${GPU_RUN_DRY:-}" ]; then
+      for lane in "${lanes[@]}"; do
+        echo "XLA_PYTHON_CLIENT_MEM_FRACTION=$frac mjx-biped reproduce --out $work --resume --only $lane --max-minutes $minutes $*"
+      done; exit 0
+    fi
+    [ -d "$work" ] || cp -a results/paper "$work"
+    {
+      pids=(); i=0
+      for lane in "${lanes[@]}"; do
+        XLA_PYTHON_CLIENT_MEM_FRACTION=$frac "$py" -m mjx_biped.cli reproduce --out "$work" --resume --only "$lane" \
+          --max-minutes "$minutes" "$@" > "$out/lane-$i.log" 2>&1 &
+        pids+=($!); i=$((i + 1))
+      done
+      i=0
+      for pid in "${pids[@]}"; do rc=0; wait "$pid" || rc=$?; echo "gpu_run: lane ${lanes[$i]}: exit $rc"; i=$((i + 1)); done
+      "$py" -m mjx_biped.cli analyze "$work" || echo "gpu_run: FAILED: analyze"
+      tar czf "$out/paper.tgz" -C "$(dirname "$work")" --transform "s,^$(basename "$work"),results/paper," "$(basename "$work")"
+    } 2>&1 | tee "$out/$job.log" ;;
   fidelity-evolve)
     bodies=(${BODIES:-def sq bt})
     { for body in "${bodies[@]}"; do

@@ -320,3 +320,36 @@ def test_figure_titles_fit_their_figures(tmp_path, monkeypatch):
     _fake_experiment(exp / "lateral-rough", [2.0, 3.0], condition="lateral-rough")
     res = analysis.analyze(exp)
     assert "beyond_box.png" in res["figures"] and len(saved) == len(res["figures"])  # one axes per figure, each checked
+
+
+def test_a_lane_evolves_its_conditions_as_the_whole_protocol_does(reproduction, tmp_path):
+    """A lane (reproduce --only) in a fresh directory: its preloaded condition waits for a source no lane
+    of the call evolves, then the lane holding the source gives bit-identical runs (CPU) to the protocol's."""
+    out, _, _, _ = reproduction
+    exp, log = tmp_path / "lanes", []
+    assert protocol.reproduce(exp, "tiny", log=log.append, only=("bt-p",)) is None
+    assert any("bt-p waits for bt" in line for line in log) and not (exp / "bt-p").exists()
+    assert protocol.reproduce(exp, "tiny", resume=True, log=log.append, only=("bt", "bt-r", "bt-p")) == {
+        "lane": ["bt", "bt-r", "bt-p"]}
+    for n in ("bt", "bt-r", "bt-p"):
+        for r in ("run_000", "run_001"):
+            a, b = np.load(out / n / r / "population.npz"), np.load(exp / n / r / "population.npz")
+            assert set(a.files) == set(b.files) and all(np.array_equal(a[k], b[k]) for k in a.files), (n, r)
+    assert not (exp / "def").exists() and not (exp / "REPORT.md").exists()  # the analysis needs every condition
+    parts = [json.loads(line) for line in (exp / "parts.jsonl").read_text().splitlines()]
+    assert [p["lane"] for p in parts] == [["bt-p"], ["bt", "bt-r", "bt-p"]]
+    assert parts[1]["generations"] == {"bt": 1, "bt-r": 1, "bt-p": 1}
+
+
+@pytest.mark.parametrize("only,msg", [((), "empty"), (("def", "xx"), "'xx' is not a condition"),
+                                      (("sq", "sq"), "named twice")])
+def test_a_bad_lane_is_refused_naming_the_flag(only, msg):
+    with pytest.raises(cli.ConfigError, match=f"--only: .*{msg}"):
+        protocol.check_only(only)
+
+
+def test_wall_time_counts_lanes_side_by_side_once():
+    parts = [{"started": "2026-12-22T04:00:00+00:00", "wall_s": 600.0, "lane": ["def"]},
+             {"started": "2026-12-22T04:05:00+00:00", "wall_s": 600.0, "lane": ["sq"]},  # overlaps by 5 min
+             {"started": "2026-12-22T05:00:00+00:00", "wall_s": 360.0}]
+    assert analysis._wall_hours(parts) == pytest.approx((900 + 360) / 3600)

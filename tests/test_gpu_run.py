@@ -104,3 +104,20 @@ def test_reproduce_part_archive_holds_results_paper(tmp_path):
     with tarfile.open(tmp_path / "out" / "paper.tgz") as tar:
         names = tar.getnames()
     assert "results/paper/def/curve.csv" in names and all(n.startswith("results/paper") for n in names), names
+
+
+def test_lanes_are_reproduce_commands_side_by_side_sharing_the_gpu(tmp_path):
+    _carry(tmp_path)
+    r = _run(tmp_path, "lanes", "7.5", "def", "sq,sq-r,sq-p", "bt,bt-r,bt-p", "--", "--set", "sim.impl=warp")
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if "mjx-biped reproduce" in ln]
+    assert len(lines) == 3 and all(ln.startswith("XLA_PYTHON_CLIENT_MEM_FRACTION=0.250 ") for ln in lines)
+    parser = cli._parser()
+    lanes = []
+    for ln in lines:
+        args = parser.parse_args(shlex.split(ln)[2:])  # a command the CLI takes, flags valid
+        assert args.command == "reproduce" and args.resume and args.max_minutes == 7.5
+        assert args.overrides == ["sim.impl=warp"]
+        lanes.append(args.only)
+    assert lanes == [("def",), ("sq", "sq-r", "sq-p"), ("bt", "bt-r", "bt-p")]
+    assert _run(tmp_path, "lanes", "7.5").returncode == 2

@@ -286,6 +286,25 @@ def _fmt(x, spec=".4g"):
     return "–" if x is None else format(x, spec)
 
 
+def _wall_hours(parts: list[dict]) -> float:
+    """Hours of wall time of ``parts``: the union of their intervals, so that lanes side by side count once
+    (a record without a readable start counts whole)."""
+    from datetime import datetime
+
+    spans, loose = [], 0.0
+    for r in parts:
+        try:
+            t = datetime.fromisoformat(str(r["started"])).timestamp()
+            spans.append((t, t + r["wall_s"]))
+        except (KeyError, ValueError):
+            loose += r["wall_s"]
+    total, end = 0.0, -math.inf
+    for a, b in sorted(spans):
+        total += max(0.0, b - max(a, end))
+        end = max(end, b)
+    return (total + loose) / 3600
+
+
 def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
     """The compute sessions that made the experiment (``parts.jsonl``, one line per ``command`` call)."""
     p = exp / "parts.jsonl"
@@ -314,7 +333,8 @@ def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
         lines.append(f"| {r.get('started', '?')} | {r['wall_s'] / 60:.1f} min | {r.get('device', '?')} | "
                      f"{r.get('jax', '?')} / {r.get('mujoco', '?')} | "
                      + (f"{r.get('scale', '?')} scale; " if command == "reproduce" else "") + f"{over} | {gens} |")
-    lines.append(f"\nTotal: {len(parts)} part(s), {sum(r['wall_s'] for r in parts) / 3600:.2f} h of wall time."
+    lines.append(f"\nTotal: {len(parts)} part(s), {_wall_hours(parts):.2f} h of wall time"
+                 + (" (lanes run side by side counted once)." if any("lane" in r for r in parts) else ".")
                  + (f" Unreadable and left out: {p.name} line(s) {', '.join(map(str, damaged))}." if damaged else ""))
     return lines
 

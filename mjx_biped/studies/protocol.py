@@ -3,6 +3,12 @@
 Stage 1 evolves def, {sq, sq-r} and {bt, bt-r} (each group of one body topology in one batched
 rollout); stage 2 evolves the preloaded conditions sq-p and bt-p from stage 1's sq and bt winners.
 Every group resumes from its checkpoints, so the protocol can be stopped at any point.
+
+``only`` restricts a call to some conditions (a *lane*), so that several processes can share one GPU,
+each evolving its own lane of the same protocol directory: e.g. ``def`` beside ``sq,sq-r,sq-p`` beside
+``bt,bt-r,bt-p``, where each preloaded condition starts the moment its source has finished. Every
+condition keeps its own directory, lock and checkpoints, so a part stopped in one layout continues in
+any other.
 """
 
 from __future__ import annotations
@@ -72,33 +78,55 @@ def _complete(d: Path) -> bool:
     return bool(s.get("complete")) and runs_store.finished(d, s.get("generations_target", -1))
 
 
+def check_only(only: tuple[str, ...] | None) -> tuple[str, ...] | None:
+    """The conditions of a lane, validated: known names, each once; None for the whole protocol."""
+    if only is None:
+        return None
+    if not only:
+        raise config.ConfigError(f"--only: empty; name conditions from {', '.join(CONDITIONS_IN_ORDER)}")
+    for n in only:
+        if n not in CONDITIONS_IN_ORDER:
+            raise config.ConfigError(f"--only: {n!r} is not a condition ({', '.join(CONDITIONS_IN_ORDER)})")
+    if len(set(only)) != len(only):
+        raise config.ConfigError(f"--only: a condition named twice in {','.join(only)}")
+    return tuple(only)
+
+
 def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, config_dir: Path = CONFIG_DIR,
               overrides: dict | None = None, log: Callable[[str], None] = print,
               stop_after_groups: int | None = None, time_limit: float | None = None,
-              stall_timeout: float | None = DEFAULT_STALL_SECONDS) -> dict | None:
+              stall_timeout: float | None = DEFAULT_STALL_SECONDS,
+              only: tuple[str, ...] | None = None) -> dict | None:
     """Run (or continue) the protocol into ``exp_dir`` and finish with the analysis.
 
     ``stop_after_groups`` stops after that many groups have been evolved in this call (to test
     resumption); ``time_limit`` (seconds) stops with checkpoints when the next generation would
     likely end past it. Either way the function then returns None. ``stall_timeout``: see
-    :func:`~mjx_biped.evolution.experiment.evolve_group`.
+    :func:`~mjx_biped.evolution.experiment.evolve_group`. ``only``: evolve just these conditions (a
+    lane; see the module's docstring); a lane that has finished returns ``{"lane": names}`` without
+    the analysis, which needs every condition (``mjx-biped analyze`` reports a partial protocol).
+    A preloaded condition whose source is in no lane of this call and not finished waits (None).
     """
     import time
 
     exp = Path(exp_dir)
     if exp.exists() and any(exp.iterdir()) and not resume:
         raise FileExistsError(f"--out {exp}: not empty; use --resume to continue it")
+    only = check_only(only)
     validate(exp, scale, config_dir, overrides)
     exp.mkdir(parents=True, exist_ok=True)
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     try:
         finished = _run_stages(exp, scale, config_dir, overrides, log, stop_after_groups, time_limit, t0,
-                               stall_timeout)
+                               stall_timeout, only)
     finally:
-        _log_part(exp, scale, overrides, started, time.perf_counter() - t0)
+        _log_part(exp, scale, overrides, started, time.perf_counter() - t0, only or CONDITIONS_IN_ORDER)
     if not finished:
         return None
+    if only is not None and not all(_complete(exp / n) for n in CONDITIONS_IN_ORDER):
+        log(f"lane {','.join(only)} complete")
+        return {"lane": list(only)}
     result = analysis.analyze(exp)
     log(f"analysis written to {exp / 'REPORT.md'}")
     return result
@@ -120,6 +148,8 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
     rec = {"started": started.isoformat(timespec="seconds"), "wall_s": round(wall_s, 1), "scale": scale,
            "overrides": overrides or {}, "device": v["device"], "jax": v["jax"], "mujoco": v["mujoco"],
            "generations": gens}
+    if names != CONDITIONS_IN_ORDER:
+        rec["lane"] = list(names)  # one of several processes side by side (their wall times overlap)
     try:
         store.append_lines(exp / "parts.jsonl", [json.dumps(rec)])
     except runs_store.StorageError as e:
@@ -129,18 +159,26 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
 
 def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None, log: Callable[[str], None],
                 stop_after_groups: int | None, time_limit: float | None, t0: float,
-                stall_timeout: float | None = DEFAULT_STALL_SECONDS) -> bool:
-    """Evolve the groups still to do; True when every condition is complete."""
+                stall_timeout: float | None = DEFAULT_STALL_SECONDS, only: tuple[str, ...] | None = None) -> bool:
+    """Evolve the groups (of lane ``only``) still to do; True when each of their conditions is complete."""
     import time
     from ..evolution import experiment
 
     done_groups = 0
     for stage in STAGES:
         for group in stage:
+            group = tuple(n for n in group if only is None or n in only)
+            if not group:
+                continue
             todo = [n for n in group if not _complete(exp / n)]
             if not todo:
                 log(f"[{', '.join(group)}] already complete")
                 continue
+            waiting = [n for n in todo if n in PRELOAD_SOURCE and not _complete(exp / PRELOAD_SOURCE[n])]
+            if waiting:  # only a lane meets this: its source is evolved by another process (or call)
+                log(f"{', '.join(waiting)} waits for {', '.join(PRELOAD_SOURCE[n] for n in waiting)} to finish; "
+                    "continue with --resume")
+                return False
             cfgs = [condition_config(n, exp, scale, config_dir, overrides) for n in todo]
             started = any(runs_store.has_checkpoint(exp / n) for n in todo)
             log(f"== {'resuming' if started else 'evolving'} {', '.join(todo)} ==")
