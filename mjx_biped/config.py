@@ -78,6 +78,94 @@ class BodyConfig:
     leg_geometry: str = _f("clean", choices=("clean", "code"))
 
 
+GENE_ATTRS = ("lo", "hi", "start")
+SCALE_MAX = 10.0  # a body parameter's scale factor lies in (0, SCALE_MAX]
+
+
+@dataclass(frozen=True)
+class Gene:
+    """One body gene of the ``[morph]`` table: the scale factor of a body parameter (1 = the table's
+    value; physics.morphology.gene_keys names them), its range and its start value."""
+
+    name: str
+    lo: float
+    hi: float
+    start: float = 1.0
+
+
+@dataclass(frozen=True)
+class MorphConfig:
+    """Body genes (the ``[morph]`` table): which body dimensions and masses evolve with the controllers.
+
+    Each ``[morph.NAME]`` sub-table (``lo``, ``hi``, ``start``) makes one body parameter a gene; the
+    genes are mapped to every world's own model fields inside the compiled rollout (physics.body_genes).
+    """
+
+    symmetric: bool = _f(True, doc="a sided gene (thigh, foot_mass, ...) sets both sides; false: one gene per side")
+    # How inertia tensors follow sizes and masses: "scaled" (each axis as a uniform box's would) or
+    # "table" (the tensors never change, as the paper's leg gene: A5).
+    inertia: str = _f("scaled", choices=("scaled", "table"))
+    init: str = _f("start", choices=("start", "uniform"),
+                   doc="generation 0's body genes: every individual at the start values, or uniform in the ranges")
+    frozen: bool = _f(False, doc="keep every body gene at its start value: the body-frozen control")
+    genes: tuple[Gene, ...] = ()
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(g.name for g in self.genes)
+
+    def to_table(self) -> dict[str, Any]:
+        """The ``[morph]`` table as a config file writes it (one sub-table per gene)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "genes"}
+        return {**d, **{g.name: {a: getattr(g, a) for a in GENE_ATTRS} for g in self.genes}}
+
+
+def _genes(table: Mapping[str, Mapping[str, Any]], body: str, symmetric: bool) -> tuple[Gene, ...]:
+    """The validated genes of a ``[morph]`` table's sub-tables (name -> {lo, hi, start}), in name order;
+    with ``symmetric`` off a sided gene becomes one per side."""
+    from .physics import morphology
+
+    genes: dict[str, Gene] = {}
+    for name, attrs in table.items():
+        key = f"morph.{name}"
+        try:
+            morphology.gene_keys(name, body)
+        except ValueError as e:
+            raise ConfigError(f"{key}: {e}") from None
+        for a in attrs:
+            if a not in GENE_ATTRS:
+                raise ConfigError(f"{key}.{a}: unknown; a body gene takes {', '.join(GENE_ATTRS)}")
+        for a in ("lo", "hi"):
+            if a not in attrs:
+                raise ConfigError(f"{key}.{a}: missing (a body gene needs its range lo, hi)")
+        v = {}
+        for a in GENE_ATTRS:
+            x = attrs.get(a, 1.0)
+            if not isinstance(x, (int, float)) or isinstance(x, bool) or not math.isfinite(x):
+                raise ConfigError(f"{key}.{a}: expected a finite number, got {x!r}")
+            v[a] = float(x)
+        lo, hi, start = v["lo"], v["hi"], v["start"]
+        if not 0 < lo <= SCALE_MAX or not 0 < hi <= SCALE_MAX:
+            bad = "lo" if not 0 < lo <= SCALE_MAX else "hi"
+            raise ConfigError(f"{key}.{bad}: {v[bad]!r} is out of range (0, {SCALE_MAX}] (a scale factor of the "
+                              "table's value: at 0 the part vanishes)")
+        if not lo < hi:
+            raise ConfigError(f"{key}: range [{lo}, {hi}] is empty or inverted (lo < hi)")
+        if not lo <= start <= hi:
+            raise ConfigError(f"{key}.start: {start!r} is out of range [{lo}, {hi}]")
+        sided = name == "leg" or name in morphology.SIDED
+        names = [f"{name}_L", f"{name}_R"] if sided and not symmetric else [name]
+        for n in names:
+            genes[n] = Gene(n, lo, hi, start)
+    owner: dict[str, str] = {}
+    for n in sorted(genes):
+        for k in morphology.gene_keys(n, body):
+            if k in owner:
+                raise ConfigError(f"morph.{n}: scales {k}, as morph.{owner[k]} does (one gene per body parameter)")
+            owner[k] = n
+    return tuple(genes[n] for n in sorted(genes))
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Linear reactive controllers and the velocity motors they drive (section 3)."""
@@ -245,6 +333,7 @@ class ExperimentConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     ga: GAConfig = field(default_factory=GAConfig)
     es: ESConfig = field(default_factory=ESConfig)
+    morph: MorphConfig = field(default_factory=MorphConfig)
 
     @property
     def n_steps(self) -> int:
@@ -254,10 +343,12 @@ class ExperimentConfig:
     @property
     def physics(self) -> PhysicsSpec:
         """The part of this condition that the simulation sees (no GA, no run count)."""
-        return PhysicsSpec(self.body, self.controller, self.sim, self.condition)
+        return PhysicsSpec(self.body, self.controller, self.sim, self.condition, self.morph)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        d["morph"] = self.morph.to_table()
+        return d
 
 
 @dataclass(frozen=True)
@@ -273,6 +364,7 @@ class PhysicsSpec:
     controller: ControllerConfig
     sim: SimConfig
     name: str = ""
+    morph: MorphConfig = field(default_factory=MorphConfig)  # body genes: every world's own body
 
     @property
     def n_steps(self) -> int:
@@ -304,7 +396,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
-_SECTIONS = {"body": BodyConfig, "controller": ControllerConfig, "sim": SimConfig, "ga": GAConfig, "es": ESConfig}
+_SECTIONS = {"body": BodyConfig, "controller": ControllerConfig, "sim": SimConfig, "ga": GAConfig, "es": ESConfig,
+             "morph": MorphConfig}
+_GENE_KEY = re.compile(r"morph\.([^.]+)\.([^.]+)")  # morph.NAME.ATTR: a body gene's range or start
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -322,7 +416,7 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def _all_fields() -> dict[str, dataclasses.Field]:
     fields = {f.name: f for f in dataclasses.fields(ExperimentConfig) if f.name not in _SECTIONS}
     for sec, cls in _SECTIONS.items():
-        fields.update({f"{sec}.{f.name}": f for f in dataclasses.fields(cls)})
+        fields.update({f"{sec}.{f.name}": f for f in dataclasses.fields(cls) if (sec, f.name) != ("morph", "genes")})
     return fields
 
 
@@ -411,7 +505,15 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
     fields = _all_fields()
     flat = flatten(values or {})
     over = dict(overrides or {})
+    gene_table: dict[str, dict[str, Any]] = {}  # the [morph] genes: morph.NAME.ATTR keys, file then --set
+    for src in (flat, over):
+        for key in [k for k in src if _GENE_KEY.fullmatch(k)]:
+            name, attr = _GENE_KEY.fullmatch(key).groups()
+            gene_table.setdefault(name, {})[attr] = src.pop(key)
     for key in list(flat) + list(over):
+        if key.startswith("morph.") and key not in fields:
+            raise ConfigError(f"{key}: unknown config key (morph takes {', '.join(k[6:] for k in fields if k.startswith('morph.'))}, "
+                              f"and body genes as morph.NAME.lo / .hi / .start)")
         if key not in fields:
             close = [k for k in fields if k.split(".")[-1] == key.split(".")[-1]]
             hint = f" (did you mean {close[0]}?)" if close else ""
@@ -425,6 +527,15 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         raise ConfigError(f"ga.p_mutation_only + ga.p_crossover_only: {ga_probs} is out of range [0, 1]")
     sections = {sec: cls(**{k.split(".", 1)[1]: v for k, v in checked.items() if k.startswith(sec + ".")})
                 for sec, cls in _SECTIONS.items()}
+    if gene_table:
+        m = sections["morph"]
+        sections["morph"] = dataclasses.replace(m, genes=_genes(gene_table, sections["body"].morphology, m.symmetric))
+        if sections["morph"].inertia == "table" and sections["body"].inertia == "box":
+            raise ConfigError("morph.inertia: 'table' with body.inertia = 'box' (a uniform box's inertia follows its "
+                              "size and mass by definition; allowed: 'scaled')")
+        if sections["body"].leg_gene:
+            raise ConfigError("body.leg_gene: true together with [morph] genes; evolve the legs as the body gene "
+                              "morph.leg instead (range lo, hi) and set body.leg_gene = false")
     top = {k: v for k, v in checked.items() if "." not in k}
     cfg = ExperimentConfig(**top, **sections)
     ga = cfg.ga
@@ -445,6 +556,9 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
     if cfg.n_steps < 1:
         raise ConfigError(f"sim.lifetime: {cfg.sim.lifetime} is shorter than one sim.timestep")
+    if cfg.morph.genes and STRATEGIES[ga.strategy].family != "paper":
+        raise ConfigError(f"ga.strategy: {ga.strategy!r} with [morph] body genes; body genes evolve with the paper's GA "
+                          "only (ga.strategy = 'paper_ga')")
     if STRATEGIES[ga.strategy].even and ga.population % 2:
         raise ConfigError(f"ga.population: {ga.population} must be even with ga.strategy {ga.strategy!r} "
                           "(antithetic sampling: pairs of mirrored samples)")

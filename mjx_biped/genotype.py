@@ -5,8 +5,10 @@ An individual is a controller genome and a leg genotype:
 - the controller genome, flat (..., C*I): C controllers x I input weights (the paper's body 6 x 19
   = 114, the lateral body 7 x 21 = 147), laid out by :class:`Layout`; the last weight of each
   controller is its own mutation rate sigma_c;
-- the leg genotype (..., 2): columns :data:`LEG_MULTIPLIER` (1 = albatross legs, 2 = about the
-  default length; range [:data:`LEG_MIN`, :data:`LEG_MAX`]) and :data:`LEG_SIGMA`, its mutation rate.
+- the body genotype (..., 2K), laid out by :class:`BodyLayout`: K body genes, each followed by its own
+  mutation rate. The paper's is the leg genotype, K = 1: columns :data:`LEG_MULTIPLIER` (1 = albatross
+  legs, 2 = about the default length; range [:data:`LEG_MIN`, :data:`LEG_MAX`]) and :data:`LEG_SIGMA`;
+  a ``[morph]`` table makes any body dimension or mass a gene (config.MorphConfig).
 
 The layout has no default: a lateral 7 x 21 genome read as 6 x 19 is an error, not a silent misread.
 """
@@ -24,6 +26,9 @@ CONTROLLERS = ("upper_body", "interleg", "stance_knee", "swing_knee", "stance_an
 UB, IL, STK, SWK, STA, SWA = range(N_CONTROLLERS)
 HIP_ROLL = 6  # the 7th controller of the lateral body (Solomon's lateral hip actuator)
 BIAS, SIGMA = 17, 18  # paper layout: input 17 is the bias; the weight of input 18 IS the mutation rate
+
+LEG_MULTIPLIER, LEG_SIGMA = 0, 1  # the leg genotype's columns (BodyLayout with K = 1)
+LEG_MIN, LEG_MAX = 1.0, 2.0        # the leg multiplier's range (section 5.2)
 
 # Local configuration: each controller sees its own joint's angle and rate (A28).
 LOCAL_INPUTS = np.array([[0, 1], [4, 5], [6, 7], [8, 9], [10, 11], [12, 13], [15, 16]])
@@ -101,8 +106,54 @@ def weight_mask(inputs: str = "local") -> np.ndarray:
     return Layout(False, inputs).mask()
 
 
-LEG_MULTIPLIER, LEG_SIGMA = 0, 1  # the leg genotype's columns
-LEG_MIN, LEG_MAX = 1.0, 2.0        # the leg multiplier's range (section 5.2)
+
+
+@dataclass(frozen=True)
+class BodyLayout:
+    """The body genotype: K genes (scale factors of body parameters), each followed by its mutation
+    rate, (..., 2K) = [g_0, sigma_0, g_1, sigma_1, ...]; with their ranges and start values.
+
+    The paper's leg genotype is the K = 1 layout "leg" (``paper``: generation 0 drawn from
+    U{1.0, 1.1, ..., 2.0}, section 5.3); a ``[morph]`` table gives its genes by name (``init``
+    "start" or "uniform"; ``frozen``: the genes never mutate, the body-frozen control).
+    """
+
+    names: tuple[str, ...] = ("leg",)
+    lo: tuple[float, ...] = (LEG_MIN,)
+    hi: tuple[float, ...] = (LEG_MAX,)
+    start: tuple[float, ...] = (LEG_MIN,)
+    init: str = "paper"
+    frozen: bool = False
+
+    @property
+    def n_genes(self) -> int:
+        return len(self.names)
+
+    @property
+    def size(self) -> int:
+        return 2 * self.n_genes
+
+    def values(self, body):
+        """(..., K) gene values of (..., 2K) body genotypes (numpy or JAX)."""
+        return body[..., 0::2]
+
+    def sigmas(self, body):
+        """(..., K) mutation rates."""
+        return body[..., 1::2]
+
+    def named(self, body) -> dict[str, float]:
+        """One individual's body genes by name."""
+        return {n: float(v) for n, v in zip(self.names, np.asarray(body)[0::2])}
+
+
+def body_layout_of(cfg) -> BodyLayout:
+    """The body genotype layout of an :class:`~mjx_biped.config.ExperimentConfig`: its ``[morph]``
+    genes, or the paper's leg genotype."""
+    m = cfg.morph
+    if not m.genes:
+        return BodyLayout()
+    return BodyLayout(names=m.names, lo=tuple(g.lo for g in m.genes), hi=tuple(g.hi for g in m.genes),
+                      start=tuple(g.start for g in m.genes), init=m.init, frozen=m.frozen)
 
 
 def weights(genomes, layout: Layout):

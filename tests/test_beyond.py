@@ -82,8 +82,8 @@ def test_lateral_genotype_in_the_ga():
     assert s.genomes.shape == (2, 10, 147)
     w = np.asarray(s.genomes).reshape(2, 10, 7, 21)
     assert np.allclose(w[..., lay.sigma], cfg.ga.init_sigma)
-    g, _ = ga.ask(jax.random.PRNGKey(1), ga.tell(s, s.genomes, s.legs, jnp.arange(20.0).reshape(2, 10), cfg.ga)[0],
-                  cfg.ga, lay)
+    g, _, _ = ga.ask(jax.random.PRNGKey(1), ga.tell(s, s.genomes, s.legs, jnp.arange(20.0).reshape(2, 10), cfg.ga)[0],
+                     cfg.ga, lay)
     assert g.shape == (2, 10, 147)
     with pytest.raises(ValueError, match="147 genes"):
         ga.ask(jax.random.PRNGKey(1), s, cfg.ga, genotype.Layout())  # the paper's layout cannot read lateral genomes

@@ -33,7 +33,7 @@ def test_elites_survive_unchanged(preset, n_elite):
     cfg = _cfg(preset)
     s = _evaluated(cfg)
     assert ga.sizes(cfg.ga) == (30, n_elite)
-    g, b = ga.ask(jax.random.PRNGKey(5), s, cfg.ga, PAPER)
+    g, b, _ = ga.ask(jax.random.PRNGKey(5), s, cfg.ga, PAPER)
     assert np.array_equal(g[:, :n_elite], s.genomes[:, :n_elite])
     assert np.array_equal(b[:, :n_elite], s.legs[:, :n_elite])
     assert not np.any(np.all(np.asarray(g[:, n_elite:]) == np.asarray(s.genomes[:, n_elite:]), axis=-1))
@@ -43,7 +43,7 @@ def test_elites_survive_unchanged(preset, n_elite):
 def test_children_come_from_the_top_20_percent(preset):
     cfg = _cfg(preset, mutation_scale=0.0)  # no noise: every gene is copied from a parent
     s = _evaluated(cfg)
-    g, _ = ga.ask(jax.random.PRNGKey(7), s, cfg.ga, PAPER)
+    g, _, _ = ga.ask(jax.random.PRNGKey(7), s, cfg.ga, PAPER)
     par, el = ga.sizes(cfg.ga)
     for r in range(cfg.runs):
         top = np.asarray(s.genomes[r, :par])
@@ -75,7 +75,7 @@ def test_tell_ranks_best_first_and_nonfinite_last():
 def test_mutation_rates_adapt_and_stay_positive():
     cfg = _cfg(mutation_scale=20.0)  # huge steps drive many rates below zero
     s = _evaluated(cfg)
-    g, b = ga.ask(jax.random.PRNGKey(3), s, cfg.ga, PAPER)
+    g, b, _ = ga.ask(jax.random.PRNGKey(3), s, cfg.ga, PAPER)
     sig = np.asarray(g[..., SIG])
     assert np.all(sig > 0) and np.any(sig == cfg.ga.sigma_floor)
     old = np.asarray(s.genomes[..., SIG])
@@ -103,7 +103,7 @@ def test_initial_population_per_preset():
 def _crossover_children(preset):
     cfg = _cfg(preset, mutation_scale=0.0, p_mutation_only=0.0, p_crossover_only=1.0)
     s = _evaluated(cfg)
-    g, _ = ga.ask(jax.random.PRNGKey(11), s, cfg.ga, PAPER)
+    g, _, _ = ga.ask(jax.random.PRNGKey(11), s, cfg.ga, PAPER)
     par, el = ga.sizes(cfg.ga)
     return np.asarray(g[0, el:]), np.asarray(s.genomes[0, :par])
 
@@ -160,7 +160,7 @@ def test_winner_from_the_last_10_percent_of_generations():
         if gen == 0:
             g, b = s.genomes, s.legs
         else:
-            g, b = ga.ask(jax.random.PRNGKey(gen), s, cfg.ga, PAPER)
+            g, b, _ = ga.ask(jax.random.PRNGKey(gen), s, cfg.ga, PAPER)
         s = ga.tell(s, g, b, fit, cfg.ga)[0]
         if gen > 20 - 2:
             best_late = max(best_late, 100.0 - gen)

@@ -129,8 +129,8 @@ def test_the_paper_ga_is_called_unchanged():
     ta, oa = ga.tell(a, a.genomes, a.legs, fit, cfg.ga)
     tb, ob = strategies.tell(b, b.genomes, b.legs, fit, cfg)
     assert jnp.array_equal(oa, ob) and jax.tree.all(jax.tree.map(jnp.array_equal, ta, tb))
-    g, legs, same = strategies.ask(key, tb, cfg)
-    assert same is tb and all(jnp.array_equal(x, y) for x, y in zip((g, legs), ga.ask(key, ta, cfg.ga, lay)))
+    g, legs, same, repaired = strategies.ask(key, tb, cfg)
+    assert same is tb and all(jnp.array_equal(x, y) for x, y in zip((g, legs, repaired), ga.ask(key, ta, cfg.ga, lay)))
     assert strategies.kept_elites(cfg.ga) == ga.sizes(cfg.ga)[1] > 0
     assert strategies.kept_elites(config.resolve(overrides={"ga.strategy": "CMA_ES"}).ga) == 0
 

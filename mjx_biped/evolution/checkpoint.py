@@ -50,8 +50,9 @@ def save_checkpoint(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, cur
 
 def _expected_shapes(cfg: ExperimentConfig) -> dict[str, tuple[int, ...]]:
     r, p, g = cfg.runs, cfg.ga.population, genotype.layout_of(cfg).genome_size
-    shapes = {"genomes": (r, p, g), "legs": (r, p, 2), "fitness": (r, p), "generation": (),
-              "winner_genome": (r, g), "winner_legs": (r, 2), "winner_fitness": (r,), "winner_generation": (r,)}
+    b = genotype.body_layout_of(cfg).size
+    shapes = {"genomes": (r, p, g), "legs": (r, p, b), "fitness": (r, p), "generation": (),
+              "winner_genome": (r, g), "winner_legs": (r, b), "winner_fitness": (r,), "winner_generation": (r,)}
     return {**{f"state.{_ON_DISK.get(k, k)}": v for k, v in shapes.items()}, **strategies.state_shapes(cfg)}
 
 
@@ -197,6 +198,7 @@ def _no_match(out_dir: Path, cfg: ExperimentConfig, foreign: list, notes: list[s
 def write_results(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curves: np.ndarray,
                    meta: dict[str, Any], final: bool) -> None:
     store.write_curves(out_dir, curves)
+    body_layout = genotype.body_layout_of(cfg)
     rows = []
     for r in range(cfg.runs):
         run_dir = runs.run_dir(out_dir, r)
@@ -205,8 +207,13 @@ def write_results(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curve
             "fitness": float(state.winner_fitness[r]),
             "generation": int(state.winner_generation[r]),
             "genome": np.asarray(state.winner_genome[r]).tolist(),
-            "body": np.asarray(state.winner_legs[r]).tolist(),  # the leg genotype
+            "body": np.asarray(state.winner_legs[r]).tolist(),  # the body genotype (genotype.BodyLayout)
         }
+        if cfg.morph.genes:  # the [morph] genes by name, and the body they make (physics.body_genes)
+            from ..physics import body_genes
+
+            winner["body_genes"] = body_layout.named(np.asarray(state.winner_legs[r]))
+            winner["body_dimensions"] = body_genes.dimensions(cfg, winner["body_genes"])
         if final:
             store.write_json(run_dir / runs.WINNER, winner)
             buf = io.BytesIO()

@@ -19,7 +19,7 @@ from mujoco import mjx
 
 from .. import genotype
 from ..config import PER_WORLD_SIM, ConfigError, ExperimentConfig, PhysicsSpec
-from ..physics import backend, model, rollout
+from ..physics import backend, body_genes, model, rollout
 
 
 def physics_of(c: ExperimentConfig | PhysicsSpec) -> PhysicsSpec:
@@ -48,7 +48,13 @@ class Evaluator:
         # height field per run).
         auto = len(cfgs) > 1 or cfgs[0].body.leg_gene or self.rough
         self.batched = auto if per_world_fields is None else (per_world_fields or auto)
-        if self.batched:
+        # [morph] body genes: every world's body mapped from its genes inside the program (body_genes).
+        self.body_map = body_genes.BodyMap(cfgs[0]) if cfgs[0].morph.genes else None
+        if self.body_map is not None:
+            self.batched = False  # the map batches the body fields; only terrains are placed per world
+            m, idx = self.body_map.m0, self.body_map.idx
+            self.legs = None
+        elif self.batched:
             self.legs = [model.LegFields(c) for c in cfgs]
             m, idx = self.legs[0].m1, self.legs[0].idx
         else:
@@ -65,7 +71,12 @@ class Evaluator:
                                    | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
-        self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes, mj_model=m)
+        if self.body_map is not None:
+            if self.rough:
+                raise ConfigError("morph: body genes on rough ground are not supported yet (sim.terrain = 'flat')")
+            axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.body_map.fields})[1]
+        self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes, mj_model=m,
+                                        body_map=None if self.body_map is None else self.body_map.apply)
         self.shard = Sharding()
         backend.check_devices(self.impl, self.shard.n_devices)
         self.mx, self.data0 = self.shard.replicate((self.mx, self.data0))
@@ -111,6 +122,13 @@ class Evaluator:
         flat = np.concatenate([np.asarray(g).reshape((-1, g.shape[-1])) for g in genomes])
         n = flat.shape[0]
         mx = self.model_for(bodies, terrain_seeds)
+        genes = None
+        if self.body_map is not None:
+            if qpos_offset is not None:
+                raise ValueError("qpos_offset with [morph] body genes is not supported yet")
+            lay = self.body_map.layout
+            genes = self.shard.put(np.concatenate([np.asarray(lay.values(np.asarray(b))).reshape(-1, lay.n_genes)
+                                                   for b in bodies]).astype(np.float32))
         if qpos_offset is not None:
             if not self.batched:
                 raise ValueError("qpos_offset needs per-world model fields (per_world_fields=True)")
@@ -120,8 +138,8 @@ class Evaluator:
         if self.batched:
             mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields
                                   if f != "hfield_data"})  # the terrains are placed once (_terrains)
-        self.shard.compile_together(self.fn, mx, self.data0, weights)
-        out = self.shard.gather(self.fn(mx, self.data0, weights))
+        self.shard.compile_together(self.fn, mx, self.data0, weights, genes)
+        out = self.shard.gather(self.fn(mx, self.data0, weights, genes))
         out = jax.tree.map(lambda x: np.asarray(x)[:n], out)  # host arrays: the GA state lives on one device
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
         return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
@@ -196,6 +214,11 @@ class Sharding:
         return multihost_utils.process_allgather(out, tiled=True)
 
 
+def _morph_key(c: PhysicsSpec):
+    """What one body map needs equal: the body and the genes' names and law (their ranges are the GA's)."""
+    return (c.body, c.morph.names, c.morph.inertia) if c.morph.genes else None
+
+
 def check_group(cfgs: list[PhysicsSpec]) -> None:
     """Conditions batched together must share topology, controller and physics (but for :data:`PER_WORLD_SIM`)."""
     c0 = cfgs[0]
@@ -204,7 +227,8 @@ def check_group(cfgs: list[PhysicsSpec]) -> None:
         lateral = lambda b: (b.lateral, b.hip_roll_range, b.ankle_roll_range, b.ankle_roll_stiffness, b.ankle_roll_damping)
         for what, a, b in (("body.morphology", c.body.morphology, c0.body.morphology),
                            ("body.lateral", lateral(c.body), lateral(c0.body)),
-                           ("controller", c.controller, c0.controller), ("sim", compiled(c.sim), c0.sim)):
+                           ("controller", c.controller, c0.controller), ("sim", compiled(c.sim), c0.sim),
+                           ("morph", _morph_key(c), _morph_key(c0))):
             if a != b:
                 raise ConfigError(f"{what}: conditions {c0.name!r} and {c.name!r} differ; "
                                   "only conditions of one body topology and physics batch together")
@@ -268,6 +292,9 @@ def preflight(cfgs: list[ExperimentConfig | PhysicsSpec], worlds: int, n_devices
 
     backend.require(cfgs)
     strategies.require([c for c in cfgs if isinstance(c, ExperimentConfig)])
+    for c in cfgs:
+        if c.morph.genes:
+            body_genes.check_floor(c)
     n_devices = n_devices or len(jax.devices())
     dev, host = world_bytes(cfgs[0])
     per_device = -(-worlds // n_devices)

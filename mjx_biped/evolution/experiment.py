@@ -248,13 +248,14 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
         tg = time.perf_counter()
         # Every program the generation builds or loads (the GA's ask too) keeps it out of the ETA.
         with runtime.compile_events() as xla:
-            genomes, bodies, skip, asked = [], [], [], []
+            genomes, bodies, skip, asked, repaired = [], [], [], [], []
             for mb in members:
                 s = mb.state
                 if gen == 0 or mb.gen != gen:  # a member ahead (after a partial stop) re-scores its population
-                    g, b = s.genomes, s.legs
+                    g, b, n_rep = s.genomes, s.legs, None
                 else:
-                    g, b, s = strategies.ask(jax.random.fold_in(mb.keys[1], gen), s, mb.cfg)
+                    g, b, s, n_rep = strategies.ask(jax.random.fold_in(mb.keys[1], gen), s, mb.cfg)
+                repaired.append(n_rep)
                 genomes.append(g)
                 bodies.append(b)
                 asked.append(s)  # the state that asked for them (an evosax strategy's changes as it asks)
@@ -283,7 +284,7 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
         stopping = stop_after is not None and gen >= stop_after
         if time_limit is not None and time.perf_counter() - t0 + 1.5 * (np.mean(recent) if recent else dt) > time_limit:
             stopping = True
-        for mb, g, b, o, s in zip(members, genomes, bodies, outcomes, asked):
+        for mb, g, b, o, s, n_rep in zip(members, genomes, bodies, outcomes, asked, repaired):
             if mb.gen != gen:
                 continue
             mb.state, order = strategies.tell(s, g, b, o.fitness, mb.cfg)
@@ -294,6 +295,10 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
             c = mb.cfg
             nf = int(rows[:, 6].sum())
             leg = f"  legs {float(np.mean(np.asarray(b)[..., genotype.LEG_MULTIPLIER])):.2f}" if c.body.leg_gene else ""
+            if c.morph.genes:
+                lay = genotype.body_layout_of(c)
+                spread = float(np.mean(np.std(lay.values(np.asarray(b)), axis=1)))
+                leg = (f"  body spread {spread:.3f}" + ("" if n_rep is None else f", {int(np.sum(n_rep))} genes repaired"))
             log(f"{('[' + c.condition + '] ') if len(members) > 1 else ''}gen {gen:4d}/{n_gen}  "
                 f"best {np.nanmax(rows[:, 1]):8.3f}  mean {np.nanmean(rows[:, 2]):8.3f}"
                 f"  fell {int(rows[:, 5].sum()):4d}/{c.runs * c.ga.population}{leg}"

@@ -3,8 +3,9 @@
 Independent runs are stacked on a leading axis R; every function works on all runs at once.
 Genotypes (:mod:`mjx_biped.genotype`): the controller genome (114 genes: 6 controllers x 19 input
 weights, the 19th being the controller's own mutation rate sigma_c; any
-:class:`~mjx_biped.genotype.Layout`, e.g. the lateral body's 7 x 21) and the leg genotype
-[leg multiplier, sigma_b].
+:class:`~mjx_biped.genotype.Layout`, e.g. the lateral body's 7 x 21) and the body genotype
+(:class:`~mjx_biped.genotype.BodyLayout`: the paper's [leg multiplier, sigma_b], or a ``[morph]``
+table's genes, each with its own mutation rate, mutated and crossed over as the leg gene is).
 Follows section 5 of the paper and the original code (docs/deviations.md); the paper/original differences are
 fields of :class:`~mjx_biped.config.GAConfig`.
 """
@@ -19,7 +20,9 @@ import jax.numpy as jnp
 
 from .. import genotype
 from ..config import GAConfig
-from ..genotype import LEG_MAX, LEG_MIN, LEG_MULTIPLIER, LEG_SIGMA
+from ..genotype import LEG_MIN, BodyLayout
+
+PAPER_BODY = BodyLayout()  # the paper's leg genotype
 
 
 @jax.tree_util.register_dataclass
@@ -28,11 +31,11 @@ class GAState:
     """Population of R runs, sorted best-first within each run after every :func:`tell`."""
 
     genomes: jax.Array           # (R, P, G): G = 114 in the paper's layout
-    legs: jax.Array              # (R, P, 2): the leg genotype (genotype.LEG_MULTIPLIER, LEG_SIGMA)
+    legs: jax.Array              # (R, P, 2K): the body genotype (genotype.BodyLayout; the paper's leg: K = 1)
     fitness: jax.Array           # (R, P); -inf before the first evaluation
     generation: jax.Array        # int32: index of the last evaluated generation (-1 before)
     winner_genome: jax.Array     # (R, 114)
-    winner_legs: jax.Array       # (R, 2)
+    winner_legs: jax.Array       # (R, 2K)
     winner_fitness: jax.Array    # (R,)
     winner_generation: jax.Array  # (R,) int32
 
@@ -48,14 +51,22 @@ def n_winner_generations(cfg: GAConfig) -> int:
 
 
 def repair(genomes: jax.Array, legs: jax.Array, cfg: GAConfig,
-           layout: genotype.Layout) -> tuple[jax.Array, jax.Array]:
-    """Persistent fix-ups applied before evaluation: sigma <= 0 -> floor; multiplier into its range."""
+           layout: genotype.Layout, body: BodyLayout = PAPER_BODY) -> tuple[jax.Array, jax.Array]:
+    """Persistent fix-ups applied before evaluation: sigma <= 0 -> floor; body genes into their ranges."""
     w = genotype.weights(genomes, layout)
     s = w[..., layout.sigma]
     w = w.at[..., layout.sigma].set(jnp.where(s <= 0, cfg.sigma_floor, s))
-    leg = jnp.clip(legs[..., LEG_MULTIPLIER], LEG_MIN, LEG_MAX)
-    sb = jnp.where(legs[..., LEG_SIGMA] <= 0, cfg.sigma_floor, legs[..., LEG_SIGMA])
-    return genotype.flat(w, layout), jnp.stack([leg, sb], axis=-1)
+    v = jnp.clip(body.values(legs), jnp.asarray(body.lo, legs.dtype), jnp.asarray(body.hi, legs.dtype))
+    sb = body.sigmas(legs)
+    sb = jnp.where(sb <= 0, cfg.sigma_floor, sb)
+    return genotype.flat(w, layout), jnp.stack([v, sb], axis=-1).reshape(legs.shape)
+
+
+def out_of_range(legs: jax.Array, body: BodyLayout) -> jax.Array:
+    """(R,) how many body genes of each run lie outside their ranges (those :func:`repair` clips)."""
+    v = body.values(legs)
+    bad = (v < jnp.asarray(body.lo, v.dtype)) | (v > jnp.asarray(body.hi, v.dtype))
+    return jnp.sum(bad.reshape(bad.shape[0], -1), axis=1).astype(jnp.int32)
 
 
 def _initial_sigma(key: jax.Array, shape: tuple[int, ...], n_runs: int, cfg: GAConfig) -> jax.Array:
@@ -68,15 +79,17 @@ def _initial_sigma(key: jax.Array, shape: tuple[int, ...], n_runs: int, cfg: GAC
     return c0 + 0.01 * jax.random.normal(kn, shape)
 
 
-@partial(jax.jit, static_argnames=("cfg", "n_runs", "layout"))
+@partial(jax.jit, static_argnames=("cfg", "n_runs", "layout", "body"))
 def init(key: jax.Array, cfg: GAConfig, n_runs: int, layout: genotype.Layout,
-         controller_seed: jax.Array | None = None) -> GAState:
+         controller_seed: jax.Array | None = None, body: BodyLayout = PAPER_BODY) -> GAState:
     """Random initial populations for ``n_runs`` runs (section 5.3).
 
     Weights ~ U{-max, ..., max} in steps of 0.01; leg multiplier ~ U{1.0, 1.1, ..., 2.0}.
     ``controller_seed`` (R, G), when given, replaces every individual's controller genome by
     its run's seed and starts every leg at the albatross length, multiplier 1 (the preloaded
-    conditions, A19); the legs' mutation rates stay random.
+    conditions, A19); the legs' mutation rates stay random. A ``[morph]`` body (``body``) starts at
+    its genes' start values (``init = "start"``, also when preloaded) or uniform in their ranges, each
+    gene's mutation rate drawn as the leg's is.
     """
     p = cfg.population
     kw, ks, kl, kb = jax.random.split(key, 4)
@@ -87,12 +100,22 @@ def init(key: jax.Array, cfg: GAConfig, n_runs: int, layout: genotype.Layout,
     sig = _initial_sigma(ks, (n_runs, p, n_c + 1), n_runs, cfg)
     w = w.at[..., layout.sigma].set(sig[..., :-1])
     genomes = genotype.flat(w, layout)
-    leg = 1.0 + jax.random.randint(kl, (n_runs, p), 0, 11).astype(jnp.float32) / 10.0
     if controller_seed is not None:
         genomes = jnp.broadcast_to(jnp.asarray(controller_seed, jnp.float32)[:, None, :], genomes.shape)
-        leg = jnp.full_like(leg, LEG_MIN)
-    legs = jnp.stack([leg, sig[..., -1]], axis=-1)
-    genomes, legs = repair(genomes, legs, cfg, layout)
+    if body.init == "paper":
+        leg = 1.0 + jax.random.randint(kl, (n_runs, p), 0, 11).astype(jnp.float32) / 10.0
+        if controller_seed is not None:
+            leg = jnp.full_like(leg, LEG_MIN)
+        legs = jnp.stack([leg, sig[..., -1]], axis=-1)
+    else:
+        k = body.n_genes
+        lo, hi = jnp.asarray(body.lo, jnp.float32), jnp.asarray(body.hi, jnp.float32)
+        v = jnp.broadcast_to(jnp.asarray(body.start, jnp.float32), (n_runs, p, k))
+        if body.init == "uniform" and not body.frozen:
+            v = lo + (hi - lo) * jax.random.uniform(kl, (n_runs, p, k))
+        sb = sig[..., -1:] if k == 1 else _initial_sigma(kb, (n_runs, p, k), n_runs, cfg)
+        legs = jnp.stack([v, jnp.broadcast_to(sb, v.shape)], axis=-1).reshape(n_runs, p, 2 * k)
+    genomes, legs = repair(genomes, legs, cfg, layout, body)
     return GAState(
         genomes=genomes, legs=legs,
         fitness=jnp.full((n_runs, p), -jnp.inf, jnp.float32),
@@ -120,7 +143,8 @@ def _gene_sigma(genome: jax.Array, layout: genotype.Layout) -> jax.Array:
     return jnp.repeat(s, layout.n_inputs)
 
 
-def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, layout: genotype.Layout):
+def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, layout: genotype.Layout,
+           body: BodyLayout = PAPER_BODY):
     """One offspring: mutation only, crossover only, or both (section 5.4)."""
     kr, k1, k2, km, kx, kxb, kn, knb = jax.random.split(key, 8)
     r = jax.random.uniform(kr)
@@ -138,17 +162,21 @@ def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, l
     # A11: the original takes sigma from the individual being replaced, not from the parent.
     src_g, src_b = (slot_g, slot_b) if cfg.sigma_source == "slot" else (base_g, base_b)
     noise_g = cfg.mutation_scale * jax.random.normal(kn, (layout.genome_size,)) * _gene_sigma(src_g, layout)
-    noise_b = cfg.mutation_scale * jax.random.normal(knb, (2,)) * src_b[LEG_SIGMA]
+    # Each body gene and its rate move by the gene's own rate (the paper's leg: [multiplier, sigma_b]).
+    noise_b = cfg.mutation_scale * jax.random.normal(knb, (body.size,)) * jnp.repeat(body.sigmas(src_b), 2)
+    if body.frozen:  # the body-frozen control: crossover of equal genes, no mutation
+        noise_b = jnp.zeros_like(noise_b)
     return base_g + jnp.where(mutate, noise_g, 0.0), base_b + jnp.where(mutate, noise_b, 0.0)
 
 
-def _offspring(key: jax.Array, genomes: jax.Array, legs: jax.Array, cfg: GAConfig, layout: genotype.Layout):
+def _offspring(key: jax.Array, genomes: jax.Array, legs: jax.Array, cfg: GAConfig, layout: genotype.Layout,
+               body: BodyLayout = PAPER_BODY):
     """Next population of one run: elites kept, the other slots replaced by children."""
     n_par, n_el = sizes(cfg)
     p = cfg.population
     keys = jax.random.split(key, p - n_el)
     slots = jnp.arange(n_el, p)
-    make = partial(_child, n_parents=n_par, cfg=cfg, layout=layout)
+    make = partial(_child, n_parents=n_par, cfg=cfg, layout=layout, body=body)
     if cfg.parent_pool == "frozen":
         cg, cb = jax.vmap(make, in_axes=(0, None, None, 0, 0))(keys, genomes, legs, genomes[slots], legs[slots])
         return genomes.at[slots].set(cg), legs.at[slots].set(cb)
@@ -164,15 +192,17 @@ def _offspring(key: jax.Array, genomes: jax.Array, legs: jax.Array, cfg: GAConfi
     return g, b
 
 
-@partial(jax.jit, static_argnames=("cfg", "layout"))
-def ask(key: jax.Array, state: GAState, cfg: GAConfig, layout: genotype.Layout) -> tuple[jax.Array, jax.Array]:
-    """The next generation's genotypes for every run, (R, P, G) and (R, P, 2)."""
+@partial(jax.jit, static_argnames=("cfg", "layout", "body"))
+def ask(key: jax.Array, state: GAState, cfg: GAConfig, layout: genotype.Layout,
+        body: BodyLayout = PAPER_BODY) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The next generation's genotypes for every run, (R, P, G) and (R, P, 2K), and (R,) how many of
+    its body genes left their ranges and were put back (:func:`repair`)."""
     if state.genomes.shape[-1] != layout.genome_size:
         raise ValueError(f"genomes of {state.genomes.shape[-1]} genes do not fit layout {layout} "
                          f"({layout.genome_size} genes)")
     keys = jax.random.split(key, state.genomes.shape[0])
-    g, b = jax.vmap(partial(_offspring, cfg=cfg, layout=layout))(keys, state.genomes, state.legs)
-    return repair(g, b, cfg, layout)
+    g, b = jax.vmap(partial(_offspring, cfg=cfg, layout=layout, body=body))(keys, state.genomes, state.legs)
+    return (*repair(g, b, cfg, layout, body), out_of_range(b, body))
 
 
 @partial(jax.jit, static_argnames="cfg")

@@ -170,7 +170,7 @@ def init(key: jax.Array, cfg: ExperimentConfig, controller_seed: jax.Array | Non
     """The first state of ``cfg.runs`` runs: :func:`ga.init`'s, and for an evosax strategy its state started at
     each run's first individual, with the first population sampled (distributions) or the paper GA's."""
     layout = genotype.layout_of(cfg)
-    base = ga.init(key, cfg.ga, cfg.runs, layout, controller_seed)
+    base = ga.init(key, cfg.ga, cfg.runs, layout, controller_seed, genotype.body_layout_of(cfg))
     if cfg.ga.strategy == PAPER:
         return base
     return _es_init(jax.random.fold_in(key, 1), base, search(cfg), cfg.ga, layout)
@@ -191,13 +191,16 @@ def _es_init(key: jax.Array, base: ga.GAState, s: Search, cfg: GAConfig, layout:
     return StrategyState(**vars(record), es=_strong(es), key=k_tell)
 
 
-def ask(key: jax.Array, state: ga.GAState, cfg: ExperimentConfig) -> tuple[jax.Array, jax.Array, ga.GAState]:
-    """The next generation's genotypes, (R, P, G) and (R, P, 2), and the state that asked for them (give it to
-    :func:`tell`)."""
+def ask(key: jax.Array, state: ga.GAState, cfg: ExperimentConfig
+        ) -> tuple[jax.Array, jax.Array, ga.GAState, jax.Array]:
+    """The next generation's genotypes, (R, P, G) and (R, P, 2K), the state that asked for them (give it to
+    :func:`tell`) and (R,) how many body genes were put back into their ranges (:func:`ga.repair`)."""
     layout = genotype.layout_of(cfg)
     if cfg.ga.strategy == PAPER:
-        return (*ga.ask(key, state, cfg.ga, layout), state)
-    return _es_ask(key, state, search(cfg), cfg.ga, layout)
+        g, b, repaired = ga.ask(key, state, cfg.ga, layout, genotype.body_layout_of(cfg))
+        return g, b, state, repaired
+    g, b, s = _es_ask(key, state, search(cfg), cfg.ga, layout)
+    return g, b, s, jnp.zeros(g.shape[0], jnp.int32)
 
 
 @partial(jax.jit, static_argnames=("s", "cfg", "layout"))

@@ -116,7 +116,6 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
     """
     z_h = m.hip_height(body.start_height)
     inert = body.inertia
-    mass = morph.MASS
     ode_contact = sim.ode_contacts
     # The ODE contact rows are the walker geom's (priority), set after compiling (ode_rows).
     coll = 'contype="1" conaffinity="0"' + (' priority="1"' if ode_contact else "")
@@ -163,8 +162,8 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
     if body.lateral:
         r = np.deg2rad(body.hip_roll_range)
         a(f'        <joint name="hip_roll" pos="0 0 {-morph.TORSO_LENGTH / 2:.9g}" axis="1 0 0" range="{_v((-r, r))}"/>')
-    a(f'        <inertial pos="0 0 0" mass="{mass["torso"]}" '
-      f'fullinertia="{_v(morph.segment_inertia("torso", mass["torso"], tsize, inert))}"/>')
+    a(f'        <inertial pos="0 0 0" mass="{m.mass("torso")}" '
+      f'fullinertia="{_v(morph.segment_inertia("torso", m.mass("torso"), tsize, inert, m))}"/>')
     a(f'        <geom name="torso" type="box" size="{_v(np.array(tsize) / 2)}" rgba="0.7 0.15 0.15 1"/>')
     a('      </body>')
     soft_welds = body.welds in SOFT_WELDS
@@ -174,17 +173,19 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
     # would lose its coupling). Each leg then hangs from its hip block, which its pitch moves.
     hip_indent = "      "
     for s, side in (("L", 1), ("R", -1)):
-        pos = side * morph.HIP_BLOCK_Y if not (soft_welds and s == "R") else -2 * morph.HIP_BLOCK_Y
+        block_y = morph.HIP_BLOCK_Y * m.hip_width
+        block = morph.hip_block(m)
+        pos = side * block_y if not (soft_welds and s == "R") else -2 * block_y
         a(f'{hip_indent}<body name="hipblock_{s}" pos="0 {pos:.9g} 0">')
         if soft_welds:  # the welds' anchor is the pelvis centre, on the blocks' y axis
             for name, axis in WELD_AXES[body.welds]:
                 a(f'{hip_indent}  {_weld_hinge(name + ("_L" if s == "L" else "_LR"), axis, sim)}')
-        a(f'{hip_indent}  <inertial pos="0 0 0" mass="{mass["hip"]}" '
-          f'fullinertia="{_v(morph.segment_inertia("hip_" + s, mass["hip"], morph.HIP_BLOCK, inert))}"/>')
-        a(f'{hip_indent}  <geom name="hip_{s}" type="box" size="{_v(np.array(morph.HIP_BLOCK) / 2)}"/>')
+        a(f'{hip_indent}  <inertial pos="0 0 0" mass="{m.mass("hip", side)}" '
+          f'fullinertia="{_v(morph.segment_inertia("hip_" + s, m.mass("hip", side), block, inert, m))}"/>')
+        a(f'{hip_indent}  <geom name="hip_{s}" type="box" size="{_v(np.array(block) / 2)}"/>')
         if soft_welds:
-            a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body, sim,
-                       origin=np.array([0.0, side * morph.HIP_BLOCK_Y, 0.0]), indent=hip_indent + "  "))
+            a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y * m.hip_width, -m.hip_anchor_dz]), inert, coll,
+                       body, sim, origin=np.array([0.0, side * block_y, 0.0]), indent=hip_indent + "  "))
             if s == "L":
                 hip_indent += "  "
                 continue
@@ -214,7 +215,8 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
             attachment(att, np.zeros(3), "      ")
     for s, side in (("L", 1), ("R", -1)):
         if not soft_welds:
-            a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y, -m.hip_anchor_dz]), inert, coll, body, sim))
+            a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y * m.hip_width, -m.hip_anchor_dz]), inert, coll,
+                       body, sim))
     a('    </body>')
     a('  </worldbody>')
     if soft_welds:  # block R's weld to the torso acts on its angle against the torso: L's + L-R's, per axis
@@ -248,10 +250,12 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
     pose = m.pose[0 if side > 0 else 1]
     i = 0 if side > 0 else 1
     segs = [
-        ("thigh", p["thigh"], pose[0], p["hip"], (0.0, 1.0, 0.0), m.hip_range[i], (morph.SIDE, morph.SIDE, m.thigh), "hip"),
-        ("shank", p["shank"], pose[1], p["knee"], (0.0, -1.0, 0.0), m.knee_range[i], (morph.SIDE, morph.SIDE, m.shank), "knee"),
+        ("thigh", p["thigh"], pose[0], p["hip"], (0.0, 1.0, 0.0), m.hip_range[i],
+         (m.width("thigh", side),) * 2 + (m.length("thigh", side),), "hip"),
+        ("shank", p["shank"], pose[1], p["knee"], (0.0, -1.0, 0.0), m.knee_range[i],
+         (m.width("shank", side),) * 2 + (m.length("shank", side),), "knee"),
         ("foot", p["foot"], pose[2], p["ankle"], (0.0, -1.0, 0.0), m.ankle_range[i],
-         (m.foot, morph.FOOT_WIDTH, morph.FOOT_HEIGHT), "ankle"),
+         (m.length("foot", side), m.width("foot", side), morph.FOOT_HEIGHT), "ankle"),
     ]
     lines: list[str] = []
     parent_pos, parent_pitch = (np.zeros(3) if origin is None else np.asarray(origin, float)), 0.0
@@ -275,9 +279,9 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
             r = np.deg2rad(body.ankle_roll_range)
             lines.append(f'{indent}  <joint name="ankle_roll_{s}" pos="{_v(jlocal)}" axis="1 0 0" range="{_v((-r, r))}" '
                          f'stiffness="{body.ankle_roll_stiffness:.9g}" damping="{body.ankle_roll_damping:.9g}"/>')
-        ms = morph.MASS[seg]
+        ms = m.mass(seg, side)
         lines.append(f'{indent}  <inertial pos="0 0 0" mass="{ms}" '
-                     f'fullinertia="{_v(morph.segment_inertia(f"{seg}_{s}", ms, size, inert))}"/>')
+                     f'fullinertia="{_v(morph.segment_inertia(f"{seg}_{s}", ms, size, inert, m))}"/>')
         collides = seg in ("shank", "foot")
         points = collides and sim.ode_contacts
         gcoll = coll if collides and not points else ""
@@ -438,6 +442,47 @@ def motor_invweight(model: mujoco.MjModel, h: float, add_dampers: bool = True) -
     model.dof_invweight0[dofs] = diag[dofs]
 
 
+ROW_FIELDS = ("geom_solimp", "geom_solref", "jnt_solimp", "jnt_solref", "eq_solimp", "eq_solref")
+
+
+def _ode_row(iw, sim: SimConfig, xp=np):
+    """ODE's soft row as MuJoCo's (solimp, solref) at inverse weight ``iw`` (see :func:`ode_rows`)."""
+    h = sim.timestep
+    d = iw / (iw + sim.ode_cfm / h)
+    imp = xp.stack([d, d, xp.full_like(d, 1e-3), xp.full_like(d, 0.5), xp.full_like(d, 2.0)], -1)
+    return imp, xp.stack([-d * sim.ode_erp / h ** 2, -d / h], -1)
+
+
+def ode_row_fields(model: mujoco.MjModel, cfg: ExperimentConfig, body_invweight0, dof_invweight0,
+                   xp=np) -> dict:
+    """The fields :func:`ode_rows` sets, from the given inverse weights: numpy on a compiled model, or
+    ``xp = jax.numpy`` on one world's own (physics.body_genes)."""
+    s = cfg.sim
+
+    def put(f, rows, v):
+        a = xp.asarray(getattr(model, f), dtype=v.dtype)
+        if xp is np:
+            a = a.copy()
+            a[rows] = v
+            return a
+        return a.at[rows].set(v)
+
+    out = {}
+    if s.ode_contacts:
+        g = np.flatnonzero(model.geom_contype > 0)
+        imp, ref = _ode_row(body_invweight0[model.geom_bodyid[g], 0], s, xp)
+        out["geom_solimp"], out["geom_solref"] = put("geom_solimp", g, imp), put("geom_solref", g, ref)
+    j = np.flatnonzero((model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (model.jnt_limited > 0))
+    if cfg.body.joint_compliance != "rigid":
+        imp, ref = _ode_row(dof_invweight0[model.jnt_dofadr[j]], s, xp)
+        out["jnt_solimp"], out["jnt_solref"] = put("jnt_solimp", j, imp), put("jnt_solref", j, ref)
+    if model.neq:  # ode_rows: each locked row of a hinge, at its own dof's inverse weight
+        e = np.arange(model.neq)
+        imp, ref = _ode_row(dof_invweight0[model.jnt_dofadr[model.eq_obj1id]], s, xp)
+        out["eq_solimp"], out["eq_solref"] = put("eq_solimp", e, imp), put("eq_solref", e, ref)
+    return out
+
+
 def ode_rows(model: mujoco.MjModel, cfg: ExperimentConfig) -> None:
     """ODE's soft constraint rows on a compiled model, in place (the ODE contact and joint models).
 
@@ -449,24 +494,10 @@ def ode_rows(model: mujoco.MjModel, cfg: ExperimentConfig) -> None:
     follow from the same normal rows with impratio = CFM/slip (mjcf). Recomputed for each leg
     multiplier (LegFields), since the invweights depend on it.
     """
-    s = cfg.sim
-    h = s.timestep
-
-    def row(iw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d = iw / (iw + s.ode_cfm / h)
-        imp = np.stack([d, d, np.full_like(d, 1e-3), np.full_like(d, 0.5), np.full_like(d, 2.0)], -1)
-        return imp, np.stack([-d * s.ode_erp / h ** 2, -d / h], -1)
-
-    if s.ode_contacts:
-        g = np.flatnonzero(model.geom_contype > 0)
-        model.geom_solimp[g], model.geom_solref[g] = row(model.body_invweight0[model.geom_bodyid[g], 0])
-    j = np.flatnonzero((model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (model.jnt_limited > 0))
-    if cfg.body.joint_compliance != "rigid":
-        model.jnt_solimp[j], model.jnt_solref[j] = row(model.dof_invweight0[model.jnt_dofadr[j]])
-    if model.neq:  # ode_rows: each locked row of a hinge, at its own dof's inverse weight
-        dofs = model.jnt_dofadr[model.eq_obj1id]
-        model.eq_solimp[:], model.eq_solref[:] = row(model.dof_invweight0[dofs])
+    for f, v in ode_row_fields(model, cfg, model.body_invweight0, model.dof_invweight0).items():
+        getattr(model, f)[:] = v
     if cfg.controller.at_stop == "ode":
+        j = np.flatnonzero((model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (model.jnt_limited > 0))
         # ODE's stop row is on from angle == stop (hinge.cpp: angle <= lo or >= hi), MuJoCo's from
         # beyond it: a margin of STOP_MARGIN turns it on at the stop (its error shifts by as much).
         model.jnt_margin[j] = STOP_MARGIN
@@ -496,7 +527,15 @@ def build_morphology(m: morph.Morphology, cfg: ExperimentConfig, run: int = 0) -
     # the same ground for every individual of a run whatever its own leg gene.
     ref = morphology_of(cfg, cfg.body.leg_multiplier)
     xml = mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm, terrain_grid(ref, cfg.sim))
-    model = mujoco.MjModel.from_xml_string(xml)
+    return finish(mujoco.MjModel.from_xml_string(xml), cfg, run)
+
+
+def finish(model: mujoco.MjModel, cfg: ExperimentConfig, run: int = 0) -> tuple[mujoco.MjModel, Indices]:
+    """A compiled walker's model as the project simulates it, in place: the dampers as armature
+    (sim.dampers = "solver"), the motors' inverse weights, ODE's row impedances (:func:`ode_rows`) and
+    run ``run``'s terrain; with its index metadata. Every model passes through here, so that a body
+    exported as MJCF (mjx-biped export-body) compiles to the same model."""
+    ref = morphology_of(cfg, cfg.body.leg_multiplier)
     h = cfg.sim.timestep
     if cfg.sim.dampers == "solver":  # the dampers as armature (their forces stay explicit: Euler)
         model.dof_armature[:] += h * model.dof_damping

@@ -81,10 +81,37 @@ class Morphology:
     # leg built apart) or "crouched" (bt: [CODE-BT] l.560-715, both legs).
     leg_geometry: str = "clean"
     code_legs: str = ""
+    # Body genes ([morph]; physics.body_genes): scale factors of the table's dimensions and masses by
+    # parameter key (PARAMETERS, "_L"/"_R" per side), 1 where absent; how inertia follows them
+    # (INERTIA_LAWS); and the start height's shift that keeps the stance sole where the table body's is.
+    scale: tuple[tuple[str, float], ...] = ()
+    inertia_law: str = "box"
+    height_shift: float = 0.0
 
     @property
     def leg_length(self) -> float:
         return self.thigh + self.shank
+
+    def scaled(self, key: str) -> float:
+        """The scale factor of body parameter ``key`` (1 = the table's value)."""
+        return dict(self.scale).get(key, 1.0)
+
+    def length(self, seg: str, side: int) -> float:
+        """Length of segment ``seg`` (thigh, shank, foot) of one side (+1 left, -1 right)."""
+        return {"thigh": self.thigh, "shank": self.shank, "foot": self.foot}[seg] * self.scaled(f"{seg}_{_side(side)}")
+
+    def width(self, seg: str, side: int) -> float:
+        """Cross-section side of a thigh or shank box, or the foot's width (y)."""
+        return (FOOT_WIDTH if seg == "foot" else SIDE) * self.scaled(f"{seg}_width_{_side(side)}")
+
+    def mass(self, part: str, side: int = 0) -> float:
+        """Mass of ``part`` (torso, or hip, thigh, shank, foot of one side)."""
+        return MASS[part] * self.scaled(f"{part}_mass" + (f"_{_side(side)}" if side else ""))
+
+    @property
+    def hip_width(self) -> float:
+        """Scale of the pelvis width: the hip blocks' length and place and the hip anchors' y."""
+        return self.scaled("hip_width")
 
     def hip_height(self, start_height: str) -> float:
         """Pelvis-centre height: the code's literal value, or with the stance sole flush (A14)."""
@@ -92,15 +119,20 @@ class Morphology:
             if self.incremental:
                 # [CODE-SQI l.386]: z_h = 0.02 + m (L_th + L_sh) + 0.014
                 return 0.02 + self.leg_length + FOOT_HEIGHT
-            return self.hip_height_literal
+            return self.hip_height_literal + self.height_shift
         return self.hip_anchor_dz + self.stance_depth()
 
     def stance_depth(self) -> float:
         """Depth of the right (stance) sole below its hip anchor in the start pose."""
         p = leg_points(self, side=-1, anchor=np.zeros(3))
         r = rot_y(self.pose[1][2])
-        corners = [p["foot"] + r @ np.array([sx * self.foot / 2, 0, -FOOT_HEIGHT / 2]) for sx in (-1, 1)]
+        foot = self.length("foot", -1)
+        corners = [p["foot"] + r @ np.array([sx * foot / 2, 0, -FOOT_HEIGHT / 2]) for sx in (-1, 1)]
         return -min(c[2] for c in corners)
+
+
+def _side(side: int) -> str:
+    return "L" if side > 0 else "R"
 
 
 def rot_y(theta: float) -> np.ndarray:
@@ -119,19 +151,23 @@ def leg_points(m: Morphology, side: int, anchor: np.ndarray) -> dict[str, np.nda
     """
     th, sh, ft = m.pose[0 if side > 0 else 1]
     rt, rs, rf = rot_y(th), rot_y(sh), rot_y(ft)
+    thigh, shank = m.length("thigh", side), m.length("shank", side)
+    # 0.2 m foot: ankle 4.7 cm from the heel (the same share of a scaled foot); the bt 0.1 m foot is
+    # centred under the ankle.
+    foot_dx = 0.053 * m.scaled(f"foot_{_side(side)}") if m.foot > 0.15 else 0.0
     medial = np.array([0.0, -side * KNEE_DY, 0.0])
     if m.leg_geometry == "code" and m.code_legs == "crouched":
         # The code's bt legs: the knee on the thigh line, the shank 14 mm further in than knee and
         # foot and KNEE_DX off its line (+x sin in z, not a rotation), the ankle KNEE_DX back in world
         # x, the foot's centre h/2 along (sin, -cos) of its pitch from the ankle (x mirrored).
-        knee = anchor + rt @ np.array([0.0, 0.0, -m.thigh]) + medial
+        knee = anchor + rt @ np.array([0.0, 0.0, -thigh]) + medial
         s_, c_ = np.sin(sh), np.cos(sh)
-        ankle = knee + rs @ np.array([0.0, 0.0, -m.shank]) + np.array([-KNEE_DX, 0.0, 0.0])
+        ankle = knee + rs @ np.array([0.0, 0.0, -shank]) + np.array([-KNEE_DX, 0.0, 0.0])
         return {
             "hip": anchor,
-            "thigh": anchor + rt @ np.array([0.0, 0.0, -m.thigh / 2]),
+            "thigh": anchor + rt @ np.array([0.0, 0.0, -thigh / 2]),
             "knee": knee,
-            "shank": knee + np.array([-m.shank / 2 * s_ + KNEE_DX * c_, -side * KNEE_DY, -m.shank / 2 * c_ + KNEE_DX * s_]),
+            "shank": knee + np.array([-shank / 2 * s_ + KNEE_DX * c_, -side * KNEE_DY, -shank / 2 * c_ + KNEE_DX * s_]),
             "ankle": ankle,
             "foot": ankle + np.array([np.sin(ft), 0.0, -np.cos(ft)]) * FOOT_HEIGHT / 2,
         }
@@ -140,25 +176,22 @@ def leg_points(m: Morphology, side: int, anchor: np.ndarray) -> dict[str, np.nda
         # the shank KNEE_DX forward of it, the ankle KNEE_DX forward in world x, and the foot's centre
         # level with the shank's end (no -FOOT_HEIGHT/2): its sole is ~7.8 mm nearer the ankle than
         # the right foot's, for the whole episode (reference A-quirk of section 2.4).
-        knee = anchor + rt @ np.array([0.0, 0.0, -m.thigh]) + medial
-        foot_dx = 0.053 if m.foot > 0.15 else 0.0
+        knee = anchor + rt @ np.array([0.0, 0.0, -thigh]) + medial
         return {
             "hip": anchor,
-            "thigh": anchor + rt @ np.array([0.0, 0.0, -m.thigh / 2]),
+            "thigh": anchor + rt @ np.array([0.0, 0.0, -thigh / 2]),
             "knee": knee,
-            "shank": knee + rs @ np.array([KNEE_DX, 0.0, -m.shank / 2]),
-            "ankle": knee + rs @ np.array([0.0, 0.0, -m.shank]) + np.array([KNEE_DX, 0.0, 0.0]),
-            "foot": knee + rs @ np.array([0.0, 0.0, -m.shank]) + rf @ np.array([foot_dx, 0.0, 0.0]),
+            "shank": knee + rs @ np.array([KNEE_DX, 0.0, -shank / 2]),
+            "ankle": knee + rs @ np.array([0.0, 0.0, -shank]) + np.array([KNEE_DX, 0.0, 0.0]),
+            "foot": knee + rs @ np.array([0.0, 0.0, -shank]) + rf @ np.array([foot_dx, 0.0, 0.0]),
         }
-    knee = anchor + rt @ np.array([KNEE_DX, 0.0, -m.thigh]) + medial
-    ankle = knee + rs @ np.array([0.0, 0.0, -m.shank])
-    # 0.2 m foot: ankle 4.7 cm from the heel; the bt 0.1 m foot is centred under the ankle.
-    foot_dx = 0.053 if m.foot > 0.15 else 0.0
+    knee = anchor + rt @ np.array([KNEE_DX, 0.0, -thigh]) + medial
+    ankle = knee + rs @ np.array([0.0, 0.0, -shank])
     return {
         "hip": anchor,
-        "thigh": anchor + rt @ np.array([0.0, 0.0, -m.thigh / 2]),
+        "thigh": anchor + rt @ np.array([0.0, 0.0, -thigh / 2]),
         "knee": knee,
-        "shank": knee + rs @ np.array([0.0, 0.0, -m.shank / 2]),
+        "shank": knee + rs @ np.array([0.0, 0.0, -shank / 2]),
         "ankle": ankle,
         "foot": ankle + rf @ np.array([foot_dx, 0.0, -FOOT_HEIGHT / 2]),
     }
@@ -170,8 +203,46 @@ def box_inertia(mass: float, size: tuple[float, float, float]) -> tuple[float, .
     return (mass * (y * y + z * z) / 12, mass * (x * x + z * z) / 12, mass * (x * x + y * y) / 12, 0.0, 0.0, 0.0)
 
 
-def segment_inertia(name: str, mass: float, size: tuple[float, float, float], mode: str) -> tuple[float, ...]:
-    return _INERTIA[name] if mode == "literal" else box_inertia(mass, size)
+def inertia_ratio(mass: float, size, mass0: float, size0) -> float:
+    """How much a uniform box's inertia grows from (mass0, size0) to (mass, size): the ratio of its traces
+    (mass x the sum of squared sides). The scaled law multiplies a table tensor by it: a uniform scale keeps
+    the tensor's principal axes and its physical validity (A + B >= C), whatever its origin (A5)."""
+    return mass * float(np.sum(np.square(size))) / (mass0 * float(np.sum(np.square(size0))))
+
+
+def _table_box(m: Morphology, name: str) -> tuple[float, tuple[float, float, float]]:
+    """Mass and box size of part ``name`` (torso, hip_L, thigh_R, ...) in the body table (no genes)."""
+    t = replace(m, scale=())
+    part, _, s = name.partition("_")
+    side = 1 if s == "L" else -1
+    if part == "torso":
+        return t.mass("torso"), (SIDE, SIDE, TORSO_LENGTH)
+    if part == "hip":
+        return t.mass("hip", side), HIP_BLOCK
+    if part == "foot":
+        return t.mass("foot", side), (t.length("foot", side), t.width("foot", side), FOOT_HEIGHT)
+    return t.mass(part, side), (t.width(part, side),) * 2 + (t.length(part, side),)
+
+
+def segment_inertia(name: str, mass: float, size: tuple[float, float, float], mode: str,
+                    m: Morphology | None = None) -> tuple[float, ...]:
+    """Inertia tensor of a segment box: the code's literal table value (A5) or a uniform box's.
+
+    With body genes (``m.scale``) and ``m.inertia_law == "scaled"`` the literal tensor is scaled as a
+    uniform box's inertia scales from the table's mass and size to ``mass`` and ``size``
+    (:func:`inertia_ratio`); ``"table"`` keeps it (the paper's leg gene: tensors never change, A5)."""
+    if mode != "literal":
+        return box_inertia(mass, size)
+    if m is None or not m.scale or m.inertia_law == "table":
+        return _INERTIA[name]
+    mass0, size0 = _table_box(m, name)
+    ratio = inertia_ratio(mass, size, mass0, size0)
+    return tuple(x * ratio for x in _INERTIA[name])
+
+
+def hip_block(m: Morphology) -> tuple[float, float, float]:
+    """Full sides of a hip block: its length (y) scales with the pelvis width."""
+    return (HIP_BLOCK[0], HIP_BLOCK[1] * m.hip_width, HIP_BLOCK[2])
 
 
 _HUMAN = dict(
@@ -251,3 +322,63 @@ def get(name: str, leg_multiplier: float = 1.0, incremental: bool = False, start
     if name == "bt":
         m = replace(m, attachments=_bt_attachments(m.hip_height(start_height), incremental, counterweight))
     return m
+
+
+# --- Body genes ([morph]; physics.body_genes maps them to model fields) ---------------------------------
+# A body parameter is a scale factor (1 = the table's value) of one dimension or mass. The sided ones
+# exist per side (key + "_L" / "_R"); a gene of that name sets both sides (morph.symmetric) or, named
+# with its side, one.
+SIDED = ("thigh", "shank", "foot", "thigh_width", "shank_width", "foot_width",
+         "hip_mass", "thigh_mass", "shank_mass", "foot_mass")
+UNSIDED = {"torso_mass": ("def", "sq", "bt"), "hip_width": ("def", "sq", "bt"),
+           "sphere_radius": ("sq",), "base_size": ("sq",), "base_mass": ("sq",), "counterweight": ("bt",)}
+# The paper's leg gene: thigh and shank of a side together.
+LEG = ("thigh", "shank")
+INERTIA_LAWS = ("scaled", "table")
+
+
+def gene_keys(gene: str, body: str) -> tuple[str, ...]:
+    """The parameter keys (Morphology.scale) that body gene ``gene`` scales on body ``body``; raises
+    ValueError for a gene this body does not have."""
+    if gene in UNSIDED:
+        if body not in UNSIDED[gene]:
+            raise ValueError(f"{gene!r} is a gene of body {' or '.join(UNSIDED[gene])} only, not {body!r}")
+        return (gene,)
+    base, sides = gene, ("L", "R")
+    if gene[-2:] in ("_L", "_R"):
+        base, sides = gene[:-2], (gene[-1],)
+    parts = LEG if base == "leg" else (base,) if base in SIDED else None
+    if parts is None:
+        names = ", ".join(("leg",) + SIDED + tuple(g for g, b in UNSIDED.items() if body in b))
+        raise ValueError(f"{gene!r} is not a body gene of {body!r} ({names}; sided ones also with _L or _R)")
+    return tuple(f"{p}_{s}" for p in parts for s in sides)
+
+
+def with_genes(m: Morphology, scale: dict[str, float], inertia_law: str = "scaled") -> Morphology:
+    """``m`` with its parameters scaled by ``scale`` (key -> factor, keys of :func:`gene_keys`).
+
+    The start height keeps the stance sole where the table body's is: flush starts follow from the
+    geometry; the code's literal heights (and bt's) shift by the change of the stance leg's depth. The sq
+    sphere's bottom stays flush with its base's, the counterweight's inertia that of its sphere. The
+    table body itself (``scale`` empty) is ``m`` unchanged."""
+    if not scale:
+        return m
+    g = replace(m, scale=tuple(sorted(scale.items())), inertia_law=inertia_law)
+    g = replace(g, height_shift=g.stance_depth() - m.stance_depth())
+    atts, scaled = [], inertia_law == "scaled"
+    for a in g.attachments:
+        if m.name == "sq" and a.name == "sphere":
+            r = a.size[0] * g.scaled("sphere_radius")
+            a = replace(a, size=(r,), inertia=(0.4 * a.mass * r * r,) * 3 if scaled else a.inertia)
+        elif m.name == "sq" and a.name == "base":
+            b, r = g.scaled("base_size"), _SPHERE_SQ.size[0] * g.scaled("sphere_radius")
+            size, mass = (a.size[0] * b, a.size[1] * b, a.size[2]), a.mass * g.scaled("base_mass")
+            ratio = inertia_ratio(mass, size, a.mass, a.size)
+            z = a.pos[2] if "sphere_radius" not in scale else _SPHERE_SQ.pos[2] - r + a.size[2] / 2
+            a = replace(a, size=size, mass=mass, pos=(a.pos[0], a.pos[1], z),
+                        inertia=tuple(x * ratio for x in a.inertia) if scaled else a.inertia)
+        elif m.name == "bt" and a.name == "counterweight":
+            mass = COUNTERWEIGHT_MASS * g.scaled("counterweight")
+            a = replace(a, mass=mass, inertia=(0.4 * mass * COUNTERWEIGHT_RADIUS ** 2,) * 3 if scaled else a.inertia)
+        atts.append(a)
+    return replace(g, attachments=tuple(atts))

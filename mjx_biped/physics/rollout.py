@@ -256,8 +256,9 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
 
 
 def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
-                  n_steps: int | None = None, mj_model: Any = None) -> Callable:
-    """Build ``evaluate(model, data0, weights) -> Outcome`` (a jitted program; ``evaluate.lower`` lowers it).
+                  n_steps: int | None = None, mj_model: Any = None, body_map: Callable | None = None) -> Callable:
+    """Build ``evaluate(model, data0, weights[, genes]) -> Outcome`` (a jitted program; ``evaluate.lower``
+    lowers it).
 
     With MJX-Warp the program also tracks whether its contact or constraint buffer overflowed at
     any step (the counters run past their capacity when they do), and ``evaluate`` raises
@@ -267,6 +268,8 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     ``model_axes`` is the in_axes tree of ``model`` (None: every world shares one model).
     ``early_exit=False`` always runs the full lifetime (for benchmarks). ``mj_model`` (the compiled
     MjModel) is needed with ``sim.impl = "warp"`` (:meth:`backend.Physics.data_batcher`).
+    ``body_map(model, genes) -> model`` (physics.body_genes.BodyMap.apply): every world's body from its
+    (N, K) body genes, inside the program (``model_axes`` then describes the mapped model).
     """
     n_steps = cfg.n_steps if n_steps is None else n_steps
     chunk = min(cfg.sim.chunk_steps, n_steps)
@@ -294,8 +297,11 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         return _Carry(d, cs, carry.done | ended, out, t, overflow), None
 
     @jax.jit
-    def program(m: mjx.Model, data0: mjx.Data, weights: jax.Array) -> tuple[Outcome, jax.Array]:
+    def program(m: mjx.Model, data0: mjx.Data, weights: jax.Array, genes: jax.Array | None = None
+                ) -> tuple[Outcome, jax.Array]:
         n = weights.shape[0]
+        if body_map is not None:
+            m = body_map(m, genes)
         batch = lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x))
         d = batch_data(data0, n)
         if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
@@ -315,8 +321,8 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         end = jax.lax.while_loop(more, run_chunk, carry)
         return end.out, end.overflow
 
-    def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array) -> Outcome:
-        out, overflow = program(m, data0, weights)
+    def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array, genes: jax.Array | None = None) -> Outcome:
+        out, overflow = program(m, data0, weights, genes)
         if bool(overflow):
             raise BufferOverflowError(
                 f"MJX-Warp's contact or constraint buffer overflowed in a batch of {weights.shape[0]} worlds "

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from ..config import RESUME_SETTABLE, ConfigError, ExperimentConfig, differences, from_dict
-from ..genotype import layout_of
+from ..genotype import body_layout_of, layout_of
 
 # File names of an experiment directory (mjx_biped.storage.store writes them).
 SUMMARY, CONFIG, CHECKPOINT = "summary.json", "config.json", "checkpoint.npz"
@@ -82,15 +82,15 @@ def read_run(d: str | Path) -> tuple[ExperimentConfig, dict]:
         cfg = from_dict(json.loads((d / CONFIG).read_text())["config"])
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
         raise RunsError(f"{d / CONFIG}: not a readable run config ({e})") from e
-    return cfg, read_winner(d / WINNER, layout_of(cfg).genome_size)
+    return cfg, read_winner(d / WINNER, layout_of(cfg).genome_size, body_layout_of(cfg).size)
 
 
 def _number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def read_winner(p: str | Path, genes: int) -> dict:
-    """A winner record (run, fitness, generation, genome of ``genes`` genes, leg genotype), checked;
+def read_winner(p: str | Path, genes: int, body: int = 2) -> dict:
+    """A winner record (run, fitness, generation, genome of ``genes`` genes, body genotype of ``body``), checked;
     :class:`RunsError` naming the file for anything a simulation of it would trip over."""
     try:
         w = json.loads(Path(p).read_text())
@@ -98,7 +98,7 @@ def read_winner(p: str | Path, genes: int) -> dict:
         raise RunsError(f"{p}: missing or unreadable ({e})") from e
     if not isinstance(w, dict) or not _number(w.get("fitness")) or math.isnan(w["fitness"]):
         raise RunsError(f"{p}: not a winner record (a fitness, genome and body)")
-    genome, body = w.get("genome"), w.get("body")
+    genome, body, n_body = w.get("genome"), w.get("body"), body
     if not isinstance(genome, list) or not all(_number(v) for v in genome):
         raise RunsError(f"{p}: its genome is not a list of numbers")
     if len(genome) != genes:
@@ -106,12 +106,12 @@ def read_winner(p: str | Path, genes: int) -> dict:
     bad = next((i for i, v in enumerate(genome) if not math.isfinite(v)), None)
     if bad is not None:
         raise RunsError(f"{p}: gene {bad} of its genome is {genome[bad]} (every gene must be finite)")
-    if not (isinstance(body, list) and len(body) == 2 and all(_number(v) and math.isfinite(v) for v in body)):
-        raise RunsError(f"{p}: its body is not the leg genotype (two finite numbers)")
+    if not (isinstance(body, list) and len(body) == n_body and all(_number(v) and math.isfinite(v) for v in body)):
+        raise RunsError(f"{p}: its body is not the body genotype ({n_body} finite numbers)")
     return w
 
 
-def read_population(p: str | Path, genes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def read_population(p: str | Path, genes: int, n_body: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(genomes, body genes, fitness) of one run's final population (population.npz), checked; :class:`RunsError`
     naming the file for a damaged archive, arrays of the wrong shapes or non-finite genes."""
     try:
@@ -122,9 +122,9 @@ def read_population(p: str | Path, genes: int) -> tuple[np.ndarray, np.ndarray, 
         why = "not an .npz archive" if "pickle" in str(e) else f"{type(e).__name__}: {e}"
         raise RunsError(f"{p}: missing or unreadable ({why})") from e
     n = len(genomes)
-    if genomes.shape != (n, genes) or body.shape != (n, 2) or fitness.shape != (n,) or not n:
+    if genomes.shape != (n, genes) or body.shape != (n, n_body) or fitness.shape != (n,) or not n:
         raise RunsError(f"{p}: arrays of shapes genomes {genomes.shape}, body {body.shape}, fitness "
-                        f"{fitness.shape}; expected (P, {genes}), (P, 2), (P,)")
+                        f"{fitness.shape}; expected (P, {genes}), (P, {n_body}), (P,)")
     if {genomes.dtype.kind, body.dtype.kind} != {"f"} or not (np.isfinite(genomes).all() and np.isfinite(body).all()):
         raise RunsError(f"{p}: non-finite or non-numeric genes")
     return genomes, body, fitness
@@ -136,7 +136,7 @@ def read_populations(exp_dir: str | Path, top: int) -> tuple[ExperimentConfig, n
     genes = layout_of(cfg).genome_size
     g, b = [], []
     for r in range(cfg.runs):
-        genomes, body, _ = read_population(run_dir(exp_dir, r) / POPULATION, genes)
+        genomes, body, _ = read_population(run_dir(exp_dir, r) / POPULATION, genes, body_layout_of(cfg).size)
         g.append(genomes[:top])
         b.append(body[:top])
     return cfg, np.concatenate(g), np.concatenate(b)
@@ -231,7 +231,8 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     if n_runs is not None and len(runs) < n_runs:
         raise RunsError(f"{exp_dir}: has {len(runs)} runs, {n_runs} needed (one winner per run)")
     expected = layout(exp_dir).genome_size
-    return [read_winner(run_dir(exp_dir, r["run"]) / WINNER, expected) for r in runs[:n_runs]]
+    n_body = body_layout_of(read_config(exp_dir)).size if is_experiment(exp_dir) else 2
+    return [read_winner(run_dir(exp_dir, r["run"]) / WINNER, expected, n_body) for r in runs[:n_runs]]
 
 
 def summary_runs(exp_dir: str | Path, s: dict | None = None) -> list[dict]:
@@ -339,10 +340,10 @@ def result_problems(exp_dir: str | Path) -> dict[Path, str]:
         return None
 
     def winner(p: Path) -> None:
-        read_winner(p, genes)
+        read_winner(p, genes, body_layout_of(cfg).size)
 
     def population(p: Path) -> str | None:
-        n = len(read_population(p, genes)[0])
+        n = len(read_population(p, genes, body_layout_of(cfg).size)[0])
         return None if n == pop else f"holds {n} individuals, expected ga.population = {pop}"
 
     def curve(p: Path) -> str | None:

@@ -1,0 +1,263 @@
+"""Body genes -> model fields: every world its own body, in one compiled program.
+
+A ``[morph]`` table (config.MorphConfig) makes body dimensions and masses genes: scale factors of the
+body table's values (physics.morphology.gene_keys). One body is a Morphology
+(:func:`morphology_of`), whose MJCF (:func:`mjcf`) is what ``mjx-biped export-body`` writes and what
+the tests compile on their own. In the rollout the same bodies come from :class:`BodyMap`, a pure JAX
+function of the genes evaluated inside the jitted generation:
+
+- the model's geometric fields (positions, sizes, joint anchors, sites, the start pose, the contact
+  corner points) and the masses are affine in the genes: lengths scale positions along fixed
+  directions, the start height follows the stance leg's depth. Each gene's column is the difference
+  of two compiles, at scale 1 and 2, taken once on the host;
+- inertia follows sizes and masses by the stated law (morphology.segment_inertia): each axis of the
+  table's tensor scaled as a uniform box's would be (``morph.inertia = "scaled"``), or the tensors
+  kept (``"table"``); principal axes by an eigendecomposition;
+- the fields MuJoCo derives from those at compile time (subtree masses, inverse weights, collision
+  bounds, ...) by :mod:`mjx_biped.physics.setconst`, then this project's own: the motors' inverse
+  weights and ODE's row impedances (model.finish).
+
+Nothing recompiles between generations: the genes are an input of the one program.
+"""
+
+from __future__ import annotations
+
+import re
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from .. import genotype
+from ..config import ConfigError, ExperimentConfig
+from . import model, setconst
+from . import morphology as morph
+
+# The fields that are affine in the genes (their columns from two compiles); body_mass is too.
+AFFINE = ("qpos0", "qpos_spring", "body_pos", "body_ipos", "jnt_pos", "geom_size", "geom_pos", "site_pos",
+          "body_mass")
+# Fields of rendering only (cameras, lights): not mapped, the native replay compiles the body itself.
+DRAWN = ("cam_poscom0", "cam_pos0", "light_poscom0", "light_pos0")
+_BOX, _SPHERE = int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_SPHERE)
+# Floor clearance tolerance of the start pose (m): a body may not start deeper in the floor than the table's.
+FLOOR_TOL = 1e-6
+
+
+def scale_of(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, float]:
+    """Body parameter key -> scale factor for gene values by name."""
+    body = cfg.body.morphology
+    return {k: float(v) for name, v in genes.items() for k in morph.gene_keys(name, body)}
+
+
+def morphology_of(cfg: ExperimentConfig, genes: dict[str, float] | None = None) -> morph.Morphology:
+    """The Morphology of one individual with body genes ``genes`` (by name; absent genes at 1)."""
+    return morph.with_genes(model.morphology_of(cfg), scale_of(cfg, genes or {}), cfg.morph.inertia)
+
+
+def mjcf(cfg: ExperimentConfig, genes: dict[str, float] | None = None) -> str:
+    """Standalone MJCF of one body (``mjx-biped export-body``); model.finish makes it the project's model."""
+    return model.mjcf(morphology_of(cfg, genes), cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm,
+                      model.terrain_grid(model.morphology_of(cfg), cfg.sim))
+
+
+def build(cfg: ExperimentConfig, genes: dict[str, float] | None = None, run: int = 0
+          ) -> tuple[mujoco.MjModel, model.Indices]:
+    """One body compiled on its own (the reference the batched map is checked against)."""
+    return model.finish(mujoco.MjModel.from_xml_string(mjcf(cfg, genes)), cfg, run)
+
+
+def dimensions(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, float]:
+    """The body's evolved parameters in SI units (m, kg) by parameter key, for winner.json."""
+    m = morphology_of(cfg, genes)
+    out: dict[str, float] = {}
+    for key in sorted(scale_of(cfg, genes)):
+        part, side = (key[:-2], 1 if key[-1] == "L" else -1) if key[-2:] in ("_L", "_R") else (key, 0)
+        if part in ("thigh", "shank", "foot"):
+            v = m.length(part, side)
+        elif part.endswith("_width") and part != "hip_width":
+            v = m.width(part[:-6], side)
+        elif part.endswith("_mass") and part[:-5] in morph.MASS:
+            v = m.mass(part[:-5], side)
+        elif part == "hip_width":
+            v = 2 * morph.HIP_Y * m.hip_width
+        else:
+            att = {a.name: a for a in m.attachments}
+            v = {"sphere_radius": lambda: att["sphere"].size[0], "base_size": lambda: att["base"].size[0],
+                 "base_mass": lambda: att["base"].mass, "counterweight": lambda: att["counterweight"].mass}[part]()
+        out[key] = float(v)
+    return out
+
+
+def anchors(cfg: ExperimentConfig) -> tuple[tuple[mujoco.MjModel, model.Indices], list[mujoco.MjModel]]:
+    """The table body, and one body per gene with that gene at 2 (the rest at 1): the affine columns."""
+    names = genotype.body_layout_of(cfg).names
+    return build(cfg), [build(cfg, {n: 2.0})[0] for n in names]
+
+
+def check_floor(cfg: ExperimentConfig) -> None:
+    """Refuse (ConfigError naming the gene) a gene range in which some body starts deeper in the floor
+    than the table body does. The lowest start point of every geom is affine in the genes, so its
+    minimum over the ranges lies at a corner of them, found gene by gene."""
+    lay = genotype.body_layout_of(cfg)
+    (m0, _), ms = anchors(cfg)
+    z0 = _lowest_points(m0)
+    walker = np.isfinite(z0)  # the floor (and a height field) left out
+    z0 = np.where(walker, z0, 0.0)
+    cols = [np.where(walker, _lowest_points(mk), 0.0) - z0 for mk in ms]
+    drop = [np.minimum(c * (lo - 1.0), c * (hi - 1.0)) for c, lo, hi in zip(cols, lay.lo, lay.hi)]
+    worst = z0 + np.sum(drop, axis=0)
+    floor = np.minimum(z0, 0.0) - FLOOR_TOL
+    if np.any(worst < floor):
+        g = int(np.argmin(worst - floor))
+        k = int(np.argmin([d[g] for d in drop]))
+        name = mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_GEOM, g)
+        raise ConfigError(f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}] lets geom {name!r} start "
+                          f"{floor - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's (narrow the "
+                          "range, or the ranges of the other genes that lower it)")
+
+
+def _shape_geoms(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """Per body its first box or sphere geom (the shape whose size sets its inertia; -1 if none), and
+    whether it is a sphere."""
+    shape = np.full(m.nbody, -1)
+    sphere = np.zeros(m.nbody, bool)
+    for g in range(m.ngeom):
+        b = m.geom_bodyid[g]
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        kind = int(m.geom_type[g])
+        if b > 0 and shape[b] < 0 and not re.search(r"_c\d+$", name) and kind in (_BOX, _SPHERE):
+            shape[b] = g
+            sphere[b] = kind == _SPHERE
+    return shape, sphere
+
+
+class BodyMap:
+    """The map from body genes to per-world model fields of one condition, as a pure JAX function.
+
+    Built once on the host (a compile of the table body and one per gene); :meth:`fields` maps one
+    world's (K,) gene values to its fields, :meth:`apply` a batch of them into an ``mjx.Model`` with a
+    leading world axis.
+    """
+
+    def __init__(self, cfg: ExperimentConfig):
+        self.cfg = cfg
+        self.layout = genotype.body_layout_of(cfg)
+        (self.m0, self.idx), self._anchors = anchors(cfg)
+        self.columns = [{f: getattr(mk, f) - getattr(self.m0, f) for f in AFFINE} for mk in self._anchors]
+        # Which fields any gene changes: the union over the anchors, every derived field included.
+        self.fields = tuple(sorted(f for f in model.array_fields(self.m0) if f not in DRAWN and any(
+            not np.array_equal(getattr(self.m0, f), getattr(mk, f)) for mk in self._anchors)))
+        self.affine = tuple(f for f in AFFINE if any(np.any(c[f]) for c in self.columns))
+        m0 = self.m0
+        self._shape, self._sphere = _shape_geoms(m0)
+        names = [mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, i) or "" for i in range(m0.nbody)]
+        self._segment = np.array([n.split("_")[0] in ("torso", "hipblock", "thigh", "shank", "foot") for n in names])
+        touched = np.zeros(m0.nbody, bool)
+        for c in self.columns:
+            touched |= c["body_mass"] != 0
+            touched |= np.array([g >= 0 and np.any(c["geom_size"][g] != 0) for g in self._shape])
+        self._touched = touched
+        self._inertia_fixed = cfg.morph.inertia == "table" and cfg.body.inertia == "literal"
+        self.statics = setconst.Statics.of(m0)
+        from mujoco import mjx
+
+        self._mx = mjx.put_model(m0, impl="jax")  # MJX-JAX: the kinematics the derived fields are computed with
+        d = mujoco.MjData(m0)
+        mujoco.mj_forward(m0, d)
+        jt = np.zeros((m0.ntendon, m0.nv))
+        if m0.ntendon:
+            mujoco.mju_sparse2dense(jt, d.ten_J, m0.ten_J_rownnz, m0.ten_J_rowadr, m0.ten_J_colind)
+        self._ten_j = jt
+        derived = jax.eval_shape(lambda f: setconst.derived(self.statics, self._mx, f),  # its keys: nothing compiles
+                                 {f: jnp.asarray(getattr(m0, f), jnp.float32) for f in self.affine})
+        covered = set(self.affine) | {"body_inertia", "body_iquat"} | set(derived) | set(model.ROW_FIELDS)
+        missing = set(self.fields) - covered
+        if missing:  # a field the genes change that the map would leave stale
+            raise ConfigError(f"morph: the body map does not cover {', '.join(sorted(missing))} of this model")
+
+    def base(self) -> dict[str, np.ndarray]:
+        """The table body's values of the mapped fields (genes at 1)."""
+        return {f: getattr(self.m0, f) for f in self.fields}
+
+    def fields_of(self, values: jax.Array) -> dict[str, jax.Array]:
+        """One world's mapped fields (MjModel shapes, float32) for its (K,) gene values."""
+        m0 = self.m0
+        a = jnp.asarray(values, jnp.float32) - 1.0
+        out = {f: jnp.asarray(getattr(m0, f), jnp.float32)
+               + sum(a[k] * jnp.asarray(c[f], jnp.float32) for k, c in enumerate(self.columns))
+               for f in self.affine}
+        prim = dict(out)
+        if not self._inertia_fixed and self._touched.any():
+            prim.update(self._inertia(prim))
+        fields = {**prim, **setconst.derived(self.statics, self._mx, prim)}
+        fields.update(self._project_rows(prim, fields))
+        return {f: fields[f] if f in fields else jnp.asarray(getattr(m0, f), jnp.float32) for f in self.fields}
+
+    def _inertia(self, prim: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        """Inertia of the bodies the genes touch, by morphology.segment_inertia's laws: a table tensor times
+        :func:`~mjx_biped.physics.morphology.inertia_ratio` (principal axes kept), or with
+        ``body.inertia = "box"`` a segment's uniform box itself."""
+        m0 = self.m0
+        b = np.flatnonzero(self._touched)
+        g = self._shape[b]
+        mass0 = jnp.asarray(m0.body_mass[b], jnp.float32)
+        mass = prim.get("body_mass", jnp.asarray(m0.body_mass, jnp.float32))[b]
+        size0 = 2 * jnp.asarray(m0.geom_size[np.maximum(g, 0)], jnp.float32)
+        size = 2 * prim.get("geom_size", jnp.asarray(m0.geom_size, jnp.float32))[np.maximum(g, 0)]
+        sq = lambda s: jnp.where(self._sphere[b], s[:, 0] ** 2, jnp.sum(s * s, -1))  # a sphere's size: 2 r
+        ratio = jnp.where(g >= 0, mass * sq(size) / (mass0 * sq(size0)), mass / mass0)
+        inertia = jnp.asarray(m0.body_inertia[b], jnp.float32) * ratio[:, None]
+        iquat = jnp.asarray(m0.body_iquat[b], jnp.float32)
+        seg = self._segment[b]
+        if self.cfg.body.inertia == "box" and seg.any():
+            x, y, z = size[:, 0], size[:, 1], size[:, 2]
+            box = mass[:, None] * jnp.stack([y * y + z * z, x * x + z * z, x * x + y * y], -1) / 12
+            bi, bq = setconst.principal_inertia(jnp.concatenate([box, jnp.zeros_like(box)], -1))
+            inertia = jnp.where(seg[:, None], bi, inertia)
+            iquat = jnp.where(seg[:, None], bq, iquat)
+        return {"body_inertia": jnp.asarray(m0.body_inertia, jnp.float32).at[b].set(inertia),
+                "body_iquat": jnp.asarray(m0.body_iquat, jnp.float32).at[b].set(iquat)}
+
+    def _project_rows(self, prim: dict, fields: dict) -> dict[str, jax.Array]:
+        """model.finish's own fields from the derived ones: motor inverse weights, ODE row impedances."""
+        cfg, m0 = self.cfg, self.m0
+        out = {}
+        dof_iw = fields["dof_invweight0"]
+        if cfg.body.welds in model.SOFT_WELDS or cfg.sim.dampers == "solver":
+            mm = setconst.mass_matrix(self.statics, self._mx, prim)
+            h = cfg.sim.timestep
+            if cfg.sim.dampers != "solver":
+                mm = mm + h * jnp.diag(jnp.asarray(m0.dof_damping, jnp.float32))
+                if m0.ntendon:
+                    jt = jnp.asarray(self._ten_j, jnp.float32)
+                    mm = mm + h * jt.T @ jnp.diag(jnp.asarray(m0.tendon_damping, jnp.float32)) @ jt
+            diag = jnp.diag(jnp.linalg.inv(mm))
+            dofs = m0.jnt_dofadr[[mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_JOINT, j) for j in model.JOINTS]]
+            dof_iw = dof_iw.at[dofs].set(diag[dofs])
+            out["dof_invweight0"] = dof_iw
+        out.update(model.ode_row_fields(m0, cfg, fields["body_invweight0"], dof_iw, jnp))
+        return out
+
+    def apply(self, mx, genes: jax.Array):
+        """``mx`` with the mapped fields of every world: ``genes`` (N, K) gene values -> per-world fields
+        with a leading world axis (the in_axes of :meth:`axes`)."""
+        fields = jax.vmap(self.fields_of)(genes)
+        return model.batch_model(mx, fields)[0]
+
+
+def _lowest_points(m: mujoco.MjModel) -> np.ndarray:
+    """(ngeom,) the lowest z of each walker geom in the start pose (boxes by their corners, spheres by
+    their radius; the floor and height field left at +inf)."""
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    out = np.full(m.ngeom, np.inf)
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] == 0:
+            continue
+        r = d.geom_xmat[g].reshape(3, 3)
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            out[g] = d.geom_xpos[g, 2] - np.abs(r[2]) @ m.geom_size[g]
+        else:
+            out[g] = d.geom_xpos[g, 2] - m.geom_size[g, 0]
+    return out
