@@ -169,6 +169,9 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("dir", help="one experiment directory (summary.json at the top), a protocol directory holding "
                    "one sub-directory per condition, or a sweep directory")
     a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
+    xb = sub.add_parser("export-body", help="write a run's winner body as a standalone MJCF (MuJoCo's viewer opens it)")
+    xb.add_argument("run_dir", help="a finished run directory, e.g. runs/def-morph/run_000")
+    xb.add_argument("--out", help="MJCF file to write (default RUN_DIR/body.xml)")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
     v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000")
     v.add_argument("--seconds", type=LIFETIME, default=5.0, help="time span of the filmstrip (default 5 s)")
@@ -399,6 +402,27 @@ def _render(args) -> int:
     return 0
 
 
+def _export_body(args) -> int:
+    run_dir = Path(args.run_dir)
+    if not runs.is_finished_run(run_dir):
+        return _error(f"export-body: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
+    cfg, winner = runs.read_run(run_dir)
+    out = Path(args.out) if args.out else run_dir / "body.xml"
+    if out.is_dir():
+        return _error(f"--out {out}: is a directory (a file name is needed)")
+    _out_dir(out.parent)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    from .physics import body_genes
+    from .storage import store
+
+    store.atomic_write(out, body_genes.stored_mjcf(cfg, winner["body"]).encode())
+    genes = winner.get("body_genes")
+    print(f"{out}: the body of {run_dir}'s winner" + (f" ({', '.join(f'{k} {v:.3f}' for k, v in genes.items())})"
+                                                     if genes else "")
+          + "; ODE's row impedances are set after compiling (physics.model.finish)")
+    return 0
+
+
 def _evaluate(args) -> int:
     run_dir = Path(args.run_dir)
     if not runs.finished_runs(run_dir):
@@ -528,7 +552,7 @@ def _continue_hint(args) -> str:
 
 
 COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze,
-            "render": _render, "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
+            "render": _render, "export-body": _export_body, "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
 # What a user's input or the file system can refuse a command with: one line, exit code 2, no traceback
 # (runs.StorageError: a write failed after compute started; the line says what was kept).
 USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, OSError)

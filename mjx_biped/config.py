@@ -512,8 +512,8 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
             gene_table.setdefault(name, {})[attr] = src.pop(key)
     for key in list(flat) + list(over):
         if key.startswith("morph.") and key not in fields:
-            raise ConfigError(f"{key}: unknown config key (morph takes {', '.join(k[6:] for k in fields if k.startswith('morph.'))}, "
-                              f"and body genes as morph.NAME.lo / .hi / .start)")
+            own = ", ".join(k[6:] for k in fields if k.startswith("morph."))
+            raise ConfigError(f"{key}: unknown config key (morph takes {own}, and body genes as morph.NAME.lo / .hi / .start)")
         if key not in fields:
             close = [k for k in fields if k.split(".")[-1] == key.split(".")[-1]]
             hint = f" (did you mean {close[0]}?)" if close else ""

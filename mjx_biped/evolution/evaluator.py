@@ -60,6 +60,7 @@ class Evaluator:
         else:
             self.legs = None
             m, idx = model.build(cfgs[0])
+        self.m, self.idx = m, idx  # the compiled model (the table body, or the first multiplier's) and its ids
         self.mx = backend.put_model(m, self.impl, cfgs[0].sim.warp_deterministic)
         self.data0 = backend.make_data(m)  # one world's start state (backend.Physics.data_batcher)
         # The union over the group: every world carries every field any member varies, or in which
@@ -122,10 +123,11 @@ class Evaluator:
         flat = np.concatenate([np.asarray(g).reshape((-1, g.shape[-1])) for g in genomes])
         n = flat.shape[0]
         mx = self.model_for(bodies, terrain_seeds)
-        genes = None
+        genes = offset = None
         if self.body_map is not None:
             if qpos_offset is not None:
-                raise ValueError("qpos_offset with [morph] body genes is not supported yet")
+                offset = self.shard.put(np.asarray(qpos_offset, np.float32))
+                qpos_offset = None  # applied inside the program, to the mapped bodies
             lay = self.body_map.layout
             genes = self.shard.put(np.concatenate([np.asarray(lay.values(np.asarray(b))).reshape(-1, lay.n_genes)
                                                    for b in bodies]).astype(np.float32))
@@ -138,8 +140,8 @@ class Evaluator:
         if self.batched:
             mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields
                                   if f != "hfield_data"})  # the terrains are placed once (_terrains)
-        self.shard.compile_together(self.fn, mx, self.data0, weights, genes)
-        out = self.shard.gather(self.fn(mx, self.data0, weights, genes))
+        self.shard.compile_together(self.fn, mx, self.data0, weights, genes, offset)
+        out = self.shard.gather(self.fn(mx, self.data0, weights, genes, offset))
         out = jax.tree.map(lambda x: np.asarray(x)[:n], out)  # host arrays: the GA state lives on one device
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
         return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import genotype, runtime
-from ..physics import model, native
+from .. import runtime
+from ..physics import body_genes, native
 from ..storage import runs, store
 
 
@@ -58,8 +58,8 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     out = Path(out_dir or run)
     cfg, winner = runs.read_run(run)
     out.mkdir(parents=True, exist_ok=True)
-    leg = winner["body"][genotype.LEG_MULTIPLIER] if cfg.body.leg_gene else None
-    m, idx = model.build(cfg, leg, run=int(winner.get("run", 0)))  # on rough ground: the run's own terrain
+    # The winner's own body (its [morph] genes or leg gene); on rough ground the run's own terrain.
+    m, idx = body_genes.stored_model(cfg, winner["body"], run=int(winner.get("run", 0)))
     genome = np.asarray(winner["genome"], np.float32)
     full = native.replay(m, idx, cfg, genome)
     n_steps = min(int(round(seconds / cfg.sim.timestep)), cfg.n_steps)

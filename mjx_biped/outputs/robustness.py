@@ -51,8 +51,7 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
         over["sim.terrain"] = terrain
     cfg = config.resolve(cfg.to_dict(), over).physics  # the evaluator needs no GA settings
     ev = evaluator.Evaluator([cfg], per_world_fields=True)
-    idx = ev.legs[0].idx
-    m = ev.legs[0].m1
+    idx, m = ev.idx, ev.m
     rng = np.random.default_rng(seed)
     offset = np.zeros((trials, m.nq))
     jnt = np.array([mj for mj in idx.jnt_qpos])

@@ -67,6 +67,25 @@ def build(cfg: ExperimentConfig, genes: dict[str, float] | None = None, run: int
     return model.finish(mujoco.MjModel.from_xml_string(mjcf(cfg, genes)), cfg, run)
 
 
+def stored_morphology(cfg: ExperimentConfig, body) -> morph.Morphology:
+    """The body of a stored body genotype (winner.json's ``body``, a population row): its ``[morph]``
+    genes, the paper's leg gene, or the table's body."""
+    if cfg.morph.genes:
+        return morphology_of(cfg, genotype.body_layout_of(cfg).named(np.asarray(body, np.float64)))
+    return model.morphology_of(cfg, float(body[genotype.LEG_MULTIPLIER]) if cfg.body.leg_gene else None)
+
+
+def stored_mjcf(cfg: ExperimentConfig, body) -> str:
+    """Standalone MJCF of a stored body (``mjx-biped export-body``)."""
+    return model.mjcf(stored_morphology(cfg, body), cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm,
+                      model.terrain_grid(model.morphology_of(cfg), cfg.sim))
+
+
+def stored_model(cfg: ExperimentConfig, body, run: int = 0) -> tuple[mujoco.MjModel, model.Indices]:
+    """A stored body compiled on its own as the project simulates it (native replays: render)."""
+    return model.finish(mujoco.MjModel.from_xml_string(stored_mjcf(cfg, body)), cfg, run)
+
+
 def dimensions(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, float]:
     """The body's evolved parameters in SI units (m, kg) by parameter key, for winner.json."""
     m = morphology_of(cfg, genes)
@@ -113,7 +132,7 @@ def check_floor(cfg: ExperimentConfig) -> None:
         k = int(np.argmin([d[g] for d in drop]))
         name = mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_GEOM, g)
         raise ConfigError(f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}] lets geom {name!r} start "
-                          f"{floor - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's (narrow the "
+                          f"{floor[g] - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's (narrow the "
                           "range, or the ranges of the other genes that lower it)")
 
 

@@ -269,7 +269,8 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     ``early_exit=False`` always runs the full lifetime (for benchmarks). ``mj_model`` (the compiled
     MjModel) is needed with ``sim.impl = "warp"`` (:meth:`backend.Physics.data_batcher`).
     ``body_map(model, genes) -> model`` (physics.body_genes.BodyMap.apply): every world's body from its
-    (N, K) body genes, inside the program (``model_axes`` then describes the mapped model).
+    (N, K) body genes, inside the program (``model_axes`` then describes the mapped model); ``qpos_offset``
+    (N, nq) then shifts the mapped start poses.
     """
     n_steps = cfg.n_steps if n_steps is None else n_steps
     chunk = min(cfg.sim.chunk_steps, n_steps)
@@ -297,11 +298,13 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         return _Carry(d, cs, carry.done | ended, out, t, overflow), None
 
     @jax.jit
-    def program(m: mjx.Model, data0: mjx.Data, weights: jax.Array, genes: jax.Array | None = None
-                ) -> tuple[Outcome, jax.Array]:
+    def program(m: mjx.Model, data0: mjx.Data, weights: jax.Array, genes: jax.Array | None = None,
+                qpos_offset: jax.Array | None = None) -> tuple[Outcome, jax.Array]:
         n = weights.shape[0]
         if body_map is not None:
             m = body_map(m, genes)
+            if qpos_offset is not None:  # perturbed start poses of the mapped bodies (robustness.fall_rate)
+                m = m.tree_replace({"qpos0": m.qpos0 + qpos_offset.astype(m.qpos0.dtype)})
         batch = lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x))
         d = batch_data(data0, n)
         if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
@@ -321,8 +324,9 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         end = jax.lax.while_loop(more, run_chunk, carry)
         return end.out, end.overflow
 
-    def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array, genes: jax.Array | None = None) -> Outcome:
-        out, overflow = program(m, data0, weights, genes)
+    def evaluate(m: mjx.Model, data0: mjx.Data, weights: jax.Array, genes: jax.Array | None = None,
+                 qpos_offset: jax.Array | None = None) -> Outcome:
+        out, overflow = program(m, data0, weights, genes, qpos_offset)
         if bool(overflow):
             raise BufferOverflowError(
                 f"MJX-Warp's contact or constraint buffer overflowed in a batch of {weights.shape[0]} worlds "

@@ -12,10 +12,12 @@ compiler's ``mjCGeom::GetRBound`` / ``ComputeAABB``; :func:`principal_inertia` i
 fields; the topology (tree, joint and geom types, tendon and transmission layout) is fixed by a
 :class:`Statics` built once on the host.
 
-Not reproduced (none depends on the fields the walkers' genes change, or MJX reads it): the
-``stat`` statistics (``stat.meaninertia`` is ``mean(diag(mass_matrix(...)))``), ``dof_length``,
-``geom_fluid``, ``eq_data`` of body connect/weld equalities (refused),
-``tendon_lengthspring`` (set by the compiler already), flexes and meshes' bounding volumes (kept).
+Not reproduced: the ``stat`` statistics (MJX-JAX's solver scales by the current mass matrix's
+trace instead; ``stat.meaninertia`` would be ``mean(diag(mass_matrix(...)))``), ``dof_length``
+(MJX reads none), ``geom_fluid`` (fluid forces off), ``tendon_lengthspring`` (the compiler has
+resolved it already), meshes' and height fields' bounding volumes (kept: the asset's). Refused by
+:meth:`Statics.of`: flexes, spatial tendons, transmissions other than hinge / slide joints and
+fixed tendons, and the ``eq_data`` of body connect / weld equalities.
 """
 
 from __future__ import annotations
@@ -303,12 +305,18 @@ def mass_matrix(statics: Statics, mx: mjx.Model, fields: dict[str, jax.Array]) -
 
 def spd_inverse(a: jax.Array) -> jax.Array:
     """Inverse of a symmetric positive-definite (n, n) matrix: Gauss-Jordan without pivoting (stable for
-    SPD: its pivots are the LDL' factor's), a loop over the n pivots. Compiles in constant time, unlike
-    an unrolled Cholesky solve (mjx_biped.cpu_linalg's, ~9 s at nv = 42 under -O0), and with no LAPACK."""
+    SPD: its pivots are an LDL' factor's), one loop step per pivot, so it compiles in constant time (an
+    unrolled Cholesky solve, mjx_biped.cpu_linalg's, takes ~9 s at nv = 42 under -O0), with no LAPACK.
+
+    The pivots go from the last dof to the first, each dof before its parents, as MuJoCo's own
+    factorisation (mj_factorM, leaves first): on the soft welds' mass matrix (condition ~6e3) its float32
+    error is ~10x smaller than root first (5e-6 against 4e-5 of the largest entry).
+    """
     n = a.shape[-1]
     idx = jnp.arange(n)
 
-    def pivot(k, a):
+    def pivot(i, a):
+        k = n - 1 - i
         e = idx == k
         p = a[k, k]
         row = jnp.where(e, 1.0, a[k]) / p

@@ -1,0 +1,211 @@
+"""Body genes ([morph]): the config table, the JAX map against MuJoCo's own compile of each body, the
+trajectories of mapped worlds against bodies compiled alone, no recompile as bodies change, the GA."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from conftest import TINY, random_genomes
+from mjx_biped import config, genotype
+from mjx_biped.config import ConfigError
+from mjx_biped.evolution import evaluator, experiment, ga
+from mjx_biped.physics import body_genes, model, native, rollout, setconst
+from mjx_biped.physics import morphology as morph
+
+R = {"lo": 0.6, "hi": 1.6}
+# Every gene kind, spread over the three bodies (leg and thigh/shank cannot share a body: both scale
+# the thigh); sq's genes one per side.
+GENES = {
+    "def": {g: R for g in ("thigh", "shank", "foot", "thigh_width", "shank_width", "foot_width", "torso_mass",
+                           "hip_mass", "thigh_mass", "shank_mass", "foot_mass", "hip_width")},
+    "sq": {**{g: R for g in ("thigh", "foot", "shank_mass")}, "sphere_radius": {"lo": 0.9, "hi": 1.0},
+           "base_size": R, "base_mass": R},
+    "bt": {g: R for g in ("leg", "foot", "counterweight", "foot_width")},
+}
+INVERSE = ("actuator_acc0", "body_invweight0", "dof_invweight0", "tendon_invweight0", "geom_solimp", "geom_solref",
+           "jnt_solimp", "jnt_solref", "eq_solimp", "eq_solref")
+EXTRA = {"def": {}, "sq": {"morph.symmetric": False}, "bt": {"body.welds": "ode"}}  # bt: a tendon, welds' rows
+
+
+def _cfg(body, **over):
+    return config.resolve({"body": {"morphology": body}, "morph": GENES[body]},
+                          {**TINY, **EXTRA[body], **over})
+
+
+def _genes(bm, rng):
+    lay = bm.layout
+    v = rng.uniform(lay.lo, lay.hi).astype(np.float32)
+    return v, dict(zip(lay.names, v.tolist()))
+
+
+@pytest.mark.parametrize("table,msg", [
+    ({"thgh": R}, "morph.thgh: 'thgh' is not a body gene of 'def'"),
+    ({"thigh": {"lo": 2.0, "hi": 1.0}}, r"morph.thigh: range \[2.0, 1.0\] is empty or inverted"),
+    ({"thigh": {"lo": 1.0, "hi": 1.0}}, "empty or inverted"),
+    ({"foot": {"lo": 0.0, "hi": 1.0}}, r"morph.foot.lo: 0.0 is out of range \(0, 10.0\] .*vanishes"),
+    ({"thigh": {"lo": 1.0, "hi": 2.0, "start": 3.0}}, r"morph.thigh.start: 3.0 is out of range \[1.0, 2.0\]"),
+    ({"thigh": {"hi": 2.0}}, "morph.thigh.lo: missing"),
+    ({"thigh": {"lo": 1.0, "hi": 2.0, "step": 1}}, "morph.thigh.step: unknown"),
+    ({"leg": R, "shank": R}, "morph.shank: scales shank_L, as morph.leg does"),
+    ({"sphere_radius": R}, "morph.sphere_radius: 'sphere_radius' is a gene of body sq only"),
+    ({"symetric": True}, "morph.symetric: unknown config key"),
+])
+def test_a_bad_morph_table_is_refused_naming_the_field(table, msg):
+    with pytest.raises(ConfigError, match=msg):
+        config.resolve({"morph": table})
+
+
+@pytest.mark.parametrize("over,msg", [
+    ({"body.leg_gene": True}, "body.leg_gene: true together with"),
+    ({"ga.strategy": "CMA_ES"}, "ga.strategy: 'CMA_ES' with"),
+    ({"body.inertia": "box", "morph.inertia": "table"}, "morph.inertia: 'table' with body.inertia = 'box'"),
+])
+def test_morph_genes_refuse_what_they_cannot_run_with(over, msg):
+    with pytest.raises(ConfigError, match=msg):
+        config.resolve({"morph": {"leg": R}}, over)
+
+
+def test_config_round_trips_and_sides_split():
+    cfg = config.resolve({"morph": {"symmetric": False, "thigh": R, "torso_mass": {"lo": 0.5, "hi": 2, "start": 1.5}}})
+    assert cfg.morph.names == ("thigh_L", "thigh_R", "torso_mass")
+    assert config.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert config.resolve(overrides={"morph.thigh.lo": 0.5, "morph.thigh.hi": 1.5}).morph.genes[0].hi == 1.5
+    lay = genotype.body_layout_of(cfg)
+    assert (lay.size, lay.start, lay.lo) == (6, (1.0, 1.0, 1.5), (0.6, 0.6, 0.5))
+
+
+def test_a_range_that_sinks_the_body_into_the_floor_is_refused():
+    # sq's base hangs flush with the sphere's bottom: a larger sphere lowers the base through the floor.
+    bad = config.resolve({"body": {"morphology": "sq"}, "morph": {"sphere_radius": {"lo": 0.9, "hi": 1.6}}})
+    with pytest.raises(ConfigError, match=r"morph.sphere_radius: range \[0.9, 1.6\] lets geom 'base.*deeper in the floor"):
+        body_genes.check_floor(bad)
+    body_genes.check_floor(config.resolve({"body": {"morphology": "sq"}, "morph": {"sphere_radius": {"lo": 0.9, "hi": 1.0}}}))
+    body_genes.check_floor(_cfg("def"))  # flush starts: shorter or longer legs keep the sole on the floor
+
+
+@pytest.mark.parametrize("body", ["def", "sq", "bt"])
+def test_the_table_body_is_the_papers(body):
+    cfg = config.resolve({"body": {"morphology": body}})
+    m = model.morphology_of(cfg)
+    assert morph.with_genes(m, {}) is m
+    assert body_genes.mjcf(cfg, {}) == model.mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm)
+
+
+@pytest.fixture(scope="module", params=["def", "sq", "bt"])
+def mapped(request):
+    cfg = _cfg(request.param)
+    bm = body_genes.BodyMap(cfg)
+    return cfg, bm, jax.jit(jax.vmap(bm.fields_of))
+
+
+def _full(inertia, iquat):
+    return np.asarray(setconst.full_tensor(jnp.asarray(inertia, jnp.float32), jnp.asarray(iquat, jnp.float32)))
+
+
+def test_map_equals_mujocos_compile_of_each_body(mapped):
+    """Every mapped field of random bodies (every gene kind) against MuJoCo's own compile of that body's
+    MJCF and model.finish: masses, inertia, collision bounds, inverse weights, row impedances, geometry."""
+    cfg, bm, fields = mapped
+    rng = np.random.default_rng(7)
+    draws = [_genes(bm, rng) for _ in range(3)]
+    got = fields(jnp.asarray(np.stack([v for v, _ in draws])))
+    assert {"body_mass", "geom_size", "geom_rbound", "geom_aabb", "body_invweight0", "dof_invweight0",
+            "qpos0"} <= set(bm.fields)
+    for i, (_, genes) in enumerate(draws):
+        ref, _ = body_genes.build(cfg, genes)
+        for f in bm.fields:
+            a, b = np.asarray(got[f][i]), getattr(ref, f)
+            if f in ("body_inertia", "body_iquat"):  # any principal frame of the same tensor
+                a, b = _full(got["body_inertia"][i], got["body_iquat"][i]), _full(ref.body_inertia, ref.body_iquat)
+            scale = np.max(np.abs(b), axis=tuple(range(1, b.ndim)), keepdims=True) if b.ndim > 1 else np.max(np.abs(b))
+            # float32 against MuJoCo's float64: a few ulp of each field's scale, or of M^-1's where a field
+            # comes from the inverse mass matrix (bt's 20 m sphere of 10 mg makes M ill-conditioned: 2e-5 seen)
+            tol = 1e-4 if f in INVERSE else 2e-6
+            assert np.all(np.abs(a - b) <= tol * np.maximum(scale, 1e-9) + 1e-9), (cfg.body.morphology, f, genes)
+        assert not np.allclose(ref.body_mass, bm.m0.body_mass) or not np.allclose(ref.geom_size, bm.m0.geom_size)
+
+
+def test_a_mapped_world_walks_as_its_body_compiled_alone(mapped):
+    """Two worlds of different bodies in one vmapped program against MJX and native MuJoCo on each body
+    compiled alone from its exported MJCF (0.5 s, the same controller)."""
+    cfg, bm, _ = mapped
+    rng = np.random.default_rng(11)
+    draws = [_genes(bm, rng) for _ in range(2)]
+    n = 100
+    traj = rollout.make_trajectory(cfg, bm.idx, n)
+    mx = mjx.put_model(bm.m0)
+    mb = bm.apply(mx, jnp.asarray(np.stack([v for v, _ in draws])))
+    axes = model.batch_model(mx, {f: np.zeros((1,) + getattr(bm.m0, f).shape) for f in bm.fields})[1]
+    w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(3), (2,))), genotype.Layout())
+    d0 = mjx.make_data(mx)
+    batched = jax.jit(jax.vmap(traj, in_axes=(axes, 0, 0)))(mb, jax.vmap(lambda q: d0.replace(qpos=q))(mb.qpos0), w)[0]
+    for i, (_, genes) in enumerate(draws):
+        ref, idx = body_genes.build(cfg, genes)
+        mk = mjx.put_model(ref)
+        single = np.asarray(traj(mk, mjx.make_data(mk), w[i])[0])
+        assert np.allclose(np.asarray(batched[i]), single, atol=2e-5), (cfg.body.morphology, genes)
+        nat = native.replay(ref, idx, cfg, np.asarray(w[i]).reshape(-1), n_steps=n, stop_on_done=False).qpos
+        assert np.allclose(nat[: n + 1], single, atol=2e-3), (cfg.body.morphology, genes)
+        assert not np.allclose(single[-1], np.asarray(batched[1 - i][-1]), atol=1e-4)  # the bodies differ
+
+
+def test_bodies_change_between_generations_without_a_recompile():
+    cfg = _cfg("def")
+    ev = evaluator.make_evaluator(cfg)
+    lay = genotype.body_layout_of(cfg)
+    rng = np.random.default_rng(5)
+    g = random_genomes(rng, (cfg.runs, cfg.ga.population))
+
+    def bodies():
+        v = rng.uniform(lay.lo, lay.hi, (cfg.runs, cfg.ga.population, lay.n_genes))
+        return np.stack([v, np.full_like(v, 0.1)], -1).reshape(cfg.runs, cfg.ga.population, lay.size).astype(np.float32)
+
+    first = ev([g], [bodies()])[0].fitness
+    from mjx_biped import runtime
+
+    with runtime.compile_events() as xla:
+        second = ev([g], [bodies()])[0].fitness
+        third = ev([g], [bodies()])[0].fitness
+    assert xla.requests == 0, xla.summary()
+    assert not np.array_equal(first, second) and not np.array_equal(second, third)
+
+
+def test_body_genes_mutate_cross_and_stay_in_range():
+    cfg = config.resolve({"morph": {"thigh": {"lo": 0.9, "hi": 1.1}, "foot_mass": {"lo": 0.5, "hi": 2.0, "start": 1.5}}},
+                         {**TINY, "ga.population": 40, "ga.init_sigma": 3.0})
+    lay, key = genotype.body_layout_of(cfg), jax.random.PRNGKey(0)
+    assert lay.names == ("foot_mass", "thigh")  # in name order
+    s = ga.init(key, cfg.ga, 2, genotype.Layout(), body=lay)
+    assert np.all(np.asarray(lay.values(s.legs)) == np.array([1.5, 1.0], np.float32))  # init = "start"
+    s, _ = ga.tell(s, s.genomes, s.legs, jnp.arange(80.0).reshape(2, 40), cfg.ga)
+    g, b, repaired = ga.ask(jax.random.PRNGKey(1), s, cfg.ga, genotype.Layout(), lay)
+    v = np.asarray(lay.values(b))
+    assert np.all((v >= np.float32(lay.lo)) & (v <= np.float32(lay.hi)))
+    assert int(np.sum(repaired)) > 0 and np.any(v[..., 1] == np.float32(1.1))  # sigma 3 on +-0.1: clipped, counted
+    assert len(np.unique(v[..., 0])) > 10  # every gene its own draw
+    frozen = genotype.BodyLayout(**{**vars(lay), "frozen": True})
+    _, bf, _ = ga.ask(jax.random.PRNGKey(1), s, cfg.ga, genotype.Layout(), frozen)
+    assert np.all(np.asarray(frozen.values(bf)) == np.array([1.5, 1.0], np.float32))  # the body-frozen control
+    # The paper's leg genotype is the K = 1 layout: the same draws as before body genes existed.
+    paper = ga.init(key, cfg.ga, 2, genotype.Layout())
+    leg = np.asarray(paper.legs[..., 0], np.float64)
+    assert paper.legs.shape == (2, 40, 2) and np.allclose(leg * 10, np.round(leg * 10), atol=1e-5)
+    assert leg.min() >= 1.0 and leg.max() <= 2.0 and len(np.unique(leg)) > 5  # U{1.0, 1.1, ..., 2.0}
+
+
+def test_morph_evolution_writes_named_bodies_and_resumes_bit_identically(tmp_path):
+    cfg = _cfg("def", **{"ga.generations": 2, "morph.init": "uniform"})
+    full = experiment.evolve(cfg, tmp_path / "full", log=lambda s: None)
+    experiment.evolve(cfg, tmp_path / "part", log=lambda s: None, stop_after=0)
+    part = experiment.evolve(cfg, tmp_path / "part", resume=True, log=lambda s: None)
+    assert jax.tree.all(jax.tree.map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b)), full, part))
+    w = json.loads((tmp_path / "full" / "run_000" / "winner.json").read_text())
+    assert list(w["body_genes"]) == list(cfg.morph.names)
+    assert w["body_dimensions"]["thigh_L"] == pytest.approx(morph.DEFAULT.thigh * w["body_genes"]["thigh"])
+    assert len(w["body"]) == 2 * len(cfg.morph.names)
