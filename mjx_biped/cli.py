@@ -552,7 +552,8 @@ def _continue_hint(args) -> str:
 
 
 COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze,
-            "render": _render, "export-body": _export_body, "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
+            "render": _render, "export-body": _export_body,
+            "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
 # What a user's input or the file system can refuse a command with: one line, exit code 2, no traceback
 # (runs.StorageError: a write failed after compute started; the line says what was kept).
 USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, OSError)
