@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Tiny evolutions of three conditions (def, sq-r with the leg gene, the lateral body) from two source
+# Tiny evolutions of six conditions (def, sq-r with the leg gene, sq and sq-p preloaded from it, bt-r, the
+# lateral body) from two source
 # trees, compared file by file (JSON without timing/version keys, CSV bytes, every NPZ array), to show
 # that a refactor changes no result:  scripts/bit_identity.sh OLD_TREE NEW_TREE [OUT]
 # (e.g. OLD_TREE = a `git worktree add --detach /tmp/old <commit>`). CPU only; ~5 min per tree.
@@ -17,6 +18,12 @@ for side in old new; do
        --set sim.lifetime=0.5 --out "$out/$side/def" &&
    "$py" -m mjx_biped.cli evolve configs/sq-r.toml --runs 2 --set ga.population=8 --set ga.generations=3 \
        --set sim.lifetime=0.5 --out "$out/$side/sq-r" &&
+   "$py" -m mjx_biped.cli evolve configs/sq.toml --runs 2 --set ga.population=8 --set ga.generations=2 \
+       --set sim.lifetime=0.5 --out "$out/$side/sq" &&
+   "$py" -m mjx_biped.cli evolve configs/sq-p.toml --runs 2 --set ga.population=8 --set ga.generations=2 \
+       --set sim.lifetime=0.5 --preload "$out/$side/sq" --out "$out/$side/sq-p" &&
+   "$py" -m mjx_biped.cli evolve configs/bt-r.toml --runs 2 --set ga.population=8 --set ga.generations=3 \
+       --set sim.lifetime=0.5 --out "$out/$side/bt-r" &&
    "$py" -m mjx_biped.cli evolve configs/def-lateral.toml --runs 1 --set ga.population=8 --set ga.generations=2 \
        --set sim.lifetime=0.3 --out "$out/$side/lat") > "$out/$side.log" 2>&1
 done

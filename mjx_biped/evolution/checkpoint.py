@@ -85,8 +85,9 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig | None = None) -> tuple[Ex
         gen = int(z["state.generation"]) if not bad else -2
         if not bad and not -1 <= gen <= saved.ga.generations:
             bad.append(f"generation {gen} (expected -1 to {saved.ga.generations})")
-        if not bad and curves.shape != (gen + 1, saved.runs, len(CURVE_COLUMNS)):
-            bad.append(f"curves {curves.shape} (expected {(gen + 1, saved.runs, len(CURVE_COLUMNS))})")
+        width = len(CURVE_COLUMNS) + len(runs.body_columns(saved.morph.names))
+        if not bad and curves.shape != (gen + 1, saved.runs, width):
+            bad.append(f"curves {curves.shape} (expected {(gen + 1, saved.runs, width)})")
         n_elites = (saved.runs, strategies.kept_elites(saved.ga))
         bad += [f"{k} {z[k].shape} (expected {n_elites} first)" for k in z
                 if k.startswith("elites.") and z[k].shape[:2] != n_elites]
@@ -197,7 +198,7 @@ def _no_match(out_dir: Path, cfg: ExperimentConfig, foreign: list, notes: list[s
 
 def write_results(out_dir: Path, cfg: ExperimentConfig, state: ga.GAState, curves: np.ndarray,
                    meta: dict[str, Any], final: bool) -> None:
-    store.write_curves(out_dir, curves)
+    store.write_curves(out_dir, curves, cfg.morph.names)
     body_layout = genotype.body_layout_of(cfg)
     rows = []
     for r in range(cfg.runs):

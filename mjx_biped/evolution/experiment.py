@@ -290,6 +290,9 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
             mb.state, order = strategies.tell(s, g, b, o.fitness, mb.cfg)
             mb.elites = elite_outcomes(o, np.asarray(order)[:, :strategies.kept_elites(mb.cfg.ga)])
             rows = store.curve_rows(gen, o)
+            if mb.cfg.morph.genes:  # the body genes' spread and repairs, after the curve's columns (body.csv)
+                rows = np.concatenate([rows, store.body_rows(genotype.body_layout_of(mb.cfg).values(np.asarray(b)),
+                                                             n_rep)], axis=1)
             mb.curves.append(rows)
             mb.elapsed += dt
             c = mb.cfg

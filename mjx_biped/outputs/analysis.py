@@ -360,6 +360,52 @@ def _experiment_curves(curves: np.ndarray, name: str) -> bytes:
     return _png(fig)
 
 
+def body_genes_figure(conds: dict[str, tuple[np.ndarray, np.ndarray]], names: tuple[str, ...]) -> bytes:
+    """body.png: per body gene, the winners' values by condition (left) and the course of the population's
+    mean and spread over generations, averaged over runs (right). ``conds``: name -> ((runs, K) winners'
+    genes, (runs, G, 4K + 1) body curves, runs_store.read_body_curves)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = len(names)
+    fig, axes = plt.subplots(k, 2, figsize=(9, 1.9 * k + 0.6), squeeze=False)
+    n_stats = len(runs_store.BODY_STATS)
+    for i, gene in enumerate(names):
+        left, right = axes[i]
+        for j, (cname, (w, bc)) in enumerate(conds.items()):
+            x = np.full(len(w), j) + np.linspace(-0.15, 0.15, len(w))
+            left.plot(x, w[:, i], "o", ms=3, alpha=0.7)
+            left.plot([j - 0.25, j + 0.25], [np.median(w[:, i])] * 2, color="black", lw=1.5)
+            g = np.arange(bc.shape[1])
+            mean, sd = bc[:, :, n_stats * i].mean(0), bc[:, :, n_stats * i + 1].mean(0)
+            right.plot(g, mean, label=cname)
+            right.fill_between(g, mean - sd, mean + sd, alpha=0.2)
+        left.set_xticks(range(len(conds)), list(conds), fontsize=8)
+        left.set_ylabel(gene, fontsize=8)
+        right.set_ylabel("population mean +- sd", fontsize=7)
+        right.grid(alpha=0.3)
+        left.grid(alpha=0.3)
+    axes[0, 0].set_title("winners' body genes (scale of the table's value)", fontsize=9)
+    axes[0, 1].set_title("over generations (mean of runs)", fontsize=9)
+    axes[-1, 1].set_xlabel("generation")
+    axes[0, 1].legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def body_genes_table(winners: list[dict], names: tuple[str, ...]) -> list[str]:
+    """Markdown rows of the winners' body genes (per run, then median / min / max)."""
+    v = np.array([[w["body_genes"][n] for n in names] for w in winners], float)
+    lines = ["| run | fitness | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for r, (w, row) in enumerate(zip(winners, v)):
+        lines.append(f"| {r} | {w['fitness']:.3f} | " + " | ".join(f"{x:.3f}" for x in row) + " |")
+    for what, f in (("median", np.median), ("min", np.min), ("max", np.max)):
+        lines.append(f"| {what} | | " + " | ".join(f"{x:.3f}" for x in f(v, axis=0)) + " |")
+    return lines
+
+
 def analyze_experiment(exp_dir: str | Path) -> dict:
     """REPORT.md, stats.json and curves.png of one experiment directory (one condition, finished or not)."""
     exp = Path(exp_dir)
@@ -403,9 +449,23 @@ def analyze_experiment(exp_dir: str | Path) -> dict:
     else:
         lines += ["No winners yet (the experiment is not finished); best fitness so far, run by run: "
                   + ", ".join(f"{c.max():.3f}" for c in curves) + ".", ""]
-    lines += ["## Figures", "", f"![{figure}]({figure})", ""]
-    _write(exp, {figure: png, "stats.json": _json(rec), "REPORT.md": "\n".join(lines).encode()})
-    return {"experiment": name, **rec, "figures": [figure]}
+    files = {figure: png}
+    names = cfg.morph.names
+    if names:  # body genes: the winners' bodies, the genes' course and the population's spread
+        bc = runs_store.read_body_curves(exp, names)
+        if winners:
+            lines += ["## Body genes", "", "Each gene a scale factor of the body table's value "
+                      f"(ranges: {', '.join(f'{g.name} [{g.lo:g}, {g.hi:g}]' for g in cfg.morph.genes)}"
+                      f"{'; frozen' if cfg.morph.frozen else ''}).", ""] + body_genes_table(winners, names) + [""]
+            rec["body_genes"] = [w["body_genes"] for w in winners]
+            files["body.png"] = body_genes_figure({name: (np.array([[w["body_genes"][n] for n in names]
+                                                                     for w in winners]), bc)}, names)
+        rec["body_spread_final"] = dict(zip(names, bc[:, -1, 1::len(runs_store.BODY_STATS)][:, :len(names)]
+                                            .mean(0).round(5).tolist()))
+        rec["body_repaired"] = int(bc[:, :, -1].sum())
+    lines += ["## Figures", ""] + [f"![{f}]({f})" for f in files] + [""]
+    _write(exp, {**files, "stats.json": _json(rec), "REPORT.md": "\n".join(lines).encode()})
+    return {"experiment": name, **rec, "figures": list(files)}
 
 
 def analyze(exp_dir: str | Path) -> dict:

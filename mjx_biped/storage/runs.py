@@ -31,6 +31,16 @@ LOCK = ".lock"  # held (flock) by the one process writing to an experiment direc
 CURVE, POPULATION, WINNER = "curve.csv", "population.npz", "winner.json"
 FALL_RATE = "fall_rate.json"
 CURVE_COLUMNS = ("generation", "best", "mean", "median", "worst", "fell", "nonfinite", "mean_steps")
+# [morph] body genes: run_000/body.csv, one row per evaluated generation: each gene's population statistics,
+# then how many body genes the GA put back into their ranges before that generation (stored in the checkpoint's
+# curves after CURVE_COLUMNS).
+BODY_CURVE = "body.csv"
+BODY_STATS = ("mean", "sd", "min", "max")
+
+
+def body_columns(names: tuple[str, ...]) -> tuple[str, ...]:
+    """The columns of body.csv after ``generation`` for body genes ``names`` (none without [morph] genes)."""
+    return tuple(f"{n}_{s}" for n in names for s in BODY_STATS) + (("repaired",) if names else ())
 
 
 def run_dir(exp_dir: str | Path, r: int) -> Path:
@@ -242,6 +252,22 @@ def summary_runs(exp_dir: str | Path, s: dict | None = None) -> list[dict]:
         return sorted(s["runs"], key=lambda r: int(r["run"]))
     except (KeyError, TypeError, ValueError) as e:
         raise RunsError(f"{Path(exp_dir) / SUMMARY}: lacks the runs ({e!r})") from e
+
+
+def read_body_curves(exp_dir: str | Path, names: tuple[str, ...]) -> np.ndarray:
+    """(R, G, len(BODY_STATS) * K + 1) every run's body.csv (body genes ``names``), cut to the shortest run;
+    RunsError naming the file if one cannot be read."""
+    cols = body_columns(names)
+    out = []
+    for r in summary_runs(exp_dir):
+        p = run_dir(exp_dir, r["run"]) / BODY_CURVE
+        try:
+            with open(p) as f:
+                out.append(np.array([[float(row[c]) for c in cols] for row in csv.DictReader(f)], float))
+        except (OSError, KeyError, TypeError, ValueError, csv.Error) as e:
+            raise RunsError(f"{p}: missing or unreadable ({e!r})") from e
+    n = min(len(a) for a in out)
+    return np.array([a[:n] for a in out])
 
 
 def read_curve(p: str | Path) -> list[float]:

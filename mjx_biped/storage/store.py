@@ -205,7 +205,18 @@ def read_checkpoint(path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-def write_curves(out_dir: Path, curves: np.ndarray) -> None:
+def body_rows(values: np.ndarray, repaired: np.ndarray | None) -> np.ndarray:
+    """(R, len(runs.body_columns(names))) body-gene statistics of one evaluated generation, per run, from its
+    (R, P, K) gene values and (R,) repairs (None: none asked, generation 0 or a re-scored population)."""
+    v = np.asarray(values, np.float64)
+    stats = np.stack([v.mean(1), v.std(1), v.min(1), v.max(1)], axis=-1).reshape(v.shape[0], -1)
+    rep = np.zeros(v.shape[0]) if repaired is None else np.asarray(repaired, np.float64)
+    return np.concatenate([stats, rep[:, None]], axis=1)
+
+
+def write_curves(out_dir: Path, curves: np.ndarray, body_names: tuple[str, ...] = ()) -> None:
+    """Each run's curve.csv, and with body genes its body.csv (the columns after CURVE_COLUMNS)."""
+    n = len(CURVE_COLUMNS)
     for r in range(curves.shape[1]):
         run_dir = runs.run_dir(out_dir, r)
         make_dir(run_dir)
@@ -215,3 +226,10 @@ def write_curves(out_dir: Path, curves: np.ndarray) -> None:
         for row in curves[:, r]:
             w.writerow([int(row[0])] + [f"{x:.6g}" for x in row[1:5]] + [int(row[5]), int(row[6]), f"{row[7]:.1f}"])
         atomic_write(run_dir / runs.CURVE, s.getvalue().encode())
+        if body_names:
+            s = io.StringIO()
+            w = csv.writer(s, lineterminator="\n")
+            w.writerow(("generation",) + runs.body_columns(body_names))
+            for row in curves[:, r]:
+                w.writerow([int(row[0])] + [f"{x:.6g}" for x in row[n:-1]] + [int(row[-1])])
+            atomic_write(run_dir / runs.BODY_CURVE, s.getvalue().encode())

@@ -1,0 +1,98 @@
+"""Body and brain co-evolution study: conditions of one body against each other (scripts/morph_study.sh).
+
+    python scripts/evidence/morph_study.py OUT COND [COND ...]
+
+Reads OUT/COND (finished experiments), writes OUT/README.md (sizes, device and versions, the winners'
+fitness per condition, exact two-tailed Mann-Whitney U and A12 for every pair, the winners' body genes)
+and OUT/fitness.png, OUT/body.png (each evolving condition's genes: the winners' and their course), and
+runs `mjx-biped render` of each condition's best winner (OUT/COND_best.png) where OpenGL is available.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from mjx_biped.outputs import analysis
+from mjx_biped.storage import runs
+
+
+def main(out: Path, names: list[str]) -> None:
+    conds = {}
+    for n in names:
+        d = out / n
+        cfg = runs.read_config(d)
+        winners = runs.read_winners(d)
+        conds[n] = (cfg, winners, runs.read_curves(d))
+    cfg0, _, _ = conds[names[0]]
+    s = runs.read_summary(out / names[0])
+    v = s.get("versions", {})
+    lines = ["# Body and brain co-evolution on CPU (a small-scale study)", "",
+             f"Command: `scripts/morph_study.sh {out}` (then `python scripts/evidence/morph_study.py {out} "
+             f"{' '.join(names)}`); written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.", "",
+             f"Size (CPU-small, not the paper's): {cfg0.runs} runs x {cfg0.ga.population} walkers x "
+             f"{cfg0.ga.generations} generations x {cfg0.sim.lifetime:g} s per condition, the same seed ({cfg0.seed}) and "
+             f"GA (preset `{cfg0.ga.preset}`) in each; body `{cfg0.body.morphology}`; device {v.get('device', '?')}; "
+             f"jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}. The full-size run: "
+             "`SIZE=full scripts/morph_study.sh runs/morphology` on a GPU (20 x 150 x 500 x 60 s each).", "",
+             "| condition | body genes | winners: median | min | max |", "|---|---|---|---|---|"]
+    fit = {}
+    for n, (cfg, winners, _) in conds.items():
+        f = np.array([w["fitness"] for w in winners])
+        fit[n] = f
+        genes = ", ".join(f"{g.name} [{g.lo:g}, {g.hi:g}]" for g in cfg.morph.genes) or "none"
+        genes += " (frozen at the start values)" if cfg.morph.frozen else (f", init {cfg.morph.init}" if cfg.morph.genes else "")
+        lines.append(f"| {n} | {genes} | {np.median(f):.3f} | {f.min():.3f} | {f.max():.3f} |")
+    lines += ["", "## Mann-Whitney U (exact, two-tailed) of the winners' fitness", "",
+              "| condition | against | n1, n2 | U | p | A12 |", "|---|---|---|---|---|---|"]
+    tests = []
+    for a, b in itertools.combinations(names, 2):
+        r = analysis.two_tailed(fit[a], fit[b])
+        tests.append({"condition": a, "against": b, **r})
+        lines.append(f"| {a} | {b} | {r['n1']}, {r['n2']} | {r['U']:g} | {r['p']:.4g} | {r['A12']:.3f} |")
+    lines += ["", "A12 = P(condition's winner > the other's). No correction for the three comparisons.", ""]
+    figs = {"fitness.png": _fitness_png(fit, {n: c[2] for n, c in conds.items()})}
+    for n, (cfg, winners, _) in conds.items():
+        if cfg.morph.genes and not cfg.morph.frozen:
+            lines += [f"## Winners' body genes: {n}", ""] + analysis.body_genes_table(winners, cfg.morph.names) + [""]
+            figs[f"body-{n}.png"] = analysis.body_genes_figure(
+                {n: (np.array([[w["body_genes"][g] for g in cfg.morph.names] for w in winners]),
+                     runs.read_body_curves(out / n, cfg.morph.names))}, cfg.morph.names)
+    lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figs] + [""]
+    for f, png in figs.items():
+        (out / f).write_bytes(png)
+    (out / "README.md").write_text("\n".join(lines))
+    (out / "stats.json").write_text(json.dumps({"winners": {n: f.tolist() for n, f in fit.items()}, "tests": tests},
+                                               indent=1))
+    print("\n".join(lines))
+
+
+def _fitness_png(fit: dict[str, np.ndarray], curves: dict[str, np.ndarray]) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    a.boxplot(list(fit.values()), labels=list(fit))
+    for i, f in enumerate(fit.values()):
+        a.plot(np.full(len(f), i + 1) + np.linspace(-0.1, 0.1, len(f)), f, "o", ms=3, alpha=0.6)
+    a.set_ylabel("winner fitness (m)")
+    a.grid(alpha=0.3)
+    for n, c in curves.items():
+        b.plot(np.arange(c.shape[1]), c.mean(0), label=n)
+    b.set_xlabel("generation")
+    b.set_ylabel("best fitness, mean of runs (m)")
+    b.legend()
+    b.grid(alpha=0.3)
+    fig.tight_layout()
+    return analysis._png(fig)
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]), sys.argv[2:])
