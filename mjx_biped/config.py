@@ -398,7 +398,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 _SECTIONS = {"body": BodyConfig, "controller": ControllerConfig, "sim": SimConfig, "ga": GAConfig, "es": ESConfig,
              "morph": MorphConfig}
-_GENE_KEY = re.compile(r"morph\.([^.]+)\.([^.]+)")  # morph.NAME.ATTR: a body gene's range or start
+GENE_KEY = re.compile(r"morph\.([^.]+)\.([^.]+)")  # morph.NAME.ATTR: a body gene's range or start
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -507,8 +507,8 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
     over = dict(overrides or {})
     gene_table: dict[str, dict[str, Any]] = {}  # the [morph] genes: morph.NAME.ATTR keys, file then --set
     for src in (flat, over):
-        for key in [k for k in src if _GENE_KEY.fullmatch(k)]:
-            name, attr = _GENE_KEY.fullmatch(key).groups()
+        for key in [k for k in src if GENE_KEY.fullmatch(k)]:
+            name, attr = GENE_KEY.fullmatch(key).groups()
             gene_table.setdefault(name, {})[attr] = src.pop(key)
     for key in list(flat) + list(over):
         if key.startswith("morph.") and key not in fields:

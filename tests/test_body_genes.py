@@ -209,3 +209,13 @@ def test_morph_evolution_writes_named_bodies_and_resumes_bit_identically(tmp_pat
     assert list(w["body_genes"]) == list(cfg.morph.names)
     assert w["body_dimensions"]["thigh_L"] == pytest.approx(morph.DEFAULT.thigh * w["body_genes"]["thigh"])
     assert len(w["body"]) == 2 * len(cfg.morph.names)
+
+
+def test_a_sweep_over_gene_ranges_is_one_compiled_program():
+    from mjx_biped.studies import sweep
+
+    p = sweep.plan("configs/def-morph.toml", ["morph.thigh.hi=1.2,1.5", "morph.frozen=true,false"], {"runs": 2})
+    assert p.batches == ((0, 1, 2, 3),)  # ranges, frozen: the GA's; one body map serves every point
+    assert {pt.cfg.morph.genes[-2].hi for pt in p.points} == {1.2, 1.5}  # thigh, in name order
+    two = sweep.plan("configs/def-morph.toml", ["morph.inertia=scaled,table"], {"runs": 2})
+    assert len(two.batches) == 2  # the inertia law changes the bodies: its own program

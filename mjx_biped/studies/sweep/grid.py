@@ -31,6 +31,13 @@ BATCHED_KEYS = ("seed", "runs", "condition", "checkpoint_every", "body.leg_multi
 
 
 BATCHED_PREFIXES = ("ga.", "es.")  # the optimiser (ga.strategy) and its parameters: per condition
+# Body genes: their ranges, start values, init and freezing are the GA's (one body map serves them all).
+BATCHED_MORPH = ("morph.init", "morph.frozen")
+
+
+def _batched(key: str) -> bool:
+    return (key in BATCHED_KEYS or key.startswith(BATCHED_PREFIXES) or key in BATCHED_MORPH
+            or bool(config.GENE_KEY.fullmatch(key)))
 
 
 UNBATCHED_GA = ("ga.generations",)  # evolve_group steps its members in lockstep
@@ -153,8 +160,7 @@ def point_name(values: tuple[tuple[str, Any], ...]) -> str:
 def batch_key(cfg: ExperimentConfig) -> str:
     """What must be equal for two points to share one compiled rollout (everything not batched)."""
     flat = flatten(cfg.to_dict())
-    kept = {k: v for k, v in flat.items() if k in UNBATCHED_GA or not (
-        k in BATCHED_KEYS or k.startswith(BATCHED_PREFIXES))}
+    kept = {k: v for k, v in flat.items() if k in UNBATCHED_GA or not _batched(k)}
     return json.dumps(kept, sort_keys=True)
 
 
