@@ -353,3 +353,25 @@ def test_wall_time_counts_lanes_side_by_side_once():
              {"started": "2026-12-22T04:05:00+00:00", "wall_s": 600.0, "lane": ["sq"]},  # overlaps by 5 min
              {"started": "2026-12-22T05:00:00+00:00", "wall_s": 360.0}]
     assert analysis._wall_hours(parts) == pytest.approx((900 + 360) / 3600)
+
+
+def test_the_protocols_physics_is_frozen_at_its_first_condition(tmp_path, monkeypatch):
+    """A later version of the tool with other defaults continues a protocol with the physics it began with:
+    the conditions still to start take def's stored settings, and reproduce --resume names the differences."""
+    from mjx_biped import config
+
+    exp = tmp_path / "paper"
+    (exp / "def").mkdir(parents=True)
+    first = protocol.condition_config("def", exp, "tiny")
+    (exp / "def" / "config.json").write_text(json.dumps(first.to_dict()))
+    monkeypatch.setitem(config.PRESETS["paper"], "sim.ode_erp", 0.5)  # today's default differs
+    assert config.load(protocol.CONFIG_DIR / "sq.toml").sim.ode_erp == 0.5 != first.sim.ode_erp
+    assert protocol.condition_config("sq", exp, "tiny").sim.ode_erp == first.sim.ode_erp
+    assert protocol.condition_config("sq", exp, "tiny", overrides={"sim.ode_erp": 0.3}).sim.ode_erp == 0.3
+    assert protocol.condition_config("sq-r", exp, "tiny").body.leg_gene  # a condition's own file still counts
+    changes = protocol.physics_changes(exp, "tiny")
+    assert [c.split(":")[0] for c in changes] == [n for n in protocol.CONDITIONS_IN_ORDER if n != "def"]
+    assert all("sim.ode_erp (0.8 as the protocol started; today's default 0.5)" in c for c in changes)
+    log = []
+    protocol.reproduce(exp, "tiny", resume=True, log=log.append, only=("sq-p",))  # waits for sq: no compute
+    assert any(line.startswith("frozen physics: sq: sim.ode_erp") for line in log)

@@ -41,20 +41,34 @@ def _append(out: str | None, records: list[dict]) -> None:
 def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2) -> dict:
     """One record: compile time and per-step latency of the full rollout at ``batch`` worlds."""
     cfg = backend.concrete(cfg)
-    m, idx = model.build(cfg)
-    mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic)
+    genes = None
+    if cfg.morph.genes:  # every world its own body, mapped from random genes inside the program (body_genes)
+        from ..physics import body_genes
+
+        bm = body_genes.BodyMap(cfg)
+        m, idx = bm.m0, bm.idx
+        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic)
+        axes = model.batch_model(mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in bm.fields})[1]
+        fn = rollout.make_evaluate(cfg, idx, model_axes=axes, early_exit=False, n_steps=n_steps, mj_model=m,
+                                   body_map=bm.apply)
+        lay = bm.layout
+        genes = jax.device_put(np.random.default_rng(1).uniform(lay.lo, lay.hi, (batch, lay.n_genes)).astype(np.float32),
+                               jax.devices()[0])
+    else:
+        m, idx = model.build(cfg)
+        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic)
+        fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
     d0 = backend.make_data(m)
-    fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
     lay = genotype.layout_of(cfg)
     genomes = genotype.random_genomes(np.random.default_rng(0), (batch,), lay)
     w = jax.device_put(genotype.weights(jnp.asarray(genomes), lay), jax.devices()[0])
     t0 = time.perf_counter()
-    jax.block_until_ready(fn(mx, d0, w))
+    jax.block_until_ready(fn(mx, d0, w, genes))
     first = time.perf_counter() - t0
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = jax.block_until_ready(fn(mx, d0, w))
+        out = jax.block_until_ready(fn(mx, d0, w, genes))
         times.append(time.perf_counter() - t0)
     run = float(np.median(times))
     assert int(np.asarray(out.steps).max()) == n_steps
@@ -101,6 +115,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                     "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else "warp",
                     "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
                     "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
+                    **({"body_genes": list(cfg.morph.names)} if cfg.morph.genes else {}),
                     **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.rough else {})}
         for b in batches:
             log(runtime.compiling(f"the {body} rollout for {b} worlds"))

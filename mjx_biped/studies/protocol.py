@@ -2,7 +2,9 @@
 
 Stage 1 evolves def, {sq, sq-r} and {bt, bt-r} (each group of one body topology in one batched
 rollout); stage 2 evolves the preloaded conditions sq-p and bt-p from stage 1's sq and bt winners.
-Every group resumes from its checkpoints, so the protocol can be stopped at any point.
+Every group resumes from its checkpoints, so the protocol can be stopped at any point. The physics is
+frozen at the first condition's (:func:`frozen_physics`): a condition started in a later part, by a
+later version of the tool, still runs the model the protocol began with.
 
 ``only`` restricts a call to some conditions (a *lane*), so that several processes can share one GPU,
 each evolving its own lane of the same protocol directory: e.g. ``def`` beside ``sq,sq-r,sq-p`` beside
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import json
 import sys
+import tomllib
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -45,12 +48,48 @@ SCALES = {
 }
 
 
+# The physics of a protocol in progress is its first condition's: the sections a model is built from.
+# The implementation (sim.impl, Warp's determinism) is each part's own choice, recorded in parts.jsonl.
+PHYSICS_SECTIONS = ("body.", "sim.", "controller.")
+PART_CHOICES = ("sim.impl", "sim.warp_deterministic")
+
+
+def frozen_physics(name: str, exp_dir: Path, config_dir: Path = CONFIG_DIR, own: set[str] = frozenset()) -> dict:
+    """The physics settings condition ``name`` takes from the protocol's first condition (``def``'s stored
+    config.json), where its own file and ``own`` (this call's overrides) do not set them: so that a change
+    of the tool's defaults between parts cannot change the physics of the conditions still to start.
+    Empty before the first condition has started, and for the first condition itself."""
+    first = exp_dir / CONDITIONS_IN_ORDER[0]
+    if name == CONDITIONS_IN_ORDER[0] or not (first / runs_store.CONFIG).is_file():
+        return {}
+    stored = config.flatten(runs_store.read_config(first).to_dict())
+    with open(config_dir / f"{name}.toml", "rb") as f:
+        mine = set(config.flatten(tomllib.load(f))) | set(own)
+    return {k: v for k, v in stored.items() if k.startswith(PHYSICS_SECTIONS) and k not in mine
+            and k not in PART_CHOICES}
+
+
 def condition_config(name: str, exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR,
                      overrides: dict | None = None) -> ExperimentConfig:
     over = {**SCALES[scale], **(overrides or {})}
     if name in PRELOAD_SOURCE:
         over["preload"] = str(exp_dir / PRELOAD_SOURCE[name])
+    over = {**frozen_physics(name, Path(exp_dir), config_dir, set(over)), **over}
     return config.load(config_dir / f"{name}.toml", over)
+
+
+def physics_changes(exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR, overrides: dict | None = None) -> list[str]:
+    """The settings in which the protocol's frozen physics differs from what today's defaults would give
+    the conditions still to start (``reproduce --resume`` says them): ``condition: key (stored, today)``."""
+    out = []
+    for n in CONDITIONS_IN_ORDER:
+        if runs_store.has_checkpoint(Path(exp_dir) / n) or (Path(exp_dir) / n / runs_store.SUMMARY).is_file():
+            continue  # started conditions resume with their own stored config
+        today = config.flatten(config.load(config_dir / f"{n}.toml", {**SCALES[scale], **(overrides or {})}).to_dict())
+        for k, v in frozen_physics(n, Path(exp_dir), config_dir, set(overrides or {}) | set(SCALES[scale])).items():
+            if today.get(k) != v:
+                out.append(f"{n}: {k} ({v!r} as the protocol started; today's default {today.get(k)!r})")
+    return out
 
 
 def validate(exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR, overrides: dict | None = None) -> None:
@@ -114,6 +153,8 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
         raise FileExistsError(f"--out {exp}: not empty; use --resume to continue it")
     only = check_only(only)
     validate(exp, scale, config_dir, overrides)
+    for line in physics_changes(exp, scale, config_dir, overrides):
+        log(f"frozen physics: {line}")
     exp.mkdir(parents=True, exist_ok=True)
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
