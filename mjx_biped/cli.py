@@ -173,7 +173,9 @@ def _parser() -> argparse.ArgumentParser:
     xb.add_argument("run_dir", help="a finished run directory, e.g. runs/def-morph/run_000")
     xb.add_argument("--out", help="MJCF file to write (default RUN_DIR/body.xml)")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
-    v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000")
+    v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000; or a finished condition "
+                   "directory: its best winners' bodies side by side (bodies.png)")
+    v.add_argument("--top", type=_bounded(int, 1, 50), default=4, help="a condition's winners shown side by side (default 4)")
     v.add_argument("--seconds", type=LIFETIME, default=5.0, help="time span of the filmstrip (default 5 s)")
     v.add_argument("--frames", type=_bounded(int, 1, 1000), default=8, help="snapshots in the filmstrip (default 8)")
     v.add_argument("--no-video", action="store_true", help="skip the mp4")
@@ -386,6 +388,19 @@ def _analyze(args) -> int:
 
 def _render(args) -> int:
     run_dir = Path(args.run_dir)
+    if runs.is_experiment(run_dir) and not runs.is_finished_run(run_dir):  # a condition: its winners side by side
+        runs.read_winners(run_dir)  # finished, readable: refused before compute otherwise
+        _out_dir(args.out or run_dir)
+        from . import runtime
+
+        runtime.configure(rendering=True)
+        from .outputs import render
+
+        try:
+            render.bodies(run_dir, top=args.top, at=args.seconds, out_dir=args.out)
+        except render.RenderError as e:
+            return _error(e)
+        return 0
     if not runs.is_finished_run(run_dir):
         return _error(f"render: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
     runs.read_run(run_dir)  # a damaged winner or config is refused before compute

@@ -7,6 +7,7 @@ import json
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
@@ -209,6 +210,29 @@ def test_morph_evolution_writes_named_bodies_and_resumes_bit_identically(tmp_pat
     assert list(w["body_genes"]) == list(cfg.morph.names)
     assert w["body_dimensions"]["thigh_L"] == pytest.approx(morph.DEFAULT.thigh * w["body_genes"]["thigh"])
     assert len(w["body"]) == 2 * len(cfg.morph.names)
+    # export-body: the winner's body as MJCF, which compiles (model.finish) to the body the map gives it
+    from mjx_biped import cli
+
+    run = tmp_path / "full" / "run_000"
+    assert cli.main(["export-body", str(run)]) == 0
+    m = model.finish(mujoco.MjModel.from_xml_path(str(run / "body.xml")), cfg)[0]
+    ref = body_genes.build(cfg, w["body_genes"])[0]
+    assert np.allclose(m.body_mass, ref.body_mass) and np.allclose(m.geom_size, ref.geom_size)
+    assert not np.allclose(m.geom_size, body_genes.build(cfg)[0].geom_size)  # not the table body
+    if _gl_available():  # render DIR: the best winners' bodies side by side
+        assert cli.main(["render", str(tmp_path / "full"), "--top", "2", "--seconds", "0.1"]) == 0
+        import imageio.v3 as iio
+
+        assert iio.imread(tmp_path / "full" / "bodies.png").shape == (2 * 352, 2 * 360, 3)
+
+
+def _gl_available() -> bool:
+    try:
+        r = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 32, 32)
+        r.close()
+        return True
+    except Exception:  # no GL back-end on this machine
+        return False
 
 
 def test_a_sweep_over_gene_ranges_is_one_compiled_program():

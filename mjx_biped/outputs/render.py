@@ -107,6 +107,42 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
     return Rendered(film, vid, full.fitness, stored)
 
 
+def bodies(exp_dir: str | Path, top: int = 4, at: float = 1.0, width: int = 360, height: int = 352,
+           out_dir: str | Path | None = None, log=print) -> Path:
+    """bodies.png: the ``top`` best winners of a finished condition side by side (best first), each on its own
+    body (its ``[morph]`` genes or leg gene): its start pose above, and ``at`` seconds into its native replay
+    below. The columns' runs and bodies are logged."""
+    exp = Path(exp_dir)
+    winners = sorted(runs.read_winners(exp), key=lambda w: -w["fitness"])[:top]
+    cfg = runs.read_config(exp)
+    n_steps = max(1, min(int(round(at / cfg.sim.timestep)), cfg.n_steps))
+    cols = []
+    for w in winners:
+        m, idx = body_genes.stored_model(cfg, w["body"], run=int(w.get("run", 0)))
+        renderer = _renderer(m, height, width)
+        frames = {}
+
+        def grab(mm, dd, t, frames=frames, renderer=renderer):
+            if t in (0, n_steps - 1):
+                renderer.update_scene(dd, camera="side")
+                frames[t] = renderer.render().copy()
+
+        native.replay(m, idx, cfg, np.asarray(w["genome"], np.float32), n_steps=n_steps, stop_on_done=False,
+                      frame_callback=grab)
+        renderer.close()
+        cols.append(np.concatenate([frames[0], frames[n_steps - 1]], axis=0))
+        genes = w.get("body_genes")
+        log(f"column {len(cols)}: run {w.get('run')} (fitness {w['fitness']:.3f})"
+            + (f": {', '.join(f'{k} {v:.2f}' for k, v in genes.items())}" if genes else ""))
+    import imageio.v3 as iio
+
+    path = Path(out_dir or exp) / "bodies.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    store.atomic_write(path, iio.imwrite("<bytes>", np.concatenate(cols, axis=1), extension=".png"))
+    log(f"wrote {path} (top: start poses; bottom: {n_steps * cfg.sim.timestep:g} s in)")
+    return path
+
+
 def _write_video(path: Path, frames: np.ndarray, fps: int) -> None:
     """An H.264 mp4 of ``frames`` at ``path``, whole or not at all.
 
