@@ -257,13 +257,18 @@ def test_start_pose_is_the_originals_body_by_body(body, legs, welds):
         assert err[[names.index("shank_L"), names.index("shank_R")]].min() > 0.013
 
 
+# The genomes each trace's reference walker comes from (scripts/evidence/fidelity_trace_data.sh): def's is sq's
+# walker 38 on the default body, bt's its own walker 0.
+TRACE_GENOMES = {"sq": "sq.npz", "def": "sq.npz", "bt": "bt.npz"}
+
+
 def _first_step(over, where="air", body="sq"):
     """Angular velocity (bodies, 3) and position (bodies, 3) of every body after the first step of walker 38,
     on the ground or started 1 m up, and the original's."""
     t = np.load(DATA / f"trace_{body}.npz")
     cfg = _cfg(body, **{**over, "sim.lifetime": 0.01})
     m, idx = model.build(cfg)
-    g = np.load(DATA / "sq.npz")["genomes"][int(t["genome_index"])].astype(np.float64)
+    g = np.load(DATA / TRACE_GENOMES[body])["genomes"][int(t["genome_index"])].astype(np.float64)
     g = np.where(np.arange(g.size) % 19 == 18, np.where(g <= 0, 0.01, g), g).astype(np.float32)
     ids, out = _body_ids(m, t["bodies"]), []
 
@@ -303,6 +308,22 @@ def test_first_step_is_the_originals_body_by_body(body, where):
     if where == "ground" and body == "sq":
         _, x, _, _ = _first_step({**FAITHFUL, "body.joint_compliance": "ode"}, where)
         assert np.abs(x - x_ref)[names.index("foot_R"), 2] > 1e-3
+
+
+def test_bt_first_step_is_the_originals_body_by_body():
+    """bt's own reference walker (walker 0 of bt.npz, not sq's) on the ground: its first step matches the original's
+    every body to 2e-3 rad/s (4e-5 seen) and 0.5 mm (6 um seen) with the faithful set; the hip blocks pitch at
+    0.7 rad/s on their soft welds (rigid welds miss them by as much), and the table's clean legs start the
+    shanks 14 mm off."""
+    names = list(np.load(DATA / "trace_bt.npz")["bodies"])
+    w, x, w_ref, x_ref = _first_step(FAITHFUL, "ground", "bt")
+    assert np.abs(w[:, 1] - w_ref[:, 1]).max() < 2e-3, dict(zip(names, (w[:, 1] - w_ref[:, 1]).round(4)))
+    assert np.abs(x - x_ref).max() < 5e-4
+    assert abs(w_ref[names.index("hipblock_L"), 1]) > 0.6 and abs(w_ref[names.index("shank_L"), 1]) > 0.3
+    w, _, _, _ = _first_step({**FAITHFUL, "body.welds": "rigid"}, "ground", "bt")
+    assert abs(w[names.index("hipblock_L"), 1] - w_ref[names.index("hipblock_L"), 1]) > 0.5
+    _, x, _, _ = _first_step({**FAITHFUL, "body.leg_geometry": "clean"}, "ground", "bt")
+    assert np.abs(x - x_ref).max() > 1e-2
 
 
 def test_soft_welds_are_the_hip_blocks_weld_triangle():
