@@ -36,6 +36,8 @@ skip = {"elapsed", "wall_s", "versions", "device", "started", "date"}
 def clean(o):
     if isinstance(o, dict): return {k: clean(v) for k, v in o.items() if k not in skip}
     if isinstance(o, list): return [clean(v) for v in o]
+    # a path into the side's own output (sq-p's preload source) names the same experiment on both sides
+    if isinstance(o, str): return o.replace(str(b), str(a))
     return o
 added = {}
 def prune(new, old, at=""):
@@ -60,8 +62,8 @@ for fa in sorted(p for p in a.rglob("*") if p.is_file() and p.name != ".lock"):
         za, zb = np.load(fa), np.load(fb)
         keys = [k for k in za.files if k not in ("elapsed", "checksum")]
         cfg = lambda z: json.loads(str(z["config"]))
-        same = all(k in zb.files and (prune(cfg(zb), cfg(za)) == cfg(za) if k == "config" else np.array_equal(za[k], zb[k]))
-                   for k in keys)
+        same = all(k in zb.files and (clean(prune(cfg(zb), cfg(za))) == clean(cfg(za)) if k == "config"
+                                      else np.array_equal(za[k], zb[k])) for k in keys)
     else:
         same = fa.read_bytes() == fb.read_bytes()
     if not same:
