@@ -55,7 +55,8 @@ def main(out: Path, names: list[str]) -> None:
         r = analysis.two_tailed(fit[a], fit[b])
         tests.append({"condition": a, "against": b, **r})
         lines.append(f"| {a} | {b} | {r['n1']}, {r['n2']} | {r['U']:g} | {r['p']:.4g} | {r['A12']:.3f} |")
-    lines += ["", "A12 = P(condition's winner > the other's). No correction for the three comparisons.", ""]
+    lines += ["", "A12 = P(condition's winner > the other's). No correction for the comparisons. At this budget a "
+              "difference between the conditions would have to be large to show; none is claimed here.", ""]
     figs = {"fitness.png": _fitness_png(fit, {n: c[2] for n, c in conds.items()})}
     for n, (cfg, winners, _) in conds.items():
         if cfg.morph.genes and not cfg.morph.frozen:
@@ -64,6 +65,15 @@ def main(out: Path, names: list[str]) -> None:
                 {n: (np.array([[w["body_genes"][g] for g in cfg.morph.names] for w in winners]),
                      runs.read_body_curves(out / n, cfg.morph.names))}, cfg.morph.names)
     lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figs] + [""]
+    from mjx_biped.outputs import render
+
+    for n in names:  # each condition's four best winners side by side, on their own bodies (mjx-biped render DIR)
+        try:
+            render.bodies(out / n, top=4, at=1.0, log=lambda s: None)
+            lines += [f"`{n}`: its four best winners, best first (`mjx-biped render {out / n} --top 4 --seconds 1`; "
+                      "top: start pose, bottom: 1 s in)", "", f"![{n}/bodies.png]({n}/bodies.png)", ""]
+        except render.RenderError as e:  # no OpenGL here: the figures above stand
+            print(f"no bodies.png for {n}: {e}")
     for f, png in figs.items():
         (out / f).write_bytes(png)
     (out / "README.md").write_text("\n".join(lines))
@@ -79,7 +89,8 @@ def _fitness_png(fit: dict[str, np.ndarray], curves: dict[str, np.ndarray]) -> b
     import matplotlib.pyplot as plt
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
-    a.boxplot(list(fit.values()), labels=list(fit))
+    a.boxplot(list(fit.values()))
+    a.set_xticks(range(1, len(fit) + 1), list(fit))
     for i, f in enumerate(fit.values()):
         a.plot(np.full(len(f), i + 1) + np.linspace(-0.1, 0.1, len(f)), f, "o", ms=3, alpha=0.6)
     a.set_ylabel("winner fitness (m)")
