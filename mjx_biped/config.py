@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from .genotype import LEG_MAX, LEG_MIN
+from .genotype import INERTIA_LAWS, LEG_MAX, LEG_MIN
 
 
 class ConfigError(ValueError):
@@ -85,7 +85,7 @@ SCALE_MAX = 10.0  # a body parameter's scale factor lies in (0, SCALE_MAX]
 @dataclass(frozen=True)
 class Gene:
     """One body gene of the ``[morph]`` table: the scale factor of a body parameter (1 = the table's
-    value; physics.morphology.gene_keys names them), its range and its start value."""
+    value; genotype.gene_keys names them), its range and its start value."""
 
     name: str
     lo: float
@@ -104,7 +104,7 @@ class MorphConfig:
     symmetric: bool = _f(True, doc="a sided gene (thigh, foot_mass, ...) sets both sides; false: one gene per side")
     # How inertia tensors follow sizes and masses: "scaled" (each axis as a uniform box's would) or
     # "table" (the tensors never change, as the paper's leg gene: A5).
-    inertia: str = _f("scaled", choices=("scaled", "table"))
+    inertia: str = _f("scaled", choices=INERTIA_LAWS)
     init: str = _f("start", choices=("start", "uniform"),
                    doc="generation 0's body genes: every individual at the start values, or uniform in the ranges")
     frozen: bool = _f(False, doc="keep every body gene at its start value: the body-frozen control")
@@ -123,13 +123,13 @@ class MorphConfig:
 def _genes(table: Mapping[str, Mapping[str, Any]], body: str, symmetric: bool) -> tuple[Gene, ...]:
     """The validated genes of a ``[morph]`` table's sub-tables (name -> {lo, hi, start}), in name order;
     with ``symmetric`` off a sided gene becomes one per side."""
-    from .physics import morphology
+    from . import genotype
 
     genes: dict[str, Gene] = {}
     for name, attrs in table.items():
         key = f"morph.{name}"
         try:
-            morphology.gene_keys(name, body)
+            genotype.gene_keys(name, body)
         except ValueError as e:
             raise ConfigError(f"{key}: {e}") from None
         for a in attrs:
@@ -153,13 +153,13 @@ def _genes(table: Mapping[str, Mapping[str, Any]], body: str, symmetric: bool) -
             raise ConfigError(f"{key}: range [{lo}, {hi}] is empty or inverted (lo < hi)")
         if not lo <= start <= hi:
             raise ConfigError(f"{key}.start: {start!r} is out of range [{lo}, {hi}]")
-        sided = name == "leg" or name in morphology.SIDED
+        sided = name == "leg" or name in genotype.SIDED
         names = [f"{name}_L", f"{name}_R"] if sided and not symmetric else [name]
         for n in names:
             genes[n] = Gene(n, lo, hi, start)
     owner: dict[str, str] = {}
     for n in sorted(genes):
-        for k in morphology.gene_keys(n, body):
+        for k in genotype.gene_keys(n, body):
             if k in owner:
                 raise ConfigError(f"morph.{n}: scales {k}, as morph.{owner[k]} does (one gene per body parameter)")
             owner[k] = n

@@ -146,6 +146,37 @@ class BodyLayout:
         return {n: float(v) for n, v in zip(self.names, np.asarray(body)[0::2])}
 
 
+# A body parameter is a scale factor (1 = the table's value) of one dimension or mass. The sided ones
+# exist per side (key + "_L" / "_R"); a gene of that name sets both sides (morph.symmetric) or, named
+# with its side, one.
+SIDED = ("thigh", "shank", "foot", "thigh_width", "shank_width", "foot_width",
+         "hip_mass", "thigh_mass", "shank_mass", "foot_mass")
+UNSIDED = {"torso_mass": ("def", "sq", "bt"), "hip_width": ("def", "sq", "bt"),
+           "sphere_radius": ("sq",), "base_size": ("sq",), "base_mass": ("sq",), "counterweight": ("bt",)}
+# The paper's leg gene: thigh and shank of a side together.
+LEG = ("thigh", "shank")
+# How inertia tensors follow the body genes (physics.morphology.segment_inertia): scaled with sizes and
+# masses, or as the table's (the paper's leg gene: they never change, A5).
+INERTIA_LAWS = ("scaled", "table")
+
+
+def gene_keys(gene: str, body: str) -> tuple[str, ...]:
+    """The parameter keys (Morphology.scale) that body gene ``gene`` scales on body ``body``; raises
+    ValueError for a gene this body does not have."""
+    if gene in UNSIDED:
+        if body not in UNSIDED[gene]:
+            raise ValueError(f"{gene!r} is a gene of body {' or '.join(UNSIDED[gene])} only, not {body!r}")
+        return (gene,)
+    base, sides = gene, ("L", "R")
+    if gene[-2:] in ("_L", "_R"):
+        base, sides = gene[:-2], (gene[-1],)
+    parts = LEG if base == "leg" else (base,) if base in SIDED else None
+    if parts is None:
+        names = ", ".join(("leg",) + SIDED + tuple(g for g, b in UNSIDED.items() if body in b))
+        raise ValueError(f"{gene!r} is not a body gene of {body!r} ({names}; sided ones also with _L or _R)")
+    return tuple(f"{p}_{s}" for p in parts for s in sides)
+
+
 def body_layout_of(cfg) -> BodyLayout:
     """The body genotype layout of an :class:`~mjx_biped.config.ExperimentConfig`: its ``[morph]``
     genes, or the paper's leg genotype."""

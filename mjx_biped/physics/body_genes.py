@@ -1,7 +1,7 @@
 """Body genes -> model fields: every world its own body, in one compiled program.
 
 A ``[morph]`` table (config.MorphConfig) makes body dimensions and masses genes: scale factors of the
-body table's values (physics.morphology.gene_keys). One body is a Morphology
+body table's values (genotype.gene_keys). One body is a Morphology
 (:func:`morphology_of`), whose MJCF (:func:`mjcf`) is what ``mjx-biped export-body`` writes and what
 the tests compile on their own. In the rollout the same bodies come from :class:`BodyMap`, a pure JAX
 function of the genes evaluated inside the jitted generation:
@@ -47,7 +47,7 @@ FLOOR_TOL = 1e-6
 def scale_of(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, float]:
     """Body parameter key -> scale factor for gene values by name."""
     body = cfg.body.morphology
-    return {k: float(v) for name, v in genes.items() for k in morph.gene_keys(name, body)}
+    return {k: float(v) for name, v in genes.items() for k in genotype.gene_keys(name, body)}
 
 
 def morphology_of(cfg: ExperimentConfig, genes: dict[str, float] | None = None) -> morph.Morphology:

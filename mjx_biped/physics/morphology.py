@@ -83,7 +83,7 @@ class Morphology:
     code_legs: str = ""
     # Body genes ([morph]; physics.body_genes): scale factors of the table's dimensions and masses by
     # parameter key (PARAMETERS, "_L"/"_R" per side), 1 where absent; how inertia follows them
-    # (INERTIA_LAWS); and the start height's shift that keeps the stance sole where the table body's is.
+    # (genotype.INERTIA_LAWS); and the start height's shift that keeps the stance sole where the table body's is.
     scale: tuple[tuple[str, float], ...] = ()
     inertia_law: str = "box"
     height_shift: float = 0.0
@@ -324,38 +324,9 @@ def get(name: str, leg_multiplier: float = 1.0, incremental: bool = False, start
     return m
 
 
-# --- Body genes ([morph]; physics.body_genes maps them to model fields) ---------------------------------
-# A body parameter is a scale factor (1 = the table's value) of one dimension or mass. The sided ones
-# exist per side (key + "_L" / "_R"); a gene of that name sets both sides (morph.symmetric) or, named
-# with its side, one.
-SIDED = ("thigh", "shank", "foot", "thigh_width", "shank_width", "foot_width",
-         "hip_mass", "thigh_mass", "shank_mass", "foot_mass")
-UNSIDED = {"torso_mass": ("def", "sq", "bt"), "hip_width": ("def", "sq", "bt"),
-           "sphere_radius": ("sq",), "base_size": ("sq",), "base_mass": ("sq",), "counterweight": ("bt",)}
-# The paper's leg gene: thigh and shank of a side together.
-LEG = ("thigh", "shank")
-INERTIA_LAWS = ("scaled", "table")
-
-
-def gene_keys(gene: str, body: str) -> tuple[str, ...]:
-    """The parameter keys (Morphology.scale) that body gene ``gene`` scales on body ``body``; raises
-    ValueError for a gene this body does not have."""
-    if gene in UNSIDED:
-        if body not in UNSIDED[gene]:
-            raise ValueError(f"{gene!r} is a gene of body {' or '.join(UNSIDED[gene])} only, not {body!r}")
-        return (gene,)
-    base, sides = gene, ("L", "R")
-    if gene[-2:] in ("_L", "_R"):
-        base, sides = gene[:-2], (gene[-1],)
-    parts = LEG if base == "leg" else (base,) if base in SIDED else None
-    if parts is None:
-        names = ", ".join(("leg",) + SIDED + tuple(g for g, b in UNSIDED.items() if body in b))
-        raise ValueError(f"{gene!r} is not a body gene of {body!r} ({names}; sided ones also with _L or _R)")
-    return tuple(f"{p}_{s}" for p in parts for s in sides)
-
-
+# --- Body genes ([morph]; genotype.gene_keys names them, physics.body_genes maps them to model fields) ----
 def with_genes(m: Morphology, scale: dict[str, float], inertia_law: str = "scaled") -> Morphology:
-    """``m`` with its parameters scaled by ``scale`` (key -> factor, keys of :func:`gene_keys`).
+    """``m`` with its parameters scaled by ``scale`` (key -> factor, keys of :func:`~mjx_biped.genotype.gene_keys`).
 
     The start height keeps the stance sole where the table body's is: flush starts follow from the
     geometry; the code's literal heights (and bt's) shift by the change of the stance leg's depth. The sq
