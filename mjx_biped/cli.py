@@ -516,6 +516,8 @@ def _evolve(args) -> int:
 
 def _resume(args) -> int:
     out = _out_dir(args.dir, "resume")
+    if (out / runs.CONFIG).is_dir():
+        raise ConfigError(f"resume: {out / runs.CONFIG} is a directory (an experiment's {runs.CONFIG} is a file)")
     if not runs.is_experiment(out):
         raise ConfigError(f"resume: {out} holds no {runs.CONFIG} (not an experiment directory; a protocol or "
                           "sweep continues with its own command and --resume)")

@@ -606,6 +606,9 @@ LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "bo
 
 
 def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:
-    """Rebuild a config saved with :meth:`ExperimentConfig.to_dict` (validated again)."""
+    """Rebuild a config saved with :meth:`ExperimentConfig.to_dict` (validated again); ConfigError for
+    anything but a JSON object of config tables."""
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"not a config: a JSON object of config tables is expected, got {type(d).__name__}")
     flat = flatten(d)
     return resolve({**{k: v for k, v in LEGACY.items() if k not in flat}, **flat})

@@ -226,3 +226,18 @@ def test_finished_is_true_only_over_intact_results(finished, tmp_path):
         (d / name).unlink()
     with pytest.raises(runs.RunsError, match="run_000/population.npz \\(holds 9 individuals"):
         runs.finished(d, 3)
+
+
+@pytest.mark.parametrize("content, said", [(b"[1, 2, 3]", "a JSON object of config tables is expected, got list"),
+                                           (b'"def"', "got str"), (bytes(range(128, 256)), "not UTF-8 text"),
+                                           (b"", "Expecting value"), (None, "is a directory")])
+def test_a_config_json_in_any_shape_is_refused_in_one_line(stopped, tmp_path, capsys, content, said):
+    d = _copy(stopped, tmp_path)
+    (d / runs.CONFIG).unlink()
+    if content is None:
+        (d / runs.CONFIG).mkdir()
+    else:
+        (d / runs.CONFIG).write_bytes(content)
+    assert cli.main(["resume", str(d)]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert str(d / runs.CONFIG) in line and said in line, line

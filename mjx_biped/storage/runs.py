@@ -79,10 +79,13 @@ def finished_runs(path: str | Path) -> list[Path]:
 def read_config(exp_dir: str | Path) -> ExperimentConfig:
     """The resolved config an experiment was run with (its config.json)."""
     p = Path(exp_dir) / CONFIG
+    if p.is_dir():
+        raise RunsError(f"{p}: is a directory (the experiment's config.json is a file)")
     try:
         return from_dict(json.loads(p.read_text()))
-    except (OSError, json.JSONDecodeError, ConfigError) as e:
-        raise RunsError(f"{p}: missing or unreadable ({e})") from e
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, ConfigError) as e:
+        why = "not UTF-8 text" if isinstance(e, UnicodeDecodeError) else e
+        raise RunsError(f"{p}: missing or unreadable ({why})") from e
 
 
 def read_run(d: str | Path) -> tuple[ExperimentConfig, dict]:
