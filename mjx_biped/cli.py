@@ -325,6 +325,14 @@ def _reproduce(args) -> int:
 
     overrides = dict(parse_override(s) for s in args.overrides)
     out = _out_dir(args.out)
+    if runs.is_experiment(out):
+        raise ConfigError(f"--out {out}: an experiment directory (its {runs.CONFIG} at the top), not a protocol; "
+                          f"continue it with mjx-biped resume {out}, or give reproduce a new --out")
+    from .studies.sweep.grid import SWEEP
+
+    if (out / SWEEP).is_file():
+        raise ConfigError(f"--out {out}: a sweep directory ({SWEEP}), not a protocol; continue it with "
+                          f"mjx-biped sweep CONFIG --out {out} --resume, or give reproduce a new --out")
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
     protocol.validate(out, args.scale, overrides=overrides)

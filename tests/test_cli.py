@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from mjx_biped.evolution import checkpoint
@@ -292,3 +294,18 @@ def test_sigterm_stops_as_ctrl_c_does(tmp_path):
         p.kill()
     assert p.returncode == cli.EXIT_TERMINATED == 143, err
     assert f"mjx-biped: stopped (SIGTERM); continue with mjx-biped resume {out}" in err and "Traceback" not in err
+
+
+def test_reproduce_refuses_an_experiment_or_a_sweep_directory_naming_both_kinds(tmp_path, capsys):
+    exp, swp = tmp_path / "exp", tmp_path / "swp"
+    exp.mkdir()
+    (exp / "config.json").write_text(json.dumps(config.resolve().to_dict()))
+    swp.mkdir()
+    (swp / "sweep.json").write_text("{}")
+    assert cli.main(["reproduce", "--out", str(exp), "--resume", "--scale", "tiny"]) == 2
+    err = capsys.readouterr().err
+    assert "an experiment directory" in err and "not a protocol" in err and f"mjx-biped resume {exp}" in err
+    assert cli.main(["reproduce", "--out", str(swp), "--resume", "--scale", "tiny"]) == 2
+    err = capsys.readouterr().err
+    assert "a sweep directory (sweep.json), not a protocol" in err and "--resume" in err
+    assert sorted(p.name for p in exp.iterdir()) == ["config.json"]  # nothing started inside it
