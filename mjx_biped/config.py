@@ -9,6 +9,7 @@ difference at a time can be ablated (docs/deviations.md lists them, A1-A30).
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import re
@@ -515,7 +516,8 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
             own = ", ".join(k[6:] for k in fields if k.startswith("morph."))
             raise ConfigError(f"{key}: unknown config key (morph takes {own}, and body genes as morph.NAME.lo / .hi / .start)")
         if key not in fields:
-            close = [k for k in fields if k.split(".")[-1] == key.split(".")[-1]]
+            close = [k for k in fields if k.split(".")[-1] == key.split(".")[-1]] or difflib.get_close_matches(
+                key, list(fields), n=1, cutoff=0.75)
             hint = f" (did you mean {close[0]}?)" if close else ""
             raise ConfigError(f"{key}: unknown config key{hint}")
     preset = over.get("ga.preset", flat.get("ga.preset", "paper"))

@@ -309,3 +309,12 @@ def test_reproduce_refuses_an_experiment_or_a_sweep_directory_naming_both_kinds(
     err = capsys.readouterr().err
     assert "a sweep directory (sweep.json), not a protocol" in err and "--resume" in err
     assert sorted(p.name for p in exp.iterdir()) == ["config.json"]  # nothing started inside it
+
+
+@pytest.mark.parametrize("key, hint", [("ga.populaton", "ga.population"), ("sim.lifetme", "sim.lifetime"),
+                                       ("population", "ga.population"), ("ga.zzz", None)])
+def test_a_misspelt_key_gets_the_nearest_field(key, hint):
+    with pytest.raises(config.ConfigError) as e:
+        config.resolve(overrides={key: 1})
+    assert str(e.value).startswith(f"{key}: unknown config key")
+    assert (f"(did you mean {hint}?)" in str(e.value)) if hint else "did you mean" not in str(e.value)
