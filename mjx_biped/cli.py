@@ -61,6 +61,8 @@ def _bounded(kind: type, lo: float, hi: float = math.inf, lo_open: bool = False,
             v = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        if isinstance(v, float) and math.isnan(v):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number")
         if not (v > lo if lo_open else v >= lo) or not v <= hi:
             top = "inf" if hi == math.inf else f"{hi:g}"
             raise argparse.ArgumentTypeError(f"{v:g} is out of range {'(' if lo_open else '['}{lo:g}, {top}]{unit}")

@@ -436,6 +436,8 @@ def _check(key: str, f: dataclasses.Field, value: Any) -> Any:
     else:
         ok = isinstance(value, str)
     if not ok:
+        if kind is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+            raise ConfigError(f"{key}: {value!r} is not a finite number (expected a finite float)")
         raise ConfigError(f"{key}: expected {kind.__name__}, got {value!r}")
     if meta.get("choices") and value not in meta["choices"]:
         raise ConfigError(f"{key}: {value!r} is not one of {', '.join(meta['choices'])}")

@@ -57,7 +57,7 @@ def test_missing_and_corrupt_files(no_compute, tmp_path, capsys):
     (["evolve", "C", "--runs", "0"], "argument --runs: 0 is out of range [1, 100000]"),
     (["evolve", "C", "--seed", "-4"], "argument --seed: -4 is out of range [0, 2147483647]"),
     (["evolve", "C", "--max-minutes", "0"], "argument --max-minutes: 0 is out of range (0, inf]"),
-    (["evolve", "C", "--max-minutes", "nan"], "argument --max-minutes: nan is out of range"),
+    (["evolve", "C", "--max-minutes", "nan"], "argument --max-minutes: 'nan' is not a number"),
     (["resume", "D", "--stall-minutes", "-1"], "argument --stall-minutes: -1 is out of range [0, inf]"),
     (["reproduce", "--scale", "huge"], "argument --scale: 'huge' is not one of paper, smoke, tiny"),
     (["reproduce", "--max-minutes", "-5"], "argument --max-minutes: -5 is out of range (0, inf]"),
@@ -65,7 +65,7 @@ def test_missing_and_corrupt_files(no_compute, tmp_path, capsys):
     (["render", "R", "--seconds", "0"], "argument --seconds: 0.0 is out of range (0.0, 600.0]"),
     (["render", "R", "--frames", "0"], "argument --frames: 0 is out of range [1, 1000]"),
     (["bench-physics", "E", "--top", "0"], "argument --top: 0 is out of range [1, inf]"),
-    (["bench-physics", "E", "--lifetime", "inf"], "argument --lifetime: expected float"),
+    (["bench-physics", "E", "--lifetime", "inf"], "argument --lifetime: inf is not a finite number"),
     (["evaluate", "R", "--trials", "1"], "argument --trials: 1 is out of range [2, 1e+06]"),
     (["evaluate", "R", "--noise", "4"], "argument --noise: 4 is out of range [0, 3.2] rad"),
     (["evaluate", "R", "--seed", "-1"], "argument --seed: -1 is out of range"),
@@ -309,6 +309,12 @@ def test_reproduce_refuses_an_experiment_or_a_sweep_directory_naming_both_kinds(
     err = capsys.readouterr().err
     assert "a sweep directory (sweep.json), not a protocol" in err and "--resume" in err
     assert sorted(p.name for p in exp.iterdir()) == ["config.json"]  # nothing started inside it
+
+
+def test_a_non_finite_number_is_named_as_such():
+    for v in (float("nan"), float("inf"), float("-inf")):
+        with pytest.raises(config.ConfigError, match=f"sim.lifetime: {v} is not a finite number"):
+            config.resolve(overrides={"sim.lifetime": v})
 
 
 @pytest.mark.parametrize("key, hint", [("ga.populaton", "ga.population"), ("sim.lifetme", "sim.lifetime"),
