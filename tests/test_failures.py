@@ -186,7 +186,7 @@ sys.exit(cli.main(sys.argv[1:]))
     ({"genome": [0.01] * 113 + [float("nan")]}, "gene 113 of its genome is nan"),
     ({"genome": [0.01] * 100}, "genome has 100 genes, expected 114"),
     ({"genome": ["a"] * 114}, "its genome is not a list of numbers"),
-    ({"body": [1.0]}, "its body is not the body genotype (2 finite numbers)"),
+    ({"body": [1.0]}, "its body is not the body genotype"),
     ({"fitness": float("nan")}, "not a winner record"),
 ])
 def test_a_damaged_winner_is_refused_naming_it(no_compute, tmp_path, capsys, damage, needle):

@@ -140,8 +140,9 @@ class Evaluator:
         if self.batched:
             mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields
                                   if f != "hfield_data"})  # the terrains are placed once (_terrains)
-        self.shard.compile_together(self.fn, mx, self.data0, weights, genes, offset)
-        out = self.shard.gather(self.fn(mx, self.data0, weights, genes, offset))
+        args = (mx, self.data0, weights) + (() if self.body_map is None else (genes, offset))
+        self.shard.compile_together(self.fn, *args)
+        out = self.shard.gather(self.fn(*args))
         out = jax.tree.map(lambda x: np.asarray(x)[:n], out)  # host arrays: the GA state lives on one device
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
         return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
