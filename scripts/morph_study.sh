@@ -6,7 +6,9 @@
 #
 #   scripts/morph_study.sh [OUT] [--set KEY=VALUE ...]
 #     OUT  default results/cpu/morphology; the size below is CPU-small (SIZE=full: the paper's 20 x 150 x 500 x 60 s,
-#          a GPU run: scripts/morph_study.sh runs/morphology SIZE=full)
+#          a GPU run: SIZE=full scripts/morph_study.sh runs/morphology)
+#   MJX_BIPED (default .venv/bin/mjx-biped) and PYTHON (default .venv/bin/python) may be set, e.g. on the GPU
+#   machine MJX_BIPED="python3 -m mjx_biped.cli" PYTHON=python3.
 # Bodies start uniform in their ranges (morph.init = uniform) where they evolve; the frozen control starts, and stays,
 # at the table body.
 set -euo pipefail
@@ -25,4 +27,4 @@ run() {  # run NAME CONFIG [SET...]
 run morph configs/def-morph.toml --set morph.init=uniform "$@"
 run leg configs/def-leg.toml --set morph.init=uniform "$@"
 run frozen configs/def-morph.toml --set morph.frozen=true "$@"
-.venv/bin/python scripts/evidence/morph_study.py "$out" morph leg frozen
+${PYTHON:-.venv/bin/python} scripts/evidence/morph_study.py "$out" morph leg frozen
