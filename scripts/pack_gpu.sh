@@ -4,7 +4,7 @@
 #
 #   .carry/g1/base.tar.xz     MuJoCo 3.17.0 + MJX + their pure-Python needs, and warp-lang 1.18.0's
 #                             Python files and headers (~20 MB): enough for sim.impl = "jax"
-#   .carry/g1/warpso.xz.1     first part of warp/bin/warp.so (xz; base + it ~48 MB)
+#   .carry/g1/warpso.xz.1     first part of warp/bin/warp.so (xz; base + it ~44 MB)
 #   .carry/g2/warpso.xz.2     the rest: with both parts, sim.impl = "warp" works too
 #
 # Left out as a GPU run does not load them: MuJoCo's experimental/ (studio, viewers), MJX test data,
@@ -30,8 +30,9 @@ mkdir -p .carry/g1 .carry/g2
 rm -f .carry/g1/* .carry/g2/*
 tar cf - -C "$tmp/site" --exclude=warp/bin/warp.so . | xz -9e -T0 > .carry/g1/base.tar.xz
 xz -9e -T0 -c "$tmp/site/warp/bin/warp.so" > "$tmp/warpso.xz"
-# base + part 1 <= ~48 MB, so that call 1 fits beside the repository (~12 MB with results/paper) in 64 MiB
-first=$((48000000 - $(stat -c %s .carry/g1/base.tar.xz)))
+# base + part 1 <= ~44 MB, and part 2 ~44 MB: either call fits beside the repository (~16 MB with results/paper
+# at 5 conditions, checkpoint.prev.npz untracked) in 64 MiB, with room for the protocol's growth
+first=$((44000000 - $(stat -c %s .carry/g1/base.tar.xz)))
 head -c "$first" "$tmp/warpso.xz" > .carry/g1/warpso.xz.1
 tail -c +$((first + 1)) "$tmp/warpso.xz" > .carry/g2/warpso.xz.2
 cat .carry/g1/warpso.xz.1 .carry/g2/warpso.xz.2 | cmp - "$tmp/warpso.xz"
