@@ -182,22 +182,12 @@ class BodyMap:
         from mujoco import mjx
 
         self._mx = mjx.put_model(m0, impl="jax")  # MJX-JAX: the kinematics the derived fields are computed with
-        d = mujoco.MjData(m0)
-        mujoco.mj_forward(m0, d)
-        jt = np.zeros((m0.ntendon, m0.nv))
-        if m0.ntendon:
-            mujoco.mju_sparse2dense(jt, d.ten_J, m0.ten_J_rownnz, m0.ten_J_rowadr, m0.ten_J_colind)
-        self._ten_j = jt
         derived = jax.eval_shape(lambda f: setconst.derived(self.statics, self._mx, f),  # its keys: nothing compiles
                                  {f: jnp.asarray(getattr(m0, f), jnp.float32) for f in self.affine})
         covered = set(self.affine) | {"body_inertia", "body_iquat"} | set(derived) | set(model.ROW_FIELDS)
         missing = set(self.fields) - covered
         if missing:  # a field the genes change that the map would leave stale
             raise ConfigError(f"morph: the body map does not cover {', '.join(sorted(missing))} of this model")
-
-    def base(self) -> dict[str, np.ndarray]:
-        """The table body's values of the mapped fields (genes at 1)."""
-        return {f: getattr(self.m0, f) for f in self.fields}
 
     def fields_of(self, values: jax.Array) -> dict[str, jax.Array]:
         """One world's mapped fields (MjModel shapes, float32) for its (K,) gene values."""
@@ -249,7 +239,7 @@ class BodyMap:
             if cfg.sim.dampers != "solver":
                 mm = mm + h * jnp.diag(jnp.asarray(m0.dof_damping, jnp.float32))
                 if m0.ntendon:
-                    jt = jnp.asarray(self._ten_j, jnp.float32)
+                    jt = jnp.asarray(self.statics.ten_J, jnp.float32)  # fixed tendons: constant
                     mm = mm + h * jt.T @ jnp.diag(jnp.asarray(m0.tendon_damping, jnp.float32)) @ jt
             diag = jnp.diag(jnp.linalg.inv(mm))
             dofs = m0.jnt_dofadr[[mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_JOINT, j) for j in model.JOINTS]]
