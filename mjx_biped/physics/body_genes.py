@@ -55,10 +55,15 @@ def morphology_of(cfg: ExperimentConfig, genes: dict[str, float] | None = None) 
     return morph.with_genes(model.morphology_of(cfg), scale_of(cfg, genes or {}), cfg.morph.inertia)
 
 
-def mjcf(cfg: ExperimentConfig, genes: dict[str, float] | None = None) -> str:
-    """Standalone MJCF of one body (``mjx-biped export-body``); model.finish makes it the project's model."""
-    return model.mjcf(morphology_of(cfg, genes), cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm,
+def _mjcf(cfg: ExperimentConfig, m: morph.Morphology) -> str:
+    """Standalone MJCF of body ``m`` under ``cfg``; model.finish makes it the project's model."""
+    return model.mjcf(m, cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm,
                       model.terrain_grid(model.morphology_of(cfg), cfg.sim))
+
+
+def mjcf(cfg: ExperimentConfig, genes: dict[str, float] | None = None) -> str:
+    """Standalone MJCF of the body with genes ``genes`` (by name)."""
+    return _mjcf(cfg, morphology_of(cfg, genes))
 
 
 def build(cfg: ExperimentConfig, genes: dict[str, float] | None = None, run: int = 0
@@ -77,8 +82,7 @@ def stored_morphology(cfg: ExperimentConfig, body) -> morph.Morphology:
 
 def stored_mjcf(cfg: ExperimentConfig, body) -> str:
     """Standalone MJCF of a stored body (``mjx-biped export-body``)."""
-    return model.mjcf(stored_morphology(cfg, body), cfg.body, cfg.sim, 1.0 / cfg.controller.motor_cfm,
-                      model.terrain_grid(model.morphology_of(cfg), cfg.sim))
+    return _mjcf(cfg, stored_morphology(cfg, body))
 
 
 def stored_model(cfg: ExperimentConfig, body, run: int = 0) -> tuple[mujoco.MjModel, model.Indices]:
