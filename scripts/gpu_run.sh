@@ -17,7 +17,8 @@
 #                        (reproduce --only LANE, e.g. def sq,sq-r,sq-p bt,bt-r,bt-p), in the machine's copy of
 #                        results/paper as reproduce does; each process gets XLA_PYTHON_CLIENT_MEM_FRACTION
 #                        0.75 / lanes (LANE_MEM_FRACTION sets it); then analyze and $OUT/paper.tgz; per lane
-#                        $OUT/lane-N.log. OPTIONS go to every reproduce (e.g. --set sim.impl=warp)
+#                        $OUT/lane-N.log. OPTIONS go to every reproduce (e.g. --set sim.impl=warp). The lanes
+#                        run under CUDA MPS, started and stopped here (MPS=0: time-sliced; see mps_start)
 #     fidelity-evolve [SET...]  the fidelity evolution check: def, sq and bt (BODIES="def sq bt"), 6 runs each
 #                        (RUNS=6), the original preset, population 150, generations 0 + 4 (60 s); extra
 #                        --set KEY=VALUE arguments apply to all; the experiments come back as
@@ -61,6 +62,37 @@ mkdir -p "$stash"
 unxz() {  # xz -dc of stdin (Python's lzma where xz is missing)
   if command -v xz >/dev/null; then xz -dc -T0; else
     "$py" -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.stdin.buffer), sys.stdout.buffer)'; fi
+}
+
+# CUDA MPS for the lanes: without it the lane processes take turns on the GPU; with it their kernels run
+# at the same time (1.58x more condition-generations per minute on one H200, results/bench/2026-12-23-mps.md).
+# MPS=0 turns it off. It needs the daemon's binary and a client that can reach it: a probe process runs one
+# JAX op through it first, and if that fails the daemon is stopped and the lanes run time-sliced, said so.
+mps_ours=0
+mps_start() {
+  if [ "${MPS:-1}" = 0 ]; then echo "gpu_run: MPS=0: lanes time-sliced"; return 1; fi
+  if ! command -v nvidia-cuda-mps-control >/dev/null; then
+    echo "gpu_run: no nvidia-cuda-mps-control on PATH: lanes time-sliced"; return 1
+  fi
+  export CUDA_MPS_PIPE_DIRECTORY=$stash/mps-pipe CUDA_MPS_LOG_DIRECTORY=$stash/mps-log
+  mkdir -p "$CUDA_MPS_PIPE_DIRECTORY" "$CUDA_MPS_LOG_DIRECTORY"
+  if echo get_server_list | nvidia-cuda-mps-control >/dev/null 2>&1; then
+    echo "gpu_run: CUDA MPS already running ($CUDA_MPS_PIPE_DIRECTORY): lanes share it"
+  elif nvidia-cuda-mps-control -d; then
+    mps_ours=1
+  else
+    echo "gpu_run: CUDA MPS could not start: lanes time-sliced"
+    unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY; return 1
+  fi
+  if [ -z "${GPU_RUN_DRY:-}" ] && ! XLA_PYTHON_CLIENT_PREALLOCATE=false "$py" -c 'import jax, jax.numpy as jnp; assert jax.default_backend() == "gpu"; jnp.ones(8).sum().block_until_ready()' \
+      > "$stash/mps-probe.log" 2>&1; then
+    echo "gpu_run: CUDA MPS started but a JAX client failed through it ($stash/mps-probe.log): lanes time-sliced"
+    tail -3 "$stash/mps-probe.log"; mps_stop; unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY; return 1
+  fi
+  echo "gpu_run: CUDA MPS on: the lanes' kernels run at the same time"
+}
+mps_stop() {  # only a daemon this call started; one found running belongs to whoever started it
+  if [ "$mps_ours" = 1 ]; then echo quit | nvidia-cuda-mps-control && echo "gpu_run: CUDA MPS stopped"; mps_ours=0; fi
 }
 
 unpack() {
@@ -151,12 +183,14 @@ case "$job" in
     work=${PAPER_DIR:-$stash/paper}
     frac=${LANE_MEM_FRACTION:-$(awk "BEGIN { printf \"%.3f\", 0.75 / ${#lanes[@]} }")}
     if [ -n "${GPU_RUN_DRY:-}" ]; then
+      mps_start || true
       for lane in "${lanes[@]}"; do
         echo "XLA_PYTHON_CLIENT_MEM_FRACTION=$frac mjx-biped reproduce --out $work --resume --only $lane --max-minutes $minutes $*"
-      done; exit 0
+      done; mps_stop; exit 0
     fi
     [ -d "$work" ] || cp -a results/paper "$work"
     {
+      mps_start || true
       pids=(); i=0
       for lane in "${lanes[@]}"; do
         XLA_PYTHON_CLIENT_MEM_FRACTION=$frac "$py" -m mjx_biped.cli reproduce --out "$work" --resume --only "$lane" \
@@ -165,6 +199,7 @@ case "$job" in
       done
       i=0
       for pid in "${pids[@]}"; do rc=0; wait "$pid" || rc=$?; echo "gpu_run: lane ${lanes[$i]}: exit $rc"; i=$((i + 1)); done
+      mps_stop
       "$py" -m mjx_biped.cli analyze "$work" || echo "gpu_run: FAILED: analyze"
       tar czf "$out/paper.tgz" -C "$(dirname "$work")" --transform "s,^$(basename "$work"),results/paper," "$(basename "$work")"
     } 2>&1 | tee "$out/$job.log" ;;

@@ -39,14 +39,14 @@ def _carry(tmp: Path) -> bytes:
     return so
 
 
-def _run(tmp: Path, job: str, *args: str, parts=("g1", "g2")) -> subprocess.CompletedProcess:
+def _run(tmp: Path, job: str, *args: str, parts=("g1", "g2"), env: dict | None = None) -> subprocess.CompletedProcess:
     carry = tmp / f"carry-{'-'.join(parts)}"
     carry.mkdir(exist_ok=True)
     for p in parts:
         if not (carry / p).exists():
             os.symlink(tmp / "carry" / p, carry / p)
     env = {**os.environ, "GPU_RUN_DRY": "1", "GPU_RUN_CARRY": str(carry), "GPU_RUN_STASH": str(tmp / "stash"),
-           "OUT": str(tmp / "out")}
+           "OUT": str(tmp / "out"), **(env or {})}
     return subprocess.run(["bash", str(SCRIPT), job, *args], capture_output=True, text=True, env=env, timeout=120)
 
 
@@ -121,3 +121,43 @@ def test_lanes_are_reproduce_commands_side_by_side_sharing_the_gpu(tmp_path):
         lanes.append(args.only)
     assert lanes == [("def",), ("sq", "sq-r", "sq-p"), ("bt", "bt-r", "bt-p")]
     assert _run(tmp_path, "lanes", "7.5").returncode == 2
+
+
+def _fake_mps(tmp: Path, start_rc: int) -> tuple[dict, Path]:
+    """A stand-in for nvidia-cuda-mps-control on PATH: logs each call (argv and stdin); no daemon runs, and
+    ``-d`` exits with ``start_rc``."""
+    bin_dir, log = tmp / "fakebin", tmp / "mps-calls.log"
+    bin_dir.mkdir(exist_ok=True)
+    exe = bin_dir / "nvidia-cuda-mps-control"
+    exe.write_text(f"""#!/usr/bin/env bash
+if [ "$#" -gt 0 ]; then echo "argv $*" >> {log}; exit {start_rc}; fi
+cmd=$(cat); echo "stdin $cmd pipe=$CUDA_MPS_PIPE_DIRECTORY" >> {log}
+[ "$cmd" = quit ]  # get_server_list fails: no daemon is running yet
+""")
+    exe.chmod(0o755)
+    return {"PATH": f"{bin_dir}:{os.environ['PATH']}"}, log
+
+
+def test_lanes_start_cuda_mps_before_and_stop_it_after(tmp_path):
+    _carry(tmp_path)
+    env, log = _fake_mps(tmp_path, start_rc=0)
+    r = _run(tmp_path, "lanes", "7", "def", "sq,sq-r,sq-p", env=env)
+    assert r.returncode == 0, r.stderr
+    calls = log.read_text().splitlines()
+    assert calls[0].startswith("stdin get_server_list") and calls[1] == "argv -d", calls
+    assert calls[2].startswith("stdin quit pipe=") and str(tmp_path / "stash") in calls[2], calls
+    out = r.stdout.splitlines()
+    on = next(i for i, ln in enumerate(out) if "CUDA MPS on" in ln)
+    first_lane = next(i for i, ln in enumerate(out) if "mjx-biped reproduce" in ln)
+    assert on < first_lane and "CUDA MPS stopped" in out[-1]
+
+
+def test_lanes_run_time_sliced_when_mps_cannot_start_or_is_off(tmp_path):
+    _carry(tmp_path)
+    env, log = _fake_mps(tmp_path, start_rc=1)
+    r = _run(tmp_path, "lanes", "7", "def", env=env)
+    assert r.returncode == 0 and "CUDA MPS could not start: lanes time-sliced" in r.stdout, r.stdout
+    assert not any("quit" in ln for ln in log.read_text().splitlines())  # nothing to stop
+    r = _run(tmp_path, "lanes", "7", "def", env={**env, "MPS": "0"})
+    assert r.returncode == 0 and "MPS=0: lanes time-sliced" in r.stdout
+    assert len([ln for ln in r.stdout.splitlines() if "mjx-biped reproduce" in ln]) == 1

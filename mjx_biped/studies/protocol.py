@@ -236,3 +236,72 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
                 log("stopping early (stop_after_groups); continue with --resume")
                 return False
     return True
+
+
+# Files a protocol directory holds that are the writing machine's own, never part of a taken-in part
+# (a lock of a process that ran elsewhere; the previous checkpoint, kept only where it was written).
+MACHINE_LOCAL = (".lock", "checkpoint.prev.npz")
+
+
+def _part_lines(exp: Path) -> list[str]:
+    """``parts.jsonl``'s records as canonical JSON text (key order and spacing do not count)."""
+    p = exp / "parts.jsonl"
+    if not p.is_file():
+        return []
+    out = []
+    for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+        if line.strip():
+            try:
+                out.append(json.dumps(json.loads(line), sort_keys=True))
+            except ValueError as e:
+                raise runs_store.RunsError(f"{p}: line {n} is not JSON ({e})") from e
+    return out
+
+
+def _generations(exp: Path) -> dict[str, int]:
+    """Each started condition's last evaluated generation (from its summary.json)."""
+    out = {}
+    for n in CONDITIONS_IN_ORDER:
+        if (exp / n / runs_store.SUMMARY).is_file():
+            out[n] = runs_store.progress(exp / n)[0]
+    return out
+
+
+def part_ahead(ours: str | Path, theirs: str | Path) -> tuple[bool, str]:
+    """Whether protocol directory ``theirs`` (a part run elsewhere) continues ``ours``: our parts.jsonl is
+    a prefix of its own, and every condition we have started it has too, at least as far; and it is
+    further (more parts or a later generation). Returns (ahead, the reason in words)."""
+    ours, theirs = Path(ours), Path(theirs)
+    mine, other = _part_lines(ours), _part_lines(theirs)
+    if other[:len(mine)] != mine:
+        first = next(i for i, (a, b) in enumerate(zip(mine + [None], other + [None]), 1) if a != b)
+        return False, f"parts.jsonl: ours is not a prefix of {theirs}'s (they differ at record {first})"
+    g_mine, g_other = _generations(ours), _generations(theirs)
+    behind = [f"{n} {g} > {g_other.get(n, 'not started')}" for n, g in g_mine.items() if g_other.get(n, -1) < g]
+    if behind:
+        return False, f"{theirs} is behind ours in {', '.join(behind)}"
+    if len(other) == len(mine) and g_other == g_mine:
+        return False, f"{theirs} is the same part as ours ({len(mine)} parts)"
+    gains = ", ".join(f"{n} {g_mine.get(n, 0)} -> {g}" for n, g in g_other.items() if g != g_mine.get(n))
+    return True, f"{len(other) - len(mine)} more part(s); {gains or 'the same generations'}"
+
+
+def take_in(ours: str | Path, theirs: str | Path) -> str:
+    """Replace protocol directory ``ours`` by ``theirs`` if it is ahead (:func:`part_ahead`), leaving out
+    the writing machine's own files (``MACHINE_LOCAL``). Raises RunsError, naming why, if it is not."""
+    import shutil
+
+    ours, theirs = Path(ours), Path(theirs)
+    ahead, why = part_ahead(ours, theirs)
+    if not ahead:
+        raise runs_store.RunsError(f"not taken in: {why}")
+    staged = ours.with_name(ours.name + ".incoming")
+    shutil.rmtree(staged, ignore_errors=True)
+    shutil.copytree(theirs, staged, ignore=shutil.ignore_patterns(*MACHINE_LOCAL))
+    old = ours.with_name(ours.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if ours.exists():
+        ours.rename(old)
+    staged.rename(ours)  # a crash in between leaves the old copy whole in ours.old
+    shutil.rmtree(old, ignore_errors=True)
+    return why

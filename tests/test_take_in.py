@@ -1,0 +1,58 @@
+"""Taking in a protocol part run elsewhere (protocol.part_ahead / take_in): the prefix rule."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mjx_biped.storage.runs import RunsError
+from mjx_biped.studies import protocol
+
+
+def _protocol(d: Path, gens: dict[str, int], parts: list[dict]) -> Path:
+    """A protocol directory as far as the rule reads it: each condition's summary.json and parts.jsonl."""
+    for name, g in gens.items():
+        (d / name).mkdir(parents=True)
+        (d / name / "summary.json").write_text(json.dumps(
+            {"complete": False, "generations_target": 500, "runs": [{"run": 0, "generations": g}, {"run": 1, "generations": g}]}))
+        (d / name / "checkpoint.npz").write_bytes(b"ckpt-" + name.encode() + bytes([g]))
+    (d / "parts.jsonl").write_text("".join(json.dumps(p) + "\n" for p in parts))
+    return d
+
+
+P1 = {"started": "2026-12-22T06:00:00+00:00", "wall_s": 300.0, "generations": {"def": 10}}
+P2 = {"started": "2026-12-23T14:00:00+00:00", "wall_s": 360.0, "generations": {"def": 14, "sq": 3}, "lane": ["def"]}
+
+
+def test_a_part_that_continues_ours_is_ahead_and_replaces_it(tmp_path):
+    ours = _protocol(tmp_path / "ours", {"def": 10}, [P1])
+    theirs = _protocol(tmp_path / "theirs", {"def": 14, "sq": 3}, [dict(reversed(P1.items())), P2])
+    (theirs / "def" / ".lock").write_text("123")
+    (theirs / "def" / "checkpoint.prev.npz").write_bytes(b"prev")
+    ahead, why = protocol.part_ahead(ours, theirs)
+    assert ahead and "1 more part" in why and "def 10 -> 14" in why and "sq 0 -> 3" in why
+    protocol.take_in(ours, theirs)
+    assert (ours / "def" / "checkpoint.npz").read_bytes() == b"ckpt-def" + bytes([14])
+    assert (ours / "sq" / "summary.json").is_file() and len((ours / "parts.jsonl").read_text().splitlines()) == 2
+    assert not (ours / "def" / ".lock").exists() and not (ours / "def" / "checkpoint.prev.npz").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ours", "theirs"]  # no staging copy left behind
+    assert protocol.part_ahead(ours, theirs) == (False, f"{theirs} is the same part as ours (2 parts)")
+
+
+@pytest.mark.parametrize("gens, parts, needle", [
+    ({"def": 14}, [dict(P1, wall_s=301.0), P2], "not a prefix"),   # a different history
+    ({"def": 14}, [P2], "not a prefix"),                            # our part missing from theirs
+    ({"def": 9, "sq": 3}, [P1, P2], "behind ours in def 10 > 9"),  # a condition further here
+    ({"sq": 3}, [P1, P2], "def 10 > not started"),                  # a condition of ours missing
+])
+def test_a_part_that_does_not_continue_ours_is_refused_and_changes_nothing(tmp_path, gens, parts, needle):
+    ours = _protocol(tmp_path / "ours", {"def": 10}, [P1])
+    theirs = _protocol(tmp_path / "theirs", gens, parts)
+    ahead, why = protocol.part_ahead(ours, theirs)
+    assert not ahead and needle in why, why
+    with pytest.raises(RunsError, match="not taken in"):
+        protocol.take_in(ours, theirs)
+    assert (ours / "def" / "checkpoint.npz").read_bytes() == b"ckpt-def" + bytes([10])
+    assert (ours / "parts.jsonl").read_text() == json.dumps(P1) + "\n"
