@@ -101,7 +101,16 @@ def test_missing_conditions_are_reported_not_crashed_on(reproduction, tmp_path):
     summary["complete"] = False
     (part / "bt" / "summary.json").write_text(json.dumps(summary))
     analysis.analyze(part)
-    assert "| bt | in progress | 1 of 1 |" in (part / "REPORT.md").read_text()
+    report = (part / "REPORT.md").read_text()
+    assert "| bt | in progress | 1 of 1 |" in report
+    best = max(np.loadtxt(d / "curve.csv", delimiter=",", skiprows=1, usecols=1).max()
+               for d in sorted((part / "bt").glob("run_*")))
+    row = next(ln for ln in report.split("## In progress: best so far")[1].splitlines() if ln.startswith("| bt |"))
+    assert float(row.split("|")[5]) == pytest.approx(best, abs=5e-3)  # the best run's best so far
+    tests = report.split("## Mann-Whitney")[1].split("## The paper's other numbers")[0]
+    assert "| sq > def |" in tests and "not yet testable (bt not finished)" in tests
+    sq_def = next(r for r in json.loads((part / "stats.json").read_text()) if r["comparison"] == "sq > def")
+    assert sq_def["verdict"] == ("reproduced" if sq_def["p"] < 0.05 else f"not reproduced (p {sq_def['p']:.3g} >= 0.05)")
     assert cli.main(["analyze", str(tmp_path / "nothing")]) == 2
 
 
@@ -375,3 +384,36 @@ def test_the_protocols_physics_is_frozen_at_its_first_condition(tmp_path, monkey
     log = []
     protocol.reproduce(exp, "tiny", resume=True, log=log.append, only=("sq-p",))  # waits for sq: no compute
     assert any(line.startswith("frozen physics: sq: sim.ode_erp") for line in log)
+
+
+def _cond(name: str, winners, legs=None) -> analysis.Condition:
+    w = np.asarray(winners, float)
+    return analysis.Condition(name=name, winners=w, genomes=np.zeros((w.size, 114)),
+                              legs=np.ones(w.size) if legs is None else np.asarray(legs, float),
+                              curves=w[:, None], leg_gene=legs is not None, summary={}, layout=genotype.Layout())
+
+
+def test_the_papers_claims_get_a_verdict_from_our_winners():
+    rng = np.random.default_rng(0)
+    conds = {"def": _cond("def", 10 + rng.random(20) * 20), "sq": _cond("sq", 30 + rng.random(20) * 60),
+             "bt": _cond("bt", 95 + rng.random(20) * 5)}
+    got = {c["claim"].split(" (")[0]: c for c in analysis.check_claims(conds)}
+    assert got["def winners travel up to about 30 m"]["verdict"] == "reproduced"
+    assert got["sq has a much higher median than def, and a larger range"]["verdict"] == "reproduced"
+    assert got["bt has a slightly larger median than sq, and a shorter range"]["verdict"] == "reproduced"
+    assert got["sq and bt finish around three times higher than def"]["verdict"] == "not reproduced"  # bt ~4.5x
+    assert got["bt-r evolved much longer legs than bt's, closer to the default's"]["verdict"] == \
+        "not yet testable (bt-r not finished)"
+    conds["def"] = _cond("def", 50 + rng.random(20))  # def as far as sq: no longer much lower
+    got = {c["claim"].split(" (")[0]: c["verdict"] for c in analysis.check_claims(conds)}
+    assert got["def winners travel up to about 30 m"] == "not reproduced"
+    assert got["sq has a much higher median than def, and a larger range"] == "not reproduced"
+
+
+def test_a_comparisons_verdict_follows_its_p_value():
+    x, y = np.arange(20.0) + 100, np.arange(20.0)
+    rec = {"comparison": "sq > def", **analysis.mann_whitney(x, y)}
+    assert analysis.verdict(rec) == "reproduced"
+    rec = {"comparison": "sq > def", **analysis.mann_whitney(y, x)}
+    assert analysis.verdict(rec).startswith("not reproduced (p 1 >= 0.05")
+    assert analysis.verdict({"U": None, "missing": ["sq-p"]}) == "not yet testable (sq-p not finished)"

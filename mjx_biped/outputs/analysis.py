@@ -65,6 +65,88 @@ PAPER_WEIGHTS = {
 }
 
 
+# The paper's other claims that are numbers (its curves, Figs. 6 and 8, are figures only), each as
+# (claim in the paper's words, the conditions it needs, a test on their winners -> (holds, our figures)).
+# "About three times" is read as a ratio in [2, 4]; "much higher" as a ratio of medians of at least 2.
+def _ratio(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.median(a) / np.median(b)) if np.median(b) > 0 else math.inf
+
+
+def _spread(w: np.ndarray) -> float:
+    return float(w.max() - w.min())
+
+
+PAPER_CLAIMS = (
+    ("def winners travel up to about 30 m (Fig. 5; 'distances as high as 30')", ("def",),
+     lambda c: (20 <= c["def"].winners.max() <= 45, f"def max {c['def'].winners.max():.1f} m")),
+    ("sq has a much higher median than def, and a larger range (Fig. 5)", ("sq", "def"),
+     lambda c: (_ratio(c["sq"].winners, c["def"].winners) >= 2 and _spread(c["sq"].winners) > _spread(c["def"].winners),
+                f"median ratio {_ratio(c['sq'].winners, c['def'].winners):.2f}, range {_spread(c['sq'].winners):.1f} "
+                f"against {_spread(c['def'].winners):.1f} m")),
+    ("bt has a slightly larger median than sq, and a shorter range (Fig. 5)", ("bt", "sq"),
+     lambda c: (np.median(c["bt"].winners) > np.median(c["sq"].winners) and _spread(c["bt"].winners) < _spread(c["sq"].winners),
+                f"medians {np.median(c['bt'].winners):.1f} against {np.median(c['sq'].winners):.1f} m, ranges "
+                f"{_spread(c['bt'].winners):.1f} against {_spread(c['sq'].winners):.1f} m")),
+    ("sq and bt finish around three times higher than def (Fig. 6)", ("sq", "bt", "def"),
+     lambda c: (all(2 <= _ratio(c[n].winners, c["def"].winners) <= 4 for n in ("sq", "bt")),
+                ", ".join(f"{n}/def {_ratio(c[n].winners, c['def'].winners):.2f}" for n in ("sq", "bt")))),
+    ("sq-r has a higher median than sq-p, and a larger range (Fig. 7)", ("sq-r", "sq-p"),
+     lambda c: (np.median(c["sq-r"].winners) > np.median(c["sq-p"].winners)
+                and _spread(c["sq-r"].winners) > _spread(c["sq-p"].winners),
+                f"medians {np.median(c['sq-r'].winners):.1f} against {np.median(c['sq-p'].winners):.1f} m, ranges "
+                f"{_spread(c['sq-r'].winners):.1f} against {_spread(c['sq-p'].winners):.1f} m")),
+    ("bt-r's median is more than three times bt-p's and more than four times def's (Fig. 7)", ("bt-r", "bt-p", "def"),
+     lambda c: (_ratio(c["bt-r"].winners, c["bt-p"].winners) > 3 and _ratio(c["bt-r"].winners, c["def"].winners) > 4,
+                f"bt-r/bt-p {_ratio(c['bt-r'].winners, c['bt-p'].winners):.2f}, "
+                f"bt-r/def {_ratio(c['bt-r'].winners, c['def'].winners):.2f}")),
+    ("bt-r evolved much longer legs than bt's, closer to the default's (Fig. 11)", ("bt-r",),
+     lambda c: (np.median(c["bt-r"].legs) > 1.25, f"bt-r leg multiplier median {np.median(c['bt-r'].legs):.3f}")),
+    ("sq-r's body has not moved away from the standard sq body (Fig. 10)", ("sq-r",),
+     lambda c: (abs(np.median(c["sq-r"].legs) - 1) < 0.25, f"sq-r leg multiplier median {np.median(c['sq-r'].legs):.3f}")),
+)
+
+# A paper result is reproduced where ours points the same way at this one-tailed level.
+ALPHA = 0.05
+
+
+def verdict(rec: dict) -> str:
+    """Reproduced, not reproduced, or not yet testable: one of the 14 comparisons (a record of :func:`compare`)."""
+    if rec.get("U") is None:
+        return f"not yet testable ({', '.join(rec['missing'])} not finished)"
+    return "reproduced" if rec["p"] < ALPHA else f"not reproduced (p {rec['p']:.3g} >= {ALPHA})"
+
+
+def check_claims(conds: dict) -> list[dict]:
+    """Each of :data:`PAPER_CLAIMS` against the finished conditions: claim, verdict, our figures."""
+    out = []
+    for claim, needs, test in PAPER_CLAIMS:
+        missing = [n for n in needs if n not in conds]
+        if missing:
+            out.append({"claim": claim, "verdict": f"not yet testable ({', '.join(missing)} not finished)", "ours": ""})
+            continue
+        holds, ours = test(conds)
+        out.append({"claim": claim, "verdict": "reproduced" if holds else "not reproduced", "ours": ours})
+    return out
+
+
+def _in_progress_section(exp: Path, names: list[str]) -> list[str]:
+    """Conditions still evolving: each run's best so far (not yet winners: those come from the last 10 %)."""
+    rows = []
+    for n in names:
+        try:
+            curves = runs_store.read_curves(exp / n)
+        except runs_store.RunsError:
+            continue
+        best = curves.max(axis=1)
+        rows.append(f"| {n} | {curves.shape[1] - 1} | {np.median(best):.2f} | {best.min():.2f} | {best.max():.2f} |")
+    if not rows:
+        return []
+    return ["", "## In progress: best so far", "",
+            "Each run's best distance over the generations evolved so far (m); the winners, chosen from the last "
+            "10 % of generations, exist only when a condition has finished.", "",
+            "| condition | generation | best so far, median over runs | min | max |", "|---|---|---|---|---|"] + rows
+
+
 @dataclass(frozen=True)
 class Condition:
     """The stored results of one condition."""
@@ -521,14 +603,19 @@ def analyze(exp_dir: str | Path) -> dict:
                 lines.append(f"| {n} | missing | | | | | |")
     if missing:
         lines += ["", f"Missing conditions (not found or not finished): {', '.join(missing)}."]
+    lines += _in_progress_section(exp, [n for n in CONDITIONS if n not in conds])
     lines += _parts_section(exp)
     lines += ["", "## Mann-Whitney U tests (one-tailed, exact, no correction)", "",
-              "| comparison | n1, n2 | U | p | A12 | paper U | paper p |", "|---|---|---|---|---|---|---|"]
+              f"Reproduced: our one-tailed p below {ALPHA} in the paper's direction.", "",
+              "| comparison | n1, n2 | U | p | A12 | paper U | paper p | verdict |", "|---|---|---|---|---|---|---|---|"]
     for r in comparisons:
         n = f"{r.get('n1', '–')}, {r.get('n2', '–')}"
         lines.append(f"| {r['comparison']} | {n} | {_fmt(r['U'], 'g')} | {_fmt(r['p'], '.4g')} | {_fmt(r['A12'], '.3f')} | "
-                     f"{r['paper_U']} | {r['paper_p']:.4g}"
-                     + ("" if r["U"] is not None else f" (missing: {', '.join(r['missing'])})") + " |")
+                     f"{r['paper_U']} | {r['paper_p']:.4g} | {verdict(r)} |")
+    lines += ["", "## The paper's other numbers", "",
+              "The paper's curves (Figs. 6, 8) are figures only; these are the claims its text makes in numbers.", "",
+              "| claim | ours | verdict |", "|---|---|---|"]
+    lines += [f"| {c['claim']} | {c['ours']} | {c['verdict']} |" for c in check_claims(paper_conds)]
     lines += ["", "## Mean absolute input weights of the winners (Fig. 12)", "",
               "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in paper_conds) + " |",
               "|---|" + "---|---|" * len(paper_conds)]
@@ -544,6 +631,8 @@ def analyze(exp_dir: str | Path) -> dict:
         lines += _beyond_section(conds, extras, beyond, weights, cross)
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    for r in comparisons:
+        r["verdict"] = verdict(r)
     _write(exp, {**pngs, "stats.json": _json(comparisons + beyond),
                  "weights.json": _json({**weights, **{f"{n} (cross-joint)": v for n, v in cross.items()}}),
                  "REPORT.md": "\n".join(lines).encode()})
