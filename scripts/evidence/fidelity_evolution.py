@@ -19,6 +19,13 @@ generation where the medians of the bests part by more than 20 %.
 original's best per generation of each long run beside the project's runs (an experiment directory's
 checkpoint curves) in one figure, ``OUT-long.png``.
 
+Runs that share a generation-0 population count once (:func:`counted`): every run names its seed (the
+project's: the experiment's ``seed`` and the run index; the original's: its clock seed's start time) and
+its backend, and of runs with the same seed only the first of ``--prefer`` backends (default ``warp``, the
+protocol's) is counted; the others are listed, marked, and enter no test. ``--rejudge OUT.json`` recomputes
+OUT.md / .json / .png from an earlier OUT.json alone, ``--meta SOURCE=SEED,BACKEND`` naming the seed and
+backend of an earlier file's project runs that lack them (their directories may be gone).
+
 Writes OUT.md, OUT.json and OUT.png (and OUT-long.png).
 """
 
@@ -47,12 +54,15 @@ def a12(x: np.ndarray, y: np.ndarray) -> float:
 def project_runs(exp: Path, gens: int) -> list[dict]:
     """Per run of an experiment: best and median of generations 0..gens (run_XXX/curve.csv)."""
     runs = []
+    cfg = json.loads((exp / "config.json").read_text())
+    backend = cfg.get("sim", {}).get("impl", "?")
     for d in sorted(exp.glob("run_*")):
         c = np.genfromtxt(d / "curve.csv", delimiter=",", names=True)
         if len(c) < gens + 1:
             raise SystemExit(f"{d}/curve.csv: {len(c)} generations, {gens + 1} needed")
         runs.append({"source": f"{exp.name}/{d.name}", "best": [float(v) for v in c["best"][: gens + 1]],
-                     "median": float(c["median"][gens])})
+                     "median": float(c["median"][gens]), "seed": f"config seed {cfg['seed']}, run {int(d.name[4:])}",
+                     "backend": backend})
     if not runs:
         raise SystemExit(f"{exp}: no run_* directories")
     return runs
@@ -67,8 +77,11 @@ def original_runs(ga: Path, body: str, gens: int) -> list[dict]:
             print(f"[fidelity_evolution] {d}: generation {gens} not reached, left out", file=sys.stderr)
             continue
         fit = [np.loadtxt(f, ndmin=2)[:, 0] for f in files]
+        start = d / "start_epoch.txt"
         runs.append({"source": f"{ga.name}/{d.name}", "best": [float(f.max()) for f in fit],
-                     "median": float(np.median(fit[gens])), "population": int(len(fit[gens]))})
+                     "median": float(np.median(fit[gens])), "population": int(len(fit[gens])),
+                     "seed": f"clock, started {start.read_text().strip()}" if start.exists() else f"clock ({ga.name}/{d.name})",
+                     "backend": "ode"})
     return runs
 
 
@@ -85,7 +98,8 @@ def reference_runs(ref: Path, body: str, gens: int) -> list[dict]:
             best = v["best_per_generation"][: gens + 1]
             if len(best) == gens + 1:
                 runs.append({"source": f"{name} run {r}", "best": best,
-                             "median": v.get("last_generation_median", float("nan"))})
+                             "median": v.get("last_generation_median", float("nan")),
+                             "seed": f"clock ({name} run {r})", "backend": "ode"})
     return runs
 
 
@@ -102,6 +116,28 @@ def long_curves_project(exp: Path) -> np.ndarray:
     with np.load(exp / "checkpoint.npz", allow_pickle=False) as z:
         c = z["curves"]  # (generations, runs, columns): generation, best, mean, median, ...
     return c[:, :, 1]
+
+
+def counted(runs: list[dict], prefer: tuple[str, ...] = ("warp",)) -> list[dict]:
+    """One run per generation-0 population: of runs with the same seed, the first whose backend comes first
+    in ``prefer`` (then in the order given). Marks each run's ``counted``; raises if a run names no seed, or if
+    two counted runs share their generation-0 best (a seed named wrongly)."""
+    rank = {b: i for i, b in enumerate(prefer)}
+    keep: dict[str, dict] = {}
+    for r in runs:
+        if not r.get("seed"):
+            raise SystemExit(f"{r['source']}: names no seed, so it cannot be told apart (give --meta)")
+        best = keep.get(r["seed"])
+        if best is None or rank.get(r["backend"], len(rank)) < rank.get(best["backend"], len(rank)):
+            keep[r["seed"]] = r
+    for r in runs:
+        r["counted"] = keep[r["seed"]] is r
+    out = [r for r in runs if r["counted"]]
+    g0 = [round(r["best"][0], 6) for r in out]
+    if len(set(g0)) < len(g0):
+        raise SystemExit("two counted runs share their generation-0 best: " + ", ".join(
+            r["source"] for r in out if g0.count(round(r["best"][0], 6)) > 1))
+    return out
 
 
 def first_parting(proj: list[dict], orig: list[dict], gens: int) -> int | None:
@@ -121,10 +157,33 @@ def main() -> None:
     ap.add_argument("--long-original", nargs="*", default=[])
     ap.add_argument("--long-project", default="")
     ap.add_argument("--note", action="append", default=[], help="a line for the report (device, wall times)")
+    ap.add_argument("--prefer", nargs="+", default=["warp"], help="backends to count first among same-seed runs")
+    ap.add_argument("--rejudge", default="", help="an earlier OUT.json: recompute from its runs alone")
+    ap.add_argument("--meta", action="append", default=[],
+                    help="SOURCE_DIR=SEED,BACKEND for an earlier file's project runs that name no seed")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     gens, out = a.generations, Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if a.rejudge:
+        old = json.loads(Path(a.rejudge).read_text())
+        meta = dict(m.split("=", 1) for m in a.meta)
+        for runs in old["project"].values():
+            for r in runs:
+                src = r["source"].split("/")[0]
+                if not r.get("seed") and src in meta:
+                    seed, r["backend"] = meta[src].split(",")
+                    r["seed"] = f"config seed {seed}, run {int(r['source'].split('_')[-1])}"
+        for runs in old["original"].values():
+            for r in runs:
+                r.setdefault("seed", f"clock ({r['source']})")
+                r.setdefault("backend", "ode")
+        old_lines = Path(a.rejudge).with_suffix(".md").read_text().splitlines()
+        head = old_lines[:next(i for i, ln in enumerate(old_lines) if ln.startswith("Both GAs"))]
+        notes = [ln[2:] for ln in head if ln.startswith("- ")] + a.note
+        write(out, old["generations"], old["project"], old["original"], old.get("long", {}), notes,
+              tuple(a.prefer), old["long"] and old_lines)
+        return
 
     project: dict[str, list[dict]] = {}
     for spec in a.project:
@@ -141,10 +200,27 @@ def main() -> None:
             original.setdefault(body, []).extend(r for r in reference_runs(Path(a.reference_json), body, gens)
                                                  if tuple(np.round(r["best"], 4)) not in have)
 
+    long = {}
+    if a.long_original and a.long_project:
+        lo = long_curves_original([Path(d) for d in a.long_original])
+        lp = long_curves_project(Path(a.long_project))
+        plot_long(lo, lp, out.parent / f"{out.name}-long.png", a.long_project)
+        n = min(min(len(c) for c in lo), lp.shape[0]) - 1
+        long = {"generation": n, "original_best": [float(c[n]) for c in lo], "project_best_median": float(np.median(lp[n])),
+                "project_best_range": [float(lp[n].min()), float(lp[n].max())],
+                "original_curves": [c.tolist() for c in lo], "project": a.long_project, "project_runs": int(lp.shape[1])}
+    write(out, gens, project, original, long, a.note, tuple(a.prefer))
+
+
+def write(out: Path, gens: int, project: dict, original: dict, long: dict, notes: list[str],
+          prefer: tuple[str, ...], old_lines: list[str] | None = None) -> None:
+    """OUT.md, OUT.json and OUT.png from every run's record, each generation-0 population counted once."""
     results = {}
     lines = ["# Evolution against evolution: the project's GA and the original's, generation 0 + 4", "",
              f"`python {' '.join(sys.argv)}` ({datetime.datetime.now(datetime.timezone.utc):%Y-%m-%dT%H:%M}Z)", ""]
-    lines += [f"- {n}" for n in a.note] + ([""] if a.note else [])
+    lines += [f"- {n}" for n in notes] + ([""] if notes else [])
+    lines += ["Runs that share a generation-0 population (the same seed on two backends) count once: of each "
+              f"such pair the {'/'.join(prefer)} run; the others are listed below, marked *not counted*.", ""]
     lines += ["Both GAs: population 150, 60 s lifetimes, generation 0 then 4 generations; the project's with "
               "`ga.preset=original`. A12 = P(project > original). Medians of the 6+ runs per side; mark: within "
               f"{MARK:.0%}.", "",
@@ -152,9 +228,9 @@ def main() -> None:
               "gen-4 population median, here | there | ratio | MWU p (A12) | first generation parting > 20 % |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for body in BODIES:
-        p, o = project.get(body, []), original.get(body, [])
-        if not p or not o:
+        if not project.get(body) or not original.get(body):
             continue
+        p, o = counted(project[body], prefer), counted(original[body], prefer)
         pb, ob = np.array([r["best"][gens] for r in p]), np.array([r["best"][gens] for r in o])
         pm = np.array([r["median"] for r in p])
         om = np.array([r["median"] for r in o if np.isfinite(r["median"])])
@@ -179,26 +255,25 @@ def main() -> None:
         for side, runs in (("here", project.get(body, [])), ("original", original.get(body, []))):
             for r in runs:
                 med = f"{r['median']:.2f}" if np.isfinite(r["median"]) else "—"
-                lines.append(f"- {body} {side} `{r['source']}`: best {' '.join(f'{v:.2f}' for v in r['best'])}; median {med}")
-    plot(project, original, gens, out.with_suffix(".png"))
-    long = {}
-    if a.long_original and a.long_project:
-        lo = long_curves_original([Path(d) for d in a.long_original])
-        lp = long_curves_project(Path(a.long_project))
-        plot_long(lo, lp, out.parent / f"{out.name}-long.png", a.long_project)
-        n = min(min(len(c) for c in lo), lp.shape[0]) - 1
-        long = {"generation": n, "original_best": [float(c[n]) for c in lo], "project_best_median": float(np.median(lp[n])),
-                "project_best_range": [float(lp[n].min()), float(lp[n].max())],
-                "original_curves": [c.tolist() for c in lo]}
-        lines += ["", f"## def over {n} generations", "",
-                  f"Original def GA ({len(lo)} runs): best at generation {n} "
-                  + ", ".join(f"{c[n]:.2f}" for c in lo)
-                  + f"; the project's `{a.long_project}` ({lp.shape[1]} runs): median {np.median(lp[n]):.2f} "
-                  f"({lp[n].min():.2f}-{lp[n].max():.2f}). Figure: `{out.name}-long.png`."]
+                lines.append(f"- {body} {side} `{r['source']}` ({r['backend']}; {r['seed']}"
+                             + ("" if r.get("counted", True) else "; *not counted*: its seed's run is counted above")
+                             + f"): best {' '.join(f'{v:.2f}' for v in r['best'])}; median {med}")
+    plot({b: [r for r in v if r.get("counted", True)] for b, v in project.items()},
+         {b: [r for r in v if r.get("counted", True)] for b, v in original.items()}, gens, out.with_suffix(".png"))
+    if long:
+        n, lo = long["generation"], long["original_best"]
+        if old_lines:  # the earlier file's own section, its runs' directories gone
+            lines += [""] + old_lines[next(i for i, ln in enumerate(old_lines) if ln.startswith("## def over")):]
+        else:
+            lines += ["", f"## def over {n} generations", "",
+                      f"Original def GA ({len(lo)} runs): best at generation {n} " + ", ".join(f"{v:.2f}" for v in lo)
+                      + f"; the project's `{long['project']}` ({long['project_runs']} runs): median "
+                      f"{long['project_best_median']:.2f} ({long['project_best_range'][0]:.2f}-"
+                      f"{long['project_best_range'][1]:.2f}). Figure: `{out.name}-long.png`."]
     out.with_suffix(".json").write_text(json.dumps({"command": " ".join(sys.argv), "generations": gens, "bodies": results,
                                                     "project": project, "original": original, "long": long}, indent=1) + "\n")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines[:12 + len(a.note)]))
+    print("\n".join(lines[:14 + len(notes)]))
 
 
 def plot(project: dict, original: dict, gens: int, path: Path) -> None:
