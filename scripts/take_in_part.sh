@@ -2,7 +2,9 @@
 # Take in a protocol part run elsewhere: PAPER_TGZ (as `scripts/gpu_run.sh lanes` writes it, holding
 # results/paper/...) replaces results/paper if it continues it (protocol.part_ahead: our parts.jsonl a
 # prefix of its own, every condition at least as far), without the writing machine's own files; then
-# `mjx-biped analyze results/paper`. Exit 0 taken in, 1 not ahead (nothing changed), 2 bad input.
+# `mjx-biped analyze results/paper`; and the first time a condition is found finished, its best winner is
+# rendered into its directory (`mjx-biped render`: filmstrip.png, gait.mp4; a machine without OpenGL says
+# so and leaves the command to run). Exit 0 taken in, 1 not ahead (nothing changed), 2 bad input.
 #   scripts/take_in_part.sh PAPER_TGZ [DEST]   (DEST defaults to results/paper)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,3 +26,20 @@ except RunsError as e:
     sys.exit(1)
 PY
 "$py" -m mjx_biped.cli analyze "$dest"
+"$py" - "$dest" <<'PY'
+import subprocess, sys
+from pathlib import Path
+from mjx_biped.storage import runs
+from mjx_biped.studies import protocol
+for name in protocol.CONDITIONS_IN_ORDER:
+    d = Path(sys.argv[1]) / name
+    if (d / "filmstrip.png").is_file() or not protocol._complete(d):
+        continue
+    rows, winners = runs.summary_runs(d), runs.read_winners(d)
+    i = max(range(len(winners)), key=lambda k: winners[k]["fitness"])
+    best, run_dir = winners[i], runs.run_dir(d, rows[i]["run"])
+    cmd = [sys.executable, "-m", "mjx_biped.cli", "render", str(run_dir), "--seconds", "5", "--out", str(d)]
+    print(f"take_in_part: {name} finished: rendering its best walker ({run_dir.name}, {best['fitness']:.2f} m)")
+    if subprocess.run(cmd).returncode:
+        print(f"take_in_part: render failed; run it where OpenGL works: {' '.join(cmd[2:])}", file=sys.stderr)
+PY

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+import tarfile
 from pathlib import Path
 
 import pytest
@@ -18,6 +22,11 @@ def _protocol(d: Path, gens: dict[str, int], parts: list[dict]) -> Path:
         (d / name / "summary.json").write_text(json.dumps(
             {"complete": False, "generations_target": 500, "runs": [{"run": 0, "generations": g}, {"run": 1, "generations": g}]}))
         (d / name / "checkpoint.npz").write_bytes(b"ckpt-" + name.encode() + bytes([g]))
+        for r in (0, 1):
+            (d / name / f"run_{r:03d}").mkdir()
+            (d / name / f"run_{r:03d}" / "curve.csv").write_text(
+                "generation,best,mean,median,worst,fell,nonfinite,mean_steps\n"
+                + "".join(f"{k},{k + r},0,0,0,0,0,1\n" for k in range(g + 1)))
     (d / "parts.jsonl").write_text("".join(json.dumps(p) + "\n" for p in parts))
     return d
 
@@ -56,3 +65,22 @@ def test_a_part_that_does_not_continue_ours_is_refused_and_changes_nothing(tmp_p
         protocol.take_in(ours, theirs)
     assert (ours / "def" / "checkpoint.npz").read_bytes() == b"ckpt-def" + bytes([10])
     assert (ours / "parts.jsonl").read_text() == json.dumps(P1) + "\n"
+
+
+def test_the_script_takes_in_a_part_that_is_ahead_and_refuses_one_that_is_not(tmp_path):
+    ours = _protocol(tmp_path / "results" / "paper", {"def": 10}, [P1])
+    theirs = _protocol(tmp_path / "far" / "results" / "paper", {"def": 14, "sq": 3}, [P1, P2])
+    tgz = tmp_path / "paper.tgz"
+    with tarfile.open(tgz, "w:gz") as t:
+        t.add(theirs, arcname="results/paper")
+    script = Path(__file__).resolve().parents[1] / "scripts" / "take_in_part.sh"
+    env = {**os.environ, "PYTHON": sys.executable}
+    r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0 and "taken in: 1 more part(s); def 10 -> 14, sq 0 -> 3" in r.stdout, r.stderr
+    report = (ours / "REPORT.md").read_text()  # analysed: the in-progress best so far, def's 14 + 1 at generation 14
+    assert "| def | 14 | 14.50 | 14.00 | 15.00 |" in report
+    r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 1 and "not taken in" in r.stderr and "same part" in r.stderr
+    tgz.write_bytes(b"not a tar")
+    r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2 and "not a readable .tgz" in r.stderr
