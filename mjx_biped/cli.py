@@ -98,6 +98,42 @@ def _lane(text: str) -> tuple[str, ...]:
         raise _flag_error(e, "--only") from None
 
 
+def _graph(text: str) -> str:
+    """A Warp graph mode name (backend.GRAPH_MODES)."""
+    from .physics import backend
+
+    try:
+        return backend.check_graph(text)
+    except ConfigError as e:
+        raise _flag_error(e) from None
+
+
+def _capacity(text: str) -> tuple[int, int]:
+    """``CONTACTS/ROWS``: MJX-Warp's per-world buffer capacity (backend.check_capacity)."""
+    from .physics import backend
+
+    try:
+        c, r = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected CONTACTS/ROWS per world, e.g. 24/40") from None
+    try:
+        return backend.check_capacity((c, r))
+    except ConfigError as e:
+        raise _flag_error(e) from None
+
+
+def _warp_flags(p: argparse.ArgumentParser, several: bool) -> None:
+    """MJX-Warp's levers for an A/B of a benchmark (the runs keep MJX's defaults)."""
+    p.add_argument("--warp-graph", type=_graph, nargs="+" if several else None, metavar="MODE",
+                   help="warp-lang's graph capture of each Warp call: NONE, JAX, WARP, WARP_STAGED, WARP_STAGED_EX "
+                        f"(default: MJX's, WARP on a GPU{'; several: one measurement each' if several else ''})")
+    p.add_argument("--warp-capacity", type=_capacity, metavar="CONTACTS/ROWS",
+                   help="MJX-Warp's buffers per world: contacts (a shared buffer of worlds x CONTACTS) and constraint "
+                        "rows (default: twice MJX-JAX's static sizes; an overflow fails the measurement)")
+
+
+# outputs.anatomy.PARTS, named here without importing JAX
+ANATOMY_PARTS = ("bare", "position", "warp", "testspeed", "profile", "census")
 SEED = _field("seed")
 LIFETIME = _field("sim.lifetime")
 COUNT = _bounded(int, 1)
@@ -218,7 +254,23 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=COUNT, default=1000, help="physics steps per timing (default 1000)")
     b.add_argument("--no-native", action="store_true", help="skip the native MuJoCo comparison")
     b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    _warp_flags(b, several=True)
     b.add_argument("--out", help="append JSON records to this file")
+    a = sub.add_parser("bench-anatomy", help="where a batched MJX-Warp step's time goes: bare step, pure Warp, profile, "
+                                             "solver iterations")
+    a.add_argument("--parts", nargs="+", choices=ANATOMY_PARTS, default=list(ANATOMY_PARTS),
+                   help="bare: mjx.step alone; position: the episode's position stage, then mjx.step; "
+                        "warp: pure MuJoCo Warp; testspeed: mujoco's own Warp benchmarks (GPU); profile: kernel "
+                        "traces of the episode and the bare step; census: solver iterations, contacts and rows per "
+                        "step (default: all)")
+    a.add_argument("--bodies", nargs="+", type=_field("body.morphology"), default=["sq"], help="body topologies (default: sq)")
+    a.add_argument("--batches", nargs="+", type=COUNT, default=[3000], help="worlds per batched step (default 3000)")
+    a.add_argument("--steps", type=COUNT, default=500, help="physics steps per measurement (default 500)")
+    a.add_argument("--seed", type=SEED, default=0, help="seed of the census's random genomes (default 0)")
+    a.add_argument("--trace-dir", default="anatomy-trace", help="profile: traces go to DIR/BODY-BATCH/{rollout,bare}")
+    a.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    _warp_flags(a, several=False)
+    a.add_argument("--out", help="append JSON records to this file")
     return p
 
 
@@ -250,7 +302,11 @@ def _score(args) -> int:
 def _bench(args) -> int:
     overrides = dict(parse_override(s) for s in args.overrides)
     for body in args.bodies:
-        config.resolve(overrides={"body.morphology": body, **overrides})
+        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
+        if args.warp_graph and cfg.sim.impl == "jax":  # refused before compute ("auto" is checked once resolved)
+            from .physics import backend
+
+            backend.check_graph(args.warp_graph[0], "jax")
     if args.out:
         _out_file(args.out, make_parent=True)
     from . import runtime
@@ -258,7 +314,31 @@ def _bench(args) -> int:
     runtime.configure()
     from .outputs import benchmark
 
-    benchmark.run(args.bodies, args.batches, args.steps, args.out, native=not args.no_native, overrides=overrides)
+    benchmark.run(args.bodies, args.batches, args.steps, args.out, native=not args.no_native, overrides=overrides,
+                  graphs=args.warp_graph or (None,), capacity=args.warp_capacity)
+    return 0
+
+
+def _bench_anatomy(args) -> int:
+    from .physics import backend
+
+    overrides = dict(parse_override(s) for s in args.overrides)
+    for body in args.bodies:  # refused before compute: a bad --set, a graph mode without Warp, body genes
+        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
+        if args.warp_graph and cfg.sim.impl == "jax":
+            backend.check_graph(args.warp_graph, "jax")
+        if cfg.morph.genes:
+            raise ConfigError("bench-anatomy: morph.genes is not supported (one body for all worlds); "
+                              "bench times the body-gene episode")
+    if args.out:
+        _out_file(args.out, make_parent=True)
+    from . import runtime
+
+    runtime.configure()
+    from .outputs import anatomy
+
+    anatomy.run(args.parts, args.bodies, args.batches, args.steps, args.out, overrides=overrides,
+                graph=args.warp_graph, capacity=args.warp_capacity, trace_dir=args.trace_dir, seed=args.seed)
     return 0
 
 
@@ -580,7 +660,8 @@ def _continue_hint(args) -> str:
 
 COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze,
             "render": _render, "export-body": _export_body,
-            "evaluate": _evaluate, "bench": _bench, "bench-physics": _bench_physics, "score": _score}
+            "evaluate": _evaluate, "bench": _bench, "bench-anatomy": _bench_anatomy, "bench-physics": _bench_physics,
+            "score": _score}
 # What a user's input or the file system can refuse a command with: one line, exit code 2, no traceback
 # (runs.StorageError: a write failed after compute started; the line says what was kept).
 USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, OSError)

@@ -13,6 +13,7 @@ import os
 import shlex
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -38,8 +39,12 @@ def _append(out: str | None, records: list[dict]) -> None:
         store.append_lines(Path(out), [json.dumps(r) for r in records])
 
 
-def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2) -> dict:
-    """One record: compile time and per-step latency of the full rollout at ``batch`` worlds."""
+def rollout_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, graph: str | None = None,
+                    capacity: tuple[int, int] | None = None):
+    """``call() -> Outcome``: the GA's jitted episode at ``batch`` random walkers for ``n_steps``, early exit
+    off (every world runs every step), on ``cfg``'s concrete implementation; ``graph`` and ``capacity`` are
+    MJX-Warp's graph mode and per-world buffers (:func:`backend.check_graph`, :func:`backend.check_capacity`;
+    None: what the runs use)."""
     cfg = backend.concrete(cfg)
     genes = None
     if cfg.morph.genes:  # every world its own body, mapped from random genes inside the program (body_genes)
@@ -47,34 +52,52 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
 
         bm = body_genes.BodyMap(cfg)
         m, idx = bm.m0, bm.idx
-        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic)
+        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph)
         axes = model.batch_model(mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in bm.fields})[1]
         fn = rollout.make_evaluate(cfg, idx, model_axes=axes, early_exit=False, n_steps=n_steps, mj_model=m,
-                                   body_map=bm.apply)
+                                   body_map=bm.apply, capacity=capacity)
         lay = bm.layout
         genes = jax.device_put(np.random.default_rng(1).uniform(lay.lo, lay.hi, (batch, lay.n_genes)).astype(np.float32),
                                jax.devices()[0])
     else:
         m, idx = model.build(cfg)
-        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic)
-        fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m)
+        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph)
+        fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m, capacity=capacity)
     d0 = backend.make_data(m)
     lay = genotype.layout_of(cfg)
     genomes = genotype.random_genomes(np.random.default_rng(0), (batch,), lay)
     w = jax.device_put(genotype.weights(jnp.asarray(genomes), lay), jax.devices()[0])
+    return lambda: fn(mx, d0, w, genes)
+
+
+def warp_settings(cfg: config.ExperimentConfig, graph: str | None, capacity: tuple[int, int] | None) -> dict:
+    """A record's MJX-Warp graph mode and per-world buffer capacity (empty for MJX-JAX)."""
+    cfg = backend.concrete(cfg)
+    if cfg.sim.impl != "warp":
+        return {}
+    m = model.build(cfg)[0] if capacity is None else None
+    return {"warp_graph": graph or "default", "warp_capacity": list(capacity or backend.warp_capacity(m))}
+
+
+def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2, graph: str | None = None,
+              capacity: tuple[int, int] | None = None) -> dict:
+    """One record: compile time and per-step latency of the full rollout at ``batch`` worlds (early exit off;
+    ``graph``, ``capacity``: :func:`rollout_program`)."""
+    call = rollout_program(cfg, batch, n_steps, graph, capacity)
     t0 = time.perf_counter()
-    jax.block_until_ready(fn(mx, d0, w, genes))
+    jax.block_until_ready(call())
     first = time.perf_counter() - t0
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = jax.block_until_ready(fn(mx, d0, w, genes))
+        out = jax.block_until_ready(call())
         times.append(time.perf_counter() - t0)
     run = float(np.median(times))
     assert int(np.asarray(out.steps).max()) == n_steps
     return {"engine": "mjx", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
             "individual_steps_per_s": batch * n_steps / run, "compile_s": max(first - run, 0.0),
-            "run_s": run, "fell_fraction": float(np.asarray(out.fell).mean())}
+            "run_s": run, "fell_fraction": float(np.asarray(out.fell).mean()),
+            **warp_settings(cfg, graph, capacity)}
 
 
 def bench_native(cfg: config.ExperimentConfig, batch: int, n_steps: int) -> dict:
@@ -103,34 +126,49 @@ def bench_native(cfg: config.ExperimentConfig, batch: int, n_steps: int) -> dict
     return rec
 
 
+def physics_settings(cfg: config.ExperimentConfig) -> dict:
+    """The physics a bench record was measured with."""
+    cfg = backend.concrete(cfg)
+    return {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
+            "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
+            "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
+            "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else "warp",
+            "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
+            "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
+            **({"body_genes": list(cfg.morph.names)} if cfg.morph.genes else {}),
+            **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.rough else {})}
+
+
 def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, native: bool = True,
-        overrides: dict | None = None, log=print) -> list[dict]:
+        overrides: dict | None = None, log=print, graphs: list[str | None] = (None,),
+        capacity: tuple[int, int] | None = None) -> list[dict]:
+    """``bench``: each body at each batch size, once per Warp graph mode of ``graphs`` (None: MJX's default),
+    and native MuJoCo beside it (``native``). ``capacity``: MJX-Warp's per-world buffers (None: the runs')."""
     meta = runtime.versions()
     records = []
+    graphs = tuple(graphs)
     for body in bodies:
         cfg = backend.concrete(config.resolve(overrides={"body.morphology": body, **(overrides or {})}))
-        settings = {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
-                    "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
-                    "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
-                    "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else "warp",
-                    "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
-                    "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
-                    **({"body_genes": list(cfg.morph.names)} if cfg.morph.genes else {}),
-                    **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.rough else {})}
+        for g in graphs:
+            backend.check_graph(g, cfg.sim.impl)
+        backend.check_capacity(capacity)
+        settings = physics_settings(cfg)
         for b in batches:
             log(runtime.compiling(f"the {body} rollout for {b} worlds"))
-            recs = [bench_mjx(cfg, b, n_steps)]
-            if native:
-                recs.append(bench_native(cfg, b, n_steps))
-            for r in recs:
+            # one record at a time, written as soon as measured: a graph mode that fails keeps the others'
+            for measure in [partial(bench_mjx, cfg, b, n_steps, graph=g, capacity=capacity) for g in graphs] + \
+                    ([partial(bench_native, cfg, b, n_steps)] if native else []):
+                r = measure()
                 dev = meta["device"] if r["engine"] == "mjx" else f"cpu x{os.cpu_count()}"
                 r.update({**_stamp(), "device": dev,
                           "jax": meta["jax"], "mujoco": meta["mujoco"], "body": body, "physics": settings})
                 records.append(r)
                 engine = r["engine"] + ("-warp" if r["engine"] == "mjx" and cfg.sim.impl == "warp" else "")
+                extra = "".join(f"  {k} {r[k]}" for k in ("warp_graph", "warp_capacity") if k in r
+                                and (graphs != (None,) or capacity is not None))
                 log(f"{body:4s} {engine:8s} batch {b:6d}  {r['latency_ms']:8.3f} ms/step  "
-                    f"{r['individual_steps_per_s']:12.0f} indiv-steps/s  compile {r['compile_s']:6.1f} s")
-            _append(out, recs)
+                    f"{r['individual_steps_per_s']:12.0f} indiv-steps/s  compile {r['compile_s']:6.1f} s{extra}")
+                _append(out, [r])
     return records
 
 

@@ -82,18 +82,52 @@ def _require_warp() -> None:
                           + "; allowed without it: 'jax', 'auto'")
 
 
-def put_model(m: Any, impl: str, deterministic: bool = False) -> mjx.Model:
+# warp-lang's JaxCallableGraphMode names: how a Warp call inside a JAX program is captured as a CUDA graph.
+# MJX's own choice (graph=None, what every run uses) is WARP on a GPU and JAX on the CPU.
+GRAPH_MODES = ("NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX")
+
+
+def check_graph(graph: str | None, impl: str | None = None) -> str | None:
+    """A Warp graph mode name (:data:`GRAPH_MODES`; None: MJX's default), refused as a config error where
+    unknown or where ``impl`` is not Warp."""
+    if graph is None:
+        return None
+    if graph not in GRAPH_MODES:
+        raise ConfigError(f"warp graph mode: {graph!r} is not one of {', '.join(GRAPH_MODES)}")
+    if impl is not None and impl != "warp":
+        raise ConfigError(f"warp graph mode {graph}: needs sim.impl = 'warp' (this is {impl!r})")
+    return graph
+
+
+def check_capacity(capacity: tuple[int, int] | None) -> tuple[int, int] | None:
+    """Per-world (contacts, constraint rows) for MJX-Warp's buffers, both >= 1 (None: :func:`warp_capacity`)."""
+    if capacity is None:
+        return None
+    c, r = (int(x) for x in capacity)
+    if c < 1 or r < 1:
+        raise ConfigError(f"warp capacity: contacts and constraint rows per world must be >= 1 (got {c}/{r})")
+    return c, r
+
+
+def put_model(m: Any, impl: str, deterministic: bool = False, graph: str | None = None) -> mjx.Model:
     """``mjx.put_model`` for a concrete ``sim.impl``; a missing warp-lang is reported as a config error.
 
     ``deterministic`` (``sim.warp_deterministic``) switches warp-lang's atomics to their fixed-order
-    mode before any Warp kernel is built; it is process-wide, as warp-lang's config is.
+    mode before any Warp kernel is built; it is process-wide, as warp-lang's config is. ``graph`` (a
+    :data:`GRAPH_MODES` name, for benchmarks; None: MJX's default) is how each Warp call is captured.
     """
+    check_graph(graph, impl)
     if impl == "warp":
         _require_warp()
         set_warp_determinism(deterministic)
         from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
 
-        mx = mjx.put_model(m, impl=impl, device=local_device())
+        kw = {}
+        if graph is not None:
+            import warp as wp
+
+            kw["graph_mode"] = getattr(wp.JaxCallableGraphMode, graph)
+        mx = mjx.put_model(m, impl=impl, device=local_device(), **kw)
         # A solver that stops at its iteration limit is the fixed-cost setting we chose (as in MJX-JAX,
         # which is silent about it); buffer overflows still warn.
         quiet = int(mx.opt._impl.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
@@ -195,11 +229,13 @@ class Physics:
         hit = jnp.any((c.geom[:, 0, None, None] == foot_geoms) | (c.geom[:, 1, None, None] == foot_geoms), axis=-1)
         return jnp.any(active[:, None] & hit, axis=0)
 
-    def data_batcher(self, mj_model: Any = None) -> Callable[[mjx.Data, int], mjx.Data]:
+    def data_batcher(self, mj_model: Any = None, capacity: tuple[int, int] | None = None
+                     ) -> Callable[[mjx.Data, int], mjx.Data]:
         """``batch(data0, n)``: ``n`` copies of one world's initial data, for use inside jit.
 
         MJX-Warp data is allocated under ``vmap`` from the compiled ``mj_model`` (one contact buffer
-        serves all worlds); its start state (qpos, qvel) is taken from ``data0``.
+        serves all worlds); its start state (qpos, qvel) is taken from ``data0``. ``capacity``: per-world
+        (contacts, constraint rows) of its buffers (for benchmarks; default :func:`warp_capacity`).
         """
         def broadcast(x, n):
             return jnp.broadcast_to(x, (n,) + jnp.shape(x))
@@ -208,7 +244,7 @@ class Physics:
             return lambda data0, n: jax.tree.map(lambda x: broadcast(x, n), data0)
         if mj_model is None:
             raise ValueError("sim.impl = 'warp' needs the compiled MjModel (mj_model=...)")
-        ncon, nefc = warp_capacity(mj_model)
+        ncon, nefc = check_capacity(capacity) or warp_capacity(mj_model)
 
         def batch(data0: mjx.Data, n: int) -> mjx.Data:
             d = jax.vmap(lambda _: mjx.make_data(mj_model, impl="warp", naconmax=n * ncon, njmax=nefc))(jnp.arange(n))

@@ -256,7 +256,8 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
 
 
 def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
-                  n_steps: int | None = None, mj_model: Any = None, body_map: Callable | None = None) -> Callable:
+                  n_steps: int | None = None, mj_model: Any = None, body_map: Callable | None = None,
+                  capacity: tuple[int, int] | None = None) -> Callable:
     """Build ``evaluate(model, data0, weights[, genes]) -> Outcome`` (a jitted program; ``evaluate.lower``
     lowers it).
 
@@ -270,14 +271,15 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     MjModel) is needed with ``sim.impl = "warp"`` (:meth:`backend.Physics.data_batcher`).
     ``body_map(model, genes) -> model`` (physics.body_genes.BodyMap.apply): every world's body from its
     (N, K) body genes, inside the program (``model_axes`` then describes the mapped model); ``qpos_offset``
-    (N, nq) then shifts the mapped start poses.
+    (N, nq) then shifts the mapped start poses. ``capacity``: MJX-Warp's per-world (contacts, constraint
+    rows) (for benchmarks; default :func:`backend.warp_capacity`).
     """
     n_steps = cfg.n_steps if n_steps is None else n_steps
     chunk = min(cfg.sim.chunk_steps, n_steps)
     step = partial(world_step, idx=idx, cfg=cfg)
     vstep = jax.vmap(step, in_axes=(model_axes, 0, 0, 0))
     phys = backend.of(cfg)
-    batch_data = phys.data_batcher(mj_model)
+    batch_data = phys.data_batcher(mj_model, capacity)
 
     def advance(m, w, carry: _Carry, _):
         d, cs, fallen = vstep(m, carry.data, carry.cs, w)
@@ -330,7 +332,8 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         if bool(overflow):
             raise BufferOverflowError(
                 f"MJX-Warp's contact or constraint buffer overflowed in a batch of {weights.shape[0]} worlds "
-                f"(capacity per world: {backend.warp_capacity(mj_model)} contacts, constraint rows): contacts were dropped, "
+                f"(capacity per world: {capacity or backend.warp_capacity(mj_model)} contacts, constraint rows): "
+                "contacts were dropped, "
                 "so these outcomes are not the model's physics. Use sim.impl = 'jax', or report this model.")
         return out
 
