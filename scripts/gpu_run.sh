@@ -31,6 +31,15 @@
 #                        warp:3/6 and warp:4/8 against warp:8/16 with warp:16/32 as noise floor on SQ_EXP's, and
 #                        the protocol's topology groups (sq, bt: generation 0 + 1, full size) one after another
 #                        against side by side in two processes (wall times in $OUT/measure.log)
+#     anatomy            where the fixed cost of a batched MJX-Warp step goes (sq, 3,000 and 9,000 worlds,
+#                        500 steps): bench under Warp's graph modes WARP (the default), WARP_STAGED_EX and JAX,
+#                        and with tight buffers (TIGHT=CONTACTS/ROWS per world, default 8/24: ~2x the most def and sq
+#                        used on the CPU, 8 random walkers x 800 steps; the runs' are 64-82/76-94); bench-anatomy's
+#                        bare mjx.step (alone, and after the episode's position stage) and pure MuJoCo Warp; at
+#                        3,000 worlds and 200 steps mujoco's testspeed benchmarks on the project's model and a kernel
+#                        profile (traces in $OUT/anatomy-trace.tgz, their xplane.pb in anatomy-xplane.tgz); the
+#                        solver iterations, contacts and rows of def and sq at 3,000 worlds over 1,000 steps (5 s).
+#                        ~5-6 min on one H100 (one more on a bare machine, whose first call builds Warp's kernels)
 #     ode-ga LIMIT_S BODY:N...  runs of the original programs' GA on this machine's CPUs (the static builds
 #                        of scripts/evidence/fidelity_def_program.sh, carried xz'd in .carry/g2/ode/), one per
 #                        core (scripts/evidence/ode_ga_parallel.sh); they come back as $OUT/ode-ga.tgz
@@ -50,7 +59,7 @@
 # any job the same way; nothing is unpacked when .carry/ is absent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -243,6 +252,22 @@ case "$job" in
         echo "gpu_run: topology groups sq + bt (20 x 150, generation 0 + 1, warp): one after another" \
           "$("$py" -c "print(round($t1 - $t0, 1))") s, side by side $("$py" -c "print(round($t2 - $t1, 1))") s"
       fi
+    } 2>&1 | tee "$out/$job.log" ;;
+  anatomy)
+    rec=$out/$job.jsonl; ab=(3000 9000); w=(--set sim.impl=warp)
+    trace=$stash/anatomy-trace
+    { mb bench --bodies sq --batches "${ab[@]}" --steps "$steps" --no-native "${w[@]}" \
+        --warp-graph WARP WARP_STAGED_EX JAX --out "$rec"
+      mb bench --bodies sq --batches "${ab[@]}" --steps "$steps" --no-native "${w[@]}" --warp-capacity "${TIGHT:-8/24}" --out "$rec"
+      mb bench-anatomy --parts bare position warp --bodies sq --batches "${ab[@]}" --steps "$steps" "${w[@]}" --out "$rec"
+      [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$trace"
+      mb bench-anatomy --parts testspeed profile --bodies sq --batches 3000 --steps 200 "${w[@]}" --trace-dir "$trace" \
+        --out "$rec"
+      mb bench-anatomy --parts census --bodies def sq --batches 3000 --steps 1000 "${w[@]}" --out "$rec"
+      # the traces' JSON (what parse_trace reads) and their xplane.pb apart: a large xplane cannot cost the JSON
+      [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$trace" ] || {
+        (cd "$stash" && find anatomy-trace -name '*.json.gz' | tar czf "$out/anatomy-trace.tgz" -T -
+         find anatomy-trace -name '*.xplane.pb' | tar czf "$out/anatomy-xplane.tgz" -T -); ls -la "$out"; }
     } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift

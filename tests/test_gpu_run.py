@@ -161,3 +161,31 @@ def test_lanes_run_time_sliced_when_mps_cannot_start_or_is_off(tmp_path):
     r = _run(tmp_path, "lanes", "7", "def", env={**env, "MPS": "0"})
     assert r.returncode == 0 and "MPS=0: lanes time-sliced" in r.stdout
     assert len([ln for ln in r.stdout.splitlines() if "mjx-biped reproduce" in ln]) == 1
+
+
+def test_anatomy_job_is_valid_commands_of_the_bench_and_bench_anatomy(tmp_path):
+    """gpu_run.sh anatomy: the episode under Warp's graph modes and with tight buffers, the bare step and pure
+    Warp, a profile and the census: every line a command the CLI takes, with valid settings."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "anatomy")
+    assert r.returncode == 0, r.stderr
+    cmds = _commands(r.stdout)
+    parser = cli._parser()
+    parsed = [parser.parse_args(c) for c in cmds]
+    assert [a.command for a in parsed] == ["bench", "bench", "bench-anatomy", "bench-anatomy", "bench-anatomy"]
+    graphs, tight, bare, prof, census = parsed
+    assert graphs.warp_graph == ["WARP", "WARP_STAGED_EX", "JAX"] and graphs.batches == [3000, 9000]
+    assert tight.warp_capacity is not None and tight.warp_graph is None and tight.no_native
+    assert bare.parts == ["bare", "position", "warp"] and bare.batches == [3000, 9000]
+    assert bare.steps == graphs.steps == 500
+    assert prof.parts == ["testspeed", "profile"] and prof.batches == [3000] and prof.steps == 200
+    assert prof.trace_dir.endswith("anatomy-trace")
+    assert census.parts == ["census"] and census.bodies == ["def", "sq"] and census.batches == [3000]
+    for a in parsed:
+        over = dict(config.parse_override(s) for s in a.overrides)
+        assert over == {"sim.impl": "warp"}
+        for body in a.bodies:
+            config.resolve(overrides={"body.morphology": body, **over})
+    assert (tmp_path / "out/anatomy.log").read_text() == r.stdout
+    r = _run(tmp_path, "anatomy", env={"TIGHT": "12/20"})
+    assert parser.parse_args(_commands(r.stdout)[1]).warp_capacity == (12, 20)
