@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import gzip
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -54,6 +57,12 @@ def test_trace_parser_counts_a_known_traces_kernels(tmp_path, stream):
     assert s["span_us_per_step"] == (25 + 10 + 25) / 2 and s["idle_us_per_step"] == 5
     assert s["gaps_over_5us_per_step"] == 0.5 and s["top_kernels"][0]["name"] == "solve_9f_cuda_kernel_forward"
     assert s["kernel_us_per_step_by_kind"]["warp"] == 20
+    # the same through scripts/parse_trace.py, on the directory as gpu_run.sh anatomy's tar holds it
+    script = Path(__file__).resolve().parents[1] / "scripts" / "parse_trace.py"
+    r = subprocess.run([sys.executable, str(script), str(tmp_path), "--steps", "2"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["warp_per_step"] == 3
     assert [anatomy.kind(n) for n in ("memcpy DtoD", "input_reduce_fusion", "loop_fusion_2", "wrapped_add")] == \
         ["memcpy", "reduce", "fusion", "other"]
 
