@@ -98,6 +98,14 @@ def _lane(text: str) -> tuple[str, ...]:
         raise _flag_error(e, "--only") from None
 
 
+def _path(text: str) -> str:
+    """A path given on the command line: not empty (``--out ''`` would name the working directory, or fall
+    back to the default without a word)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is an empty path (a file or directory name is needed)")
+    return text
+
+
 SEED = _field("seed")
 LIFETIME = _field("sim.lifetime")
 COUNT = _bounded(int, 1)
@@ -131,22 +139,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", required=True)
     e = sub.add_parser("evolve", help="evolve one condition (all its runs batched in one rollout)")
-    e.add_argument("config", help="experiment file, e.g. configs/def.toml")
+    e.add_argument("config", type=_path, help="experiment file, e.g. configs/def.toml")
     e.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set ga.population=30 (repeatable)")
     e.add_argument("--runs", type=_field("runs"), help="independent runs (overrides the file)")
     e.add_argument("--seed", type=SEED, help="random seed (overrides the file)")
-    e.add_argument("--out", help="experiment directory (default: runs/CONDITION)")
+    e.add_argument("--out", type=_path, help="experiment directory (default: runs/CONDITION)")
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
-    e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
+    e.add_argument("--preload", type=_path, metavar="DIR",
+                   help="seed run r's controllers from winner r of this finished experiment")
     _time_flags(e)
     rs = sub.add_parser("resume", help="continue an experiment from its directory alone (its config.json is the config)")
-    rs.add_argument("dir", help="experiment directory (the --out of evolve)")
+    rs.add_argument("dir", type=_path, help="experiment directory (the --out of evolve)")
     rs.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help=f"only {', '.join(config.RESUME_SETTABLE)}: e.g. --set ga.generations=N extends the run to N")
     _time_flags(rs, "resume again")
     r = sub.add_parser("reproduce", help="run the paper's protocol (7 conditions x 20 runs) and analyse it")
-    r.add_argument("--out", default="runs/reproduction", help="protocol directory (default runs/reproduction)")
+    r.add_argument("--out", type=_path, default="runs/reproduction", help="protocol directory (default runs/reproduction)")
     r.add_argument("--scale", type=_scale, default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
     r.add_argument("--resume", action="store_true", help="continue a stopped protocol in --out")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -155,35 +164,35 @@ def _parser() -> argparse.ArgumentParser:
                         "sq,sq-r,sq-p | bt,bt-r,bt-p, each preloaded condition starting once its source is done)")
     _time_flags(r)
     w = sub.add_parser("sweep", help="evolve every point of a parameter grid (batched by compiled program) and analyse it")
-    w.add_argument("config", help="experiment file, e.g. configs/sq.toml")
+    w.add_argument("config", type=_path, help="experiment file, e.g. configs/sq.toml")
     w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="a swept config field: values, or the range KEY=A:B:N (N values from A to B); "
                         "repeatable, the grid is their product")
     w.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field at every point (repeatable)")
     w.add_argument("--runs", type=_field("runs"), help="independent runs per point (overrides the file)")
-    w.add_argument("--out", help="sweep directory (default: runs/sweep-CONDITION)")
+    w.add_argument("--out", type=_path, help="sweep directory (default: runs/sweep-CONDITION)")
     w.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     w.add_argument("--baseline", metavar="KEY=V,...",
                    help="the point the others are tested against (default: the config's own values, if on the grid)")
     _time_flags(w)
     a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
-    a.add_argument("dir", help="one experiment directory (summary.json at the top), a protocol directory holding "
+    a.add_argument("dir", type=_path, help="one experiment directory (summary.json at the top), a protocol directory holding "
                    "one sub-directory per condition, or a sweep directory")
     a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
     xb = sub.add_parser("export-body", help="write a run's winner body as a standalone MJCF (MuJoCo's viewer opens it)")
-    xb.add_argument("run_dir", help="a finished run directory, e.g. runs/def-morph/run_000")
-    xb.add_argument("--out", help="MJCF file to write (default RUN_DIR/body.xml)")
+    xb.add_argument("run_dir", type=_path, help="a finished run directory, e.g. runs/def-morph/run_000")
+    xb.add_argument("--out", type=_path, help="MJCF file to write (default RUN_DIR/body.xml)")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
-    v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000; or a finished condition "
+    v.add_argument("run_dir", type=_path, help="a run directory, e.g. runs/reproduction/def/run_000; or a finished condition "
                    "directory: its best winners' bodies side by side (bodies.png)")
     v.add_argument("--top", type=_bounded(int, 1, 50), default=4, help="a condition's winners shown side by side (default 4)")
     v.add_argument("--seconds", type=LIFETIME, default=5.0, help="time span of the filmstrip (default 5 s)")
     v.add_argument("--frames", type=_bounded(int, 1, 1000), default=8, help="snapshots in the filmstrip (default 8)")
     v.add_argument("--no-video", action="store_true", help="skip the mp4")
-    v.add_argument("--out", help="output directory (default: the run directory)")
+    v.add_argument("--out", type=_path, help="output directory (default: the run directory)")
     pc = sub.add_parser("bench-physics", help="admissibility of fast solver settings: fitness ranks vs a reference")
-    pc.add_argument("exp_dir", help="a finished (short) evolution whose final populations supply the genomes")
+    pc.add_argument("exp_dir", type=_path, help="a finished (short) evolution whose final populations supply the genomes")
     pc.add_argument("--settings", nargs="+", type=_setting, default=["2/4", "3/6", "4/8"],
                     help="iterations/ls_iterations to test, on MJX-JAX (3/6) or MJX-Warp (warp:3/6)")
     pc.add_argument("--reference", type=_setting, default="8/16", help="high-accuracy setting (default 8/16)")
@@ -191,34 +200,34 @@ def _parser() -> argparse.ArgumentParser:
                     help="a more accurate setting (e.g. 16/32): admissible = rho within 0.05 of rho(reference, floor)")
     pc.add_argument("--top", type=COUNT, default=3, help="genomes taken per run (best first)")
     pc.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default: the experiment's)")
-    pc.add_argument("--out", help="append JSON records to this file")
+    pc.add_argument("--out", type=_path, help="append JSON records to this file")
     ev = sub.add_parser("evaluate", help="fall rate of a run's winner (or every run's) under perturbed starts")
-    ev.add_argument("run_dir", help="a finished run directory (runs/def/run_000) or condition directory (runs/def)")
+    ev.add_argument("run_dir", type=_path, help="a finished run directory (runs/def/run_000) or condition directory (runs/def)")
     ev.add_argument("--trials", type=_bounded(int, 2, 1_000_000), default=100, help="number of starts (default 100)")
     ev.add_argument("--noise", type=_bounded(float, 0, 3.2, unit=" rad"), default=0.05,
                     help="s.d. of the start joint-angle noise in rad (default 0.05)")
     ev.add_argument("--seed", type=SEED, default=0, help="seed of the start noise (default 0)")
     ev.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default: the run's)")
-    ev.add_argument("--out", help="JSON result file (default RUN_DIR/fall_rate.json)")
+    ev.add_argument("--out", type=_path, help="JSON result file (default RUN_DIR/fall_rate.json)")
     ev.add_argument("--terrain", choices=("flat", "rough"), help="ground to test on (default: the run's own)")
     ev.add_argument("--terrain-seed", type=SEED, default=10_000,
                     help="trial i walks on the rough terrain of seed S + i (default 10000: held out from evolution)")
     sc = sub.add_parser("score", help="fitness of given genomes (text file of 114-number lines, .npy or .json)")
-    sc.add_argument("genomes", help="GENOMES: one genome per line (harness format), a .npy array or a JSON list")
+    sc.add_argument("genomes", type=_path, help="GENOMES: one genome per line (harness format), a .npy array or a JSON list")
     sc.add_argument("--body", required=True, choices=("def", "sq", "bt"), help="body topology")
     sc.add_argument("--leg", type=_field("body.leg_multiplier"), help="leg multiplier in [1, 2] (default 1)")
     sc.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default 60)")
     sc.add_argument("--engine", default="mjx", choices=("mjx", "native"), help="MJX (batched) or native MuJoCo")
     sc.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config field, e.g. --set sim.friction_model=coulomb (repeatable)")
-    sc.add_argument("--out", help="CSV file: index,fitness,fell,steps,foot_share (default: stdout)")
+    sc.add_argument("--out", type=_path, help="CSV file: index,fitness,fell,steps,foot_share (default: stdout)")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", type=_field("body.morphology"), default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=COUNT, default=[150, 3000, 21000], help="worlds per batched step")
     b.add_argument("--steps", type=COUNT, default=1000, help="physics steps per timing (default 1000)")
     b.add_argument("--no-native", action="store_true", help="skip the native MuJoCo comparison")
     b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    b.add_argument("--out", help="append JSON records to this file")
+    b.add_argument("--out", type=_path, help="append JSON records to this file")
     return p
 
 

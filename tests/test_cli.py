@@ -76,6 +76,20 @@ def test_missing_and_corrupt_files(no_compute, tmp_path, capsys):
     (["bench", "--bodies", "dog"], "argument --bodies: 'dog' is not one of def, sq, bt"),
     (["bench", "--batches", "150", "0"], "argument --batches: 0 is out of range [1, inf]"),
     (["bench", "--steps", "-3"], "argument --steps: -3 is out of range [1, inf]"),
+    # An empty path would name the working directory (reproduce, analyze) or fall back to the default.
+    (["evolve", "configs/def.toml", "--out", ""], "argument --out: '' is an empty path"),
+    (["evolve", "configs/def.toml", "--preload", " "], "argument --preload: ' ' is an empty path"),
+    (["evolve", ""], "argument config: '' is an empty path"),
+    (["resume", ""], "argument dir: '' is an empty path"),
+    (["reproduce", "--out", ""], "argument --out: '' is an empty path"),
+    (["sweep", "configs/sq.toml", "--grid", "seed=1,2", "--out", ""], "argument --out: '' is an empty path"),
+    (["analyze", ""], "argument dir: '' is an empty path"),
+    (["render", "R", "--out", ""], "argument --out: '' is an empty path"),
+    (["export-body", "R", "--out", ""], "argument --out: '' is an empty path"),
+    (["evaluate", "R", "--out", ""], "argument --out: '' is an empty path"),
+    (["score", "G", "--body", "def", "--out", ""], "argument --out: '' is an empty path"),
+    (["bench", "--out", ""], "argument --out: '' is an empty path"),
+    (["bench-physics", "", "--out", "x"], "argument exp_dir: '' is an empty path"),
 ])
 def test_every_flag_value_is_refused_by_the_parser(no_compute, capsys, argv, needle):
     """Each command's numeric and named flags are checked by argparse (exit 2, naming the flag) before the
