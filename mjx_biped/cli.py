@@ -594,6 +594,7 @@ COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "swee
 # (runs.StorageError: a write failed after compute started; the line says what was kept).
 USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, OSError)
 RESUMABLE = ("evolve", "resume", "reproduce", "sweep")  # the commands that checkpoint
+NO_COMPUTE = ("analyze", "export-body")  # the commands that compile nothing (no compilation cache)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -605,6 +606,8 @@ def main(argv: list[str] | None = None) -> int:
         from . import runtime
 
         runtime.multihost()  # the multi-host variables, checked together before anything starts
+        if args.command not in NO_COMPUTE:
+            runtime.cache_path()  # MJX_BIPED_CACHE: a directory (or none yet), not a file
         return COMMANDS[args.command](args)
     except USER_ERRORS as e:
         if isinstance(e, runs.StorageError) and e.resumable and args.command in RESUMABLE:

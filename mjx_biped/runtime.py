@@ -89,6 +89,7 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
       run of the same shapes skip the 7-40 s MJX compile; MJX-Warp's compiled kernels go to its
       ``warp`` subfolder (``WARP_CACHE_PATH``, unless set).
     """
+    path = Path(cache_dir) if cache_dir else cache_path()  # a bad MJX_BIPED_CACHE is refused before anything
     # Headless rendering back-end, read when MuJoCo is first imported (which fails for a broken one).
     if rendering:
         choose_gl()
@@ -103,14 +104,40 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     launch = multihost()
     if launch is not None:
         join(launch)
-    path = Path(cache_dir or os.environ.get("MJX_BIPED_CACHE") or Path.home() / ".cache" / "mjx_biped" / "jax")
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{_cache_source(cache_dir)}: cannot make the directory ({e.strerror or e})") from None
     os.environ.setdefault("WARP_CACHE_PATH", str(path / "warp"))
     jax.config.update("jax_compilation_cache_dir", str(path))
     # Every program is cached, however quick to build, so a second run of the same shapes compiles nothing.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     _import_mjx()
+
+
+CACHE_VAR = "MJX_BIPED_CACHE"  # the persistent compilation cache's directory
+
+
+def _cache_source(cache_dir=None) -> str:
+    """How the cache directory was named, for a message: the variable and its value, or the path."""
+    if cache_dir:
+        return f"cache {cache_dir}"
+    value = os.environ.get(CACHE_VAR)
+    return f"{CACHE_VAR}={value}" if value else f"the compilation cache {cache_path()}"
+
+
+def cache_path(env: Mapping[str, str] = os.environ) -> Path:
+    """The persistent compilation cache's directory (``MJX_BIPED_CACHE``, else ``~/.cache/mjx_biped/jax``),
+    checked without creating it: ConfigError naming the variable where it, or a directory above it, is a file."""
+    value = env.get(CACHE_VAR)
+    path = Path(value) if value else Path.home() / ".cache" / "mjx_biped" / "jax"
+    name = f"{CACHE_VAR}={value}" if value else f"the compilation cache {path}"
+    base = next((p for p in (path, *path.parents) if os.path.lexists(p)), None)
+    if base is not None and not base.is_dir():
+        where = "names a file" if base == path else f"lies under {base}, a file"
+        raise ConfigError(f"{name}: {where}, not a directory (the compilation cache is a directory)")
+    return path
 
 
 MULTIHOST_VARS = ("MJX_BIPED_COORDINATOR", "MJX_BIPED_NUM_PROCESSES", "MJX_BIPED_PROCESS_ID")

@@ -25,6 +25,7 @@ SMALL = ["--runs", "1", "--set", "ga.population=8", "--set", "ga.generations=3",
 
 
 _jitted = {}
+CONFIGURE = runtime.configure  # the real one (the no_compute fixture replaces it)
 
 
 def _fitness(genomes):
@@ -139,6 +140,23 @@ def test_names_the_file_system_cannot_hold_are_refused_before_compute(no_compute
                      "--set", f"condition={'c' * 300}"]) == 2
     assert "condition: " in capsys.readouterr().err
     assert config.resolve(overrides={"condition": "mutation_scale=0.05,leg_multiplier=1.5"})  # a sweep point's
+
+
+def test_a_cache_variable_naming_a_file_is_refused_naming_the_variable(no_compute, tmp_path, monkeypatch, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for value, needle in ((f, "names a file, not a directory"), (f / "sub", f"lies under {f}, a file")):
+        monkeypatch.setenv("MJX_BIPED_CACHE", str(value))
+        for args in (["evolve", "configs/def.toml", "--out", str(tmp_path / "exp")],
+                     ["bench", "--batches", "8", "--no-native"]):
+            assert cli.main(args) == 2
+            err = capsys.readouterr().err
+            assert f"error: MJX_BIPED_CACHE={value}: {needle}" in err and err.count("\n") == 1, err
+        with pytest.raises(config.ConfigError, match="MJX_BIPED_CACHE="):
+            CONFIGURE()  # checked first, before any setting is made
+    assert not (tmp_path / "exp").exists()
+    monkeypatch.setenv("MJX_BIPED_CACHE", str(tmp_path / "new" / "cache"))  # one still to be made is fine
+    assert runtime.cache_path() == tmp_path / "new" / "cache"
 
 
 def test_a_full_disk_stops_with_one_line_the_checkpoint_kept_and_the_resume_command(tmp_path, monkeypatch, capsys):
