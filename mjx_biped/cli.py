@@ -249,6 +249,10 @@ def _score(args) -> int:
 
     runtime.configure()
     if args.engine == "mjx":
+        from .evolution import evaluator
+
+        evaluator.preflight([cfg], len(genomes), who=f"GENOMES {args.genomes} ({len(genomes)} genomes)",
+                            lower="the number of genomes per call")
         print(runtime.compiling(f"the rollout for {len(genomes)} worlds"), file=sys.stderr, flush=True)
     res = score.score(cfg, genomes, args.engine)
     score.write_csv(args.out or sys.stdout, res)
@@ -265,10 +269,36 @@ def _bench(args) -> int:
     from . import runtime
 
     runtime.configure()
+    _bench_fits(args, overrides)
     from .outputs import benchmark
 
     benchmark.run(args.bodies, args.batches, args.steps, args.out, native=not args.no_native, overrides=overrides)
     return 0
+
+
+def _bench_fits(args, overrides: dict) -> None:
+    """Refuse (ConfigError, naming the flags) a ``bench`` whose largest batch cannot fit: the batched rollout's
+    worlds in device memory (:func:`~mjx_biped.evolution.evaluator.preflight`), and native MuJoCo's rollout
+    (its controls, states and sensor values, every step of every world) in host memory."""
+    import mujoco
+
+    from .evolution import evaluator
+    from .physics import model
+
+    worlds = max(args.batches)
+    for body in args.bodies:
+        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
+        evaluator.preflight([cfg], worlds, who=f"--batches ({body})", lower="--batches")
+        if args.no_native or os.environ.get(evaluator.NO_MEMORY_CHECK) == "1":
+            continue
+        m, _ = model.build(cfg)
+        per_step = m.nu + mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS) + m.nsensordata
+        need, avail = 8 * worlds * args.steps * per_step, evaluator.host_available()
+        if need > avail:
+            raise ConfigError(f"--batches x --steps ({body}): native MuJoCo's rollout of {worlds} worlds x "
+                              f"{args.steps} steps needs about {need / evaluator.GiB:.1f} GiB of host memory, the "
+                              f"host has {avail / evaluator.GiB:.1f} GiB available: lower --batches or --steps, or "
+                              f"pass --no-native (or set {evaluator.NO_MEMORY_CHECK}=1 to try anyway)")
 
 
 def _seconds(minutes: float | None) -> float | None:
@@ -476,6 +506,12 @@ def _evaluate(args) -> int:
     from . import runtime
 
     runtime.configure()
+    from .evolution import evaluator
+
+    cfg = runs.read_run(finished[0])[0]
+    cfg = config.resolve(cfg.to_dict(), {"sim.terrain": args.terrain} if args.terrain else {})
+    evaluator.preflight([cfg.physics], len(finished) * args.trials, who=f"--trials x runs ({len(finished)} run(s))",
+                        lower="--trials")
     from .outputs import robustness
 
     robustness.fall_rate(run_dir, args.trials, args.noise, args.seed, args.lifetime, out=args.out,
@@ -615,6 +651,10 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(e, OSError) and e.filename and e.strerror:
             return _error(f"{e.filename}: {e.strerror}")
         return _error(e)
+    except MemoryError as e:  # past the estimates (or with them off): one line, not numpy's traceback
+        more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
+        return _error(f"out of memory ({type(e).__name__}{': ' + str(e) if str(e) else ''}); lower the batch "
+                      f"(worlds, genomes or trials){more}")
     except KeyboardInterrupt as e:
         more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
         term = isinstance(e, Terminated)

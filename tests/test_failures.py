@@ -159,6 +159,47 @@ def test_a_cache_variable_naming_a_file_is_refused_naming_the_variable(no_comput
     assert runtime.cache_path() == tmp_path / "new" / "cache"
 
 
+@pytest.fixture
+def compute_refused(monkeypatch):
+    """runtime.configure is a no-op (the session's is done) and every command's compute raises: the checks
+    that follow configure (device memory) are reached, the simulation is not."""
+    from mjx_biped.outputs import benchmark, robustness, score
+
+    def boom(*a, **k):
+        raise AssertionError("compute started before the batch's size was checked")
+
+    monkeypatch.setattr(runtime, "configure", lambda *a, **k: None)
+    for mod, name in ((benchmark, "run"), (score, "score"), (robustness, "fall_rate")):
+        monkeypatch.setattr(mod, name, boom)
+
+
+def test_every_batch_size_is_bounded_before_work(compute_refused, tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("MJX_BIPED_NO_MEMORY_CHECK", raising=False)
+    # bench: numpy's _ArrayMemoryError traceback, after minutes, before this check.
+    assert cli.main(["bench", "--bodies", "def", "--batches", "150", "99999999999", "--no-native"]) == 2
+    err = capsys.readouterr().err
+    assert "error: --batches (def): 99999999999 worlds need about" in err and "lower --batches" in err, err
+    assert err.count("\n") == 1
+    # Native MuJoCo's rollout holds every step of every world on the host.
+    assert cli.main(["bench", "--batches", "100000", "--steps", "100000000"]) == 2
+    err = capsys.readouterr().err
+    assert "--batches x --steps (def): native MuJoCo's rollout of 100000 worlds x 100000000 steps" in err, err
+    # score and evaluate, on a device with room for a few worlds only.
+    from mjx_biped.evolution import evaluator
+
+    monkeypatch.setattr(evaluator, "device_memory", lambda: (3 * evaluator.world_bytes(config.resolve())[0], "GPU x"))
+    genomes = tmp_path / "g.txt"
+    genomes.write_text((" ".join(["0.01"] * 114) + "\n") * 4)
+    assert cli.main(["score", str(genomes), "--body", "def"]) == 2
+    err = capsys.readouterr().err
+    assert f"GENOMES {genomes} (4 genomes): 4 worlds need about" in err and "about 3 worlds fit" in err, err
+    run = _fake_run(tmp_path / "run_000")
+    assert cli.main(["evaluate", str(run), "--trials", "4"]) == 2
+    err = capsys.readouterr().err
+    assert "--trials x runs (1 run(s)): 4 worlds need about" in err and "lower --trials" in err, err
+    assert not (run / runs.FALL_RATE).exists()
+
+
 def test_a_full_disk_stops_with_one_line_the_checkpoint_kept_and_the_resume_command(tmp_path, monkeypatch, capsys):
     """From generation 2 on no file may grow past 2 kB (RLIMIT_FSIZE, as a full disk): the checkpoint of
     generation 2 cannot be written; the one of generation 1 stays, and resume finishes the run."""

@@ -287,10 +287,12 @@ def world_bytes(cfg: ExperimentConfig | PhysicsSpec) -> tuple[int, int]:
     return int(WORKING_SET * state) + fields + 4 * genome, HOST_COPIES * (genome + 64)
 
 
-def preflight(cfgs: list[ExperimentConfig | PhysicsSpec], worlds: int, n_devices: int | None = None) -> dict:
+def preflight(cfgs: list[ExperimentConfig | PhysicsSpec], worlds: int, n_devices: int | None = None,
+              who: str = "ga.population x runs", lower: str = "ga.population or runs") -> dict:
     """Refuse (ConfigError) a batch of ``worlds`` worlds that cannot fit in device memory, or that needs an
     optional extra where it is missing (warp-lang, evosax), before anything is written or compiles. Returns
-    the estimate: worlds, need and limit in bytes (limit None where unknown)."""
+    the estimate: worlds, need and limit in bytes (limit None where unknown). ``who`` names what sets the
+    batch's size in the message (the fields, or a command's flags), ``lower`` what to lower."""
     from . import strategies
 
     backend.require(cfgs)
@@ -306,16 +308,15 @@ def preflight(cfgs: list[ExperimentConfig | PhysicsSpec], worlds: int, n_devices
     est = {"worlds": worlds, "need": need, "limit": limit, "device": what, "host_need": host_need}
     if os.environ.get(NO_MEMORY_CHECK) == "1":
         return est
-    who = "ga.population x runs"
     if limit is not None and need > limit:
         fit = max(limit // dev * n_devices, 0)
         raise ConfigError(f"{who}: {worlds} worlds need about {need / GiB:.1f} GiB"
                           + (f" per device ({n_devices} devices)" if n_devices > 1 else "")
-                          + f", the {what} has {limit / GiB:.1f} GiB; about {fit} worlds fit: lower ga.population or "
-                          f"runs (or set {NO_MEMORY_CHECK}=1 to try anyway)")
+                          + f", the {what} has {limit / GiB:.1f} GiB; about {fit} worlds fit: lower {lower} "
+                          f"(or set {NO_MEMORY_CHECK}=1 to try anyway)")
     avail = host_available()
     if what != "host (CPU)" and host_need > avail:
         raise ConfigError(f"{who}: {worlds} worlds need about {host_need / GiB:.1f} GiB of host memory for the GA, "
-                          f"the host has {avail / GiB:.1f} GiB available: lower ga.population or runs "
+                          f"the host has {avail / GiB:.1f} GiB available: lower {lower} "
                           f"(or set {NO_MEMORY_CHECK}=1 to try anyway)")
     return est
