@@ -394,7 +394,7 @@ def _sweep(args) -> int:
     overrides = dict(parse_override(s) for s in args.overrides)
     if args.runs is not None:
         overrides["runs"] = args.runs
-    plan = sweep.plan(args.config, args.grid, overrides, args.baseline)
+    plan = sweep.plan(args.config, args.grid, overrides, args.baseline, log=print)
     out = _out_dir(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")

@@ -414,6 +414,25 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def flat(cfg: ExperimentConfig) -> dict[str, Any]:
+    """``flatten(cfg.to_dict())`` without the deep copies: the same keys in the same order and equal values
+    (a sweep's planning flattens every point of its grid)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(ExperimentConfig):
+        v = getattr(cfg, f.name)
+        if f.name == "morph":
+            for k, x in v.to_table().items():
+                if isinstance(x, dict):
+                    out.update({f"morph.{k}.{a}": y for a, y in x.items()})
+                else:
+                    out[f"morph.{k}"] = x
+        elif f.name in _SECTIONS:
+            out.update({f"{f.name}.{g.name}": getattr(v, g.name) for g in dataclasses.fields(v)})
+        else:
+            out[f.name] = v
+    return out
+
+
 def _all_fields() -> dict[str, dataclasses.Field]:
     fields = {f.name: f for f in dataclasses.fields(ExperimentConfig) if f.name not in _SECTIONS}
     for sec, cls in _SECTIONS.items():
@@ -574,7 +593,14 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
 
 def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> ExperimentConfig:
     """Load a TOML (or resolved-JSON) config file, apply overrides, validate."""
+    return resolve(read_file(path), overrides)
+
+
+def read_file(path: str | Path) -> dict[str, Any]:
+    """The values of a TOML (or resolved-JSON) config file, parsed, not yet resolved (:func:`load`)."""
     p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"config: {str(p)!r} is a directory (a config file is needed)")
     if not p.is_file():
         raise ConfigError(f"config: file {str(p)!r} not found")
     try:
@@ -582,7 +608,9 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Experi
         values = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"config: cannot parse {str(p)!r}: {e}") from e
-    return resolve(values, overrides)
+    if not isinstance(values, dict):
+        raise ConfigError(f"config: {str(p)!r} holds a JSON {type(values).__name__}, not an object of config tables")
+    return values
 
 
 # Fields that change no result (only how often a checkpoint is written): a resume may change them.

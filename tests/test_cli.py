@@ -50,6 +50,22 @@ def test_missing_and_corrupt_files(no_compute, tmp_path, capsys):
     typed.write_text('[sim]\nlifetime = "long"\n')
     assert cli.main(["evolve", str(typed)]) == 2
     assert "sim.lifetime: expected float" in capsys.readouterr().err
+    # A directory is called one (not "not found"); a JSON config that is not an object is named.
+    assert cli.main(["evolve", str(tmp_path)]) == 2
+    assert f"config: {str(tmp_path)!r} is a directory (a config file is needed)" in capsys.readouterr().err
+    listed = tmp_path / "list.json"
+    listed.write_text("[1, 2]")
+    for cmd in (["evolve", str(listed)], ["sweep", str(listed), "--grid", "seed=1,2"]):
+        assert cli.main(cmd) == 2
+        err = capsys.readouterr().err
+        assert f"config: {str(listed)!r} holds a JSON list, not an object of config tables" in err, err
+
+
+def test_a_flat_config_is_its_flattened_dict():
+    """config.flat (a sweep flattens every point with it) is flatten(cfg.to_dict()), key order included."""
+    for cfg in (config.resolve(), config.load("configs/def-morph.toml"), config.load("configs/sq-r.toml")):
+        flat = config.flat(cfg)
+        assert list(flat) == list(config.flatten(cfg.to_dict())) and flat == config.flatten(cfg.to_dict())
 
 
 @pytest.mark.parametrize("argv,needle", [

@@ -235,6 +235,33 @@ def test_friction_is_a_per_world_field_one_program_and_each_point_its_own_physic
     assert np.abs(gen0(tmp_path / "sw" / p.points[0].dir) - gen0(tmp_path / "alone")).max() > 1e-3
 
 
+def test_a_grid_is_bounded_and_planned_without_reading_the_config_per_point(tiny_sq, tmp_path, capsys, monkeypatch):
+    """A grid of 100,000 points printed nothing for 271 s (every point read and parsed the config file again):
+    above sweep.MAX_POINTS it is refused before any point is resolved, and a large one says it is planning."""
+    from mjx_biped import config
+
+    resolved = []
+    resolve = config.resolve
+    monkeypatch.setattr(config, "resolve", lambda *a, **k: resolved.append(1) or resolve(*a, **k))
+    args = ["sweep", str(tiny_sq), "--grid", "ga.mutation_scale=0.01:0.5:1000", "--grid", "seed=0:99:100",
+            "--out", str(tmp_path / "sw")]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert ("--grid: 1000 (ga.mutation_scale) x 100 (seed) = 100000 points, more than the 10000 one sweep takes"
+            in err and err.count("\n") == 1), err
+    assert not resolved and not (tmp_path / "sw").exists()
+    parsed = []
+    loads = config.tomllib.loads
+    monkeypatch.setattr(config.tomllib, "loads", lambda text: parsed.append(text) or loads(text))
+    logs = []
+    p = sweep.plan(tiny_sq, ["ga.mutation_scale=0.01:0.5:50", "seed=0:19:20"], log=logs.append)
+    assert len(p.points) == 1000 and p.batches == (tuple(range(1000)),)
+    assert len([t for t in parsed if not t.startswith("v = ")]) == 1  # the file, once; not once per point
+    assert logs == ["planning the sweep's 1000 points ..."]
+    d = p.to_dict()
+    assert {pt["batch"] for pt in d["points"]} == {0} and len(d["grid"][0]["values"]) == 50
+
+
 def test_point_directories_are_short_whatever_the_grid(tiny_sq):
     """Eleven axes name a point in more than the 255 bytes a directory name may have: the directory is the
     point's index, its name and values are in sweep.json (and sweep.csv); the label falls back to it."""

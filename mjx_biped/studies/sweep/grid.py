@@ -4,6 +4,7 @@ compiled rollout can take, and the baseline point found."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import json
 import math
@@ -35,10 +36,15 @@ BATCHED_PREFIXES = ("ga.", "es.")  # the optimiser (ga.strategy) and its paramet
 BATCHED_MORPH = ("morph.init", "morph.frozen")
 
 
+@functools.lru_cache(maxsize=None)
 def _batched(key: str) -> bool:
     return (key in BATCHED_KEYS or key.startswith(BATCHED_PREFIXES) or key in BATCHED_MORPH
             or bool(config.GENE_KEY.fullmatch(key)))
 
+
+# The most points one sweep takes: each is a full condition (runs x population walkers evolved), and a grid
+# beyond this is a typing slip (a range's N given as 100000), not a study; split one into several sweeps.
+MAX_POINTS = 10_000
 
 UNBATCHED_GA = ("ga.generations",)  # evolve_group steps its members in lockstep
 
@@ -83,10 +89,11 @@ class Plan:
 
     def to_dict(self) -> dict:
         """The plan part of sweep.json (compared on --resume)."""
+        batch = _batch_index(self.batches)
         return {"format": SWEEP_FORMAT, "config": self.config, "overrides": dict(self.overrides),
                 "grid": [{"key": a.key, "values": _axis_values(self, a)} for a in self.axes],
                 "config_values": dict(self.base_values),
-                "points": [{"name": p.name, "dir": p.dir, "values": dict(p.values), "batch": _batch_of(self, i)}
+                "points": [{"name": p.name, "dir": p.dir, "values": dict(p.values), "batch": batch[i]}
                            for i, p in enumerate(self.points)],
                 "batches": [[self.points[i].name for i in b] for b in self.batches],
                 "baseline": self.baseline}
@@ -94,16 +101,19 @@ class Plan:
 
 def _axis_values(plan: Plan, axis: Axis) -> list:
     """The validated values of one axis, in grid order."""
-    seen = []
+    seen: dict[Any, Any] = {}  # one pass: a dict keeps the first of equal values, as `not in` a list did
     for p in plan.points:
-        v = dict(p.values)[axis.key]
-        if v not in seen:
-            seen.append(v)
-    return seen
+        seen.setdefault(dict(p.values)[axis.key], dict(p.values)[axis.key])
+    return list(seen.values())
 
 
 def _batch_of(plan: Plan, i: int) -> int:
-    return next(k for k, b in enumerate(plan.batches) if i in b)
+    return _batch_index(plan.batches)[i]
+
+
+def _batch_index(batches: tuple[tuple[int, ...], ...]) -> dict[int, int]:
+    """Point index -> its batch's index (one pass, not a search per point)."""
+    return {i: k for k, b in enumerate(batches) for i in b}
 
 
 def parse_axis(text: str) -> Axis:
@@ -157,28 +167,31 @@ def point_name(values: tuple[tuple[str, Any], ...]) -> str:
     return ",".join(f"{t if tails.count(t) == 1 else k}={fmt_value(v)}" for t, (k, v) in zip(tails, values))
 
 
-def batch_key(cfg: ExperimentConfig) -> str:
-    """What must be equal for two points to share one compiled rollout (everything not batched)."""
-    flat = flatten(cfg.to_dict())
+def batch_key(cfg: ExperimentConfig, flat: dict[str, Any] | None = None) -> str:
+    """What must be equal for two points to share one compiled rollout (everything not batched); ``flat``:
+    ``flatten(cfg.to_dict())`` where the caller has it already."""
+    flat = flatten(cfg.to_dict()) if flat is None else flat
     kept = {k: v for k, v in flat.items() if k in UNBATCHED_GA or not _batched(k)}
     return json.dumps(kept, sort_keys=True)
 
 
-def group(points: tuple[Point, ...]) -> tuple[tuple[int, ...], ...]:
-    """Point indices grouped into as few batches as possible (one per distinct :func:`batch_key`)."""
-    keys: dict[str, list[int]] = {}
+def group(points: tuple[Point, ...], keys: list[str] | None = None) -> tuple[tuple[int, ...], ...]:
+    """Point indices grouped into as few batches as possible (one per distinct :func:`batch_key`; ``keys``:
+    the points' keys where the caller has them already)."""
+    batches: dict[str, list[int]] = {}
     for i, p in enumerate(points):
-        keys.setdefault(batch_key(p.cfg), []).append(i)
-    return tuple(tuple(v) for v in keys.values())
+        batches.setdefault(batch_key(p.cfg) if keys is None else keys[i], []).append(i)
+    return tuple(tuple(v) for v in batches.values())
 
 
 def plan(config_path: str | Path, grid: list[str], overrides: dict | None = None,
-         baseline: str | None = None) -> Plan:
+         baseline: str | None = None, log=None) -> Plan:
     """Parse, expand and validate a sweep before any compute; raises ConfigError naming the field.
 
     Every point is ``config.load(config_path, {**overrides, **point})``: the same validation as
     ``--set``. ``baseline`` (``KEY=V,...``; keys left out take the config's own values) names the
     point the others are tested against; by default the config's own values if they are on the grid.
+    At most :data:`MAX_POINTS` points; ``log`` is told how many are being planned where they are many.
     """
     overrides = dict(overrides or {})
     if not grid:
@@ -194,28 +207,37 @@ def plan(config_path: str | Path, grid: list[str], overrides: dict | None = None
             raise ConfigError(f"--grid {k}: {why}; sweepable: {_sweepable()}")
         if k in overrides:
             raise ConfigError(f"--grid {k}: also given with --set (choose one)")
-    flat_base = flatten(config.load(config_path, overrides).to_dict())  # the file's own errors first
-    points = []
-    width = max(3, len(str(math.prod(len(a.values) for a in axes) - 1)))
+    n_points = math.prod(len(a.values) for a in axes)
+    if n_points > MAX_POINTS:  # before any point is resolved: a grid this size took minutes to plan
+        shape = " x ".join(f"{len(a.values)} ({a.key})" for a in axes)
+        raise ConfigError(f"--grid: {shape} = {n_points} points, more than the {MAX_POINTS} one sweep takes; "
+                          "give fewer values, or split the grid into several sweeps")
+    if log is not None and n_points >= 1000:  # about a millisecond a point
+        log(f"planning the sweep's {n_points} points ...")
+    file_values = config.read_file(config_path)  # parsed once, resolved per point
+    flat_base = flatten(config.resolve(file_values, overrides).to_dict())  # the file's own errors first
+    points, batch_keys = [], []
+    width = max(3, len(str(n_points - 1)))
     for combo in itertools.product(*(a.values for a in axes)):
         over = dict(zip(keys, combo))
         try:
-            cfg = config.load(config_path, {**overrides, **over})
+            cfg = config.resolve(file_values, {**overrides, **over})
         except ConfigError as e:
             raise ConfigError(f"--grid {e}") from e
-        flat = flatten(cfg.to_dict())
+        flat = config.flat(cfg)
         values = tuple((k, flat[k]) for k in keys)
         for k, v in values:
             if isinstance(v, str) and not _SAFE.match(v):
                 raise ConfigError(f"--grid {k}: {v!r} cannot be part of a directory name (letters, digits, _.+-)")
         name, d = point_name(values), f"p{len(points):0{width}d}"
         points.append(Point(name, values, dataclasses.replace(cfg, condition=_label(name, d)), d))
+        batch_keys.append(batch_key(cfg, flat))  # the condition label is batched: the key is the point's
     names = [p.name for p in points]
     if len(set(names)) != len(names):
         raise ConfigError("--grid: two points have the same values after validation (e.g. 1 and 1.0); "
                           "give each value once")
     points = tuple(points)
-    p = Plan(str(config_path), tuple(overrides.items()), axes, points, group(points),
+    p = Plan(str(config_path), tuple(overrides.items()), axes, points, group(points, batch_keys),
              tuple((k, flat_base[k]) for k in keys), None)
     return dataclasses.replace(p, baseline=find_baseline(p.to_dict(), baseline))
 
