@@ -398,6 +398,8 @@ def _sweep(args) -> int:
     out = _out_dir(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+    if args.resume and sweep.is_sweep(out):
+        sweep.read_sweep(out)  # a damaged sweep.json is refused before compute
     limit, stall = _seconds(args.max_minutes), _stall_seconds(args.stall_minutes)
     from . import runtime
 
@@ -417,6 +419,7 @@ def _analyze(args) -> int:
     _out_dir(args.dir, "analyze")  # the report is written there
     if sweep.is_sweep(args.dir):
         res = sweep.analyze(args.dir, args.baseline)
+        _warn(res)
         print(f"sweep: {res['complete']} of {res['points']} points finished; baseline {res['baseline'] or 'none'}")
         print(f"wrote {Path(args.dir) / 'sweep.csv'}, sweep.json, REPORT.md and {len(res['figures'])} figures")
         return 0
@@ -430,13 +433,27 @@ def _analyze(args) -> int:
               f"{res['runs']} run(s){med}")
         print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json and {', '.join(res['figures'])}")
         return 0
+    _warn(res)
     print(f"conditions: {', '.join(res['conditions']) or 'none'}; missing: {', '.join(res['missing']) or 'none'}")
     print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json, weights.json and {len(res['figures'])} figures")
     return 0
 
 
+def _run_files(run_dir: Path) -> None:
+    """A run directory's winner.json and config.json, where a directory stands for one: called a directory."""
+    for name in (runs.WINNER, runs.CONFIG):
+        runs.as_file(run_dir / name)
+
+
+def _warn(res: dict) -> None:
+    """An analysis's warnings (a damaged parts.jsonl, say), one line each on stderr: not only in REPORT.md."""
+    for w in res.get("warnings", ()):
+        print(f"mjx-biped: warning: {w}", file=sys.stderr)
+
+
 def _render(args) -> int:
     run_dir = Path(args.run_dir)
+    _run_files(run_dir)
     if runs.is_experiment(run_dir) and not runs.is_finished_run(run_dir):  # a condition: its winners side by side
         runs.read_winners(run_dir)  # finished, readable: refused before compute otherwise
         _out_dir(args.out or run_dir)
@@ -468,6 +485,7 @@ def _render(args) -> int:
 
 def _export_body(args) -> int:
     run_dir = Path(args.run_dir)
+    _run_files(run_dir)
     if not runs.is_finished_run(run_dir):
         return _error(f"export-body: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
     cfg, winner = runs.read_run(run_dir)
@@ -489,6 +507,8 @@ def _export_body(args) -> int:
 
 def _evaluate(args) -> int:
     run_dir = Path(args.run_dir)
+    for d in (run_dir, *sorted(run_dir.glob("run_*"))):
+        _run_files(d)
     if not runs.finished_runs(run_dir):
         return _error(f"evaluate: {run_dir} is neither a finished run directory nor a condition holding one "
                       "(winner.json/config.json)")
@@ -501,8 +521,12 @@ def _evaluate(args) -> int:
         _out_file(args.out)
     # Each run's result goes beside its winner, a condition's beside its runs; --out takes the one result.
     single = finished == [run_dir]
+    suffix = "" if args.terrain is None else f"_{args.terrain}"  # robustness.fall_rate's file names
     for d in ([] if single and args.out else finished) + ([] if single or args.out else [run_dir]):
         _out_dir(d, "evaluate")
+        dest = d / (f"fall_rates{suffix}.json" if d == run_dir and not single else f"fall_rate{suffix}.json")
+        if dest.is_dir():  # every write of it would fail, after the trials
+            raise ConfigError(f"evaluate: {dest} is a directory where the fall rates are written; move it away")
     from . import runtime
 
     runtime.configure()

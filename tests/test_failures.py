@@ -303,6 +303,149 @@ def test_every_file_read_back_is_checked_naming_it(tmp_path):
     assert runs.read_fall_rates(exp).size == 0
 
 
+@pytest.fixture(scope="module")
+def finished_exp(tmp_path_factory):
+    """A finished experiment (1 run of 8 walkers, 2 generations, evolved with FakeEvaluator: no simulation)
+    and a sweep directory's sweep.json beside it."""
+    from mjx_biped.evolution import experiment
+    from mjx_biped.studies import sweep
+
+    top = tmp_path_factory.mktemp("read_back")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
+        cfg = config.load("configs/def.toml", {"runs": 1, "ga.population": 8, "ga.generations": 2,
+                                               "checkpoint_every": 1, "ga.reevaluate_elites": True})
+        experiment.evolve(cfg, top / "exp", log=lambda line: None)
+    (top / "sw").mkdir()
+    plan = sweep.plan("configs/sq.toml", ["seed=1,2"])
+    (top / "sw" / sweep.SWEEP).write_text(json.dumps(plan.to_dict(), indent=2) + "\n")
+    return top
+
+
+SHAPES = {  # what a damaged file can look like
+    "random bytes": lambda p: p.write_bytes(np.random.default_rng(7).bytes(300)),
+    "JSON of the wrong type": lambda p: p.write_text("[1, 2]"),
+    "empty": lambda p: p.write_bytes(b""),
+    "truncated": lambda p: p.write_bytes(p.read_bytes()[:len(p.read_bytes()) // 2]),
+    "a directory": lambda p: (p.unlink(), p.mkdir()),
+}
+READ_BACK = [  # (file, the commands that read it back and must refuse it before compute)
+    ("summary.json", ("analyze",)),
+    ("config.json", ("analyze", "resume")),
+    ("run_000/curve.csv", ("analyze",)),
+    ("run_000/winner.json", ("analyze", "render", "evaluate", "export-body")),
+    ("run_000/config.json", ("render", "evaluate", "export-body")),
+    ("checkpoint.npz", ("resume",)),  # with checkpoint.prev.npz damaged the same way: no good one left
+    ("sw/sweep.json", ("analyze", "sweep")),
+]
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("name, command", [(f, c) for f, cs in READ_BACK for c in cs])
+def test_every_file_read_back_in_every_shape_is_one_line_naming_it(finished_exp, tmp_path, monkeypatch, capsys,
+                                                                   name, command, shape):
+    import shutil
+
+    from mjx_biped.evolution import experiment
+
+    top = tmp_path / "t"
+    shutil.copytree(finished_exp, top)
+    exp, target = top / "exp", (top / name if name.startswith("sw/") else top / "exp" / name)
+    SHAPES[shape](target)
+    if name == "checkpoint.npz":
+        SHAPES[shape](exp / runs.CHECKPOINT_PREV)
+    run = exp / "run_000"
+    argv = {"analyze": ["analyze", str(target.parent.parent if name.startswith("run_") else target.parent)],
+            "resume": ["resume", str(exp), "--set", "ga.generations=3"],  # extended: the checkpoint is read
+            "render": ["render", str(run), "--no-video"], "evaluate": ["evaluate", str(run), "--trials", "4"],
+            "export-body": ["export-body", str(run), "--out", str(tmp_path / "body.xml")],
+            "sweep": ["sweep", "configs/sq.toml", "--grid", "seed=1,2", "--out", str(top / "sw"), "--resume"]}[command]
+    monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
+    if command != "resume":  # resume opens its checkpoint after configure (nothing simulates: FakeEvaluator)
+        monkeypatch.setattr(runtime, "configure", lambda *a, **k: (_ for _ in ()).throw(AssertionError("compute")))
+    before = sorted(p.relative_to(top) for p in top.rglob("*") if p.name != runs.LOCK)
+    assert cli.main(argv) == 2, (name, shape)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(target) in err and "Traceback" not in err and "pickle" not in err, err
+    if shape == "a directory":
+        assert "is a directory" in err, err
+    assert sorted(p.relative_to(top) for p in top.rglob("*") if p.name != runs.LOCK) == before  # nothing lost
+
+
+@pytest.mark.parametrize("name", ["summary.json", "run_000/population.npz", "run_000/curve.csv"])
+def test_a_directory_where_a_result_is_written_is_refused_before_compute(finished_exp, tmp_path, monkeypatch,
+                                                                         capsys, name):
+    """It failed every write of the file after the generations were computed, with "make room" for advice."""
+    import shutil
+
+    from mjx_biped.evolution import experiment
+
+    exp = tmp_path / "exp"
+    shutil.copytree(finished_exp / "exp", exp)
+    (exp / name).unlink()
+    (exp / name).mkdir()
+
+    class Refused(FakeEvaluator):
+        def __call__(self, genomes, bodies):
+            raise AssertionError("evolved despite a directory in a result's place")
+
+    monkeypatch.setattr(experiment.evaluator, "Evaluator", Refused)
+    assert cli.main(["resume", str(exp), "--set", "ga.generations=3"]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {exp / name}: is a directory where def's {Path(name).name} is written" in err, err
+    assert err.count("\n") == 1 and "make room" not in err
+    assert int(checkpoint.load_checkpoint(exp / runs.CHECKPOINT)[1].generation) == 2  # nothing moved on
+
+
+def test_evaluate_refuses_a_directory_where_it_writes_the_fall_rate(no_compute, tmp_path, capsys):
+    run = _fake_run(tmp_path / "run_000")
+    for name, flags in (("fall_rate.json", []), ("fall_rate_rough.json", ["--terrain", "rough"])):
+        (run / name).mkdir()
+        assert cli.main(["evaluate", str(run), "--trials", "4", *flags]) == 2
+        err = capsys.readouterr().err
+        assert f"evaluate: {run / name} is a directory where the fall rates are written" in err, err
+    assert cli.main(["evaluate", str(tmp_path), "--trials", "4"]) == 2  # the condition's run, then its own
+    assert f"{run / 'fall_rate.json'} is a directory" in capsys.readouterr().err
+    (run / "fall_rate.json").rmdir()
+    (tmp_path / "fall_rates.json").mkdir()
+    assert cli.main(["evaluate", str(tmp_path), "--trials", "4"]) == 2
+    assert f"{tmp_path / 'fall_rates.json'} is a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("ext", [".txt", ".npy", ".json"])
+def test_every_genome_file_in_every_shape_is_one_line_naming_it(no_compute, tmp_path, capsys, ext, shape):
+    p = tmp_path / f"genomes{ext}"
+    if ext == ".npy":
+        np.save(p, np.full((2, 114), 0.01))
+    else:
+        p.write_text(json.dumps([[0.01] * 114]) if ext == ".json" else " ".join(["0.01"] * 114) + "\n")
+    SHAPES[shape](p)
+    assert cli.main(["score", str(p), "--body", "def"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"GENOMES {str(p)!r}" in err and "pickle" not in err, err
+    assert err.count("GENOMES") == 1 and ("is a directory" in err) == (shape == "a directory"), err
+
+
+def test_a_damaged_parts_record_is_said_on_the_terminal(finished_exp, tmp_path, capsys):
+    import shutil
+
+    proto = tmp_path / "proto"
+    shutil.copytree(finished_exp / "exp", proto / "def")
+    rec = {"started": "2026-12-17T00:00:00+00:00", "wall_s": 60.0}
+    (proto / "parts.jsonl").write_text(json.dumps(rec) + "\n" + json.dumps(rec)[:25] + "\n" + json.dumps(rec) + "\n")
+    assert cli.main(["analyze", str(proto)]) == 0
+    err = capsys.readouterr().err
+    assert err == (f"mjx-biped: warning: {proto / 'parts.jsonl'}: line(s) 2 unreadable (cut short?), left out of "
+                   "REPORT.md's compute parts\n"), err
+    (proto / "parts.jsonl").unlink()
+    (proto / "parts.jsonl").mkdir()
+    assert cli.main(["analyze", str(proto)]) == 0
+    assert "parts.jsonl: is a directory, not the file of compute parts" in capsys.readouterr().err
+    (proto / "parts.jsonl").rmdir()
+    assert cli.main(["analyze", str(proto)]) == 0 and "warning" not in capsys.readouterr().err
+
+
 def test_a_cut_parts_record_is_left_out_and_said(tmp_path):
     from mjx_biped.outputs import analysis
 

@@ -155,6 +155,11 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     # Before anything is written (its lock included) or compiles: a batch that cannot fit, or that needs a
     # missing optional extra, is refused.
     evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
+    for c, o in zip(cfgs, out_dirs):  # a directory where a result is written fails every write of it, late
+        if blocked := runs.in_the_way(o, c.runs):
+            raise runs.RunsError(f"{blocked[0]}: is a directory where {c.condition}'s {blocked[0].name} is written"
+                                 + (f" (and {len(blocked) - 1} more)" if len(blocked) > 1 else "")
+                                 + "; move it away, then run the command again")
     with contextlib.ExitStack() as locks:
         for o in out_dirs:  # before anything is read: a second process writing there is refused
             locks.enter_context(store.lock(Path(o)))

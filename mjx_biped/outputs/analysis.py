@@ -305,13 +305,23 @@ def _wall_hours(parts: list[dict]) -> float:
     return (total + loose) / 3600
 
 
-def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
-    """The compute sessions that made the experiment (``parts.jsonl``, one line per ``command`` call)."""
-    p = exp / "parts.jsonl"
+PARTS = "parts.jsonl"
+
+
+def read_parts(exp: Path) -> tuple[list[dict], list[int], str | None]:
+    """``parts.jsonl``'s readable records, the numbers of its damaged lines, and what is wrong with the file
+    as a whole (None: nothing; a directory in its place, or a file that cannot be read)."""
+    p = exp / PARTS
+    if p.is_dir():
+        return [], [], "is a directory, not the file of compute parts"
     if not p.is_file():
-        return []
+        return [], [], None
+    try:
+        text = p.read_text(errors="replace")
+    except OSError as e:
+        return [], [], f"cannot be read ({e.strerror or e})"
     parts, damaged = [], []
-    for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
+    for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         try:
@@ -324,6 +334,27 @@ def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
             parts.append(rec)
         else:  # a record cut short by a kill or a full disk: said, not fatal
             damaged.append(n)
+    return parts, damaged, None
+
+
+def parts_warning(exp: Path) -> str | None:
+    """The line ``analyze`` prints where ``parts.jsonl`` is damaged (its report lists the parts it could read)."""
+    _, damaged, problem = read_parts(Path(exp))
+    p = Path(exp) / PARTS
+    if problem:
+        return f"{p}: {problem}; REPORT.md lists no compute parts"
+    if damaged:
+        lines = ", ".join(map(str, damaged[:20])) + (f" and {len(damaged) - 20} more" if len(damaged) > 20 else "")
+        return f"{p}: line(s) {lines} unreadable (cut short?), left out of REPORT.md's compute parts"
+    return None
+
+
+def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
+    """The compute sessions that made the experiment (``parts.jsonl``, one line per ``command`` call)."""
+    p = exp / PARTS
+    parts, damaged, problem = read_parts(exp)
+    if not (p.is_file() or problem):
+        return []
     lines = ["", "## Compute parts", "", f"Each `mjx-biped {command}` call, with the generation each condition had reached "
              "when it ended.", "", "| started (UTC) | wall time | device | jax / mujoco | settings | generations reached |",
              "|---|---|---|---|---|---|"]
@@ -335,7 +366,8 @@ def _parts_section(exp: Path, command: str = "reproduce") -> list[str]:
                      + (f"{r.get('scale', '?')} scale; " if command == "reproduce" else "") + f"{over} | {gens} |")
     lines.append(f"\nTotal: {len(parts)} part(s), {_wall_hours(parts):.2f} h of wall time"
                  + (" (lanes run side by side counted once)." if any("lane" in r for r in parts) else ".")
-                 + (f" Unreadable and left out: {p.name} line(s) {', '.join(map(str, damaged))}." if damaged else ""))
+                 + (f" Unreadable and left out: {p.name} line(s) {', '.join(map(str, damaged))}." if damaged else "")
+                 + (f" {p.name} {problem}." if problem else ""))
     return lines
 
 
@@ -547,4 +579,5 @@ def analyze(exp_dir: str | Path) -> dict:
     _write(exp, {**pngs, "stats.json": _json(comparisons + beyond),
                  "weights.json": _json({**weights, **{f"{n} (cross-joint)": v for n, v in cross.items()}}),
                  "REPORT.md": "\n".join(lines).encode()})
-    return {"conditions": list(conds), "missing": missing, "comparisons": comparisons, "figures": figures}
+    return {"conditions": list(conds), "missing": missing, "comparisons": comparisons, "figures": figures,
+            "warnings": [w for w in (parts_warning(exp),) if w]}

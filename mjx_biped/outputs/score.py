@@ -58,7 +58,7 @@ def load_genomes(path: str | Path, genes: int) -> np.ndarray:
     :class:`ConfigError` naming the file (and line or row) before anything is computed."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"GENOMES {str(p)!r}: file not found")
+        raise ConfigError(f"GENOMES {str(p)!r}: " + ("is a directory (a file is needed)" if p.is_dir() else "file not found"))
     try:
         if p.suffix == ".npy":
             a = np.load(p, allow_pickle=False)
@@ -79,8 +79,9 @@ def load_genomes(path: str | Path, genes: int) -> np.ndarray:
             rows = data
         else:
             rows = _text_rows(p)
-    except (ValueError, UnicodeDecodeError, OSError) as e:
-        raise ConfigError(f"GENOMES {str(p)!r}: cannot read it ({e})") from None
+    except (ValueError, UnicodeDecodeError, OSError, EOFError) as e:  # never numpy's hint to unpickle a file
+        why = "not a .npy array" if "pickle" in str(e) else (str(e) or type(e).__name__)
+        raise (e if isinstance(e, ConfigError) else ConfigError(f"GENOMES {str(p)!r}: cannot read it ({why})")) from None
     if len(rows) == 0:
         raise ConfigError(f"GENOMES {str(p)!r}: no genomes in the file")
     for i, r in enumerate(rows):

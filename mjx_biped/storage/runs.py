@@ -43,6 +43,25 @@ def body_columns(names: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(f"{n}_{s}" for n in names for s in BODY_STATS) + (("repaired",) if names else ())
 
 
+def as_file(p: str | Path) -> Path:
+    """``p``, refused (RunsError naming it) where a directory stands in a file's place: called what it is,
+    not "missing" or an errno."""
+    p = Path(p)
+    if p.is_dir():
+        raise RunsError(f"{p}: is a directory (a file is expected there)")
+    return p
+
+
+def in_the_way(exp_dir: str | Path, n_runs: int) -> list[Path]:
+    """The files an experiment of ``n_runs`` runs writes in ``exp_dir`` where a directory stands instead: every
+    write of them would fail (after the compute), so an evolve or resume is refused before it starts."""
+    exp_dir = Path(exp_dir)
+    names = [exp_dir / n for n in (SUMMARY, CONFIG, *CHECKPOINTS, LOCK)]
+    for r in range(n_runs):
+        names += [run_dir(exp_dir, r) / n for n in (CONFIG, CURVE, BODY_CURVE, POPULATION, WINNER)]
+    return [p for p in names if p.is_dir()]
+
+
 def run_dir(exp_dir: str | Path, r: int) -> Path:
     """The directory of run ``r`` of an experiment."""
     return Path(exp_dir) / f"run_{r:03d}"
@@ -92,7 +111,7 @@ def read_run(d: str | Path) -> tuple[ExperimentConfig, dict]:
     """(config, winner record) of a finished run directory, both checked (:func:`read_winner`)."""
     d = Path(d)
     try:
-        cfg = from_dict(json.loads((d / CONFIG).read_text())["config"])
+        cfg = from_dict(json.loads(as_file(d / CONFIG).read_text())["config"])
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
         raise RunsError(f"{d / CONFIG}: not a readable run config ({e})") from e
     return cfg, read_winner(d / WINNER, layout_of(cfg).genome_size, body_layout_of(cfg).size)
@@ -106,7 +125,7 @@ def read_winner(p: str | Path, genes: int, body: int = 2) -> dict:
     """A winner record (run, fitness, generation, genome of ``genes`` genes, body genotype of ``body``), checked;
     :class:`RunsError` naming the file for anything a simulation of it would trip over."""
     try:
-        w = json.loads(Path(p).read_text())
+        w = json.loads(as_file(p).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise RunsError(f"{p}: missing or unreadable ({e})") from e
     if not isinstance(w, dict) or not _number(w.get("fitness")) or math.isnan(w["fitness"]):
@@ -128,8 +147,10 @@ def read_population(p: str | Path, genes: int, n_body: int = 2) -> tuple[np.ndar
     """(genomes, body genes, fitness) of one run's final population (population.npz), checked; :class:`RunsError`
     naming the file for a damaged archive, arrays of the wrong shapes or non-finite genes."""
     try:
-        with np.load(p, allow_pickle=False) as pop:
+        with np.load(as_file(p), allow_pickle=False) as pop:
             genomes, body, fitness = (np.asarray(pop[k]) for k in ("genomes", "body", "fitness"))
+    except RunsError:
+        raise
     except Exception as e:  # a damaged archive raises what its damage provokes (BadZipFile, zlib.error, ...)
         # Never numpy's hint to unpickle a file that is not an archive (what it says of any such bytes).
         why = "not an .npz archive" if "pickle" in str(e) else f"{type(e).__name__}: {e}"
@@ -161,7 +182,7 @@ def read_fall_rates(exp_dir: str | Path) -> np.ndarray:
     rates = []
     for f in sorted(Path(exp_dir).glob(f"run_*/{FALL_RATE}")):
         try:
-            rate = json.loads(f.read_text())["fall_rate"]
+            rate = json.loads(as_file(f).read_text())["fall_rate"]
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as e:
             raise RunsError(f"{f}: missing or unreadable ({e!r})") from e
         if rate is not None and not (_number(rate) and 0 <= rate <= 1):
@@ -196,7 +217,7 @@ class StorageError(RunsError):
 
 
 def read_summary(exp_dir: str | Path) -> dict:
-    p = Path(exp_dir) / SUMMARY
+    p = as_file(Path(exp_dir) / SUMMARY)
     if not p.is_file():
         raise RunsError(f"{exp_dir}: no summary.json (not an mjx_biped experiment directory)")
     try:
@@ -264,6 +285,7 @@ def read_body_curves(exp_dir: str | Path, names: tuple[str, ...]) -> np.ndarray:
     out = []
     for r in summary_runs(exp_dir):
         p = run_dir(exp_dir, r["run"]) / BODY_CURVE
+        as_file(p)
         try:
             with open(p) as f:
                 out.append(np.array([[float(row[c]) for c in cols] for row in csv.DictReader(f)], float))
@@ -275,11 +297,19 @@ def read_body_curves(exp_dir: str | Path, names: tuple[str, ...]) -> np.ndarray:
 
 def read_curve(p: str | Path) -> list[float]:
     """The best-of-generation column of one run's curve.csv (RunsError naming the file if it cannot be read)."""
+    as_file(p)
     try:
         with open(p) as f:
-            rows = [(int(row["generation"]), float(row["best"])) for row in csv.DictReader(f)]
+            reader = csv.DictReader(f)
+            table = list(reader)
+            rows = [(int(row["generation"]), float(row["best"])) for row in table]
     except (OSError, KeyError, TypeError, ValueError, csv.Error) as e:
-        raise RunsError(f"{p}: missing or unreadable ({e!r})") from e
+        why = "not UTF-8 text" if isinstance(e, UnicodeDecodeError) else repr(e)
+        raise RunsError(f"{p}: missing or unreadable ({why})") from e
+    cut = next((n for n, row in enumerate(table, 2) if None in row.values() or None in row), None)
+    if cut is not None:  # a line cut short (a kill, a full disk) or run together with another
+        raise RunsError(f"{p}: line {cut} does not have the {len(reader.fieldnames)} columns of its header "
+                        "(cut short?)")
     if not rows:
         raise RunsError(f"{p}: no generations (empty or header only)")
     if [g for g, _ in rows] != list(range(len(rows))):
@@ -293,6 +323,10 @@ def read_curves(exp_dir: str | Path) -> np.ndarray:
     if not rows:
         raise RunsError(f"{Path(exp_dir) / SUMMARY}: lists no runs")
     curves = [read_curve(run_dir(exp_dir, r["run"]) / CURVE) for r in rows]
+    for r, c in zip(rows, curves):  # the curves are written before the summary: never shorter than it says
+        if len(c) < r["generations"] + 1:
+            raise RunsError(f"{run_dir(exp_dir, r['run']) / CURVE}: holds {len(c)} generation(s), {SUMMARY} says "
+                            f"run {r['run']} reached generation {r['generations']} (cut short?)")
     n = min(len(c) for c in curves)
     return np.array([c[:n] for c in curves])
 
@@ -300,7 +334,7 @@ def read_curves(exp_dir: str | Path) -> np.ndarray:
 def _run_config(p: Path) -> ExperimentConfig:
     """The config recorded in a run's config.json (RunsError naming it)."""
     try:
-        rec = json.loads(p.read_text())
+        rec = json.loads(as_file(p).read_text())
         return from_dict(rec["config"])
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
         raise RunsError(f"{p}: not a readable run config ({e!r})") from e

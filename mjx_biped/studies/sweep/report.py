@@ -41,13 +41,15 @@ def point_dirs(meta: dict) -> list[str]:
 
 def is_sweep(d: str | Path) -> bool:
     """Whether ``d`` is a sweep directory (a sweep.json at the top: :func:`read_sweep` checks it)."""
-    return (Path(d) / SWEEP).is_file()
+    return (Path(d) / SWEEP).exists()  # a directory in its place too: read_sweep names it
 
 
 def read_sweep(d: str | Path) -> dict:
     """The sweep.json of a sweep directory, checked; :class:`~mjx_biped.storage.runs.RunsError` naming the file
     if it is unreadable (truncated, say) or not a sweep's."""
     p = Path(d) / SWEEP
+    if p.is_dir():
+        raise RunsError(f"{p}: is a directory (a sweep's {SWEEP} is a file)")
     try:
         meta = json.loads(p.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -156,7 +158,7 @@ def analyze(exp_dir: str | Path, baseline: str | None = None) -> dict:
     for name, data in files.items():  # figures first, REPORT.md (which shows them) last
         store.atomic_write(exp / name, data)
     return {"points": len(recs), "complete": sum(r["complete"] for r in recs), "baseline": base,
-            "figures": list(pngs), "tests": mw}
+            "figures": list(pngs), "tests": mw, "warnings": [w for w in (analysis.parts_warning(exp),) if w]}
 
 
 def _fixed(meta: dict, recs: list[dict], free: list[str]) -> tuple[dict, list[dict]]:
