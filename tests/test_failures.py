@@ -335,6 +335,7 @@ READ_BACK = [  # (file, the commands that read it back and must refuse it before
     ("run_000/curve.csv", ("analyze",)),
     ("run_000/winner.json", ("analyze", "render", "evaluate", "export-body")),
     ("run_000/config.json", ("render", "evaluate", "export-body")),
+    ("run_000/population.npz", ("bench-physics",)),
     ("checkpoint.npz", ("resume",)),  # with checkpoint.prev.npz damaged the same way: no good one left
     ("sw/sweep.json", ("analyze", "sweep")),
 ]
@@ -359,6 +360,7 @@ def test_every_file_read_back_in_every_shape_is_one_line_naming_it(finished_exp,
             "resume": ["resume", str(exp), "--set", "ga.generations=3"],  # extended: the checkpoint is read
             "render": ["render", str(run), "--no-video"], "evaluate": ["evaluate", str(run), "--trials", "4"],
             "export-body": ["export-body", str(run), "--out", str(tmp_path / "body.xml")],
+            "bench-physics": ["bench-physics", str(exp), "--top", "2"],
             "sweep": ["sweep", "configs/sq.toml", "--grid", "seed=1,2", "--out", str(top / "sw"), "--resume"]}[command]
     monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
     if command != "resume":  # resume opens its checkpoint after configure (nothing simulates: FakeEvaluator)
