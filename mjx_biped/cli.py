@@ -248,11 +248,22 @@ def _score(args) -> int:
     from . import runtime
 
     runtime.configure()
-    if args.engine == "mjx":
-        from .evolution import evaluator
+    from .evolution import evaluator
 
-        evaluator.preflight([cfg], len(genomes), who=f"GENOMES {args.genomes} ({len(genomes)} genomes)",
-                            lower="the number of genomes per call")
+    who = f"GENOMES {args.genomes} ({len(genomes)} genomes)"
+    if args.engine == "native" and os.environ.get(evaluator.NO_MEMORY_CHECK) != "1":
+        import mujoco
+
+        from .physics import model
+
+        # Each genome gets its own MjModel copy and MjData: about 3x mj_sizeModel in resident memory (measured).
+        need, avail = len(genomes) * 3 * mujoco.mj_sizeModel(model.build(cfg)[0]), evaluator.host_available()
+        if need > avail:
+            raise ConfigError(f"{who}: native MuJoCo needs about {need / evaluator.GiB:.1f} GiB of host memory (a "
+                              f"model and its data per genome), the host has {avail / evaluator.GiB:.1f} GiB "
+                              f"available: score fewer genomes per call (or set {evaluator.NO_MEMORY_CHECK}=1)")
+    if args.engine == "mjx":
+        evaluator.preflight([cfg], len(genomes), who=who, lower="the number of genomes per call")
         print(runtime.compiling(f"the rollout for {len(genomes)} worlds"), file=sys.stderr, flush=True)
     res = score.score(cfg, genomes, args.engine)
     score.write_csv(args.out or sys.stdout, res)

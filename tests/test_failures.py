@@ -193,6 +193,10 @@ def test_every_batch_size_is_bounded_before_work(compute_refused, tmp_path, monk
     assert cli.main(["score", str(genomes), "--body", "def"]) == 2
     err = capsys.readouterr().err
     assert f"GENOMES {genomes} (4 genomes): 4 worlds need about" in err and "about 3 worlds fit" in err, err
+    monkeypatch.setattr(evaluator, "host_available", lambda: 10**6)  # native MuJoCo: a model and data a genome
+    assert cli.main(["score", str(genomes), "--body", "def", "--engine", "native"]) == 2
+    err = capsys.readouterr().err
+    assert f"GENOMES {genomes} (4 genomes): native MuJoCo needs about" in err, err
     run = _fake_run(tmp_path / "run_000")
     assert cli.main(["evaluate", str(run), "--trials", "4"]) == 2
     err = capsys.readouterr().err
