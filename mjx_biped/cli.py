@@ -372,6 +372,14 @@ def _out_file(flag_value: str | Path, flag: str = "--out", make_parent: bool = F
     return out
 
 
+def _parts_file(out: Path) -> None:
+    """A directory where reproduce or sweep appends its record (parts.jsonl): refused before compute, not when
+    the part ends."""
+    if (out / "parts.jsonl").is_dir():
+        raise ConfigError(f"--out {out}: {out / 'parts.jsonl'} is a directory where each call's record is appended; "
+                          "move it away")
+
+
 def _reproduce(args) -> int:
     from .studies import protocol
 
@@ -387,6 +395,7 @@ def _reproduce(args) -> int:
                           f"mjx-biped sweep CONFIG --out {out} --resume, or give reproduce a new --out")
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+    _parts_file(out)
     protocol.validate(out, args.scale, overrides=overrides)
     from . import runtime
 
@@ -411,6 +420,7 @@ def _sweep(args) -> int:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
     if args.resume and sweep.is_sweep(out):
         sweep.read_sweep(out)  # a damaged sweep.json is refused before compute
+    _parts_file(out)
     limit, stall = _seconds(args.max_minutes), _stall_seconds(args.stall_minutes)
     from . import runtime
 

@@ -452,6 +452,15 @@ def test_a_damaged_parts_record_is_said_on_the_terminal(finished_exp, tmp_path, 
     assert cli.main(["analyze", str(proto)]) == 0 and "warning" not in capsys.readouterr().err
 
 
+def test_a_directory_where_the_parts_record_goes_is_refused_before_compute(no_compute, tmp_path, capsys):
+    for cmd in (["reproduce", "--scale", "tiny", "--resume"], ["sweep", "configs/sq.toml", "--grid", "seed=1,2"]):
+        out = tmp_path / cmd[0]
+        (out / "parts.jsonl").mkdir(parents=True)
+        assert cli.main([*cmd, "--out", str(out), "--resume"] if cmd[0] == "sweep" else [*cmd, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"{out / 'parts.jsonl'} is a directory where each call's record is appended" in err, err
+
+
 def test_a_cut_parts_record_is_left_out_and_said(tmp_path):
     from mjx_biped.outputs import analysis
 
