@@ -401,6 +401,13 @@ def test_a_directory_where_a_result_is_written_is_refused_before_compute(finishe
     assert f"error: {exp / name}: is a directory where def's {Path(name).name} is written" in err, err
     assert err.count("\n") == 1 and "make room" not in err
     assert int(checkpoint.load_checkpoint(exp / runs.CHECKPOINT)[1].generation) == 2  # nothing moved on
+    if name == "summary.json":  # and a file where a run directory is made
+        (exp / name).rmdir()
+        shutil.rmtree(exp / "run_000")
+        (exp / "run_000").write_text("x")
+        assert cli.main(["resume", str(exp), "--set", "ga.generations=3"]) == 2
+        err = capsys.readouterr().err
+        assert f"error: {exp / 'run_000'}: is a file where a run directory is made" in err, err
 
 
 def test_evaluate_refuses_a_directory_where_it_writes_the_fall_rate(no_compute, tmp_path, capsys):

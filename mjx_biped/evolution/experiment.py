@@ -157,7 +157,9 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
     for c, o in zip(cfgs, out_dirs):  # a directory where a result is written fails every write of it, late
         if blocked := runs.in_the_way(o, c.runs):
-            raise runs.RunsError(f"{blocked[0]}: is a directory where {c.condition}'s {blocked[0].name} is written"
+            what = "a file where a run directory is made" if blocked[0].is_file() else "a directory where"
+            raise runs.RunsError(f"{blocked[0]}: is {what}"
+                                 + ("" if blocked[0].is_file() else f" {c.condition}'s {blocked[0].name} is written")
                                  + (f" (and {len(blocked) - 1} more)" if len(blocked) > 1 else "")
                                  + "; move it away, then run the command again")
     with contextlib.ExitStack() as locks:

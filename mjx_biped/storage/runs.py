@@ -53,13 +53,15 @@ def as_file(p: str | Path) -> Path:
 
 
 def in_the_way(exp_dir: str | Path, n_runs: int) -> list[Path]:
-    """The files an experiment of ``n_runs`` runs writes in ``exp_dir`` where a directory stands instead: every
-    write of them would fail (after the compute), so an evolve or resume is refused before it starts."""
+    """The files an experiment of ``n_runs`` runs writes in ``exp_dir`` where a directory stands instead, and its
+    run directories where a file does: every write of them would fail (after the compute), so an evolve or
+    resume is refused before it starts."""
     exp_dir = Path(exp_dir)
     names = [exp_dir / n for n in (SUMMARY, CONFIG, *CHECKPOINTS, LOCK)]
     for r in range(n_runs):
         names += [run_dir(exp_dir, r) / n for n in (CONFIG, CURVE, BODY_CURVE, POPULATION, WINNER)]
-    return [p for p in names if p.is_dir()]
+    dirs = [run_dir(exp_dir, r) for r in range(n_runs)]
+    return [p for p in dirs if p.exists() and not p.is_dir()] + [p for p in names if p.is_dir()]
 
 
 def run_dir(exp_dir: str | Path, r: int) -> Path:
