@@ -565,6 +565,7 @@ def _evaluate(args) -> int:
 
 
 def _bench_physics(args) -> int:
+    runs.as_file(Path(args.exp_dir) / runs.CONFIG)  # a directory in its place is called one
     if not runs.is_experiment(args.exp_dir):
         return _error(f"bench-physics: {args.exp_dir} is not an experiment directory")
     from .outputs import benchmark

@@ -340,6 +340,7 @@ READ_BACK = [  # (file, the commands that read it back and must refuse it before
     ("run_000/winner.json", ("analyze", "render", "evaluate", "export-body")),
     ("run_000/config.json", ("render", "evaluate", "export-body")),
     ("run_000/population.npz", ("bench-physics",)),
+    ("config.json", ("bench-physics",)),
     ("checkpoint.npz", ("resume",)),  # with checkpoint.prev.npz damaged the same way: no good one left
     ("sw/sweep.json", ("analyze", "sweep")),
 ]
