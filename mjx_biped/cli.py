@@ -98,6 +98,14 @@ def _lane(text: str) -> tuple[str, ...]:
         raise _flag_error(e, "--only") from None
 
 
+def _path(text: str) -> str:
+    """A path given on the command line: not empty (``--out ''`` would name the working directory, or fall
+    back to the default without a word)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is an empty path (a file or directory name is needed)")
+    return text
+
+
 def _graph(text: str) -> str:
     """A Warp graph mode name (backend.GRAPH_MODES)."""
     from .physics import backend
@@ -167,22 +175,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", required=True)
     e = sub.add_parser("evolve", help="evolve one condition (all its runs batched in one rollout)")
-    e.add_argument("config", help="experiment file, e.g. configs/def.toml")
+    e.add_argument("config", type=_path, help="experiment file, e.g. configs/def.toml")
     e.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set ga.population=30 (repeatable)")
     e.add_argument("--runs", type=_field("runs"), help="independent runs (overrides the file)")
     e.add_argument("--seed", type=SEED, help="random seed (overrides the file)")
-    e.add_argument("--out", help="experiment directory (default: runs/CONDITION)")
+    e.add_argument("--out", type=_path, help="experiment directory (default: runs/CONDITION)")
     e.add_argument("--resume", action="store_true", help="continue the experiment in --out from its checkpoint")
-    e.add_argument("--preload", metavar="DIR", help="seed run r's controllers from winner r of this finished experiment")
+    e.add_argument("--preload", type=_path, metavar="DIR",
+                   help="seed run r's controllers from winner r of this finished experiment")
     _time_flags(e)
     rs = sub.add_parser("resume", help="continue an experiment from its directory alone (its config.json is the config)")
-    rs.add_argument("dir", help="experiment directory (the --out of evolve)")
+    rs.add_argument("dir", type=_path, help="experiment directory (the --out of evolve)")
     rs.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help=f"only {', '.join(config.RESUME_SETTABLE)}: e.g. --set ga.generations=N extends the run to N")
     _time_flags(rs, "resume again")
     r = sub.add_parser("reproduce", help="run the paper's protocol (7 conditions x 20 runs) and analyse it")
-    r.add_argument("--out", default="runs/reproduction", help="protocol directory (default runs/reproduction)")
+    r.add_argument("--out", type=_path, default="runs/reproduction", help="protocol directory (default runs/reproduction)")
     r.add_argument("--scale", type=_scale, default="paper", help="paper (150 x 500 x 60 s), smoke (CPU minutes) or tiny")
     r.add_argument("--resume", action="store_true", help="continue a stopped protocol in --out")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -191,35 +200,35 @@ def _parser() -> argparse.ArgumentParser:
                         "sq,sq-r,sq-p | bt,bt-r,bt-p, each preloaded condition starting once its source is done)")
     _time_flags(r)
     w = sub.add_parser("sweep", help="evolve every point of a parameter grid (batched by compiled program) and analyse it")
-    w.add_argument("config", help="experiment file, e.g. configs/sq.toml")
+    w.add_argument("config", type=_path, help="experiment file, e.g. configs/sq.toml")
     w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="a swept config field: values, or the range KEY=A:B:N (N values from A to B); "
                         "repeatable, the grid is their product")
     w.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field at every point (repeatable)")
     w.add_argument("--runs", type=_field("runs"), help="independent runs per point (overrides the file)")
-    w.add_argument("--out", help="sweep directory (default: runs/sweep-CONDITION)")
+    w.add_argument("--out", type=_path, help="sweep directory (default: runs/sweep-CONDITION)")
     w.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     w.add_argument("--baseline", metavar="KEY=V,...",
                    help="the point the others are tested against (default: the config's own values, if on the grid)")
     _time_flags(w)
     a = sub.add_parser("analyze", help="figures, tables, statistics and REPORT.md from stored runs")
-    a.add_argument("dir", help="one experiment directory (summary.json at the top), a protocol directory holding "
+    a.add_argument("dir", type=_path, help="one experiment directory (summary.json at the top), a protocol directory holding "
                    "one sub-directory per condition, or a sweep directory")
     a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
     xb = sub.add_parser("export-body", help="write a run's winner body as a standalone MJCF (MuJoCo's viewer opens it)")
-    xb.add_argument("run_dir", help="a finished run directory, e.g. runs/def-morph/run_000")
-    xb.add_argument("--out", help="MJCF file to write (default RUN_DIR/body.xml)")
+    xb.add_argument("run_dir", type=_path, help="a finished run directory, e.g. runs/def-morph/run_000")
+    xb.add_argument("--out", type=_path, help="MJCF file to write (default RUN_DIR/body.xml)")
     v = sub.add_parser("render", help="replay a run's winner natively: gait filmstrip PNG and mp4")
-    v.add_argument("run_dir", help="a run directory, e.g. runs/reproduction/def/run_000; or a finished condition "
+    v.add_argument("run_dir", type=_path, help="a run directory, e.g. runs/reproduction/def/run_000; or a finished condition "
                    "directory: its best winners' bodies side by side (bodies.png)")
     v.add_argument("--top", type=_bounded(int, 1, 50), default=4, help="a condition's winners shown side by side (default 4)")
     v.add_argument("--seconds", type=LIFETIME, default=5.0, help="time span of the filmstrip (default 5 s)")
     v.add_argument("--frames", type=_bounded(int, 1, 1000), default=8, help="snapshots in the filmstrip (default 8)")
     v.add_argument("--no-video", action="store_true", help="skip the mp4")
-    v.add_argument("--out", help="output directory (default: the run directory)")
+    v.add_argument("--out", type=_path, help="output directory (default: the run directory)")
     pc = sub.add_parser("bench-physics", help="admissibility of fast solver settings: fitness ranks vs a reference")
-    pc.add_argument("exp_dir", help="a finished (short) evolution whose final populations supply the genomes")
+    pc.add_argument("exp_dir", type=_path, help="a finished (short) evolution whose final populations supply the genomes")
     pc.add_argument("--settings", nargs="+", type=_setting, default=["2/4", "3/6", "4/8"],
                     help="iterations/ls_iterations to test, on MJX-JAX (3/6) or MJX-Warp (warp:3/6)")
     pc.add_argument("--reference", type=_setting, default="8/16", help="high-accuracy setting (default 8/16)")
@@ -227,27 +236,27 @@ def _parser() -> argparse.ArgumentParser:
                     help="a more accurate setting (e.g. 16/32): admissible = rho within 0.05 of rho(reference, floor)")
     pc.add_argument("--top", type=COUNT, default=3, help="genomes taken per run (best first)")
     pc.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default: the experiment's)")
-    pc.add_argument("--out", help="append JSON records to this file")
+    pc.add_argument("--out", type=_path, help="append JSON records to this file")
     ev = sub.add_parser("evaluate", help="fall rate of a run's winner (or every run's) under perturbed starts")
-    ev.add_argument("run_dir", help="a finished run directory (runs/def/run_000) or condition directory (runs/def)")
+    ev.add_argument("run_dir", type=_path, help="a finished run directory (runs/def/run_000) or condition directory (runs/def)")
     ev.add_argument("--trials", type=_bounded(int, 2, 1_000_000), default=100, help="number of starts (default 100)")
     ev.add_argument("--noise", type=_bounded(float, 0, 3.2, unit=" rad"), default=0.05,
                     help="s.d. of the start joint-angle noise in rad (default 0.05)")
     ev.add_argument("--seed", type=SEED, default=0, help="seed of the start noise (default 0)")
     ev.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default: the run's)")
-    ev.add_argument("--out", help="JSON result file (default RUN_DIR/fall_rate.json)")
+    ev.add_argument("--out", type=_path, help="JSON result file (default RUN_DIR/fall_rate.json)")
     ev.add_argument("--terrain", choices=("flat", "rough"), help="ground to test on (default: the run's own)")
     ev.add_argument("--terrain-seed", type=SEED, default=10_000,
                     help="trial i walks on the rough terrain of seed S + i (default 10000: held out from evolution)")
     sc = sub.add_parser("score", help="fitness of given genomes (text file of 114-number lines, .npy or .json)")
-    sc.add_argument("genomes", help="GENOMES: one genome per line (harness format), a .npy array or a JSON list")
+    sc.add_argument("genomes", type=_path, help="GENOMES: one genome per line (harness format), a .npy array or a JSON list")
     sc.add_argument("--body", required=True, choices=("def", "sq", "bt"), help="body topology")
     sc.add_argument("--leg", type=_field("body.leg_multiplier"), help="leg multiplier in [1, 2] (default 1)")
     sc.add_argument("--lifetime", type=LIFETIME, help="episode length in s (default 60)")
     sc.add_argument("--engine", default="mjx", choices=("mjx", "native"), help="MJX (batched) or native MuJoCo")
     sc.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config field, e.g. --set sim.friction_model=coulomb (repeatable)")
-    sc.add_argument("--out", help="CSV file: index,fitness,fell,steps,foot_share (default: stdout)")
+    sc.add_argument("--out", type=_path, help="CSV file: index,fitness,fell,steps,foot_share (default: stdout)")
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", type=_field("body.morphology"), default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=COUNT, default=[150, 3000, 21000], help="worlds per batched step")
@@ -255,7 +264,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-native", action="store_true", help="skip the native MuJoCo comparison")
     b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     _warp_flags(b, several=True)
-    b.add_argument("--out", help="append JSON records to this file")
+    b.add_argument("--out", type=_path, help="append JSON records to this file")
     a = sub.add_parser("bench-anatomy", help="where a batched MJX-Warp step's time goes: bare step, pure Warp, profile, "
                                              "solver iterations")
     a.add_argument("--parts", nargs="+", choices=ANATOMY_PARTS, default=list(ANATOMY_PARTS),
@@ -267,10 +276,10 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--batches", nargs="+", type=COUNT, default=[3000], help="worlds per batched step (default 3000)")
     a.add_argument("--steps", type=COUNT, default=500, help="physics steps per measurement (default 500)")
     a.add_argument("--seed", type=SEED, default=0, help="seed of the census's random genomes (default 0)")
-    a.add_argument("--trace-dir", default="anatomy-trace", help="profile: traces go to DIR/BODY-BATCH/{rollout,bare}")
+    a.add_argument("--trace-dir", type=_path, default="anatomy-trace", help="profile: traces go to DIR/BODY-BATCH/{rollout,bare}")
     a.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     _warp_flags(a, several=False)
-    a.add_argument("--out", help="append JSON records to this file")
+    a.add_argument("--out", type=_path, help="append JSON records to this file")
     return p
 
 
@@ -291,7 +300,22 @@ def _score(args) -> int:
     from . import runtime
 
     runtime.configure()
+    from .evolution import evaluator
+
+    who = f"GENOMES {args.genomes} ({len(genomes)} genomes)"
+    if args.engine == "native" and os.environ.get(evaluator.NO_MEMORY_CHECK) != "1":
+        import mujoco
+
+        from .physics import model
+
+        # Each genome gets its own MjModel copy and MjData: about 3x mj_sizeModel in resident memory (measured).
+        need, avail = len(genomes) * 3 * mujoco.mj_sizeModel(model.build(cfg)[0]), evaluator.host_available()
+        if need > avail:
+            raise ConfigError(f"{who}: native MuJoCo needs about {need / evaluator.GiB:.1f} GiB of host memory (a "
+                              f"model and its data per genome), the host has {avail / evaluator.GiB:.1f} GiB "
+                              f"available: score fewer genomes per call (or set {evaluator.NO_MEMORY_CHECK}=1)")
     if args.engine == "mjx":
+        evaluator.preflight([cfg], len(genomes), who=who, lower="the number of genomes per call")
         print(runtime.compiling(f"the rollout for {len(genomes)} worlds"), file=sys.stderr, flush=True)
     res = score.score(cfg, genomes, args.engine)
     score.write_csv(args.out or sys.stdout, res)
@@ -312,6 +336,7 @@ def _bench(args) -> int:
     from . import runtime
 
     runtime.configure()
+    _bench_fits(args, overrides)
     from .outputs import benchmark
 
     benchmark.run(args.bodies, args.batches, args.steps, args.out, native=not args.no_native, overrides=overrides,
@@ -340,6 +365,31 @@ def _bench_anatomy(args) -> int:
     anatomy.run(args.parts, args.bodies, args.batches, args.steps, args.out, overrides=overrides,
                 graph=args.warp_graph, capacity=args.warp_capacity, trace_dir=args.trace_dir, seed=args.seed)
     return 0
+
+
+def _bench_fits(args, overrides: dict) -> None:
+    """Refuse (ConfigError, naming the flags) a ``bench`` whose largest batch cannot fit: the batched rollout's
+    worlds in device memory (:func:`~mjx_biped.evolution.evaluator.preflight`), and native MuJoCo's rollout
+    (its controls, states and sensor values, every step of every world) in host memory."""
+    import mujoco
+
+    from .evolution import evaluator
+    from .physics import model
+
+    worlds = max(args.batches)
+    for body in args.bodies:
+        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
+        evaluator.preflight([cfg], worlds, who=f"--batches ({body})", lower="--batches")
+        if args.no_native or os.environ.get(evaluator.NO_MEMORY_CHECK) == "1":
+            continue
+        m, _ = model.build(cfg)
+        per_step = m.nu + mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS) + m.nsensordata
+        need, avail = 8 * worlds * args.steps * per_step, evaluator.host_available()
+        if need > avail:
+            raise ConfigError(f"--batches x --steps ({body}): native MuJoCo's rollout of {worlds} worlds x "
+                              f"{args.steps} steps needs about {need / evaluator.GiB:.1f} GiB of host memory, the "
+                              f"host has {avail / evaluator.GiB:.1f} GiB available: lower --batches or --steps, or "
+                              f"pass --no-native (or set {evaluator.NO_MEMORY_CHECK}=1 to try anyway)")
 
 
 def _seconds(minutes: float | None) -> float | None:
@@ -402,6 +452,14 @@ def _out_file(flag_value: str | Path, flag: str = "--out", make_parent: bool = F
     return out
 
 
+def _parts_file(out: Path) -> None:
+    """A directory where reproduce or sweep appends its record (parts.jsonl): refused before compute, not when
+    the part ends."""
+    if (out / "parts.jsonl").is_dir():
+        raise ConfigError(f"--out {out}: {out / 'parts.jsonl'} is a directory where each call's record is appended; "
+                          "move it away")
+
+
 def _reproduce(args) -> int:
     from .studies import protocol
 
@@ -417,6 +475,7 @@ def _reproduce(args) -> int:
                           f"mjx-biped sweep CONFIG --out {out} --resume, or give reproduce a new --out")
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+    _parts_file(out)
     protocol.validate(out, args.scale, overrides=overrides)
     from . import runtime
 
@@ -435,10 +494,13 @@ def _sweep(args) -> int:
     overrides = dict(parse_override(s) for s in args.overrides)
     if args.runs is not None:
         overrides["runs"] = args.runs
-    plan = sweep.plan(args.config, args.grid, overrides, args.baseline)
+    plan = sweep.plan(args.config, args.grid, overrides, args.baseline, log=print)
     out = _out_dir(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+    if args.resume and sweep.is_sweep(out):
+        sweep.read_sweep(out)  # a damaged sweep.json is refused before compute
+    _parts_file(out)
     limit, stall = _seconds(args.max_minutes), _stall_seconds(args.stall_minutes)
     from . import runtime
 
@@ -458,6 +520,7 @@ def _analyze(args) -> int:
     _out_dir(args.dir, "analyze")  # the report is written there
     if sweep.is_sweep(args.dir):
         res = sweep.analyze(args.dir, args.baseline)
+        _warn(res)
         print(f"sweep: {res['complete']} of {res['points']} points finished; baseline {res['baseline'] or 'none'}")
         print(f"wrote {Path(args.dir) / 'sweep.csv'}, sweep.json, REPORT.md and {len(res['figures'])} figures")
         return 0
@@ -471,13 +534,27 @@ def _analyze(args) -> int:
               f"{res['runs']} run(s){med}")
         print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json and {', '.join(res['figures'])}")
         return 0
+    _warn(res)
     print(f"conditions: {', '.join(res['conditions']) or 'none'}; missing: {', '.join(res['missing']) or 'none'}")
     print(f"wrote {Path(args.dir) / 'REPORT.md'}, stats.json, weights.json and {len(res['figures'])} figures")
     return 0
 
 
+def _run_files(run_dir: Path) -> None:
+    """A run directory's winner.json and config.json, where a directory stands for one: called a directory."""
+    for name in (runs.WINNER, runs.CONFIG):
+        runs.as_file(run_dir / name)
+
+
+def _warn(res: dict) -> None:
+    """An analysis's warnings (a damaged parts.jsonl, say), one line each on stderr: not only in REPORT.md."""
+    for w in res.get("warnings", ()):
+        print(f"mjx-biped: warning: {w}", file=sys.stderr)
+
+
 def _render(args) -> int:
     run_dir = Path(args.run_dir)
+    _run_files(run_dir)
     if runs.is_experiment(run_dir) and not runs.is_finished_run(run_dir):  # a condition: its winners side by side
         runs.read_winners(run_dir)  # finished, readable: refused before compute otherwise
         _out_dir(args.out or run_dir)
@@ -509,6 +586,7 @@ def _render(args) -> int:
 
 def _export_body(args) -> int:
     run_dir = Path(args.run_dir)
+    _run_files(run_dir)
     if not runs.is_finished_run(run_dir):
         return _error(f"export-body: {run_dir} has no winner.json/config.json (a finished run directory is needed)")
     cfg, winner = runs.read_run(run_dir)
@@ -530,6 +608,8 @@ def _export_body(args) -> int:
 
 def _evaluate(args) -> int:
     run_dir = Path(args.run_dir)
+    for d in (run_dir, *sorted(run_dir.glob("run_*"))):
+        _run_files(d)
     if not runs.finished_runs(run_dir):
         return _error(f"evaluate: {run_dir} is neither a finished run directory nor a condition holding one "
                       "(winner.json/config.json)")
@@ -542,11 +622,21 @@ def _evaluate(args) -> int:
         _out_file(args.out)
     # Each run's result goes beside its winner, a condition's beside its runs; --out takes the one result.
     single = finished == [run_dir]
+    suffix = "" if args.terrain is None else f"_{args.terrain}"  # robustness.fall_rate's file names
     for d in ([] if single and args.out else finished) + ([] if single or args.out else [run_dir]):
         _out_dir(d, "evaluate")
+        dest = d / (f"fall_rates{suffix}.json" if d == run_dir and not single else f"fall_rate{suffix}.json")
+        if dest.is_dir():  # every write of it would fail, after the trials
+            raise ConfigError(f"evaluate: {dest} is a directory where the fall rates are written; move it away")
     from . import runtime
 
     runtime.configure()
+    from .evolution import evaluator
+
+    cfg = runs.read_run(finished[0])[0]
+    cfg = config.resolve(cfg.to_dict(), {"sim.terrain": args.terrain} if args.terrain else {})
+    evaluator.preflight([cfg.physics], len(finished) * args.trials, who=f"--trials x runs ({len(finished)} run(s))",
+                        lower="--trials")
     from .outputs import robustness
 
     robustness.fall_rate(run_dir, args.trials, args.noise, args.seed, args.lifetime, out=args.out,
@@ -555,6 +645,7 @@ def _evaluate(args) -> int:
 
 
 def _bench_physics(args) -> int:
+    runs.as_file(Path(args.exp_dir) / runs.CONFIG)  # a directory in its place is called one
     if not runs.is_experiment(args.exp_dir):
         return _error(f"bench-physics: {args.exp_dir} is not an experiment directory")
     from .outputs import benchmark
@@ -666,6 +757,7 @@ COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "swee
 # (runs.StorageError: a write failed after compute started; the line says what was kept).
 USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, OSError)
 RESUMABLE = ("evolve", "resume", "reproduce", "sweep")  # the commands that checkpoint
+NO_COMPUTE = ("analyze", "export-body")  # the commands that compile nothing (no compilation cache)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -677,6 +769,8 @@ def main(argv: list[str] | None = None) -> int:
         from . import runtime
 
         runtime.multihost()  # the multi-host variables, checked together before anything starts
+        if args.command not in NO_COMPUTE:
+            runtime.cache_path()  # MJX_BIPED_CACHE: a directory (or none yet), not a file
         return COMMANDS[args.command](args)
     except USER_ERRORS as e:
         if isinstance(e, runs.StorageError) and e.resumable and args.command in RESUMABLE:
@@ -684,6 +778,10 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(e, OSError) and e.filename and e.strerror:
             return _error(f"{e.filename}: {e.strerror}")
         return _error(e)
+    except MemoryError as e:  # past the estimates (or with them off): one line, not numpy's traceback
+        more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
+        return _error(f"out of memory ({type(e).__name__}{': ' + str(e) if str(e) else ''}); lower the batch "
+                      f"(worlds, genomes or trials){more}")
     except KeyboardInterrupt as e:
         more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
         term = isinstance(e, Terminated)

@@ -50,6 +50,22 @@ def test_missing_and_corrupt_files(no_compute, tmp_path, capsys):
     typed.write_text('[sim]\nlifetime = "long"\n')
     assert cli.main(["evolve", str(typed)]) == 2
     assert "sim.lifetime: expected float" in capsys.readouterr().err
+    # A directory is called one (not "not found"); a JSON config that is not an object is named.
+    assert cli.main(["evolve", str(tmp_path)]) == 2
+    assert f"config: {str(tmp_path)!r} is a directory (a config file is needed)" in capsys.readouterr().err
+    listed = tmp_path / "list.json"
+    listed.write_text("[1, 2]")
+    for cmd in (["evolve", str(listed)], ["sweep", str(listed), "--grid", "seed=1,2"]):
+        assert cli.main(cmd) == 2
+        err = capsys.readouterr().err
+        assert f"config: {str(listed)!r} holds a JSON list, not an object of config tables" in err, err
+
+
+def test_a_flat_config_is_its_flattened_dict():
+    """config.flat (a sweep flattens every point with it) is flatten(cfg.to_dict()), key order included."""
+    for cfg in (config.resolve(), config.load("configs/def-morph.toml"), config.load("configs/sq-r.toml")):
+        flat = config.flat(cfg)
+        assert list(flat) == list(config.flatten(cfg.to_dict())) and flat == config.flatten(cfg.to_dict())
 
 
 @pytest.mark.parametrize("argv,needle", [
@@ -76,6 +92,20 @@ def test_missing_and_corrupt_files(no_compute, tmp_path, capsys):
     (["bench", "--bodies", "dog"], "argument --bodies: 'dog' is not one of def, sq, bt"),
     (["bench", "--batches", "150", "0"], "argument --batches: 0 is out of range [1, inf]"),
     (["bench", "--steps", "-3"], "argument --steps: -3 is out of range [1, inf]"),
+    # An empty path would name the working directory (reproduce, analyze) or fall back to the default.
+    (["evolve", "configs/def.toml", "--out", ""], "argument --out: '' is an empty path"),
+    (["evolve", "configs/def.toml", "--preload", " "], "argument --preload: ' ' is an empty path"),
+    (["evolve", ""], "argument config: '' is an empty path"),
+    (["resume", ""], "argument dir: '' is an empty path"),
+    (["reproduce", "--out", ""], "argument --out: '' is an empty path"),
+    (["sweep", "configs/sq.toml", "--grid", "seed=1,2", "--out", ""], "argument --out: '' is an empty path"),
+    (["analyze", ""], "argument dir: '' is an empty path"),
+    (["render", "R", "--out", ""], "argument --out: '' is an empty path"),
+    (["export-body", "R", "--out", ""], "argument --out: '' is an empty path"),
+    (["evaluate", "R", "--out", ""], "argument --out: '' is an empty path"),
+    (["score", "G", "--body", "def", "--out", ""], "argument --out: '' is an empty path"),
+    (["bench", "--out", ""], "argument --out: '' is an empty path"),
+    (["bench-physics", "", "--out", "x"], "argument exp_dir: '' is an empty path"),
 ])
 def test_every_flag_value_is_refused_by_the_parser(no_compute, capsys, argv, needle):
     """Each command's numeric and named flags are checked by argparse (exit 2, naming the flag) before the

@@ -25,6 +25,7 @@ SMALL = ["--runs", "1", "--set", "ga.population=8", "--set", "ga.generations=3",
 
 
 _jitted = {}
+CONFIGURE = runtime.configure  # the real one (the no_compute fixture replaces it)
 
 
 def _fitness(genomes):
@@ -141,6 +142,68 @@ def test_names_the_file_system_cannot_hold_are_refused_before_compute(no_compute
     assert config.resolve(overrides={"condition": "mutation_scale=0.05,leg_multiplier=1.5"})  # a sweep point's
 
 
+def test_a_cache_variable_naming_a_file_is_refused_naming_the_variable(no_compute, tmp_path, monkeypatch, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for value, needle in ((f, "names a file, not a directory"), (f / "sub", f"lies under {f}, a file")):
+        monkeypatch.setenv("MJX_BIPED_CACHE", str(value))
+        for args in (["evolve", "configs/def.toml", "--out", str(tmp_path / "exp")],
+                     ["bench", "--batches", "8", "--no-native"]):
+            assert cli.main(args) == 2
+            err = capsys.readouterr().err
+            assert f"error: MJX_BIPED_CACHE={value}: {needle}" in err and err.count("\n") == 1, err
+        with pytest.raises(config.ConfigError, match="MJX_BIPED_CACHE="):
+            CONFIGURE()  # checked first, before any setting is made
+    assert not (tmp_path / "exp").exists()
+    monkeypatch.setenv("MJX_BIPED_CACHE", str(tmp_path / "new" / "cache"))  # one still to be made is fine
+    assert runtime.cache_path() == tmp_path / "new" / "cache"
+
+
+@pytest.fixture
+def compute_refused(monkeypatch):
+    """runtime.configure is a no-op (the session's is done) and every command's compute raises: the checks
+    that follow configure (device memory) are reached, the simulation is not."""
+    from mjx_biped.outputs import benchmark, robustness, score
+
+    def boom(*a, **k):
+        raise AssertionError("compute started before the batch's size was checked")
+
+    monkeypatch.setattr(runtime, "configure", lambda *a, **k: None)
+    for mod, name in ((benchmark, "run"), (score, "score"), (robustness, "fall_rate")):
+        monkeypatch.setattr(mod, name, boom)
+
+
+def test_every_batch_size_is_bounded_before_work(compute_refused, tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("MJX_BIPED_NO_MEMORY_CHECK", raising=False)
+    # bench: numpy's _ArrayMemoryError traceback, after minutes, before this check.
+    assert cli.main(["bench", "--bodies", "def", "--batches", "150", "99999999999", "--no-native"]) == 2
+    err = capsys.readouterr().err
+    assert "error: --batches (def): 99999999999 worlds need about" in err and "lower --batches" in err, err
+    assert err.count("\n") == 1
+    # Native MuJoCo's rollout holds every step of every world on the host.
+    assert cli.main(["bench", "--batches", "100000", "--steps", "100000000"]) == 2
+    err = capsys.readouterr().err
+    assert "--batches x --steps (def): native MuJoCo's rollout of 100000 worlds x 100000000 steps" in err, err
+    # score and evaluate, on a device with room for a few worlds only.
+    from mjx_biped.evolution import evaluator
+
+    monkeypatch.setattr(evaluator, "device_memory", lambda: (3 * evaluator.world_bytes(config.resolve())[0], "GPU x"))
+    genomes = tmp_path / "g.txt"
+    genomes.write_text((" ".join(["0.01"] * 114) + "\n") * 4)
+    assert cli.main(["score", str(genomes), "--body", "def"]) == 2
+    err = capsys.readouterr().err
+    assert f"GENOMES {genomes} (4 genomes): 4 worlds need about" in err and "about 3 worlds fit" in err, err
+    monkeypatch.setattr(evaluator, "host_available", lambda: 10**6)  # native MuJoCo: a model and data a genome
+    assert cli.main(["score", str(genomes), "--body", "def", "--engine", "native"]) == 2
+    err = capsys.readouterr().err
+    assert f"GENOMES {genomes} (4 genomes): native MuJoCo needs about" in err, err
+    run = _fake_run(tmp_path / "run_000")
+    assert cli.main(["evaluate", str(run), "--trials", "4"]) == 2
+    err = capsys.readouterr().err
+    assert "--trials x runs (1 run(s)): 4 worlds need about" in err and "lower --trials" in err, err
+    assert not (run / runs.FALL_RATE).exists()
+
+
 def test_a_full_disk_stops_with_one_line_the_checkpoint_kept_and_the_resume_command(tmp_path, monkeypatch, capsys):
     """From generation 2 on no file may grow past 2 kB (RLIMIT_FSIZE, as a full disk): the checkpoint of
     generation 2 cannot be written; the one of generation 1 stays, and resume finishes the run."""
@@ -242,6 +305,168 @@ def test_every_file_read_back_is_checked_naming_it(tmp_path):
         runs.read_fall_rates(exp)
     (rd / runs.FALL_RATE).write_text('{"fall_rate": null}')
     assert runs.read_fall_rates(exp).size == 0
+
+
+@pytest.fixture(scope="module")
+def finished_exp(tmp_path_factory):
+    """A finished experiment (1 run of 8 walkers, 2 generations, evolved with FakeEvaluator: no simulation)
+    and a sweep directory's sweep.json beside it."""
+    from mjx_biped.evolution import experiment
+    from mjx_biped.studies import sweep
+
+    top = tmp_path_factory.mktemp("read_back")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
+        cfg = config.load("configs/def.toml", {"runs": 1, "ga.population": 8, "ga.generations": 2,
+                                               "checkpoint_every": 1, "ga.reevaluate_elites": True})
+        experiment.evolve(cfg, top / "exp", log=lambda line: None)
+    (top / "sw").mkdir()
+    plan = sweep.plan("configs/sq.toml", ["seed=1,2"])
+    (top / "sw" / sweep.SWEEP).write_text(json.dumps(plan.to_dict(), indent=2) + "\n")
+    return top
+
+
+SHAPES = {  # what a damaged file can look like
+    "random bytes": lambda p: p.write_bytes(np.random.default_rng(7).bytes(300)),
+    "JSON of the wrong type": lambda p: p.write_text("[1, 2]"),
+    "empty": lambda p: p.write_bytes(b""),
+    "truncated": lambda p: p.write_bytes(p.read_bytes()[:len(p.read_bytes()) // 2]),
+    "a directory": lambda p: (p.unlink(), p.mkdir()),
+}
+READ_BACK = [  # (file, the commands that read it back and must refuse it before compute)
+    ("summary.json", ("analyze",)),
+    ("config.json", ("analyze", "resume")),
+    ("run_000/curve.csv", ("analyze",)),
+    ("run_000/winner.json", ("analyze", "render", "evaluate", "export-body")),
+    ("run_000/config.json", ("render", "evaluate", "export-body")),
+    ("run_000/population.npz", ("bench-physics",)),
+    ("config.json", ("bench-physics",)),
+    ("checkpoint.npz", ("resume",)),  # with checkpoint.prev.npz damaged the same way: no good one left
+    ("sw/sweep.json", ("analyze", "sweep")),
+]
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("name, command", [(f, c) for f, cs in READ_BACK for c in cs])
+def test_every_file_read_back_in_every_shape_is_one_line_naming_it(finished_exp, tmp_path, monkeypatch, capsys,
+                                                                   name, command, shape):
+    import shutil
+
+    from mjx_biped.evolution import experiment
+
+    top = tmp_path / "t"
+    shutil.copytree(finished_exp, top)
+    exp, target = top / "exp", (top / name if name.startswith("sw/") else top / "exp" / name)
+    SHAPES[shape](target)
+    if name == "checkpoint.npz":
+        SHAPES[shape](exp / runs.CHECKPOINT_PREV)
+    run = exp / "run_000"
+    argv = {"analyze": ["analyze", str(target.parent.parent if name.startswith("run_") else target.parent)],
+            "resume": ["resume", str(exp), "--set", "ga.generations=3"],  # extended: the checkpoint is read
+            "render": ["render", str(run), "--no-video"], "evaluate": ["evaluate", str(run), "--trials", "4"],
+            "export-body": ["export-body", str(run), "--out", str(tmp_path / "body.xml")],
+            "bench-physics": ["bench-physics", str(exp), "--top", "2"],
+            "sweep": ["sweep", "configs/sq.toml", "--grid", "seed=1,2", "--out", str(top / "sw"), "--resume"]}[command]
+    monkeypatch.setattr(experiment.evaluator, "Evaluator", FakeEvaluator)
+    if command != "resume":  # resume opens its checkpoint after configure (nothing simulates: FakeEvaluator)
+        monkeypatch.setattr(runtime, "configure", lambda *a, **k: (_ for _ in ()).throw(AssertionError("compute")))
+    before = sorted(p.relative_to(top) for p in top.rglob("*") if p.name != runs.LOCK)
+    assert cli.main(argv) == 2, (name, shape)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(target) in err and "Traceback" not in err and "pickle" not in err, err
+    if shape == "a directory":
+        assert "is a directory" in err, err
+    assert sorted(p.relative_to(top) for p in top.rglob("*") if p.name != runs.LOCK) == before  # nothing lost
+
+
+@pytest.mark.parametrize("name", ["summary.json", "run_000/population.npz", "run_000/curve.csv"])
+def test_a_directory_where_a_result_is_written_is_refused_before_compute(finished_exp, tmp_path, monkeypatch,
+                                                                         capsys, name):
+    """It failed every write of the file after the generations were computed, with "make room" for advice."""
+    import shutil
+
+    from mjx_biped.evolution import experiment
+
+    exp = tmp_path / "exp"
+    shutil.copytree(finished_exp / "exp", exp)
+    (exp / name).unlink()
+    (exp / name).mkdir()
+
+    class Refused(FakeEvaluator):
+        def __call__(self, genomes, bodies):
+            raise AssertionError("evolved despite a directory in a result's place")
+
+    monkeypatch.setattr(experiment.evaluator, "Evaluator", Refused)
+    assert cli.main(["resume", str(exp), "--set", "ga.generations=3"]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {exp / name}: is a directory where def's {Path(name).name} is written" in err, err
+    assert err.count("\n") == 1 and "make room" not in err
+    assert int(checkpoint.load_checkpoint(exp / runs.CHECKPOINT)[1].generation) == 2  # nothing moved on
+    if name == "summary.json":  # and a file where a run directory is made
+        (exp / name).rmdir()
+        shutil.rmtree(exp / "run_000")
+        (exp / "run_000").write_text("x")
+        assert cli.main(["resume", str(exp), "--set", "ga.generations=3"]) == 2
+        err = capsys.readouterr().err
+        assert f"error: {exp / 'run_000'}: is a file where a run directory is made" in err, err
+
+
+def test_evaluate_refuses_a_directory_where_it_writes_the_fall_rate(no_compute, tmp_path, capsys):
+    run = _fake_run(tmp_path / "run_000")
+    for name, flags in (("fall_rate.json", []), ("fall_rate_rough.json", ["--terrain", "rough"])):
+        (run / name).mkdir()
+        assert cli.main(["evaluate", str(run), "--trials", "4", *flags]) == 2
+        err = capsys.readouterr().err
+        assert f"evaluate: {run / name} is a directory where the fall rates are written" in err, err
+    assert cli.main(["evaluate", str(tmp_path), "--trials", "4"]) == 2  # the condition's run, then its own
+    assert f"{run / 'fall_rate.json'} is a directory" in capsys.readouterr().err
+    (run / "fall_rate.json").rmdir()
+    (tmp_path / "fall_rates.json").mkdir()
+    assert cli.main(["evaluate", str(tmp_path), "--trials", "4"]) == 2
+    assert f"{tmp_path / 'fall_rates.json'} is a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("ext", [".txt", ".npy", ".json"])
+def test_every_genome_file_in_every_shape_is_one_line_naming_it(no_compute, tmp_path, capsys, ext, shape):
+    p = tmp_path / f"genomes{ext}"
+    if ext == ".npy":
+        np.save(p, np.full((2, 114), 0.01))
+    else:
+        p.write_text(json.dumps([[0.01] * 114]) if ext == ".json" else " ".join(["0.01"] * 114) + "\n")
+    SHAPES[shape](p)
+    assert cli.main(["score", str(p), "--body", "def"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"GENOMES {str(p)!r}" in err and "pickle" not in err, err
+    assert err.count("GENOMES") == 1 and ("is a directory" in err) == (shape == "a directory"), err
+
+
+def test_a_damaged_parts_record_is_said_on_the_terminal(finished_exp, tmp_path, capsys):
+    import shutil
+
+    proto = tmp_path / "proto"
+    shutil.copytree(finished_exp / "exp", proto / "def")
+    rec = {"started": "2026-12-17T00:00:00+00:00", "wall_s": 60.0}
+    (proto / "parts.jsonl").write_text(json.dumps(rec) + "\n" + json.dumps(rec)[:25] + "\n" + json.dumps(rec) + "\n")
+    assert cli.main(["analyze", str(proto)]) == 0
+    err = capsys.readouterr().err
+    assert err == (f"mjx-biped: warning: {proto / 'parts.jsonl'}: line(s) 2 unreadable (cut short?), left out of "
+                   "REPORT.md's compute parts\n"), err
+    (proto / "parts.jsonl").unlink()
+    (proto / "parts.jsonl").mkdir()
+    assert cli.main(["analyze", str(proto)]) == 0
+    assert "parts.jsonl: is a directory, not the file of compute parts" in capsys.readouterr().err
+    (proto / "parts.jsonl").rmdir()
+    assert cli.main(["analyze", str(proto)]) == 0 and "warning" not in capsys.readouterr().err
+
+
+def test_a_directory_where_the_parts_record_goes_is_refused_before_compute(no_compute, tmp_path, capsys):
+    for cmd in (["reproduce", "--scale", "tiny", "--resume"], ["sweep", "configs/sq.toml", "--grid", "seed=1,2"]):
+        out = tmp_path / cmd[0]
+        (out / "parts.jsonl").mkdir(parents=True)
+        assert cli.main([*cmd, "--out", str(out), "--resume"] if cmd[0] == "sweep" else [*cmd, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"{out / 'parts.jsonl'} is a directory where each call's record is appended" in err, err
 
 
 def test_a_cut_parts_record_is_left_out_and_said(tmp_path):
