@@ -86,6 +86,8 @@ class Indices:
     passive_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))  # passive lateral ankles
     # (n, 2) the actuated joints' stops (controller.at_stop: ODE drops the motor row at a stop)
     jnt_range: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    # (n,) the actuated joints' ids (their stops per world where a tuck gene moves them: rollout.world_step)
+    jnt_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     # The geoms that collide with the floor (with the ODE contact models: the boxes' corner points and
     # the sphere attachments), for the slip force (rollout.slip_friction), and (G, nv) 0/1: the dofs
     # that move each geom's body.
@@ -184,8 +186,7 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
           f'fullinertia="{_v(morph.segment_inertia("hip_" + s, m.mass("hip", side), block, inert, m))}"/>')
         a(f'{hip_indent}  <geom name="hip_{s}" type="box" size="{_v(np.array(block) / 2)}"/>')
         if soft_welds:
-            a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y * m.hip_width, -m.hip_anchor_dz]), inert, coll,
-                       body, sim, origin=np.array([0.0, side * block_y, 0.0]), indent=hip_indent + "  "))
+            a(_leg_xml(m, s, side, *leg_anchor(m, side, True), inert, coll, body, sim, indent=hip_indent + "  "))
             if s == "L":
                 hip_indent += "  "
                 continue
@@ -215,8 +216,7 @@ def mjcf(m: morph.Morphology, body: BodyConfig, sim: SimConfig, motor_kv: float,
             attachment(att, np.zeros(3), "      ")
     for s, side in (("L", 1), ("R", -1)):
         if not soft_welds:
-            a(_leg_xml(m, s, side, np.array([0.0, side * morph.HIP_Y * m.hip_width, -m.hip_anchor_dz]), inert, coll,
-                       body, sim))
+            a(_leg_xml(m, s, side, *leg_anchor(m, side, False), inert, coll, body, sim))
     a('    </body>')
     a('  </worldbody>')
     if soft_welds:  # block R's weld to the torso acts on its angle against the torso: L's + L-R's, per axis
@@ -240,31 +240,55 @@ def terrain_grid(m: morph.Morphology, sim: SimConfig) -> terrain.Grid | None:
     return terrain.grid(sim, m.leg_length) if sim.rough else None
 
 
-def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: str, coll: str,
-             body: BodyConfig, sim: SimConfig, origin: np.ndarray | None = None, indent: str = "      ") -> str:
+def leg_anchor(m: morph.Morphology, side: int, soft_welds: bool, xp=np):
+    """One leg's hip anchor in the pelvis frame, and its parent body's origin there (None: the pelvis; with
+    soft welds its hip block). ``xp``: numpy, or jax.numpy where ``m.hip_width`` is a traced gene."""
+    anchor = xp.array([0.0, side * morph.HIP_Y * m.hip_width, -m.hip_anchor_dz])
+    return anchor, xp.array([0.0, side * (morph.HIP_BLOCK_Y * m.hip_width), 0.0]) if soft_welds else None
+
+
+def leg_frames(m: morph.Morphology, side: int, anchor, origin=None, xp=np):
+    """One leg's body frames in the start pose, as the MJCF nests them (thigh -> shank -> foot, each framed at
+    its box centre with its absolute pitch): per segment its position in the parent's frame, its pitch
+    against the parent and its joint's anchor in its own frame; and the knee site in the thigh's frame.
+
+    ``anchor`` is the hip anchor in the pelvis frame, ``origin`` the parent body's origin there (None:
+    the pelvis). ``xp``: numpy (the MJCF) or jax.numpy (the body map, genes traced), one code for both."""
+    p = morph.leg_points(m, side, anchor, xp)
+    pose = m.pitches(side)
+    out = []
+    parent_pos, parent_pitch = (np.zeros(3) if origin is None else (np.asarray(origin, float) if xp is np else origin)), 0.0
+    knee_site = None
+    for seg, jpos in (("thigh", "hip"), ("shank", "knee"), ("foot", "ankle")):
+        centre, pitch = p[seg], pose[("thigh", "shank", "foot").index(seg)]
+        r_parent = morph.rot_y(parent_pitch, xp)
+        local = r_parent.T @ (centre - parent_pos)
+        rel = pitch - parent_pitch
+        r_self = morph.rot_y(pitch, xp)
+        out.append((local, rel, r_self.T @ (p[jpos] - centre)))
+        if seg == "thigh":
+            knee_site = r_self.T @ (p["knee"] - centre)
+        parent_pos, parent_pitch = centre, pitch
+    return out, knee_site
+
+
+def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, origin: np.ndarray | None, inert: str,
+             coll: str, body: BodyConfig, sim: SimConfig, indent: str = "      ") -> str:
     """Nested thigh -> shank -> foot bodies, each framed at its box centre with the pose's pitch.
 
     ``anchor`` is in the pelvis frame; ``origin`` is the parent body's origin in that frame (the
     pelvis, or a hip block with soft welds)."""
-    p = morph.leg_points(m, side, anchor)
-    pose = m.pose[0 if side > 0 else 1]
-    i = 0 if side > 0 else 1
+    frames, knee_site = leg_frames(m, side, anchor, origin)
     segs = [
-        ("thigh", p["thigh"], pose[0], p["hip"], (0.0, 1.0, 0.0), m.hip_range[i],
+        ("thigh", (0.0, 1.0, 0.0), m.joint_range("hip", side),
          (m.width("thigh", side),) * 2 + (m.length("thigh", side),), "hip"),
-        ("shank", p["shank"], pose[1], p["knee"], (0.0, -1.0, 0.0), m.knee_range[i],
+        ("shank", (0.0, -1.0, 0.0), m.joint_range("knee", side),
          (m.width("shank", side),) * 2 + (m.length("shank", side),), "knee"),
-        ("foot", p["foot"], pose[2], p["ankle"], (0.0, -1.0, 0.0), m.ankle_range[i],
+        ("foot", (0.0, -1.0, 0.0), m.joint_range("ankle", side),
          (m.length("foot", side), m.width("foot", side), morph.FOOT_HEIGHT), "ankle"),
     ]
     lines: list[str] = []
-    parent_pos, parent_pitch = (np.zeros(3) if origin is None else np.asarray(origin, float)), 0.0
-    for k, (seg, centre, pitch, jpos, axis, rng, size, jname) in enumerate(segs):
-        r_parent = morph.rot_y(parent_pitch)
-        local = r_parent.T @ (centre - parent_pos)
-        rel = pitch - parent_pitch
-        r_self = morph.rot_y(pitch)
-        jlocal = r_self.T @ (jpos - centre)
+    for k, ((seg, axis, rng, size, jname), (local, rel, jlocal)) in enumerate(zip(segs, frames)):
         lines.append(f'{indent}<body name="{seg}_{s}" pos="{_v(local)}" quat="{_v(_quat_y(rel))}">')
         if seg == "thigh" and body.joint_compliance == "ode":
             lines += [f'{indent}  {j}' for j in _leg_slides(s, sim, body.welds)]
@@ -290,8 +314,7 @@ def _leg_xml(m: morph.Morphology, s: str, side: int, anchor: np.ndarray, inert: 
         if points:
             lines += _corner_points(f"{seg}_{s}", np.array(size) / 2, coll, indent + "  ")
         if seg == "thigh":
-            lines.append(f'{indent}  <site name="knee_{s}" pos="{_v(r_self.T @ (p["knee"] - centre))}" size="0.01"/>')
-        parent_pos, parent_pitch = centre, pitch
+            lines.append(f'{indent}  <site name="knee_{s}" pos="{_v(knee_site)}" size="0.01"/>')
         indent += "  "
     for k in range(len(segs)):
         indent = indent[:-2]
@@ -574,6 +597,7 @@ def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
         jnt_qpos=model.jnt_qposadr[j].astype(np.int32),
         jnt_dof=model.jnt_dofadr[j].astype(np.int32),
         jnt_range=model.jnt_range[j].astype(np.float64),
+        jnt_id=j.astype(np.int32),
         torso_body=bid("torso"),
         thigh_body=np.array([bid("thigh_L"), bid("thigh_R")]),
         foot_body=np.array([bid("foot_L"), bid("foot_R")]),

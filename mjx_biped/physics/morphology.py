@@ -113,87 +113,117 @@ class Morphology:
         """Scale of the pelvis width: the hip blocks' length and place and the hip anchors' y."""
         return self.scaled("hip_width")
 
-    def hip_height(self, start_height: str) -> float:
+    def pitches(self, side: int) -> tuple:
+        """The start pose's absolute segment pitches (thigh, shank, foot) of one side: the table's
+        ``pose`` times the side's tuck (``tuck_L`` / ``tuck_R``, 1 = the table's crouch, 0 = straight legs)."""
+        t = self.scaled(f"tuck_{_side(side)}")
+        return tuple(p * t for p in self.pose[0 if side > 0 else 1])
+
+    def joint_range(self, joint: str, side: int) -> tuple:
+        """The stops (lo, hi) of ``joint`` (hip, knee, ankle) of one side, relative to the start pose (the
+        joint's zero). The table's ranges are relative to the table's pose; the stops themselves are the
+        body's (anatomical: bt's are hip +-90 deg, knee 0..135 deg, ankle +-70 deg on both sides), so a
+        tuck t shifts them by the start angle's change, (1 - t) times the table's start angle."""
+        i = 0 if side > 0 else 1
+        lo, hi = {"hip": self.hip_range, "knee": self.knee_range, "ankle": self.ankle_range}[joint][i]
+        key = f"tuck_{_side(side)}"
+        if key not in dict(self.scale):
+            return lo, hi
+        shift = (1.0 - self.scaled(key)) * start_angle(self.pose[i], joint)
+        return lo + shift, hi + shift
+
+    def hip_height(self, start_height: str, xp=np) -> float:
         """Pelvis-centre height: the code's literal value, or with the stance sole flush (A14)."""
         if start_height == "literal" or not self.flush_start:
             if self.incremental:
                 # [CODE-SQI l.386]: z_h = 0.02 + m (L_th + L_sh) + 0.014
                 return 0.02 + self.leg_length + FOOT_HEIGHT
             return self.hip_height_literal + self.height_shift
-        return self.hip_anchor_dz + self.stance_depth()
+        return self.hip_anchor_dz + self.stance_depth(xp)
 
-    def stance_depth(self) -> float:
-        """Depth of the right (stance) sole below its hip anchor in the start pose."""
-        p = leg_points(self, side=-1, anchor=np.zeros(3))
-        r = rot_y(self.pose[1][2])
+    def stance_depth(self, xp=np) -> float:
+        """Depth of the right (stance) sole below its hip anchor in the start pose (``xp``: numpy, or
+        jax.numpy for the body map's traced genes)."""
+        p = leg_points(self, side=-1, anchor=np.zeros(3), xp=xp)
+        r = rot_y(self.pitches(-1)[2], xp)
         foot = self.length("foot", -1)
-        corners = [p["foot"] + r @ np.array([sx * foot / 2, 0, -FOOT_HEIGHT / 2]) for sx in (-1, 1)]
-        return -min(c[2] for c in corners)
+        corners = [p["foot"] + r @ xp.array([sx * foot / 2, 0, -FOOT_HEIGHT / 2]) for sx in (-1, 1)]
+        return -xp.minimum(corners[0][2], corners[1][2])
 
 
 def _side(side: int) -> str:
     return "L" if side > 0 else "R"
 
 
-def rot_y(theta: float) -> np.ndarray:
+def rot_y(theta: float, xp=np) -> np.ndarray:
     """Rotation matrix about the y axis (the sagittal pitch of every segment)."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    c, s = xp.cos(theta), xp.sin(theta)
+    return xp.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def leg_points(m: Morphology, side: int, anchor: np.ndarray) -> dict[str, np.ndarray]:
+# A joint's angle in its own sign from the absolute pitches (thigh, shank, foot) of its leg (model.py's
+# hinge axes): the hip +y, the thigh against the unpitched pelvis; knee and ankle -y, parent against child.
+def start_angle(pitches, joint: str):
+    th, sh, ft = pitches
+    return {"hip": th, "knee": th - sh, "ankle": sh - ft}[joint]
+
+
+def leg_points(m: Morphology, side: int, anchor: np.ndarray, xp=np) -> dict[str, np.ndarray]:
     """World positions of one leg's anchors and segment centres in the start pose.
+
+    ``xp`` is the array module: numpy, or jax.numpy inside the body map (physics.body_genes), where the
+    lengths and the tuck (:meth:`Morphology.pitches`) are traced genes: one code for both.
 
     ``side`` is +1 for left, -1 for right; ``anchor`` is the hip anchor. The shank and foot are
     offset from the thigh line by KNEE_DX forward and KNEE_DY medially, rigidly with the pose,
     so the raised left leg is the right leg mirrored and rotated (the code misplaces it by
     ~7 mm along the shank, which we do not copy; section 2.4).
     """
-    th, sh, ft = m.pose[0 if side > 0 else 1]
-    rt, rs, rf = rot_y(th), rot_y(sh), rot_y(ft)
+    th, sh, ft = m.pitches(side)
+    rt, rs, rf = rot_y(th, xp), rot_y(sh, xp), rot_y(ft, xp)
     thigh, shank = m.length("thigh", side), m.length("shank", side)
     # 0.2 m foot: ankle 4.7 cm from the heel (the same share of a scaled foot); the bt 0.1 m foot is
     # centred under the ankle.
     foot_dx = 0.053 * m.scaled(f"foot_{_side(side)}") if m.foot > 0.15 else 0.0
-    medial = np.array([0.0, -side * KNEE_DY, 0.0])
+    medial = xp.array([0.0, -side * KNEE_DY, 0.0])
     if m.leg_geometry == "code" and m.code_legs == "crouched":
         # The code's bt legs: the knee on the thigh line, the shank 14 mm further in than knee and
         # foot and KNEE_DX off its line (+x sin in z, not a rotation), the ankle KNEE_DX back in world
         # x, the foot's centre h/2 along (sin, -cos) of its pitch from the ankle (x mirrored).
-        knee = anchor + rt @ np.array([0.0, 0.0, -thigh]) + medial
-        s_, c_ = np.sin(sh), np.cos(sh)
-        ankle = knee + rs @ np.array([0.0, 0.0, -shank]) + np.array([-KNEE_DX, 0.0, 0.0])
+        knee = anchor + rt @ xp.array([0.0, 0.0, -thigh]) + medial
+        s_, c_ = xp.sin(sh), xp.cos(sh)
+        ankle = knee + rs @ xp.array([0.0, 0.0, -shank]) + xp.array([-KNEE_DX, 0.0, 0.0])
         return {
             "hip": anchor,
-            "thigh": anchor + rt @ np.array([0.0, 0.0, -thigh / 2]),
+            "thigh": anchor + rt @ xp.array([0.0, 0.0, -thigh / 2]),
             "knee": knee,
-            "shank": knee + np.array([-shank / 2 * s_ + KNEE_DX * c_, -side * KNEE_DY, -shank / 2 * c_ + KNEE_DX * s_]),
+            "shank": knee + xp.array([-shank / 2 * s_ + KNEE_DX * c_, -side * KNEE_DY, -shank / 2 * c_ + KNEE_DX * s_]),
             "ankle": ankle,
-            "foot": ankle + np.array([np.sin(ft), 0.0, -np.cos(ft)]) * FOOT_HEIGHT / 2,
+            "foot": ankle + xp.array([xp.sin(ft), 0.0, -xp.cos(ft)]) * FOOT_HEIGHT / 2,
         }
     if side > 0 and m.leg_geometry == "code" and m.code_legs == "straight":
         # The code's raised left leg (all three segments at one pitch): the knee on the thigh line,
         # the shank KNEE_DX forward of it, the ankle KNEE_DX forward in world x, and the foot's centre
         # level with the shank's end (no -FOOT_HEIGHT/2): its sole is ~7.8 mm nearer the ankle than
         # the right foot's, for the whole episode (reference A-quirk of section 2.4).
-        knee = anchor + rt @ np.array([0.0, 0.0, -thigh]) + medial
+        knee = anchor + rt @ xp.array([0.0, 0.0, -thigh]) + medial
         return {
             "hip": anchor,
-            "thigh": anchor + rt @ np.array([0.0, 0.0, -thigh / 2]),
+            "thigh": anchor + rt @ xp.array([0.0, 0.0, -thigh / 2]),
             "knee": knee,
-            "shank": knee + rs @ np.array([KNEE_DX, 0.0, -shank / 2]),
-            "ankle": knee + rs @ np.array([0.0, 0.0, -shank]) + np.array([KNEE_DX, 0.0, 0.0]),
-            "foot": knee + rs @ np.array([0.0, 0.0, -shank]) + rf @ np.array([foot_dx, 0.0, 0.0]),
+            "shank": knee + rs @ xp.array([KNEE_DX, 0.0, -shank / 2]),
+            "ankle": knee + rs @ xp.array([0.0, 0.0, -shank]) + xp.array([KNEE_DX, 0.0, 0.0]),
+            "foot": knee + rs @ xp.array([0.0, 0.0, -shank]) + rf @ xp.array([foot_dx, 0.0, 0.0]),
         }
-    knee = anchor + rt @ np.array([KNEE_DX, 0.0, -thigh]) + medial
-    ankle = knee + rs @ np.array([0.0, 0.0, -shank])
+    knee = anchor + rt @ xp.array([KNEE_DX, 0.0, -thigh]) + medial
+    ankle = knee + rs @ xp.array([0.0, 0.0, -shank])
     return {
         "hip": anchor,
-        "thigh": anchor + rt @ np.array([0.0, 0.0, -thigh / 2]),
+        "thigh": anchor + rt @ xp.array([0.0, 0.0, -thigh / 2]),
         "knee": knee,
-        "shank": knee + rs @ np.array([0.0, 0.0, -shank / 2]),
+        "shank": knee + rs @ xp.array([0.0, 0.0, -shank / 2]),
         "ankle": ankle,
-        "foot": ankle + rf @ np.array([foot_dx, 0.0, -FOOT_HEIGHT / 2]),
+        "foot": ankle + rf @ xp.array([foot_dx, 0.0, -FOOT_HEIGHT / 2]),
     }
 
 
@@ -325,6 +355,14 @@ def get(name: str, leg_multiplier: float = 1.0, incremental: bool = False, start
 
 
 # --- Body genes ([morph]; genotype.gene_keys names them, physics.body_genes maps them to model fields) ----
+def scaled_legs(m: Morphology, scale: dict, inertia_law: str = "scaled", xp=np) -> Morphology:
+    """``m`` with the scale factors ``scale`` and the start height's shift that keeps the stance sole where
+    the table body's is: what the legs and the pelvis height need of :func:`with_genes` (the attachments
+    are its own). With ``xp`` = jax.numpy the factors may be traced values (the body map's kinematics)."""
+    g = replace(m, scale=tuple(sorted(scale.items())), inertia_law=inertia_law)
+    return replace(g, height_shift=g.stance_depth(xp) - m.stance_depth())
+
+
 def with_genes(m: Morphology, scale: dict[str, float], inertia_law: str = "scaled") -> Morphology:
     """``m`` with its parameters scaled by ``scale`` (key -> factor, keys of :func:`~mjx_biped.genotype.gene_keys`).
 
@@ -334,8 +372,7 @@ def with_genes(m: Morphology, scale: dict[str, float], inertia_law: str = "scale
     table body itself (``scale`` empty) is ``m`` unchanged."""
     if not scale:
         return m
-    g = replace(m, scale=tuple(sorted(scale.items())), inertia_law=inertia_law)
-    g = replace(g, height_shift=g.stance_depth() - m.stance_depth())
+    g = scaled_legs(m, scale, inertia_law)
     atts, scaled = [], inertia_law == "scaled"
     for a in g.attachments:
         if m.name == "sq" and a.name == "sphere":
