@@ -146,8 +146,9 @@ def _genes(table: Mapping[str, Mapping[str, Any]], body: str, symmetric: bool) -
                 raise ConfigError(f"{key}.{a}: expected a finite number, got {x!r}")
             v[a] = float(x)
         lo, hi, start = v["lo"], v["hi"], v["start"]
-        if not 0 < lo <= SCALE_MAX or not 0 < hi <= SCALE_MAX:
-            bad = "lo" if not 0 < lo <= SCALE_MAX else "hi"
+        lo_ok = 0 < lo <= SCALE_MAX or lo == 0.0 and name.partition("_")[0] in genotype.ZERO_OK  # tuck 0: straight
+        if not lo_ok or not 0 < hi <= SCALE_MAX:
+            bad = "lo" if not lo_ok else "hi"
             raise ConfigError(f"{key}.{bad}: {v[bad]!r} is out of range (0, {SCALE_MAX}] (a scale factor of the "
                               "table's value: at 0 the part vanishes)")
         if not lo < hi:

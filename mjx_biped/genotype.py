@@ -150,7 +150,12 @@ class BodyLayout:
 # exist per side (key + "_L" / "_R"); a gene of that name sets both sides (morph.symmetric) or, named
 # with its side, one.
 SIDED = ("thigh", "shank", "foot", "thigh_width", "shank_width", "foot_width",
-         "hip_mass", "thigh_mass", "shank_mass", "foot_mass")
+         "hip_mass", "thigh_mass", "shank_mass", "foot_mass", "tuck")
+# Sided genes of some bodies only. ``tuck``: the scale of a leg's crouched start pose, its segment pitches
+# (morphology.Morphology.pitches; 1 = the table's crouch, 0 = straight legs): only bt starts crouched.
+SIDED_OF = {"tuck": ("bt",)}
+# Genes whose range may reach 0: a tuck of 0 is straight legs (a pose's scale, no part vanishes).
+ZERO_OK = ("tuck",)
 UNSIDED = {"torso_mass": ("def", "sq", "bt"), "hip_width": ("def", "sq", "bt"),
            "sphere_radius": ("sq",), "base_size": ("sq",), "base_mass": ("sq",), "counterweight": ("bt",)}
 # The paper's leg gene: thigh and shank of a side together.
@@ -172,9 +177,19 @@ def gene_keys(gene: str, body: str) -> tuple[str, ...]:
         base, sides = gene[:-2], (gene[-1],)
     parts = LEG if base == "leg" else (base,) if base in SIDED else None
     if parts is None:
-        names = ", ".join(("leg",) + SIDED + tuple(g for g, b in UNSIDED.items() if body in b))
+        names = ", ".join(("leg",) + tuple(g for g in SIDED if body in SIDED_OF.get(g, (body,)))
+                          + tuple(g for g, b in UNSIDED.items() if body in b))
         raise ValueError(f"{gene!r} is not a body gene of {body!r} ({names}; sided ones also with _L or _R)")
+    if base in SIDED_OF and body not in SIDED_OF[base]:
+        raise ValueError(f"{gene!r} is a gene of body {' or '.join(SIDED_OF[base])} only, not {body!r}")
     return tuple(f"{p}_{s}" for p in parts for s in sides)
+
+
+def tucked(cfg) -> bool:
+    """Whether a ``[morph]`` gene scales a start pose (``tuck``): the legs' kinematics and joint stops are
+    then per-world (physics.body_genes.BodyMap, rollout.world_step)."""
+    m = getattr(cfg, "morph", None)
+    return bool(m and m.genes) and any(k.startswith("tuck_") for g in m.names for k in gene_keys(g, cfg.body.morphology))
 
 
 def body_layout_of(cfg) -> BodyLayout:
