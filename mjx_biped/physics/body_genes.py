@@ -22,6 +22,8 @@ Nothing recompiles between generations: the genes are an input of the one progra
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import re
 
 import jax
@@ -36,7 +38,11 @@ from . import morphology as morph
 
 # The fields that are affine in the genes (their columns from two compiles); body_mass is too.
 AFFINE = ("qpos0", "qpos_spring", "body_pos", "body_ipos", "jnt_pos", "geom_size", "geom_pos", "site_pos",
-          "body_mass")
+          "body_mass", "jnt_range")
+# The fields a start pose's tuck (bt's ``tuck`` gene) moves, computed in JAX from the legs' kinematics
+# (model.leg_frames over jax.numpy) instead of by columns: the pose enters through sines and cosines.
+# jnt_range stays affine: the stops shift by (1 - tuck) x the table's start angle (Morphology.joint_range).
+POSED = ("body_pos", "body_quat", "jnt_pos", "site_pos", "qpos0", "qpos_spring", "body_ipos")
 # Fields of rendering only (cameras, lights): not mapped, the native replay compiles the body itself.
 DRAWN = ("cam_poscom0", "cam_pos0", "light_poscom0", "light_pos0")
 _BOX, _SPHERE = int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_SPHERE)
@@ -98,6 +104,8 @@ def dimensions(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, floa
         part, side = (key[:-2], 1 if key[-1] == "L" else -1) if key[-2:] in ("_L", "_R") else (key, 0)
         if part in ("thigh", "shank", "foot"):
             v = m.length(part, side)
+        elif part == "tuck":  # a scale of the start pose's pitches, no unit (the pitches: Morphology.pitches)
+            v = m.scaled(key)
         elif part.endswith("_width") and part != "hip_width":
             v = m.width(part[:-6], side)
         elif part.endswith("_mass") and part[:-5] in morph.MASS:
@@ -121,23 +129,83 @@ def anchors(cfg: ExperimentConfig) -> tuple[tuple[mujoco.MjModel, model.Indices]
 def check_floor(cfg: ExperimentConfig) -> None:
     """Refuse (ConfigError naming the gene) a gene range in which some body starts deeper in the floor
     than the table body does. The lowest start point of every geom is affine in the genes, so its
-    minimum over the ranges lies at a corner of them, found gene by gene."""
+    minimum over the ranges lies at a corner of them, found gene by gene. A tuck gene (a pose: not
+    affine) is sampled over its range, the other genes' corners found at each sample
+    (:func:`check_pose` first refuses a tuck that starts a joint past its stops)."""
     lay = genotype.body_layout_of(cfg)
-    (m0, _), ms = anchors(cfg)
+    if not genotype.tucked(cfg):
+        return _check_floor_at(cfg, lay, {})
+    check_pose(cfg)
+    tucks = [k for k, n in enumerate(lay.names) if n.startswith("tuck")]
+    n = TUCK_SAMPLES if len(tucks) == 1 else 5
+    for point in itertools.product(*[np.linspace(lay.lo[k], lay.hi[k], n) for k in tucks]):
+        _check_floor_at(cfg, lay, {lay.names[k]: float(t) for k, t in zip(tucks, point)})
+
+
+# Samples of a tuck gene's range in check_floor (5 x 5 for sided tucks).
+TUCK_SAMPLES = 9
+
+
+def _check_floor_at(cfg: ExperimentConfig, lay: genotype.BodyLayout, fixed: dict[str, float]) -> None:
+    """check_floor with the genes ``fixed`` (a tuck sample) at those values, the others over their ranges."""
+    m0 = build(cfg)[0]
     z0 = _lowest_points(m0)
     walker = np.isfinite(z0)  # the floor (and a height field) left out
     z0 = np.where(walker, z0, 0.0)
-    cols = [np.where(walker, _lowest_points(mk), 0.0) - z0 for mk in ms]
-    drop = [np.minimum(c * (lo - 1.0), c * (hi - 1.0)) for c, lo, hi in zip(cols, lay.lo, lay.hi)]
-    worst = z0 + np.sum(drop, axis=0)
     floor = np.minimum(z0, 0.0) - FLOOR_TOL
+    free = [k for k, n in enumerate(lay.names) if n not in fixed]
+    za = np.where(walker, _lowest_points(build(cfg, fixed)[0]), 0.0) if fixed else z0
+    if np.any(za < floor):  # the pose itself, the other genes at 1
+        g = int(np.argmin(za - floor))
+        k = lay.names.index(max(fixed, key=lambda n: abs(fixed[n] - 1.0)))
+        raise ConfigError(f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}] lets geom "
+                          f"{mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_GEOM, g)!r} start {floor[g] - za[g] + FLOOR_TOL:.3f} m "
+                          f"deeper in the floor than the table body's (at {', '.join(f'{n} = {v:g}' for n, v in fixed.items())}: "
+                          "narrow the range)")
+    cols = [np.where(walker, _lowest_points(build(cfg, {**fixed, lay.names[k]: 2.0})[0]), 0.0) - za for k in free]
+    drop = [np.minimum(c * (lay.lo[k] - 1.0), c * (lay.hi[k] - 1.0)) for c, k in zip(cols, free)]
+    worst = za + np.sum(drop, axis=0)
     if np.any(worst < floor):
         g = int(np.argmin(worst - floor))
-        k = int(np.argmin([d[g] for d in drop]))
+        k = free[int(np.argmin([d[g] for d in drop]))]
         name = mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_GEOM, g)
+        at = f" at {', '.join(f'{n} = {v:g}' for n, v in fixed.items())}" if fixed else ""
         raise ConfigError(f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}] lets geom {name!r} start "
-                          f"{floor[g] - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's (narrow the "
-                          "range, or the ranges of the other genes that lower it)")
+                          f"{floor[g] - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's{at} (narrow "
+                          "the range, or the ranges of the other genes that lower it)")
+
+
+# A start pose may sit on a stop (bt's straight knee at tuck 0), not past it (rad).
+STOP_TOL = 1e-9
+
+
+def check_pose(cfg: ExperimentConfig) -> None:
+    """Refuse (ConfigError naming the gene) a tuck range whose start pose puts a joint past its stops: the
+    stops are the body's own (Morphology.joint_range: bt's knee folds 0..135 deg), so a start beyond one
+    has a segment folded through its neighbour (a knee past 135 deg: the shank into the thigh; below 0:
+    bent the wrong way) or a joint where the body cannot go. The start angles are linear in the tuck, so
+    the range's ends decide. The legs cannot overlap each other whatever the tuck: they pitch in their own
+    sagittal planes, y-separated (bt's feet 0.019-0.119 m either side of the centre, the counterweight
+    within 0.015 m of it)."""
+    lay = genotype.body_layout_of(cfg)
+    m = model.morphology_of(cfg)
+    for k, name in enumerate(lay.names):
+        for key in genotype.gene_keys(name, cfg.body.morphology):
+            if not key.startswith("tuck_"):
+                continue
+            side, s = (1 if key[-1] == "L" else -1), key[-1]
+            for t in (lay.lo[k], lay.hi[k]):
+                g = dataclasses.replace(m, scale=((key, t),))
+                for joint in ("hip", "knee", "ankle"):
+                    lo, hi = g.joint_range(joint, side)
+                    if lo > STOP_TOL or hi < -STOP_TOL:
+                        table = morph.start_angle(m.pose[0 if side > 0 else 1], joint)
+                        stop = (lo if lo > 0 else hi) + t * table  # the stop, as an angle between the segments
+                        raise ConfigError(
+                            f"morph.{name}: range [{lay.lo[k]}, {lay.hi[k]}] starts {joint}_{s} at "
+                            f"{np.degrees(t * table):.1f} deg ({t:g} x the table's {np.degrees(table):.1f} deg), past its "
+                            f"stop at {np.degrees(stop):.1f} deg (segments folded through each other, or a joint "
+                            "where the body cannot go): narrow the range")
 
 
 def _shape_geoms(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -168,6 +236,9 @@ class BodyMap:
         self.layout = genotype.body_layout_of(cfg)
         (self.m0, self.idx), self._anchors = anchors(cfg)
         self.columns = [{f: getattr(mk, f) - getattr(self.m0, f) for f in AFFINE} for mk in self._anchors]
+        self._posed = _Posed(cfg, self.m0) if genotype.tucked(cfg) else None
+        if self._posed is not None:
+            self._posed.take_columns(self.layout.names, self.columns)
         # Which fields any gene changes: the union over the anchors, every derived field included.
         self.fields = tuple(sorted(f for f in model.array_fields(self.m0) if f not in DRAWN and any(
             not np.array_equal(getattr(self.m0, f), getattr(mk, f)) for mk in self._anchors)))
@@ -189,6 +260,8 @@ class BodyMap:
         derived = jax.eval_shape(lambda f: setconst.derived(self.statics, self._mx, f),  # its keys: nothing compiles
                                  {f: jnp.asarray(getattr(m0, f), jnp.float32) for f in self.affine})
         covered = set(self.affine) | {"body_inertia", "body_iquat"} | set(derived) | set(model.ROW_FIELDS)
+        if self._posed is not None:
+            covered |= set(POSED)
         missing = set(self.fields) - covered
         if missing:  # a field the genes change that the map would leave stale
             raise ConfigError(f"morph: the body map does not cover {', '.join(sorted(missing))} of this model")
@@ -200,6 +273,8 @@ class BodyMap:
         out = {f: jnp.asarray(getattr(m0, f), jnp.float32)
                + sum(a[k] * jnp.asarray(c[f], jnp.float32) for k, c in enumerate(self.columns))
                for f in self.affine}
+        if self._posed is not None:
+            out.update(self._posed(self.layout.names, values, out, self.fields))
         prim = dict(out)
         if not self._inertia_fixed and self._touched.any():
             prim.update(self._inertia(prim))
@@ -257,6 +332,90 @@ class BodyMap:
         with a leading world axis (the in_axes of :meth:`axes`)."""
         fields = jax.vmap(self.fields_of)(genes)
         return model.batch_model(mx, fields)[0]
+
+
+class _Posed:
+    """The fields a tuck gene moves (POSED), as a JAX function of every gene of the world: the legs' body
+    frames (model.leg_frames: positions and pitches against the parent, joint anchors, the knee sites) and
+    the pelvis's start height that keeps the stance sole where the table body's is, all from the
+    morphology's own kinematics over jax.numpy, the other genes' lengths and widths included. The affine
+    columns of these fields cannot compose with a pose (a longer shank moves its foot along the pose's
+    direction), so for a tucked body these entries are computed here entirely; every other entry keeps
+    its columns."""
+
+    def __init__(self, cfg: ExperimentConfig, m0: mujoco.MjModel):
+        self.cfg, self.m0 = cfg, m0
+        self.soft = cfg.body.welds in model.SOFT_WELDS
+
+        def bid(n):
+            return mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_BODY, n)
+
+        self.pelvis = bid("pelvis")
+        self.massless_pelvis = bool(np.array_equal(m0.body_ipos[self.pelvis], m0.body_pos[self.pelvis]))
+        self.root_z = int(m0.jnt_qposadr[mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_JOINT, "root")]) + 2
+        self.segments = {s: [bid(f"{seg}_{s}") for seg in ("thigh", "shank", "foot")] for s in "LR"}
+        # A segment's joints at its hinge's anchor (the hinge, and the compliance rows or the lateral ankle
+        # there); the leg's hip slides sit at the thigh's origin, which no pose moves.
+        self.joints = {}
+        for s in "LR":
+            for k, (b, j) in enumerate(zip(self.segments[s], ("hip", "knee", "ankle"))):
+                h = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_JOINT, f"{j}_{s}")
+                self.joints[s, k] = [i for i in np.flatnonzero(m0.jnt_bodyid == b)
+                                     if np.array_equal(m0.jnt_pos[i], m0.jnt_pos[h])]
+        self.knee = {s: mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, f"knee_{s}") for s in "LR"}
+
+    def entries(self) -> dict[str, np.ndarray]:
+        """Per posed field, the rows (or qpos addresses) this map sets."""
+        seg = np.array(self.segments["L"] + self.segments["R"])
+        return {"body_pos": np.concatenate([[self.pelvis], seg]), "body_quat": seg,
+                "jnt_pos": np.array([i for v in self.joints.values() for i in v], int),
+                "site_pos": np.array([self.knee["L"], self.knee["R"]]),
+                "qpos0": np.array([self.root_z]), "qpos_spring": np.array([self.root_z]),
+                # MuJoCo frames a massless body without <inertial> (the pelvis) at its own position
+                "body_ipos": np.array([self.pelvis] if self.massless_pelvis else [], int)}
+
+    def take_columns(self, names, columns: list[dict]) -> None:
+        """Zero the tuck genes' columns of the posed fields (this map computes them), after checking that
+        they move no entry it does not set."""
+        ent = self.entries()
+        for n, c in zip(names, columns):
+            if not n.startswith("tuck"):
+                continue
+            for f in set(POSED) & set(c):
+                moved = np.flatnonzero(np.any(np.abs(c[f].reshape(len(c[f]), -1)) > 0, axis=-1))
+                if not set(moved) <= set(ent[f].tolist()):
+                    raise ConfigError(f"morph.{n}: moves {f} rows {sorted(set(moved) - set(ent[f].tolist()))} that "
+                                      "the body map's kinematics do not cover")
+                c[f] = np.zeros_like(c[f])
+
+    def morphology(self, names, values, xp=jnp) -> morph.Morphology:
+        """The legs' morphology of one world (its scale factors traced with ``xp = jnp``)."""
+        cfg = self.cfg
+        body = cfg.body.morphology
+        scale = {k: values[i] for i, n in enumerate(names) for k in genotype.gene_keys(n, body)}
+        return morph.scaled_legs(model.morphology_of(cfg), scale, cfg.morph.inertia, xp)
+
+    def __call__(self, names, values, out: dict, fields) -> dict[str, jax.Array]:
+        m0 = self.m0
+        with jax.default_matmul_precision("highest"):  # no TF32 in the legs' rotations on GPUs
+            g = self.morphology(names, jnp.asarray(values, jnp.float32))
+            z = g.hip_height(self.cfg.body.start_height, jnp)
+            res = {f: out[f] if f in out else jnp.asarray(getattr(m0, f), jnp.float32) for f in POSED}
+            res["body_pos"] = res["body_pos"].at[self.pelvis, 2].set(z)
+            if self.massless_pelvis:
+                res["body_ipos"] = res["body_ipos"].at[self.pelvis, 2].set(z)
+            res["qpos0"] = res["qpos0"].at[self.root_z].set(z)
+            res["qpos_spring"] = res["qpos_spring"].at[self.root_z].set(z)
+            for s, side in (("L", 1), ("R", -1)):
+                frames, knee = model.leg_frames(g, side, *model.leg_anchor(g, side, self.soft, jnp), xp=jnp)
+                for k, (b, (local, rel, jlocal)) in enumerate(zip(self.segments[s], frames)):
+                    res["body_pos"] = res["body_pos"].at[b].set(local)
+                    res["body_quat"] = res["body_quat"].at[b].set(
+                        jnp.stack([jnp.cos(rel / 2), 0.0 * rel, jnp.sin(rel / 2), 0.0 * rel]))
+                    for j in self.joints[s, k]:
+                        res["jnt_pos"] = res["jnt_pos"].at[j].set(jlocal)
+                res["site_pos"] = res["site_pos"].at[self.knee[s]].set(knee)
+        return {f: v for f, v in res.items() if f in fields}
 
 
 def _lowest_points(m: mujoco.MjModel) -> np.ndarray:

@@ -148,12 +148,13 @@ def feet_touching(d: Any, idx: Indices, foot_half: jax.Array, hfield: jax.Array 
 
 
 def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.Array, geom_half: jax.Array,
-           idx: Indices, cfg: ExperimentConfig, hfield: jax.Array | None = None):
+           idx: Indices, cfg: ExperimentConfig, hfield: jax.Array | None = None, jnt_range: jax.Array | None = None):
     """Controller, motor emulation and fall test for one world at q_t.
 
     ``d`` is anything with MuJoCo's kinematic fields at q_t (an ``mjx.Data`` after
     ``mjx.kinematics``, or native ``MjData`` arrays), so MJX and the native reference share it.
-    ``hfield`` is the world's height-field data on rough ground (``idx.grid``).
+    ``hfield`` is the world's height-field data on rough ground (``idx.grid``); ``jnt_range`` the
+    actuated joints' stops where they are the world's own (a tuck gene), else ``idx.jnt_range``.
     Returns (ctrl, gain, bias_velocity, controller state, fallen).
     """
     c = cfg.controller
@@ -165,7 +166,8 @@ def policy(d: Any, cs: ctl.ControllerState, weights: jax.Array, invweight: jax.A
     qvel = d.qvel[jnp.asarray(idx.jnt_dof)]
     stop = None
     if c.at_stop == "ode":  # ODE's limit test at q_t (hinge.cpp: angle <= lo or >= hi)
-        q, rng = d.qpos[jnp.asarray(idx.jnt_qpos)], jnp.asarray(idx.jnt_range, d.qpos.dtype)
+        q, rng = d.qpos[jnp.asarray(idx.jnt_qpos)], jnp.asarray(idx.jnt_range if jnt_range is None else jnt_range,
+                                                                 d.qpos.dtype)
         stop = jnp.where(q >= rng[:, 1], 1, jnp.where(q <= rng[:, 0], -1, 0))
     ctrl, gain, bias = ctl.motor(target, qvel, fmax, invweight, c.motor_cfm, dt, stop)
     fall = jnp.asarray(idx.fall_geoms)
@@ -234,7 +236,9 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     qvel = d.qvel
     dof, fall = jnp.asarray(idx.jnt_dof), jnp.asarray(idx.fall_geoms)
     hfield = m.hfield_data if idx.grid is not None else None
-    ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg, hfield)
+    stops = m.jnt_range[jnp.asarray(idx.jnt_id)] if genotype.tucked(cfg) else None  # a tuck moves them per world
+    ctrl, gain, bias, cs, fallen = policy(d, cs, weights, m.dof_invweight0[dof], m.geom_size[fall], idx, cfg, hfield,
+                                          stops)
     if not phys.contacts_per_world:
         feet = feet_touching(d, idx, m.geom_size[jnp.asarray(idx.foot_geoms)], hfield)
     # Per-step actuator switch between implicit servo and pure motor (controller.motor); the gains
