@@ -325,6 +325,7 @@ def test_tuck_keeps_the_stops_and_the_stance_sole_where_the_body_has_them():
         assert np.allclose(jr(m, "hip_L"), np.array([-90.0, 90.0]) - 15.0 * t)
         assert np.allclose(jr(m, "ankle_R"), np.array([-70.0, 70.0]) + 45.0 * t)
         assert sole(m) == pytest.approx(sole(m0), abs=1e-9)  # the start height follows the stance leg
+    assert body_genes.dimensions(cfg, {"tuck_L": 0.5, "tuck_R": 1.25})["tuck_R"] == 1.25  # winner.json: the factor
     straight, _ = body_genes.build(cfg, {"tuck_L": 0.0, "tuck_R": 0.0})
     assert np.allclose(straight.body_quat[1:], [1, 0, 0, 0])  # no pitch anywhere: straight, vertical legs
 
@@ -337,7 +338,7 @@ def test_a_tuck_past_the_stops_or_into_the_floor_is_refused_naming_the_gene():
         body_genes.check_floor(config.resolve({"body": {"morphology": "bt"}, "morph": {"tuck": {"lo": 0.0, "hi": 1.4}}}))
     with pytest.raises(ConfigError, match=r"morph.shank_L: range \[0.8, 1.25\] lets geom 'foot_L.* at tuck_L = 0, tuck_R = 0"):
         body_genes.check_floor(_tuck_cfg())  # a long left shank on straight legs: the left foot below the right's
-    body_genes.check_floor(config.resolve({"body": {"morphology": "bt"}, "morph": {"tuck": {"lo": 0.0, "hi": 1.3}}}))
+    body_genes.check_floor(config.load("configs/bt-morph.toml"))  # tuck [0, 1.3], feet, counterweight, masses
     for body in ("def", "sq"):
         with pytest.raises(ConfigError, match=f"morph.tuck: 'tuck' is a gene of body bt only, not '{body}'"):
             config.resolve({"body": {"morphology": body}, "morph": {"tuck": {"lo": 0.5, "hi": 1.0}}})

@@ -97,7 +97,8 @@ def stored_model(cfg: ExperimentConfig, body, run: int = 0) -> tuple[mujoco.MjMo
 
 
 def dimensions(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, float]:
-    """The body's evolved parameters in SI units (m, kg) by parameter key, for winner.json."""
+    """The body's evolved parameters in SI units (m, kg) by parameter key, for winner.json (a tuck, a scale of
+    the pose's pitches, as its factor)."""
     m = morphology_of(cfg, genes)
     out: dict[str, float] = {}
     for key in sorted(scale_of(cfg, genes)):
