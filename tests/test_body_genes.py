@@ -369,3 +369,17 @@ def test_tucked_worlds_walk_as_their_bodies_compiled_alone(tucked):
         assert np.allclose(np.asarray(batched[i]), single, atol=2e-5), genes
         nat = native.replay(ref, idx, cfg, np.asarray(w[i]).reshape(-1), n_steps=n, stop_on_done=False).qpos
         assert np.allclose(nat[: n + 1], single, atol=2e-3), genes
+
+
+def test_tuck_maps_with_the_codes_legs_and_per_joint_compliance():
+    """The code's bt legs (ga.preset = "original": the shank off its line not by a rotation, so the joint
+    anchors move with the pose; the literal start height) and per-joint compliance rows at the anchors."""
+    for over in ({"ga.preset": "original"}, {"body.joint_compliance": "ode_each"}):
+        cfg = config.resolve({"body": {"morphology": "bt"},
+                              "morph": {"tuck": {"lo": 0.0, "hi": 1.3}, "shank": R, "foot": R}}, {**TINY, **over})
+        bm = body_genes.BodyMap(cfg)
+        rows = np.array([[1.1, 0.9, 0.2], [0.9, 1.2, 1.3], [1.0, 1.0, 0.0]], np.float32)  # foot, shank, tuck
+        got = jax.jit(jax.vmap(bm.fields_of))(jnp.asarray(rows))
+        assert "jnt_pos" in bm.fields
+        for i, v in enumerate(rows):
+            _matches(cfg, bm, {f: got[f][i] for f in bm.fields}, dict(zip(bm.layout.names, v.tolist())))
