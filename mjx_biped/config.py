@@ -127,12 +127,16 @@ def _genes(table: Mapping[str, Mapping[str, Any]], body: str, symmetric: bool) -
     from . import genotype
 
     genes: dict[str, Gene] = {}
+    source: dict[str, str] = {}  # gene -> the sub-table that made it
     for name, attrs in table.items():
         key = f"morph.{name}"
         try:
             genotype.gene_keys(name, body)
         except ValueError as e:
             raise ConfigError(f"{key}: {e}") from None
+        if not attrs:
+            raise ConfigError(f"{key}: an empty table; a body gene needs its range lo, hi (start optional, "
+                              "default 1.0)")
         for a in attrs:
             if a not in GENE_ATTRS:
                 raise ConfigError(f"{key}.{a}: unknown; a body gene takes {', '.join(GENE_ATTRS)}")
@@ -157,7 +161,10 @@ def _genes(table: Mapping[str, Mapping[str, Any]], body: str, symmetric: bool) -
         sided = name == "leg" or name in genotype.SIDED
         names = [f"{name}_L", f"{name}_R"] if sided and not symmetric else [name]
         for n in names:
-            genes[n] = Gene(n, lo, hi, start)
+            if n in genes:
+                raise ConfigError(f"morph.{source[n]}, {key}: both set gene {n} (with morph.symmetric = false, "
+                                  f"morph.{n[:-2]} is the genes {n[:-2]}_L and {n[:-2]}_R: give it or the sided ones)")
+            genes[n], source[n] = Gene(n, lo, hi, start), name
     owner: dict[str, str] = {}
     for n in sorted(genes):
         for k in genotype.gene_keys(n, body):
@@ -513,6 +520,9 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         for key in [k for k in src if GENE_KEY.fullmatch(k)]:
             name, attr = GENE_KEY.fullmatch(key).groups()
             gene_table.setdefault(name, {})[attr] = src.pop(key)
+    for name, sub in (values or {}).get("morph", {}).items():
+        if isinstance(sub, Mapping) and not sub:  # an empty [morph.NAME] table: flatten drops it
+            gene_table.setdefault(name, {})
     for key in list(flat) + list(over):
         if key.startswith("morph.") and key not in fields:
             own = ", ".join(k[6:] for k in fields if k.startswith("morph."))

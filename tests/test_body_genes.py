@@ -56,6 +56,9 @@ def _genes(bm, rng):
     ({"leg": R, "shank": R}, "morph.shank: scales shank_L, as morph.leg does"),
     ({"sphere_radius": R}, "morph.sphere_radius: 'sphere_radius' is a gene of body sq only"),
     ({"symetric": True}, "morph.symetric: unknown config key"),
+    ({"thigh": {}}, r"morph.thigh: an empty table; a body gene needs its range lo, hi"),
+    ({"symmetric": False, "thigh": R, "thigh_L": R}, "morph.thigh, morph.thigh_L: both set gene thigh_L"),
+    ({"symmetric": False, "thigh_R": R, "thigh": R}, "morph.thigh_R, morph.thigh: both set gene thigh_R"),
 ])
 def test_a_bad_morph_table_is_refused_naming_the_field(table, msg):
     with pytest.raises(ConfigError, match=msg):
