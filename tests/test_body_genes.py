@@ -246,3 +246,17 @@ def test_a_sweep_over_gene_ranges_is_one_compiled_program():
     assert {pt.cfg.morph.genes[-2].hi for pt in p.points} == {1.2, 1.5}  # thigh, in name order
     two = sweep.plan("configs/def-morph.toml", ["morph.inertia=scaled,table"], {"runs": 2})
     assert len(two.batches) == 2  # the inertia law changes the bodies: its own program
+
+
+@pytest.mark.parametrize("over,msg", [
+    ({"sim.terrain": "rough"}, "morph: body genes on rough ground"),
+    ({"sim.terrain": "rough", "sim.terrain_step": 0.1}, "morph: body genes on rough ground"),
+])
+def test_a_refused_morph_run_leaves_out_as_it_was(tmp_path, over, msg):
+    cfg = config.resolve({"morph": {"thigh": R}}, {**TINY, **over})
+    fresh, empty = tmp_path / "fresh", tmp_path / "empty"
+    empty.mkdir()
+    for out in (fresh, empty):
+        with pytest.raises(ConfigError, match=msg):
+            experiment.evolve(cfg, out)
+    assert not fresh.exists() and list(empty.iterdir()) == []

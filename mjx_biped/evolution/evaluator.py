@@ -73,8 +73,6 @@ class Evaluator:
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
         if self.body_map is not None:
-            if self.rough:
-                raise ConfigError("morph: body genes on rough ground are not supported yet (sim.terrain = 'flat')")
             axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.body_map.fields})[1]
         self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes, mj_model=m,
                                         body_map=None if self.body_map is None else self.body_map.apply)
@@ -297,7 +295,7 @@ def preflight(cfgs: list[ExperimentConfig | PhysicsSpec], worlds: int, n_devices
     strategies.require([c for c in cfgs if isinstance(c, ExperimentConfig)])
     for c in cfgs:
         if c.morph.genes:
-            body_genes.check_floor(c)
+            body_genes.check(c)
     n_devices = n_devices or len(jax.devices())
     dev, host = world_bytes(cfgs[0])
     per_device = -(-worlds // n_devices)

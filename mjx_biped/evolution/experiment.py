@@ -113,10 +113,15 @@ def _open_member(cfg: ExperimentConfig, out_dir, resume: bool | str,
         seed = preload_genomes(cfg)
         state = strategies.init(k_init, cfg, None if seed is None else jnp.asarray(seed))
         curves, elapsed, elites = [], 0.0, None
-    store.make_dir(out)
-    store.write_json(out / runs.CONFIG, cfg.to_dict())
     return _Member(cfg, out, jax.device_put(state, backend.local_device()), curves, elapsed, (k_init, k_ask), elites,
                    source)
+
+
+def _write_configs(members: list[_Member]) -> None:
+    """Each member's config.json (its directory made if new)."""
+    for mb in members:
+        store.make_dir(mb.out)
+        store.write_json(mb.out / runs.CONFIG, mb.cfg.to_dict())
 
 
 def _refuse_unrebuildable(out: Path, e: DamagedCheckpoint) -> None:
@@ -169,9 +174,11 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     meta = {"versions": {**runtime.versions(), **strategies.versions(cfgs)}}
     n_gen = cfgs[0].ga.generations
     if all(mb.gen > n_gen for mb in members):  # every one finished: nothing to evolve, nothing to compile
+        _write_configs(members)
         return _rewrite_results(members, meta, log)
     t0 = time.perf_counter()
     ev = evaluator.Evaluator(cfgs, per_world_fields)
+    _write_configs(members)  # after every refusal the evaluator can make: a refused run writes nothing
     worlds = sum(c.runs * c.ga.population for c in cfgs)
     for mb in members:
         c = mb.cfg

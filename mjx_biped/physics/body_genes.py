@@ -118,6 +118,19 @@ def anchors(cfg: ExperimentConfig) -> tuple[tuple[mujoco.MjModel, model.Indices]
     return build(cfg), [build(cfg, {n: 2.0})[0] for n in names]
 
 
+def require_flat(cfg: ExperimentConfig) -> None:
+    """Refuse (ConfigError) body genes on rough ground (not supported yet)."""
+    if cfg.sim.rough:
+        raise ConfigError("morph: body genes on rough ground are not supported yet (sim.terrain = 'flat')")
+
+
+def check(cfg: ExperimentConfig) -> None:
+    """Refuse (ConfigError naming the field) a ``[morph]`` condition the body map cannot run, on the host
+    before anything is written or compiles: rough ground, and a range that sinks a body into the floor."""
+    require_flat(cfg)
+    check_floor(cfg)
+
+
 def check_floor(cfg: ExperimentConfig) -> None:
     """Refuse (ConfigError naming the gene) a gene range in which some body starts deeper in the floor
     than the table body does. The lowest start point of every geom is affine in the genes, so its
@@ -164,6 +177,7 @@ class BodyMap:
     """
 
     def __init__(self, cfg: ExperimentConfig):
+        require_flat(cfg)
         self.cfg = cfg
         self.layout = genotype.body_layout_of(cfg)
         (self.m0, self.idx), self._anchors = anchors(cfg)
