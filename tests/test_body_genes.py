@@ -4,6 +4,7 @@ trajectories of mapped worlds against bodies compiled alone, no recompile as bod
 from __future__ import annotations
 
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -260,3 +261,13 @@ def test_a_refused_morph_run_leaves_out_as_it_was(tmp_path, over, msg):
         with pytest.raises(ConfigError, match=msg):
             experiment.evolve(cfg, out)
     assert not fresh.exists() and list(empty.iterdir()) == []
+
+
+def test_the_map_compiles_without_lapack():
+    """The motors' inverse weights invert each world's mass matrix: with the project's own inverse
+    (setconst.spd_inverse), not LAPACK's batched getrf, which can deadlock a 2-core CPU (cpu_linalg)."""
+    bm = body_genes.BodyMap(_cfg("bt"))  # soft welds: the motors' inverse weights come from the mass matrix
+    genes = jnp.ones((4, bm.layout.n_genes), jnp.float32)
+    text = jax.jit(jax.vmap(bm.fields_of)).lower(genes).compile().as_text()
+    calls = set(re.findall(r'custom_call_target="([^"]+)"', text))
+    assert not [t for t in calls if "lapack" in t], calls

@@ -259,7 +259,7 @@ class BodyMap:
                 if m0.ntendon:
                     jt = jnp.asarray(self.statics.ten_J, jnp.float32)  # fixed tendons: constant
                     mm = mm + h * jt.T @ jnp.diag(jnp.asarray(m0.tendon_damping, jnp.float32)) @ jt
-            diag = jnp.diag(jnp.linalg.inv(mm))
+            diag = jnp.diag(setconst.spd_inverse(mm))  # no LAPACK: its batched CPU call can deadlock (cpu_linalg)
             dofs = m0.jnt_dofadr[[mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_JOINT, j) for j in model.JOINTS]]
             dof_iw = dof_iw.at[dofs].set(diag[dofs])
             out["dof_invweight0"] = dof_iw
