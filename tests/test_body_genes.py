@@ -271,3 +271,31 @@ def test_the_map_compiles_without_lapack():
     text = jax.jit(jax.vmap(bm.fields_of)).lower(genes).compile().as_text()
     calls = set(re.findall(r'custom_call_target="([^"]+)"', text))
     assert not [t for t in calls if "lapack" in t], calls
+
+
+def _bent_build(monkeypatch, bend):
+    """body_genes.build, with ``bend(model, value)`` applied to every compile of a gene at a value other than 2."""
+    real = body_genes.build
+
+    def build(cfg, genes=None, run=0):
+        m, idx = real(cfg, genes, run)
+        if genes and all(v != 2.0 for v in genes.values()):
+            bend(m, next(iter(genes.values())))
+        return m, idx
+
+    monkeypatch.setattr(body_genes, "build", build)
+
+
+@pytest.mark.parametrize("bend,msg", [
+    (lambda m, v: m.geom_size.__setitem__((1, 0), m.geom_size[1, 0] * v), r"morph.thigh: geom_size\[1, 0\] is not affine"),
+    (lambda m, v: m.geom_type.__setitem__(1, (m.geom_type[1] + 1) % 3 + 2),
+     "morph.thigh: the model's geom_type .*changes with the gene"),
+])
+def test_the_map_refuses_a_gene_that_is_not_affine(monkeypatch, bend, msg):
+    cfg = config.resolve({"morph": {"thigh": R}})
+    body_genes.BodyMap(cfg)  # the real compiles: affine
+    _bent_build(monkeypatch, bend)
+    with pytest.raises(ConfigError, match=msg):
+        body_genes.BodyMap(cfg)
+    with pytest.raises(ConfigError, match=msg):
+        evaluator.preflight([cfg], 4)

@@ -40,6 +40,9 @@ AFFINE = ("qpos0", "qpos_spring", "body_pos", "body_ipos", "jnt_pos", "geom_size
 # Fields of rendering only (cameras, lights): not mapped, the native replay compiles the body itself.
 DRAWN = ("cam_poscom0", "cam_pos0", "light_poscom0", "light_pos0")
 _BOX, _SPHERE = int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_SPHERE)
+# How far (m, kg; also relative) a compile may lie off the affine line through the compiles at 1 and 2 (the
+# compiles' own rounding: ~1e-9; the map is float32).
+AFFINE_TOL = 1e-7
 # Floor clearance tolerance of the start pose (m): a body may not start deeper in the floor than the table's.
 FLOOR_TOL = 1e-6
 
@@ -113,9 +116,53 @@ def dimensions(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, floa
 
 
 def anchors(cfg: ExperimentConfig) -> tuple[tuple[mujoco.MjModel, model.Indices], list[mujoco.MjModel]]:
-    """The table body, and one body per gene with that gene at 2 (the rest at 1): the affine columns."""
-    names = genotype.body_layout_of(cfg).names
-    return build(cfg), [build(cfg, {n: 2.0})[0] for n in names]
+    """The table body, and one body per gene with that gene at 2 (the rest at 1): the affine columns.
+
+    Each column is checked against a third compile, at :func:`probe` of the gene's range
+    (:func:`check_affine`): a refused gene raises ConfigError naming it and the field.
+    """
+    lay = genotype.body_layout_of(cfg)
+    m0 = build(cfg)
+    ms = []
+    for name, lo, hi in zip(lay.names, lay.lo, lay.hi):
+        ms.append(build(cfg, {name: 2.0})[0])
+        p = probe(lo, hi)
+        check_affine(name, m0[0], ms[-1], build(cfg, {name: p})[0], p)
+    return m0, ms
+
+
+def probe(lo: float, hi: float) -> float:
+    """The gene value the affine columns (at 1 and 2) are checked at: the end of the range ``[lo, hi]`` below
+    1 or above 2 if it has one, else its midpoint."""
+    return lo if lo < 1.0 else hi if hi > 2.0 else 0.5 * (lo + hi)
+
+
+def _structure(m: mujoco.MjModel) -> list[str]:
+    """The integer fields of ``m`` that MJX compiles into the one program (counts, ids, types, flags)."""
+    from mujoco import mjx
+
+    return [f for f in mjx.Model.__dataclass_fields__
+            if isinstance(getattr(m, f, None), np.ndarray) and getattr(m, f).dtype.kind in "iub"]
+
+
+def check_affine(name: str, m0: mujoco.MjModel, m2: mujoco.MjModel, mp: mujoco.MjModel, p: float) -> None:
+    """Refuse (ConfigError naming gene ``name`` and the field) a gene whose compiles at 1 (``m0``), 2 (``m2``)
+    and ``p`` (``mp``) are not one affine map: an :data:`AFFINE` field off the line through the first two by
+    more than :data:`AFFINE_TOL` (absolute and relative), or an integer field (a count, id, type) that changes."""
+    for f in _structure(m0):
+        for v, mk in ((2.0, m2), (p, mp)):
+            if getattr(mk, f).shape != getattr(m0, f).shape or not np.array_equal(getattr(mk, f), getattr(m0, f)):
+                raise ConfigError(f"morph.{name}: the model's {f} (an integer field: counts, ids, types) changes "
+                                  f"with the gene (at {v:g} against 1); the body map keeps one model structure")
+    for f in AFFINE:
+        a, b, c = (np.asarray(getattr(mk, f), np.float64) for mk in (m0, m2, mp))
+        err = np.abs(c - (a + (p - 1.0) * (b - a)))
+        tol = AFFINE_TOL * (1.0 + np.maximum(np.abs(a), np.abs(c)))
+        if np.any(err > tol):
+            i = tuple(int(j) for j in np.unravel_index(int(np.argmax(err - tol)), err.shape))
+            raise ConfigError(f"morph.{name}: {f}{list(i)} is not affine in the gene: {c[i]:.9g} at {p:g}, the "
+                              f"compiles at 1 and 2 give {a[i] + (p - 1.0) * (b[i] - a[i]):.9g} "
+                              f"(tolerance {AFFINE_TOL:g}); the body map cannot represent it")
 
 
 def require_flat(cfg: ExperimentConfig) -> None:
