@@ -299,3 +299,42 @@ def test_the_map_refuses_a_gene_that_is_not_affine(monkeypatch, bend, msg):
         body_genes.BodyMap(cfg)
     with pytest.raises(ConfigError, match=msg):
         evaluator.preflight([cfg], 4)
+
+
+@pytest.mark.parametrize("module", ["mjx_biped.physics.body_genes", "mjx_biped.genotype", "mjx_biped.config",
+                                    "mjx_biped.physics.setconst", "mjx_biped.physics.morphology",
+                                    "mjx_biped.evolution.evaluator", "mjx_biped.outputs.score"])
+def test_the_body_gene_docstrings_name_what_exists(module):
+    """Every :func: / :meth: / :class: / :data: / :mod: a docstring names resolves: in the module, as a
+    member of one of its classes, or as a dotted path."""
+    import importlib
+    import inspect
+
+    mod = importlib.import_module(module)
+    members = {n for _, c in inspect.getmembers(mod, inspect.isclass) if c.__module__ == module
+               for n in (*vars(c), *getattr(c, "__dataclass_fields__", {}))}
+
+    def exists(target):
+        path = target.lstrip("~").split(".")
+        for base, rest in ((mod, path), *((importlib.import_module(".".join(path[:i])), path[i:])
+                                           for i in range(len(path), 0, -1) if _importable(".".join(path[:i])))):
+            try:
+                for p in rest:
+                    base = getattr(base, p)
+                return True
+            except AttributeError:
+                pass
+        return len(path) == 1 and path[0] in members
+
+    refs = set(re.findall(r":(?:func|meth|class|data|attr|mod):`([^`]+)`", inspect.getsource(mod)))
+    assert refs and not sorted(r for r in refs if not exists(r))
+
+
+def _importable(name):
+    import importlib
+
+    try:
+        importlib.import_module(name)
+        return True
+    except ImportError:
+        return False

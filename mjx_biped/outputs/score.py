@@ -106,7 +106,7 @@ def _line_of(path: Path, row: int) -> int:
 
 
 def _repaired(genomes: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
-    """Mutation rates <= 0 set to the floor, as before every evaluation in the GA (:func:`ga.repair`)."""
+    """Mutation rates <= 0 set to the floor, as before every evaluation in the GA (:func:`~mjx_biped.evolution.ga.repair`)."""
     import jax.numpy as jnp
 
     from ..evolution import ga

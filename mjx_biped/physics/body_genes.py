@@ -218,9 +218,9 @@ def _shape_geoms(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
 class BodyMap:
     """The map from body genes to per-world model fields of one condition, as a pure JAX function.
 
-    Built once on the host (a compile of the table body and one per gene); :meth:`fields` maps one
-    world's (K,) gene values to its fields, :meth:`apply` a batch of them into an ``mjx.Model`` with a
-    leading world axis.
+    Built once on the host (a compile of the table body and two per gene: :func:`anchors`);
+    :meth:`fields_of` maps one world's (K,) gene values to its fields (the names in ``fields``),
+    :meth:`apply` a batch of them into an ``mjx.Model`` with a leading world axis.
     """
 
     def __init__(self, cfg: ExperimentConfig):
@@ -315,7 +315,7 @@ class BodyMap:
 
     def apply(self, mx, genes: jax.Array):
         """``mx`` with the mapped fields of every world: ``genes`` (N, K) gene values -> per-world fields
-        with a leading world axis (the in_axes of :meth:`axes`)."""
+        with a leading world axis (in_axes as model.batch_model gives them)."""
         fields = jax.vmap(self.fields_of)(genes)
         return model.batch_model(mx, fields)[0]
 
