@@ -24,8 +24,9 @@ R = {"lo": 0.6, "hi": 1.6}
 # Every gene kind, spread over the three bodies (leg and thigh/shank cannot share a body: both scale
 # the thigh); sq's genes one per side.
 GENES = {
-    "def": {g: R for g in ("thigh", "shank", "foot", "thigh_width", "shank_width", "foot_width", "torso_mass",
-                           "hip_mass", "thigh_mass", "shank_mass", "foot_mass", "hip_width")},
+    "def": {**{g: R for g in ("thigh", "shank", "foot", "thigh_width", "shank_width", "torso_mass", "hip_mass",
+                              "thigh_mass", "shank_mass", "foot_mass")},
+            "foot_width": {"lo": 0.6, "hi": 1.2}, "hip_width": {"lo": 0.9, "hi": 1.6}},  # feet apart (check_parts)
     "sq": {**{g: R for g in ("thigh", "foot", "shank_mass")}, "sphere_radius": {"lo": 0.9, "hi": 1.0},
            "base_size": R, "base_mass": R},
     "bt": {g: R for g in ("leg", "foot", "counterweight", "foot_width")},
@@ -338,3 +339,29 @@ def _importable(name):
         return True
     except ImportError:
         return False
+
+
+@pytest.mark.parametrize("body,table,msg", [
+    ("def", {"hip_width": {"lo": 0.01, "hi": 0.02, "start": 0.02}},
+     r"morph.hip_width: range \[0.01, 0.02\] lets the legs overlap: geoms 'foot_L' and 'foot_R' intersect"),
+    ("def", {"foot_width": {"lo": 0.6, "hi": 1.6}}, r"morph.foot_width: range \[0.6, 1.6\] lets the legs overlap"),
+    ("def", {"foot_width": {"lo": 0.01, "hi": 1.0}},
+     r"morph.foot_width: range \[0.01, 1.0\] makes geom 'foot_L' 0.0010 m in width across .*limit 0.01 m"),
+    ("def", {"thigh_width": {"lo": 0.2, "hi": 1.0}}, r"morph.thigh_width: .*'thigh_L' 0.0080 m in width"),
+    ("def", {"foot": {"lo": 0.05, "hi": 1.0}}, r"morph.foot: .*'foot_L' 0.0100 m in length .*limit 0.02 m"),
+    ("sq", {"sphere_radius": {"lo": 0.02, "hi": 1.0}}, r"morph.sphere_radius: .*'sphere' 0.0080 m in radius"),
+])
+def test_a_range_that_makes_a_degenerate_body_is_refused(body, table, msg, tmp_path):
+    cfg = config.resolve({"body": {"morphology": body}, "morph": table}, TINY)
+    with pytest.raises(ConfigError, match=msg):
+        body_genes.check_parts(cfg)
+    with pytest.raises(ConfigError, match=msg):  # before anything is written
+        experiment.evolve(cfg, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_limits_of_parts_pass_the_shipped_configs_and_the_table_body():
+    for path in ("configs/def-morph.toml", "configs/def-leg.toml"):
+        body_genes.check_parts(config.load(path))
+    body_genes.check_parts(_cfg("def"))  # thin and wide, long and short: apart and above the limits
+    assert (body_genes.MIN_WIDTH, body_genes.MIN_LENGTH) == (0.01, 0.02)

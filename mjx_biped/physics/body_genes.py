@@ -45,6 +45,11 @@ _BOX, _SPHERE = int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_SPHERE
 AFFINE_TOL = 1e-7
 # Floor clearance tolerance of the start pose (m): a body may not start deeper in the floor than the table's.
 FLOOR_TOL = 1e-6
+# The least sizes of a body's parts (m), a gene range may not go below them (check_parts): a box's sides
+# across (widths, thicknesses) and a sphere's radius; a box's longest side (a segment's length).
+MIN_WIDTH = 0.01
+MIN_LENGTH = 0.02
+LEGS = ("thigh", "shank", "foot")  # the bodies of a leg (name + "_L" / "_R"): the legs may not overlap across
 
 
 def scale_of(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, float]:
@@ -173,9 +178,30 @@ def require_flat(cfg: ExperimentConfig) -> None:
 
 def check(cfg: ExperimentConfig) -> None:
     """Refuse (ConfigError naming the field) a ``[morph]`` condition the body map cannot run, on the host
-    before anything is written or compiles: rough ground, and a range that sinks a body into the floor."""
+    before anything is written or compiles: rough ground, a range that sinks a body into the floor
+    (:func:`check_floor`), a degenerate body (:func:`check_parts`)."""
     require_flat(cfg)
     check_floor(cfg)
+    check_parts(cfg)
+
+
+def _worst(v0: np.ndarray, cols: list[np.ndarray], lay: genotype.BodyLayout) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The least value over the gene ranges of affine quantities ``v0 + sum_k (g_k - 1) cols[k]`` (at a corner
+    of the ranges, found gene by gene), and each gene's share of it (<= 0)."""
+    drop = [np.minimum(c * (lo - 1.0), c * (hi - 1.0)) for c, lo, hi in zip(cols, lay.lo, lay.hi)]
+    return v0 + np.sum(drop, axis=0), drop
+
+
+def _blame(lay: genotype.BodyLayout, cols: list[np.ndarray], drop: list[np.ndarray], i) -> tuple[str, str]:
+    """``morph.NAME: range [lo, hi]`` of the gene with the largest share of quantity ``i``'s least value, and
+    the end of its range where that is ("low" or "high")."""
+    k = int(np.argmin([d[i] for d in drop]))
+    end = "low" if cols[k][i] * (lay.lo[k] - 1.0) <= cols[k][i] * (lay.hi[k] - 1.0) else "high"
+    return f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}]", end
+
+
+def _geom_name(m: mujoco.MjModel, g: int) -> str:
+    return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or str(g)
 
 
 def check_floor(cfg: ExperimentConfig) -> None:
@@ -184,20 +210,90 @@ def check_floor(cfg: ExperimentConfig) -> None:
     minimum over the ranges lies at a corner of them, found gene by gene."""
     lay = genotype.body_layout_of(cfg)
     (m0, _), ms = anchors(cfg)
-    z0 = _lowest_points(m0)
+    z0 = _extents(m0)[0][:, 2]
     walker = np.isfinite(z0)  # the floor (and a height field) left out
     z0 = np.where(walker, z0, 0.0)
-    cols = [np.where(walker, _lowest_points(mk), 0.0) - z0 for mk in ms]
-    drop = [np.minimum(c * (lo - 1.0), c * (hi - 1.0)) for c, lo, hi in zip(cols, lay.lo, lay.hi)]
-    worst = z0 + np.sum(drop, axis=0)
+    cols = [np.where(walker, _extents(mk)[0][:, 2], 0.0) - z0 for mk in ms]
+    worst, drop = _worst(z0, cols, lay)
     floor = np.minimum(z0, 0.0) - FLOOR_TOL
     if np.any(worst < floor):
         g = int(np.argmin(worst - floor))
-        k = int(np.argmin([d[g] for d in drop]))
-        name = mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_GEOM, g)
-        raise ConfigError(f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}] lets geom {name!r} start "
+        gene, _ = _blame(lay, cols, drop, g)
+        raise ConfigError(f"{gene} lets geom {_geom_name(m0, g)!r} start "
                           f"{floor[g] - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's (narrow the "
                           "range, or the ranges of the other genes that lower it)")
+
+
+def _parts(m: mujoco.MjModel) -> np.ndarray:
+    """The walker's shape geoms (boxes and spheres of bodies other than the world; the contact corner points
+    ``*_cN`` left out)."""
+    return np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] > 0 and int(m.geom_type[g]) in (_BOX, _SPHERE)
+                     and not re.search(r"_c\d+$", _geom_name(m, g))], int)
+
+
+def _sizes(m: mujoco.MjModel, parts: np.ndarray) -> np.ndarray:
+    """(len(parts), 3) each part's full sides (a box) or radius in the first column (a sphere; the rest +inf)."""
+    box = m.geom_type[parts] == _BOX
+    return np.where(box[:, None], 2 * m.geom_size[parts], np.where(np.arange(3) == 0, m.geom_size[parts], np.inf))
+
+
+def check_parts(cfg: ExperimentConfig) -> None:
+    """Refuse (ConfigError naming the gene, its range and the limit) gene ranges that give a degenerate body:
+    a box thinner than :data:`MIN_WIDTH` across (each side but its longest) or shorter than :data:`MIN_LENGTH`
+    (its longest side), a sphere of radius below :data:`MIN_WIDTH`, or the two legs overlapping across (y: their
+    geoms would pass through each other as they swing). Where the table body itself is below a limit, the
+    limit is the table's value. Sizes and lateral extents are affine in the genes: the least over the ranges
+    lies at a corner of them, found gene by gene."""
+    lay = genotype.body_layout_of(cfg)
+    (m0, _), ms = anchors(cfg)
+    parts = _parts(m0)
+    _check_overlap(lay, m0, ms, parts)
+    _check_sizes(lay, m0, ms, parts)
+
+
+def _check_sizes(lay: genotype.BodyLayout, m0: mujoco.MjModel, ms: list[mujoco.MjModel], parts: np.ndarray) -> None:
+    """check_parts' sizes: the least width, length, radius of each part over the ranges."""
+    s0 = _sizes(m0, parts)
+    finite = np.isfinite(s0)
+    s0 = np.where(finite, s0, 0.0)
+    longest = np.arange(3) == np.argmax(s0, axis=1)[:, None]
+    sphere = m0.geom_type[parts] == _SPHERE
+    limit = np.where(longest & ~sphere[:, None], MIN_LENGTH, MIN_WIDTH)
+    floor = np.where(finite, np.minimum(s0, limit), -np.inf) - FLOOR_TOL
+    cols = [np.where(finite, _sizes(mk, parts), 0.0) - s0 for mk in ms]
+    worst, drop = _worst(s0, cols, lay)
+    if np.any(worst < floor):
+        i, j = np.unravel_index(int(np.argmin(worst - floor)), worst.shape)
+        gene, end = _blame(lay, cols, drop, (i, j))
+        what = "radius" if sphere[i] else "length (its longest side)" if longest[i, j] else "width across"
+        which = "MIN_WIDTH" if limit[i, j] == MIN_WIDTH else "MIN_LENGTH"
+        raise ConfigError(f"{gene} makes geom {_geom_name(m0, parts[i])!r} {worst[i, j]:.4f} m in {what} at the "
+                          f"range's {end} end, below the limit {min(s0[i, j], limit[i, j]):g} m (body_genes.{which}; "
+                          "narrow the range, or the ranges of the other genes that shrink it)")
+
+
+def _check_overlap(lay: genotype.BodyLayout, m0: mujoco.MjModel, ms: list[mujoco.MjModel], parts: np.ndarray) -> None:
+    """check_parts' legs: the least lateral gap between the left and the right leg's parts over the ranges."""
+    body = [mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, m0.geom_bodyid[g]) or "" for g in parts]
+    side = [parts[np.array([n.startswith(LEGS) and n.endswith(s) for n in body], bool)] for s in ("_L", "_R")]
+    if not (side[0].size and side[1].size):
+        return
+
+    def gaps(m):  # (left, right) the left leg's geoms' lowest y less the right leg's geoms' highest y
+        lo, hi = _extents(m)
+        return lo[side[0], 1][:, None] - hi[side[1], 1][None, :]
+
+    g0 = gaps(m0)
+    cols = [gaps(mk) - g0 for mk in ms]
+    worst, drop = _worst(g0, cols, lay)
+    floor = np.minimum(g0, 0.0) - FLOOR_TOL
+    if np.any(worst < floor):
+        i, j = np.unravel_index(int(np.argmin(worst - floor)), worst.shape)
+        gene, end = _blame(lay, cols, drop, (i, j))
+        raise ConfigError(f"{gene} lets the legs overlap: geoms {_geom_name(m0, side[0][i])!r} and "
+                          f"{_geom_name(m0, side[1][j])!r} intersect by {-worst[i, j]:.4f} m across (y) at the range's "
+                          f"{end} end, and would pass through each other as they swing (narrow the range, or the "
+                          "ranges of the other genes that widen the legs or narrow the hips)")
 
 
 def _shape_geoms(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -320,18 +416,18 @@ class BodyMap:
         return model.batch_model(mx, fields)[0]
 
 
-def _lowest_points(m: mujoco.MjModel) -> np.ndarray:
-    """(ngeom,) the lowest z of each walker geom in the start pose (boxes by their corners, spheres by
-    their radius; the floor and height field left at +inf)."""
+def _extents(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(ngeom, 3) the least and greatest x, y, z of each walker geom in the start pose (boxes by their corners,
+    spheres by their radius; the floor and height field at +inf and -inf)."""
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
-    out = np.full(m.ngeom, np.inf)
+    lo, hi = np.full((m.ngeom, 3), np.inf), np.full((m.ngeom, 3), -np.inf)
     for g in range(m.ngeom):
         if m.geom_bodyid[g] == 0:
             continue
-        r = d.geom_xmat[g].reshape(3, 3)
         if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
-            out[g] = d.geom_xpos[g, 2] - np.abs(r[2]) @ m.geom_size[g]
+            half = np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
         else:
-            out[g] = d.geom_xpos[g, 2] - m.geom_size[g, 0]
-    return out
+            half = np.full(3, m.geom_size[g, 0])
+        lo[g], hi[g] = d.geom_xpos[g] - half, d.geom_xpos[g] + half
+    return lo, hi
