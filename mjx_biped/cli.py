@@ -230,10 +230,9 @@ def _score(args) -> int:
         overrides["body.leg_multiplier"] = args.leg
     if args.lifetime is not None:
         overrides["sim.lifetime"] = args.lifetime
-    from . import genotype
-
     cfg = config.resolve(overrides=overrides)
-    genomes = score.load_genomes(args.genomes, genotype.layout_of(cfg).genome_size)
+    genomes = score.load_genomes(args.genomes, score.genome_size(cfg), cfg.morph.names)
+    score.check(cfg, genomes)
     if args.out:
         _out_file(args.out)
     from . import runtime

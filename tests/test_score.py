@@ -116,3 +116,63 @@ def test_summary_and_csv_to_stdout(genomes, capsys):
                                            "1,3,1,7,1.000000", "2,-inf,0,3,0.000000"]
     text = score.summary(s, cfg, "native")
     assert "3 genomes on sq" in text and "median 2.000 m" in text and "fell 1, non-finite 1" in text
+
+
+MORPH_LIFETIME = 0.5  # 100 steps: long enough for a longer thigh to walk apart from the table's
+MORPH = ["--set", "morph.thigh.lo=0.5", "--set", "morph.thigh.hi=1.5"]
+
+
+def _winner(tmp_path, genome, body_genes=None):
+    run = tmp_path / "run_000"
+    run.mkdir()
+    w = {"fitness": 0.49, "genome": [float(v) for v in genome], "body": [1.0, 0.0]}
+    if body_genes:
+        w["body_genes"] = body_genes
+    (run / "winner.json").write_text(json.dumps(w))
+    return run
+
+
+def test_a_genome_without_its_body_genes_is_refused_naming_the_length(no_compute, tmp_path, capsys, genomes):
+    """A [morph] table by --set with the brain's 114 numbers: refused (it was an IndexError), saying what a
+    genome holds; a genome with body genes without the table: refused, saying what to pass."""
+    p = tmp_path / "g.npy"
+    np.save(p, genomes)
+    assert cli.main(["score", str(p), "--body", "def", *MORPH]) == 2
+    assert ("genome 0: 114 numbers, expected 115 per genome (the brain's 114 genes, then the values of the body "
+            "genes thigh)") in capsys.readouterr().err
+    np.save(p, np.concatenate([genomes, np.ones((3, 1), np.float32)], 1))
+    assert cli.main(["score", str(p), "--body", "def"]) == 2
+    assert "115 numbers, expected 114 per genome (the brain's genes; a genome with body genes" in capsys.readouterr().err
+    np.save(p, np.concatenate([genomes, np.full((3, 1), 1.7, np.float32)], 1))
+    assert cli.main(["score", str(p), "--body", "def", *MORPH]) == 2
+    assert "genome 0: body gene thigh = 1.7 is out of range [0.5, 1.5] (morph.thigh)" in capsys.readouterr().err
+
+
+def test_a_morph_winner_is_refused_without_its_table(no_compute, tmp_path, capsys, genomes):
+    run = _winner(tmp_path, genomes[0], {"thigh": 1.2})
+    for args, needle in [([], "a winner with body genes thigh, the config has none: score it on its own body with its "
+                               "run's [morph] table (--set morph.NAME.lo=LO --set morph.NAME.hi=HI for thigh"),
+                         (["--set", "morph.shank.lo=0.5", "--set", "morph.shank.hi=1.5"],
+                          "a winner with body genes thigh, the config has body genes shank")]:
+        for where in (run, run / "winner.json"):  # the run directory, or its winner.json
+            assert cli.main(["score", str(where), "--body", "def", *args]) == 2
+            assert needle in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("engine", ["native", "mjx"])
+def test_a_morph_winner_is_scored_on_its_own_body(tmp_path, genomes, engine, capsys):
+    """With its run's [morph] table a winner (or a genome with its body genes' values) walks on its own body:
+    the rows are native MuJoCo's on that body compiled alone, not the table body's."""
+    from mjx_biped.physics import body_genes
+
+    run = _winner(tmp_path, genomes[0], {"thigh": 1.4})
+    out = tmp_path / "s.csv"
+    assert cli.main(["score", str(run), "--body", "def", "--lifetime", str(MORPH_LIFETIME), "--engine", engine, *MORPH,
+                     "--out", str(out)]) == 0
+    assert "own bodies: body genes thigh" in capsys.readouterr().out
+    cfg = config.resolve(overrides={"sim.lifetime": MORPH_LIFETIME, "morph.thigh.lo": 0.5, "morph.thigh.hi": 1.5})
+    own, _ = native.evaluate(*body_genes.build(cfg, {"thigh": 1.4}), cfg, genomes[:1])
+    table, _ = native.evaluate(*model.build(config.resolve(overrides={"sim.lifetime": MORPH_LIFETIME})), cfg, genomes[:1])
+    fit = float(_rows(out)[0]["fitness"])
+    assert abs(own.fitness[0] - table.fitness[0]) > 1e-3  # the bodies walk apart within the episode
+    np.testing.assert_allclose(fit, own.fitness[0], atol=1e-6 if engine == "native" else 1e-4)

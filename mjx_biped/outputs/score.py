@@ -3,8 +3,11 @@
 For walkers that come from elsewhere (the original program, another run, a paper's appendix) and for
 the physics-fidelity check (results/fidelity/). GENOMES is a text file with one genome per line
 (whitespace-separated numbers: the ODE harness's input format; ``#`` starts a comment), a ``.npy``
-array (G genes, or N x G) or a ``.json`` list (of genomes, or one genome). Genes are in the
-project's layout, which is the original's: 19 weights per controller, the last one its mutation rate.
+array (G genes, or N x G), a ``.json`` list (of genomes, or one genome), or a run's ``winner.json``
+(or the run directory holding it). Genes are in the project's layout, which is the original's: 19
+weights per controller, the last one its mutation rate. With ``[morph]`` body genes (the run's table,
+by ``--set``) a genome is the brain's G genes, then its K body genes' values in name order, and each is
+scored on its own body (:func:`genome_size`); a winner's body genes are read by name.
 As the GA (and the original program) does before every evaluation, a mutation rate <= 0 is set to
 ``ga.sigma_floor``. One CSV row per genome: index, fitness, fell, steps, foot_share (the fraction
 of steps lived with a foot on the floor).
@@ -53,10 +56,41 @@ def _text_rows(path: Path) -> list[list[float]]:
     return rows
 
 
-def load_genomes(path: str | Path, genes: int) -> np.ndarray:
-    """(N, genes) float32 genomes from a text, ``.npy`` or ``.json`` file; every problem is a
-    :class:`ConfigError` naming the file (and line or row) before anything is computed."""
+def genome_size(cfg: ExperimentConfig) -> int:
+    """The numbers per genome of GENOMES: the brain's genes, then one value per ``[morph]`` body gene."""
+    return genotype.layout_of(cfg).genome_size + len(cfg.morph.genes)
+
+
+def _layout_note(genes: int, body: tuple[str, ...]) -> str:
+    """What a genome of ``genes`` numbers holds, for an error message."""
+    if body:
+        return f" (the brain's {genes - len(body)} genes, then the values of the body genes {', '.join(body)})"
+    return (f" (the brain's genes; a genome with body genes, {genes} + K numbers, is scored on its own body with "
+            "its run's [morph] table: --set morph.NAME.lo=LO --set morph.NAME.hi=HI for each gene)")
+
+
+def _winner_rows(p: Path, data: dict, body: tuple[str, ...]) -> list:
+    """A run's winner.json as one genome: its brain, then its body genes' values in ``body``'s order."""
+    if not isinstance(data.get("genome"), list):
+        raise ConfigError(f"GENOMES {str(p)!r}: expected a JSON list of genomes (lists of numbers) or a winner.json")
+    named = data.get("body_genes") or {}
+    if set(named) != set(body):
+        have = f"body genes {', '.join(sorted(named))}" if named else "no body genes"
+        want = (f"score it on its own body with its run's [morph] table (--set morph.NAME.lo=LO --set "
+                f"morph.NAME.hi=HI for {', '.join(sorted(named))}, as in the run's config.json)" if named else
+                "score it without a [morph] table")
+        raise ConfigError(f"GENOMES {str(p)!r}: a winner with {have}, the config has "
+                          f"{'body genes ' + ', '.join(body) if body else 'none'}: {want}")
+    return [list(data["genome"]) + [named[n] for n in body]]
+
+
+def load_genomes(path: str | Path, genes: int, body: tuple[str, ...] = ()) -> np.ndarray:
+    """(N, genes) float32 genomes from a text, ``.npy`` or ``.json`` file, a winner.json or a run directory
+    holding one (``body``: the config's body gene names, whose values end each genome: :func:`genome_size`);
+    every problem is a :class:`ConfigError` naming the file (and line or row) before anything is computed."""
     p = Path(path)
+    if p.is_dir() and (p / "winner.json").is_file():
+        p = p / "winner.json"
     if not p.is_file():
         raise ConfigError(f"GENOMES {str(p)!r}: file not found")
     try:
@@ -69,6 +103,8 @@ def load_genomes(path: str | Path, genes: int) -> np.ndarray:
                 raise ConfigError(f"GENOMES {str(p)!r}: expected a 1-D or 2-D array, got shape {a.shape}")
         elif p.suffix == ".json":
             data = json.loads(p.read_text())
+            if isinstance(data, dict):
+                data = _winner_rows(p, data, body)
             if isinstance(data, list) and data and all(isinstance(v, (int, float)) for v in data):
                 data = [data]
             if not isinstance(data, list) or not all(isinstance(r, list) for r in data):
@@ -86,7 +122,8 @@ def load_genomes(path: str | Path, genes: int) -> np.ndarray:
     for i, r in enumerate(rows):
         if len(r) != genes:
             where = f"line {_line_of(p, i)}" if p.suffix not in (".npy", ".json") else f"genome {i}"
-            raise ConfigError(f"GENOMES {str(p)!r} {where}: {len(r)} numbers, expected {genes} per genome")
+            raise ConfigError(f"GENOMES {str(p)!r} {where}: {len(r)} numbers, expected {genes} per genome"
+                              + _layout_note(genes, body))
     g = np.asarray(rows, np.float64)
     bad = np.flatnonzero(~np.all(np.isfinite(g), axis=1))
     if bad.size:
@@ -115,25 +152,61 @@ def _repaired(genomes: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
     return np.asarray(ga.repair(jnp.asarray(genomes), legs, cfg.ga, genotype.layout_of(cfg))[0])
 
 
+def check(cfg: ExperimentConfig, genomes: np.ndarray) -> None:
+    """Refuse (ConfigError) genomes ``cfg`` cannot score, before anything is computed: a width other than
+    :func:`genome_size`, a body gene's value outside its range, a ``[morph]`` table the body map refuses."""
+    genes = genome_size(cfg)
+    if np.shape(genomes)[-1] != genes:
+        raise ConfigError(f"GENOMES: {np.shape(genomes)[-1]} numbers, expected {genes} per genome"
+                          + _layout_note(genes, cfg.morph.names))
+    if cfg.morph.genes:
+        from ..physics import body_genes
+
+        values = np.asarray(genomes)[:, genes - len(cfg.morph.genes):]
+        for k, gene in enumerate(cfg.morph.genes):
+            bad = np.flatnonzero((values[:, k] < gene.lo) | (values[:, k] > gene.hi))
+            if bad.size:
+                raise ConfigError(f"GENOMES genome {int(bad[0])}: body gene {gene.name} = {values[bad[0], k]:g} is out "
+                                  f"of range [{gene.lo}, {gene.hi}] (morph.{gene.name})")
+        body_genes.check(cfg)
+
+
+_FIELDS = ("fitness", "fell", "nonfinite", "steps", "foot_steps")
+
+
 def score(cfg: ExperimentConfig, genomes: np.ndarray, engine: str = "mjx") -> Scores:
-    """Episodes of ``genomes`` (N, G) on ``cfg``'s body and physics, in one batch of N worlds."""
+    """Episodes of ``genomes`` (N, :func:`genome_size`) on ``cfg``'s body and physics, in one batch of N
+    worlds; with ``[morph]`` genes each on its own body (its last K numbers)."""
     if engine not in ENGINES:
         raise ConfigError(f"--engine: {engine!r} is not one of {', '.join(ENGINES)}")
-    g = _repaired(np.asarray(genomes, np.float32), cfg)
+    genomes = np.asarray(genomes, np.float32)
+    check(cfg, genomes)
+    n_brain = genotype.layout_of(cfg).genome_size
+    g, values = _repaired(genomes[:, :n_brain], cfg), genomes[:, n_brain:]
+    lay = genotype.body_layout_of(cfg)
     t0 = time.perf_counter()
     if engine == "mjx":
         import jax.numpy as jnp
 
         from ..evolution import evaluator
 
-        out = evaluator.make_evaluator(cfg)([jnp.asarray(g[None])], [None])[0]
-        res = {k: np.asarray(getattr(out, k))[0] for k in ("fitness", "fell", "nonfinite", "steps", "foot_steps")}
+        body = None
+        if cfg.morph.genes:  # body genotypes [g_0, sigma_0, ...]: the sigmas are not read here
+            body = np.zeros((1, len(g), lay.size), np.float32)
+            body[..., 0::2] = values
+        out = evaluator.make_evaluator(cfg)([jnp.asarray(g[None])], [body])[0]
+        res = {k: np.asarray(getattr(out, k))[0] for k in _FIELDS}
     else:
-        from ..physics import model, native
+        from ..physics import body_genes, model, native
 
-        m, idx = model.build(cfg)
-        ep, _ = native.evaluate(m, idx, cfg, g)
-        res = {k: np.asarray(getattr(ep, k)) for k in ("fitness", "fell", "nonfinite", "steps", "foot_steps")}
+        if cfg.morph.genes:  # one compile per body
+            eps = [native.evaluate(*body_genes.build(cfg, dict(zip(lay.names, v.tolist()))), cfg, g[i:i + 1])[0]
+                   for i, v in enumerate(values.astype(np.float64))]
+            res = {k: np.concatenate([np.asarray(getattr(ep, k)) for ep in eps]) for k in _FIELDS}
+        else:
+            m, idx = model.build(cfg)
+            ep, _ = native.evaluate(m, idx, cfg, g)
+            res = {k: np.asarray(getattr(ep, k)) for k in _FIELDS}
     steps = res["steps"].astype(np.int64)
     return Scores(res["fitness"].astype(np.float64), res["fell"].astype(bool), res["nonfinite"].astype(bool),
                   steps, res["foot_steps"] / np.maximum(steps, 1), time.perf_counter() - t0)
@@ -162,7 +235,9 @@ def summary(s: Scores, cfg: ExperimentConfig, engine: str) -> str:
     f = s.fitness[np.isfinite(s.fitness)]
     stats = (f"median {np.median(f):.3f} m, mean {np.mean(f):.3f} m, best {np.max(f):.3f} m" if f.size
              else "no finite fitness")
-    return (f"{len(s.fitness)} genomes on {cfg.body.morphology} (legs x{cfg.body.leg_multiplier:g}), "
+    bodies = (f"own bodies: body genes {', '.join(cfg.morph.names)}" if cfg.morph.genes
+              else f"legs x{cfg.body.leg_multiplier:g}")
+    return (f"{len(s.fitness)} genomes on {cfg.body.morphology} ({bodies}), "
             f"{cfg.sim.lifetime:g} s, {engine} ({cfg.sim.friction_model}, joints {cfg.body.joint_compliance}): "
             f"{stats}; fell {int(s.fell.sum())}, non-finite {int(s.nonfinite.sum())}, "
             f"foot on the floor {100 * float(np.mean(s.foot_share)):.1f} % of steps; {s.seconds:.1f} s")
