@@ -371,3 +371,15 @@ def test_a_batch_that_cannot_fit_is_refused_before_compiling(tmp_path, capsys, m
     # What fits passes, and says its estimate.
     est = evaluator.preflight([config.resolve(overrides={"ga.population": 10})], 2)
     assert 0 < est["need"] < 2 ** 20 and est["worlds"] == 2
+
+
+def test_a_refusal_after_the_lock_leaves_out_as_it_was(tmp_path):
+    """A preload that cannot be read is refused once --out is locked: the lock file (and the directory, where
+    the lock made it) go with the refusal."""
+    cfg = config.resolve(overrides={**TINY, "preload": str(tmp_path / "nothing")})
+    fresh, empty = tmp_path / "fresh", tmp_path / "empty"
+    empty.mkdir()
+    for out in (fresh, empty):
+        with pytest.raises(config.ConfigError, match="preload"):
+            experiment.evolve(cfg, out, log=lambda s: None)
+    assert not fresh.exists() and list(empty.iterdir()) == []

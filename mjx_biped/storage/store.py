@@ -118,8 +118,11 @@ def lock(out_dir: Path):
     if runtime.process_index() != 0:
         yield
         return
+    made = [p for p in (out_dir, *out_dir.parents) if not p.exists()]  # what a refusal takes away again
+    path = out_dir / runs.LOCK
+    new = not path.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
-    with open(out_dir / runs.LOCK, "a+") as f:
+    with open(path, "a+") as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -132,6 +135,15 @@ def lock(out_dir: Path):
         f.flush()
         try:
             yield
+        except BaseException:
+            # A refusal (any end by an exception) where nothing else was written leaves what it found: its
+            # lock file goes (still held, so no other process holds that file), and the directories it made.
+            if new and [q.name for q in out_dir.iterdir()] == [runs.LOCK]:
+                path.unlink(missing_ok=True)
+                for d in made:
+                    with contextlib.suppress(OSError):
+                        d.rmdir()
+            raise
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
 
