@@ -181,8 +181,9 @@ def check(cfg: ExperimentConfig) -> None:
     before anything is written or compiles: rough ground, a range that sinks a body into the floor
     (:func:`check_floor`), a degenerate body (:func:`check_parts`)."""
     require_flat(cfg)
-    check_floor(cfg)
-    check_parts(cfg)
+    anchored = anchors(cfg)  # one set of compiles for both
+    check_floor(cfg, anchored)
+    check_parts(cfg, anchored)
 
 
 def _worst(v0: np.ndarray, cols: list[np.ndarray], lay: genotype.BodyLayout) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -204,12 +205,12 @@ def _geom_name(m: mujoco.MjModel, g: int) -> str:
     return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or str(g)
 
 
-def check_floor(cfg: ExperimentConfig) -> None:
+def check_floor(cfg: ExperimentConfig, anchored=None) -> None:
     """Refuse (ConfigError naming the gene) a gene range in which some body starts deeper in the floor
     than the table body does. The lowest start point of every geom is affine in the genes, so its
     minimum over the ranges lies at a corner of them, found gene by gene."""
     lay = genotype.body_layout_of(cfg)
-    (m0, _), ms = anchors(cfg)
+    (m0, _), ms = anchored or anchors(cfg)  # anchored: anchors(cfg), when the caller has them
     z0 = _extents(m0)[0][:, 2]
     walker = np.isfinite(z0)  # the floor (and a height field) left out
     z0 = np.where(walker, z0, 0.0)
@@ -237,7 +238,7 @@ def _sizes(m: mujoco.MjModel, parts: np.ndarray) -> np.ndarray:
     return np.where(box[:, None], 2 * m.geom_size[parts], np.where(np.arange(3) == 0, m.geom_size[parts], np.inf))
 
 
-def check_parts(cfg: ExperimentConfig) -> None:
+def check_parts(cfg: ExperimentConfig, anchored=None) -> None:
     """Refuse (ConfigError naming the gene, its range and the limit) gene ranges that give a degenerate body:
     a box thinner than :data:`MIN_WIDTH` across (each side but its longest) or shorter than :data:`MIN_LENGTH`
     (its longest side), a sphere of radius below :data:`MIN_WIDTH`, or the two legs overlapping across (y: their
@@ -245,7 +246,7 @@ def check_parts(cfg: ExperimentConfig) -> None:
     limit is the table's value. Sizes and lateral extents are affine in the genes: the least over the ranges
     lies at a corner of them, found gene by gene."""
     lay = genotype.body_layout_of(cfg)
-    (m0, _), ms = anchors(cfg)
+    (m0, _), ms = anchored or anchors(cfg)  # anchored: anchors(cfg), when the caller has them
     parts = _parts(m0)
     _check_overlap(lay, m0, ms, parts)
     _check_sizes(lay, m0, ms, parts)
