@@ -4,6 +4,7 @@ trajectories of mapped worlds against bodies compiled alone, no recompile as bod
 from __future__ import annotations
 
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -23,8 +24,9 @@ R = {"lo": 0.6, "hi": 1.6}
 # Every gene kind, spread over the three bodies (leg and thigh/shank cannot share a body: both scale
 # the thigh); sq's genes one per side.
 GENES = {
-    "def": {g: R for g in ("thigh", "shank", "foot", "thigh_width", "shank_width", "foot_width", "torso_mass",
-                           "hip_mass", "thigh_mass", "shank_mass", "foot_mass", "hip_width")},
+    "def": {**{g: R for g in ("thigh", "shank", "foot", "thigh_width", "shank_width", "torso_mass", "hip_mass",
+                              "thigh_mass", "shank_mass", "foot_mass")},
+            "foot_width": {"lo": 0.6, "hi": 1.2}, "hip_width": {"lo": 0.9, "hi": 1.6}},  # feet apart (check_parts)
     "sq": {**{g: R for g in ("thigh", "foot", "shank_mass")}, "sphere_radius": {"lo": 0.9, "hi": 1.0},
            "base_size": R, "base_mass": R},
     "bt": {g: R for g in ("leg", "foot", "counterweight", "foot_width")},
@@ -56,6 +58,9 @@ def _genes(bm, rng):
     ({"leg": R, "shank": R}, "morph.shank: scales shank_L, as morph.leg does"),
     ({"sphere_radius": R}, "morph.sphere_radius: 'sphere_radius' is a gene of body sq only"),
     ({"symetric": True}, "morph.symetric: unknown config key"),
+    ({"thigh": {}}, r"morph.thigh: an empty table; a body gene needs its range lo, hi"),
+    ({"symmetric": False, "thigh": R, "thigh_L": R}, "morph.thigh, morph.thigh_L: both set gene thigh_L"),
+    ({"symmetric": False, "thigh_R": R, "thigh": R}, "morph.thigh_R, morph.thigh: both set gene thigh_R"),
 ])
 def test_a_bad_morph_table_is_refused_naming_the_field(table, msg):
     with pytest.raises(ConfigError, match=msg):
@@ -383,3 +388,120 @@ def test_tuck_maps_with_the_codes_legs_and_per_joint_compliance():
         assert "jnt_pos" in bm.fields
         for i, v in enumerate(rows):
             _matches(cfg, bm, {f: got[f][i] for f in bm.fields}, dict(zip(bm.layout.names, v.tolist())))
+
+
+@pytest.mark.parametrize("over,msg", [
+    ({"sim.terrain": "rough"}, "morph: body genes on rough ground"),
+    ({"sim.terrain": "rough", "sim.terrain_step": 0.1}, "morph: body genes on rough ground"),
+])
+def test_a_refused_morph_run_leaves_out_as_it_was(tmp_path, over, msg):
+    cfg = config.resolve({"morph": {"thigh": R}}, {**TINY, **over})
+    fresh, empty = tmp_path / "fresh", tmp_path / "empty"
+    empty.mkdir()
+    for out in (fresh, empty):
+        with pytest.raises(ConfigError, match=msg):
+            experiment.evolve(cfg, out)
+    assert not fresh.exists() and list(empty.iterdir()) == []
+
+
+def test_the_map_compiles_without_lapack():
+    """The motors' inverse weights invert each world's mass matrix: with the project's own inverse
+    (setconst.spd_inverse), not LAPACK's batched getrf, which can deadlock a 2-core CPU (cpu_linalg)."""
+    bm = body_genes.BodyMap(_cfg("bt"))  # soft welds: the motors' inverse weights come from the mass matrix
+    genes = jnp.ones((4, bm.layout.n_genes), jnp.float32)
+    text = jax.jit(jax.vmap(bm.fields_of)).lower(genes).compile().as_text()
+    calls = set(re.findall(r'custom_call_target="([^"]+)"', text))
+    assert not [t for t in calls if "lapack" in t], calls
+
+
+def _bent_build(monkeypatch, bend):
+    """body_genes.build, with ``bend(model, value)`` applied to every compile of a gene at a value other than 2."""
+    real = body_genes.build
+
+    def build(cfg, genes=None, run=0):
+        m, idx = real(cfg, genes, run)
+        if genes and all(v != 2.0 for v in genes.values()):
+            bend(m, next(iter(genes.values())))
+        return m, idx
+
+    monkeypatch.setattr(body_genes, "build", build)
+
+
+@pytest.mark.parametrize("bend,msg", [
+    (lambda m, v: m.geom_size.__setitem__((1, 0), m.geom_size[1, 0] * v), r"morph.thigh: geom_size\[1, 0\] is not affine"),
+    (lambda m, v: m.geom_type.__setitem__(1, (m.geom_type[1] + 1) % 3 + 2),
+     "morph.thigh: the model's geom_type .*changes with the gene"),
+])
+def test_the_map_refuses_a_gene_that_is_not_affine(monkeypatch, bend, msg):
+    cfg = config.resolve({"morph": {"thigh": R}})
+    body_genes.BodyMap(cfg)  # the real compiles: affine
+    _bent_build(monkeypatch, bend)
+    with pytest.raises(ConfigError, match=msg):
+        body_genes.BodyMap(cfg)
+    with pytest.raises(ConfigError, match=msg):
+        evaluator.preflight([cfg], 4)
+
+
+@pytest.mark.parametrize("module", ["mjx_biped.physics.body_genes", "mjx_biped.genotype", "mjx_biped.config",
+                                    "mjx_biped.physics.setconst", "mjx_biped.physics.morphology",
+                                    "mjx_biped.evolution.evaluator", "mjx_biped.outputs.score"])
+def test_the_body_gene_docstrings_name_what_exists(module):
+    """Every :func: / :meth: / :class: / :data: / :mod: a docstring names resolves: in the module, as a
+    member of one of its classes, or as a dotted path."""
+    import importlib
+    import inspect
+
+    mod = importlib.import_module(module)
+    members = {n for _, c in inspect.getmembers(mod, inspect.isclass) if c.__module__ == module
+               for n in (*vars(c), *getattr(c, "__dataclass_fields__", {}))}
+
+    def exists(target):
+        path = target.lstrip("~").split(".")
+        for base, rest in ((mod, path), *((importlib.import_module(".".join(path[:i])), path[i:])
+                                           for i in range(len(path), 0, -1) if _importable(".".join(path[:i])))):
+            try:
+                for p in rest:
+                    base = getattr(base, p)
+                return True
+            except AttributeError:
+                pass
+        return len(path) == 1 and path[0] in members
+
+    refs = set(re.findall(r":(?:func|meth|class|data|attr|mod):`([^`]+)`", inspect.getsource(mod)))
+    assert refs and not sorted(r for r in refs if not exists(r))
+
+
+def _importable(name):
+    import importlib
+
+    try:
+        importlib.import_module(name)
+        return True
+    except ImportError:
+        return False
+
+
+@pytest.mark.parametrize("body,table,msg", [
+    ("def", {"hip_width": {"lo": 0.01, "hi": 0.02, "start": 0.02}},
+     r"morph.hip_width: range \[0.01, 0.02\] lets the legs overlap: geoms 'foot_L' and 'foot_R' intersect"),
+    ("def", {"foot_width": {"lo": 0.6, "hi": 1.6}}, r"morph.foot_width: range \[0.6, 1.6\] lets the legs overlap"),
+    ("def", {"foot_width": {"lo": 0.01, "hi": 1.0}},
+     r"morph.foot_width: range \[0.01, 1.0\] makes geom 'foot_L' 0.0010 m in width across .*limit 0.01 m"),
+    ("def", {"thigh_width": {"lo": 0.2, "hi": 1.0}}, r"morph.thigh_width: .*'thigh_L' 0.0080 m in width"),
+    ("def", {"foot": {"lo": 0.05, "hi": 1.0}}, r"morph.foot: .*'foot_L' 0.0100 m in length .*limit 0.02 m"),
+    ("sq", {"sphere_radius": {"lo": 0.02, "hi": 1.0}}, r"morph.sphere_radius: .*'sphere' 0.0080 m in radius"),
+])
+def test_a_range_that_makes_a_degenerate_body_is_refused(body, table, msg, tmp_path):
+    cfg = config.resolve({"body": {"morphology": body}, "morph": table}, TINY)
+    with pytest.raises(ConfigError, match=msg):
+        body_genes.check_parts(cfg)
+    with pytest.raises(ConfigError, match=msg):  # before anything is written
+        experiment.evolve(cfg, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_limits_of_parts_pass_the_shipped_configs_and_the_table_body():
+    for path in ("configs/def-morph.toml", "configs/def-leg.toml"):
+        body_genes.check_parts(config.load(path))
+    body_genes.check_parts(_cfg("def"))  # thin and wide, long and short: apart and above the limits
+    assert (body_genes.MIN_WIDTH, body_genes.MIN_LENGTH) == (0.01, 0.02)

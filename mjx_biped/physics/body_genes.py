@@ -46,8 +46,16 @@ POSED = ("body_pos", "body_quat", "jnt_pos", "site_pos", "qpos0", "qpos_spring",
 # Fields of rendering only (cameras, lights): not mapped, the native replay compiles the body itself.
 DRAWN = ("cam_poscom0", "cam_pos0", "light_poscom0", "light_pos0")
 _BOX, _SPHERE = int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_SPHERE)
+# How far (m, kg; also relative) a compile may lie off the affine line through the compiles at 1 and 2 (the
+# compiles' own rounding: ~1e-9; the map is float32).
+AFFINE_TOL = 1e-7
 # Floor clearance tolerance of the start pose (m): a body may not start deeper in the floor than the table's.
 FLOOR_TOL = 1e-6
+# The least sizes of a body's parts (m), a gene range may not go below them (check_parts): a box's sides
+# across (widths, thicknesses) and a sphere's radius; a box's longest side (a segment's length).
+MIN_WIDTH = 0.01
+MIN_LENGTH = 0.02
+LEGS = ("thigh", "shank", "foot")  # the bodies of a leg (name + "_L" / "_R"): the legs may not overlap across
 
 
 def scale_of(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, float]:
@@ -122,12 +130,93 @@ def dimensions(cfg: ExperimentConfig, genes: dict[str, float]) -> dict[str, floa
 
 
 def anchors(cfg: ExperimentConfig) -> tuple[tuple[mujoco.MjModel, model.Indices], list[mujoco.MjModel]]:
-    """The table body, and one body per gene with that gene at 2 (the rest at 1): the affine columns."""
-    names = genotype.body_layout_of(cfg).names
-    return build(cfg), [build(cfg, {n: 2.0})[0] for n in names]
+    """The table body, and one body per gene with that gene at 2 (the rest at 1): the affine columns.
+
+    Each column is checked against a third compile, at :func:`probe` of the gene's range
+    (:func:`check_affine`): a refused gene raises ConfigError naming it and the field.
+    """
+    lay = genotype.body_layout_of(cfg)
+    m0 = build(cfg)
+    ms = []
+    for name, lo, hi in zip(lay.names, lay.lo, lay.hi):
+        ms.append(build(cfg, {name: 2.0})[0])
+        p = probe(lo, hi)
+        check_affine(name, m0[0], ms[-1], build(cfg, {name: p})[0], p,
+                     skip=POSED if name.startswith("tuck") else ())  # a tuck's pose: _Posed's kinematics
+    return m0, ms
 
 
-def check_floor(cfg: ExperimentConfig) -> None:
+def probe(lo: float, hi: float) -> float:
+    """The gene value the affine columns (at 1 and 2) are checked at: the end of the range ``[lo, hi]`` below
+    1 or above 2 if it has one, else its midpoint."""
+    return lo if lo < 1.0 else hi if hi > 2.0 else 0.5 * (lo + hi)
+
+
+def _structure(m: mujoco.MjModel) -> list[str]:
+    """The integer fields of ``m`` that MJX compiles into the one program (counts, ids, types, flags)."""
+    from mujoco import mjx
+
+    return [f for f in mjx.Model.__dataclass_fields__
+            if isinstance(getattr(m, f, None), np.ndarray) and getattr(m, f).dtype.kind in "iub"]
+
+
+def check_affine(name: str, m0: mujoco.MjModel, m2: mujoco.MjModel, mp: mujoco.MjModel, p: float,
+                 skip: tuple[str, ...] = ()) -> None:
+    """Refuse (ConfigError naming gene ``name`` and the field) a gene whose compiles at 1 (``m0``), 2 (``m2``)
+    and ``p`` (``mp``) are not one affine map: an :data:`AFFINE` field off the line through the first two by
+    more than :data:`AFFINE_TOL` (absolute and relative), or an integer field (a count, id, type) that changes."""
+    for f in _structure(m0):
+        for v, mk in ((2.0, m2), (p, mp)):
+            if getattr(mk, f).shape != getattr(m0, f).shape or not np.array_equal(getattr(mk, f), getattr(m0, f)):
+                raise ConfigError(f"morph.{name}: the model's {f} (an integer field: counts, ids, types) changes "
+                                  f"with the gene (at {v:g} against 1); the body map keeps one model structure")
+    for f in (f for f in AFFINE if f not in skip):  # skip: fields the map computes otherwise
+        a, b, c = (np.asarray(getattr(mk, f), np.float64) for mk in (m0, m2, mp))
+        err = np.abs(c - (a + (p - 1.0) * (b - a)))
+        tol = AFFINE_TOL * (1.0 + np.maximum(np.abs(a), np.abs(c)))
+        if np.any(err > tol):
+            i = tuple(int(j) for j in np.unravel_index(int(np.argmax(err - tol)), err.shape))
+            raise ConfigError(f"morph.{name}: {f}{list(i)} is not affine in the gene: {c[i]:.9g} at {p:g}, the "
+                              f"compiles at 1 and 2 give {a[i] + (p - 1.0) * (b[i] - a[i]):.9g} "
+                              f"(tolerance {AFFINE_TOL:g}); the body map cannot represent it")
+
+
+def require_flat(cfg: ExperimentConfig) -> None:
+    """Refuse (ConfigError) body genes on rough ground (not supported yet)."""
+    if cfg.sim.rough:
+        raise ConfigError("morph: body genes on rough ground are not supported yet (sim.terrain = 'flat')")
+
+
+def check(cfg: ExperimentConfig) -> None:
+    """Refuse (ConfigError naming the field) a ``[morph]`` condition the body map cannot run, on the host
+    before anything is written or compiles: rough ground, a range that sinks a body into the floor
+    (:func:`check_floor`), a degenerate body (:func:`check_parts`)."""
+    require_flat(cfg)
+    anchored = anchors(cfg)  # one set of compiles for both
+    check_floor(cfg, anchored)
+    check_parts(cfg, anchored)
+
+
+def _worst(v0: np.ndarray, cols: list[np.ndarray], lay: genotype.BodyLayout) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The least value over the gene ranges of affine quantities ``v0 + sum_k (g_k - 1) cols[k]`` (at a corner
+    of the ranges, found gene by gene), and each gene's share of it (<= 0)."""
+    drop = [np.minimum(c * (lo - 1.0), c * (hi - 1.0)) for c, lo, hi in zip(cols, lay.lo, lay.hi)]
+    return v0 + np.sum(drop, axis=0), drop
+
+
+def _blame(lay: genotype.BodyLayout, cols: list[np.ndarray], drop: list[np.ndarray], i) -> tuple[str, str]:
+    """``morph.NAME: range [lo, hi]`` of the gene with the largest share of quantity ``i``'s least value, and
+    the end of its range where that is ("low" or "high")."""
+    k = int(np.argmin([d[i] for d in drop]))
+    end = "low" if cols[k][i] * (lay.lo[k] - 1.0) <= cols[k][i] * (lay.hi[k] - 1.0) else "high"
+    return f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}]", end
+
+
+def _geom_name(m: mujoco.MjModel, g: int) -> str:
+    return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or str(g)
+
+
+def check_floor(cfg: ExperimentConfig, anchored=None) -> None:
     """Refuse (ConfigError naming the gene) a gene range in which some body starts deeper in the floor
     than the table body does. The lowest start point of every geom is affine in the genes, so its
     minimum over the ranges lies at a corner of them, found gene by gene. A tuck gene (a pose: not
@@ -135,7 +224,20 @@ def check_floor(cfg: ExperimentConfig) -> None:
     (:func:`check_pose` first refuses a tuck that starts a joint past its stops)."""
     lay = genotype.body_layout_of(cfg)
     if not genotype.tucked(cfg):
-        return _check_floor_at(cfg, lay, {})
+        (m0, _), ms = anchored or anchors(cfg)  # anchored: anchors(cfg), when the caller has them
+        z0 = _lowest_points(m0)
+        walker = np.isfinite(z0)  # the floor (and a height field) left out
+        z0 = np.where(walker, z0, 0.0)
+        cols = [np.where(walker, _lowest_points(mk), 0.0) - z0 for mk in ms]
+        worst, drop = _worst(z0, cols, lay)
+        floor = np.minimum(z0, 0.0) - FLOOR_TOL
+        if np.any(worst < floor):
+            g = int(np.argmin(worst - floor))
+            gene, _ = _blame(lay, cols, drop, g)
+            raise ConfigError(f"{gene} lets geom {_geom_name(m0, g)!r} start "
+                              f"{floor[g] - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's (narrow "
+                              "the range, or the ranges of the other genes that lower it)")
+        return
     check_pose(cfg)
     tucks = [k for k, n in enumerate(lay.names) if n.startswith("tuck")]
     n = TUCK_SAMPLES if len(tucks) == 1 else 5
@@ -209,6 +311,78 @@ def check_pose(cfg: ExperimentConfig) -> None:
                             "where the body cannot go): narrow the range")
 
 
+def _parts(m: mujoco.MjModel) -> np.ndarray:
+    """The walker's shape geoms (boxes and spheres of bodies other than the world; the contact corner points
+    ``*_cN`` left out)."""
+    return np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] > 0 and int(m.geom_type[g]) in (_BOX, _SPHERE)
+                     and not re.search(r"_c\d+$", _geom_name(m, g))], int)
+
+
+def _sizes(m: mujoco.MjModel, parts: np.ndarray) -> np.ndarray:
+    """(len(parts), 3) each part's full sides (a box) or radius in the first column (a sphere; the rest +inf)."""
+    box = m.geom_type[parts] == _BOX
+    return np.where(box[:, None], 2 * m.geom_size[parts], np.where(np.arange(3) == 0, m.geom_size[parts], np.inf))
+
+
+def check_parts(cfg: ExperimentConfig, anchored=None) -> None:
+    """Refuse (ConfigError naming the gene, its range and the limit) gene ranges that give a degenerate body:
+    a box thinner than :data:`MIN_WIDTH` across (each side but its longest) or shorter than :data:`MIN_LENGTH`
+    (its longest side), a sphere of radius below :data:`MIN_WIDTH`, or the two legs overlapping across (y: their
+    geoms would pass through each other as they swing). Where the table body itself is below a limit, the
+    limit is the table's value. Sizes and lateral extents are affine in the genes: the least over the ranges
+    lies at a corner of them, found gene by gene."""
+    lay = genotype.body_layout_of(cfg)
+    (m0, _), ms = anchored or anchors(cfg)  # anchored: anchors(cfg), when the caller has them
+    parts = _parts(m0)
+    _check_overlap(lay, m0, ms, parts)
+    _check_sizes(lay, m0, ms, parts)
+
+
+def _check_sizes(lay: genotype.BodyLayout, m0: mujoco.MjModel, ms: list[mujoco.MjModel], parts: np.ndarray) -> None:
+    """check_parts' sizes: the least width, length, radius of each part over the ranges."""
+    s0 = _sizes(m0, parts)
+    finite = np.isfinite(s0)
+    s0 = np.where(finite, s0, 0.0)
+    longest = np.arange(3) == np.argmax(s0, axis=1)[:, None]
+    sphere = m0.geom_type[parts] == _SPHERE
+    limit = np.where(longest & ~sphere[:, None], MIN_LENGTH, MIN_WIDTH)
+    floor = np.where(finite, np.minimum(s0, limit), -np.inf) - FLOOR_TOL
+    cols = [np.where(finite, _sizes(mk, parts), 0.0) - s0 for mk in ms]
+    worst, drop = _worst(s0, cols, lay)
+    if np.any(worst < floor):
+        i, j = np.unravel_index(int(np.argmin(worst - floor)), worst.shape)
+        gene, end = _blame(lay, cols, drop, (i, j))
+        what = "radius" if sphere[i] else "length (its longest side)" if longest[i, j] else "width across"
+        which = "MIN_WIDTH" if limit[i, j] == MIN_WIDTH else "MIN_LENGTH"
+        raise ConfigError(f"{gene} makes geom {_geom_name(m0, parts[i])!r} {worst[i, j]:.4f} m in {what} at the "
+                          f"range's {end} end, below the limit {min(s0[i, j], limit[i, j]):g} m (body_genes.{which}; "
+                          "narrow the range, or the ranges of the other genes that shrink it)")
+
+
+def _check_overlap(lay: genotype.BodyLayout, m0: mujoco.MjModel, ms: list[mujoco.MjModel], parts: np.ndarray) -> None:
+    """check_parts' legs: the least lateral gap between the left and the right leg's parts over the ranges."""
+    body = [mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, m0.geom_bodyid[g]) or "" for g in parts]
+    side = [parts[np.array([n.startswith(LEGS) and n.endswith(s) for n in body], bool)] for s in ("_L", "_R")]
+    if not (side[0].size and side[1].size):
+        return
+
+    def gaps(m):  # (left, right) the left leg's geoms' lowest y less the right leg's geoms' highest y
+        lo, hi = _extents(m)
+        return lo[side[0], 1][:, None] - hi[side[1], 1][None, :]
+
+    g0 = gaps(m0)
+    cols = [gaps(mk) - g0 for mk in ms]
+    worst, drop = _worst(g0, cols, lay)
+    floor = np.minimum(g0, 0.0) - FLOOR_TOL
+    if np.any(worst < floor):
+        i, j = np.unravel_index(int(np.argmin(worst - floor)), worst.shape)
+        gene, end = _blame(lay, cols, drop, (i, j))
+        raise ConfigError(f"{gene} lets the legs overlap: geoms {_geom_name(m0, side[0][i])!r} and "
+                          f"{_geom_name(m0, side[1][j])!r} intersect by {-worst[i, j]:.4f} m across (y) at the range's "
+                          f"{end} end, and would pass through each other as they swing (narrow the range, or the "
+                          "ranges of the other genes that widen the legs or narrow the hips)")
+
+
 def _shape_geoms(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
     """Per body its first box or sphere geom (the shape whose size sets its inertia; -1 if none), and
     whether it is a sphere."""
@@ -227,12 +401,13 @@ def _shape_geoms(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
 class BodyMap:
     """The map from body genes to per-world model fields of one condition, as a pure JAX function.
 
-    Built once on the host (a compile of the table body and one per gene); :meth:`fields` maps one
-    world's (K,) gene values to its fields, :meth:`apply` a batch of them into an ``mjx.Model`` with a
-    leading world axis.
+    Built once on the host (a compile of the table body and two per gene: :func:`anchors`);
+    :meth:`fields_of` maps one world's (K,) gene values to its fields (the names in ``fields``),
+    :meth:`apply` a batch of them into an ``mjx.Model`` with a leading world axis.
     """
 
     def __init__(self, cfg: ExperimentConfig):
+        require_flat(cfg)
         self.cfg = cfg
         self.layout = genotype.body_layout_of(cfg)
         (self.m0, self.idx), self._anchors = anchors(cfg)
@@ -321,7 +496,7 @@ class BodyMap:
                 if m0.ntendon:
                     jt = jnp.asarray(self.statics.ten_J, jnp.float32)  # fixed tendons: constant
                     mm = mm + h * jt.T @ jnp.diag(jnp.asarray(m0.tendon_damping, jnp.float32)) @ jt
-            diag = jnp.diag(jnp.linalg.inv(mm))
+            diag = jnp.diag(setconst.spd_inverse(mm))  # no LAPACK: its batched CPU call can deadlock (cpu_linalg)
             dofs = m0.jnt_dofadr[[mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_JOINT, j) for j in model.JOINTS]]
             dof_iw = dof_iw.at[dofs].set(diag[dofs])
             out["dof_invweight0"] = dof_iw
@@ -330,7 +505,7 @@ class BodyMap:
 
     def apply(self, mx, genes: jax.Array):
         """``mx`` with the mapped fields of every world: ``genes`` (N, K) gene values -> per-world fields
-        with a leading world axis (the in_axes of :meth:`axes`)."""
+        with a leading world axis (in_axes as model.batch_model gives them)."""
         fields = jax.vmap(self.fields_of)(genes)
         return model.batch_model(mx, fields)[0]
 
@@ -420,17 +595,22 @@ class _Posed:
 
 
 def _lowest_points(m: mujoco.MjModel) -> np.ndarray:
-    """(ngeom,) the lowest z of each walker geom in the start pose (boxes by their corners, spheres by
-    their radius; the floor and height field left at +inf)."""
+    """(ngeom,) the lowest z of each walker geom in the start pose (the floor and height field at +inf)."""
+    return _extents(m)[0][:, 2]
+
+
+def _extents(m: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(ngeom, 3) the least and greatest x, y, z of each walker geom in the start pose (boxes by their corners,
+    spheres by their radius; the floor and height field at +inf and -inf)."""
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
-    out = np.full(m.ngeom, np.inf)
+    lo, hi = np.full((m.ngeom, 3), np.inf), np.full((m.ngeom, 3), -np.inf)
     for g in range(m.ngeom):
         if m.geom_bodyid[g] == 0:
             continue
-        r = d.geom_xmat[g].reshape(3, 3)
         if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
-            out[g] = d.geom_xpos[g, 2] - np.abs(r[2]) @ m.geom_size[g]
+            half = np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
         else:
-            out[g] = d.geom_xpos[g, 2] - m.geom_size[g, 0]
-    return out
+            half = np.full(3, m.geom_size[g, 0])
+        lo[g], hi[g] = d.geom_xpos[g] - half, d.geom_xpos[g] + half
+    return lo, hi
