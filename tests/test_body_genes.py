@@ -336,7 +336,8 @@ def test_tuck_keeps_the_stops_and_the_stance_sole_where_the_body_has_them():
 
 
 def test_a_tuck_past_the_stops_or_into_the_floor_is_refused_naming_the_gene():
-    with pytest.raises(ConfigError, match=r"morph.tuck: range \[0.0, 1.5\] starts ankle_L at -75.0 deg .* past its stop at -70.0"):
+    with pytest.raises(ConfigError,
+                       match=r"morph.tuck: range \[0.0, 1.5\] starts ankle_L at -75.0 deg .* past its stop at -70.0"):
         body_genes.check_floor(config.resolve({"body": {"morphology": "bt"}, "morph": {"tuck": {"lo": 0.0, "hi": 1.5}}}))
     # a deeper crouch lowers the pelvis, and with it the 20 m sphere, whose bottom starts 0.1 m up
     with pytest.raises(ConfigError, match=r"morph.tuck: range \[0.0, 1.4\] lets geom 'sphere' start .* deeper in the floor"):
