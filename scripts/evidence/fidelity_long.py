@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -85,8 +86,11 @@ def main() -> None:
         else:
             cells += ["—", "—", "—", f"{np.median(om):.2f}", "—", "—", "—"]
         lines.append(f"| {g} | " + " | ".join(cells) + " |")
-    lines += ["", "With 2 runs on one side the smallest two-tailed exact p is 0.071 (6 against 2): the tests can show "
-              "a consistent ordering, not a significant one.", "", "## Per run", ""]
+    n1, n2 = len(proj) or 6, len(orig)  # the project's 6 runs planned where they are not run yet
+    p_min = 2 / math.comb(n1 + n2, n1)  # two-tailed exact, complete separation
+    lines += ["", f"With {n1} against {n2} runs the smallest two-tailed exact p is {p_min:.3g}"
+              + (": the tests can show a consistent ordering, not a significant one." if p_min >= 0.05 else "."),
+              "", "## Per run", ""]
     for side, rs in (("original", orig), ("project", proj)):
         for r in rs:
             lines.append(f"- {side} `{r['source']}`: best " + " ".join(f"{v:.2f}" for v in r["best"]))
