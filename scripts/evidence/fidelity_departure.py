@@ -21,8 +21,23 @@ Per quantity it prints the first step where here parts from the original beyond 
 rad, 0.1 rad/s; flags: the first differing step) and the first step where the original with its 1 um start
 parts from itself by as much (the floor), the two values at and around the departure, and per walker the
 shares of steps with a foot down, with a base / sphere / shank below the floor and with each hinge at a
-stop, for the three runs. Writes OUT/<label>.json (per walker, per quantity) and OUT/<label>_w<K>.npz (the
+stop, and every sit of >= 100 steps (base or sphere down, both feet up: its stance flag and hip angles),
+for the three runs. ``--no-here`` runs only the original and ``--full-startz`` (built with any start height,
+e.g. fidelity_startz_scan.sh's 0.342: the original's own sits when it starts where this project does). Writes OUT/<label>.json (per walker, per quantity) and OUT/<label>_w<K>.npz (the
 three traces, for figures: scripts/evidence/fidelity_departure_plot.py).
+
+    python scripts/evidence/fidelity_departure.py --full ... --full-startz ... --walkers ... --sits [--label L]
+
+runs the walkers here side by side (one native.evaluate) and in the original, and prints per walker only its
+sits of >= 100 steps: the longest, the one the episode ends in (its start and stance leg) and the share of
+steps sitting (OUT/<label>_sits.json).
+
+    python scripts/evidence/fidelity_departure.py --summary default geom faithful [--out DIR]
+
+prints, from OUT/<label>.json and the traces, one markdown row per walker and label: the fitness point's x at
+the last traced step there / 1 um / here, the first departing step of each kind of quantity (a position, the
+fitness point (hip block L) x or z, a hinge angle, a foot flag, the stance flag, a stop, a base/sphere contact; the floor's first departure of
+any quantity), and the longest sit (base or sphere down, both feet up) here and there with its stance flag.
 """
 
 from __future__ import annotations
@@ -81,6 +96,12 @@ def ode_run(full: str, genome: np.ndarray, steps: int) -> dict:
 
 
 def mj_run(cfg, genome: np.ndarray, steps: int) -> dict:
+    """One walker here (native MuJoCo, today's defaults plus the config's overrides)."""
+    return mj_runs(cfg, genome[None], steps)[0]
+
+
+def mj_runs(cfg, genomes: np.ndarray, steps: int) -> list[dict]:
+    """Walkers (N, genes) here, side by side in one ``native.evaluate`` (one controller call per step)."""
     import mujoco
 
     from mjx_biped.physics import model, native
@@ -90,36 +111,41 @@ def mj_run(cfg, genome: np.ndarray, steps: int) -> dict:
                              else n.replace("block", "")) for n in BODIES]
     jq = [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINTS]
     jd = [m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINTS]
-    pos, quat, ang, rate, feet = [], [], [], [], []
+    rec = [{"pos": [], "quat": [], "angle": [], "rate": [], "feet": []} for _ in genomes]
 
-    def cb(mm, d, t):
+    def cb(mm, d, i, t):
         mujoco.mj_kinematics(mm, d)
-        pos.append(d.geom_xpos[gid].copy())
+        r = rec[i]
+        r["pos"].append(d.geom_xpos[gid].copy())
         q = np.zeros((len(gid), 4))
         for k, g in enumerate(gid):
             mujoco.mju_mat2Quat(q[k], d.geom_xmat[g])
-        quat.append(q)
-        ang.append(d.qpos[jq].copy())
-        rate.append(d.qvel[jd].copy())
-        feet.append(native._floor_contacts(mm, d, idx.foot_contacts))
+        r["quat"].append(q)
+        r["angle"].append(d.qpos[jq].copy())
+        r["rate"].append(d.qvel[jd].copy())
+        r["feet"].append(native._floor_contacts(mm, d, idx.foot_contacts))
 
-    tr = native.replay(m, idx, cfg, genome, n_steps=steps, stop_on_done=False, frame_callback=cb)
-    pos, quat, feet = np.array(pos), np.array(quat), np.array(feet)
-    # The controller's stance rule (controller.assign_roles) on the feet and foot centres after each step:
-    # the stance of step t comes from step t-1's contacts (the original's flag is written after its step).
-    fx_l, fx_r = pos[:, BODIES.index("foot_L"), 0], pos[:, BODIES.index("foot_R"), 0]
-    st = np.zeros(len(feet))
-    left = False
-    for t in range(len(feet)):
-        if t > 0:
-            lf, rf = feet[t - 1]
-            left = (fx_l[t - 1] <= fx_r[t - 1]) if (lf and rf) else (True if lf else (False if rf else left))
-        st[t] = left
+    ep, _ = native.evaluate(m, idx, cfg, np.asarray(genomes, np.float32), n_steps=steps, stop_on_done=False,
+                            frame_callback=cb)
     ranges = np.array([m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINTS])
     half = {n: m.geom_size[g].copy() for n, g in zip(BODIES, gid)}
-    return {"pos": pos, "quat": quat, "angle": np.array(ang), "rate": np.array(rate), "stance_left": st,
-            "foot_L": feet[:, 0].astype(float), "foot_R": feet[:, 1].astype(float), "fitness": tr.fitness,
-            "ranges": ranges, "half": half}
+    out = []
+    for i, r in enumerate(rec):
+        pos, quat, feet = np.array(r["pos"]), np.array(r["quat"]), np.array(r["feet"])
+        # The controller's stance rule (controller.assign_roles) on the feet and foot centres after each step:
+        # the stance of step t comes from step t-1's contacts (the original's flag is written after its step).
+        fx_l, fx_r = pos[:, BODIES.index("foot_L"), 0], pos[:, BODIES.index("foot_R"), 0]
+        st = np.zeros(len(feet))
+        left = False
+        for t in range(len(feet)):
+            if t > 0:
+                lf, rf = feet[t - 1]
+                left = (fx_l[t - 1] <= fx_r[t - 1]) if (lf and rf) else (True if lf else (False if rf else left))
+            st[t] = left
+        out.append({"pos": pos, "quat": quat, "angle": np.array(r["angle"]), "rate": np.array(r["rate"]),
+                    "stance_left": st, "foot_L": feet[:, 0].astype(float), "foot_R": feet[:, 1].astype(float),
+                    "fitness": float(ep.fitness[i]), "ranges": ranges, "half": half})
+    return out
 
 
 def quantities(r: dict, ranges: np.ndarray, half: dict) -> dict[str, np.ndarray]:
@@ -170,6 +196,21 @@ def longest_sit(q: dict) -> tuple[int, int]:
     return best
 
 
+def sit_episodes(q: dict, minlen: int = 100) -> list[dict]:
+    """Every run of >= minlen steps with the base or sphere below the floor and both feet up: its first step,
+    length, stance flag and hip angles 50 steps in, and whether the trace ends in it."""
+    sit = ((q["base.contact"] > 0) | (q["sphere.contact"] > 0)) & (q["foot_L"] == 0) & (q["foot_R"] == 0)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], sit.astype(int), [0]])))
+    out = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b - a >= minlen:
+            k = min(a + 50, b - 1)
+            out.append({"from": int(a) + 1, "steps": int(b - a), "stance_left": int(q["stance_left"][k]),
+                        "hip_R": round(float(q["hip_R.angle"][k]), 3), "hip_L": round(float(q["hip_L.angle"][k]), 3),
+                        "to_end": bool(b == len(sit))})
+    return out
+
+
 def shares(q: dict) -> dict[str, float]:
     s = {"foot": float(np.mean((q["foot_L"] > 0) | (q["foot_R"] > 0)))}
     for n in ("base", "sphere", "shank_R", "shank_L"):
@@ -181,7 +222,70 @@ def shares(q: dict) -> dict[str, float]:
     return s
 
 
+KINDS = (("position", lambda q: q.endswith((".x", ".z"))), ("pelvis", lambda q: q in ("hipblock_L.x", "hipblock_L.z")),
+         ("angle", lambda q: q.endswith((".angle", ".pitch"))),
+         ("foot flag", lambda q: q in ("foot_L", "foot_R")), ("stance", lambda q: q == "stance_left"),
+         ("stop", lambda q: q.endswith(".at_stop")), ("base/sphere", lambda q: q in ("base.contact", "sphere.contact")))
+
+
+def summary(out: Path, labels: list[str]) -> None:
+    print("| walker | lineage | model | x at the end: there / 1 um / here | first: "
+          + " / ".join(k for k, _ in KINDS) + " (1 um: any) | longest sit there / here (steps from, length, stance left) |")
+    print("|---" * 6 + "|")
+    for label in labels:
+        res = json.loads((out / f"{label}.json").read_text())
+        for w, info in res["walkers"].items():
+            z = np.load(out / f"{label}_w{w}.npz")
+            ix = list(z["names"]).index("hipblock_L.x")
+            firsts = []
+            for _, pred in KINDS:
+                steps = [(r["mj"], r["q"]) for r in info["first"] if pred(r["q"]) and r["mj"] is not None]
+                firsts.append(f"{min(steps)[0]} ({min(steps)[1]})" if steps else "—")
+            floor = [r["floor"] for r in info["first"] if r["floor"] is not None]
+            sit = []
+            for k in ("ode", "mj"):
+                sh = info["shares"][k]
+                st = z[k][list(z["names"]).index("stance_left"), sh["longest_sit_from"] - 1] if sh["longest_sit_steps"] else 0
+                sit.append(f"{sh['longest_sit_from']}, {sh['longest_sit_steps']}, {int(st)}" if sh["longest_sit_steps"] else "—")
+            print(f"| {w} | {info['lineage']} | {label} | {z['ode'][ix, -1]:.2f} / {z['z'][ix, -1]:.2f} / {z['mj'][ix, -1]:.2f} m "
+                  f"({info['steps']} steps) | {' / '.join(firsts)} ({min(floor) if floor else '—'}) | {sit[0]} / {sit[1]} |")
+
+
+def sits_table(a, cfg, data, out: Path) -> None:
+    """``--sits``: the walkers here side by side and in the original, their sits (no per-step comparison)."""
+    genomes = []
+    for w in a.walkers:
+        g = data["genomes"][w].astype(np.float64)
+        genomes.append(np.where(np.arange(g.size) % 19 == 18, np.where(g <= 0, 0.01, g), g))
+    here = mj_runs(cfg, np.array(genomes, np.float32), a.steps)
+    res = {"command": " ".join(["scripts/evidence/fidelity_departure.py", *sys.argv[1:]]), "walkers": {}}
+    print("| walker | lineage | original / here (m) | longest sit there / here (s) | sits to the end there / here | "
+          "sitting there / here (share of steps) |")
+    print("|---|---|---|---|---|---|")
+    for w, g, mj in zip(a.walkers, genomes, here):
+        ode = ode_run(a.full, g, a.steps)
+        n = min(len(ode["angle"]), len(mj["angle"]))
+        Q = {k: quantities({kk: (v[:n] if isinstance(v, np.ndarray) and v.ndim and len(v) >= n else v) for kk, v in r.items()},
+                           mj["ranges"], mj["half"]) for k, r in (("ode", ode), ("mj", mj))}
+        e = {k: sit_episodes(Q[k]) for k in Q}
+        longest = {k: max([x["steps"] for x in e[k]], default=0) * 0.005 for k in Q}
+        end = {k: next((f"{x['from'] * 0.005:.1f} s, {'L' if x['stance_left'] else 'R'}" for x in e[k] if x["to_end"]), "—") for k in Q}
+        share = {k: sum(x["steps"] for x in e[k]) / n for k in Q}
+        res["walkers"][str(w)] = {"lineage": int(data["run"][w]), "fitness_original": ode["fitness"], "fitness_here": mj["fitness"],
+                                  "sits": e, "steps": n}
+        print(f"| {w} | {int(data['run'][w])} | {ode['fitness']:.2f} / {mj['fitness']:.2f} | {longest['ode']:.1f} / {longest['mj']:.1f} | "
+              f"{end['ode']} / {end['mj']} | {share['ode']:.2f} / {share['mj']:.2f} |", flush=True)
+    (out / f"{a.label}_sits.json").write_text(json.dumps(res, indent=1) + "\n")
+
+
 def main() -> None:
+    if "--summary" in sys.argv:
+        q = argparse.ArgumentParser()
+        q.add_argument("--summary", nargs="+", required=True)
+        q.add_argument("--out", default=str(ROOT / "results" / "fidelity" / "sq-departure"))
+        b = q.parse_args()
+        summary(Path(b.out), b.summary)
+        return
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--full", required=True)
     p.add_argument("--full-startz", required=True)
@@ -191,6 +295,10 @@ def main() -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--label", default="default")
     p.add_argument("--out", default=str(ROOT / "results" / "fidelity" / "sq-departure"))
+    p.add_argument("--no-here", action="store_true",
+                   help="run only the original and --full-startz (any start height: its sits, fidelity_startz_scan.sh)")
+    p.add_argument("--sits", action="store_true",
+                   help="only the sits (>= 100 steps) of each walker here and in the original, all walkers side by side")
     p.add_argument("--show", type=int, default=12, help="quantities printed per walker, earliest first")
     a = p.parse_args()
     from mjx_biped import config
@@ -200,13 +308,19 @@ def main() -> None:
     cfg = config.resolve(overrides={"body.morphology": "sq", "sim.lifetime": a.steps * 0.005, **over})
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    if a.sits:
+        sits_table(a, cfg, data, out)
+        return
     res = {"command": " ".join(["scripts/evidence/fidelity_departure.py", *sys.argv[1:]]), "overrides": a.overrides,
            "walkers": {}}
     for w in a.walkers:
         genome = data["genomes"][w].astype(np.float64)
         genome = np.where(np.arange(genome.size) % 19 == 18, np.where(genome <= 0, 0.01, genome), genome)
         ode, odz = ode_run(a.full, genome, a.steps), ode_run(a.full_startz, genome, a.steps)
-        mj = mj_run(cfg, genome.astype(np.float32), a.steps)
+        if a.no_here:  # the original and its twin only; "here" is the twin again (for the model's ranges and sizes)
+            mj = {**odz, **{k: v for k, v in mj_run(cfg, genome.astype(np.float32), 1).items() if k in ("ranges", "half")}}
+        else:
+            mj = mj_run(cfg, genome.astype(np.float32), a.steps)
         n = min(len(ode["angle"]), len(odz["angle"]), len(mj["angle"]))
         cut = lambda r: {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim and len(v) >= n else v) for k, v in r.items()}  # noqa: E731
         ode, odz, mj = cut(ode), cut(odz), cut(mj)
@@ -220,7 +334,8 @@ def main() -> None:
         run = int(data["run"][w])
         info = {"lineage": run, "fitness_original": float(data["fitness"][w]), "fitness_original_1um": float(data["fitness_startz"][w]),
                 "fitness_trace_ode": ode["fitness"], "fitness_trace_ode_1um": odz["fitness"], "fitness_here": mj["fitness"], "fitness_here_note": "over --steps only",
-                "steps": n, "first": rows, "shares": {k: shares(Q[k]) for k in Q}}
+                "steps": n, "first": rows, "shares": {k: shares(Q[k]) for k in Q},
+                "sits": {k: sit_episodes(Q[k]) for k in Q}}
         res["walkers"][str(w)] = info
         print(f"\nwalker {w} (lineage {run}): original {ode['fitness']:.2f} m, 1 um {odz['fitness']:.2f} m, here {mj['fitness']:.2f} m")
         print(f"  {'quantity':18s} {'here':>6s} {'1um':>6s}   values at the departure (ode / 1um / here)")
@@ -228,6 +343,9 @@ def main() -> None:
             s = r["mj"]
             v = "" if s is None else " ".join(f"{Q[k][r['q']][s - 1]:+.4f}" for k in ("ode", "z", "mj"))
             print(f"  {r['q']:18s} {s!s:>6s} {r['floor']!s:>6s}   {v}")
+        for k in ("ode", "z", "mj"):
+            print(f"  {k:4s} sits >= 100 steps: " + ", ".join(f"{e['from']}+{e['steps']} ({'L' if e['stance_left'] else 'R'} stance, "
+                  f"hips {e['hip_R']:+.2f}/{e['hip_L']:+.2f}{', to the end' if e['to_end'] else ''})" for e in info["sits"][k]))
         for k in ("ode", "z", "mj"):
             sh = info["shares"][k]
             print(f"  {k:4s} " + " ".join(f"{kk} {vv:.3f}" if isinstance(vv, float) else f"{kk} {vv}" for kk, vv in sh.items()))
