@@ -23,8 +23,9 @@ parts from itself by as much (the floor), the two values at and around the depar
 shares of steps with a foot down, with a base / sphere / shank below the floor and with each hinge at a
 stop, and every sit of >= 100 steps (base or sphere down, both feet up: its stance flag and hip angles),
 for the three runs. ``--no-here`` runs only the original and ``--full-startz`` (built with any start height,
-e.g. fidelity_startz_scan.sh's 0.342: the original's own sits when it starts where this project does). Writes OUT/<label>.json (per walker, per quantity) and OUT/<label>_w<K>.npz (the
-three traces, for figures: scripts/evidence/fidelity_departure_plot.py).
+e.g. fidelity_startz_scan.sh's 0.342: the original's own sits when it starts where this project does).
+Writes OUT/<label>.json (per walker, per quantity) and OUT/<label>_w<K>.npz (the three traces, for figures:
+scripts/evidence/fidelity_departure_plot.py).
 
     python scripts/evidence/fidelity_departure.py --full ... --full-startz ... --walkers ... --sits [--label L]
 
@@ -36,8 +37,9 @@ steps sitting (OUT/<label>_sits.json).
 
 prints, from OUT/<label>.json and the traces, one markdown row per walker and label: the fitness point's x at
 the last traced step there / 1 um / here, the first departing step of each kind of quantity (a position, the
-fitness point (hip block L) x or z, a hinge angle, a foot flag, the stance flag, a stop, a base/sphere contact; the floor's first departure of
-any quantity), and the longest sit (base or sphere down, both feet up) here and there with its stance flag.
+fitness point (hip block L) x or z, a hinge angle, a foot flag, the stance flag, a stop, a base/sphere contact;
+the floor's first departure of any quantity), and the longest sit (base or sphere down, both feet up) here and
+there with its stance flag.
 """
 
 from __future__ import annotations
@@ -54,8 +56,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-BODIES = ("hipblock_L", "torso", "thigh_R", "thigh_L", "shank_R", "shank_L", "foot_R", "foot_L", "hipblock_R",
-          "sphere", "base")
+BODIES = (
+    "hipblock_L",
+    "torso",
+    "thigh_R",
+    "thigh_L",
+    "shank_R",
+    "shank_L",
+    "foot_R",
+    "foot_L",
+    "hipblock_R",
+    "sphere",
+    "base",
+)
 JOINTS = ("hip_R", "hip_L", "knee_R", "knee_L", "ankle_R", "ankle_L")
 SPHERE_R = 0.4
 
@@ -63,9 +76,14 @@ SPHERE_R = 0.4
 def quat_mat(q: np.ndarray) -> np.ndarray:
     """(..., 4) wxyz -> (..., 3, 3)."""
     w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def lowest(pos: np.ndarray, quat: np.ndarray, half: np.ndarray) -> np.ndarray:
@@ -87,12 +105,20 @@ def ode_run(full: str, genome: np.ndarray, steps: int) -> dict:
         subprocess.run([full, str(g), str(out), "0", str(steps), str(tr)], check=True, stdout=subprocess.DEVNULL)
         a = np.loadtxt(tr, ndmin=2)
         fit = float(np.loadtxt(out, ndmin=2)[0, 1])
-    b = a[:, 1:1 + 11 * 13].reshape(len(a), 11, 13)
-    j = a[:, 1 + 143:1 + 143 + 12].reshape(len(a), 6, 2)
-    flags = a[:, 1 + 155:1 + 158]
-    return {"pos": b[:, :, 0:3], "quat": b[:, :, 3:7], "angle": j[:, :, 0], "rate": j[:, :, 1],
-            "stance_left": flags[:, 0], "foot_L": flags[:, 1], "foot_R": flags[:, 2], "sphere_count": a[:, -1],
-            "fitness": fit}
+    b = a[:, 1 : 1 + 11 * 13].reshape(len(a), 11, 13)
+    j = a[:, 1 + 143 : 1 + 143 + 12].reshape(len(a), 6, 2)
+    flags = a[:, 1 + 155 : 1 + 158]
+    return {
+        "pos": b[:, :, 0:3],
+        "quat": b[:, :, 3:7],
+        "angle": j[:, :, 0],
+        "rate": j[:, :, 1],
+        "stance_left": flags[:, 0],
+        "foot_L": flags[:, 1],
+        "foot_R": flags[:, 2],
+        "sphere_count": a[:, -1],
+        "fitness": fit,
+    }
 
 
 def mj_run(cfg, genome: np.ndarray, steps: int) -> dict:
@@ -107,8 +133,12 @@ def mj_runs(cfg, genomes: np.ndarray, steps: int) -> list[dict]:
     from mjx_biped.physics import model, native
 
     m, idx = model.build(cfg)
-    gid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n if n not in ("hipblock_L", "hipblock_R")
-                             else n.replace("block", "")) for n in BODIES]
+    gid = [
+        mujoco.mj_name2id(
+            m, mujoco.mjtObj.mjOBJ_GEOM, n if n not in ("hipblock_L", "hipblock_R") else n.replace("block", "")
+        )
+        for n in BODIES
+    ]
     jq = [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINTS]
     jd = [m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINTS]
     rec = [{"pos": [], "quat": [], "angle": [], "rate": [], "feet": []} for _ in genomes]
@@ -125,8 +155,9 @@ def mj_runs(cfg, genomes: np.ndarray, steps: int) -> list[dict]:
         r["rate"].append(d.qvel[jd].copy())
         r["feet"].append(native._floor_contacts(mm, d, idx.foot_contacts))
 
-    ep, _ = native.evaluate(m, idx, cfg, np.asarray(genomes, np.float32), n_steps=steps, stop_on_done=False,
-                            frame_callback=cb)
+    ep, _ = native.evaluate(
+        m, idx, cfg, np.asarray(genomes, np.float32), n_steps=steps, stop_on_done=False, frame_callback=cb
+    )
     ranges = np.array([m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINTS])
     half = {n: m.geom_size[g].copy() for n, g in zip(BODIES, gid)}
     out = []
@@ -142,9 +173,20 @@ def mj_runs(cfg, genomes: np.ndarray, steps: int) -> list[dict]:
                 lf, rf = feet[t - 1]
                 left = (fx_l[t - 1] <= fx_r[t - 1]) if (lf and rf) else (True if lf else (False if rf else left))
             st[t] = left
-        out.append({"pos": pos, "quat": quat, "angle": np.array(r["angle"]), "rate": np.array(r["rate"]),
-                    "stance_left": st, "foot_L": feet[:, 0].astype(float), "foot_R": feet[:, 1].astype(float),
-                    "fitness": float(ep.fitness[i]), "ranges": ranges, "half": half})
+        out.append(
+            {
+                "pos": pos,
+                "quat": quat,
+                "angle": np.array(r["angle"]),
+                "rate": np.array(r["rate"]),
+                "stance_left": st,
+                "foot_L": feet[:, 0].astype(float),
+                "foot_R": feet[:, 1].astype(float),
+                "fitness": float(ep.fitness[i]),
+                "ranges": ranges,
+                "half": half,
+            }
+        )
     return out
 
 
@@ -205,9 +247,16 @@ def sit_episodes(q: dict, minlen: int = 100) -> list[dict]:
     for a, b in zip(edges[::2], edges[1::2]):
         if b - a >= minlen:
             k = min(a + 50, b - 1)
-            out.append({"from": int(a) + 1, "steps": int(b - a), "stance_left": int(q["stance_left"][k]),
-                        "hip_R": round(float(q["hip_R.angle"][k]), 3), "hip_L": round(float(q["hip_L.angle"][k]), 3),
-                        "to_end": bool(b == len(sit))})
+            out.append(
+                {
+                    "from": int(a) + 1,
+                    "steps": int(b - a),
+                    "stance_left": int(q["stance_left"][k]),
+                    "hip_R": round(float(q["hip_R.angle"][k]), 3),
+                    "hip_L": round(float(q["hip_L.angle"][k]), 3),
+                    "to_end": bool(b == len(sit)),
+                }
+            )
     return out
 
 
@@ -222,15 +271,23 @@ def shares(q: dict) -> dict[str, float]:
     return s
 
 
-KINDS = (("position", lambda q: q.endswith((".x", ".z"))), ("pelvis", lambda q: q in ("hipblock_L.x", "hipblock_L.z")),
-         ("angle", lambda q: q.endswith((".angle", ".pitch"))),
-         ("foot flag", lambda q: q in ("foot_L", "foot_R")), ("stance", lambda q: q == "stance_left"),
-         ("stop", lambda q: q.endswith(".at_stop")), ("base/sphere", lambda q: q in ("base.contact", "sphere.contact")))
+KINDS = (
+    ("position", lambda q: q.endswith((".x", ".z"))),
+    ("pelvis", lambda q: q in ("hipblock_L.x", "hipblock_L.z")),
+    ("angle", lambda q: q.endswith((".angle", ".pitch"))),
+    ("foot flag", lambda q: q in ("foot_L", "foot_R")),
+    ("stance", lambda q: q == "stance_left"),
+    ("stop", lambda q: q.endswith(".at_stop")),
+    ("base/sphere", lambda q: q in ("base.contact", "sphere.contact")),
+)
 
 
 def summary(out: Path, labels: list[str]) -> None:
-    print("| walker | lineage | model | x at the end: there / 1 um / here | first: "
-          + " / ".join(k for k, _ in KINDS) + " (1 um: any) | longest sit there / here (steps from, length, stance left) |")
+    print(
+        "| walker | lineage | model | x at the end: there / 1 um / here | first: "
+        + " / ".join(k for k, _ in KINDS)
+        + " (1 um: any) | longest sit there / here (steps from, length, stance left) |"
+    )
     print("|---" * 6 + "|")
     for label in labels:
         res = json.loads((out / f"{label}.json").read_text())
@@ -245,10 +302,16 @@ def summary(out: Path, labels: list[str]) -> None:
             sit = []
             for k in ("ode", "mj"):
                 sh = info["shares"][k]
-                st = z[k][list(z["names"]).index("stance_left"), sh["longest_sit_from"] - 1] if sh["longest_sit_steps"] else 0
-                sit.append(f"{sh['longest_sit_from']}, {sh['longest_sit_steps']}, {int(st)}" if sh["longest_sit_steps"] else "—")
-            print(f"| {w} | {info['lineage']} | {label} | {z['ode'][ix, -1]:.2f} / {z['z'][ix, -1]:.2f} / {z['mj'][ix, -1]:.2f} m "
-                  f"({info['steps']} steps) | {' / '.join(firsts)} ({min(floor) if floor else '—'}) | {sit[0]} / {sit[1]} |")
+                st = (
+                    z[k][list(z["names"]).index("stance_left"), sh["longest_sit_from"] - 1] if sh["longest_sit_steps"] else 0
+                )
+                sit.append(
+                    f"{sh['longest_sit_from']}, {sh['longest_sit_steps']}, {int(st)}" if sh["longest_sit_steps"] else "—"
+                )
+            print(
+                f"| {w} | {info['lineage']} | {label} | {z['ode'][ix, -1]:.2f} / {z['z'][ix, -1]:.2f} / {z['mj'][ix, -1]:.2f} m "
+                f"({info['steps']} steps) | {' / '.join(firsts)} ({min(floor) if floor else '—'}) | {sit[0]} / {sit[1]} |"
+            )
 
 
 def sits_table(a, cfg, data, out: Path) -> None:
@@ -259,22 +322,42 @@ def sits_table(a, cfg, data, out: Path) -> None:
         genomes.append(np.where(np.arange(g.size) % 19 == 18, np.where(g <= 0, 0.01, g), g))
     here = mj_runs(cfg, np.array(genomes, np.float32), a.steps)
     res = {"command": " ".join(["scripts/evidence/fidelity_departure.py", *sys.argv[1:]]), "walkers": {}}
-    print("| walker | lineage | original / here (m) | longest sit there / here (s) | sits to the end there / here | "
-          "sitting there / here (share of steps) |")
+    print(
+        "| walker | lineage | original / here (m) | longest sit there / here (s) | sits to the end there / here | "
+        "sitting there / here (share of steps) |"
+    )
     print("|---|---|---|---|---|---|")
     for w, g, mj in zip(a.walkers, genomes, here):
         ode = ode_run(a.full, g, a.steps)
         n = min(len(ode["angle"]), len(mj["angle"]))
-        Q = {k: quantities({kk: (v[:n] if isinstance(v, np.ndarray) and v.ndim and len(v) >= n else v) for kk, v in r.items()},
-                           mj["ranges"], mj["half"]) for k, r in (("ode", ode), ("mj", mj))}
+        Q = {
+            k: quantities(
+                {kk: (v[:n] if isinstance(v, np.ndarray) and v.ndim and len(v) >= n else v) for kk, v in r.items()},
+                mj["ranges"],
+                mj["half"],
+            )
+            for k, r in (("ode", ode), ("mj", mj))
+        }
         e = {k: sit_episodes(Q[k]) for k in Q}
         longest = {k: max([x["steps"] for x in e[k]], default=0) * 0.005 for k in Q}
-        end = {k: next((f"{x['from'] * 0.005:.1f} s, {'L' if x['stance_left'] else 'R'}" for x in e[k] if x["to_end"]), "—") for k in Q}
+        end = {
+            k: next((f"{x['from'] * 0.005:.1f} s, {'L' if x['stance_left'] else 'R'}" for x in e[k] if x["to_end"]), "—")
+            for k in Q
+        }
         share = {k: sum(x["steps"] for x in e[k]) / n for k in Q}
-        res["walkers"][str(w)] = {"lineage": int(data["run"][w]), "fitness_original": ode["fitness"], "fitness_here": mj["fitness"],
-                                  "sits": e, "steps": n}
-        print(f"| {w} | {int(data['run'][w])} | {ode['fitness']:.2f} / {mj['fitness']:.2f} | {longest['ode']:.1f} / {longest['mj']:.1f} | "
-              f"{end['ode']} / {end['mj']} | {share['ode']:.2f} / {share['mj']:.2f} |", flush=True)
+        res["walkers"][str(w)] = {
+            "lineage": int(data["run"][w]),
+            "fitness_original": ode["fitness"],
+            "fitness_here": mj["fitness"],
+            "sits": e,
+            "steps": n,
+        }
+        print(
+            f"| {w} | {int(data['run'][w])} | {ode['fitness']:.2f} / {mj['fitness']:.2f} | "
+            f"{longest['ode']:.1f} / {longest['mj']:.1f} | "
+            f"{end['ode']} / {end['mj']} | {share['ode']:.2f} / {share['mj']:.2f} |",
+            flush=True,
+        )
     (out / f"{a.label}_sits.json").write_text(json.dumps(res, indent=1) + "\n")
 
 
@@ -295,10 +378,16 @@ def main() -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--label", default="default")
     p.add_argument("--out", default=str(ROOT / "results" / "fidelity" / "sq-departure"))
-    p.add_argument("--no-here", action="store_true",
-                   help="run only the original and --full-startz (any start height: its sits, fidelity_startz_scan.sh)")
-    p.add_argument("--sits", action="store_true",
-                   help="only the sits (>= 100 steps) of each walker here and in the original, all walkers side by side")
+    p.add_argument(
+        "--no-here",
+        action="store_true",
+        help="run only the original and --full-startz (any start height: its sits, fidelity_startz_scan.sh)",
+    )
+    p.add_argument(
+        "--sits",
+        action="store_true",
+        help="only the sits (>= 100 steps) of each walker here and in the original, all walkers side by side",
+    )
     p.add_argument("--show", type=int, default=12, help="quantities printed per walker, earliest first")
     a = p.parse_args()
     from mjx_biped import config
@@ -311,8 +400,11 @@ def main() -> None:
     if a.sits:
         sits_table(a, cfg, data, out)
         return
-    res = {"command": " ".join(["scripts/evidence/fidelity_departure.py", *sys.argv[1:]]), "overrides": a.overrides,
-           "walkers": {}}
+    res = {
+        "command": " ".join(["scripts/evidence/fidelity_departure.py", *sys.argv[1:]]),
+        "overrides": a.overrides,
+        "walkers": {},
+    }
     for w in a.walkers:
         genome = data["genomes"][w].astype(np.float64)
         genome = np.where(np.arange(genome.size) % 19 == 18, np.where(genome <= 0, 0.01, genome), genome)
@@ -328,29 +420,58 @@ def main() -> None:
         rows = []
         for name in Q["ode"]:
             t = tol(name)
-            rows.append({"q": name, "tol": t, "mj": first(Q["mj"][name], Q["ode"][name], t),
-                         "floor": first(Q["z"][name], Q["ode"][name], t)})
+            rows.append(
+                {
+                    "q": name,
+                    "tol": t,
+                    "mj": first(Q["mj"][name], Q["ode"][name], t),
+                    "floor": first(Q["z"][name], Q["ode"][name], t),
+                }
+            )
         rows.sort(key=lambda r: (r["mj"] is None, r["mj"] or 0))
         run = int(data["run"][w])
-        info = {"lineage": run, "fitness_original": float(data["fitness"][w]), "fitness_original_1um": float(data["fitness_startz"][w]),
-                "fitness_trace_ode": ode["fitness"], "fitness_trace_ode_1um": odz["fitness"], "fitness_here": mj["fitness"], "fitness_here_note": "over --steps only",
-                "steps": n, "first": rows, "shares": {k: shares(Q[k]) for k in Q},
-                "sits": {k: sit_episodes(Q[k]) for k in Q}}
+        info = {
+            "lineage": run,
+            "fitness_original": float(data["fitness"][w]),
+            "fitness_original_1um": float(data["fitness_startz"][w]),
+            "fitness_trace_ode": ode["fitness"],
+            "fitness_trace_ode_1um": odz["fitness"],
+            "fitness_here": mj["fitness"],
+            "fitness_here_note": "over --steps only",
+            "steps": n,
+            "first": rows,
+            "shares": {k: shares(Q[k]) for k in Q},
+            "sits": {k: sit_episodes(Q[k]) for k in Q},
+        }
         res["walkers"][str(w)] = info
-        print(f"\nwalker {w} (lineage {run}): original {ode['fitness']:.2f} m, 1 um {odz['fitness']:.2f} m, here {mj['fitness']:.2f} m")
+        print(
+            f"\nwalker {w} (lineage {run}): original {ode['fitness']:.2f} m, 1 um {odz['fitness']:.2f} m, "
+            f"here {mj['fitness']:.2f} m"
+        )
         print(f"  {'quantity':18s} {'here':>6s} {'1um':>6s}   values at the departure (ode / 1um / here)")
         for r in rows[: a.show]:
             s = r["mj"]
             v = "" if s is None else " ".join(f"{Q[k][r['q']][s - 1]:+.4f}" for k in ("ode", "z", "mj"))
             print(f"  {r['q']:18s} {s!s:>6s} {r['floor']!s:>6s}   {v}")
         for k in ("ode", "z", "mj"):
-            print(f"  {k:4s} sits >= 100 steps: " + ", ".join(f"{e['from']}+{e['steps']} ({'L' if e['stance_left'] else 'R'} stance, "
-                  f"hips {e['hip_R']:+.2f}/{e['hip_L']:+.2f}{', to the end' if e['to_end'] else ''})" for e in info["sits"][k]))
+            print(
+                f"  {k:4s} sits >= 100 steps: "
+                + ", ".join(
+                    f"{e['from']}+{e['steps']} ({'L' if e['stance_left'] else 'R'} stance, "
+                    f"hips {e['hip_R']:+.2f}/{e['hip_L']:+.2f}{', to the end' if e['to_end'] else ''})"
+                    for e in info["sits"][k]
+                )
+            )
         for k in ("ode", "z", "mj"):
             sh = info["shares"][k]
-            print(f"  {k:4s} " + " ".join(f"{kk} {vv:.3f}" if isinstance(vv, float) else f"{kk} {vv}" for kk, vv in sh.items()))
-        np.savez_compressed(out / f"{a.label}_w{w}.npz", names=np.array(list(Q["ode"])),
-                            **{f"{k}": np.stack([Q[k][nm] for nm in Q["ode"]]) for k in Q})
+            print(
+                f"  {k:4s} " + " ".join(f"{kk} {vv:.3f}" if isinstance(vv, float) else f"{kk} {vv}" for kk, vv in sh.items())
+            )
+        np.savez_compressed(
+            out / f"{a.label}_w{w}.npz",
+            names=np.array(list(Q["ode"])),
+            **{f"{k}": np.stack([Q[k][nm] for nm in Q["ode"]]) for k in Q},
+        )
         (out / f"{a.label}.json").write_text(json.dumps(res, indent=1) + "\n")
 
 

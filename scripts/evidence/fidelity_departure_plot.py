@@ -19,8 +19,19 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("traces", nargs="+")
     p.add_argument("--out", required=True)
-    p.add_argument("--quantities", nargs="+", default=["hipblock_L.x", "hipblock_L.z", "base.lowest", "torso.pitch",
-                                                           "knee_L.angle", "knee_R.angle", "stance_left"])
+    p.add_argument(
+        "--quantities",
+        nargs="+",
+        default=[
+            "hipblock_L.x",
+            "hipblock_L.z",
+            "base.lowest",
+            "torso.pitch",
+            "knee_L.angle",
+            "knee_R.angle",
+            "stance_left",
+        ],
+    )
     p.add_argument("--t0", type=float, default=0.0)
     p.add_argument("--t1", type=float, default=60.0)
     a = p.parse_args()
@@ -39,7 +50,9 @@ def main() -> None:
         for r, q in enumerate(a.quantities):
             i = names.index(q)
             for key, col, lw in (("ode", "k", 1.0), ("z", "0.6", 0.8), ("mj", "tab:red", 0.9)):
-                ax[r, c].plot(t[k], z[key][i, k], color=col, lw=lw, label={"ode": "original", "z": "original 1 um", "mj": "here"}[key])
+                ax[r, c].plot(
+                    t[k], z[key][i, k], color=col, lw=lw, label={"ode": "original", "z": "original 1 um", "mj": "here"}[key]
+                )
             ax[r, c].set_ylabel(q, fontsize=7)
             ax[r, c].tick_params(labelsize=7)
         ax[0, c].set_title(Path(f).stem, fontsize=8)
