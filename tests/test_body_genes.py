@@ -234,7 +234,24 @@ def test_morph_evolution_writes_named_bodies_and_resumes_bit_identically(tmp_pat
         assert cli.main(["render", str(tmp_path / "full"), "--top", "2", "--seconds", "0.1"]) == 0
         import imageio.v3 as iio
 
-        assert iio.imread(tmp_path / "full" / "bodies.png").shape == (2 * 352, 2 * 360, 3)
+        from mjx_biped.outputs import render
+
+        img = iio.imread(tmp_path / "full" / "bodies.png")
+        assert img.shape == (render.LABEL_HEIGHT + 2 * 352, 2 * 360, 3)
+        bands = img[:render.LABEL_HEIGHT, :360], img[:render.LABEL_HEIGHT, 360:]
+        assert all((b < 128).any() for b in bands)  # each column is labelled (dark text on white)
+        assert not np.array_equal(*bands)            # with its own run, fitness and genes
+
+
+def test_a_bodies_label_names_rank_run_fitness_and_genes_within_its_band():
+    from mjx_biped.outputs import render
+
+    short = render._label_band(["#1  run 3  12.34 m", ""], 360)
+    long = render._label_band(["#1  run 3  12.34 m", ", ".join(f"gene_{k} 1.00" for k in range(12))], 360)
+    assert short.shape == long.shape == (render.LABEL_HEIGHT, 360, 3)
+    ink = lambda b, rows: int((b[rows] < 128).sum())  # noqa: E731
+    assert ink(short, slice(0, 14)) > 50 and ink(short, slice(14, None)) == 0   # one line: the rank, run, fitness
+    assert ink(long, slice(14, 26)) > 50 and ink(long, slice(26, 38)) > 50     # the genes wrapped to two more
 
 
 def _gl_available() -> bool:

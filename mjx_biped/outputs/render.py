@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import runtime
+from .. import genotype, runtime
 from ..physics import body_genes, native
 from ..storage import runs, store
 
@@ -110,8 +110,8 @@ def render(run_dir: str | Path, seconds: float = 5.0, frames: int = 8, width: in
 def bodies(exp_dir: str | Path, top: int = 4, at: float = 1.0, width: int = 360, height: int = 352,
            out_dir: str | Path | None = None, log=print) -> Path:
     """bodies.png: the ``top`` best winners of a finished condition side by side (best first), each on its own
-    body (its ``[morph]`` genes or leg gene): its start pose above, and ``at`` seconds into its native replay
-    below. The columns' runs and bodies are logged."""
+    body (its ``[morph]`` genes or leg gene): a label (rank, run, fitness, body genes), its start pose below
+    it, and ``at`` seconds into its native replay at the bottom. The columns are logged too."""
     exp = Path(exp_dir)
     winners = sorted(runs.read_winners(exp), key=lambda w: -w["fitness"])[:top]
     cfg = runs.read_config(exp)
@@ -130,8 +130,12 @@ def bodies(exp_dir: str | Path, top: int = 4, at: float = 1.0, width: int = 360,
         native.replay(m, idx, cfg, np.asarray(w["genome"], np.float32), n_steps=n_steps, stop_on_done=False,
                       frame_callback=grab)
         renderer.close()
-        cols.append(np.concatenate([frames[0], frames[n_steps - 1]], axis=0))
-        genes = w.get("body_genes")
+        genes = w.get("body_genes") or {}
+        if not genes and cfg.body.leg_gene:
+            genes = {"leg": float(w["body"][genotype.LEG_MULTIPLIER])}
+        label = [f"#{len(cols) + 1}  run {w.get('run')}  {w['fitness']:.2f} m"] + [
+            ", ".join(f"{k} {v:.2f}" for k, v in genes.items())]
+        cols.append(np.concatenate([_label_band(label, width), frames[0], frames[n_steps - 1]], axis=0))
         log(f"column {len(cols)}: run {w.get('run')} (fitness {w['fitness']:.3f})"
             + (f": {', '.join(f'{k} {v:.2f}' for k, v in genes.items())}" if genes else ""))
     import imageio.v3 as iio
@@ -141,6 +145,26 @@ def bodies(exp_dir: str | Path, top: int = 4, at: float = 1.0, width: int = 360,
     store.atomic_write(path, iio.imwrite("<bytes>", np.concatenate(cols, axis=1), extension=".png"))
     log(f"wrote {path} (top: start poses; bottom: {n_steps * cfg.sim.timestep:g} s in)")
     return path
+
+
+LABEL_HEIGHT = 48  # px: bodies.png's band of text above each column
+
+
+def _label_band(lines: list[str], width: int) -> np.ndarray:
+    """(LABEL_HEIGHT, width, 3) white band with ``lines`` of text (the last one wrapped to the width), which
+    names a column of bodies.png: its rank, run, fitness and body genes."""
+    import textwrap
+
+    from PIL import Image, ImageDraw, ImageFont
+
+    font = ImageFont.load_default()
+    im = Image.new("RGB", (width, LABEL_HEIGHT), "white")
+    draw = ImageDraw.Draw(im)
+    chars = max(8, width // 6)  # the default font's ~6 px per character
+    rows = lines[:-1] + (textwrap.wrap(lines[-1], chars) if lines[-1] else [])
+    for i, row in enumerate(rows[:LABEL_HEIGHT // 12]):
+        draw.text((4, 2 + 12 * i), row, fill="black", font=font)
+    return np.asarray(im)
 
 
 def _write_video(path: Path, frames: np.ndarray, fps: int) -> None:
