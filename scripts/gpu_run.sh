@@ -49,11 +49,13 @@
 #   GPU_RUN_CARRY (default .carry) and GPU_RUN_STASH (default /tmp/mjx_biped_gpu) move the folders.
 #
 # On the device tool's bare GPU machine (no network, no MuJoCo): run scripts/pack_gpu.sh here first,
-# then make these calls, the second within the machine's 30 s warm window of the first:
-#   1  carry [".carry/g1"]  command: scripts/gpu_run.sh bench-jax     (MuJoCo unpacked; warp part 1 kept in /tmp)
-#   2  carry [".carry/g2"]  command: scripts/gpu_run.sh bench-warp    (warp.so reassembled: sim.impl=warp works)
-# Later calls on the same warm machine need no carry. If call 2 finds no part 1 (the machine was
-# given back between the calls), it says so and stops: repeat call 1 with the job "unpack".
+# then make these calls, each within the machine's 30 s warm window of the one before:
+#   1  carry [".carry/g1"]  command: scripts/gpu_run.sh unpack        (MuJoCo unpacked: sim.impl=jax works; warp part 1 kept)
+#   2  carry [".carry/g2"]  command: scripts/gpu_run.sh unpack        (warp part 2 kept)
+#   3  carry [".carry/g3"]  command: scripts/gpu_run.sh JOB           (warp.so reassembled: sim.impl=warp works)
+# (each carry at most 30 MB beside the tree, in the tool's 64 MiB; a job that needs only MJX-JAX can run in call 1)
+# Later calls on the same warm machine need no carry. If call 3 finds a part missing (the machine was
+# given back between the calls), it says which and stops: repeat from call 1.
 #
 # On a GPU machine of your own, with network: pip install -e ".[warp]" (plus jax[cuda13]), then run
 # any job the same way; nothing is unpacked when .carry/ is absent.
@@ -109,16 +111,23 @@ unpack() {
   if [ -f $carry/g1/base.tar.xz ] && [ ! -f "$site/.base" ]; then
     mkdir -p "$site" && unxz < "$carry/g1/base.tar.xz" | tar x -C "$site" && touch "$site/.base"
   fi
-  if [ -f "$carry/g1/warpso.xz.1" ]; then cp "$carry/g1/warpso.xz.1" "$stash/"; fi
-  if [ -f "$carry/g2/warpso.xz.2" ] && [ ! -f "$site/warp/bin/warp.so" ]; then
-    if [ ! -f "$stash/warpso.xz.1" ]; then
-      echo "gpu_run: warp part 1 is not on this machine (it was given back after call 1): carry .carry/g1 again" >&2
-      exit 3
-    fi
+  # warp.so travels as xz parts warpso.xz.1..N, part K in .carry/gK (scripts/pack_gpu.sh; N in warpso.parts):
+  # each call keeps the parts it brings in the stash, and the call that brings the last one reassembles them.
+  local f k n=""
+  for f in "$carry"/g*/warpso.xz.*; do if [ -f "$f" ]; then cp "$f" "$stash/"; fi; done
+  for f in "$carry"/g*/warpso.parts; do if [ -f "$f" ]; then n=$(tr -dc 0-9 < "$f"); break; fi; done
+  if [ -n "$n" ] && [ -f "$carry/g$n/warpso.xz.$n" ] && [ ! -f "$site/warp/bin/warp.so" ]; then
+    for k in $(seq 1 "$n"); do
+      if [ ! -f "$stash/warpso.xz.$k" ]; then
+        echo "gpu_run: warp part $k is not on this machine (it was given back after that call): carry .carry/g$k" \
+          "again, the carries 1 to $n in order, each call within the machine's warm window" >&2
+        exit 3
+      fi
+    done
     # A temporary file of this process's own: two jobs started together (ode-ga beside another) both
     # reassemble, and the second rename just replaces the first's identical file.
     part=$(mktemp "$site/warp/bin/warp.so.XXXXXX")
-    cat "$stash/warpso.xz.1" "$carry/g2/warpso.xz.2" | unxz > "$part"
+    for k in $(seq 1 "$n"); do cat "$stash/warpso.xz.$k"; done | unxz > "$part"
     mv -f "$part" "$site/warp/bin/warp.so"
   fi
   if [ -f "$site/.base" ]; then export PYTHONPATH=$site:$PWD; else export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}; fi

@@ -4,8 +4,10 @@
 #
 #   .carry/g1/base.tar.xz     MuJoCo 3.17.0 + MJX + their pure-Python needs, and warp-lang 1.18.0's
 #                             Python files and headers (~20 MB): enough for sim.impl = "jax"
-#   .carry/g1/warpso.xz.1     first part of warp/bin/warp.so (xz; base + it ~44 MB)
-#   .carry/g2/warpso.xz.2     the rest: with both parts, sim.impl = "warp" works too
+#   .carry/g1/warpso.xz.1     first part of warp/bin/warp.so (xz; base + it 30 MB)
+#   .carry/g2/warpso.xz.2     its second part (30 MB)
+#   .carry/g3/warpso.xz.3     the rest (~28 MB): with all three parts, sim.impl = "warp" works too
+#   .carry/g*/warpso.parts    how many parts (3), in every carry: the call that brings the last one reassembles
 #
 # Left out as a GPU run does not load them: MuJoCo's experimental/ (studio, viewers), MJX test data,
 # warp's CPU compiler (warp-clang.so: Warp then runs on CUDA devices only), examples and tests.
@@ -26,14 +28,17 @@ python3 -m pip install -q --no-deps --no-compile --target "$tmp/site" --python-v
   --platform manylinux_2_28_x86_64 --only-binary=:all: "$tmp"/whl/*.whl
 (cd "$tmp/site" && rm -rf mujoco/experimental mujoco/mjx/test_data warp/examples warp/tests warp/bin/warp-clang.so \
   && find . -name '*_test.py' -delete && find . -name __pycache__ -prune -exec rm -rf {} +)
-mkdir -p .carry/g1 .carry/g2
-rm -f .carry/g1/* .carry/g2/*
+mkdir -p .carry/g1 .carry/g2 .carry/g3
+rm -f .carry/g1/* .carry/g2/* .carry/g3/*
 tar cf - -C "$tmp/site" --exclude=warp/bin/warp.so . | xz -9e -T0 > .carry/g1/base.tar.xz
 xz -9e -T0 -c "$tmp/site/warp/bin/warp.so" > "$tmp/warpso.xz"
-# base + part 1 <= ~44 MB, and part 2 ~44 MB: either call fits beside the repository (~16 MB with results/paper
-# at 5 conditions, checkpoint.prev.npz untracked) in 64 MiB, with room for the protocol's growth
-first=$((44000000 - $(stat -c %s .carry/g1/base.tar.xz)))
+# Carries of at most 30 MB each (base + part 1, part 2, the rest): any call fits beside a repository of up to
+# ~34 MB in the device tool's 64 MiB (the tree was ~18 MB at def 454 with results/paper's five conditions, and
+# grows with each finished condition's populations and renders)
+first=$((30000000 - $(stat -c %s .carry/g1/base.tar.xz)))
 head -c "$first" "$tmp/warpso.xz" > .carry/g1/warpso.xz.1
-tail -c +$((first + 1)) "$tmp/warpso.xz" > .carry/g2/warpso.xz.2
-cat .carry/g1/warpso.xz.1 .carry/g2/warpso.xz.2 | cmp - "$tmp/warpso.xz"
-ls -l .carry/g1 .carry/g2
+tail -c +$((first + 1)) "$tmp/warpso.xz" | head -c 30000000 > .carry/g2/warpso.xz.2
+tail -c +$((first + 30000001)) "$tmp/warpso.xz" > .carry/g3/warpso.xz.3
+for g in g1 g2 g3; do echo 3 > .carry/$g/warpso.parts; done
+cat .carry/g1/warpso.xz.1 .carry/g2/warpso.xz.2 .carry/g3/warpso.xz.3 | cmp - "$tmp/warpso.xz"
+ls -l .carry/g1 .carry/g2 .carry/g3

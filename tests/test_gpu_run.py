@@ -19,7 +19,7 @@ SCRIPT = ROOT / "scripts" / "gpu_run.sh"
 
 
 def _carry(tmp: Path) -> bytes:
-    """A fake carry: a base archive holding a package and warp's folder, and warp.so in two xz parts."""
+    """A fake carry: a base archive holding a package and warp's folder, and warp.so in three xz parts."""
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w") as tar:
         for name, data in (("fakepkg_gpu/__init__.py", b"X = 42\n"), ("warp/__init__.py", b"")):
@@ -29,17 +29,20 @@ def _carry(tmp: Path) -> bytes:
         d = tarfile.TarInfo("warp/bin")
         d.type = tarfile.DIRTYPE
         tar.addfile(d)
-    (tmp / "carry/g1").mkdir(parents=True)
-    (tmp / "carry/g2").mkdir(parents=True)
+    for g in ("g1", "g2", "g3"):
+        (tmp / "carry" / g).mkdir(parents=True)
+        (tmp / "carry" / g / "warpso.parts").write_text("3\n")
     (tmp / "carry/g1/base.tar.xz").write_bytes(lzma.compress(buf.getvalue()))
     so = np.random.default_rng(0).bytes(50_000)
     xz = lzma.compress(so)
     (tmp / "carry/g1/warpso.xz.1").write_bytes(xz[:1000])
-    (tmp / "carry/g2/warpso.xz.2").write_bytes(xz[1000:])
+    (tmp / "carry/g2/warpso.xz.2").write_bytes(xz[1000:2000])
+    (tmp / "carry/g3/warpso.xz.3").write_bytes(xz[2000:])
     return so
 
 
-def _run(tmp: Path, job: str, *args: str, parts=("g1", "g2"), env: dict | None = None) -> subprocess.CompletedProcess:
+def _run(tmp: Path, job: str, *args: str, parts=("g1", "g2", "g3"), env: dict | None = None
+         ) -> subprocess.CompletedProcess:
     carry = tmp / f"carry-{'-'.join(parts)}"
     carry.mkdir(exist_ok=True)
     for p in parts:
@@ -54,20 +57,26 @@ def _commands(stdout: str) -> list[list[str]]:
     return [shlex.split(line)[1:] for line in stdout.splitlines() if line.startswith("mjx-biped ")]
 
 
-def test_call_two_without_part_one_says_so(tmp_path):
+def test_the_last_call_without_an_earlier_part_says_which(tmp_path):
     _carry(tmp_path)
-    r = _run(tmp_path, "bench-warp", parts=("g2",))
+    r = _run(tmp_path, "bench-warp", parts=("g3",))
     assert r.returncode == 3 and "part 1 is not on this machine" in r.stderr
+    assert _run(tmp_path, "unpack", parts=("g1",)).returncode == 0
+    r = _run(tmp_path, "bench-warp", parts=("g3",))  # part 2's call was skipped
+    assert r.returncode == 3 and "part 2 is not on this machine" in r.stderr
+    assert not (tmp_path / "stash/site/warp/bin/warp.so").exists()
 
 
-def test_two_calls_unpack_and_reassemble_then_the_jobs_are_valid_commands(tmp_path):
+def test_three_calls_unpack_and_reassemble_then_the_jobs_are_valid_commands(tmp_path):
     so = _carry(tmp_path)
     r1 = _run(tmp_path, "bench-jax", parts=("g1",))
     assert r1.returncode == 0, r1.stderr
     site = tmp_path / "stash/site"
     assert (site / "fakepkg_gpu/__init__.py").read_text() == "X = 42\n"
     assert not (site / "warp/bin/warp.so").exists()
-    r2 = _run(tmp_path, "bench-warp", parts=("g2",))
+    assert _run(tmp_path, "unpack", parts=("g2",)).returncode == 0
+    assert not (site / "warp/bin/warp.so").exists()  # not before the last part
+    r2 = _run(tmp_path, "bench-warp", parts=("g3",))
     assert r2.returncode == 0, r2.stderr
     assert (site / "warp/bin/warp.so").read_bytes() == so
     jax_cmds, warp_cmds = _commands(r1.stdout), _commands(r2.stdout)
