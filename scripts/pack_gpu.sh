@@ -37,8 +37,11 @@ xz -9e -T0 -c "$tmp/site/warp/bin/warp.so" > "$tmp/warpso.xz"
 # grows with each finished condition's populations and renders)
 first=$((30000000 - $(stat -c %s .carry/g1/base.tar.xz)))
 head -c "$first" "$tmp/warpso.xz" > .carry/g1/warpso.xz.1
-tail -c +$((first + 1)) "$tmp/warpso.xz" | head -c 30000000 > .carry/g2/warpso.xz.2
-tail -c +$((first + 30000001)) "$tmp/warpso.xz" > .carry/g3/warpso.xz.3
+tail -c +$((first + 1)) "$tmp/warpso.xz" > "$tmp/rest"
+split -b 30000000 -d -a 1 "$tmp/rest" "$tmp/part"  # part0, part1 (no pipe: head's early exit would SIGPIPE tail)
+[ ! -e "$tmp/part2" ] || { echo "pack_gpu: warp.so's xz no longer fits three carries of 30 MB" >&2; exit 1; }
+mv "$tmp/part0" .carry/g2/warpso.xz.2
+mv "$tmp/part1" .carry/g3/warpso.xz.3
 for g in g1 g2 g3; do echo 3 > .carry/$g/warpso.parts; done
 cat .carry/g1/warpso.xz.1 .carry/g2/warpso.xz.2 .carry/g3/warpso.xz.3 | cmp - "$tmp/warpso.xz"
 ls -l .carry/g1 .carry/g2 .carry/g3
