@@ -359,6 +359,11 @@ def _bench_anatomy(args) -> int:
     from . import runtime
 
     runtime.configure()
+    from .evolution import evaluator
+
+    for body in args.bodies:  # the largest batch fits the device, or is refused naming --batches
+        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
+        evaluator.preflight([cfg], max(args.batches), who=f"--batches ({body})", lower="--batches")
     from .outputs import anatomy
 
     anatomy.run(args.parts, args.bodies, args.batches, args.steps, args.out, overrides=overrides,

@@ -163,13 +163,13 @@ def test_a_cache_variable_naming_a_file_is_refused_naming_the_variable(no_comput
 def compute_refused(monkeypatch):
     """runtime.configure is a no-op (the session's is done) and every command's compute raises: the checks
     that follow configure (device memory) are reached, the simulation is not."""
-    from mjx_biped.outputs import benchmark, robustness, score
+    from mjx_biped.outputs import anatomy, benchmark, robustness, score
 
     def boom(*a, **k):
         raise AssertionError("compute started before the batch's size was checked")
 
     monkeypatch.setattr(runtime, "configure", lambda *a, **k: None)
-    for mod, name in ((benchmark, "run"), (score, "score"), (robustness, "fall_rate")):
+    for mod, name in ((benchmark, "run"), (anatomy, "run"), (score, "score"), (robustness, "fall_rate")):
         monkeypatch.setattr(mod, name, boom)
 
 
@@ -180,6 +180,9 @@ def test_every_batch_size_is_bounded_before_work(compute_refused, tmp_path, monk
     err = capsys.readouterr().err
     assert "error: --batches (def): 99999999999 worlds need about" in err and "lower --batches" in err, err
     assert err.count("\n") == 1
+    assert cli.main(["bench-anatomy", "--parts", "bare", "--bodies", "sq", "--batches", "99999999999"]) == 2
+    err = capsys.readouterr().err  # it ran out of device memory in a JaxRuntimeError traceback
+    assert "error: --batches (sq): 99999999999 worlds need about" in err and err.count("\n") == 1, err
     # Native MuJoCo's rollout holds every step of every world on the host.
     assert cli.main(["bench", "--batches", "100000", "--steps", "100000000"]) == 2
     err = capsys.readouterr().err
