@@ -84,3 +84,12 @@ def test_the_script_takes_in_a_part_that_is_ahead_and_refuses_one_that_is_not(tm
     tgz.write_bytes(b"not a tar")
     r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 2 and "not a readable .tgz" in r.stderr
+
+
+def test_a_damaged_parts_record_cannot_be_judged_and_is_refused_naming_the_file(tmp_path):
+    ours = _protocol(tmp_path / "ours", {"def": 10}, [P1])
+    theirs = _protocol(tmp_path / "theirs", {"def": 14}, [P1, P2])
+    with open(theirs / "parts.jsonl", "a") as f:
+        f.write('{"started": "2026-12-23T15:00:00+00:00", "wall_')  # a record cut short by a kill
+    with pytest.raises(RunsError, match=r"theirs/parts.jsonl: line\(s\) \[3\] unreadable"):
+        protocol.part_ahead(ours, theirs)

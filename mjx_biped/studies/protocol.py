@@ -192,7 +192,7 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
     if names != CONDITIONS_IN_ORDER:
         rec["lane"] = list(names)  # one of several processes side by side (their wall times overlap)
     try:
-        store.append_lines(exp / "parts.jsonl", [json.dumps(rec)])
+        store.append_lines(exp / analysis.PARTS, [json.dumps(rec)])
     except runs_store.StorageError as e:
         # A log of the sessions: its loss is said, not raised over the error that stopped the run.
         print(f"mjx-biped: warning: {e}; this call's record not written, the file kept as it was", file=sys.stderr)
@@ -240,22 +240,16 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
 
 # Files a protocol directory holds that are the writing machine's own, never part of a taken-in part
 # (a lock of a process that ran elsewhere; the previous checkpoint, kept only where it was written).
-MACHINE_LOCAL = (".lock", "checkpoint.prev.npz")
+MACHINE_LOCAL = (runs_store.LOCK, runs_store.CHECKPOINT_PREV)
 
 
 def _part_lines(exp: Path) -> list[str]:
-    """``parts.jsonl``'s records as canonical JSON text (key order and spacing do not count)."""
-    p = exp / "parts.jsonl"
-    if not p.is_file():
-        return []
-    out = []
-    for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1):
-        if line.strip():
-            try:
-                out.append(json.dumps(json.loads(line), sort_keys=True))
-            except ValueError as e:
-                raise runs_store.RunsError(f"{p}: line {n} is not JSON ({e})") from e
-    return out
+    """``parts.jsonl``'s records (analysis.read_parts) as canonical JSON text (key order and spacing do not
+    count); RunsError naming the file where a line or the file is damaged (no prefix can be judged)."""
+    parts, damaged, problem = analysis.read_parts(exp)
+    if problem or damaged:
+        raise runs_store.RunsError(f"{exp / analysis.PARTS}: " + (problem or f"line(s) {damaged} unreadable"))
+    return [json.dumps(r, sort_keys=True) for r in parts]
 
 
 def _generations(exp: Path) -> dict[str, int]:
