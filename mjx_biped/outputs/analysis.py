@@ -235,7 +235,8 @@ def two_tailed(x: np.ndarray, y: np.ndarray) -> dict:
 
 
 def compare(conds: dict[str, Condition]) -> list[dict]:
-    """The paper's 14 comparisons for the conditions present (missing ones are marked)."""
+    """The paper's 14 comparisons for the conditions present (missing ones are marked), each with its
+    :func:`verdict`."""
     out = []
     for cid, a, b, qty, pu, pp in PAPER_COMPARISONS:
         rec = {"comparison": cid, "condition": a, "baseline": b, "paper_U": pu, "paper_p": pp}
@@ -250,6 +251,7 @@ def compare(conds: dict[str, Condition]) -> list[dict]:
                 x = np.abs(local_weights(conds[a].genomes, conds[a].layout)[:, c, k])
                 y = np.abs(local_weights(conds[b].genomes, conds[b].layout)[:, c, k])
             rec.update(mann_whitney(x, y))
+        rec["verdict"] = verdict(rec)
         out.append(rec)
     return out
 
@@ -643,7 +645,7 @@ def analyze(exp_dir: str | Path) -> dict:
     for r in comparisons:
         n = f"{r.get('n1', '–')}, {r.get('n2', '–')}"
         lines.append(f"| {r['comparison']} | {n} | {_fmt(r['U'], 'g')} | {_fmt(r['p'], '.4g')} | {_fmt(r['A12'], '.3f')} | "
-                     f"{r['paper_U']} | {r['paper_p']:.4g} | {verdict(r)} |")
+                     f"{r['paper_U']} | {r['paper_p']:.4g} | {r['verdict']} |")
     lines += ["", "## The paper's other numbers", "",
               "The paper's curves (Figs. 6, 8) are figures only; these are the claims its text makes in numbers.", "",
               "| claim | ours | verdict |", "|---|---|---|"]
@@ -663,8 +665,6 @@ def analyze(exp_dir: str | Path) -> dict:
         lines += _beyond_section(conds, extras, beyond, weights, cross)
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
-    for r in comparisons:
-        r["verdict"] = verdict(r)
     _write(exp, {**pngs, "stats.json": _json(comparisons + beyond),
                  "weights.json": _json({**weights, **{f"{n} (cross-joint)": v for n, v in cross.items()}}),
                  "REPORT.md": "\n".join(lines).encode()})
