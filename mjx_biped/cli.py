@@ -324,18 +324,13 @@ def _score(args) -> int:
 
 def _bench(args) -> int:
     overrides = dict(parse_override(s) for s in args.overrides)
-    for body in args.bodies:
-        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
-        if args.warp_graph and cfg.sim.impl == "jax":  # refused before compute ("auto" is checked once resolved)
-            from .physics import backend
-
-            backend.check_graph(args.warp_graph[0], "jax")
+    cfgs = _bench_configs(args.bodies, overrides, args.warp_graph and args.warp_graph[0])
     if args.out:
         _out_file(args.out, make_parent=True)
     from . import runtime
 
     runtime.configure()
-    _bench_fits(args, overrides)
+    _bench_fits(args, cfgs)
     from .outputs import benchmark
 
     benchmark.run(args.bodies, args.batches, args.steps, args.out, native=not args.no_native, overrides=overrides,
@@ -344,16 +339,11 @@ def _bench(args) -> int:
 
 
 def _bench_anatomy(args) -> int:
-    from .physics import backend
-
     overrides = dict(parse_override(s) for s in args.overrides)
-    for body in args.bodies:  # refused before compute: a bad --set, a graph mode without Warp, body genes
-        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
-        if args.warp_graph and cfg.sim.impl == "jax":
-            backend.check_graph(args.warp_graph, "jax")
-        if cfg.morph.genes:
-            raise ConfigError("bench-anatomy: morph.genes is not supported (one body for all worlds); "
-                              "bench times the body-gene episode")
+    cfgs = _bench_configs(args.bodies, overrides, args.warp_graph)
+    if any(cfg.morph.genes for cfg in cfgs.values()):
+        raise ConfigError("bench-anatomy: morph.genes is not supported (one body for all worlds); "
+                          "bench times the body-gene episode")
     if args.out:
         _out_file(args.out, make_parent=True)
     from . import runtime
@@ -361,8 +351,7 @@ def _bench_anatomy(args) -> int:
     runtime.configure()
     from .evolution import evaluator
 
-    for body in args.bodies:  # the largest batch fits the device, or is refused naming --batches
-        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
+    for body, cfg in cfgs.items():  # the largest batch fits the device, or is refused naming --batches
         evaluator.preflight([cfg], max(args.batches), who=f"--batches ({body})", lower="--batches")
     from .outputs import anatomy
 
@@ -371,7 +360,20 @@ def _bench_anatomy(args) -> int:
     return 0
 
 
-def _bench_fits(args, overrides: dict) -> None:
+def _bench_configs(bodies: list[str], overrides: dict, graph: str | None) -> dict[str, ExperimentConfig]:
+    """Each benched body's config, resolved before compute: a bad --set, or a Warp graph mode where the
+    implementation is MJX-JAX ("auto" is checked once resolved), is refused naming the field."""
+    cfgs = {body: config.resolve(overrides={"body.morphology": body, **overrides}) for body in bodies}
+    if graph:
+        from .physics import backend
+
+        for cfg in cfgs.values():
+            if cfg.sim.impl == "jax":
+                backend.check_graph(graph, "jax")
+    return cfgs
+
+
+def _bench_fits(args, cfgs: dict[str, ExperimentConfig]) -> None:
     """Refuse (ConfigError, naming the flags) a ``bench`` whose largest batch cannot fit: the batched rollout's
     worlds in device memory (:func:`~mjx_biped.evolution.evaluator.preflight`), and native MuJoCo's rollout
     (its controls, states and sensor values, every step of every world) in host memory."""
@@ -381,8 +383,7 @@ def _bench_fits(args, overrides: dict) -> None:
     from .physics import model
 
     worlds = max(args.batches)
-    for body in args.bodies:
-        cfg = config.resolve(overrides={"body.morphology": body, **overrides})
+    for body, cfg in cfgs.items():
         evaluator.preflight([cfg], worlds, who=f"--batches ({body})", lower="--batches")
         if args.no_native or os.environ.get(evaluator.NO_MEMORY_CHECK) == "1":
             continue
