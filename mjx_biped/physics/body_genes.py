@@ -224,20 +224,7 @@ def check_floor(cfg: ExperimentConfig, anchored=None) -> None:
     (:func:`check_pose` first refuses a tuck that starts a joint past its stops)."""
     lay = genotype.body_layout_of(cfg)
     if not genotype.tucked(cfg):
-        (m0, _), ms = anchored or anchors(cfg)  # anchored: anchors(cfg), when the caller has them
-        z0 = _lowest_points(m0)
-        walker = np.isfinite(z0)  # the floor (and a height field) left out
-        z0 = np.where(walker, z0, 0.0)
-        cols = [np.where(walker, _lowest_points(mk), 0.0) - z0 for mk in ms]
-        worst, drop = _worst(z0, cols, lay)
-        floor = np.minimum(z0, 0.0) - FLOOR_TOL
-        if np.any(worst < floor):
-            g = int(np.argmin(worst - floor))
-            gene, _ = _blame(lay, cols, drop, g)
-            raise ConfigError(f"{gene} lets geom {_geom_name(m0, g)!r} start "
-                              f"{floor[g] - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's (narrow "
-                              "the range, or the ranges of the other genes that lower it)")
-        return
+        return _check_floor_at(cfg, lay, {}, anchored)
     check_pose(cfg)
     tucks = [k for k, n in enumerate(lay.names) if n.startswith("tuck")]
     n = TUCK_SAMPLES if len(tucks) == 1 else 5
@@ -249,33 +236,37 @@ def check_floor(cfg: ExperimentConfig, anchored=None) -> None:
 TUCK_SAMPLES = 9
 
 
-def _check_floor_at(cfg: ExperimentConfig, lay: genotype.BodyLayout, fixed: dict[str, float]) -> None:
-    """check_floor with the genes ``fixed`` (a tuck sample) at those values, the others over their ranges."""
-    m0 = build(cfg)[0]
+def _check_floor_at(cfg: ExperimentConfig, lay: genotype.BodyLayout, fixed: dict[str, float], anchored=None) -> None:
+    """check_floor with the genes ``fixed`` (a tuck sample) at those values, the others over their ranges (their
+    columns from compiles at 2 beside ``fixed``; without ``fixed``, :func:`anchors`' own, ``anchored`` where the
+    caller has them). A fixed gene has no column: it moves nothing over the ranges."""
+    if fixed:
+        m0, ma = build(cfg)[0], build(cfg, fixed)[0]
+        ms = [ma if name in fixed else build(cfg, {**fixed, name: 2.0})[0] for name in lay.names]
+    else:
+        (m0, _), ms = anchored or anchors(cfg)
+        ma = m0
     z0 = _lowest_points(m0)
     walker = np.isfinite(z0)  # the floor (and a height field) left out
     z0 = np.where(walker, z0, 0.0)
     floor = np.minimum(z0, 0.0) - FLOOR_TOL
-    free = [k for k, n in enumerate(lay.names) if n not in fixed]
-    za = np.where(walker, _lowest_points(build(cfg, fixed)[0]), 0.0) if fixed else z0
-    if np.any(za < floor):  # the pose itself, the other genes at 1
+    za = np.where(walker, _lowest_points(ma), 0.0)
+    pairs = ", ".join(f"{n} = {v:g}" for n, v in fixed.items())
+    at = f" at {pairs}" if fixed else ""
+    if np.any(za < floor):  # the pose itself, the other genes at 1 (only with ``fixed``: za is z0 otherwise)
         g = int(np.argmin(za - floor))
         k = lay.names.index(max(fixed, key=lambda n: abs(fixed[n] - 1.0)))
-        raise ConfigError(f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}] lets geom "
-                          f"{mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_GEOM, g)!r} start {floor[g] - za[g] + FLOOR_TOL:.3f} m "
-                          f"deeper in the floor than the table body's (at {', '.join(f'{n} = {v:g}' for n, v in fixed.items())}: "
-                          "narrow the range)")
-    cols = [np.where(walker, _lowest_points(build(cfg, {**fixed, lay.names[k]: 2.0})[0]), 0.0) - za for k in free]
-    drop = [np.minimum(c * (lay.lo[k] - 1.0), c * (lay.hi[k] - 1.0)) for c, k in zip(cols, free)]
-    worst = za + np.sum(drop, axis=0)
+        raise ConfigError(f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}] lets geom {_geom_name(m0, g)!r} "
+                          f"start {floor[g] - za[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's"
+                          f" (at {pairs}: narrow the range)")
+    cols = [np.where(walker, _lowest_points(mk), 0.0) - za for mk in ms]
+    worst, drop = _worst(za, cols, lay)
     if np.any(worst < floor):
         g = int(np.argmin(worst - floor))
-        k = free[int(np.argmin([d[g] for d in drop]))]
-        name = mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_GEOM, g)
-        at = f" at {', '.join(f'{n} = {v:g}' for n, v in fixed.items())}" if fixed else ""
-        raise ConfigError(f"morph.{lay.names[k]}: range [{lay.lo[k]}, {lay.hi[k]}] lets geom {name!r} start "
-                          f"{floor[g] - worst[g] + FLOOR_TOL:.3f} m deeper in the floor than the table body's{at} (narrow "
-                          "the range, or the ranges of the other genes that lower it)")
+        gene, _ = _blame(lay, cols, drop, g)
+        raise ConfigError(f"{gene} lets geom {_geom_name(m0, g)!r} start {floor[g] - worst[g] + FLOOR_TOL:.3f} m deeper "
+                          f"in the floor than the table body's{at} (narrow the range, or the ranges of the other genes "
+                          "that lower it)")
 
 
 # A start pose may sit on a stop (bt's straight knee at tuck 0), not past it (rad).
