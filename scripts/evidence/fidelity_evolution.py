@@ -182,7 +182,7 @@ def main() -> None:
         head = old_lines[:next(i for i, ln in enumerate(old_lines) if ln.startswith("Both GAs"))]
         notes = [ln[2:] for ln in head if ln.startswith("- ")] + a.note
         write(out, old["generations"], old["project"], old["original"], old.get("long", {}), notes,
-              tuple(a.prefer), old["long"] and old_lines)
+              tuple(a.prefer), old_lines if old["long"] else None)
         return
 
     project: dict[str, list[dict]] = {}
