@@ -590,9 +590,6 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
     if cfg.n_steps < 1:
         raise ConfigError(f"sim.lifetime: {cfg.sim.lifetime} is shorter than one sim.timestep")
-    if cfg.morph.genes and STRATEGIES[ga.strategy].family != "paper":
-        raise ConfigError(f"ga.strategy: {ga.strategy!r} with [morph] body genes; body genes evolve with the paper's GA "
-                          "only (ga.strategy = 'paper_ga')")
     if STRATEGIES[ga.strategy].even and ga.population % 2:
         raise ConfigError(f"ga.population: {ga.population} must be even with ga.strategy {ga.strategy!r} "
                           "(antithetic sampling: pairs of mirrored samples)")

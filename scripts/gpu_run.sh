@@ -40,6 +40,9 @@
 #                        profile (traces in $OUT/anatomy-trace.tgz, their xplane.pb in anatomy-xplane.tgz); the
 #                        solver iterations, contacts and rows of def and sq at 3,000 worlds over 1,000 steps (5 s).
 #                        ~5-6 min on one H100 (one more on a bare machine, whose first call builds Warp's kernels)
+#     gpu-tests          the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
+#                        each body compiled alone), at XLA's default optimisation; ~2-3 min; the report is
+#                        $OUT/gpu-tests.log (commit it under results/gpu/)
 #     ode-ga LIMIT_S BODY:N...  runs of the original programs' GA on this machine's CPUs (the static builds
 #                        of scripts/evidence/fidelity_def_program.sh, carried xz'd in .carry/g2/ode/), one per
 #                        core (scripts/evidence/ode_ga_parallel.sh); they come back as $OUT/ode-ga.tgz
@@ -61,7 +64,7 @@
 # any job the same way; nothing is unpacked when .carry/ is absent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|gpu-tests|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -278,6 +281,10 @@ case "$job" in
         (cd "$stash" && find anatomy-trace -name '*.json.gz' | tar czf "$out/anatomy-trace.tgz" -T -
          find anatomy-trace -name '*.xplane.pb' | tar czf "$out/anatomy-xplane.tgz" -T -); ls -la "$out"; }
     } 2>&1 | tee "$out/$job.log" ;;
+  gpu-tests)
+    if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"; exit 0; fi
+    { MJX_BIPED_TEST_FULL_OPT=1 "$py" -m pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py \
+        || echo "gpu_run: FAILED (exit $?): pytest -m gpu"; } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift
     if [ -n "${GPU_RUN_DRY:-}" ]; then echo "scripts/evidence/ode_ga_parallel.sh $stash/ode $out/ode $limit $*"; exit 0; fi

@@ -2,8 +2,8 @@
 # Pack what a bare, offline GPU machine (Python 3.12, jax with CUDA, numpy, scipy; no MuJoCo) needs
 # to run mjx_biped, in pieces that fit the device tool's calls (64 MiB each, the repo included):
 #
-#   .carry/g1/base.tar.xz     MuJoCo 3.17.0 + MJX + their pure-Python needs, and warp-lang 1.18.0's
-#                             Python files and headers (~20 MB): enough for sim.impl = "jax"
+#   .carry/g1/base.tar.xz     MuJoCo 3.17.0 + MJX + their pure-Python needs, pytest (gpu_run.sh gpu-tests), and
+#                             warp-lang 1.18.0's Python files and headers (~20 MB): enough for sim.impl = "jax"
 #   .carry/g1/warpso.xz.1     first part of warp/bin/warp.so (xz; base + it 30 MB)
 #   .carry/g2/warpso.xz.2     its second part (30 MB)
 #   .carry/g3/warpso.xz.3     the rest (~28 MB): with all three parts, sim.impl = "warp" works too
@@ -23,7 +23,7 @@ dl=(python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.
     --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64
     --platform manylinux2014_x86_64 --platform manylinux1_x86_64 -d "$tmp/whl")
 "${dl[@]}" mujoco==3.17.0 mujoco-mjx==3.17.0 warp-lang==1.18.0 absl-py etils trimesh glfw pyopengl \
-  websockets fsspec importlib_resources zipp typing_extensions
+  websockets fsspec importlib_resources zipp typing_extensions pytest pluggy iniconfig packaging
 python3 -m pip install -q --no-deps --no-compile --target "$tmp/site" --python-version 3.12 --implementation cp \
   --platform manylinux_2_28_x86_64 --only-binary=:all: "$tmp"/whl/*.whl
 (cd "$tmp/site" && rm -rf mujoco/experimental mujoco/mjx/test_data warp/examples warp/tests warp/bin/warp-clang.so \

@@ -53,6 +53,19 @@ def trajectory(tiny_cfg, built):
     return rollout.make_trajectory(tiny_cfg, built[1], tiny_cfg.n_steps)
 
 
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``gpu`` run only where JAX's default backend is a GPU (``pytest -m gpu`` there)."""
+    marked = [item for item in items if "gpu" in item.keywords]
+    if not marked:
+        return
+    import jax
+
+    if jax.default_backend() != "gpu":
+        skip = pytest.mark.skip(reason="needs a GPU (pytest -m gpu on a GPU machine: scripts/gpu_run.sh gpu-tests)")
+        for item in marked:
+            item.add_marker(skip)
+
+
 def random_genomes(rng, shape, sigma=0.03):
     """Paper-layout genomes drawn like the GA's initial population (genotype.random_genomes)."""
     from mjx_biped import genotype

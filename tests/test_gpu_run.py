@@ -198,3 +198,19 @@ def test_anatomy_job_is_valid_commands_of_the_bench_and_bench_anatomy(tmp_path):
     assert (tmp_path / "out/anatomy.log").read_text() == r.stdout
     r = _run(tmp_path, "anatomy", env={"TIGHT": "12/20"})
     assert parser.parse_args(_commands(r.stdout)[1]).warp_capacity == (12, 20)
+
+
+def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
+    """gpu_run.sh gpu-tests selects the tests marked gpu (skipped on this CPU), and they exist."""
+    import sys
+
+    _carry(tmp_path)
+    r = _run(tmp_path, "gpu-tests")
+    assert r.returncode == 0, r.stderr
+    cmd = shlex.split([line for line in r.stdout.splitlines() if line.startswith("pytest ")][-1])
+    assert cmd[1:3] == ["-m", "gpu"]
+    args = [a for a in cmd[1:] if a not in ("-v", "-s")]
+    col = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", *args], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    names = [line for line in col.stdout.splitlines() if "::" in line]
+    assert len(names) >= 2 and all("on_the_gpu" in n for n in names), col.stdout[-2000:]

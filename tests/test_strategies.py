@@ -96,6 +96,40 @@ def test_each_strategy_evolves_and_resumes_bit_identically(tmp_path, scorer, nam
     assert any(k.startswith("state.es.") for k in ckpt.files) and ckpt["elites.fitness"].shape == (2, 0)
 
 
+MORPH = {"thigh": {"lo": 0.8, "hi": 1.5}, "foot_mass": {"lo": 0.9, "hi": 1.05}}
+
+
+@pytest.mark.parametrize("name", EVOSAX)
+def test_each_strategy_evolves_body_genes_within_their_ranges(tmp_path, scorer, name):
+    """[morph] genes are search coordinates of every evosax strategy: their values move (the scorer pulls the
+    first gene, foot_mass, to 1.6, past its range's 1.05), are put back into their ranges as the paper GA puts them back (counted
+    in body.csv), their mutation rates stay; a run stopped and resumed is the same run."""
+    cfg = config.resolve({"morph": MORPH}, {**SMALL, "ga.strategy": name, "ga.generations": 4})
+    assert strategies.search(cfg).dims == len(strategies.genes(cfg)) + 2
+    quiet = lambda s: None
+    experiment.evolve(cfg, tmp_path / "a", log=quiet, stall_timeout=None)
+    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall_timeout=None, stop_after=1)
+    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall_timeout=None, resume=True)
+    _same_files(tmp_path / "a", tmp_path / "b")
+    lay = genotype.body_layout_of(cfg)
+    for r in ("run_000", "run_001"):
+        body = np.load(tmp_path / f"a/{r}/population.npz")["body"]
+        v = lay.values(body)
+        assert ((v >= np.array(lay.lo)) & (v <= np.array(lay.hi))).all()
+        assert (v != 1.0).any(axis=0).all()  # both genes searched: they left their start value
+        assert (lay.sigmas(body) == lay.sigmas(body)[0]).all()  # the strategy adapts its own step size
+    head, *rows = (row.split(",") for row in (tmp_path / "a/run_000/body.csv").read_text().splitlines())
+    repaired = sum(int(row[head.index("repaired")]) for row in rows)
+    # a value at the bound was put back there (a sample exactly on it has probability 0), and counted
+    at_bound = any(float(row[head.index("foot_mass_max")]) == np.float32(1.05) for row in rows)
+    assert (repaired > 0) == at_bound, rows
+
+
+def test_frozen_body_genes_are_not_searched():
+    cfg = config.resolve({"morph": {**MORPH, "frozen": True}}, {**SMALL, "ga.strategy": "CMA_ES"})
+    assert strategies.body_genes(cfg) == () and strategies.search(cfg).dims == len(strategies.genes(cfg))
+
+
 def test_a_real_walker_evolution_with_cma_es_resumes_bit_identically(tmp_path):
     """The same through the MJX rollout (the TINY shape of the other tests: its program is compiled once)."""
     cfg = config.resolve(overrides={**TINY, "ga.strategy": "CMA_ES", "ga.generations": 1})

@@ -16,7 +16,7 @@ from mujoco import mjx
 from scipy import stats
 
 from conftest import TINY, random_genomes
-from mjx_biped.physics import backend, model, rollout, controller as ctl
+from mjx_biped.physics import backend, body_genes, model, rollout, controller as ctl
 from mjx_biped import config, genotype
 from mjx_biped.evolution.evaluator import Evaluator
 
@@ -156,3 +156,91 @@ def test_warp_runs_say_they_are_not_bit_deterministic_and_the_mode_reaches_warp_
     finally:
         backend.set_warp_determinism(False)
     assert warp.config.deterministic == warp.DeterministicMode.NOT_GUARANTEED
+
+
+# Body genes on MJX-Warp: every gene kind of def, and bt's tuck (the posed fields), as the runs map them.
+WARP_BODIES = {
+    "def": ({"body": {"morphology": "def"},
+             "morph": {**{g: {"lo": 0.7, "hi": 1.4} for g in ("thigh", "shank", "foot", "thigh_width", "shank_width",
+                                                            "torso_mass", "hip_mass", "thigh_mass", "shank_mass",
+                                                            "foot_mass")},
+                       "foot_width": {"lo": 0.7, "hi": 1.2}, "hip_width": {"lo": 0.9, "hi": 1.4}}}, {}),
+    "bt": ({"body": {"morphology": "bt"},
+            "morph": {"tuck": {"lo": 0.2, "hi": 1.2}, "leg": {"lo": 0.8, "hi": 1.2}, "foot": {"lo": 0.8, "hi": 1.2},
+                      "counterweight": {"lo": 0.7, "hi": 1.4}}}, {"morph.symmetric": False}),
+}
+
+
+def _mapped_worlds_against_compiled_alone(body, n_worlds, impl="warp"):
+    """Every step of ``n_worlds`` mapped worlds in one program on ``impl`` (the runs' per-world model: body_map,
+    model axes, Warp's batched data) against each body compiled alone on ``impl`` (its own model, one world),
+    over the lifetime (1 s): (N, steps + 1) largest |qpos difference| per step of each world, and the same of
+    each world against world 0's body compiled alone (what a field shared across worlds would give)."""
+    table, over = WARP_BODIES[body]
+    cfg = config.resolve(table, {**TINY, "sim.impl": impl, "runs": 1, "ga.population": n_worlds, **over})
+    bm = body_genes.BodyMap(cfg)
+    lay, m0 = bm.layout, bm.m0
+    rng = np.random.default_rng(5)
+    values = rng.uniform(lay.lo, lay.hi, (n_worlds, lay.n_genes)).astype(np.float32)
+    g = random_genomes(np.random.default_rng(9), (n_worlds,))
+    g[:, ::3] *= 20.0  # strong reflexes: the walkers move, and different bodies move differently
+    w = genotype.weights(jnp.asarray(g), genotype.Layout())
+    # The genes change every mapped field between the worlds (none trivially the same), but the principal
+    # axes of inertia, which scaling a part's size or mass does not turn.
+    fields = jax.jit(jax.vmap(bm.fields_of))(jnp.asarray(values))
+    same = [f for f in bm.fields if not np.any((v := np.asarray(fields[f]).reshape(n_worlds, -1))[1:] != v[:1], axis=1).all()]
+    assert set(same) <= {"body_iquat"}, same
+    mx = backend.put_model(m0, impl)
+    axes = model.batch_model(mx, {f: np.zeros((1,) + getattr(m0, f).shape) for f in bm.fields})[1]
+    run = rollout.make_trajectories(cfg, bm.idx, cfg.n_steps, mj_model=m0, model_axes=axes, body_map=bm.apply)
+    batched = np.asarray(run(mx, backend.make_data(m0), w, jnp.asarray(values))[0])
+    alone = []
+    for i in range(n_worlds):
+        m, idx = body_genes.build(cfg, dict(zip(lay.names, values[i].tolist())))
+        one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
+        alone.append(np.asarray(one(backend.put_model(m, impl), backend.make_data(m), w[i : i + 1])[0])[:, 0])
+    alone = np.stack(alone, 1)  # (steps + 1, N, nq)
+    err = np.abs(batched - alone).max(axis=-1).T
+    shared = np.abs(alone - alone[:, :1]).max(axis=-1).T
+    return err, shared
+
+
+# The chaos floor: the float32 rounding of mapped against compiled fields (~6e-8 m at the start) grows in some
+# walkers to 1e-3-1e-1 m within 1 s, on MJX-JAX as on MJX-Warp and in the same walkers (seen: 4 of 8 def
+# worlds); in the first 0.25 s it stays below 1.2e-5 in every world, where a field shared across worlds moves
+# a world by centimetres (its start height alone).
+EARLY = 50
+
+
+@pytest.mark.parametrize("body", sorted(WARP_BODIES))
+def test_mapped_bodies_on_warp_walk_as_each_body_compiled_alone(body):
+    """On Warp's CPU backend (the same kernels as on a GPU; deterministic here): 8 worlds over 1 s."""
+    err, shared = _mapped_worlds_against_compiled_alone(body, 8)
+    assert err[:, : EARLY + 1].max() < 1e-4, err[:, EARLY]
+    assert np.mean(err.max(axis=1) < 1e-4) >= 0.25, err.max(axis=1)  # the non-chaotic walkers, the whole second
+    assert (shared[1:, : EARLY + 1].max(axis=1) > 1e-2).all()  # world 0's body would part every other world
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("body", sorted(WARP_BODIES))
+def test_mapped_bodies_on_warp_walk_as_each_body_compiled_alone_on_the_gpu(body):
+    """On one GPU (``pytest -m gpu``: scripts/gpu_run.sh gpu-tests): 64 worlds over 1 s. Warp's GPU atomics
+    make two runs of one body differ in the last digits, so the floor is looser than on the CPU."""
+    err, shared = _mapped_worlds_against_compiled_alone(body, 64)
+    early, whole = err[:, : EARLY + 1].max(axis=1), err.max(axis=1)
+    print(f"{body}: 64 worlds, largest |qpos difference| to the body compiled alone over 0.25 s: median "
+          f"{np.median(early):.1e}, max {early.max():.1e}; over 1 s: median {np.median(whole):.1e}, {np.sum(whole < 1e-4)} "
+          f"of 64 below 1e-4; world 0's body against the others over 0.25 s: min {shared[1:, : EARLY + 1].max(axis=1).min():.1e}")
+    assert np.mean(early < 1e-4) >= 0.95 and early.max() < 1e-3, early
+    assert (shared[1:, : EARLY + 1].max(axis=1) > 1e-2).all()
+
+
+def test_a_per_world_field_warp_would_share_is_refused(built):
+    """A per-world value of a field MuJoCo Warp reads but keeps once for all worlds is refused naming it
+    (on MJX-JAX every field may vary per world); the body map's fields pass."""
+    m, _ = built
+    assert backend.warp_shared(["site_size", "body_mass", "dof_M0", "dof_length"]) == ["dof_length", "site_size"]
+    rows = {"site_size": np.zeros((2,) + m.site_size.shape)}
+    with pytest.raises(config.ConfigError, match=r"sim.impl: 'warp' keeps site_size once for all worlds"):
+        model.batch_model(backend.put_model(m, "warp"), rows)
+    model.batch_model(backend.put_model(m, "jax"), rows)

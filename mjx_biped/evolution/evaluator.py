@@ -72,8 +72,9 @@ class Evaluator:
                                    | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
         axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
             if self.batched else None
-        if self.body_map is not None:
-            axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.body_map.fields})[1]
+        if self.body_map is not None:  # the mapped body fields, and on rough ground each world's terrain
+            mapped = self.body_map.fields + (("hfield_data",) if self.rough else ())
+            axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in mapped})[1]
         self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes, mj_model=m,
                                         body_map=None if self.body_map is None else self.body_map.apply)
         self.shard = Sharding()
@@ -86,22 +87,25 @@ class Evaluator:
         On rough ground world (r, p) walks on run r's terrain (seed ``sim.terrain_seed + r``), or
         on ``terrain_seeds[condition][r]`` when given.
         """
-        if not self.batched:
+        if not (self.batched or self.rough):
             return self.mx
-        parts, terrain_key = [], []
+        terrain_key = []
+        for i, (c, b) in enumerate(zip(self.cfgs, bodies)):
+            n_runs, pop = np.shape(b)[:2]
+            seeds = c.sim.terrain_seed + np.arange(n_runs) if terrain_seeds is None else terrain_seeds[i]
+            terrain_key.append((i, tuple(int(x) for x in seeds), int(pop)))
+        terrains = {"hfield_data": self._terrains(tuple(terrain_key))} if self.rough else {}
+        if self.body_map is not None:  # the body fields are mapped inside the program
+            return model.batch_model(self.mx, terrains)[0]
+        parts = []
         body_fields = tuple(f for f in self.fields if f != "hfield_data")
-        for i, (c, lf, b) in enumerate(zip(self.cfgs, self.legs, bodies)):
+        for c, lf, b in zip(self.cfgs, self.legs, bodies):
             n_runs, pop = np.shape(b)[:2]
             mult = np.asarray(b)[..., genotype.LEG_MULTIPLIER].reshape(-1) if c.body.leg_gene else \
                 np.full(n_runs * pop, c.body.leg_multiplier)
             parts.append(lf(mult, body_fields))
-            if self.rough:
-                seeds = c.sim.terrain_seed + np.arange(n_runs) if terrain_seeds is None else terrain_seeds[i]
-                terrain_key.append((i, tuple(int(x) for x in seeds), int(pop)))
         fields = {f: np.concatenate([p[f] for p in parts]) for f in body_fields}
-        mb = model.batch_model(self.mx, {**fields, **({"hfield_data": self._terrains(tuple(terrain_key))}
-                                                      if self.rough else {})})[0]
-        return mb
+        return model.batch_model(self.mx, {**fields, **terrains})[0]
 
     def _terrains(self, key: tuple) -> jax.Array:
         """(worlds, nhfielddata) height fields of every world, on the device(s): built and placed once

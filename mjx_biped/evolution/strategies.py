@@ -10,8 +10,11 @@ every checkpoint. Both are scored by the same batched rollout and keep the same 
 Which genes an evosax strategy optimises (:func:`genes`): the controller weights but each controller's
 mutation rate sigma_c (the paper GA's self-adaptation; a strategy adapts its own step size), by default only
 those the controllers read (``es.genes = "read"``, :meth:`~mjx_biped.genotype.Layout.mask`: 6 x 3 = 18 in the
-paper's layout, 6 x 15 with ``controller.inputs = "full"``; ``"all"``: 6 x 18), and the leg multiplier where
-it evolves (``body.leg_gene``, searched in its own units, clipped into its range for evaluation and telling).
+paper's layout, 6 x 15 with ``controller.inputs = "full"``; ``"all"``: 6 x 18), and the body genes where they
+evolve: the leg multiplier (``body.leg_gene``) or a ``[morph]`` table's genes (not with ``morph.frozen``), each
+searched in its own units (a scale factor) but not its mutation rate, and put back into its range for evaluation
+and telling as the paper GA puts its genes back (:func:`ga.repair`: evosax's strategies are unbounded; the
+strategy is told the repaired genotype, and each generation's count of repairs goes to ``body.csv``).
 The sigma gene is read as a second bias, so holding it fixed loses no controller. Every other gene keeps the
 value of the run's first individual as the paper GA draws it (:func:`ga.init`; preloaded: the source winner,
 legs at the albatross length), which is also where a distribution's mean starts; a population-based
@@ -59,13 +62,14 @@ class Search:
     strategy: str
     population: int
     genes: tuple[int, ...]  # the optimised indices of the flat controller genome
-    leg: bool               # the leg multiplier too, as the last coordinate
+    body: tuple[int, ...]   # the optimised indices of the body genotype (gene values), after the controller genes
+    body_layout: genotype.BodyLayout  # their ranges (ga.repair)
     std_init: float
     learning_rate: float
 
     @property
     def dims(self) -> int:
-        return len(self.genes) + int(self.leg)
+        return len(self.genes) + len(self.body)
 
 
 def genes(cfg: ExperimentConfig) -> tuple[int, ...]:
@@ -76,10 +80,19 @@ def genes(cfg: ExperimentConfig) -> tuple[int, ...]:
     return tuple(int(i) for i in np.flatnonzero(chosen.reshape(-1)))
 
 
+def body_genes(cfg: ExperimentConfig) -> tuple[int, ...]:
+    """The body-genotype indices an evosax strategy optimises: every gene's value (not its mutation rate) of a
+    ``[morph]`` table that is not frozen, or the leg multiplier where it evolves; none otherwise."""
+    lay = genotype.body_layout_of(cfg)
+    if cfg.morph.genes:
+        return () if cfg.morph.frozen else tuple(2 * k for k in range(lay.n_genes))
+    return (LEG_MULTIPLIER,) if cfg.body.leg_gene else ()
+
+
 def search(cfg: ExperimentConfig) -> Search:
     """The :class:`Search` of an evosax condition."""
-    return Search(cfg.ga.strategy, cfg.ga.population, genes(cfg), cfg.body.leg_gene, cfg.es.std_init,
-                  cfg.es.learning_rate)
+    return Search(cfg.ga.strategy, cfg.ga.population, genes(cfg), body_genes(cfg), genotype.body_layout_of(cfg),
+                  cfg.es.std_init, cfg.es.learning_rate)
 
 
 def require(cfgs: list[ExperimentConfig]) -> None:
@@ -149,21 +162,22 @@ def _record(state: ga.GAState) -> ga.GAState:
 
 
 def _extract(genomes: jax.Array, legs: jax.Array, s: Search) -> jax.Array:
-    """(R, P, D) search coordinates of genotypes: the optimised genes, then the leg multiplier."""
+    """(R, P, D) search coordinates of genotypes: the optimised controller genes, then the body genes."""
     x = genomes[..., np.array(s.genes)]
-    return jnp.concatenate([x, legs[..., LEG_MULTIPLIER:LEG_MULTIPLIER + 1]], axis=-1) if s.leg else x
+    return jnp.concatenate([x, legs[..., np.array(s.body)]], axis=-1) if s.body else x
 
 
-def _insert(genome: jax.Array, leg: jax.Array, x: jax.Array, s: Search, cfg: GAConfig,
-            layout: genotype.Layout) -> tuple[jax.Array, jax.Array]:
-    """Genotypes (R, P, G) and (R, P, 2): each run's fixed genes ``genome`` (R, G), ``leg`` (R, 2) with the
-    search coordinates ``x`` (R, P, D) in their places, repaired as the paper GA repairs (leg into its range)."""
+def _insert(genome: jax.Array, body: jax.Array, x: jax.Array, s: Search, cfg: GAConfig,
+            layout: genotype.Layout) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Genotypes (R, P, G) and (R, P, 2K): each run's fixed genes ``genome`` (R, G), ``body`` (R, 2K) with the
+    search coordinates ``x`` (R, P, D) in their places, repaired as the paper GA repairs (body genes into their
+    ranges); and (R,) how many body genes were put back."""
     r, p = x.shape[:2]
     g = jnp.broadcast_to(genome[:, None], (r, p, genome.shape[-1])).at[..., np.array(s.genes)].set(x[..., :len(s.genes)])
-    b = jnp.broadcast_to(leg[:, None], (r, p, 2))
-    if s.leg:
-        b = b.at[..., LEG_MULTIPLIER].set(x[..., -1])
-    return ga.repair(g, b, cfg, layout)
+    b = jnp.broadcast_to(body[:, None], (r, p, body.shape[-1]))
+    if s.body:
+        b = b.at[..., np.array(s.body)].set(x[..., len(s.genes):].astype(b.dtype))
+    return (*ga.repair(g, b, cfg, layout, s.body_layout), ga.out_of_range(b, s.body_layout))
 
 
 def init(key: jax.Array, cfg: ExperimentConfig, controller_seed: jax.Array | None = None) -> ga.GAState:
@@ -186,7 +200,7 @@ def _es_init(key: jax.Array, base: ga.GAState, s: Search, cfg: GAConfig, layout:
         x, es = jax.vmap(lambda k, st: algo.ask(k, st, params))(k_ask, es)
     else:  # initialised again by the first tell, with the population's fitness
         es = jax.vmap(lambda k, pop: algo.init(k, pop, jnp.full(pop.shape[0], jnp.inf), params))(k_init, x)
-    genomes, legs = _insert(base.genomes[:, 0], base.legs[:, 0], x, s, cfg, layout)
+    genomes, legs, _ = _insert(base.genomes[:, 0], base.legs[:, 0], x, s, cfg, layout)
     record = dataclasses.replace(base, genomes=genomes, legs=legs, winner_genome=genomes[:, 0], winner_legs=legs[:, 0])
     return StrategyState(**vars(record), es=_strong(es), key=k_tell)
 
@@ -199,8 +213,7 @@ def ask(key: jax.Array, state: ga.GAState, cfg: ExperimentConfig
     if cfg.ga.strategy == PAPER:
         g, b, repaired = ga.ask(key, state, cfg.ga, layout, genotype.body_layout_of(cfg))
         return g, b, state, repaired
-    g, b, s = _es_ask(key, state, search(cfg), cfg.ga, layout)
-    return g, b, s, jnp.zeros(g.shape[0], jnp.int32)
+    return _es_ask(key, state, search(cfg), cfg.ga, layout)
 
 
 @partial(jax.jit, static_argnames=("s", "cfg", "layout"))
@@ -208,8 +221,8 @@ def _es_ask(key: jax.Array, state: StrategyState, s: Search, cfg: GAConfig, layo
     algo, params = _algorithm(s), _params(s)
     keys = jax.vmap(jax.random.split)(jax.random.split(key, state.genomes.shape[0]))
     x, es = jax.vmap(lambda k, st: algo.ask(k, st, params))(keys[:, 0], state.es)
-    genomes, legs = _insert(state.genomes[:, 0], state.legs[:, 0], x, s, cfg, layout)
-    return genomes, legs, dataclasses.replace(state, es=_strong(es), key=keys[:, 1])
+    genomes, legs, repaired = _insert(state.genomes[:, 0], state.legs[:, 0], x, s, cfg, layout)
+    return genomes, legs, dataclasses.replace(state, es=_strong(es), key=keys[:, 1]), repaired
 
 
 def tell(state: ga.GAState, genomes: jax.Array, legs: jax.Array, fitness: jax.Array,

@@ -162,6 +162,29 @@ def check_devices(impl: str, n_devices: int) -> None:
         raise ConfigError(f"sim.impl: 'warp' runs on one device (found {n_devices}); allowed on several: 'jax'")
 
 
+def warp_shared(fields) -> list[str]:
+    """The model fields among ``fields`` that MJX-Warp reads but keeps once for all worlds.
+
+    MuJoCo Warp batches only some model fields per world (its ``_BATCH_DIM`` table); a per-world value
+    of any other field it reads would silently give every world the first world's. Fields Warp does not
+    read at all (``dof_M0``: MJX-JAX's own) are not among them.
+    """
+    from mujoco.mjx.warp import types as warp_types
+
+    reads, batched = warp_types._NDIM["Model"], warp_types._BATCH_DIM["Model"]
+    return sorted(f for f in fields if f in reads and not batched.get(f, False))
+
+
+def check_per_world(mx: mjx.Model, fields) -> None:
+    """Refuse (ConfigError) per-world ``fields`` that ``mx``'s implementation would share across worlds."""
+    if mx.impl != mjx.Impl.WARP:
+        return
+    shared = warp_shared(fields)
+    if shared:
+        raise ConfigError(f"sim.impl: 'warp' keeps {', '.join(shared)} once for all worlds, and this run gives "
+                          "every world its own (body genes or a per-world body); allowed with them: 'jax'")
+
+
 def warp_capacity(mj_model: Any) -> tuple[int, int]:
     """(contacts, constraint rows) per world for MJX-Warp's buffers: twice what MJX-JAX allocates
     statically for the same model (the maxima of its collision functions), so nothing overflows."""

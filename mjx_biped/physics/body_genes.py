@@ -181,17 +181,10 @@ def check_affine(name: str, m0: mujoco.MjModel, m2: mujoco.MjModel, mp: mujoco.M
                               f"(tolerance {AFFINE_TOL:g}); the body map cannot represent it")
 
 
-def require_flat(cfg: ExperimentConfig) -> None:
-    """Refuse (ConfigError) body genes on rough ground (not supported yet)."""
-    if cfg.sim.rough:
-        raise ConfigError("morph: body genes on rough ground are not supported yet (sim.terrain = 'flat')")
-
-
 def check(cfg: ExperimentConfig) -> None:
     """Refuse (ConfigError naming the field) a ``[morph]`` condition the body map cannot run, on the host
-    before anything is written or compiles: rough ground, a range that sinks a body into the floor
-    (:func:`check_floor`), a degenerate body (:func:`check_parts`)."""
-    require_flat(cfg)
+    before anything is written or compiles: a range that sinks a body into the floor (:func:`check_floor`), a
+    degenerate body (:func:`check_parts`)."""
     anchored = anchors(cfg)  # one set of compiles for both
     check_floor(cfg, anchored)
     check_parts(cfg, anchored)
@@ -398,7 +391,6 @@ class BodyMap:
     """
 
     def __init__(self, cfg: ExperimentConfig):
-        require_flat(cfg)
         self.cfg = cfg
         self.layout = genotype.body_layout_of(cfg)
         (self.m0, self.idx), self._anchors = anchors(cfg)
@@ -406,9 +398,10 @@ class BodyMap:
         self._posed = _Posed(cfg, self.m0) if genotype.tucked(cfg) else None
         if self._posed is not None:
             self._posed.take_columns(self.layout.names, self.columns)
-        # Which fields any gene changes: the union over the anchors, every derived field included.
-        self.fields = tuple(sorted(f for f in model.array_fields(self.m0) if f not in DRAWN and any(
-            not np.array_equal(getattr(self.m0, f), getattr(mk, f)) for mk in self._anchors)))
+        # Which fields any gene changes: the union over the anchors, every derived field included; and qpos0
+        # always, so that start poses can be perturbed per world (robustness.fall_rate) as without body genes.
+        self.fields = tuple(sorted({"qpos0"} | {f for f in model.array_fields(self.m0) if f not in DRAWN and any(
+            not np.array_equal(getattr(self.m0, f), getattr(mk, f)) for mk in self._anchors)}))
         self.affine = tuple(f for f in AFFINE if any(np.any(c[f]) for c in self.columns))
         m0 = self.m0
         self._shape, self._sphere = _shape_geoms(m0)
@@ -426,7 +419,7 @@ class BodyMap:
         self._mx = mjx.put_model(m0, impl="jax")  # MJX-JAX: the kinematics the derived fields are computed with
         derived = jax.eval_shape(lambda f: setconst.derived(self.statics, self._mx, f),  # its keys: nothing compiles
                                  {f: jnp.asarray(getattr(m0, f), jnp.float32) for f in self.affine})
-        covered = set(self.affine) | {"body_inertia", "body_iquat"} | set(derived) | set(model.ROW_FIELDS)
+        covered = set(self.affine) | {"qpos0", "body_inertia", "body_iquat"} | set(derived) | set(model.ROW_FIELDS)
         if self._posed is not None:
             covered |= set(POSED)
         missing = set(self.fields) - covered

@@ -94,6 +94,7 @@ class Indices:
     contact_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     contact_dofs: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
     root_body: int = 1        # the walker's root body (its subtree centre of mass is MuJoCo's cdof origin)
+    hip_block_body: int = -1  # the left hip block (whose body_pos is hip_block_L; per world with a hip_width gene)
     grid: terrain.Grid | None = None  # the rough terrain's height field, None on flat ground
 
     @property
@@ -615,6 +616,7 @@ def indices(model: mujoco.MjModel, grid: terrain.Grid | None = None) -> Indices:
         contact_dofs=np.stack([_moving_dofs(model, b) for b in model.geom_bodyid[contact]]).astype(np.float32)
         if contact.size else np.zeros((0, model.nv), np.float32),
         root_body=int(model.body_rootid[bid("pelvis")]),
+        hip_block_body=bid("hipblock_L"),
     )
 
 
@@ -686,9 +688,14 @@ def batch_model(mx, fields: dict[str, np.ndarray]):
 
     ``fields`` hold MjModel-shaped rows; each is reshaped to the ``mjx.Model``'s own layout of the
     field (MJX-Warp stores ``geom_aabb`` as (ngeom, 2, 3), MuJoCo as (ngeom, 6): centre, half sizes).
+    A field the implementation keeps once for all worlds is refused (backend.check_per_world).
     """
     import jax
     import jax.numpy as jnp
+
+    from . import backend
+
+    backend.check_per_world(mx, fields)
 
     def rows(f, v):
         ref = getattr(mx, f)

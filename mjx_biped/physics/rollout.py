@@ -84,9 +84,11 @@ def _rotate(q: jax.Array, v: jax.Array) -> jax.Array:
     return v + 2.0 * jnp.cross(u, jnp.cross(u, v) + w * v)
 
 
-def hip_block_x(qpos: jax.Array, idx: Indices) -> jax.Array:
-    """World x of the left hip-block centre, the code's fitness point (A21)."""
-    return qpos[0] + _rotate(qpos[3:7], jnp.asarray(idx.hip_block_L, qpos.dtype))[0]
+def hip_block_x(qpos: jax.Array, idx: Indices, point: jax.Array | None = None) -> jax.Array:
+    """World x of the left hip-block centre, the code's fitness point (A21): ``point`` in the root frame (a
+    world's own, where a body gene moves it; default ``idx.hip_block_L``)."""
+    p = jnp.asarray(idx.hip_block_L if point is None else point, qpos.dtype)
+    return qpos[0] + _rotate(qpos[3:7], p)[0]
 
 
 def sensors(d: mjx.Data, cs: ctl.ControllerState, idx: Indices) -> ctl.Sensors:
@@ -284,12 +286,16 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     vstep = jax.vmap(step, in_axes=(model_axes, 0, 0, 0))
     phys = backend.of(cfg)
     batch_data = phys.data_batcher(mj_model, capacity)
+    own_hip_block = body_map is not None and getattr(model_axes, "body_pos", None) == 0 and idx.hip_block_body >= 0
 
     def advance(m, w, carry: _Carry, _):
         d, cs, fallen = vstep(m, carry.data, carry.cs, w)
         overflow = carry.overflow | phys.overflowed(d)
         live = ~carry.done
-        x = jax.vmap(lambda q: hip_block_x(q, idx))(d.qpos)
+        if own_hip_block:  # each world's own hip block (a hip_width gene moves it)
+            x = jax.vmap(lambda q, pos: hip_block_x(q, idx, pos[idx.hip_block_body]))(d.qpos, m.body_pos)
+        else:
+            x = jax.vmap(lambda q: hip_block_x(q, idx))(d.qpos)
         finite = jnp.all(jnp.isfinite(d.qpos), axis=1) & jnp.all(jnp.isfinite(d.qvel), axis=1)
         t = carry.t + 1
         ended = fallen | ~finite | (t >= n_steps)
@@ -345,23 +351,46 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     return evaluate
 
 
-def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model: Any = None) -> Callable:
-    """Build ``trajectory(model, data0, weights) -> (qpos (n_steps+1, nq), fallen (n_steps,))`` for one
-    world, ignoring termination: for checks against native MuJoCo and for replays.
-    (A batch of one world, so that MJX-Warp runs it too; ``mj_model`` as in :func:`make_evaluate`.)"""
-    step = jax.vmap(partial(world_step, idx=idx, cfg=cfg), in_axes=(None, 0, 0, None))
+def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model: Any = None,
+                      model_axes: Any = None, body_map: Callable | None = None) -> Callable:
+    """Build ``trajectories(model, data0, weights[, genes]) -> (qpos (n_steps+1, N, nq), fallen (n_steps, N))``
+    for N worlds (``weights`` (N, 6, 19)), ignoring termination: every step of a batch, for checks of
+    per-world bodies against bodies compiled alone. ``model_axes``, ``body_map`` and ``mj_model`` as in
+    :func:`make_evaluate` (the same per-world models and start poses)."""
+    step = jax.vmap(partial(world_step, idx=idx, cfg=cfg), in_axes=(model_axes, 0, 0, 0))
     batch_data = backend.of(cfg).data_batcher(mj_model)
 
     @jax.jit
-    def trajectory(m, data0, weights):
+    def trajectories(m, data0, weights, genes=None):
+        n = weights.shape[0]
+        if body_map is not None:
+            m = body_map(m, genes)
+        d = batch_data(data0, n)
+        if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
+            d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
+        cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), ctl.initial_state(nv=data0.qvel.shape[0]))
+
         def body(c, _):
             d, cs = c
             d, cs, fallen = step(m, d, cs, weights)
-            return (d, cs), (d.qpos[0], fallen[0])
+            return (d, cs), (d.qpos, fallen)
 
-        d = batch_data(data0, 1)
-        cs = jax.tree.map(lambda x: x[None], ctl.initial_state(nv=data0.qvel.shape[0]))
+        q0 = d.qpos
         _, (qpos, fallen) = jax.lax.scan(body, (d, cs), None, length=n_steps)
-        return jnp.concatenate([data0.qpos[None].astype(qpos.dtype), qpos]), fallen
+        return jnp.concatenate([q0[None].astype(qpos.dtype), qpos]), fallen
+
+    return trajectories
+
+
+def make_trajectory(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model: Any = None) -> Callable:
+    """Build ``trajectory(model, data0, weights) -> (qpos (n_steps+1, nq), fallen (n_steps,))`` for one
+    world, ignoring termination: for checks against native MuJoCo and for replays.
+    (:func:`make_trajectories` for a batch of one world, so that MJX-Warp runs it too; ``mj_model`` as in
+    :func:`make_evaluate`.)"""
+    run = make_trajectories(cfg, idx, n_steps, mj_model)
+
+    def trajectory(m, data0, weights):
+        qpos, fallen = run(m, data0, jnp.asarray(weights)[None])
+        return qpos[:, 0], fallen[:, 0]
 
     return trajectory
