@@ -315,7 +315,7 @@ def _score(args) -> int:
                               f"available: score fewer genomes per call (or set {evaluator.NO_MEMORY_CHECK}=1)")
     if args.engine == "mjx":
         evaluator.preflight([cfg], len(genomes), who=who, lower="the number of genomes per call")
-        print(runtime.compiling(f"the rollout for {len(genomes)} worlds"), file=sys.stderr, flush=True)
+        print(runtime.compiling(f"the rollout for {len(genomes)} worlds", cfg), file=sys.stderr, flush=True)
     res = score.score(cfg, genomes, args.engine)
     score.write_csv(args.out or sys.stdout, res)
     print(score.summary(res, cfg, args.engine), file=sys.stderr if not args.out else sys.stdout)
@@ -791,7 +791,12 @@ def main(argv: list[str] | None = None) -> int:
         more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
         term = isinstance(e, Terminated)
         print(f"\nmjx-biped: stopped{' (SIGTERM)' if term else ''}{more}", file=sys.stderr, flush=True)
-        return EXIT_TERMINATED if term else EXIT_INTERRUPTED
+        code = EXIT_TERMINATED if term else EXIT_INTERRUPTED
+        if getattr(e, "abandoned", False):  # a compile or episode still runs in its thread: do not wait for it
+            from . import runtime
+
+            runtime.leave(code)
+        return code
 
 
 if __name__ == "__main__":

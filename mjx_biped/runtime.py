@@ -6,6 +6,7 @@ import math
 import os
 import platform
 import sys
+import threading
 from collections.abc import Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -264,11 +265,56 @@ def warp_missing() -> str:
     return "; ".join(_warp_missing)
 
 
-def compiling(what: str) -> str:
-    """The line said before a program is first run: building one takes seconds to a minute."""
+def compiling(what: str, cfg=None) -> str:
+    """The line said before a program is first run, with what building it costs here for config ``cfg``
+    (physics.rollout.compile_cost; loading it from the cache takes seconds)."""
     import jax
 
-    return f"compiling {what} (or loading it from the JAX cache in {jax.config.jax_compilation_cache_dir}) ..."
+    from .physics import rollout
+
+    cost = "" if cfg is None else f"; {rollout.compile_cost(cfg, jax.default_backend())}"
+    return f"compiling {what} (or loading it from the JAX cache in {jax.config.jax_compilation_cache_dir}{cost}) ..."
+
+
+def interruptible(fn, *args):
+    """``fn(*args)`` in a worker thread while this (main) thread waits, so that Ctrl-C and SIGTERM stop the process
+    within a fraction of a second even while XLA compiles for minutes: a compile or a batched episode holds the
+    thread that called it until it returns, and Python runs signal handlers in the main thread only between
+    bytecodes. A stop raises here, in the main thread, with ``abandoned = True`` set on the exception: the work
+    still in flight is left to the process's end (:func:`leave`), nothing of it is kept. Elsewhere than the main
+    thread ``fn`` just runs."""
+    if threading.current_thread() is not threading.main_thread():
+        return fn(*args)
+    box: dict = {}
+
+    def run():
+        try:
+            box["out"] = fn(*args)
+        except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+            box["err"] = e
+
+    worker = threading.Thread(target=run, name="mjx_biped-compute", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.1)
+    except KeyboardInterrupt as e:
+        e.abandoned = True
+        raise
+    if "err" in box:
+        raise box["err"]
+    return box["out"]
+
+
+def leave(code: int) -> None:
+    """End the process now with ``code``, its output flushed: after a stop that :func:`interruptible` abandoned
+    (an orderly exit would wait for XLA's compile, or its thread pools' teardown, which can take minutes)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 @dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -354,3 +355,52 @@ def test_a_misspelt_key_gets_the_nearest_field(key, hint):
         config.resolve(overrides={key: 1})
     assert str(e.value).startswith(f"{key}: unknown config key")
     assert (f"(did you mean {hint}?)" in str(e.value)) if hint else "did you mean" not in str(e.value)
+
+
+def test_ctrl_c_in_a_compile_of_minutes_stops_within_seconds(tmp_path):
+    """Ctrl-C while XLA compiles a program that takes minutes on this CPU (body.welds = ode_3d, a fresh cache): the
+    process ends within seconds with the line that continues it, exit code 130, instead of after the compile."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "exp"
+    env = {**os.environ, "MJX_BIPED_CACHE": str(tmp_path / "cache"), "PYTHONUNBUFFERED": "1"}
+    # The child says when XLA starts building a program (past tracing and lowering, which Python interrupts anyway).
+    code = ("import sys\nfrom jax import monitoring\nfrom mjx_biped import cli\n"
+            "monitoring.register_event_listener(lambda e, **k: e == '/jax/compilation_cache/compile_requests_use_cache'"
+            " and print('xla compile', flush=True))\nsys.exit(cli.main(sys.argv[1:]))\n")
+    p = subprocess.Popen([sys.executable, "-c", code, "evolve", "configs/quick.toml", "--out", str(out), *_SMALL,
+                          "--set", "body.welds=ode_3d"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=env, cwd=Path(__file__).resolve().parents[1])
+    try:
+        seen = []
+        while not (seen and seen[-1].startswith("xla compile") and any(s.startswith("compiling the rollout") for s in seen)):
+            line = p.stdout.readline()
+            assert line, (seen, p.stderr.read())
+            seen.append(line)
+        time.sleep(2.0)
+        assert p.poll() is None  # still compiling (minutes)
+        t0 = time.perf_counter()
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+        waited = time.perf_counter() - t0
+    finally:
+        p.kill()
+    assert p.returncode == cli.EXIT_INTERRUPTED == 130, err
+    assert waited < 10.0, waited
+    # the compile line said the wait to expect
+    assert any("building it takes 7 min or more on a 2-core CPU with body.welds = 'ode_3d'" in s for s in seen), seen
+    assert f"mjx-biped: stopped; continue with mjx-biped resume {out}" in err and "Traceback" not in err
+
+
+def test_the_compile_line_says_what_the_physics_costs_to_build():
+    from mjx_biped.physics import rollout
+
+    assert rollout.compile_cost(config.resolve()) == "building it takes about 1 min on a 2-core CPU"
+    slow = rollout.compile_cost(config.resolve(overrides={"body.joint_compliance": "ode_rows"}))
+    assert slow == "building it takes 2-3 min on a 2-core CPU with body.joint_compliance = 'ode_rows'"
+    assert "GPU" in rollout.compile_cost(config.resolve(), "gpu")
+    assert "about 1 min on a 2-core CPU" in runtime.compiling("the rollout for 3 worlds", config.resolve())

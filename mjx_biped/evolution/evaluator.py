@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from .. import genotype
+from .. import genotype, runtime
 from ..config import PER_WORLD_SIM, ConfigError, ExperimentConfig, PhysicsSpec
 from ..physics import backend, body_genes, model, rollout
 
@@ -143,9 +143,13 @@ class Evaluator:
             mx = mx.tree_replace({f: self.shard.put(np.asarray(getattr(mx, f))) for f in self.fields
                                   if f != "hfield_data"})  # the terrains are placed once (_terrains)
         args = (mx, self.data0, weights) + (() if self.body_map is None else (genes, offset))
-        self.shard.compile_together(self.fn, *args)
-        out = self.shard.gather(self.fn(*args))
-        out = jax.tree.map(lambda x: np.asarray(x)[:n], out)  # host arrays: the GA state lives on one device
+
+        def run():
+            self.shard.compile_together(self.fn, *args)
+            return jax.tree.map(lambda x: np.asarray(x)[:n], self.shard.gather(self.fn(*args)))
+
+        # host arrays: the GA state lives on one device; Ctrl-C stops a compile of minutes at once (interruptible)
+        out = runtime.interruptible(run)
         sizes = np.cumsum([0] + [int(np.prod(s)) for s in shapes])
         return [jax.tree.map(lambda x, a=a, b=b, s=s: x[a:b].reshape(s), out)
                 for a, b, s in zip(sizes[:-1], sizes[1:], shapes)]

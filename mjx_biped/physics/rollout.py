@@ -261,6 +261,25 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     return d, cs, fallen
 
 
+# What building the rollout's program costs, measured on a 2-core CPU (XLA's default optimisation): about a minute
+# for the default physics (results/cpu/test-suite-times.md: the quick run's generation 0, 60 s), and far more for
+# the physics options whose ODE rows and welds are more constraint rows and joints in every step's graph
+# (issue 48's figures: body.welds = "ode_3d" over 400 s for 8 worlds; the others 130-150 s). On a GPU: 1-2 min.
+SLOW_COMPILES = {("welds", "ode_3d"): "7 min or more", ("welds", "ode"): "2-3 min",
+                 ("joint_compliance", "ode_rows"): "2-3 min", ("joint_compliance", "ode_3d"): "2-3 min"}
+
+
+def compile_cost(cfg: ExperimentConfig, platform: str = "cpu") -> str:
+    """What building ``cfg``'s rollout costs on ``platform`` (jax.default_backend()), in words: the compile line
+    says it, so that a wait of minutes is expected (and stopped with Ctrl-C at once: runtime.interruptible)."""
+    if platform != "cpu":
+        return "building it takes 1-2 min on a GPU"
+    slow = [(f"body.{k} = {v!r}", t) for (k, v), t in SLOW_COMPILES.items() if getattr(cfg.body, k) == v]
+    if not slow:
+        return "building it takes about 1 min on a 2-core CPU"
+    return "building it takes " + "; ".join(f"{t} on a 2-core CPU with {o}" for o, t in slow)
+
+
 def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
                   n_steps: int | None = None, mj_model: Any = None, body_map: Callable | None = None,
                   capacity: tuple[int, int] | None = None) -> Callable:
