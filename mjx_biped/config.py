@@ -618,6 +618,10 @@ def read_file(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"config: cannot parse {str(p)!r}: {e}") from e
     if not isinstance(values, dict):
         raise ConfigError(f"config: {str(p)!r} holds a JSON {type(values).__name__}, not an object of config tables")
+    if not values:  # every default is the paper's full size: 20 runs x 150 walkers x 500 generations x 60 s
+        raise ConfigError(f"config: {str(p)!r} sets nothing, which would be a paper-size run (150 walkers x 500 "
+                          "generations x 60 s); start from a file in configs/ (configs/quick.toml: a short run; "
+                          "configs/def.toml: the paper's default body)")
     return values
 
 

@@ -276,6 +276,17 @@ def compiling(what: str, cfg=None) -> str:
     return f"compiling {what} (or loading it from the JAX cache in {jax.config.jax_compilation_cache_dir}{cost}) ..."
 
 
+def duration(seconds: float) -> str:
+    """A span in the unit a reader wants: 45 s, 12 min, 3.4 h, 2.1 days."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 172800:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
+
+
 def interruptible(fn, *args):
     """``fn(*args)`` in a worker thread while this (main) thread waits, so that Ctrl-C and SIGTERM stop the process
     within a fraction of a second even while XLA compiles for minutes: a compile or a batched episode holds the

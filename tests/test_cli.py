@@ -404,3 +404,26 @@ def test_the_compile_line_says_what_the_physics_costs_to_build():
     assert slow == "building it takes 2-3 min on a 2-core CPU with body.joint_compliance = 'ode_rows'"
     assert "GPU" in rollout.compile_cost(config.resolve(), "gpu")
     assert "about 1 min on a 2-core CPU" in runtime.compiling("the rollout for 3 worlds", config.resolve())
+
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n"])
+def test_a_config_that_sets_nothing_is_refused_not_run_at_paper_size(tmp_path, capsys, text):
+    cfg = tmp_path / "empty.toml"
+    cfg.write_text(text)
+    out = tmp_path / "exp"
+    assert cli.main(["evolve", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"config: '{cfg}' sets nothing" in err and "configs/quick.toml" in err
+    assert not out.exists()
+
+
+def test_a_run_says_at_most_how_long_it_takes_here():
+    """The run's header bounds its cost from the measured step costs (backend.STEP_COST): the paper's def on one
+    H100's MJX-Warp about 1.2 h of steps, on this 2-core CPU days; nothing where nothing was measured."""
+    from mjx_biped.physics import backend
+
+    steps = 501 * 12000  # 500 generations after generation 0, 60 s of 5 ms steps
+    assert backend.expected_seconds("warp", 3000, steps, "gpu") == pytest.approx(steps * 0.7415e-3, rel=1e-3)
+    assert runtime.duration(backend.expected_seconds("jax", 3000, steps, "cpu")) == "14.4 days"
+    assert backend.expected_seconds("warp", 3000, steps, "cpu") is None
+    assert [runtime.duration(s) for s in (45, 720, 3.4 * 3600)] == ["45 s", "12 min", "3.4 h"]

@@ -194,8 +194,12 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
             + (f", strategy {c.ga.strategy}" if c.ga.strategy != strategies.PAPER else "")
             + (f", preloaded from {c.preload}" if c.preload else ""))
     meta["impl"] = ev.impl
+    steps = (n_gen + 1 - min(mb.gen for mb in members)) * max(c.n_steps for c in cfgs)  # generations still to run
+    bound = backend.expected_seconds(ev.impl, worlds // ev.shard.n_devices, steps)
     log(f"{worlds} worlds per batched step on {meta['versions']['device']} ({backend.NAMES[ev.impl]})"
-        + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else ""))
+        + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else "")
+        + ("" if bound is None else f"; at most about {runtime.duration(bound)} to the end here (every walker "
+                                    "living its whole lifetime; falls end episodes sooner)"))
     if note := backend.determinism_note(ev.impl, cfgs[0].sim.warp_deterministic):
         log(note)
     t_setup = time.perf_counter() - t0

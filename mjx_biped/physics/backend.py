@@ -162,6 +162,20 @@ def check_devices(impl: str, n_devices: int) -> None:
         raise ConfigError(f"sim.impl: 'warp' runs on one device (found {n_devices}); allowed on several: 'jax'")
 
 
+# What one batched step costs, measured (fixed ms, ms per world; early exit off): a run's ceiling, its walkers all
+# living the whole lifetime. CPU: 16.6 ms at 240 worlds on this project's 2-core machine
+# (results/bench/2026-12-22-cpu-body-genes.md); GPU: one H100 at 3,000 and 21,000 worlds (results/bench/2026-12-21-gpu.md:
+# MJX-JAX 1.81 / 5.56 ms, MJX-Warp 0.744 / 2.02 ms).
+STEP_COST = {("cpu", "jax"): (0.0, 0.069), ("gpu", "jax"): (1.2, 0.000206), ("gpu", "warp"): (0.53, 0.0000705)}
+
+
+def expected_seconds(impl: str, worlds: int, steps: int, platform: str | None = None) -> float | None:
+    """At most how long ``steps`` batched steps of ``worlds`` worlds take on ``impl`` here (STEP_COST; None where
+    nothing was measured, e.g. Warp's CPU backend)."""
+    cost = STEP_COST.get((platform or jax.default_backend(), impl))
+    return None if cost is None else steps * (cost[0] + cost[1] * worlds) / 1000.0
+
+
 def warp_shared(fields) -> list[str]:
     """The model fields among ``fields`` that MJX-Warp reads but keeps once for all worlds.
 
