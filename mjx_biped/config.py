@@ -226,7 +226,7 @@ class SimConfig:
     # "fused": one MJX position stage per step serves the controller and the step (rollout.world_step).
     step: str = _f("fused", choices=("fused", "separate"))
     # MJX's implementation: "jax" (XLA, any device) or "warp" (MuJoCo Warp kernels through XLA's FFI,
-    # for NVIDIA GPUs; needs warp-lang, the mujoco-mjx[warp] extra). Warp runs its own whole step,
+    # for NVIDIA GPUs; needs warp-lang, pyproject's warp extra). Warp runs its own whole step,
     # so sim.step does not apply to it, and it reads foot contacts geometrically (rollout.feet_touching).
     # "auto": resolved per machine by backend.resolve_impl.
     impl: str = _f("auto", choices=("auto", "jax", "warp"))
@@ -268,7 +268,7 @@ class Strategy:
 
 
 # The supported optimisers, each tested (tests/test_strategies.py): the paper's GA, and evosax strategies
-# (the optional extra: pip install "mjx-biped[strategies]").
+# (the optional extra: pip install "evosax==0.3.2").
 STRATEGIES = {
     "paper_ga": Strategy("paper"),
     "CMA_ES": Strategy("distribution"), "Sep_CMA_ES": Strategy("distribution"),

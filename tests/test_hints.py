@@ -66,3 +66,18 @@ def test_a_stop_before_the_first_checkpoint_continues_with_its_hint(tmp_path, mo
     hint = re.search(r"continue with (mjx-biped .+)$", capsys.readouterr().err.strip()).group(1)
     assert cli.main(shlex.split(hint)[1:]) == 0
     assert runs.read_summary(out)["complete"]
+
+
+def test_the_install_lines_pin_what_pyproject_pins():
+    """An extra's install line is one line that works from a source checkout and for an installed package alike
+    (the pinned requirement itself, not ``mjx-biped[extra]``, which names a package PyPI does not hold), and it pins
+    the release pyproject.toml's extra pins."""
+    import tomllib
+    from pathlib import Path
+
+    from mjx_biped.evolution import strategies
+
+    extras = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]
+    assert backend.WARP_INSTALL == f'pip install "{extras["warp"][0]}"'
+    assert strategies.INSTALL == f'pip install "{extras["strategies"][0]}"'

@@ -192,7 +192,7 @@ def test_without_evosax_the_strategy_is_refused_with_the_install_line(tmp_path, 
     strategies.require([config.resolve()])  # the paper GA needs no evosax
     assert cli.main(["evolve", "configs/def.toml", "--set", "ga.strategy=SNES", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
-    assert "ga.strategy: 'SNES' needs evosax" in err and 'pip install "mjx-biped[strategies]"' in err
+    assert "ga.strategy: 'SNES' needs evosax" in err and 'pip install "evosax==0.3.2"' in err
     assert not (tmp_path / "x").exists()
     monkeypatch.setattr(strategies.metadata, "version", lambda name: "0.2.0")
     with pytest.raises(config.ConfigError, match="adapted to evosax 0.3.2; this Python has evosax 0.2.0"):

@@ -1,7 +1,7 @@
 """The optimiser of an experiment: the paper's GA or an evosax strategy, behind one ``init / ask / tell``.
 
 ``ga.strategy`` names it (:data:`~mjx_biped.config.STRATEGIES`). ``paper_ga`` is :mod:`mjx_biped.evolution.ga`, called
-unchanged. Every other name is an evosax strategy (the optional extra, ``pip install "mjx-biped[strategies]"``),
+unchanged. Every other name is an evosax strategy (the optional extra: ``pip install "evosax==0.3.2"``, pyproject's ``strategies``),
 run as pure functions over the R runs stacked on a leading axis (vmap); its state is a pytree, saved whole in
 every checkpoint. Both are scored by the same batched rollout and keep the same record
 (:class:`~mjx_biped.evolution.ga.GAState`: the evaluated population sorted best-first, the winner rule of
@@ -42,7 +42,8 @@ from ..genotype import LEG_MULTIPLIER
 from . import ga
 
 EVOSAX = "0.3.2"  # the evosax release this adapter is written and tested against (pyproject's strategies extra)
-INSTALL = 'pip install "mjx-biped[strategies]"'
+# One install line, the same for a source checkout and an installed package (pyproject's strategies extra pins it)
+INSTALL = f'pip install "evosax=={EVOSAX}"'
 PAPER = "paper_ga"
 
 

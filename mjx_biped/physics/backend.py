@@ -27,6 +27,9 @@ from .. import runtime
 from ..config import ConfigError, ExperimentConfig
 
 NAMES = {"jax": "MJX-JAX", "warp": "MJX-Warp"}
+WARP_LANG = "1.18.0"  # the warp-lang release pyproject's warp extra pins (MuJoCo Warp 3.17's)
+# One install line, the same for a source checkout and an installed package
+WARP_INSTALL = f'pip install "warp-lang=={WARP_LANG}"'
 
 
 def warp_installed() -> bool:
@@ -77,7 +80,7 @@ def require(cfgs: list[ExperimentConfig]) -> None:
 def _require_warp() -> None:
     if not warp_installed():
         why = runtime.warp_missing()
-        raise ConfigError("sim.impl: 'warp' needs warp-lang (pip install 'mujoco-mjx[warp]')"
+        raise ConfigError(f"sim.impl: 'warp' needs warp-lang ({WARP_INSTALL})"
                           + (f", which MJX could not import here ({why})" if why else "")
                           + "; allowed without it: 'jax', 'auto'")
 
