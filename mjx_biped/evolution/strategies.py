@@ -1,7 +1,7 @@
 """The optimiser of an experiment: the paper's GA or an evosax strategy, behind one ``init / ask / tell``.
 
 ``ga.strategy`` names it (:data:`~mjx_biped.config.STRATEGIES`). ``paper_ga`` is :mod:`mjx_biped.evolution.ga`, called
-unchanged. Every other name is an evosax strategy (the optional extra: ``pip install "evosax==0.3.2"``, pyproject's ``strategies``),
+unchanged. Every other name is an evosax strategy (an optional extra, ``pip install "evosax==0.3.2"``),
 run as pure functions over the R runs stacked on a leading axis (vmap); its state is a pytree, saved whole in
 every checkpoint. Both are scored by the same batched rollout and keep the same record
 (:class:`~mjx_biped.evolution.ga.GAState`: the evaluated population sorted best-first, the winner rule of
