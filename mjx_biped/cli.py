@@ -776,7 +776,7 @@ def main(argv: list[str] | None = None) -> int:
         runtime.multihost()  # the multi-host variables, checked together before anything starts
         if args.command not in NO_COMPUTE:
             runtime.cache_path()  # MJX_BIPED_CACHE: a directory (or none yet), not a file
-        return COMMANDS[args.command](args)
+        return runtime.leave_together(COMMANDS[args.command](args))  # multi-host: the processes end together
     except USER_ERRORS as e:
         if isinstance(e, runs.StorageError) and e.resumable and args.command in RESUMABLE:
             return _error(f"{e}; make room, then continue with {_continue_hint(args)}")

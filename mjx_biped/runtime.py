@@ -240,6 +240,35 @@ def join(launch: MultiHost) -> None:
         timer.cancel()
 
 
+FINISH_TIMEOUT_S = 3600  # how long a finished process waits for the others to finish (multi-host runs)
+
+
+def leave_together(code: int, timeout_s: float = FINISH_TIMEOUT_S) -> int:
+    """A finished command of a multi-host run (exit code ``code``): wait at a barrier until every process has
+    finished, at most ``timeout_s`` (process 0 writes the files while the others wait), then leave JAX's
+    distributed runtime together, so that no process meets JAX's own shutdown barrier (300 s, then SIGABRT)
+    alone behind a slower peer. A peer that does not come in time is said in one line; this process's work is
+    done (process 0's files are written) and it ends with ``code``. A single process returns ``code`` at once."""
+    if multihost() is None:
+        return code
+    import jax
+
+    initialized = getattr(jax.distributed, "is_initialized", lambda: jax.process_count() > 1)
+    if not initialized():  # a command that computes nothing joined no runtime
+        return code
+    from jax._src import distributed  # the runtime's client: no public barrier without a collective
+
+    who = f"process {jax.process_index()} of {jax.process_count()}"
+    try:
+        distributed.global_state.client.wait_at_barrier("mjx_biped_finished", timeout_in_ms=int(timeout_s * 1000))
+    except Exception as e:  # noqa: BLE001 - the runtime's errors are not one type
+        print(f"mjx-biped: {who}: not every process finished within {timeout_s:g} s ({type(e).__name__}); this "
+              "process's work is done", file=sys.stderr, flush=True)
+        leave(code)  # without JAX's shutdown barrier, which would abort the process
+    jax.distributed.shutdown()
+    return code
+
+
 _warp_missing: list[str] = []  # why MJX could not import warp-lang here (its own lines), if it could not
 
 

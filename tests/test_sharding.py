@@ -23,7 +23,8 @@ over = {"runs": 3, "ga.population": 10, "ga.generations": 2, "sim.lifetime": 0.5
         "body.morphology": "sq", "body.leg_gene": True,
         "ga.reevaluate_elites": True}  # every generation 30 worlds: one program to compile per device layout
 experiment.evolve(config.resolve(overrides=over), sys.argv[1])
-print("devices", jax.device_count())
+print("devices", jax.device_count(), flush=True)
+sys.exit(runtime.leave_together(0))  # as the CLI ends: the processes leave JAX's runtime together
 """
 
 
@@ -84,8 +85,13 @@ def test_two_processes_equal_one(tmp_path, one_device):
                               env=_env(2, MJX_BIPED_COORDINATOR=coordinator, MJX_BIPED_NUM_PROCESSES="2",
                                        MJX_BIPED_PROCESS_ID=str(i)))
              for i, o in enumerate(outs)]
+    # Both processes' pipes drained at once: a process blocked on a full pipe (JAX's and XLA's warnings under
+    # load) would never reach the end, and its peer would wait at the finishing barrier for it.
+    from concurrent.futures import ThreadPoolExecutor
+
     try:
-        done = [p.communicate(timeout=900) for p in procs]
+        with ThreadPoolExecutor(len(procs)) as pool:
+            done = list(pool.map(lambda p: p.communicate(timeout=900), procs))
     finally:
         for p in procs:
             p.kill()
@@ -146,3 +152,33 @@ def test_a_process_whose_partner_never_comes_says_so_and_gives_up(tmp_path, pres
     assert "error: " in lines[-1] and "within 4 s" in lines[-1], r.stderr[-2000:]
     assert "Check failure" not in r.stderr  # JAX's own deadline (a C++ abort) never fires first
     assert not (out / "checkpoint.npz").exists()
+
+
+LATE = """
+import sys, time
+from mjx_biped import runtime
+runtime.configure(sys.argv[1])
+import jax
+if jax.process_index() == 1:
+    time.sleep(60)  # a peer that does not finish in time
+print("done", flush=True)
+sys.exit(runtime.leave_together(0, timeout_s=3))
+"""
+
+
+def test_a_peer_that_does_not_finish_in_time_is_said_and_the_finished_process_ends_cleanly(tmp_path):
+    """Process 0 finished while process 1 is still busy: it waits at the finishing barrier at most its timeout, then
+    says so in one line and ends with its own exit code (0), not with JAX's shutdown abort (SIGABRT, -6)."""
+    coordinator = f"127.0.0.1:{_free_port()}"
+    procs = [subprocess.Popen([sys.executable, "-c", LATE, _cache()], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env=_env(1, MJX_BIPED_COORDINATOR=coordinator, MJX_BIPED_NUM_PROCESSES="2",
+                                                  MJX_BIPED_PROCESS_ID=str(i)))
+             for i in range(2)]
+    try:
+        out, err = procs[0].communicate(timeout=120)
+    finally:
+        for p in procs:
+            p.kill()
+    assert procs[0].returncode == 0, err[-3000:]
+    assert "done" in out
+    assert "mjx-biped: process 0 of 2: not every process finished within 3 s" in err, err[-3000:]
