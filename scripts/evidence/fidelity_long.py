@@ -26,11 +26,24 @@ import numpy as np
 from scipy.stats import mannwhitneyu
 
 
+CURVES = "curves.csv"  # generation,best,median of an original run: what is kept of its walkers files
+
+
 def original_curves(d: Path) -> dict:
-    """Best and median fitness per generation of one original GA run."""
+    """Best and median fitness per generation of one original GA run: from its walkers files, written to
+    ``d/curves.csv`` (kept in the repository, the walkers files are not), or from that file alone."""
     gens = sorted(int(m.group(1)) for f in d.glob("walkers_gen*.txt") if (m := re.match(r"walkers_gen(\d+)", f.name)))
-    fit = [np.loadtxt(d / f"walkers_gen{g}.txt", ndmin=2)[:, 0] for g in gens]
-    return {"source": str(d), "best": [float(f.max()) for f in fit], "median": [float(np.median(f)) for f in fit]}
+    if gens:
+        fit = [np.loadtxt(d / f"walkers_gen{g}.txt", ndmin=2)[:, 0] for g in gens]
+        best, median = [float(f.max()) for f in fit], [float(np.median(f)) for f in fit]
+        (d / CURVES).write_text("generation,best,median\n" + "".join(
+            f"{g},{b!r},{m!r}\n" for g, b, m in zip(gens, best, median)))
+    else:
+        rows = np.loadtxt(d / CURVES, delimiter=",", skiprows=1, ndmin=2)
+        gens, best, median = rows[:, 0].astype(int).tolist(), rows[:, 1].tolist(), rows[:, 2].tolist()
+    if gens != list(range(len(gens))):
+        raise SystemExit(f"{d}: generations {gens[0]}..{gens[-1]} are not 0, 1, 2, ... without a gap")
+    return {"source": str(d), "best": best, "median": median}
 
 
 def project_curves(exp: Path) -> list[dict]:
