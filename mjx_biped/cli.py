@@ -285,6 +285,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _score(args) -> int:
     from .outputs import score
+    from .physics import rollout
 
     overrides = {"body.morphology": args.body, **dict(parse_override(o) for o in args.overrides)}
     if args.leg is not None:
@@ -315,7 +316,7 @@ def _score(args) -> int:
                               f"available: score fewer genomes per call (or set {evaluator.NO_MEMORY_CHECK}=1)")
     if args.engine == "mjx":
         evaluator.preflight([cfg], len(genomes), who=who, lower="the number of genomes per call")
-        print(runtime.compiling(f"the rollout for {len(genomes)} worlds", cfg), file=sys.stderr, flush=True)
+        print(runtime.compiling(f"the rollout for {len(genomes)} worlds", rollout.compile_cost(cfg)), file=sys.stderr, flush=True)
     res = score.score(cfg, genomes, args.engine)
     score.write_csv(args.out or sys.stdout, res)
     print(score.summary(res, cfg, args.engine), file=sys.stderr if not args.out else sys.stdout)

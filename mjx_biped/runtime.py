@@ -294,15 +294,13 @@ def warp_missing() -> str:
     return "; ".join(_warp_missing)
 
 
-def compiling(what: str, cfg=None) -> str:
-    """The line said before a program is first run, with what building it costs here for config ``cfg``
-    (physics.rollout.compile_cost; loading it from the cache takes seconds)."""
+def compiling(what: str, cost: str | None = None) -> str:
+    """The line said before a program is first run, with what building it costs here (``cost``, in words:
+    physics.rollout.compile_cost; loading it from the cache takes seconds)."""
     import jax
 
-    from .physics import rollout
-
-    cost = "" if cfg is None else f"; {rollout.compile_cost(cfg, jax.default_backend())}"
-    return f"compiling {what} (or loading it from the JAX cache in {jax.config.jax_compilation_cache_dir}{cost}) ..."
+    more = f"; {cost}" if cost else ""
+    return f"compiling {what} (or loading it from the JAX cache in {jax.config.jax_compilation_cache_dir}{more}) ..."
 
 
 def duration(seconds: float) -> str:

@@ -52,6 +52,7 @@ def reproduction(tmp_path_factory):
     return out, result, done_first, log
 
 
+@pytest.mark.slow
 def test_reproduce_resumes_and_finishes_every_condition(reproduction):
     out, result, done_first, log = reproduction
     assert result["missing"] == [] and set(result["conditions"]) == set(analysis.CONDITIONS)
@@ -72,6 +73,7 @@ def test_reproduce_resumes_and_finishes_every_condition(reproduction):
         assert cfg["preload"] == str(out / src)
 
 
+@pytest.mark.slow
 def test_report_stats_and_figures(reproduction):
     out, result, _, _ = reproduction
     report = (out / "REPORT.md").read_text()
@@ -85,6 +87,7 @@ def test_report_stats_and_figures(reproduction):
         assert (out / f).stat().st_size > 5000
 
 
+@pytest.mark.slow
 def test_missing_conditions_are_reported_not_crashed_on(reproduction, tmp_path):
     out, _, _, _ = reproduction
     part = tmp_path / "part"
@@ -125,6 +128,7 @@ def _gl_available() -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_render_filmstrip_of_expected_size(reproduction, tmp_path, capsys):
     if not _gl_available():
         pytest.skip("no headless GL backend (install libosmesa6)")
@@ -146,6 +150,7 @@ def test_render_filmstrip_of_expected_size(reproduction, tmp_path, capsys):
     assert cli.main(["render", str(tmp_path)]) == 2
 
 
+@pytest.mark.slow
 def test_render_without_opengl_names_what_to_install(reproduction, tmp_path, capsys, monkeypatch):
     import mujoco
 
@@ -159,6 +164,7 @@ def test_render_without_opengl_names_what_to_install(reproduction, tmp_path, cap
     assert "libosmesa6" in err and "MUJOCO_GL=egl" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
     from mjx_biped.outputs import robustness
 
@@ -331,6 +337,7 @@ def test_figure_titles_fit_their_figures(tmp_path, monkeypatch):
     assert "beyond_box.png" in res["figures"] and len(saved) == len(res["figures"])  # one axes per figure, each checked
 
 
+@pytest.mark.slow
 def test_a_lane_evolves_its_conditions_as_the_whole_protocol_does(reproduction, tmp_path):
     """A lane (reproduce --only) in a fresh directory: its preloaded condition waits for a source no lane
     of the call evolves, then the lane holding the source gives bit-identical runs (CPU) to the protocol's."""

@@ -72,6 +72,7 @@ def jax_cfg():
     return config.resolve(overrides={**TINY, "sim.impl": "jax"})
 
 
+@pytest.mark.slow
 def test_bare_step_is_mjx_step_of_the_projects_model(jax_cfg):
     """The bare step steps the project's own built model, controls zero: native MuJoCo (float64) agrees."""
     n = 12
@@ -86,6 +87,7 @@ def test_bare_step_is_mjx_step_of_the_projects_model(jax_cfg):
     assert np.abs(np.asarray(qpos)[0] - m.qpos0).max() > 1e-3  # it moved: the comparison is not vacuous
 
 
+@pytest.mark.slow
 def test_warp_anatomy_parts_write_records(tmp_path, capsys):
     """bare, warp, census and profile on MJX-Warp (Warp's CPU backend) at 3 worlds: valid records; the bare
     step on Warp ends where it ends on MJX-JAX; the census's counts are consistent; the trace parses."""

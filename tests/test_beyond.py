@@ -180,6 +180,7 @@ def test_cross_joint_weights_of_fully_connected_controllers():
     assert np.all(analysis.cross_weights(g, genotype.Layout()) == 0.0)  # local controllers read no other joint
 
 
+@pytest.mark.slow
 def test_beyond_conditions_evolve_evaluate_on_other_ground_and_analyze(tmp_path, capsys):
     from mjx_biped.outputs import analysis, robustness
     from mjx_biped import cli

@@ -142,6 +142,7 @@ def test_map_equals_mujocos_compile_of_each_body(mapped):
         assert not np.allclose(ref.body_mass, bm.m0.body_mass) or not np.allclose(ref.geom_size, bm.m0.geom_size)
 
 
+@pytest.mark.slow
 def test_a_mapped_world_walks_as_its_body_compiled_alone(mapped):
     """Two worlds of different bodies in one vmapped program against MJX and native MuJoCo on each body
     compiled alone from its exported MJCF (0.5 s, the same controller)."""
@@ -166,6 +167,7 @@ def test_a_mapped_world_walks_as_its_body_compiled_alone(mapped):
         assert not np.allclose(single[-1], np.asarray(batched[1 - i][-1]), atol=1e-4)  # the bodies differ
 
 
+@pytest.mark.slow
 def test_bodies_change_between_generations_without_a_recompile():
     cfg = _cfg("def")
     ev = evaluator.make_evaluator(cfg)
@@ -210,6 +212,7 @@ def test_body_genes_mutate_cross_and_stay_in_range():
     assert leg.min() >= 1.0 and leg.max() <= 2.0 and len(np.unique(leg)) > 5  # U{1.0, 1.1, ..., 2.0}
 
 
+@pytest.mark.slow
 def test_morph_evolution_writes_named_bodies_and_resumes_bit_identically(tmp_path):
     cfg = _cfg("def", **{"ga.generations": 2, "morph.init": "uniform"})
     full = experiment.evolve(cfg, tmp_path / "full", log=lambda s: None)
@@ -289,6 +292,7 @@ def tucked():
     return cfg, bm, jax.jit(jax.vmap(bm.fields_of))
 
 
+@pytest.mark.slow
 def test_tuck_maps_to_mujocos_compile_across_its_range(tucked):
     """Tucks across the range on each side (0 = straight legs, past the table's crouch), with random shank,
     thigh and pelvis genes: every mapped field as MuJoCo compiles that body (poses, frames, joint anchors,
@@ -368,6 +372,7 @@ def test_a_tuck_past_the_stops_or_into_the_floor_is_refused_naming_the_gene():
         config.resolve({"morph": {"foot": {"lo": 0.0, "hi": 1.0}}})
 
 
+@pytest.mark.slow
 def test_tucked_worlds_walk_as_their_bodies_compiled_alone(tucked):
     """Two tucked worlds in one vmapped program (their own stops: rollout.world_step) against MJX and native
     MuJoCo on each body compiled alone (0.3 s)."""
@@ -393,6 +398,7 @@ def test_tucked_worlds_walk_as_their_bodies_compiled_alone(tucked):
         assert np.allclose(nat[: n + 1], single, atol=2e-3), genes
 
 
+@pytest.mark.slow
 def test_tuck_maps_with_the_codes_legs_and_per_joint_compliance():
     """The code's bt legs (ga.preset = "original": the shank off its line not by a rotation, so the joint
     anchors move with the pose; the literal start height) and per-joint compliance rows at the anchors."""
@@ -420,6 +426,7 @@ def test_a_refused_morph_run_leaves_out_as_it_was(tmp_path, over):
     assert not fresh.exists() and list(empty.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_the_map_compiles_without_lapack():
     """The motors' inverse weights invert each world's mass matrix: with the project's own inverse
     (setconst.spd_inverse), not LAPACK's batched getrf, which can deadlock a 2-core CPU (cpu_linalg)."""
@@ -523,6 +530,7 @@ def test_the_limits_of_parts_pass_the_shipped_configs_and_the_table_body():
     assert (body_genes.MIN_WIDTH, body_genes.MIN_LENGTH) == (0.01, 0.02)
 
 
+@pytest.mark.slow
 def test_fitness_is_measured_at_each_worlds_own_hip_block():
     """The fitness point (the left hip block's centre, A21) moves with a hip_width gene: each world's distance
     is its own hip block's. Started turned 90 degrees (the hip block's y offset then lies along x) for one step,
@@ -543,6 +551,7 @@ def test_fitness_is_measured_at_each_worlds_own_hip_block():
         assert abs(fit[i] - (ev.m.qpos0[0] - ev.idx.hip_block_L[1])) > 3e-3 or h == 1.0
 
 
+@pytest.mark.slow
 def test_mapped_bodies_walk_their_runs_rough_ground_as_each_body_compiled_alone():
     """Body genes on rough ground: the Evaluator's mapped worlds, each on its run's terrain, against each body
     compiled alone with that run's terrain (model.finish) over 1 s: the same fitness, steps and fall (the chaos

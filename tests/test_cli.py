@@ -357,6 +357,7 @@ def test_a_misspelt_key_gets_the_nearest_field(key, hint):
     assert (f"(did you mean {hint}?)" in str(e.value)) if hint else "did you mean" not in str(e.value)
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_a_compile_of_minutes_stops_within_seconds(tmp_path):
     """Ctrl-C while XLA compiles a program that takes minutes on this CPU (body.welds = ode_3d, a fresh cache): the
     process ends within seconds with the line that continues it, exit code 130, instead of after the compile."""
@@ -403,7 +404,7 @@ def test_the_compile_line_says_what_the_physics_costs_to_build():
     slow = rollout.compile_cost(config.resolve(overrides={"body.joint_compliance": "ode_rows"}))
     assert slow == "building it takes 2-3 min on a 2-core CPU with body.joint_compliance = 'ode_rows'"
     assert "GPU" in rollout.compile_cost(config.resolve(), "gpu")
-    assert "about 1 min on a 2-core CPU" in runtime.compiling("the rollout for 3 worlds", config.resolve())
+    assert "about 1 min on a 2-core CPU" in rollout.compile_cost(config.resolve())  # on this CPU
 
 
 @pytest.mark.parametrize("text", ["", "# only a comment\n"])

@@ -11,6 +11,8 @@ from mujoco import mjx
 from mjx_biped import config, genotype
 from mjx_biped.physics import controller as ctl
 
+pytestmark = pytest.mark.fast  # make test-fast: this module's tests are all quick
+
 CFG = config.resolve().controller
 
 

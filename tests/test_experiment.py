@@ -108,6 +108,7 @@ def test_max_minutes_checkpoints_and_stops_then_resumes(tmp_path, capsys):
     assert e.value.code == 2 and "argument --max-minutes" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_elites_keep_their_outcome_instead_of_a_second_simulation(tmp_path, monkeypatch):
     shapes = []
     call = evaluator.Evaluator.__call__
@@ -138,6 +139,7 @@ def test_elites_keep_their_outcome_instead_of_a_second_simulation(tmp_path, monk
         assert np.allclose(a["fitness"], b["fitness"], atol=1e-3)
 
 
+@pytest.mark.slow
 def test_second_run_with_a_warm_cache_compiles_nothing(tmp_path):
     """The persistent compilation cache: a second evolution of the same shapes loads every program."""
     import os

@@ -74,6 +74,7 @@ def test_evolved_walkers_of_the_original_walk_as_there(body):
     assert abs(np.mean(foot) - np.mean(foot_orig)) < 0.1
 
 
+@pytest.mark.slow
 def test_the_old_model_fails_the_fidelity_check():
     for body in ("sq", "bt"):
         x, x_orig, foot, foot_orig = _ten_seconds(body, OLD)
@@ -206,6 +207,7 @@ def test_ode_rows_are_odes_soft_constraints():
         np.testing.assert_allclose(iwk * (1 - dk) / dk, s.ode_cfm / h, rtol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("friction, extra", [("ode_slip", {}), ("ode_slip_implicit", {}),
                                              ("ode_slip", {k: v for k, v in FAITHFUL.items()
                                                            if k != "sim.friction_model"}),

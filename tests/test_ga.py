@@ -12,6 +12,8 @@ import pytest
 from mjx_biped import config, genotype
 from mjx_biped.evolution import ga
 
+pytestmark = pytest.mark.fast  # make test-fast: this module's tests are all quick
+
 SIG = slice(18, 114, 19)
 PAPER = genotype.Layout()
 

@@ -11,8 +11,11 @@ import tarfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mjx_biped import cli, config
+
+pytestmark = pytest.mark.fast  # make test-fast: this module's tests are all quick
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "gpu_run.sh"

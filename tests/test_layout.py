@@ -5,6 +5,10 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.fast  # make test-fast: this module's tests are all quick
+
 PACKAGE = Path(__file__).resolve().parents[1] / "mjx_biped"
 # Lowest first; the package's own top-level modules are the ground (config, genotype, runtime,
 # cpu_linalg), but for cli, the top, which may import anything.

@@ -9,6 +9,8 @@ import pytest
 from mjx_biped.physics import controller as ctl
 from mjx_biped.physics import model, morphology, rollout
 
+pytestmark = pytest.mark.fast  # make test-fast: this module's tests are all quick
+
 
 def _pitch_y(q):
     """Rotation angle about +y of a quaternion that only rotates about y."""

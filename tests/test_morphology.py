@@ -105,6 +105,7 @@ def test_batched_fields_equal_individually_compiled_models(body, leg_gene):
     assert np.allclose(fields["geom_size"][:, th, 2] / fields["geom_size"][0, th, 2], MULTS)
 
 
+@pytest.mark.slow
 def test_batched_model_trajectory_equals_compiled_models():
     """One vmapped MJX program over per-world fields vs MJX on each individually compiled model."""
     cfg = _cfg("bt", **{"body.leg_gene": True, "sim.lifetime": 0.5})
@@ -135,6 +136,7 @@ def _fake_experiment(path, n_runs, rng):
     return np.array(winners)
 
 
+@pytest.mark.slow
 def test_preloaded_run_starts_from_the_named_winner(tmp_path):
     src = _fake_experiment(tmp_path / "src", 2, np.random.default_rng(9))
     cfg = config.resolve(overrides={**TINY, "ga.generations": 0, "preload": str(tmp_path / "src"),
@@ -158,6 +160,7 @@ def test_preload_missing_or_too_few_runs_fails_at_once(tmp_path, capsys, monkeyp
     assert "has 2 runs, 20 needed" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_conditions_of_one_topology_batch_together(tmp_path):
     """sq and sq-r evolved in one batched rollout give the results of evolving them apart."""
     a = config.resolve(overrides={**TINY, "condition": "sq", "body.morphology": "sq", "ga.generations": 2})

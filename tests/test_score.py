@@ -159,6 +159,7 @@ def test_a_morph_winner_is_refused_without_its_table(no_compute, tmp_path, capsy
             assert needle in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("engine", ["native", "mjx"])
 def test_a_morph_winner_is_scored_on_its_own_body(tmp_path, genomes, engine, capsys):
     """With its run's [morph] table a winner (or a genome with its body genes' values) walks on its own body:

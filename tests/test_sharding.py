@@ -63,6 +63,7 @@ def _same_evolution(a_dir: Path, b_dir: Path) -> None:
         assert np.allclose(a["fitness"], b["fitness"], rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_sharded_evolution_equals_unsharded(tmp_path, one_device):
     four = _run(tmp_path / "four", 4, _cache())
     assert "devices 4" in four and "sharded over 4 devices" in four
@@ -75,6 +76,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_two_processes_equal_one(tmp_path, one_device):
     """Two processes of 2 CPU devices each, joined by JAX's distributed runtime (CPU collectives: gloo)
     through the MJX_BIPED_* variables of docs/multi-host.md, evolve what one process does; only process 0 writes."""

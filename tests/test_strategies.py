@@ -130,6 +130,7 @@ def test_frozen_body_genes_are_not_searched():
     assert strategies.body_genes(cfg) == () and strategies.search(cfg).dims == len(strategies.genes(cfg))
 
 
+@pytest.mark.slow
 def test_a_real_walker_evolution_with_cma_es_resumes_bit_identically(tmp_path):
     """The same through the MJX rollout (the TINY shape of the other tests: its program is compiled once)."""
     cfg = config.resolve(overrides={**TINY, "ga.strategy": "CMA_ES", "ga.generations": 1})

@@ -114,6 +114,7 @@ def test_the_3x3_ga_by_leg_sweep_compiles_one_rollout(swept):
     assert all(json.loads((out / pt["dir"] / "summary.json").read_text())["complete"] for pt in meta["points"])
 
 
+@pytest.mark.slow
 def test_a_point_equals_its_condition_evolved_alone(swept, tiny_sq, tmp_path):
     out, _, _ = swept
     p = sweep.plan(tiny_sq, GRID[1::2])
@@ -199,6 +200,7 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
     assert len(parts) == 2 and parts[-1]["generations"]["p008"] == 2  # mutation_scale=0.1,leg_multiplier=2
 
 
+@pytest.mark.slow
 def test_points_of_another_program_get_their_own_batch_and_resume_between_batches(tiny_sq, tmp_path):
     """sim.iterations is compiled into the rollout: two batches, one program each; a stop between them resumes."""
     p = sweep.plan(tiny_sq, ["sim.iterations=4,3", "ga.mutation_scale=0.05,0.1"], {"runs": 1, "ga.generations": 1})
@@ -218,6 +220,7 @@ def test_points_of_another_program_get_their_own_batch_and_resume_between_batche
     assert "2 batch(es)" in text and len(json.loads((tmp_path / "sw" / "sweep.json").read_text())["tests"]) == 3
 
 
+@pytest.mark.slow
 def test_friction_is_a_per_world_field_one_program_and_each_point_its_own_physics(tiny_sq, tmp_path):
     """Points of different sim.friction share one program (geom_friction per world) and each equals
     its condition evolved alone; with another friction the same genomes walk otherwise."""

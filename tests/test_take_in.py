@@ -14,6 +14,8 @@ import pytest
 from mjx_biped.storage.runs import RunsError
 from mjx_biped.studies import protocol
 
+pytestmark = pytest.mark.fast  # make test-fast: this module's tests are all quick
+
 
 def _protocol(d: Path, gens: dict[str, int], parts: list[dict]) -> Path:
     """A protocol directory as far as the rule reads it: each condition's summary.json and parts.jsonl."""

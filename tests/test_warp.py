@@ -212,6 +212,7 @@ def _mapped_worlds_against_compiled_alone(body, n_worlds, impl="warp"):
 EARLY = 50
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("body", sorted(WARP_BODIES))
 def test_mapped_bodies_on_warp_walk_as_each_body_compiled_alone(body):
     """On Warp's CPU backend (the same kernels as on a GPU; deterministic here): 8 worlds over 1 s."""

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import TINY
 from mjx_biped.evolution import checkpoint, experiment, watchdog
@@ -68,6 +69,7 @@ experiment.evolve(cfg, sys.argv[1], stall_timeout=2.0)
 """
 
 
+@pytest.mark.slow
 def test_a_wedged_generation_ends_the_run_then_resume_finishes_it(tmp_path):
     out = tmp_path / "exp"
     cache = os.environ.get("MJX_BIPED_CACHE") or str(ROOT / ".jax_cache")

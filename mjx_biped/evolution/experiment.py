@@ -284,7 +284,7 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
                 skip.append(n_el)
             n_worlds = sum(int(np.prod(np.shape(g)[:2])) - np.shape(g)[0] * k for g, k in zip(genomes, skip))
             if n_worlds not in shapes:
-                log(runtime.compiling(f"the rollout for {n_worlds} worlds", members[0].cfg))
+                log(runtime.compiling(f"the rollout for {n_worlds} worlds", rollout.compile_cost(members[0].cfg)))
                 shapes.add(n_worlds)
             outcomes = jax.block_until_ready(ev([g[:, k:] for g, k in zip(genomes, skip)],
                                                 [b[:, k:] for b, k in zip(bodies, skip)]))

@@ -154,7 +154,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
         backend.check_capacity(capacity)
         settings = physics_settings(cfg)
         for b in batches:
-            log(runtime.compiling(f"the {body} rollout for {b} worlds", cfg))
+            log(runtime.compiling(f"the {body} rollout for {b} worlds", rollout.compile_cost(cfg)))
             # one record at a time, written as soon as measured: a graph mode that fails keeps the others'
             for measure in [partial(bench_mjx, cfg, b, n_steps, graph=g, capacity=capacity) for g in graphs] + \
                     ([partial(bench_native, cfg, b, n_steps)] if native else []):

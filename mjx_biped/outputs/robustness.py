@@ -22,6 +22,7 @@ import numpy as np
 from .. import config, runtime
 from ..storage import runs, store
 from ..evolution import evaluator
+from ..physics import rollout
 
 
 HELD_OUT_TERRAIN_SEED = 10_000
@@ -64,7 +65,7 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
     body = np.repeat(np.array([w["body"] for w in winners], np.float32), trials, axis=0)[:, None]
     rough = cfg.sim.rough
     seeds = terrain_seed + np.arange(trials)
-    log(runtime.compiling(f"the rollout for {len(run_dirs) * trials} worlds", cfg))
+    log(runtime.compiling(f"the rollout for {len(run_dirs) * trials} worlds", rollout.compile_cost(cfg)))
     o = ev([genomes], [body], qpos_offset=np.tile(offset, (len(run_dirs), 1)),
            terrain_seeds=[np.tile(seeds, len(run_dirs))] if rough else None)[0]
     fell = np.asarray(o.fell).reshape(len(run_dirs), trials)

@@ -269,10 +269,10 @@ SLOW_COMPILES = {("welds", "ode_3d"): "7 min or more", ("welds", "ode"): "2-3 mi
                  ("joint_compliance", "ode_rows"): "2-3 min", ("joint_compliance", "ode_3d"): "2-3 min"}
 
 
-def compile_cost(cfg: ExperimentConfig, platform: str = "cpu") -> str:
-    """What building ``cfg``'s rollout costs on ``platform`` (jax.default_backend()), in words: the compile line
-    says it, so that a wait of minutes is expected (and stopped with Ctrl-C at once: runtime.interruptible)."""
-    if platform != "cpu":
+def compile_cost(cfg: ExperimentConfig, platform: str | None = None) -> str:
+    """What building ``cfg``'s rollout costs on ``platform`` (default: jax.default_backend()), in words: the compile
+    line says it, so that a wait of minutes is expected (and stopped with Ctrl-C at once: runtime.interruptible)."""
+    if (platform or jax.default_backend()) != "cpu":
         return "building it takes 1-2 min on a GPU"
     slow = [(f"body.{k} = {v!r}", t) for (k, v), t in SLOW_COMPILES.items() if getattr(cfg.body, k) == v]
     if not slow:
