@@ -15,6 +15,7 @@ from mjx_biped.studies import protocol
 from mjx_biped.storage import runs
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("u,p", [(0, 7.254e-12), (10, 1.008e-09), (36, 6.835e-07), (14, 3.685e-09), (48, 5.68e-06)])
 def test_exact_mann_whitney_matches_the_papers_p_values(u, p):
     y = np.arange(20.0)
@@ -417,6 +418,7 @@ def test_the_papers_claims_get_a_verdict_from_our_winners():
     assert got["sq has a much higher median than def, and a larger range"] == "not reproduced"
 
 
+@pytest.mark.fast
 def test_a_comparisons_verdict_follows_its_p_value():
     x, y = np.arange(20.0) + 100, np.arange(20.0)
     rec = {"comparison": "sq > def", **analysis.mann_whitney(x, y)}

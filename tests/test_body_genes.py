@@ -47,6 +47,7 @@ def _genes(bm, rng):
     return v, dict(zip(lay.names, v.tolist()))
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("table,msg", [
     ({"thgh": R}, "morph.thgh: 'thgh' is not a body gene of 'def'"),
     ({"thigh": {"lo": 2.0, "hi": 1.0}}, r"morph.thigh: range \[2.0, 1.0\] is empty or inverted"),
@@ -76,6 +77,7 @@ def test_morph_genes_refuse_what_they_cannot_run_with(over, msg):
         config.resolve({"morph": {"leg": R}}, over)
 
 
+@pytest.mark.fast
 def test_config_round_trips_and_sides_split():
     cfg = config.resolve({"morph": {"symmetric": False, "thigh": R, "torso_mass": {"lo": 0.5, "hi": 2, "start": 1.5}}})
     assert cfg.morph.names == ("thigh_L", "thigh_R", "torso_mass")

@@ -19,6 +19,7 @@ def no_compute(monkeypatch):
     monkeypatch.setattr(runtime, "configure", boom)
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("args,needle", [
     (["--set", "ga.population=abc"], "ga.population: expected int"),
     (["--set", "ga.population=2.5"], "ga.population: expected int"),
@@ -40,6 +41,7 @@ def test_bad_values_exit_nonzero_naming_the_field(no_compute, capsys, args, need
     assert needle in capsys.readouterr().err
 
 
+@pytest.mark.fast
 def test_missing_and_corrupt_files(no_compute, tmp_path, capsys):
     assert cli.main(["evolve", str(tmp_path / "nope.toml")]) == 2
     assert "not found" in capsys.readouterr().err
@@ -348,6 +350,7 @@ def test_a_non_finite_number_is_named_as_such():
             config.resolve(overrides={"sim.lifetime": v})
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("key, hint", [("ga.populaton", "ga.population"), ("sim.lifetme", "sim.lifetime"),
                                        ("population", "ga.population"), ("ga.zzz", None)])
 def test_a_misspelt_key_gets_the_nearest_field(key, hint):
@@ -397,6 +400,7 @@ def test_ctrl_c_in_a_compile_of_minutes_stops_within_seconds(tmp_path):
     assert f"mjx-biped: stopped; continue with mjx-biped resume {out}" in err and "Traceback" not in err
 
 
+@pytest.mark.fast
 def test_the_compile_line_says_what_the_physics_costs_to_build():
     from mjx_biped.physics import rollout
 
@@ -407,6 +411,7 @@ def test_the_compile_line_says_what_the_physics_costs_to_build():
     assert "about 1 min on a 2-core CPU" in rollout.compile_cost(config.resolve())  # on this CPU
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("text", ["", "# only a comment\n"])
 def test_a_config_that_sets_nothing_is_refused_not_run_at_paper_size(tmp_path, capsys, text):
     cfg = tmp_path / "empty.toml"
@@ -418,6 +423,7 @@ def test_a_config_that_sets_nothing_is_refused_not_run_at_paper_size(tmp_path, c
     assert not out.exists()
 
 
+@pytest.mark.fast
 def test_a_run_says_at_most_how_long_it_takes_here():
     """The run's header bounds its cost from the measured step costs (backend.STEP_COST): the paper's def on one
     H100's MJX-Warp about 1.2 h of steps, on this 2-core CPU days; nothing where nothing was measured."""

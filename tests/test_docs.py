@@ -281,14 +281,16 @@ def test_a_broken_link_is_caught():
 
 
 def test_readme_is_a_front_page():
-    """(c) The README stays short, and its first code block is the two entry points."""
+    """(c) The README stays short, and its first code block is the two entry points: ``make run`` and the test
+    command that CI runs (.ci/run's)."""
     lines = README.read_text().splitlines()
     assert len(lines) <= README_MAX_LINES, f"README.md has {len(lines)} lines (at most {README_MAX_LINES}): " \
                                            "move the detail into docs/"
     blocks = _blocks(README)
     assert blocks, "README.md has no code block"
     first = [_strip_comment(text).split() for _, text in blocks[0][2]]
-    assert ["make", "run"] in first and ["make", "test"] in first, blocks[0]
+    ci = [line.split() for line in (ROOT / ".ci" / "run").read_text().splitlines() if line.startswith("make ")]
+    assert len(ci) == 1 and ["make", "run"] in first and ci[0] in first, (blocks[0], ci)
 
 
 @pytest.mark.parametrize("path", [p for p in PAGES if p not in HISTORY_EXEMPT], ids=_rel)

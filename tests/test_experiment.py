@@ -22,6 +22,7 @@ def _toml(tmp_path, body=""):
     return p
 
 
+@pytest.mark.fast
 def test_evolve_command_end_to_end(tmp_path, capsys):
     out = tmp_path / "exp"
     assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--seed", "3"]) == 0

@@ -68,6 +68,7 @@ def test_a_stop_before_the_first_checkpoint_continues_with_its_hint(tmp_path, mo
     assert runs.read_summary(out)["complete"]
 
 
+@pytest.mark.fast
 def test_the_install_lines_pin_what_pyproject_pins():
     """An extra's install line is one line that works from a source checkout and for an installed package alike
     (the pinned requirement itself, not ``mjx-biped[extra]``, which names a package PyPI does not hold), and it pins

@@ -218,6 +218,7 @@ def _tensors(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.array(out)
 
 
+@pytest.mark.fast
 def test_principal_inertia_is_the_compilers():
     """Moments and frame of <inertial fullinertia=...> as MuJoCo compiles them (its quaternion, sign included),
     and R diag(I) R' gives the tensor back."""

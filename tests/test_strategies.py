@@ -125,6 +125,7 @@ def test_each_strategy_evolves_body_genes_within_their_ranges(tmp_path, scorer, 
     assert (repaired > 0) == at_bound, rows
 
 
+@pytest.mark.fast
 def test_frozen_body_genes_are_not_searched():
     cfg = config.resolve({"morph": {**MORPH, "frozen": True}}, {**SMALL, "ga.strategy": "CMA_ES"})
     assert strategies.body_genes(cfg) == () and strategies.search(cfg).dims == len(strategies.genes(cfg))
@@ -143,6 +144,7 @@ def test_a_real_walker_evolution_with_cma_es_resumes_bit_identically(tmp_path):
     assert s["complete"] and all(np.isfinite(r["winner_fitness"]) for r in s["runs"])
 
 
+@pytest.mark.fast
 def test_genes_each_strategy_optimises():
     paper = config.resolve()
     read = strategies.genes(paper)
