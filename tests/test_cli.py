@@ -372,16 +372,18 @@ def test_ctrl_c_in_a_compile_of_minutes_stops_within_seconds(tmp_path):
 
     out = tmp_path / "exp"
     env = {**os.environ, "MJX_BIPED_CACHE": str(tmp_path / "cache"), "PYTHONUNBUFFERED": "1"}
-    # The child says when XLA starts building a program (past tracing and lowering, which Python interrupts anyway).
-    code = ("import sys\nfrom jax import monitoring\nfrom mjx_biped import cli\n"
+    # The child says when XLA starts building a program, and in which thread (the rollout's: in the compute thread,
+    # past tracing and lowering, which Python interrupts anyway; the main thread's small programs come before it).
+    code = ("import sys, threading\nfrom jax import monitoring\nfrom mjx_biped import cli\n"
             "monitoring.register_event_listener(lambda e, **k: e == '/jax/compilation_cache/compile_requests_use_cache'"
-            " and print('xla compile', flush=True))\nsys.exit(cli.main(sys.argv[1:]))\n")
+            " and print('xla compile in', threading.current_thread().name, flush=True))\nsys.exit(cli.main(sys.argv[1:]))\n")
     p = subprocess.Popen([sys.executable, "-c", code, "evolve", "configs/quick.toml", "--out", str(out), *_SMALL,
                           "--set", "body.welds=ode_3d"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=env, cwd=Path(__file__).resolve().parents[1])
     try:
         seen = []
-        while not (seen and seen[-1].startswith("xla compile") and any(s.startswith("compiling the rollout") for s in seen)):
+        while not (seen and seen[-1].startswith("xla compile in mjx_biped-compute")
+                   and any(s.startswith("compiling the rollout") for s in seen)):
             line = p.stdout.readline()
             assert line, (seen, p.stderr.read())
             seen.append(line)
