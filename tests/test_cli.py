@@ -379,7 +379,9 @@ def test_ctrl_c_in_a_compile_of_minutes_stops_within_seconds(tmp_path):
             " and print('xla compile in', threading.current_thread().name, flush=True))\nsys.exit(cli.main(sys.argv[1:]))\n")
     p = subprocess.Popen([sys.executable, "-c", code, "evolve", "configs/quick.toml", "--out", str(out), *_SMALL,
                           "--set", "body.welds=ode_3d"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env=env, cwd=Path(__file__).resolve().parents[1])
+                         text=True, env=env, cwd=Path(__file__).resolve().parents[1],
+                         # as from a terminal: pytest-xdist's workers ignore SIGINT, which a child inherits
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         seen = []
         while not (seen and seen[-1].startswith("xla compile in mjx_biped-compute")
