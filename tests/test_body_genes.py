@@ -155,7 +155,7 @@ def test_a_mapped_world_walks_as_its_body_compiled_alone(mapped):
     traj = rollout.make_trajectory(cfg, bm.idx, n)
     mx = mjx.put_model(bm.m0)
     mb = bm.apply(mx, jnp.asarray(np.stack([v for v, _ in draws])))
-    axes = model.batch_model(mx, {f: np.zeros((1,) + getattr(bm.m0, f).shape) for f in bm.fields})[1]
+    axes = model.batch_axes(mx, bm.fields)
     w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(3), (2,))), genotype.Layout())
     d0 = mjx.make_data(mx)
     batched = jax.jit(jax.vmap(traj, in_axes=(axes, 0, 0)))(mb, jax.vmap(lambda q: d0.replace(qpos=q))(mb.qpos0), w)[0]
@@ -386,7 +386,7 @@ def test_tucked_worlds_walk_as_their_bodies_compiled_alone(tucked):
     traj = rollout.make_trajectory(cfg, bm.idx, n)
     mx = mjx.put_model(bm.m0)
     mb = bm.apply(mx, jnp.asarray(np.stack(rows)))
-    axes = model.batch_model(mx, {f: np.zeros((1,) + getattr(bm.m0, f).shape) for f in bm.fields})[1]
+    axes = model.batch_axes(mx, bm.fields)
     w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(3), (2,))), genotype.Layout())
     d0 = mjx.make_data(mx)
     batched = jax.jit(jax.vmap(traj, in_axes=(axes, 0, 0)))(mb, jax.vmap(lambda q: d0.replace(qpos=q))(mb.qpos0), w)[0]

@@ -191,7 +191,7 @@ def _mapped_worlds_against_compiled_alone(body, n_worlds, impl="warp"):
     same = [f for f in bm.fields if not np.any((v := np.asarray(fields[f]).reshape(n_worlds, -1))[1:] != v[:1], axis=1).all()]
     assert set(same) <= {"body_iquat"}, same
     mx = backend.put_model(m0, impl)
-    axes = model.batch_model(mx, {f: np.zeros((1,) + getattr(m0, f).shape) for f in bm.fields})[1]
+    axes = model.batch_axes(mx, bm.fields)
     run = rollout.make_trajectories(cfg, bm.idx, cfg.n_steps, mj_model=m0, model_axes=axes, body_map=bm.apply)
     batched = np.asarray(run(mx, backend.make_data(m0), w, jnp.asarray(values))[0])
     alone = []

@@ -70,11 +70,10 @@ class Evaluator:
                   if not np.array_equal(getattr(lf.m1, f), getattr(m, f))} if self.batched else set()
         self.fields = tuple(sorted({"qpos0"} | {f for lf in self.legs for f in lf.fields} | differ
                                    | ({"hfield_data"} if self.rough else set()))) if self.batched else ()
-        axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in self.fields})[1] \
-            if self.batched else None
         if self.body_map is not None:  # the mapped body fields, and on rough ground each world's terrain
-            mapped = self.body_map.fields + (("hfield_data",) if self.rough else ())
-            axes = model.batch_model(self.mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in mapped})[1]
+            axes = model.batch_axes(self.mx, self.body_map.fields + (("hfield_data",) if self.rough else ()))
+        else:
+            axes = model.batch_axes(self.mx, self.fields) if self.batched else None
         self.fn = rollout.make_evaluate(cfgs[0], idx, model_axes=axes, mj_model=m,
                                         body_map=None if self.body_map is None else self.body_map.apply)
         self.shard = Sharding()

@@ -62,11 +62,14 @@ def repair(genomes: jax.Array, legs: jax.Array, cfg: GAConfig,
     return genotype.flat(w, layout), jnp.stack([v, sb], axis=-1).reshape(legs.shape)
 
 
-def out_of_range(legs: jax.Array, body: BodyLayout) -> jax.Array:
-    """(R,) how many body genes of each run lie outside their ranges (those :func:`repair` clips)."""
+def put_back(genomes: jax.Array, legs: jax.Array, cfg: GAConfig, layout: genotype.Layout,
+             body: BodyLayout = PAPER_BODY) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """:func:`repair` of (R, ...) genotypes, and (R,) how many body genes of each run lay outside their ranges
+    (those it clipped back: body.csv's count)."""
     v = body.values(legs)
     bad = (v < jnp.asarray(body.lo, v.dtype)) | (v > jnp.asarray(body.hi, v.dtype))
-    return jnp.sum(bad.reshape(bad.shape[0], -1), axis=1).astype(jnp.int32)
+    return (*repair(genomes, legs, cfg, layout, body),
+            jnp.sum(bad.reshape(bad.shape[0], -1), axis=1).astype(jnp.int32))
 
 
 def _initial_sigma(key: jax.Array, shape: tuple[int, ...], n_runs: int, cfg: GAConfig) -> jax.Array:
@@ -196,13 +199,13 @@ def _offspring(key: jax.Array, genomes: jax.Array, legs: jax.Array, cfg: GAConfi
 def ask(key: jax.Array, state: GAState, cfg: GAConfig, layout: genotype.Layout,
         body: BodyLayout = PAPER_BODY) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The next generation's genotypes for every run, (R, P, G) and (R, P, 2K), and (R,) how many of
-    its body genes left their ranges and were put back (:func:`repair`)."""
+    its body genes left their ranges and were put back (:func:`put_back`)."""
     if state.genomes.shape[-1] != layout.genome_size:
         raise ValueError(f"genomes of {state.genomes.shape[-1]} genes do not fit layout {layout} "
                          f"({layout.genome_size} genes)")
     keys = jax.random.split(key, state.genomes.shape[0])
     g, b = jax.vmap(partial(_offspring, cfg=cfg, layout=layout, body=body))(keys, state.genomes, state.legs)
-    return (*repair(g, b, cfg, layout, body), out_of_range(b, body))
+    return put_back(g, b, cfg, layout, body)
 
 
 @partial(jax.jit, static_argnames="cfg")

@@ -178,7 +178,7 @@ def _insert(genome: jax.Array, body: jax.Array, x: jax.Array, s: Search, cfg: GA
     b = jnp.broadcast_to(body[:, None], (r, p, body.shape[-1]))
     if s.body:
         b = b.at[..., np.array(s.body)].set(x[..., len(s.genes):].astype(b.dtype))
-    return (*ga.repair(g, b, cfg, layout, s.body_layout), ga.out_of_range(b, s.body_layout))
+    return ga.put_back(g, b, cfg, layout, s.body_layout)
 
 
 def init(key: jax.Array, cfg: ExperimentConfig, controller_seed: jax.Array | None = None) -> ga.GAState:
@@ -209,7 +209,7 @@ def _es_init(key: jax.Array, base: ga.GAState, s: Search, cfg: GAConfig, layout:
 def ask(key: jax.Array, state: ga.GAState, cfg: ExperimentConfig
         ) -> tuple[jax.Array, jax.Array, ga.GAState, jax.Array]:
     """The next generation's genotypes, (R, P, G) and (R, P, 2K), the state that asked for them (give it to
-    :func:`tell`) and (R,) how many body genes were put back into their ranges (:func:`ga.repair`)."""
+    :func:`tell`) and (R,) how many body genes were put back into their ranges (:func:`ga.put_back`)."""
     layout = genotype.layout_of(cfg)
     if cfg.ga.strategy == PAPER:
         g, b, repaired = ga.ask(key, state, cfg.ga, layout, genotype.body_layout_of(cfg))

@@ -53,7 +53,7 @@ def rollout_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, grap
         bm = body_genes.BodyMap(cfg)
         m, idx = bm.m0, bm.idx
         mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph)
-        axes = model.batch_model(mx, {f: np.zeros((1,) + getattr(m, f).shape) for f in bm.fields})[1]
+        axes = model.batch_axes(mx, bm.fields)
         fn = rollout.make_evaluate(cfg, idx, model_axes=axes, early_exit=False, n_steps=n_steps, mj_model=m,
                                    body_map=bm.apply, capacity=capacity)
         lay = bm.layout

@@ -683,24 +683,29 @@ class LegFields:
         return out
 
 
-def batch_model(mx, fields: dict[str, np.ndarray]):
-    """An ``mjx.Model`` whose ``fields`` carry a leading world axis, and its vmap in_axes tree.
-
-    ``fields`` hold MjModel-shaped rows; each is reshaped to the ``mjx.Model``'s own layout of the
-    field (MJX-Warp stores ``geom_aabb`` as (ngeom, 2, 3), MuJoCo as (ngeom, 6): centre, half sizes).
-    A field the implementation keeps once for all worlds is refused (backend.check_per_world).
-    """
+def batch_axes(mx, fields):
+    """The vmap in_axes tree of ``mx`` with ``fields`` (names) per world: 0 for them, None elsewhere. A field the
+    implementation keeps once for all worlds is refused (backend.check_per_world)."""
     import jax
-    import jax.numpy as jnp
 
     from . import backend
 
     backend.check_per_world(mx, fields)
+    return jax.tree.map(lambda _: None, mx).tree_replace({f: 0 for f in fields})
+
+
+def batch_model(mx, fields: dict[str, np.ndarray]):
+    """An ``mjx.Model`` whose ``fields`` carry a leading world axis, and its vmap in_axes tree (:func:`batch_axes`).
+
+    ``fields`` hold MjModel-shaped rows; each is reshaped to the ``mjx.Model``'s own layout of the
+    field (MJX-Warp stores ``geom_aabb`` as (ngeom, 2, 3), MuJoCo as (ngeom, 6): centre, half sizes).
+    """
+    import jax.numpy as jnp
+
+    axes = batch_axes(mx, fields)
 
     def rows(f, v):
         ref = getattr(mx, f)
         return jnp.asarray(v, ref.dtype).reshape((np.shape(v)[0],) + ref.shape)
 
-    mb = mx.tree_replace({f: rows(f, v) for f, v in fields.items()})
-    axes = jax.tree.map(lambda _: None, mx).tree_replace({f: 0 for f in fields})
-    return mb, axes
+    return mx.tree_replace({f: rows(f, v) for f, v in fields.items()}), axes
