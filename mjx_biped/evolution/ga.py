@@ -116,7 +116,10 @@ def init(key: jax.Array, cfg: GAConfig, n_runs: int, layout: genotype.Layout,
         v = jnp.broadcast_to(jnp.asarray(body.start, jnp.float32), (n_runs, p, k))
         if body.init == "uniform" and not body.frozen:
             v = lo + (hi - lo) * jax.random.uniform(kl, (n_runs, p, k))
-        sb = sig[..., -1:] if k == 1 else _initial_sigma(kb, (n_runs, p, k), n_runs, cfg)
+        if body.init_sigma > 0:
+            sb = jnp.full((n_runs, p, k), body.init_sigma, jnp.float32)
+        else:
+            sb = sig[..., -1:] if k == 1 else _initial_sigma(kb, (n_runs, p, k), n_runs, cfg)
         legs = jnp.stack([v, jnp.broadcast_to(sb, v.shape)], axis=-1).reshape(n_runs, p, 2 * k)
     genomes, legs = repair(genomes, legs, cfg, layout, body)
     return GAState(
@@ -167,6 +170,8 @@ def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, l
     noise_g = cfg.mutation_scale * jax.random.normal(kn, (layout.genome_size,)) * _gene_sigma(src_g, layout)
     # Each body gene and its rate move by the gene's own rate (the paper's leg: [multiplier, sigma_b]).
     noise_b = cfg.mutation_scale * jax.random.normal(knb, (body.size,)) * jnp.repeat(body.sigmas(src_b), 2)
+    if body.step != 1.0:  # the genes' step (even entries), not their rates' (config.MorphConfig.step)
+        noise_b = noise_b * jnp.tile(jnp.asarray([body.step, 1.0], noise_b.dtype), body.n_genes)
     if body.frozen:  # the body-frozen control: crossover of equal genes, no mutation
         noise_b = jnp.zeros_like(noise_b)
     return base_g + jnp.where(mutate, noise_g, 0.0), base_b + jnp.where(mutate, noise_b, 0.0)
