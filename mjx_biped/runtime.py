@@ -236,8 +236,33 @@ def join(launch: MultiHost) -> None:
     try:
         jax.distributed.initialize(coordinator_address=launch.coordinator, num_processes=launch.num_processes,
                                    process_id=launch.process_id, **extra)
+        open_collectives()
     finally:
         timer.cancel()
+
+
+def open_collectives() -> None:
+    """Open the CPU collectives' context over every device now, while the processes stand together.
+
+    gloo (JAX's CPU collectives) builds a device set's context at its first collective and gives up if a peer
+    comes more than 30 s later (``Gloo context initialization failed: DEADLINE_EXCEEDED: GetKeyValue()``),
+    a deadline that ``--xla_cpu_collective_timeout_seconds`` does not move; once the context is open, a
+    collective waits for a late peer (150 s measured, results/cpu/2026-12-23-gloo-late-peer.md). Right after
+    ``jax.distributed.initialize`` every process is at the same point: one all-gather of one number per
+    device opens the context that the evaluator's gathers over all devices use. GPUs (NCCL) need none.
+    """
+    import jax
+
+    if jax.process_count() == 1 or jax.default_backend() != "cpu":
+        return
+    import numpy as np
+    from jax.experimental import multihost_utils
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    n = jax.device_count()
+    every = NamedSharding(Mesh(np.array(jax.devices()), ("all",)), PartitionSpec("all"))
+    ones = np.ones(n, np.float32)
+    multihost_utils.process_allgather(jax.make_array_from_callback((n,), every, lambda i: ones[i]), tiled=True)
 
 
 FINISH_TIMEOUT_S = 3600  # how long a finished process waits for the others to finish (multi-host runs)

@@ -184,3 +184,44 @@ def test_a_peer_that_does_not_finish_in_time_is_said_and_the_finished_process_en
     assert procs[0].returncode == 0, err[-3000:]
     assert "done" in out
     assert "mjx-biped: process 0 of 2: not every process finished within 3 s" in err, err[-3000:]
+
+
+LAGGING = """
+import sys, time
+from mjx_biped import runtime
+runtime.configure(sys.argv[1])
+import jax, numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+if jax.process_index() == 1:
+    time.sleep(40)  # a peer late by more than gloo's 30 s at the run's first collective
+sh = NamedSharding(Mesh(np.array(jax.devices()), ("w",)), PartitionSpec("w"))
+x = np.arange(8.0, dtype=np.float32)
+y = multihost_utils.process_allgather(jax.make_array_from_callback(x.shape, sh, lambda i: x[i]), tiled=True)
+print("gathered", int(y.sum()), flush=True)
+sys.exit(runtime.leave_together(0))
+"""
+
+
+@pytest.mark.slow
+def test_a_peer_late_at_the_first_collective_is_waited_for():
+    """Two processes of 2 CPU devices each; process 1 comes to their first collective 40 s after process 0 (on a
+    loaded machine, a slower compile or generation). Without the context that runtime.open_collectives opens
+    when they join, gloo gives up after 30 s (GetKeyValue DEADLINE_EXCEEDED) and both processes fail."""
+    coordinator = f"127.0.0.1:{_free_port()}"
+    procs = [subprocess.Popen([sys.executable, "-c", LAGGING, _cache()], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True,
+                              env=_env(2, MJX_BIPED_COORDINATOR=coordinator, MJX_BIPED_NUM_PROCESSES="2",
+                                       MJX_BIPED_PROCESS_ID=str(i)))
+             for i in range(2)]
+    from concurrent.futures import ThreadPoolExecutor
+
+    try:
+        with ThreadPoolExecutor(2) as pool:
+            done = list(pool.map(lambda p: p.communicate(timeout=300), procs))
+    finally:
+        for p in procs:
+            p.kill()
+    for p, (stdout, stderr) in zip(procs, done):
+        assert p.returncode == 0, stderr[-3000:]
+        assert "gathered 28" in stdout  # 0 + 1 + ... + 7, gathered whole on both

@@ -180,9 +180,10 @@ class Sharding:
     def compile_together(self, fn, *args) -> None:
         """Multi-process: compile ``fn`` for these shapes, then wait until every process has.
 
-        The processes' first collective (CPU: gloo) gives up after 30 s, and on shared cores one
-        process may compile its program for longer than that behind the other. A barrier of the
-        distributed runtime's key-value store (as JAX's own array serialization uses) waits longer.
+        On shared cores one process may compile its program for minutes behind the other; a barrier of
+        the distributed runtime's key-value store (as JAX's own array serialization uses) waits up to
+        :data:`BARRIER_TIMEOUT_S`. (jit's cache then holds the compiled program: the call after it compiles
+        nothing. A peer late at a collective later is waited for: runtime.open_collectives.)
         """
         if jax.process_count() == 1:
             return
