@@ -109,14 +109,12 @@ class MorphConfig:
     init: str = _f("start", choices=("start", "uniform"),
                    doc="generation 0's body genes: every individual at the start values, or uniform in the ranges")
     frozen: bool = _f(False, doc="keep every body gene at its start value: the body-frozen control")
-    # How far bodies move per mutation. A body gene mutates as a weight does, gene += N(0, ga.mutation_scale)
-    # * sigma, times ``step``; with the paper preset's sigma 0.1 that is 0.005 of a scale factor per mutation,
-    # and selection alone empties the population's spread of bodies within ~8 generations (round 1's study):
-    # results/cpu/morph-diversity/README.md measures both knobs.
+    # How far bodies move per mutation: a body gene mutates as a weight does, gene += N(0, ga.mutation_scale) *
+    # sigma, its rate sigma by N(0, ga.mutation_scale) * sigma (relative to itself), so generation 0's rate sets
+    # the scale of every later step. With the paper preset's 0.1 that is 0.005 of a scale factor per mutation:
+    # results/cpu/morph-diversity/README.md measures how long bodies then stay apart.
     init_sigma: float = _f(0.0, lo=0.0, doc="generation 0's mutation rate of every body gene; 0: drawn as the "
                                             "controllers' (ga.init_sigma_mode, ga.init_sigma)")
-    step: float = _f(1.0, lo=0.0, lo_open=True, doc="a body gene's mutation step against a controller weight's "
-                                                      "(its rate's own mutation is not scaled)")
     genes: tuple[Gene, ...] = ()
 
     @property
@@ -598,12 +596,10 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
     if cfg.n_steps < 1:
         raise ConfigError(f"sim.lifetime: {cfg.sim.lifetime} is shorter than one sim.timestep")
-    if ga.strategy != "paper_ga":
-        for key, neutral in (("init_sigma", 0.0), ("step", 1.0)):
-            if getattr(cfg.morph, key) != neutral:
-                # an evosax strategy moves the body genes with its own step sizes (evolution.strategies)
-                raise ConfigError(f"morph.{key}: {getattr(cfg.morph, key)!r} applies to the paper GA only "
-                                  f"(ga.strategy = 'paper_ga'); with {ga.strategy!r} leave it at {neutral}")
+    if ga.strategy != "paper_ga" and cfg.morph.init_sigma != 0.0:
+        # an evosax strategy moves the body genes with its own step sizes (evolution.strategies)
+        raise ConfigError(f"morph.init_sigma: {cfg.morph.init_sigma!r} applies to the paper GA only "
+                          f"(ga.strategy = 'paper_ga'); with {ga.strategy!r} leave it at 0")
     if STRATEGIES[ga.strategy].even and ga.population % 2:
         raise ConfigError(f"ga.population: {ga.population} must be even with ga.strategy {ga.strategy!r} "
                           "(antithetic sampling: pairs of mirrored samples)")

@@ -125,7 +125,6 @@ class BodyLayout:
     init: str = "paper"
     frozen: bool = False
     init_sigma: float = 0.0  # generation 0's rates: 0 drawn as the controllers' (config.MorphConfig)
-    step: float = 1.0        # the genes' mutation step against a weight's (their rates' is not scaled)
 
     @property
     def n_genes(self) -> int:
@@ -202,7 +201,7 @@ def body_layout_of(cfg) -> BodyLayout:
         return BodyLayout()
     return BodyLayout(names=m.names, lo=tuple(g.lo for g in m.genes), hi=tuple(g.hi for g in m.genes),
                       start=tuple(g.start for g in m.genes), init=m.init, frozen=m.frozen,
-                      init_sigma=m.init_sigma, step=m.step)
+                      init_sigma=m.init_sigma)
 
 
 def weights(genomes, layout: Layout):

@@ -214,34 +214,33 @@ def test_body_genes_mutate_cross_and_stay_in_range():
     assert leg.min() >= 1.0 and leg.max() <= 2.0 and len(np.unique(leg)) > 5  # U{1.0, 1.1, ..., 2.0}
 
 
-def test_body_genes_initial_rate_and_step_set_how_far_bodies_move():
-    """morph.init_sigma sets generation 0's body rates (not the controllers'); morph.step scales the genes'
-    mutation but not their rates'; the defaults draw exactly what they drew before the two existed."""
+def test_body_genes_initial_rate_sets_how_far_bodies_move():
+    """morph.init_sigma sets generation 0's body rates (not the controllers'), and with them how far a mutation
+    moves a body (three times the rate: three times the step, from the same draws); refused with evosax."""
     base = {"morph": {"thigh": {"lo": 0.5, "hi": 1.5}, "foot": {"lo": 0.5, "hi": 1.5}}}
     over = {**TINY, "ga.population": 40, "ga.p_mutation_only": 1.0, "ga.p_crossover_only": 0.0}
-    lay0 = genotype.body_layout_of(config.resolve(base, over))
+    lay = genotype.body_layout_of(config.resolve(base, over))
     key, L = jax.random.PRNGKey(3), genotype.Layout()
 
     def moved(**m):
         cfg = config.resolve(base, {**over, **{f"morph.{k}": v for k, v in m.items()}})
-        lay = genotype.body_layout_of(cfg)
-        s = ga.init(key, cfg.ga, 2, L, body=lay)
+        s = ga.init(key, cfg.ga, 2, L, body=genotype.body_layout_of(cfg))
         s, _ = ga.tell(s, s.genomes, s.legs, jnp.arange(80.0).reshape(2, 40), cfg.ga)
-        _, b, _ = ga.ask(jax.random.PRNGKey(4), s, cfg.ga, L, lay)
+        _, b, _ = ga.ask(jax.random.PRNGKey(4), s, cfg.ga, L, genotype.body_layout_of(cfg))
         return s, np.asarray(b)
 
-    s0, b0 = moved()
-    s1, b1 = moved(init_sigma=0.4)
-    assert np.all(np.asarray(lay0.sigmas(s1.legs)) == np.float32(0.4))
-    assert np.array_equal(s0.genomes, s1.genomes)  # the controllers' rates untouched
-    _, b3 = moved(init_sigma=0.4, step=3.0)
-    dv1, dv3 = (np.abs(lay0.values(b) - 1.0) for b in (b1, b3))  # init = "start": every body at 1.0
-    assert np.allclose(dv3, 3 * dv1, rtol=1e-4, atol=1e-6) and dv1.max() > 0.005
-    assert np.array_equal(lay0.sigmas(b1), lay0.sigmas(b3))  # the rates' own mutation is not scaled
-    # the default (0): each rate drawn as the controllers' are (ga.init_sigma 0.1 fixed: 0.1 everywhere)
-    assert np.all(np.asarray(lay0.sigmas(s0.legs)) == np.float32(0.1))
-    with pytest.raises(ConfigError, match=r"morph.step: 2.0 applies to the paper GA only"):
-        config.resolve(base, {**over, "morph.step": 2.0, "ga.strategy": "CMA_ES"})
+    s0, _ = moved()
+    s1, b1 = moved(init_sigma=0.1)
+    s3, b3 = moved(init_sigma=0.3)
+    assert np.all(np.asarray(lay.sigmas(s3.legs)) == np.float32(0.3))
+    assert np.array_equal(s0.genomes, s3.genomes)  # the controllers' rates untouched
+    # the default (0): each rate drawn as the controllers' are (ga.init_sigma 0.1, fixed: 0.1 everywhere)
+    assert np.all(np.asarray(lay.sigmas(s0.legs)) == np.float32(0.1)) and np.array_equal(s0.legs, s1.legs)
+    dv1, dv3 = (np.abs(lay.values(b) - 1.0) for b in (b1, b3))  # init = "start": every body at 1.0
+    assert np.allclose(dv3, 3 * dv1, rtol=1e-4, atol=1e-6) and dv1.max() > 0.002
+    assert np.allclose(lay.sigmas(b3), 3 * lay.sigmas(b1), rtol=1e-5)  # a rate mutates relative to itself
+    with pytest.raises(ConfigError, match=r"morph.init_sigma: 0.3 applies to the paper GA only"):
+        config.resolve(base, {**over, "morph.init_sigma": 0.3, "ga.strategy": "CMA_ES"})
     with pytest.raises(ConfigError, match=r"morph.init_sigma: -1.0 is out of range"):
         config.resolve(base, {**over, "morph.init_sigma": -1.0})
 

@@ -170,8 +170,6 @@ def _child(key, pool_g, pool_b, slot_g, slot_b, n_parents: int, cfg: GAConfig, l
     noise_g = cfg.mutation_scale * jax.random.normal(kn, (layout.genome_size,)) * _gene_sigma(src_g, layout)
     # Each body gene and its rate move by the gene's own rate (the paper's leg: [multiplier, sigma_b]).
     noise_b = cfg.mutation_scale * jax.random.normal(knb, (body.size,)) * jnp.repeat(body.sigmas(src_b), 2)
-    if body.step != 1.0:  # the genes' step (even entries), not their rates' (config.MorphConfig.step)
-        noise_b = noise_b * jnp.tile(jnp.asarray([body.step, 1.0], noise_b.dtype), body.n_genes)
     if body.frozen:  # the body-frozen control: crossover of equal genes, no mutation
         noise_b = jnp.zeros_like(noise_b)
     return base_g + jnp.where(mutate, noise_g, 0.0), base_b + jnp.where(mutate, noise_b, 0.0)

@@ -33,7 +33,7 @@ BATCHED_KEYS = ("seed", "runs", "condition", "checkpoint_every", "body.leg_multi
 
 BATCHED_PREFIXES = ("ga.", "es.")  # the optimiser (ga.strategy) and its parameters: per condition
 # Body genes: their ranges, start values, init and freezing are the GA's (one body map serves them all).
-BATCHED_MORPH = ("morph.init", "morph.frozen", "morph.init_sigma", "morph.step")
+BATCHED_MORPH = ("morph.init", "morph.frozen", "morph.init_sigma")
 
 
 @functools.lru_cache(maxsize=None)
