@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import math
 import os
+import shlex
 import signal
 import sys
 import tempfile
@@ -682,7 +683,7 @@ def _evolve(args) -> int:
             runs.read_winners(cfg.preload, cfg.runs)
         except runs.RunsError as e:
             raise ConfigError(f"preload: {e}") from e
-    out = _out_dir(args.out or Path("runs") / cfg.condition)
+    out = args.out_dir = _out_dir(args.out or Path("runs") / cfg.condition)  # args.out_dir: _continue_hint
     if not args.resume and runs.holds_experiment(out):
         raise ConfigError(f"--out {out}: already holds an experiment; use --resume or another directory")
     if args.resume and runs.is_experiment(out):
@@ -747,12 +748,16 @@ def _finished(out: Path, cfg: ExperimentConfig) -> bool:
 
 
 def _continue_hint(args) -> str:
-    """How to continue the command ``args`` after a stop."""
+    """The command, as the user can type it, that continues ``args``'s stopped command: ``resume DIR`` for an
+    experiment (evolve's --out, its default too), else the same command line with ``--resume``."""
     if args.command == "resume":
-        return f"mjx-biped resume {args.dir}"
-    if args.command == "evolve" and args.out:
-        return f"mjx-biped resume {args.out}"
-    return "the same command with --resume"
+        return f"mjx-biped resume {shlex.quote(str(args.dir))}"
+    if args.command == "evolve" and getattr(args, "out_dir", None) is not None:
+        return f"mjx-biped resume {shlex.quote(str(args.out_dir))}"
+    argv = list(getattr(args, "argv", None) or [])
+    if not argv:
+        return "the same command with --resume"
+    return "mjx-biped " + shlex.join(argv + ([] if "--resume" in argv else ["--resume"]))
 
 
 COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze,
@@ -768,6 +773,7 @@ NO_COMPUTE = ("analyze", "export-body")  # the commands that compile nothing (no
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the command line, for _continue_hint
     with contextlib.suppress(ValueError, AttributeError):  # not in the main thread; no such signal
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file-size limit then fails the write (EFBIG): reported
         signal.signal(signal.SIGTERM, _terminate)
@@ -777,7 +783,10 @@ def main(argv: list[str] | None = None) -> int:
         runtime.multihost()  # the multi-host variables, checked together before anything starts
         if args.command not in NO_COMPUTE:
             runtime.cache_path()  # MJX_BIPED_CACHE: a directory (or none yet), not a file
-        return runtime.leave_together(COMMANDS[args.command](args))  # multi-host: the processes end together
+        code = COMMANDS[args.command](args)
+        if code == EXIT_STOPPED and args.command in RESUMABLE:
+            print(f"continue with: {_continue_hint(args)}", flush=True)
+        return runtime.leave_together(code)  # multi-host: the processes end together
     except USER_ERRORS as e:
         if isinstance(e, runs.StorageError) and e.resumable and args.command in RESUMABLE:
             return _error(f"{e}; make room, then continue with {_continue_hint(args)}")

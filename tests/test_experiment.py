@@ -98,9 +98,15 @@ def test_max_minutes_checkpoints_and_stops_then_resumes(tmp_path, capsys):
     out = tmp_path / "exp"
     # A limit shorter than one generation: generation 0 runs, then the command checkpoints and stops.
     assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--max-minutes", "0.0001"]) == cli.EXIT_STOPPED
-    assert "time limit reached after generation 0" in capsys.readouterr().out
+    log = capsys.readouterr().out
+    # the stop names the command that continues it, as typed (resume takes no --resume)
+    assert "time limit reached after generation 0" in log and f"continue with: mjx-biped resume {out}\n" in log
     summary = json.loads((out / "summary.json").read_text())
     assert not summary["complete"] and summary["runs"][0]["generations"] == 0
+    assert cli.main(["resume", str(out), "--max-minutes", "0.0001"]) == cli.EXIT_STOPPED
+    log = capsys.readouterr().out
+    assert "time limit reached after generation 1" in log and f"continue with: mjx-biped resume {out}\n" in log
+    assert "--resume" not in log
     assert cli.main(["evolve", str(_toml(tmp_path)), "--out", str(out), "--resume"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] and summary["runs"][0]["generations"] == 3

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shlex
 
 import numpy as np
 import pytest
@@ -184,7 +185,8 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
     # A limit shorter than one generation: generation 0 runs, every point checkpoints, the command stops.
     assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part), "--max-minutes", "0.0001"]) == cli.EXIT_STOPPED
     log = capsys.readouterr().out
-    assert "1 batch(es)" in log and "ETA" in log and "continue with --resume" in log
+    again = ["sweep", str(tiny_sq), *GRID, "--out", str(part), "--max-minutes", "0.0001", "--resume"]
+    assert "1 batch(es)" in log and "ETA" in log and f"continue with: mjx-biped {shlex.join(again)}\n" in log
     assert not (part / "sweep.csv").exists()
     assert cli.main(["analyze", str(part)]) == 0  # an unfinished sweep is reported, not crashed on
     assert "sweep: 0 of 9 points finished" in capsys.readouterr().out

@@ -334,6 +334,6 @@ def _generations(members: list[_Member], ev: evaluator.Evaluator, n_gen: int, lo
         where["gen"] = min(mb.gen for mb in members)
         if stopping and not done:
             why = "time limit reached" if stop_after is None or gen < stop_after else "stopped"
-            log(f"{why} after generation {gen}; continue with --resume")
+            log(f"{why} after generation {gen}")
             return True
     return False

@@ -217,15 +217,14 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
                 continue
             waiting = [n for n in todo if n in PRELOAD_SOURCE and not _complete(exp / PRELOAD_SOURCE[n])]
             if waiting:  # only a lane meets this: its source is evolved by another process (or call)
-                log(f"{', '.join(waiting)} waits for {', '.join(PRELOAD_SOURCE[n] for n in waiting)} to finish; "
-                    "continue with --resume")
+                log(f"{', '.join(waiting)} waits for {', '.join(PRELOAD_SOURCE[n] for n in waiting)} to finish")
                 return False
             cfgs = [condition_config(n, exp, scale, config_dir, overrides) for n in todo]
             started = any(runs_store.has_checkpoint(exp / n) for n in todo)
             log(f"== {'resuming' if started else 'evolving'} {', '.join(todo)} ==")
             left = None if time_limit is None else time_limit - (time.perf_counter() - t0)
             if left is not None and left <= 0:
-                log("time limit reached; continue with --resume")
+                log("time limit reached")
                 return False
             experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left,
                                     stall_timeout=stall_timeout)
@@ -233,7 +232,7 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
                 return False
             done_groups += 1
             if stop_after_groups is not None and done_groups >= stop_after_groups:
-                log("stopping early (stop_after_groups); continue with --resume")
+                log("stopping early (stop_after_groups)")
                 return False
     return True
 

@@ -89,11 +89,11 @@ def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: flo
         eta = f", sweep ETA {experiment._fmt_eta(done_time / done_work * left_work)}" if done_work else ""
         log(f"== batch {k + 1}/{len(todo)}: {len(batch)} point(s), elapsed {experiment._fmt_eta(elapsed)}{eta} ==")
         if stop_after_batches is not None and evolved >= stop_after_batches:
-            log("stopping early (stop_after_batches); continue with --resume")
+            log("stopping early (stop_after_batches)")
             return False
         left = None if time_limit is None else time_limit - elapsed
         if left is not None and left <= 0:
-            log("time limit reached; continue with --resume")
+            log("time limit reached")
             return False
         tb = time.perf_counter()
         experiment.evolve_group([p.points[i].cfg for i in batch], [out / p.points[i].dir for i in batch],
