@@ -703,6 +703,8 @@ def _evolve(args) -> int:
 
 
 def _resume(args) -> int:
+    if not Path(args.dir).exists():
+        raise ConfigError(f"resume {args.dir}: no such directory (resume takes an experiment directory, evolve's --out)")
     out = _out_dir(args.dir, "resume")
     if (out / runs.CONFIG).is_dir():
         raise ConfigError(f"resume: {out / runs.CONFIG} is a directory (an experiment's {runs.CONFIG} is a file)")

@@ -206,6 +206,11 @@ def test_out_naming_a_file_is_refused(no_compute, tmp_path, capsys):
     assert "is a file" in capsys.readouterr().err
     assert cli.main(["resume", str(f)]) == 2
     assert "is a file" in capsys.readouterr().err
+    assert cli.main(["resume", str(tmp_path / "nothere")]) == 2  # not "holds no config.json"
+    assert f"resume {tmp_path / 'nothere'}: no such directory" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["resume", str(tmp_path / "empty")]) == 2
+    assert "holds no config.json (not an experiment directory" in capsys.readouterr().err
 
 
 def test_init_weight_max_is_bounded_by_the_int32_draw(no_compute, capsys):
