@@ -71,3 +71,28 @@ def random_genomes(rng, shape, sigma=0.03):
     from mjx_biped import genotype
 
     return genotype.random_genomes(rng, shape, genotype.Layout(), sigma)
+
+
+# MJX_BIPED_TEST_PROFILE=FILE: one JSON line per test phase (setup, call) with its XLA compiles (builds and
+# cache loads) and their seconds, to find the tests that build programs of their own (results/cpu/test-suite-times.md).
+_PROFILE = os.environ.get("MJX_BIPED_TEST_PROFILE")
+if _PROFILE:
+    import json
+    import time
+
+    def _profiled(item, when):
+        t0 = time.perf_counter()
+        with runtime.compile_events() as xla:
+            yield
+        with open(_PROFILE, "a") as f:
+            f.write(json.dumps({"test": item.nodeid, "when": when, "wall": round(time.perf_counter() - t0, 2),
+                                "compiles": xla.requests, "cache_hits": xla.cache_hits,
+                                "compile_s": round(xla.seconds, 2)}) + "\n")
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_call(item):
+        yield from _profiled(item, "call")
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_setup(item):
+        yield from _profiled(item, "setup")
