@@ -111,9 +111,10 @@ class MorphConfig:
     frozen: bool = _f(False, doc="keep every body gene at its start value: the body-frozen control")
     # How far bodies move per mutation: a body gene mutates as a weight does, gene += N(0, ga.mutation_scale) *
     # sigma, its rate sigma by N(0, ga.mutation_scale) * sigma (relative to itself), so generation 0's rate sets
-    # the scale of every later step. With the paper preset's 0.1 that is 0.005 of a scale factor per mutation:
-    # results/cpu/morph-diversity/README.md measures how long bodies then stay apart.
-    init_sigma: float = _f(0.0, lo=0.0, doc="generation 0's mutation rate of every body gene; 0: drawn as the "
+    # the scale of every later step. Drawn as the controllers' (0.1 in the paper preset: 0.005 of a scale factor
+    # per mutation) the population's bodies collapse to one within ~15 generations; 3 keeps them ~10x further
+    # apart and evolved better walkers (results/cpu/morph-diversity/README.md).
+    init_sigma: float = _f(3.0, lo=0.0, doc="generation 0's mutation rate of every body gene; 0: drawn as the "
                                             "controllers' (ga.init_sigma_mode, ga.init_sigma)")
     genes: tuple[Gene, ...] = ()
 
@@ -596,10 +597,11 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         raise ConfigError(f"ga.elite_fraction: {ga.elite_fraction} leaves no offspring (range [0, 1))")
     if cfg.n_steps < 1:
         raise ConfigError(f"sim.lifetime: {cfg.sim.lifetime} is shorter than one sim.timestep")
-    if ga.strategy != "paper_ga" and cfg.morph.init_sigma != 0.0:
+    unset = (0.0, MorphConfig.init_sigma)  # a saved config's (config.LEGACY) or the default: nothing was asked
+    if ga.strategy != "paper_ga" and cfg.morph.init_sigma not in unset:
         # an evosax strategy moves the body genes with its own step sizes (evolution.strategies)
         raise ConfigError(f"morph.init_sigma: {cfg.morph.init_sigma!r} applies to the paper GA only "
-                          f"(ga.strategy = 'paper_ga'); with {ga.strategy!r} leave it at 0")
+                          f"(ga.strategy = 'paper_ga'); {ga.strategy!r} sets its own step sizes: leave it out")
     if STRATEGIES[ga.strategy].even and ga.population % 2:
         raise ConfigError(f"ga.population: {ga.population} must be even with ga.strategy {ga.strategy!r} "
                           "(antithetic sampling: pairs of mirrored samples)")
@@ -656,7 +658,8 @@ PER_WORLD_SIM = ("friction",)
 # A config saved before a physics choice existed ran the model it then had: these fill saved configs
 # that lack them, so stored runs replay, resume and are analysed with their own physics.
 LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "body.welds": "rigid",
-          "body.leg_geometry": "clean", "controller.at_stop": "servo", "sim.dampers": "implicit"}
+          "body.leg_geometry": "clean", "controller.at_stop": "servo", "sim.dampers": "implicit",
+          "morph.init_sigma": 0.0}  # body genes' rates drawn as the controllers' before the setting existed
 
 
 def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:

@@ -229,18 +229,23 @@ def test_body_genes_initial_rate_sets_how_far_bodies_move():
         _, b, _ = ga.ask(jax.random.PRNGKey(4), s, cfg.ga, L, genotype.body_layout_of(cfg))
         return s, np.asarray(b)
 
-    s0, _ = moved()
+    s0, _ = moved(init_sigma=0.0)
     s1, b1 = moved(init_sigma=0.1)
     s3, b3 = moved(init_sigma=0.3)
     assert np.all(np.asarray(lay.sigmas(s3.legs)) == np.float32(0.3))
     assert np.array_equal(s0.genomes, s3.genomes)  # the controllers' rates untouched
-    # the default (0): each rate drawn as the controllers' are (ga.init_sigma 0.1, fixed: 0.1 everywhere)
+    # 0 (runs saved before the setting): each rate drawn as the controllers' are (ga.init_sigma 0.1, fixed)
     assert np.all(np.asarray(lay.sigmas(s0.legs)) == np.float32(0.1)) and np.array_equal(s0.legs, s1.legs)
     dv1, dv3 = (np.abs(lay.values(b) - 1.0) for b in (b1, b3))  # init = "start": every body at 1.0
     assert np.allclose(dv3, 3 * dv1, rtol=1e-4, atol=1e-6) and dv1.max() > 0.002
     assert np.allclose(lay.sigmas(b3), 3 * lay.sigmas(b1), rtol=1e-5)  # a rate mutates relative to itself
+    assert config.resolve(base, over).morph.init_sigma == 3.0  # the default (results/cpu/morph-diversity)
+    legacy = config.resolve(base, over).to_dict()
+    del legacy["morph"]["init_sigma"]
+    assert config.from_dict(legacy).morph.init_sigma == 0.0  # a run saved before keeps its draws
     with pytest.raises(ConfigError, match=r"morph.init_sigma: 0.3 applies to the paper GA only"):
         config.resolve(base, {**over, "morph.init_sigma": 0.3, "ga.strategy": "CMA_ES"})
+    assert config.resolve(base, {**over, "ga.strategy": "CMA_ES"}).morph.init_sigma == 3.0  # unused there
     with pytest.raises(ConfigError, match=r"morph.init_sigma: -1.0 is out of range"):
         config.resolve(base, {**over, "morph.init_sigma": -1.0})
 
