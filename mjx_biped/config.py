@@ -577,6 +577,10 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
         if sections["body"].leg_gene:
             raise ConfigError("body.leg_gene: true together with [morph] genes; evolve the legs as the body gene "
                               "morph.leg instead (range lo, hi) and set body.leg_gene = false")
+    elif sections["morph"].init_sigma != MorphConfig.init_sigma:
+        # without body genes it sets nothing: one value, so that a run saved before the setting existed
+        # (config.LEGACY: 0) and the same run's config today are the same config
+        sections["morph"] = dataclasses.replace(sections["morph"], init_sigma=MorphConfig.init_sigma)
     top = {k: v for k, v in checked.items() if "." not in k}
     cfg = ExperimentConfig(**top, **sections)
     ga = cfg.ga

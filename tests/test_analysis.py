@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -392,6 +393,22 @@ def test_the_protocols_physics_is_frozen_at_its_first_condition(tmp_path, monkey
     log = []
     protocol.reproduce(exp, "tiny", resume=True, log=log.append, only=("sq-p",))  # waits for sq: no compute
     assert any(line.startswith("frozen physics: sq: sim.ode_erp") for line in log)
+
+
+@pytest.mark.fast
+def test_the_protocol_in_progress_resumes_with_todays_code():
+    """results/paper's stored checkpoints (saved by earlier versions, some before today's settings existed) are
+    this version's configs for its conditions, as `reproduce --resume --set sim.impl=warp` builds them: a new
+    setting whose default differs from what saved configs are filled with (config.LEGACY) would refuse them."""
+    from mjx_biped.evolution import checkpoint
+
+    exp = Path(__file__).resolve().parents[1] / "results" / "paper"
+    stored = [n for n in protocol.CONDITIONS_IN_ORDER if (exp / n / "checkpoint.npz").is_file()]
+    assert "def" in stored
+    for n in stored:
+        cfg = protocol.condition_config(n, exp, "paper", overrides={"sim.impl": "warp"})
+        saved, state, _, _ = checkpoint.load_checkpoint(exp / n / "checkpoint.npz", cfg)
+        assert int(state.generation) >= 0 and saved.condition == n
 
 
 def _cond(name: str, winners, legs=None) -> analysis.Condition:
