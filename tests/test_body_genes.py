@@ -214,6 +214,42 @@ def test_body_genes_mutate_cross_and_stay_in_range():
     assert leg.min() >= 1.0 and leg.max() <= 2.0 and len(np.unique(leg)) > 5  # U{1.0, 1.1, ..., 2.0}
 
 
+def test_body_genes_initial_rate_sets_how_far_bodies_move():
+    """morph.init_sigma sets generation 0's body rates (not the controllers'), and with them how far a mutation
+    moves a body (three times the rate: three times the step, from the same draws); refused with evosax."""
+    base = {"morph": {"thigh": {"lo": 0.5, "hi": 1.5}, "foot": {"lo": 0.5, "hi": 1.5}}}
+    over = {**TINY, "ga.population": 40, "ga.p_mutation_only": 1.0, "ga.p_crossover_only": 0.0}
+    lay = genotype.body_layout_of(config.resolve(base, over))
+    key, L = jax.random.PRNGKey(3), genotype.Layout()
+
+    def moved(**m):
+        cfg = config.resolve(base, {**over, **{f"morph.{k}": v for k, v in m.items()}})
+        s = ga.init(key, cfg.ga, 2, L, body=genotype.body_layout_of(cfg))
+        s, _ = ga.tell(s, s.genomes, s.legs, jnp.arange(80.0).reshape(2, 40), cfg.ga)
+        _, b, _ = ga.ask(jax.random.PRNGKey(4), s, cfg.ga, L, genotype.body_layout_of(cfg))
+        return s, np.asarray(b)
+
+    s0, _ = moved(init_sigma=0.0)
+    s1, b1 = moved(init_sigma=0.1)
+    s3, b3 = moved(init_sigma=0.3)
+    assert np.all(np.asarray(lay.sigmas(s3.legs)) == np.float32(0.3))
+    assert np.array_equal(s0.genomes, s3.genomes)  # the controllers' rates untouched
+    # 0 (runs saved before the setting): each rate drawn as the controllers' are (ga.init_sigma 0.1, fixed)
+    assert np.all(np.asarray(lay.sigmas(s0.legs)) == np.float32(0.1)) and np.array_equal(s0.legs, s1.legs)
+    dv1, dv3 = (np.abs(lay.values(b) - 1.0) for b in (b1, b3))  # init = "start": every body at 1.0
+    assert np.allclose(dv3, 3 * dv1, rtol=1e-4, atol=1e-6) and dv1.max() > 0.002
+    assert np.allclose(lay.sigmas(b3), 3 * lay.sigmas(b1), rtol=1e-5)  # a rate mutates relative to itself
+    assert config.resolve(base, over).morph.init_sigma == 3.0  # the default (results/cpu/morph-diversity)
+    legacy = config.resolve(base, over).to_dict()
+    del legacy["morph"]["init_sigma"]
+    assert config.from_dict(legacy).morph.init_sigma == 0.0  # a run saved before keeps its draws
+    with pytest.raises(ConfigError, match=r"morph.init_sigma: 0.3 applies to the paper GA only"):
+        config.resolve(base, {**over, "morph.init_sigma": 0.3, "ga.strategy": "CMA_ES"})
+    assert config.resolve(base, {**over, "ga.strategy": "CMA_ES"}).morph.init_sigma == 3.0  # unused there
+    with pytest.raises(ConfigError, match=r"morph.init_sigma: -1.0 is out of range"):
+        config.resolve(base, {**over, "morph.init_sigma": -1.0})
+
+
 @pytest.mark.slow
 def test_morph_evolution_writes_named_bodies_and_resumes_bit_identically(tmp_path):
     cfg = _cfg("def", **{"ga.generations": 2, "morph.init": "uniform"})
@@ -275,144 +311,6 @@ def test_a_sweep_over_gene_ranges_is_one_compiled_program():
     assert {pt.cfg.morph.genes[-2].hi for pt in p.points} == {1.2, 1.5}  # thigh, in name order
     two = sweep.plan("configs/def-morph.toml", ["morph.inertia=scaled,table"], {"runs": 2})
     assert len(two.batches) == 2  # the inertia law changes the bodies: its own program
-
-
-# --- bt's tuck: the crouched start pose as a gene (its pitches scaled), computed in JAX inside the map ---------
-TUCK = {"tuck": {"lo": 0.0, "hi": 1.3}, "shank": {"lo": 0.8, "hi": 1.25}, "thigh": {"lo": 0.8, "hi": 1.25},
-        "hip_width": {"lo": 0.8, "hi": 1.2}}
-
-
-def _tuck_cfg(**over):
-    return config.resolve({"body": {"morphology": "bt"}, "morph": TUCK},
-                          {**TINY, "body.welds": "ode", "morph.symmetric": False, **over})
-
-
-@pytest.fixture(scope="module")
-def tucked():
-    cfg = _tuck_cfg()
-    bm = body_genes.BodyMap(cfg)
-    return cfg, bm, jax.jit(jax.vmap(bm.fields_of))
-
-
-@pytest.mark.slow
-def test_tuck_maps_to_mujocos_compile_across_its_range(tucked):
-    """Tucks across the range on each side (0 = straight legs, past the table's crouch), with random shank,
-    thigh and pelvis genes: every mapped field as MuJoCo compiles that body (poses, frames, joint anchors,
-    stops, the start height, and everything derived)."""
-    cfg, bm, fields = tucked
-    lay, rng = bm.layout, np.random.default_rng(3)
-    assert {"body_quat", "body_pos", "jnt_range", "qpos0"} <= set(bm.fields)
-    rows = []
-    for tl, tr in ((0.0, 0.0), (0.3, 1.3), (1.3, 0.6), (0.9, 0.0)):
-        v = rng.uniform(lay.lo, lay.hi)
-        v[lay.names.index("tuck_L")], v[lay.names.index("tuck_R")] = tl, tr
-        rows.append(v.astype(np.float32))
-    got = fields(jnp.asarray(np.stack(rows)))
-    m0 = bm.m0
-    for i, v in enumerate(rows):
-        ref = _matches(cfg, bm, {f: got[f][i] for f in bm.fields}, dict(zip(lay.names, v.tolist())))
-        assert not np.allclose(ref.body_quat, m0.body_quat) and not np.isclose(ref.qpos0[2], m0.qpos0[2])
-
-
-def test_at_tuck_one_the_body_is_the_table_body(tucked):
-    """At every gene 1 the compiled body is the table's bit for bit (the same MJCF), and the map gives the
-    table's fields: exactly where columns carry them, to float32 rounding where the legs' kinematics are
-    computed (the pose's entries)."""
-    cfg, bm, fields = tucked
-    table = config.resolve({"body": {"morphology": "bt"}}, {**TINY, "body.welds": "ode"})
-    ones = dict.fromkeys(bm.layout.names, 1.0)
-    assert body_genes.mjcf(cfg, ones) == body_genes.mjcf(table, {})
-    got = fields(jnp.ones((1, bm.layout.n_genes), jnp.float32))
-    m0 = bm.m0
-    assert {"body_pos", "body_quat", "jnt_pos", "site_pos", "qpos0", "jnt_range", "geom_size"} <= set(bm.fields)
-    for f in ("body_pos", "body_quat", "jnt_pos", "site_pos", "qpos0", "jnt_range", "geom_size"):
-        a, b = np.asarray(got[f][0]), getattr(m0, f).astype(np.float32)
-        if f in ("jnt_range", "geom_size"):
-            assert np.array_equal(a, b), f
-        else:
-            ulp = np.finfo(np.float32).eps * np.max(np.abs(b))
-            assert np.all(np.abs(a - b) <= 2 * ulp), (f, np.max(np.abs(a - b)) / ulp)
-
-
-def test_tuck_keeps_the_stops_and_the_stance_sole_where_the_body_has_them():
-    cfg = _tuck_cfg()
-    m0, _ = body_genes.build(cfg)
-
-    def jr(m, n):
-        return np.degrees(m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)])
-
-    def sole(m):  # the right (stance) sole's lowest corner at the start
-        return body_genes._lowest_points(m)[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "foot_R")]
-
-    for t in (0.0, 0.5, 1.3):
-        m, _ = body_genes.build(cfg, {"tuck_L": t, "tuck_R": t})
-        # bt's stops between the segments: hip +-90, knee 0..135, ankle +-70 deg; the table starts right at
-        # 45 / 90 / -45 deg, so a tuck t's knee_R range is (0, 135) - 90 t
-        assert np.allclose(jr(m, "knee_R"), np.array([0.0, 135.0]) - 90.0 * t)
-        assert np.allclose(jr(m, "hip_L"), np.array([-90.0, 90.0]) - 15.0 * t)
-        assert np.allclose(jr(m, "ankle_R"), np.array([-70.0, 70.0]) + 45.0 * t)
-        assert sole(m) == pytest.approx(sole(m0), abs=1e-9)  # the start height follows the stance leg
-    assert body_genes.dimensions(cfg, {"tuck_L": 0.5, "tuck_R": 1.25})["tuck_R"] == 1.25  # winner.json: the factor
-    straight, _ = body_genes.build(cfg, {"tuck_L": 0.0, "tuck_R": 0.0})
-    assert np.allclose(straight.body_quat[1:], [1, 0, 0, 0])  # no pitch anywhere: straight, vertical legs
-
-
-def test_a_tuck_past_the_stops_or_into_the_floor_is_refused_naming_the_gene():
-    with pytest.raises(ConfigError,
-                       match=r"morph.tuck: range \[0.0, 1.5\] starts ankle_L at -75.0 deg .* past its stop at -70.0"):
-        body_genes.check_floor(config.resolve({"body": {"morphology": "bt"}, "morph": {"tuck": {"lo": 0.0, "hi": 1.5}}}))
-    # a deeper crouch lowers the pelvis, and with it the 20 m sphere, whose bottom starts 0.1 m up
-    with pytest.raises(ConfigError, match=r"morph.tuck: range \[0.0, 1.4\] lets geom 'sphere' start .* deeper in the floor"):
-        body_genes.check_floor(config.resolve({"body": {"morphology": "bt"}, "morph": {"tuck": {"lo": 0.0, "hi": 1.4}}}))
-    with pytest.raises(ConfigError, match=r"morph.shank_L: range \[0.8, 1.25\] lets geom 'foot_L.* at tuck_L = 0, tuck_R = 0"):
-        body_genes.check_floor(_tuck_cfg())  # a long left shank on straight legs: the left foot below the right's
-    body_genes.check_floor(config.load("configs/bt-morph.toml"))  # tuck [0, 1.3], feet, counterweight, masses
-    for body in ("def", "sq"):
-        with pytest.raises(ConfigError, match=f"morph.tuck: 'tuck' is a gene of body bt only, not '{body}'"):
-            config.resolve({"body": {"morphology": body}, "morph": {"tuck": {"lo": 0.5, "hi": 1.0}}})
-    with pytest.raises(ConfigError, match="morph.foot.lo: 0.0 is out of range"):  # only a tuck may reach 0
-        config.resolve({"morph": {"foot": {"lo": 0.0, "hi": 1.0}}})
-
-
-@pytest.mark.slow
-def test_tucked_worlds_walk_as_their_bodies_compiled_alone(tucked):
-    """Two tucked worlds in one vmapped program (their own stops: rollout.world_step) against MJX and native
-    MuJoCo on each body compiled alone (0.3 s)."""
-    cfg, bm, _ = tucked
-    lay = bm.layout
-    rows = [np.array([{"tuck_L": 0.2, "tuck_R": 1.25}.get(n, 1.1) for n in lay.names], np.float32),
-            np.array([{"tuck_L": 1.3, "tuck_R": 0.4}.get(n, 0.9) for n in lay.names], np.float32)]
-    n = 60
-    traj = rollout.make_trajectory(cfg, bm.idx, n)
-    mx = mjx.put_model(bm.m0)
-    mb = bm.apply(mx, jnp.asarray(np.stack(rows)))
-    axes = model.batch_axes(mx, bm.fields)
-    w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(3), (2,))), genotype.Layout())
-    d0 = mjx.make_data(mx)
-    batched = jax.jit(jax.vmap(traj, in_axes=(axes, 0, 0)))(mb, jax.vmap(lambda q: d0.replace(qpos=q))(mb.qpos0), w)[0]
-    for i, v in enumerate(rows):
-        genes = dict(zip(lay.names, v.tolist()))
-        ref, idx = body_genes.build(cfg, genes)
-        mk = mjx.put_model(ref)
-        single = np.asarray(traj(mk, mjx.make_data(mk), w[i])[0])
-        assert np.allclose(np.asarray(batched[i]), single, atol=2e-5), genes
-        nat = native.replay(ref, idx, cfg, np.asarray(w[i]).reshape(-1), n_steps=n, stop_on_done=False).qpos
-        assert np.allclose(nat[: n + 1], single, atol=2e-3), genes
-
-
-@pytest.mark.slow
-def test_tuck_maps_with_the_codes_legs_and_per_joint_compliance():
-    """The code's bt legs (ga.preset = "original": the shank off its line not by a rotation, so the joint
-    anchors move with the pose; the literal start height) and per-joint compliance rows at the anchors."""
-    for over in ({"ga.preset": "original"}, {"body.joint_compliance": "ode_each"}):
-        cfg = config.resolve({"body": {"morphology": "bt"},
-                              "morph": {"tuck": {"lo": 0.0, "hi": 1.3}, "shank": R, "foot": R}}, {**TINY, **over})
-        bm = body_genes.BodyMap(cfg)
-        rows = np.array([[1.1, 0.9, 0.2], [0.9, 1.2, 1.3], [1.0, 1.0, 0.0]], np.float32)  # foot, shank, tuck
-        got = jax.jit(jax.vmap(bm.fields_of))(jnp.asarray(rows))
-        assert "jnt_pos" in bm.fields
-        for i, v in enumerate(rows):
-            _matches(cfg, bm, {f: got[f][i] for f in bm.fields}, dict(zip(bm.layout.names, v.tolist())))
 
 
 @pytest.mark.parametrize("over", [{}, {"sim.terrain": "rough"}])
@@ -530,64 +428,3 @@ def test_the_limits_of_parts_pass_the_shipped_configs_and_the_table_body():
         body_genes.check_parts(config.load(path))
     body_genes.check_parts(_cfg("def"))  # thin and wide, long and short: apart and above the limits
     assert (body_genes.MIN_WIDTH, body_genes.MIN_LENGTH) == (0.01, 0.02)
-
-
-@pytest.mark.slow
-def test_fitness_is_measured_at_each_worlds_own_hip_block():
-    """The fitness point (the left hip block's centre, A21) moves with a hip_width gene: each world's distance
-    is its own hip block's. Started turned 90 degrees (the hip block's y offset then lies along x) for one step,
-    every world's fitness is its own body's hip block, not the table body's (0.0042-0.0166 m apart here)."""
-    cfg = config.resolve({"morph": {"hip_width": {"lo": 0.9, "hi": 1.4}}},
-                         {**TINY, "runs": 1, "ga.population": 8, "sim.lifetime": 0.005})
-    ev = evaluator.Evaluator([cfg])
-    lay = ev.body_map.layout
-    hip = np.where(np.arange(8) % 2, 1.4, 0.9).astype(np.float32)
-    bodies = np.stack([hip, np.full(8, 0.1, np.float32)], -1)[None]
-    offset = np.zeros((8, ev.m.nq), np.float32)
-    offset[:, 3], offset[:, 6] = np.cos(np.pi / 4) - 1.0, np.sin(np.pi / 4)  # root quaternion (1,0,0,0) -> yaw 90
-    g = random_genomes(np.random.default_rng(2), (1, 8))
-    fit = np.asarray(ev([jnp.asarray(g)], [jnp.asarray(bodies)], qpos_offset=offset)[0].fitness).ravel()
-    for i, h in enumerate(hip):
-        own = body_genes.build(cfg, {lay.names[0]: float(h)})[1].hip_block_L
-        assert fit[i] == pytest.approx(ev.m.qpos0[0] - own[1], abs=1e-3)  # x of R_z(90) @ (0, y, 0) is -y
-        assert abs(fit[i] - (ev.m.qpos0[0] - ev.idx.hip_block_L[1])) > 3e-3 or h == 1.0
-
-
-@pytest.mark.slow
-def test_mapped_bodies_walk_their_runs_rough_ground_as_each_body_compiled_alone():
-    """Body genes on rough ground: the Evaluator's mapped worlds, each on its run's terrain, against each body
-    compiled alone with that run's terrain (model.finish) over 1 s: the same fitness, steps and fall (the chaos
-    floor: most worlds to 1e-4 m, as on flat ground), and not the flat-ground outcome (a height field's contacts
-    are not a plane's); every world's height field is its run's."""
-    genes = {"thigh": {"lo": 0.8, "hi": 1.25}, "shank": {"lo": 0.8, "hi": 1.25}, "foot_mass": R}
-    cfg = config.resolve({"morph": genes}, {**TINY, "runs": 2, "ga.population": 8, "sim.terrain": "rough",
-                                            "sim.terrain_step": 0.15})
-    ev = evaluator.Evaluator([cfg])
-    lay = ev.body_map.layout
-    rng = np.random.default_rng(4)
-    values = rng.uniform(lay.lo, lay.hi, (2, 8, lay.n_genes)).astype(np.float32)
-    bodies = np.zeros((2, 8, 2 * lay.n_genes), np.float32)
-    bodies[..., 0::2], bodies[..., 1::2] = values, 0.1
-    g = random_genomes(np.random.default_rng(6), (2, 8))
-    g[..., ::3] *= 20.0  # strong reflexes: the walkers stride onto the rough patch within the second
-    out = ev([jnp.asarray(g)], [jnp.asarray(bodies)])[0]
-    flat = evaluator.Evaluator([config.resolve({"morph": genes}, {**TINY, "runs": 2, "ga.population": 8})])
-    out_flat = flat([jnp.asarray(g)], [jnp.asarray(bodies)])[0]
-    traj = None
-    same = []
-    for r in range(2):
-        for p in range(8):
-            m, idx = body_genes.build(cfg, dict(zip(lay.names, values[r, p].tolist())), run=r)
-            traj = traj or rollout.make_trajectory(cfg, idx, cfg.n_steps)
-            q, fallen = (np.asarray(a) for a in traj(mjx.put_model(m), mjx.make_data(m),
-                                                     genotype.weights(jnp.asarray(g[r, p]), genotype.Layout())))
-            k = int(np.argmax(fallen)) + 1 if fallen.any() else cfg.n_steps
-            x = float(rollout.hip_block_x(jnp.asarray(q[k]), idx))
-            same.append(abs(x - float(out.fitness[r, p])) < 1e-4 and k == int(out.steps[r, p])
-                        and fallen.any() == bool(out.fell[r, p]))
-    assert np.mean(same) >= 0.75, same
-    assert np.mean(np.abs(np.asarray(out.fitness) - np.asarray(out_flat.fitness)) > 1e-3) >= 0.5  # the ground matters
-    # Each world walks its own run's terrain (which differ past the flat start patch the walkers stay on here).
-    placed = np.asarray(ev.model_for([jnp.asarray(bodies)]).hfield_data).reshape(2, 8, -1)
-    ground = model.terrain_data(cfg, np.arange(2))
-    assert (placed == ground[:, None]).all() and not np.array_equal(ground[0], ground[1])

@@ -116,7 +116,10 @@ def init(key: jax.Array, cfg: GAConfig, n_runs: int, layout: genotype.Layout,
         v = jnp.broadcast_to(jnp.asarray(body.start, jnp.float32), (n_runs, p, k))
         if body.init == "uniform" and not body.frozen:
             v = lo + (hi - lo) * jax.random.uniform(kl, (n_runs, p, k))
-        sb = sig[..., -1:] if k == 1 else _initial_sigma(kb, (n_runs, p, k), n_runs, cfg)
+        if body.init_sigma > 0:
+            sb = jnp.full((n_runs, p, k), body.init_sigma, jnp.float32)
+        else:
+            sb = sig[..., -1:] if k == 1 else _initial_sigma(kb, (n_runs, p, k), n_runs, cfg)
         legs = jnp.stack([v, jnp.broadcast_to(sb, v.shape)], axis=-1).reshape(n_runs, p, 2 * k)
     genomes, legs = repair(genomes, legs, cfg, layout, body)
     return GAState(
