@@ -756,10 +756,7 @@ def _continue_hint(args) -> str:
         return f"mjx-biped resume {shlex.quote(str(args.dir))}"
     if args.command == "evolve" and getattr(args, "out_dir", None) is not None:
         return f"mjx-biped resume {shlex.quote(str(args.out_dir))}"
-    argv = list(getattr(args, "argv", None) or [])
-    if not argv:
-        return "the same command with --resume"
-    return "mjx-biped " + shlex.join(argv + ([] if "--resume" in argv else ["--resume"]))
+    return "mjx-biped " + shlex.join(args.argv + ([] if "--resume" in args.argv else ["--resume"]))
 
 
 COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "sweep": _sweep, "analyze": _analyze,

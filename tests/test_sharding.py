@@ -76,27 +76,36 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
-def test_two_processes_equal_one(tmp_path, one_device):
-    """Two processes of 2 CPU devices each, joined by JAX's distributed runtime (CPU collectives: gloo)
-    through the MJX_BIPED_* variables of docs/multi-host.md, evolve what one process does; only process 0 writes."""
+def _joined(script: str, devices: int, argv) -> list[subprocess.Popen]:
+    """Two processes of ``devices`` CPU devices each running ``script`` (process i with arguments ``argv(i)``),
+    joined by JAX's distributed runtime through the MJX_BIPED_* variables on a free localhost port."""
     coordinator = f"127.0.0.1:{_free_port()}"
-    outs = [tmp_path / "p0", tmp_path / "p1"]  # a shared --out in real use; apart here to see who writes
-    procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(o), _cache()], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True,
-                              env=_env(2, MJX_BIPED_COORDINATOR=coordinator, MJX_BIPED_NUM_PROCESSES="2",
-                                       MJX_BIPED_PROCESS_ID=str(i)))
-             for i, o in enumerate(outs)]
-    # Both processes' pipes drained at once: a process blocked on a full pipe (JAX's and XLA's warnings under
-    # load) would never reach the end, and its peer would wait at the finishing barrier for it.
+    return [subprocess.Popen([sys.executable, "-c", script, *argv(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=_env(devices, MJX_BIPED_COORDINATOR=coordinator,
+                                                 MJX_BIPED_NUM_PROCESSES="2", MJX_BIPED_PROCESS_ID=str(i)))
+            for i in range(2)]
+
+
+def _outputs(procs: list[subprocess.Popen], timeout: float) -> list[tuple[str, str]]:
+    """Each process's (stdout, stderr), every pipe drained at once: a process blocked on a full pipe (JAX's and
+    XLA's warnings under load) would never reach the end, and its peer would wait for it at a barrier."""
     from concurrent.futures import ThreadPoolExecutor
 
     try:
         with ThreadPoolExecutor(len(procs)) as pool:
-            done = list(pool.map(lambda p: p.communicate(timeout=900), procs))
+            return list(pool.map(lambda p: p.communicate(timeout=timeout), procs))
     finally:
         for p in procs:
             p.kill()
+
+
+@pytest.mark.slow
+def test_two_processes_equal_one(tmp_path, one_device):
+    """Two processes of 2 CPU devices each, joined by JAX's distributed runtime (CPU collectives: gloo)
+    through the MJX_BIPED_* variables of docs/multi-host.md, evolve what one process does; only process 0 writes."""
+    outs = [tmp_path / "p0", tmp_path / "p1"]  # a shared --out in real use; apart here to see who writes
+    procs = _joined(SCRIPT, 2, lambda i: (str(outs[i]), _cache()))
+    done = _outputs(procs, 900)
     for p, (stdout, stderr) in zip(procs, done):
         assert p.returncode == 0, stderr[-3000:]
         assert "devices 4" in stdout
@@ -171,11 +180,7 @@ sys.exit(runtime.leave_together(0, timeout_s=3))
 def test_a_peer_that_does_not_finish_in_time_is_said_and_the_finished_process_ends_cleanly(tmp_path):
     """Process 0 finished while process 1 is still busy: it waits at the finishing barrier at most its timeout, then
     says so in one line and ends with its own exit code (0), not with JAX's shutdown abort (SIGABRT, -6)."""
-    coordinator = f"127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "-c", LATE, _cache()], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, env=_env(1, MJX_BIPED_COORDINATOR=coordinator, MJX_BIPED_NUM_PROCESSES="2",
-                                                  MJX_BIPED_PROCESS_ID=str(i)))
-             for i in range(2)]
+    procs = _joined(LATE, 1, lambda i: (_cache(),))
     try:
         out, err = procs[0].communicate(timeout=120)
     finally:
@@ -208,20 +213,8 @@ def test_a_peer_late_at_the_first_collective_is_waited_for():
     """Two processes of 2 CPU devices each; process 1 comes to their first collective 40 s after process 0 (on a
     loaded machine, a slower compile or generation). Without the context that runtime.open_collectives opens
     when they join, gloo gives up after 30 s (GetKeyValue DEADLINE_EXCEEDED) and both processes fail."""
-    coordinator = f"127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "-c", LAGGING, _cache()], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True,
-                              env=_env(2, MJX_BIPED_COORDINATOR=coordinator, MJX_BIPED_NUM_PROCESSES="2",
-                                       MJX_BIPED_PROCESS_ID=str(i)))
-             for i in range(2)]
-    from concurrent.futures import ThreadPoolExecutor
-
-    try:
-        with ThreadPoolExecutor(2) as pool:
-            done = list(pool.map(lambda p: p.communicate(timeout=300), procs))
-    finally:
-        for p in procs:
-            p.kill()
+    procs = _joined(LAGGING, 2, lambda i: (_cache(),))
+    done = _outputs(procs, 300)
     for p, (stdout, stderr) in zip(procs, done):
         assert p.returncode == 0, stderr[-3000:]
         assert "gathered 28" in stdout  # 0 + 1 + ... + 7, gathered whole on both

@@ -12,7 +12,6 @@ and runs (a population uniform in the ranges: 0.289).
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from pathlib import Path
@@ -29,13 +28,10 @@ MARKS = (0, 5, 10, 15, 20)
 def spread_of(point: Path) -> np.ndarray:
     """(generations,) the spread of one point: each gene's sd over its range, mean over genes and runs."""
     cfg = runs.read_config(point)
-    rng = {g.name: g.hi - g.lo for g in cfg.morph.genes}
-    per_run = []
-    for r in range(cfg.runs):
-        with open(point / f"run_{r:03d}" / "body.csv") as f:
-            rows = list(csv.DictReader(f))
-        per_run.append([np.mean([float(row[f"{n}_sd"]) / w for n, w in rng.items()]) for row in rows])
-    return np.mean(np.array(per_run), axis=0)
+    curves = runs.read_body_curves(point, cfg.morph.names)  # (R, G, columns of runs.body_columns)
+    sd = curves[..., runs.BODY_STATS.index("sd"):-1:len(runs.BODY_STATS)]  # (R, G, K), the genes in name order
+    width = np.array([g.hi - g.lo for g in cfg.morph.genes])
+    return np.mean(sd / width, axis=(0, 2))
 
 
 def main(src: Path, out: Path) -> None:
