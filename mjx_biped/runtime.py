@@ -424,6 +424,33 @@ def compile_events():
         monitoring.unregister_event_listener(on_event)
 
 
+def memory_maps() -> int | None:
+    """How many memory maps this process holds (Linux's /proc; None elsewhere): see :func:`release_programs`."""
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return None
+
+
+def release_programs() -> None:
+    """Free every compiled program that no live object holds: JAX's in-memory caches, then a collection.
+
+    XLA:CPU maps each loaded program's code in many small pieces: a body-genes evaluator or trajectory here
+    takes 2,500-3,300 of the 65,530 memory maps Linux allows a process (``vm.max_map_count``). A process that
+    builds programs by the dozen and keeps them all (a pytest worker over many test files) passes the limit,
+    and the next program's load fails with "LLVM compilation error: Cannot allocate memory", whose C++ error
+    then crashed the process in the unwinder (results/cpu/test-suite-times.md, 2026-12-24). A later call of a
+    freed program loads it again from the persistent cache.
+    """
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+
+
 def versions() -> dict[str, str]:
     """Versions and device of this process, for the records saved with every run."""
     import jax

@@ -25,6 +25,14 @@ TINY = {"runs": 2, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0
         "checkpoint_every": 1, "condition": "tiny", "ga.reevaluate_elites": True}
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _release_programs_after_each_file():
+    """Each test file's compiled programs are freed after it (runtime.release_programs): an xdist worker runs
+    dozens of files, and one that kept every program passed 33,000 memory maps and crashed loading the next."""
+    yield
+    runtime.release_programs()
+
+
 @pytest.fixture(scope="session")
 def tiny_cfg():
     from mjx_biped import config
@@ -74,11 +82,21 @@ def random_genomes(rng, shape, sigma=0.03):
 
 
 # MJX_BIPED_TEST_PROFILE=FILE: one JSON line per test phase (setup, call) with its XLA compiles (builds and
-# cache loads) and their seconds, to find the tests that build programs of their own (results/cpu/test-suite-times.md).
+# cache loads) and their seconds, the worker (pid) and its memory after the phase (RSS, maps), to find the tests that
+# build programs of their own and a worker that grows (results/cpu/test-suite-times.md).
 _PROFILE = os.environ.get("MJX_BIPED_TEST_PROFILE")
 if _PROFILE:
     import json
     import time
+
+    def _memory():
+        """This worker's resident memory (MiB) and memory maps, where /proc has them (a long worker's growth)."""
+        try:
+            with open("/proc/self/statm") as f:
+                rss = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+        except OSError:
+            return {}
+        return {"rss_mb": round(rss), "maps": runtime.memory_maps()}
 
     def _profiled(item, when):
         t0 = time.perf_counter()
@@ -87,7 +105,7 @@ if _PROFILE:
         with open(_PROFILE, "a") as f:
             f.write(json.dumps({"test": item.nodeid, "when": when, "wall": round(time.perf_counter() - t0, 2),
                                 "compiles": xla.requests, "cache_hits": xla.cache_hits,
-                                "compile_s": round(xla.seconds, 2)}) + "\n")
+                                "compile_s": round(xla.seconds, 2), "pid": os.getpid(), **_memory()}) + "\n")
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_call(item):

@@ -11,7 +11,7 @@ import pytest
 
 from conftest import TINY
 from mjx_biped.evolution import checkpoint, evaluator, experiment
-from mjx_biped import cli, config
+from mjx_biped import cli, config, runtime
 from mjx_biped.storage import store
 
 
@@ -168,6 +168,20 @@ def test_second_run_with_a_warm_cache_compiles_nothing(tmp_path):
     (built_1, loaded_1), (built_2, loaded_2) = counts
     assert built_1 > 0 and loaded_1 == 0
     assert built_2 == 0 and loaded_2 == built_1
+
+
+@pytest.mark.skipif(runtime.memory_maps() is None, reason="counts /proc/self/maps (Linux)")
+def test_the_programs_of_a_finished_evolution_can_be_freed(tmp_path):
+    """runtime.release_programs frees what an evolution compiled: XLA:CPU maps each program's code in
+    thousands of pieces, and a process that keeps every program it built (a test worker over many files)
+    runs out of Linux's memory maps. Nothing in the project (a module-level cache, a global) may keep them."""
+    runtime.release_programs()
+    before = runtime.memory_maps()
+    experiment.evolve(config.resolve(overrides={**TINY, "ga.generations": 1}), tmp_path / "e", log=lambda s: None)
+    grown = runtime.memory_maps() - before
+    runtime.release_programs()
+    left = runtime.memory_maps() - before
+    assert grown > 200 and left < 0.2 * grown, (grown, left)  # 567 and 73 here
 
 
 _KILL_AT_THE_END = """
