@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mjx_biped.outputs import analysis
-from mjx_biped import cli, genotype
+from mjx_biped import cli, genotype, runtime
 from mjx_biped.physics import model
 from mjx_biped.studies import protocol
 from mjx_biped.storage import runs
@@ -46,7 +46,11 @@ def reproduction(tmp_path_factory):
     """The tiny-scale protocol, stopped after two groups and resumed to the end."""
     out = tmp_path_factory.mktemp("rep") / "exp"
     log = []
-    assert protocol.reproduce(out, "tiny", log=log.append, stop_after_groups=2) is None
+    released = []  # each group's programs are freed after it (runtime.release_programs)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runtime, "release_programs", lambda: released.append(1))
+        assert protocol.reproduce(out, "tiny", log=log.append, stop_after_groups=2) is None
+    assert len(released) == 2
     done_first = {n: (out / n / "summary.json").stat().st_mtime_ns for n in ("def", "sq", "sq-r")}
     assert not (out / "bt" / "summary.json").exists()
     assert cli.main(["reproduce", "--scale", "tiny", "--out", str(out)]) == 2  # not empty: needs --resume

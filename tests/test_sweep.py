@@ -10,7 +10,7 @@ import shlex
 import numpy as np
 import pytest
 
-from mjx_biped import cli
+from mjx_biped import cli, runtime
 from mjx_biped.evolution import experiment
 from mjx_biped.physics import rollout
 from mjx_biped.studies import sweep
@@ -210,11 +210,14 @@ def test_points_of_another_program_get_their_own_batch_and_resume_between_batche
     logs: list[str] = []
     with pytest.MonkeyPatch.context() as mp:
         programs = _count_programs(mp)
+        released = []  # each evolved batch's programs are freed after it (a long sweep ran out of memory maps)
+        mp.setattr(runtime, "release_programs", lambda: released.append(len(logs)))
         assert sweep.run(p, tmp_path / "sw", log=logs.append, stop_after_batches=1) is None
+        assert len(released) == 1
         done = [(tmp_path / "sw" / pt.dir / "summary.json").is_file() for pt in p.points]
         assert done == [True, True, False, False] and "stopping early" in logs[-1]
         res = sweep.run(p, tmp_path / "sw", resume=True, log=logs.append)
-    assert len(programs) == 2 and {s[1][0] for s in programs} == {2 * 10}
+    assert len(released) == 2 and len(programs) == 2 and {s[1][0] for s in programs} == {2 * 10}
     assert any(x.startswith("== batch 2/2: 2 point(s)") and "sweep ETA" in x for x in logs)  # after batch 1
     assert "== batch 1/2: already complete ==" in logs
     assert res["complete"] == 4 and res["baseline"] == "iterations=4,mutation_scale=0.05"

@@ -22,7 +22,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
-from .. import config
+from .. import config, runtime
 from ..config import ExperimentConfig
 from ..storage import runs as runs_store
 from ..storage import store
@@ -228,6 +228,7 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
                 return False
             experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left,
                                     stall_timeout=stall_timeout)
+            runtime.release_programs()  # the next group builds its own programs (runtime.release_programs)
             if not all(_complete(exp / n) for n in todo):
                 return False
             done_groups += 1

@@ -9,6 +9,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
+from ... import runtime
 from ...config import ConfigError
 from ...evolution.watchdog import DEFAULT_STALL_SECONDS
 from .. import protocol
@@ -98,6 +99,7 @@ def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: flo
         tb = time.perf_counter()
         experiment.evolve_group([p.points[i].cfg for i in batch], [out / p.points[i].dir for i in batch],
                                 resume="auto", log=log, time_limit=left, stall_timeout=stall_timeout)
+        runtime.release_programs()  # each batch builds its own programs: a long sweep kept them all (memory maps)
         if not all(protocol._complete(out / p.points[i].dir) for i in batch):
             return False
         done_time += time.perf_counter() - tb
