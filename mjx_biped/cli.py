@@ -304,7 +304,7 @@ def _score(args) -> int:
     from .evolution import evaluator
 
     who = f"GENOMES {args.genomes} ({len(genomes)} genomes)"
-    if args.engine == "native" and os.environ.get(evaluator.NO_MEMORY_CHECK) != "1":
+    if args.engine == "native" and not evaluator.memory_check_off():
         import mujoco
 
         from .physics import model
@@ -387,7 +387,7 @@ def _bench_fits(args, cfgs: dict[str, ExperimentConfig]) -> None:
     worlds = max(args.batches)
     for body, cfg in cfgs.items():
         evaluator.preflight([cfg], worlds, who=f"--batches ({body})", lower="--batches")
-        if args.no_native or os.environ.get(evaluator.NO_MEMORY_CHECK) == "1":
+        if args.no_native or evaluator.memory_check_off():
             continue
         m, _ = model.build(cfg)
         per_step = m.nu + mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS) + m.nsensordata

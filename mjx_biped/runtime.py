@@ -130,9 +130,13 @@ def _cache_source(cache_dir=None) -> str:
 
 def cache_path(env: Mapping[str, str] = os.environ) -> Path:
     """The persistent compilation cache's directory (``MJX_BIPED_CACHE``, else ``~/.cache/mjx_biped/jax``),
-    checked without creating it: ConfigError naming the variable where it, or a directory above it, is a file."""
+    checked without creating it: ConfigError naming the variable where it is empty, or it or a directory above it
+    is a file."""
     value = env.get(CACHE_VAR)
-    path = Path(value) if value else Path.home() / ".cache" / "mjx_biped" / "jax"
+    default = Path.home() / ".cache" / "mjx_biped" / "jax"
+    if value is not None and not value.strip():  # an unset shell variable in CACHE=$DIR gave the default silently
+        raise ConfigError(f"{CACHE_VAR} is set but empty: name a directory, or unset it for the default {default}")
+    path = Path(value) if value else default
     name = f"{CACHE_VAR}={value}" if value else f"the compilation cache {path}"
     base = next((p for p in (path, *path.parents) if os.path.lexists(p)), None)
     if base is not None and not base.is_dir():

@@ -145,14 +145,17 @@ def test_names_the_file_system_cannot_hold_are_refused_before_compute(no_compute
 def test_a_cache_variable_naming_a_file_is_refused_naming_the_variable(no_compute, tmp_path, monkeypatch, capsys):
     f = tmp_path / "afile"
     f.write_text("x")
-    for value, needle in ((f, "names a file, not a directory"), (f / "sub", f"lies under {f}, a file")):
+    for value, said in ((f, f"MJX_BIPED_CACHE={f}: names a file, not a directory"),
+                        (f / "sub", f"MJX_BIPED_CACHE={f / 'sub'}: lies under {f}, a file"),
+                        ("", "MJX_BIPED_CACHE is set but empty: name a directory, or unset it"),
+                        (" ", "MJX_BIPED_CACHE is set but empty")):
         monkeypatch.setenv("MJX_BIPED_CACHE", str(value))
         for args in (["evolve", "configs/def.toml", "--out", str(tmp_path / "exp")],
                      ["bench", "--batches", "8", "--no-native"]):
             assert cli.main(args) == 2
             err = capsys.readouterr().err
-            assert f"error: MJX_BIPED_CACHE={value}: {needle}" in err and err.count("\n") == 1, err
-        with pytest.raises(config.ConfigError, match="MJX_BIPED_CACHE="):
+            assert f"error: {said}" in err and err.count("\n") == 1, err
+        with pytest.raises(config.ConfigError, match="MJX_BIPED_CACHE"):
             CONFIGURE()  # checked first, before any setting is made
     assert not (tmp_path / "exp").exists()
     monkeypatch.setenv("MJX_BIPED_CACHE", str(tmp_path / "new" / "cache"))  # one still to be made is fine
@@ -205,6 +208,13 @@ def test_every_batch_size_is_bounded_before_work(compute_refused, tmp_path, monk
     err = capsys.readouterr().err
     assert "--trials x runs (1 run(s)): 4 worlds need about" in err and "lower --trials" in err, err
     assert not (run / runs.FALL_RATE).exists()
+    monkeypatch.setenv("MJX_BIPED_NO_MEMORY_CHECK", "true")  # neither 1 nor 0: it skipped nothing, silently
+    for args in (["bench", "--bodies", "def", "--batches", "8", "--no-native"], ["evaluate", str(run), "--trials", "4"],
+                 ["score", str(genomes), "--body", "def", "--engine", "native"]):
+        assert cli.main(args) == 2
+        err = capsys.readouterr().err
+        assert "error: MJX_BIPED_NO_MEMORY_CHECK=true: 1 skips the memory checks, 0 or unset keeps them" in err, err
+        assert err.count("\n") == 1, err
 
 
 def test_a_full_disk_stops_with_one_line_the_checkpoint_kept_and_the_resume_command(tmp_path, monkeypatch, capsys):

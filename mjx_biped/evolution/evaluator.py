@@ -258,6 +258,15 @@ HOST_COPIES = 4  # the GA holds a few copies of the (worlds, genome) arrays on t
 NO_MEMORY_CHECK = "MJX_BIPED_NO_MEMORY_CHECK"  # set to 1 to skip the check (an estimate can be wrong)
 
 
+def memory_check_off() -> bool:
+    """Whether ``MJX_BIPED_NO_MEMORY_CHECK=1`` skips the memory checks; any value but 1, 0 or unset is refused
+    (``true`` skipped nothing without a word)."""
+    value = os.environ.get(NO_MEMORY_CHECK, "").strip()
+    if value not in ("", "0", "1"):
+        raise ConfigError(f"{NO_MEMORY_CHECK}={value}: 1 skips the memory checks, 0 or unset keeps them")
+    return value == "1"
+
+
 def host_available() -> int:
     """Bytes of RAM available to this process (MemAvailable, else free pages)."""
     try:
@@ -312,7 +321,7 @@ def preflight(cfgs: list[ExperimentConfig | PhysicsSpec], worlds: int, n_devices
     need, (limit, what) = per_device * dev, device_memory()
     host_need = worlds * host + (need if what == "host (CPU)" else 0)
     est = {"worlds": worlds, "need": need, "limit": limit, "device": what, "host_need": host_need}
-    if os.environ.get(NO_MEMORY_CHECK) == "1":
+    if memory_check_off():
         return est
     if limit is not None and need > limit:
         fit = max(limit // dev * n_devices, 0)
