@@ -684,6 +684,7 @@ def _evolve(args) -> int:
         except runs.RunsError as e:
             raise ConfigError(f"preload: {e}") from e
     out = args.out_dir = _out_dir(args.out or Path("runs") / cfg.condition)  # args.out_dir: _continue_hint
+    runs.refuse_if_held(out)
     if not args.resume and runs.holds_experiment(out):
         raise ConfigError(f"--out {out}: already holds an experiment; use --resume or another directory")
     if args.resume and runs.is_experiment(out):
@@ -711,6 +712,7 @@ def _resume(args) -> int:
     if not runs.is_experiment(out):
         raise ConfigError(f"resume: {out} holds no {runs.CONFIG} (not an experiment directory; a protocol or "
                           "sweep continues with its own command and --resume)")
+    runs.refuse_if_held(out)
     overrides = dict(parse_override(s) for s in args.overrides)
     for key in overrides:
         if key not in config.RESUME_SETTABLE:

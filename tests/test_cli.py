@@ -235,7 +235,7 @@ def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
     """The lock is an flock on DIR/.lock: held here by another open file, as a second process holds it."""
     import fcntl
 
-    from mjx_biped.storage import runs
+    from mjx_biped.storage import runs, store
 
     out = tmp_path / "exp"
     out.mkdir()
@@ -244,13 +244,18 @@ def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
         f.write("4242")
         f.flush()
         assert cli.main(["evolve", "configs/def.toml", *_SMALL, "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert f"--out {out}: another mjx-biped process is writing to it (pid 4242)" in err
-    assert not (out / "config.json").exists()
+        err = capsys.readouterr().err
+        assert f"error: {out}: another mjx-biped process is writing to it (pid 4242; it holds {out / runs.LOCK})" in err
+        assert not (out / "config.json").exists()
+        # An experiment stopped before its first checkpoint: resume and evolve --resume say the lock first
+        # (they said what they would do with the directory, then met the lock).
+        store.write_json(out / runs.CONFIG, config.resolve(overrides={"ga.population": 10}).to_dict())
+        for args in (["resume", str(out)], ["evolve", "configs/def.toml", "--out", str(out), "--resume"]):
+            assert cli.main(args) == 2
+            got = capsys.readouterr()
+            assert got.out == "" and got.err.count("\n") == 1 and "(pid 4242; it holds" in got.err, got
     # The holder writes its own pid; the lock ends with the block.
     import os
-
-    from mjx_biped.storage import store
 
     with store.lock(out):
         with pytest.raises(runs.RunsError, match=f"pid {os.getpid()}"):
@@ -288,7 +293,7 @@ def test_the_lock_holds_across_processes(tmp_path, capsys):
     try:
         assert holder.stdout.readline().strip() == "locked"
         assert cli.main(["evolve", "configs/def.toml", *_SMALL, "--out", str(out)]) == 2
-        assert f"--out {out}: another mjx-biped process is writing to it (pid {holder.pid})" in capsys.readouterr().err
+        assert f"{out}: another mjx-biped process is writing to it (pid {holder.pid};" in capsys.readouterr().err
     finally:
         holder.kill()
         holder.wait()

@@ -218,6 +218,32 @@ class StorageError(RunsError):
         self.resumable = resumable
 
 
+def held_by_another(exp_dir: Path, pid: str) -> RunsError:
+    """The refusal of a directory whose :data:`LOCK` another process holds (storage.store.lock takes it)."""
+    return RunsError(f"{exp_dir}: another mjx-biped process is writing to it (pid {pid}; it holds {exp_dir / LOCK})")
+
+
+def refuse_if_held(exp_dir: str | Path) -> None:
+    """Refuse ``exp_dir`` now if another process holds its lock, so that a command says so first, before
+    anything it would print or read about the directory (the lock itself is taken later, by store.lock)."""
+    import fcntl
+
+    from .. import runtime
+
+    path = Path(exp_dir) / LOCK
+    if runtime.process_index() != 0 or not path.is_file():  # only process 0 of a multi-host run takes it
+        return
+    try:
+        with open(path) as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise held_by_another(Path(exp_dir), f.read().strip() or "unknown") from None
+            fcntl.flock(f, fcntl.LOCK_UN)
+    except OSError:
+        return  # unreadable: store.lock says what is wrong when the command takes the lock
+
+
 def read_summary(exp_dir: str | Path) -> dict:
     p = as_file(Path(exp_dir) / SUMMARY)
     if not p.is_file():

@@ -127,8 +127,7 @@ def lock(out_dir: Path):
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             f.seek(0)
-            pid = f.read().strip() or "unknown"
-            raise runs.RunsError(f"--out {out_dir}: another mjx-biped process is writing to it (pid {pid})") from None
+            raise runs.held_by_another(out_dir, f.read().strip() or "unknown") from None
         f.seek(0)
         f.truncate()
         f.write(str(os.getpid()))
