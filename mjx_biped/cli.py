@@ -502,7 +502,7 @@ def _sweep(args) -> int:
     if args.runs is not None:
         overrides["runs"] = args.runs
     plan = sweep.plan(args.config, args.grid, overrides, args.baseline, log=print)
-    out = _out_dir(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
+    out = args.out_dir = _out_dir(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
     if out.exists() and any(out.iterdir()) and not args.resume:
         raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
     if args.resume and sweep.is_sweep(out):
@@ -753,11 +753,20 @@ def _finished(out: Path, cfg: ExperimentConfig) -> bool:
 
 def _continue_hint(args) -> str:
     """The command, as the user can type it, that continues ``args``'s stopped command: ``resume DIR`` for an
-    experiment (evolve's --out, its default too), else the same command line with ``--resume``."""
+    experiment (evolve's --out, its default too), else the same command line with ``--resume``; where the
+    command stopped before it wrote anything (no config.json, no sweep.json), the same command line."""
     if args.command == "resume":
         return f"mjx-biped resume {shlex.quote(str(args.dir))}"
-    if args.command == "evolve" and getattr(args, "out_dir", None) is not None:
-        return f"mjx-biped resume {shlex.quote(str(args.out_dir))}"
+    out = getattr(args, "out_dir", None)
+    if args.command == "evolve" and out is not None:
+        if runs.is_experiment(out):
+            return f"mjx-biped resume {shlex.quote(str(out))}"
+        return "mjx-biped " + shlex.join(args.argv)  # stopped before it wrote anything: the same command again
+    if args.command == "sweep" and out is not None:
+        from .studies import sweep
+
+        if not sweep.is_sweep(out):  # nothing written yet, and --resume wants a sweep.json
+            return "mjx-biped " + shlex.join([a for a in args.argv if a != "--resume"])
     return "mjx-biped " + shlex.join(args.argv + ([] if "--resume" in args.argv else ["--resume"]))
 
 

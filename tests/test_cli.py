@@ -265,17 +265,32 @@ def test_a_directory_another_process_writes_to_is_refused(tmp_path, capsys):
         pass
 
 
-def test_ctrl_c_stops_with_the_resume_command(tmp_path, capsys, monkeypatch):
+def test_ctrl_c_stops_with_the_command_that_continues(tmp_path, capsys, monkeypatch):
+    """Stopped with its config.json written: resume DIR. Stopped before it wrote anything: the same command
+    (resume DIR answered 'no such directory'), and for a sweep without --resume (which wants a sweep.json)."""
     from mjx_biped.evolution import experiment
+    from mjx_biped.storage import store
+    from mjx_biped.studies import sweep
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(experiment, "evolve", interrupted)
     out = tmp_path / "exp"
+    monkeypatch.setattr(experiment, "evolve", interrupted)
     assert cli.main(["evolve", "configs/def.toml", "--out", str(out)]) == cli.EXIT_INTERRUPTED == 130
     err = capsys.readouterr().err
-    assert f"mjx-biped: stopped; continue with mjx-biped resume {out}" in err and "Traceback" not in err
+    assert f"mjx-biped: stopped; continue with mjx-biped evolve configs/def.toml --out {out}\n" in err, err
+    assert not out.exists() and "Traceback" not in err
+    out.mkdir()
+    store.write_json(out / "config.json", config.resolve().to_dict())
+    monkeypatch.setattr(experiment, "evolve", lambda cfg, out, **k: interrupted())
+    assert cli.main(["resume", str(out)]) == cli.EXIT_INTERRUPTED
+    assert f"mjx-biped: stopped; continue with mjx-biped resume {out}\n" in capsys.readouterr().err
+    monkeypatch.setattr(sweep, "run", interrupted)
+    argv = ["sweep", "configs/def.toml", "--grid", "ga.population=10,12", "--out", str(tmp_path / "sw")]
+    for extra in ([], ["--resume"]):
+        assert cli.main(argv + extra) == cli.EXIT_INTERRUPTED
+        assert f"stopped; continue with mjx-biped {' '.join(argv)}\n" in capsys.readouterr().err
 
 
 def test_the_lock_holds_across_processes(tmp_path, capsys):
