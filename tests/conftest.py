@@ -25,12 +25,19 @@ TINY = {"runs": 2, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0
         "checkpoint_every": 1, "condition": "tiny", "ga.reevaluate_elites": True}
 
 
+# A worker's memory maps above which a finished file's compiled programs are freed (runtime.release_programs).
+# An xdist worker runs dozens of files: one that kept every program passed 33,000 of Linux's 65,530 maps and
+# crashed loading the next; a file adds at most ~15,000 here. Below the mark programs stay for the next file
+# (freeing after every file cost ~1,300 more cache loads, ~6 % of the workers' time).
+RELEASE_ABOVE_MAPS = 20_000
+
+
 @pytest.fixture(scope="module", autouse=True)
-def _release_programs_after_each_file():
-    """Each test file's compiled programs are freed after it (runtime.release_programs): an xdist worker runs
-    dozens of files, and one that kept every program passed 33,000 memory maps and crashed loading the next."""
+def _release_programs_after_a_file_past_the_mark():
     yield
-    runtime.release_programs()
+    maps = runtime.memory_maps()
+    if maps is None or maps > RELEASE_ABOVE_MAPS:
+        runtime.release_programs()
 
 
 @pytest.fixture(scope="session")
