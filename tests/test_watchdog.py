@@ -79,7 +79,8 @@ def test_a_wedged_generation_ends_the_run_then_resume_finishes_it(tmp_path):
     r = subprocess.run([sys.executable, "-c", script, str(out), cache], capture_output=True, text=True,
                        timeout=600, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert r.returncode == watchdog.EXIT_STALLED, r.stderr[-3000:]
-    assert "no progress" in r.stderr and "--resume" in r.stderr and "generation 2 of tiny" in r.stderr
+    assert "no progress" in r.stderr and "generation 2 of tiny" in r.stderr
+    assert "with\n  --resume added; mjx-biped resume DIR as it was" in r.stderr  # resume takes no --resume
     assert f"{out / 'checkpoint.npz'} at generation 1" in r.stderr
     assert "gen    1/3" in r.stdout and "gen    2/3" not in r.stdout
     saved, state, curves, _ = checkpoint.load_checkpoint(out / "checkpoint.npz", cfg)

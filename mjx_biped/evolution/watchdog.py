@@ -90,7 +90,8 @@ def _exit_stalled(message: str) -> None:
     print(f"\nmjx-biped: error: {message}.\n"
           "  Likely cause: XLA's CPU thread pool deadlocked (every worker waiting on the others, as in "
           "batched LAPACK calls, issue 13), or a device that stopped answering.\n"
-          "  The last checkpoint is intact: run the same command with --resume to continue from it.\n"
+          "  The last checkpoint is intact: the same command continues from it (evolve, reproduce or sweep with\n"
+          "  --resume added; mjx-biped resume DIR as it was).\n"
           "  (--stall-minutes sets how long a generation may make no progress; 0 turns this check off.)",
           file=sys.stderr, flush=True)
     sys.stdout.flush()
