@@ -351,7 +351,9 @@ def test_sigterm_stops_as_ctrl_c_does(tmp_path):
     finally:
         p.kill()
     assert p.returncode == cli.EXIT_TERMINATED == 143, err
-    assert f"mjx-biped: stopped (SIGTERM); continue with mjx-biped resume {out}" in err and "Traceback" not in err
+    # evolve stood in for, nothing written: the same command continues it (test_ctrl_c_stops_with_the_command_...)
+    assert f"mjx-biped: stopped (SIGTERM); continue with mjx-biped evolve configs/quick.toml --out {out}\n" in err
+    assert "Traceback" not in err and not out.exists()
 
 
 def test_reproduce_refuses_an_experiment_or_a_sweep_directory_naming_both_kinds(tmp_path, capsys):
