@@ -26,10 +26,11 @@ TINY = {"runs": 2, "ga.population": 10, "ga.generations": 3, "sim.lifetime": 1.0
 
 
 # A worker's memory maps above which a finished file's compiled programs are freed (runtime.release_programs).
-# An xdist worker runs dozens of files: one that kept every program passed 33,000 of Linux's 65,530 maps and
-# crashed loading the next; a file adds at most ~15,000 here. Below the mark programs stay for the next file
-# (freeing after every file cost ~1,300 more cache loads, ~6 % of the workers' time).
-RELEASE_ABOVE_MAPS = 20_000
+# An xdist worker runs dozens of files: one that kept every program reached 33,609 maps and its next program's
+# load failed ("Cannot allocate memory", Linux allows 65,530; what else ran short is not known); a file adds at
+# most ~12,000-15,000 here, so a worker stays near 25,000 at most. Below the mark programs stay for the next
+# file (freeing after every file cost ~1,300 more cache loads, ~6 % of the workers' time).
+RELEASE_ABOVE_MAPS = 10_000
 
 
 @pytest.fixture(scope="module", autouse=True)
