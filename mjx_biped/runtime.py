@@ -442,10 +442,10 @@ def release_programs() -> None:
 
     XLA:CPU maps each loaded program's code in many small pieces: a body-genes evaluator or trajectory here
     takes 2,500-3,300 of the 65,530 memory maps Linux allows a process (``vm.max_map_count``). A process that
-    builds programs by the dozen and keeps them all (a pytest worker over many test files) passes the limit,
-    and the next program's load fails with "LLVM compilation error: Cannot allocate memory", whose C++ error
-    then crashed the process in the unwinder (results/cpu/test-suite-times.md, 2026-12-24). A later call of a
-    freed program loads it again from the persistent cache.
+    builds programs by the dozen and keeps them all (a pytest worker over many test files: 33,609 maps, 4.8 GB)
+    had the next program's load fail with "LLVM compilation error: Cannot allocate memory", whose C++ error then
+    crashed the process in the unwinder (results/cpu/test-suite-times.md, 2026-12-24). A later call of a freed
+    program loads it again from the persistent cache.
     """
     import gc
 
