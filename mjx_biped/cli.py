@@ -217,6 +217,9 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("dir", type=_path, help="one experiment directory (summary.json at the top), a protocol directory holding "
                    "one sub-directory per condition, or a sweep directory")
     a.add_argument("--baseline", metavar="KEY=V,...", help="sweep directories: the point the others are tested against")
+    a.add_argument("--beside", metavar="FILE", type=_path,
+                   help="a reference-curves file (another system's runs of the same conditions, e.g. "
+                   "results/fidelity/original-ga.json): their best fitness per generation beside ours in REPORT.md")
     xb = sub.add_parser("export-body", help="write a run's winner body as a standalone MJCF (MuJoCo's viewer opens it)")
     xb.add_argument("run_dir", type=_path, help="a finished run directory, e.g. runs/def-morph/run_000")
     xb.add_argument("--out", type=_path, help="MJCF file to write (default RUN_DIR/body.xml)")
@@ -526,6 +529,9 @@ def _analyze(args) -> int:
         return _error(f"analyze: {args.dir!r} is not a directory")
     _out_dir(args.dir, "analyze")  # the report is written there
     if sweep.is_sweep(args.dir):
+        if args.beside is not None:
+            return _error(f"--beside: {args.dir} is a sweep directory; --beside takes an experiment or protocol "
+                          "directory")
         res = sweep.analyze(args.dir, args.baseline)
         _warn(res)
         print(f"sweep: {res['complete']} of {res['points']} points finished; baseline {res['baseline'] or 'none'}")
@@ -533,7 +539,12 @@ def _analyze(args) -> int:
         return 0
     if args.baseline is not None:
         return _error(f"--baseline: {args.dir} is not a sweep directory (no sweep.json)")
-    res = analysis.analyze(args.dir)
+    res = analysis.analyze(args.dir, args.beside)
+    if args.beside is not None:
+        side = res["beside"]
+        print(f"beside {args.beside}: " + ("; ".join(
+            f"{n} at generation(s) {', '.join(str(r['generation']) for r in side if r['condition'] == n)}"
+            for n in dict.fromkeys(r["condition"] for r in side)) if side else "none of its conditions has runs here"))
     if "experiment" in res:  # one experiment directory
         status = "complete" if res["complete"] else "in progress"
         med = "" if res["winner_median"] is None else f", winner median {res['winner_median']:.3f}"

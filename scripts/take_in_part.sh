@@ -2,7 +2,8 @@
 # Take in a protocol part run elsewhere: PAPER_TGZ (as `scripts/gpu_run.sh lanes` writes it, holding
 # results/paper/...) replaces results/paper if it continues it (protocol.part_ahead: our parts.jsonl a
 # prefix of its own, every condition at least as far), without the writing machine's own files; then
-# `mjx-biped analyze results/paper`; and the first time a condition is found finished, its best winner is
+# `mjx-biped analyze results/paper` (with the original's GA runs beside, --beside results/fidelity/original-ga.json,
+# where that file is); and the first time a condition is found finished, its best winner is
 # rendered into its directory (`mjx-biped render`: filmstrip.png, gait.mp4; a machine without OpenGL says
 # so and leaves the command to run). Exit 0 taken in, 1 not ahead (nothing changed), 2 bad input.
 #   scripts/take_in_part.sh PAPER_TGZ [DEST]   (DEST defaults to results/paper)
@@ -25,7 +26,11 @@ except RunsError as e:
     print(f"take_in_part: {e}", file=sys.stderr)
     sys.exit(1)
 PY
-"$py" -m mjx_biped.cli analyze "$dest"
+# The original program's GA runs beside the protocol's in REPORT.md (scripts/evidence/original_ga_curves.py
+# writes the file; BESIDE= leaves it out, BESIDE=FILE names another).
+beside=${BESIDE-$( if [ "$dest" = results/paper ] && [ -f results/fidelity/original-ga.json ]; then
+  echo results/fidelity/original-ga.json; fi )}
+"$py" -m mjx_biped.cli analyze "$dest" ${beside:+--beside "$beside"}
 "$py" - "$dest" <<'PY'
 import subprocess, sys
 from pathlib import Path

@@ -447,3 +447,83 @@ def test_a_comparisons_verdict_follows_its_p_value():
     rec = {"comparison": "sq > def", **analysis.mann_whitney(y, x)}
     assert analysis.verdict(rec).startswith("not reproduced (p 1 >= 0.05")
     assert analysis.verdict({"U": None, "missing": ["sq-p"]}) == "not yet testable (sq-p not finished)"
+
+
+def _reference(path, conditions, label="the other system's GA"):
+    from mjx_biped.storage import reference
+
+    ref = reference.Reference(label, "made up for a test", {
+        n: tuple(reference.Run(f"{n}_{i}", tuple(b)) for i, b in enumerate(runs_)) for n, runs_ in conditions.items()})
+    reference.write(path, ref)
+    return ref
+
+
+@pytest.mark.fast
+def test_reference_curves_are_read_back_and_bad_ones_refused_naming_the_field(tmp_path):
+    from mjx_biped.storage import reference
+
+    ref = _reference(tmp_path / "ref.json", {"def": [[1.0, 2.5], [0.5]], "bt": [[3.0]]})
+    assert reference.read(tmp_path / "ref.json") == ref
+    good = json.loads((tmp_path / "ref.json").read_text())
+    bad = {"not JSON": "{", "a list": [1], "the format": {**good, "version": 2},
+           "conditions": {**good, "conditions": {}}, "conditions.def": {**good, "conditions": {"def": []}},
+           "conditions.def[0].best": {**good, "conditions": {"def": [{"source": "x", "best": [1.0, "2"]}]}},
+           "label": {**good, "label": " "}}
+    for field, rec in bad.items():
+        p = tmp_path / "bad.json"
+        p.write_text(rec if isinstance(rec, str) else json.dumps(rec))
+        with pytest.raises(runs.RunsError, match=r"bad\.json") as e:
+            reference.read(p)
+        assert field.split(" ")[-1] in str(e.value) or field == "not JSON", (field, str(e.value))
+    p = tmp_path / "nan.json"
+    p.write_text(json.dumps(good).replace("2.5", "NaN"))
+    with pytest.raises(runs.RunsError, match=r"conditions\.def\[0\]\.best: not a non-empty list of finite numbers"):
+        reference.read(p)
+    with pytest.raises(runs.RunsError, match="is a directory"):
+        reference.read(tmp_path)
+
+
+@pytest.mark.fast
+def test_analyze_beside_sets_a_references_runs_beside_ours_at_the_generations_both_reached(tmp_path, capsys):
+    from scipy import stats as sps
+
+    exp = tmp_path / "exp"
+    fits = [3.1, 6.2, 9.3]
+    _fake_experiment(exp / "def", fits, gens=30)
+    _fake_experiment(exp / "bt", [2.0, 4.0], gens=12, complete=False, condition="bt")
+    theirs = [[0.1 * (g + 1) * k for g in range(11)] for k in (1, 2, 3, 4)]  # def to generation 10
+    _reference(tmp_path / "ref.json", {"def": theirs, "sq": [[1.0] * 40], "bt": [[5.0] * 40]})
+    assert cli.main(["analyze", str(exp), "--beside", str(tmp_path / "ref.json")]) == 0
+    assert "beside " in (out := capsys.readouterr().out) and "def at generation(s) 4, 10; bt at generation(s) 4, 10, 12" in out
+    report = (exp / "REPORT.md").read_text()
+    assert f"Regenerate with `mjx-biped analyze {exp} --beside {tmp_path / 'ref.json'}`" in report
+    section = report.split("## Beside the other system's GA")[1].split("\n## ")[0]
+    rows = {tuple(c.strip() for c in ln.strip("|").split("|")[:2]): ln for ln in section.splitlines()
+            if ln.startswith("| def") or ln.startswith("| bt")}
+    assert set(rows) == {("def", "4"), ("def", "10"), ("bt", "4"), ("bt", "10"), ("bt", "12")}  # sq: none here
+    ours4 = np.round(np.array(fits) * 5 / 31, 4)
+    their4 = np.array([t[4] for t in theirs])
+    want = sps.mannwhitneyu(ours4, their4, alternative="two-sided", method="exact")
+    cells = [c.strip() for c in rows[("def", "4")].strip("|").split("|")]
+    assert cells[2] == "4" and cells[3] == f"{np.median(their4):.2f} ({their4.min():.2f}-{their4.max():.2f})"
+    assert cells[4] == "3" and cells[5] == f"{np.median(ours4):.2f} ({ours4.min():.2f}-{ours4.max():.2f})"
+    assert float(cells[7]) == pytest.approx(want.pvalue, rel=1e-3)
+    assert float(cells[8]) == pytest.approx(want.statistic / 12, abs=1e-3)  # A12 = P(ours > theirs)
+    assert "def: the reference's runs end at generation 10; ours go on to generation 30" in section
+    assert "preset `paper` (def, bt)" in section
+    stats = json.loads((exp / "stats.json").read_text())
+    side = [r for r in stats if r.get("generation") is not None]
+    assert len(side) == 5 and side[0]["reference"]["runs"] == 4
+    assert (exp / "beside_curves.png").stat().st_size > 5000 and "![beside_curves.png]" in report
+    # Without --beside the section and its figure's link are gone from the report.
+    assert cli.main(["analyze", str(exp)]) == 0
+    assert "## Beside" not in (exp / "REPORT.md").read_text()
+    # One experiment directory takes it too; a bad file is refused before anything is written.
+    one = _fake_experiment(tmp_path / "one", [1.0, 2.0], gens=5)
+    assert cli.main(["analyze", str(one), "--beside", str(tmp_path / "ref.json")]) == 0
+    assert "| def | 4 | 4 |" in (one / "REPORT.md").read_text() and (one / "beside_curves.png").is_file()
+    (tmp_path / "bad.json").write_text("[]")
+    before = (exp / "REPORT.md").read_text()
+    assert cli.main(["analyze", str(exp), "--beside", str(tmp_path / "bad.json")]) == 2
+    assert "bad.json: the file: holds a JSON list" in capsys.readouterr().err
+    assert (exp / "REPORT.md").read_text() == before

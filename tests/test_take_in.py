@@ -76,11 +76,17 @@ def test_the_script_takes_in_a_part_that_is_ahead_and_refuses_one_that_is_not(tm
     with tarfile.open(tgz, "w:gz") as t:
         t.add(theirs, arcname="results/paper")
     script = Path(__file__).resolve().parents[1] / "scripts" / "take_in_part.sh"
-    env = {**os.environ, "PYTHON": sys.executable}
+    from mjx_biped.storage import reference
+
+    ref = tmp_path / "ref.json"  # BESIDE: another system's runs beside ours in the report
+    reference.write(ref, reference.Reference("the other GA", "a test", {"def": (reference.Run("a", (1.0,) * 21),)}))
+    env = {**os.environ, "PYTHON": sys.executable, "BESIDE": str(ref)}
     r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0 and "taken in: 1 more part(s); def 10 -> 14, sq 0 -> 3" in r.stdout, r.stderr
     report = (ours / "REPORT.md").read_text()  # analysed: the in-progress best so far, def's 14 + 1 at generation 14
     assert "| def | 14 | 14.50 | 14.00 | 15.00 |" in report
+    beside = report.split("## Beside the other GA")[1]
+    assert "| def | 10 | 1 | 1.00 (1.00-1.00) |" in beside and "| def | 14 | 1 |" in beside
     r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 1 and "not taken in" in r.stderr and "same part" in r.stderr
     tgz.write_bytes(b"not a tar")

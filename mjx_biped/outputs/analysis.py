@@ -30,6 +30,7 @@ from scipy import stats
 
 from .. import genotype
 from ..physics import controller as ctl
+from ..storage import reference as reference_store
 from ..storage import runs as runs_store
 from ..storage import store
 
@@ -366,6 +367,95 @@ def _beyond_section(conds: dict, extras: dict, beyond: list, weights: dict, cros
 CONTROLLERS_ALL = genotype.Layout(lateral=True).controllers
 
 
+# The generations at which ``analyze --beside`` sets our runs beside a reference's (those both reached),
+# besides the last generation both reached.
+BESIDE_MARKS = (4, 10, 20, 30, 50, 100, 200, 300, 400, 500)
+
+
+def beside(ref: reference_store.Reference, ours: dict[str, np.ndarray]) -> list[dict]:
+    """Our runs beside a reference's, condition by condition: at each generation of :data:`BESIDE_MARKS` that
+    both sides reached, and at the last one, each side's best fitness of that generation with an exact
+    two-tailed Mann-Whitney U test and A12 = P(ours > theirs).
+
+    ``ours``: condition -> (runs, generations + 1) best of each generation (finished or still evolving).
+    A reference run counts at the generations it reached.
+    """
+    recs = []
+    for name, runs in ref.conditions.items():
+        if name not in ours:
+            continue
+        c = ours[name]
+        last = min(c.shape[1], max(len(r.best) for r in runs)) - 1
+        for g in sorted({g for g in BESIDE_MARKS if g <= last} | {last}):
+            theirs = np.array([r.best[g] for r in runs if len(r.best) > g])
+            mine = c[:, g]
+            recs.append({"comparison": f"{name} vs {ref.label}, generation {g} (two-tailed)", "condition": name,
+                         "generation": g, "ours_last_generation": int(c.shape[1] - 1),
+                         "ours": {"median": float(np.median(mine)), "min": float(mine.min()), "max": float(mine.max())},
+                         "reference": {"runs": int(theirs.size), "median": float(np.median(theirs)),
+                                       "min": float(theirs.min()), "max": float(theirs.max())},
+                         **two_tailed(mine, theirs)})
+    return recs
+
+
+def _beside_section(ref: reference_store.Reference, recs: list[dict], ours: dict[str, np.ndarray],
+                    what: str) -> list[str]:
+    """REPORT.md lines of :func:`beside`'s records; ``what`` says which runs of ours (directory, preset)."""
+    lines = ["", f"## Beside {ref.label}", "", ref.source, "",
+             f"Best fitness of the generation (m along +x), each side's median over its runs (min-max); ours: {what}. "
+             "Exact two-tailed Mann-Whitney U; A12 = P(ours > theirs). A reference run counts at the generations "
+             "it reached.", ""]
+    if not recs:
+        return lines + [f"None of its conditions ({', '.join(ref.conditions)}) has runs here yet.", ""]
+    lines += ["| condition | generation | theirs: runs | theirs: median (min-max) | ours: runs | ours: median (min-max) "
+              "| U | p | A12 |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in recs:
+        t, o = r["reference"], r["ours"]
+        lines.append(f"| {r['condition']} | {r['generation']} | {t['runs']} | {t['median']:.2f} ({t['min']:.2f}-{t['max']:.2f})"
+                     f" | {r['n1']} | {o['median']:.2f} ({o['min']:.2f}-{o['max']:.2f}) | {_fmt(r['U'], 'g')} | "
+                     f"{r['p']:.3g} | {r['A12']:.3f} |")
+    for name in dict.fromkeys(r["condition"] for r in recs):
+        last = max(r["generation"] for r in recs if r["condition"] == name)
+        c = ours[name]
+        if c.shape[1] - 1 > last:
+            b = c[:, -1]
+            lines.append(f"\n{name}: the reference's runs end at generation {last}; ours go on to generation "
+                         f"{c.shape[1] - 1}: median {np.median(b):.2f} ({b.min():.2f}-{b.max():.2f}) m.")
+    return lines + [""]
+
+
+def _beside_plot(ref: reference_store.Reference, ours: dict[str, np.ndarray]) -> bytes:
+    """beside_curves.png (its PNG bytes): per condition our runs' median best of generation with their range,
+    and each reference run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in ref.conditions if n in ours]
+    fig, axes = plt.subplots(1, len(names), figsize=(5.5 * len(names), 4), squeeze=False)
+    for ax, n in zip(axes[0], names):
+        c = ours[n]
+        g = np.arange(c.shape[1])
+        ax.plot(g, np.median(c, 0), color="C0", label=f"ours ({c.shape[0]} runs): median, range")
+        ax.fill_between(g, c.min(0), c.max(0), color="C0", alpha=0.2)
+        for i, r in enumerate(ref.conditions[n]):
+            ax.plot(np.arange(len(r.best)), r.best, color="C1", lw=0.8, alpha=0.7,
+                    label=f"{ref.label} ({len(ref.conditions[n])} runs)" if i == 0 else None)
+        ax.set_xlabel("generation")
+        ax.set_ylabel("best fitness of the generation (m)")
+        ax.set_title(n, fontsize=10)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _regenerate(exp: Path, beside_path: str | Path | None) -> str:
+    """The command that regenerates a report, as REPORT.md prints it."""
+    return f"mjx-biped analyze {exp}" + (f" --beside {beside_path}" if beside_path else "")
+
+
 def _fmt(x, spec=".4g"):
     return "–" if x is None else format(x, spec)
 
@@ -522,9 +612,11 @@ def body_genes_table(winners: list[dict], names: tuple[str, ...]) -> list[str]:
     return lines
 
 
-def analyze_experiment(exp_dir: str | Path) -> dict:
-    """REPORT.md, stats.json and curves.png of one experiment directory (one condition, finished or not)."""
+def analyze_experiment(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
+    """REPORT.md, stats.json and curves.png of one experiment directory (one condition, finished or not);
+    with ``beside_path`` (a reference-curves file) its runs beside the reference's of the same condition."""
     exp = Path(exp_dir)
+    ref = reference_store.read(beside_path) if beside_path else None
     s = runs_store.read_summary(exp)
     cfg = runs_store.read_config(exp)
     curves = runs_store.read_curves(exp)
@@ -546,7 +638,7 @@ def analyze_experiment(exp_dir: str | Path) -> dict:
     png = _experiment_curves(curves, name)
     v = s.get("versions", {})
     lines = [f"# Experiment report: {name}", "",
-             f"Experiment directory: `{exp}`. Regenerate with `mjx-biped analyze {exp}`.", "",
+             f"Experiment directory: `{exp}`. Regenerate with `{_regenerate(exp, beside_path)}`.", "",
              f"Condition `{name}`: {'lateral ' if cfg.body.lateral else ''}{cfg.body.morphology} body"
              f"{' with the leg gene' if leg_gene else ''}, {cfg.sim.terrain} ground, {cfg.controller.inputs} inputs; "
              f"{cfg.ga.population} walkers x {target} generations x {cfg.sim.lifetime} s; {cfg.runs} run(s); "
@@ -579,20 +671,42 @@ def analyze_experiment(exp_dir: str | Path) -> dict:
         rec["body_spread_final"] = dict(zip(names, bc[:, -1, 1::len(runs_store.BODY_STATS)][:, :len(names)]
                                             .mean(0).round(5).tolist()))
         rec["body_repaired"] = int(bc[:, :, -1].sum())
+    if ref:
+        ours = {name: curves}
+        rec["beside"] = beside(ref, ours)
+        lines += _beside_section(ref, rec["beside"], ours, f"`{exp}`, preset `{cfg.ga.preset}`")[1:]
+        if rec["beside"]:
+            files["beside_curves.png"] = _beside_plot(ref, ours)
     lines += ["## Figures", ""] + [f"![{f}]({f})" for f in files] + [""]
     _write(exp, {**files, "stats.json": _json(rec), "REPORT.md": "\n".join(lines).encode()})
     return {"experiment": name, **rec, "figures": list(files)}
 
 
-def analyze(exp_dir: str | Path) -> dict:
+def _ours_beside(exp: Path, names: list[str]) -> tuple[dict[str, np.ndarray], str]:
+    """The best-of-generation curves of the conditions ``names`` in ``exp`` that have readable curves (finished
+    or still evolving), and which runs they are (directory and preset) in words."""
+    ours, presets = {}, {}
+    for n in names:
+        try:
+            ours[n] = runs_store.read_curves(exp / n)
+            presets.setdefault(runs_store.read_config(exp / n).ga.preset, []).append(n)
+        except runs_store.RunsError:
+            continue
+    what = f"`{exp}`, " + "; ".join(f"preset `{k}` ({', '.join(v)})" for k, v in presets.items())
+    return ours, what
+
+
+def analyze(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
     """Write REPORT.md, stats.json, weights.json and the figures into ``exp_dir``.
 
     ``exp_dir`` is a protocol directory (one sub-directory per condition) or one experiment (its
-    summary.json at the top: :func:`analyze_experiment`).
+    summary.json at the top: :func:`analyze_experiment`). ``beside_path``: a reference-curves file
+    (:mod:`mjx_biped.storage.reference`) whose runs are set beside ours (:func:`beside`).
     """
     exp = Path(exp_dir)
+    ref = reference_store.read(beside_path) if beside_path else None
     if (exp / runs_store.SUMMARY).exists():
-        return analyze_experiment(exp)
+        return analyze_experiment(exp, beside_path)
     if runs_store.holds_experiment(exp):
         raise runs_store.RunsError(f"{exp}: an experiment without summary.json yet (nothing to analyze)")
     conds = {n: c for n in CONDITIONS if (c := load_condition(exp, n)) is not None}
@@ -610,10 +724,14 @@ def analyze(exp_dir: str | Path) -> dict:
     cross = {n: np.abs(cross_weights(c.genomes, c.layout)).mean(0).round(5).tolist()
              for n, c in conds.items() if c.layout.inputs == "full"}
     pngs = _plots(conds) if conds else {}
+    ours, what = _ours_beside(exp, list(CONDITIONS) + other_conditions(exp)) if ref else ({}, "")
+    side = beside(ref, ours) if ref else []
+    if side:
+        pngs["beside_curves.png"] = _beside_plot(ref, ours)
     figures = list(pngs)
 
     lines = ["# Reproduction report", "",
-             f"Experiment directory: `{exp}`. Regenerate with `mjx-biped analyze {exp}`.", ""]
+             f"Experiment directory: `{exp}`. Regenerate with `{_regenerate(exp, beside_path)}`.", ""]
     if conds:
         any_c = next(iter(conds.values())).summary
         v = any_c.get("versions", {})
@@ -650,6 +768,8 @@ def analyze(exp_dir: str | Path) -> dict:
               "The paper's curves (Figs. 6, 8) are figures only; these are the claims its text makes in numbers.", "",
               "| claim | ours | verdict |", "|---|---|---|"]
     lines += [f"| {c['claim']} | {c['ours']} | {c['verdict']} |" for c in check_claims(paper_conds)]
+    if ref:
+        lines += _beside_section(ref, side, ours, what)
     lines += ["", "## Mean absolute input weights of the winners (Fig. 12)", "",
               "| controller | " + " | ".join(f"{n} angle | {n} deriv." for n in paper_conds) + " |",
               "|---|" + "---|---|" * len(paper_conds)]
@@ -665,8 +785,8 @@ def analyze(exp_dir: str | Path) -> dict:
         lines += _beyond_section(conds, extras, beyond, weights, cross)
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
-    _write(exp, {**pngs, "stats.json": _json(comparisons + beyond),
+    _write(exp, {**pngs, "stats.json": _json(comparisons + beyond + side),
                  "weights.json": _json({**weights, **{f"{n} (cross-joint)": v for n, v in cross.items()}}),
                  "REPORT.md": "\n".join(lines).encode()})
-    return {"conditions": list(conds), "missing": missing, "comparisons": comparisons, "figures": figures,
+    return {"conditions": list(conds), "missing": missing, "comparisons": comparisons, "figures": figures, "beside": side,
             "warnings": [w for w in (parts_warning(exp),) if w]}
