@@ -493,7 +493,8 @@ def _reproduce(args) -> int:
     with runtime.compile_events() as xla:
         result = protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
                                     time_limit=_seconds(args.max_minutes),
-                                    stall_timeout=_stall_seconds(args.stall_minutes), only=args.only)
+                                    stall_timeout=_stall_seconds(args.stall_minutes), only=args.only,
+                                    stall_hint=lambda: _continue_hint(args))
     print(xla.summary())
     return 0 if result is not None else EXIT_STOPPED
 
@@ -516,7 +517,8 @@ def _sweep(args) -> int:
 
     runtime.configure()
     with runtime.compile_events() as xla:
-        result = sweep.run(plan, out, resume=args.resume, time_limit=limit, stall_timeout=stall)
+        result = sweep.run(plan, out, resume=args.resume, time_limit=limit, stall_timeout=stall,
+                           stall_hint=lambda: _continue_hint(args))
     print(xla.summary())
     return 0 if result is not None else EXIT_STOPPED
 
@@ -751,7 +753,7 @@ def _run_evolve(cfg: ExperimentConfig, out: Path, args) -> int:
 
     with runtime.compile_events() as xla:
         evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes),
-               stall_timeout=_stall_seconds(args.stall_minutes))
+               stall_timeout=_stall_seconds(args.stall_minutes), stall_hint=lambda: _continue_hint(args))
     print(xla.summary())
     return 0 if runs.read_summary(out).get("complete") else EXIT_STOPPED
 

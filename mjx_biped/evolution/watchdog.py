@@ -34,16 +34,18 @@ class Watchdog:
     duration)`` and, if ``require_idle`` (a CPU backend: a computation there keeps the CPU busy;
     a GPU host may rightly idle while it waits), the process used under ``idle_cpu_fraction`` of one core
     in the last ``idle_window_s`` seconds. Then ``on_stall(message)`` runs; by default it prints the
-    message and ends the process with :data:`EXIT_STALLED`.
+    message, with the command that continues (``continue_with()``, asked then: what continues depends on what
+    the run has written by that time), and ends the process with :data:`EXIT_STALLED`.
     """
 
     def __init__(self, timeout_s: float, describe: Callable[[], str], require_idle: bool = True,
                  factor: float = 10.0, idle_window_s: float = 60.0, idle_cpu_fraction: float = 0.02,
-                 poll_s: float = 1.0, on_stall: Callable[[str], None] | None = None):
+                 poll_s: float = 1.0, on_stall: Callable[[str], None] | None = None,
+                 continue_with: Callable[[], str] | None = None):
         self.timeout_s, self.factor, self.require_idle = timeout_s, factor, require_idle
         self.idle_window_s, self.idle_fraction, self.poll_s = min(idle_window_s, timeout_s), idle_cpu_fraction, poll_s
         self.describe = describe
-        self.on_stall = on_stall or _exit_stalled
+        self.on_stall = on_stall or (lambda message: _exit_stalled(message, continue_with() if continue_with else None))
         self._last = time.monotonic()
         self._last_duration = 0.0
         self._cpu: list[tuple[float, float]] = []  # (time, cpu seconds) samples of the idle window
@@ -86,12 +88,14 @@ class Watchdog:
                 return
 
 
-def _exit_stalled(message: str) -> None:
+def _exit_stalled(message: str, command: str | None = None) -> None:
+    how = (f"continue with: {command}" if command else
+           "the same command continues from it (evolve, reproduce or sweep with\n  --resume added; mjx-biped "
+           "resume DIR as it was)")
     print(f"\nmjx-biped: error: {message}.\n"
           "  Likely cause: XLA's CPU thread pool deadlocked (every worker waiting on the others, as in "
           "batched LAPACK calls, issue 13), or a device that stopped answering.\n"
-          "  The last checkpoint is intact: the same command continues from it (evolve, reproduce or sweep with\n"
-          "  --resume added; mjx-biped resume DIR as it was).\n"
+          f"  The last checkpoint is intact: {how}.\n"
           "  (--stall-minutes sets how long a generation may make no progress; 0 turns this check off.)",
           file=sys.stderr, flush=True)
     sys.stdout.flush()

@@ -135,12 +135,12 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
               overrides: dict | None = None, log: Callable[[str], None] = print,
               stop_after_groups: int | None = None, time_limit: float | None = None,
               stall_timeout: float | None = DEFAULT_STALL_SECONDS,
-              only: tuple[str, ...] | None = None) -> dict | None:
+              only: tuple[str, ...] | None = None, stall_hint: Callable[[], str] | None = None) -> dict | None:
     """Run (or continue) the protocol into ``exp_dir`` and finish with the analysis.
 
     ``stop_after_groups`` stops after that many groups have been evolved in this call (to test
     resumption); ``time_limit`` (seconds) stops with checkpoints when the next generation would
-    likely end past it. Either way the function then returns None. ``stall_timeout``: see
+    likely end past it. Either way the function then returns None. ``stall_timeout``, ``stall_hint``: see
     :func:`~mjx_biped.evolution.experiment.evolve_group`. ``only``: evolve just these conditions (a
     lane; see the module's docstring); a lane that has finished returns ``{"lane": names}`` without
     the analysis, which needs every condition (``mjx-biped analyze`` reports a partial protocol).
@@ -160,7 +160,7 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     t0 = time.perf_counter()
     try:
         finished = _run_stages(exp, scale, config_dir, overrides, log, stop_after_groups, time_limit, t0,
-                               stall_timeout, only)
+                               stall_timeout, only, stall_hint)
     finally:
         _log_part(exp, scale, overrides, started, time.perf_counter() - t0, only or CONDITIONS_IN_ORDER)
     if not finished:
@@ -200,7 +200,8 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
 
 def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None, log: Callable[[str], None],
                 stop_after_groups: int | None, time_limit: float | None, t0: float,
-                stall_timeout: float | None = DEFAULT_STALL_SECONDS, only: tuple[str, ...] | None = None) -> bool:
+                stall_timeout: float | None = DEFAULT_STALL_SECONDS, only: tuple[str, ...] | None = None,
+                stall_hint: Callable[[], str] | None = None) -> bool:
     """Evolve the groups (of lane ``only``) still to do; True when each of their conditions is complete."""
     import time
     from ..evolution import experiment
@@ -227,7 +228,7 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
                 log("time limit reached")
                 return False
             experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left,
-                                    stall_timeout=stall_timeout)
+                                    stall_timeout=stall_timeout, stall_hint=stall_hint)
             runtime.release_programs()  # the next group builds its own programs (runtime.release_programs)
             if not all(_complete(exp / n) for n in todo):
                 return False
