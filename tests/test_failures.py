@@ -389,6 +389,8 @@ def test_every_file_read_back_in_every_shape_is_one_line_naming_it(finished_exp,
     assert err.count("\n") == 1 and str(target) in err and "Traceback" not in err and "pickle" not in err, err
     if shape == "a directory":
         assert "is a directory" in err, err
+    if shape == "JSON of the wrong type" and name == "run_000/config.json":
+        assert "not a readable run config (a JSON list;" in err, err  # said in words, not a TypeError's
     assert sorted(p.relative_to(top) for p in top.rglob("*") if p.name != runs.LOCK) == before  # nothing lost
 
 

@@ -112,10 +112,7 @@ def read_config(exp_dir: str | Path) -> ExperimentConfig:
 def read_run(d: str | Path) -> tuple[ExperimentConfig, dict]:
     """(config, winner record) of a finished run directory, both checked (:func:`read_winner`)."""
     d = Path(d)
-    try:
-        cfg = from_dict(json.loads(as_file(d / CONFIG).read_text())["config"])
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
-        raise RunsError(f"{d / CONFIG}: not a readable run config ({e})") from e
+    cfg = _run_config(d / CONFIG)
     return cfg, read_winner(d / WINNER, layout_of(cfg).genome_size, body_layout_of(cfg).size)
 
 
@@ -363,9 +360,13 @@ def _run_config(p: Path) -> ExperimentConfig:
     """The config recorded in a run's config.json (RunsError naming it)."""
     try:
         rec = json.loads(as_file(p).read_text())
+        if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
+            what = f"a JSON {type(rec).__name__}" if not isinstance(rec, dict) else "no 'config' object"
+            raise RunsError(f"{p}: not a readable run config ({what}; a run's config.json holds its 'config')")
         return from_dict(rec["config"])
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ConfigError) as e:
-        raise RunsError(f"{p}: not a readable run config ({e!r})") from e
+        why = "not UTF-8 text" if isinstance(e, UnicodeDecodeError) else e
+        raise RunsError(f"{p}: not a readable run config ({why})") from e
 
 
 def recorded_configs(exp_dir: str | Path) -> list[tuple[Path, ExperimentConfig]]:
