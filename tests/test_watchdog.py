@@ -14,7 +14,6 @@ import pytest
 
 from conftest import TINY
 from mjx_biped.evolution import checkpoint, experiment, watchdog
-from mjx_biped import config
 from mjx_biped.storage import runs
 
 ROOT = Path(__file__).resolve().parents[1]
