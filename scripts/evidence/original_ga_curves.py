@@ -62,7 +62,7 @@ def main() -> None:
     reference.write(a.out, reference.Reference(LABEL, SOURCE, {b: tuple(r) for b, r in runs.items()}))
     for b, r in runs.items():
         print(f"{b}: {len(r)} runs, to generation {max(len(x.best) for x in r) - 1} "
-              f"({sum(len(x.best) > 30 for x in r)} past 30)")
+              f"({sum(len(x.best) > 30 for x in r)} reach generation 30)")
     print(f"wrote {a.out}")
 
 
