@@ -704,9 +704,9 @@ def analyze(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
     (:mod:`mjx_biped.storage.reference`) whose runs are set beside ours (:func:`beside`).
     """
     exp = Path(exp_dir)
-    ref = reference_store.read(beside_path) if beside_path else None
     if (exp / runs_store.SUMMARY).exists():
         return analyze_experiment(exp, beside_path)
+    ref = reference_store.read(beside_path) if beside_path else None
     if runs_store.holds_experiment(exp):
         raise runs_store.RunsError(f"{exp}: an experiment without summary.json yet (nothing to analyze)")
     conds = {n: c for n in CONDITIONS if (c := load_condition(exp, n)) is not None}
