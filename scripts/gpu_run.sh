@@ -57,6 +57,9 @@
 #   2  carry [".carry/g2"]  command: scripts/gpu_run.sh unpack        (warp part 2 kept)
 #   3  carry [".carry/g3"]  command: scripts/gpu_run.sh JOB           (warp.so reassembled: sim.impl=warp works)
 # (each carry at most 30 MB beside the tree, in the tool's 64 MiB; a job that needs only MJX-JAX can run in call 1)
+# Size each call to the device time left: paper.tgz is written when the lanes end, so a call the device
+# stops at its limit brings back no generations (lanes MINUTES plus ~20 s, plus ~80 s of first compiles
+# on a bare machine, must end inside timeout_s and the session's device time).
 # Later calls on the same warm machine need no carry. If call 3 finds a part missing (the machine was
 # given back between the calls), it says which and stops: repeat from call 1.
 #
