@@ -225,6 +225,8 @@ case "$job" in
       for pid in "${pids[@]}"; do rc=0; wait "$pid" || rc=$?; echo "gpu_run: lane ${lanes[$i]}: exit $rc"; i=$((i + 1)); done
       mps_stop
       "$py" -m mjx_biped.cli analyze "$work" || echo "gpu_run: FAILED: analyze"
+      # What a bare machine's first generation rebuilds (~80 s): could these caches travel with the next call?
+      du -sh "$MJX_BIPED_CACHE" "${HOME:-/root}/.cache/warp" 2>/dev/null | sed 's/^/gpu_run: cache size /' || true
       tar czf "$out/paper.tgz" -C "$(dirname "$work")" --transform "s,^$(basename "$work"),results/paper," "$(basename "$work")"
     } 2>&1 | tee "$out/$job.log" ;;
   fidelity-evolve)
