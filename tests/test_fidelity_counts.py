@@ -55,3 +55,26 @@ def test_the_committed_comparison_counts_each_generation_0_population_once():
             assert len({round(r["best"][0], 6) for r in kept}) == n, f"{body} {side}: counted runs share a generation 0"
             assert {r["seed"] for r in runs} == {r["seed"] for r in kept}  # every seed is counted, once
         assert row["best_project"] == [r["best"][d["generations"]] for r in d["project"][body] if r["counted"]]
+
+
+def test_the_original_ga_curves_file_counts_each_run_once_long_runs_first(tmp_path):
+    """scripts/evidence/original_ga_curves.py: a short run that is the start of a long one is that run."""
+    spec = importlib.util.spec_from_file_location("original_ga_curves", ROOT / "scripts/evidence/original_ga_curves.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    long_def = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]
+    (tmp_path / "evolution.json").write_text(json.dumps({
+        "original": {"def": [{"source": "all/def_7", "best": long_def[:5]},  # the long run's first generations
+                             {"source": "all/def_1", "best": [1.5, 2.5, 3.5, 4.5, 5.5]},
+                             {"source": "all/def_2", "best": [0.5] * 5, "counted": False}],
+                     "bt": [{"source": "all/bt_5", "best": [2.0] * 5}]},
+        "long": {"original_curves": [long_def]}}))
+    for r, best in ((2, [3.0, 4.0]), (1, [1.0, 9.0])):
+        d = tmp_path / "ode-long-bt" / f"bt_{r}"
+        d.mkdir(parents=True)
+        (d / "curves.csv").write_text("generation,best,median\n" + "".join(f"{g},{b},0\n" for g, b in enumerate(best)))
+    runs = mod.gather(tmp_path)
+    assert [(r.source, r.best) for r in runs["def"]] == [("evolution.json long run 1", tuple(long_def)),
+                                                         ("evolution.json all/def_1", (1.5, 2.5, 3.5, 4.5, 5.5))]
+    assert [r.source for r in runs["bt"]] == ["ode-long-bt/bt_1", "ode-long-bt/bt_2", "evolution.json all/bt_5"]
+    assert runs["bt"][0].best == (1.0, 9.0) and "sq" not in runs
