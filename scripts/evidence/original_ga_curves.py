@@ -17,9 +17,9 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fidelity_long import original_curves  # noqa: E402
 from mjx_biped.storage import reference  # noqa: E402
 
 BODIES = ("def", "sq", "bt")
@@ -41,8 +41,7 @@ def gather(fid: Path) -> dict[str, list[reference.Run]]:
     for b in BODIES:
         for d in sorted((fid / f"ode-long-{b}").glob(f"{b}_*"), key=lambda p: int(p.name.rsplit("_", 1)[1])):
             if (d / "curves.csv").is_file():
-                rows = np.loadtxt(d / "curves.csv", delimiter=",", skiprows=1, ndmin=2)
-                out[b].append(reference.Run(f"ode-long-{b}/{d.name}", tuple(rows[:, 1].tolist())))
+                out[b].append(reference.Run(f"ode-long-{b}/{d.name}", tuple(original_curves(d)["best"])))
         for r in ev["original"].get(b, []):
             if not r.get("counted", True):
                 continue
