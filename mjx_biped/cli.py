@@ -146,6 +146,7 @@ ANATOMY_PARTS = ("bare", "position", "warp", "testspeed", "profile", "census")
 SEED = _field("seed")
 LIFETIME = _field("sim.lifetime")
 COUNT = _bounded(int, 1)
+UNROLL = _bounded(int, 1, 64)
 
 
 def _time_flags(p: argparse.ArgumentParser, again: str = "continue with --resume") -> None:
@@ -268,6 +269,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-native", action="store_true", help="skip the native MuJoCo comparison")
     b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     _warp_flags(b, several=True)
+    b.add_argument("--unroll", nargs="+", type=UNROLL, default=[1], metavar="N",
+                   help="steps per iteration of the episode's scan, in [1, 64] (default 1, the runs'; several: one "
+                        "measurement each)")
     b.add_argument("--out", type=_path, help="append JSON records to this file")
     a = sub.add_parser("bench-anatomy", help="where a batched MJX-Warp step's time goes: bare step, pure Warp, profile, "
                                              "solver iterations")
@@ -339,7 +343,7 @@ def _bench(args) -> int:
     from .outputs import benchmark
 
     benchmark.run(args.bodies, args.batches, args.steps, args.out, native=not args.no_native, overrides=overrides,
-                  graphs=args.warp_graph or (None,), capacity=args.warp_capacity)
+                  graphs=args.warp_graph or (None,), capacity=args.warp_capacity, unrolls=args.unroll)
     return 0
 
 

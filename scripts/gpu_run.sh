@@ -34,7 +34,8 @@
 #     anatomy            where the fixed cost of a batched MJX-Warp step goes (sq, 3,000 and 9,000 worlds,
 #                        500 steps): bench under Warp's graph modes WARP (the default), WARP_STAGED_EX and JAX,
 #                        and with tight buffers (TIGHT=CONTACTS/ROWS per world, default 8/24: ~2x the most def and sq
-#                        used on the CPU, 8 random walkers x 800 steps; the runs' are 64-82/76-94); bench-anatomy's
+#                        used on the CPU, 8 random walkers x 800 steps; the runs' are 64-82/76-94), and with the
+#                        episode's scan unrolled 4x against 1x (fewer loop iterations for the host); bench-anatomy's
 #                        bare mjx.step (alone, and after the episode's position stage) and pure MuJoCo Warp; at
 #                        3,000 worlds and 200 steps mujoco's testspeed benchmarks on the project's model and a kernel
 #                        profile (traces in $OUT/anatomy-trace.tgz, their xplane.pb in anatomy-xplane.tgz); the
@@ -276,6 +277,7 @@ case "$job" in
     { mb bench --bodies sq --batches "${ab[@]}" --steps "$steps" --no-native "${w[@]}" \
         --warp-graph WARP WARP_STAGED_EX JAX --out "$rec"
       mb bench --bodies sq --batches "${ab[@]}" --steps "$steps" --no-native "${w[@]}" --warp-capacity "${TIGHT:-8/24}" --out "$rec"
+      mb bench --bodies sq --batches "${ab[@]}" --steps "$steps" --no-native "${w[@]}" --unroll 1 4 --out "$rec"
       mb bench-anatomy --parts bare position warp --bodies sq --batches "${ab[@]}" --steps "$steps" "${w[@]}" --out "$rec"
       [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$trace"
       mb bench-anatomy --parts testspeed profile --bodies sq --batches 3000 --steps 200 "${w[@]}" --trace-dir "$trace" \

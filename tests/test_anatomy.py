@@ -9,13 +9,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import mujoco
 import numpy as np
 import pytest
 
 from conftest import TINY
 from mjx_biped import cli, config
-from mjx_biped.outputs import anatomy
+from mjx_biped.outputs import anatomy, benchmark
 from mjx_biped.physics import backend, model
 
 warp = pytest.importorskip("warp", reason="warp-lang is part of the test extra (pyproject.toml)")
@@ -147,6 +148,8 @@ def test_warp_levers_reach_the_model_and_data_and_defaults_stay(built):
     (["bench", "--warp-graph", "CUDA"], "argument --warp-graph: warp graph mode: 'CUDA' is not one of"),
     (["bench", "--warp-capacity", "24"], "argument --warp-capacity: '24': expected CONTACTS/ROWS"),
     (["bench", "--warp-capacity", "0/40"], "argument --warp-capacity: warp capacity: contacts and constraint rows"),
+    (["bench", "--unroll", "0"], "argument --unroll: 0 is out of range [1, 64]"),
+    (["bench", "--unroll", "4", "65"], "argument --unroll: 65 is out of range [1, 64]"),
     (["bench-anatomy", "--parts", "all"], "argument --parts: invalid choice: 'all'"),
     (["bench-anatomy", "--warp-graph", "WARP", "WARP"], "unrecognized arguments: WARP"),
 ])
@@ -172,9 +175,22 @@ def test_bench_with_warp_levers_records_them(tmp_path):
     out = tmp_path / "b.jsonl"
     assert cli.main(["bench", "--bodies", "def", "--batches", "2", "--steps", "10", "--no-native", "--set", "sim.impl=warp",
                      "--set", "sim.chunk_steps=10", "--warp-graph", "JAX", "NONE", "--warp-capacity", "30/40",
-                     "--out", str(out)]) == 0
+                     "--unroll", "2", "--out", str(out)]) == 0
     recs = [json.loads(line) for line in out.read_text().splitlines()]
     assert [r["warp_graph"] for r in recs] == ["JAX", "NONE"] and all(r["warp_capacity"] == [30, 40] for r in recs)
+    assert all(r["unroll"] == 2 for r in recs)
+
+
+@pytest.mark.slow
+def test_scan_unroll_is_speed_only():
+    """bench --unroll changes how the episode's scan is laid out, not what it computes: the same outcomes
+    bit for bit, with an unroll that does not divide the chunk (its remainder step)."""
+    cfg = config.resolve(overrides={"body.morphology": "def", "sim.chunk_steps": 3})
+    ref = jax.device_get(benchmark.rollout_program(cfg, 3, 7)())
+    out = jax.device_get(benchmark.rollout_program(cfg, 3, 7, unroll=2)())
+    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(out)):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(ref.steps == 7) and np.all(np.isfinite(ref.fitness))
 
 
 def test_testspeed_part_is_gpu_only_and_mujocos_benchmarks_take_what_it_passes():

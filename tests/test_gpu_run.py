@@ -184,10 +184,11 @@ def test_anatomy_job_is_valid_commands_of_the_bench_and_bench_anatomy(tmp_path):
     cmds = _commands(r.stdout)
     parser = cli._parser()
     parsed = [parser.parse_args(c) for c in cmds]
-    assert [a.command for a in parsed] == ["bench", "bench", "bench-anatomy", "bench-anatomy", "bench-anatomy"]
-    graphs, tight, bare, prof, census = parsed
+    assert [a.command for a in parsed] == ["bench", "bench", "bench", "bench-anatomy", "bench-anatomy", "bench-anatomy"]
+    graphs, tight, unroll, bare, prof, census = parsed
     assert graphs.warp_graph == ["WARP", "WARP_STAGED_EX", "JAX"] and graphs.batches == [3000, 9000]
     assert tight.warp_capacity is not None and tight.warp_graph is None and tight.no_native
+    assert unroll.unroll == [1, 4] and unroll.batches == [3000, 9000] and unroll.warp_graph is None
     assert bare.parts == ["bare", "position", "warp"] and bare.batches == [3000, 9000]
     assert bare.steps == graphs.steps == 500
     assert prof.parts == ["testspeed", "profile"] and prof.batches == [3000] and prof.steps == 200

@@ -180,7 +180,7 @@ def test_score_out_keeps_the_previous_file_when_the_write_fails(tmp_path, monkey
 
 
 def test_bench_out_appends_whole_records_or_none(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(benchmark, "bench_mjx", lambda cfg, batch, n_steps, repeats=2, graph=None, capacity=None: {
+    monkeypatch.setattr(benchmark, "bench_mjx", lambda cfg, batch, n_steps, repeats=2, graph=None, capacity=None, unroll=1: {
         "engine": "mjx", "batch": batch, "steps": n_steps, "latency_ms": 1.0, "individual_steps_per_s": 1.0,
         "compile_s": 0.0, "run_s": 0.0})
     out_dir = tmp_path / "bench"

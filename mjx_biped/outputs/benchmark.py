@@ -40,11 +40,11 @@ def _append(out: str | None, records: list[dict]) -> None:
 
 
 def rollout_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, graph: str | None = None,
-                    capacity: tuple[int, int] | None = None):
+                    capacity: tuple[int, int] | None = None, unroll: int = 1):
     """``call() -> Outcome``: the GA's jitted episode at ``batch`` random walkers for ``n_steps``, early exit
     off (every world runs every step), on ``cfg``'s concrete implementation; ``graph`` and ``capacity`` are
     MJX-Warp's graph mode and per-world buffers (:func:`backend.check_graph`, :func:`backend.check_capacity`;
-    None: what the runs use)."""
+    None: what the runs use); ``unroll`` the steps per iteration of the episode's scan (1: the runs')."""
     cfg = backend.concrete(cfg)
     genes = None
     if cfg.morph.genes:  # every world its own body, mapped from random genes inside the program (body_genes)
@@ -55,14 +55,15 @@ def rollout_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, grap
         mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph)
         axes = model.batch_axes(mx, bm.fields)
         fn = rollout.make_evaluate(cfg, idx, model_axes=axes, early_exit=False, n_steps=n_steps, mj_model=m,
-                                   body_map=bm.apply, capacity=capacity)
+                                   body_map=bm.apply, capacity=capacity, unroll=unroll)
         lay = bm.layout
         genes = jax.device_put(np.random.default_rng(1).uniform(lay.lo, lay.hi, (batch, lay.n_genes)).astype(np.float32),
                                jax.devices()[0])
     else:
         m, idx = model.build(cfg)
         mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph)
-        fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m, capacity=capacity)
+        fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m, capacity=capacity,
+                                   unroll=unroll)
     d0 = backend.make_data(m)
     lay = genotype.layout_of(cfg)
     genomes = genotype.random_genomes(np.random.default_rng(0), (batch,), lay)
@@ -80,10 +81,10 @@ def warp_settings(cfg: config.ExperimentConfig, graph: str | None, capacity: tup
 
 
 def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: int = 2, graph: str | None = None,
-              capacity: tuple[int, int] | None = None) -> dict:
+              capacity: tuple[int, int] | None = None, unroll: int = 1) -> dict:
     """One record: compile time and per-step latency of the full rollout at ``batch`` worlds (early exit off;
-    ``graph``, ``capacity``: :func:`rollout_program`)."""
-    call = rollout_program(cfg, batch, n_steps, graph, capacity)
+    ``graph``, ``capacity``, ``unroll``: :func:`rollout_program`)."""
+    call = rollout_program(cfg, batch, n_steps, graph, capacity, unroll)
     t0 = time.perf_counter()
     jax.block_until_ready(call())
     first = time.perf_counter() - t0
@@ -96,7 +97,7 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
     assert int(np.asarray(out.steps).max()) == n_steps
     return {"engine": "mjx", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
             "individual_steps_per_s": batch * n_steps / run, "compile_s": max(first - run, 0.0),
-            "run_s": run, "fell_fraction": float(np.asarray(out.fell).mean()),
+            "run_s": run, "fell_fraction": float(np.asarray(out.fell).mean()), "unroll": unroll,
             **warp_settings(cfg, graph, capacity)}
 
 
@@ -141,12 +142,13 @@ def physics_settings(cfg: config.ExperimentConfig) -> dict:
 
 def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, native: bool = True,
         overrides: dict | None = None, log=print, graphs: list[str | None] = (None,),
-        capacity: tuple[int, int] | None = None) -> list[dict]:
-    """``bench``: each body at each batch size, once per Warp graph mode of ``graphs`` (None: MJX's default),
-    and native MuJoCo beside it (``native``). ``capacity``: MJX-Warp's per-world buffers (None: the runs')."""
+        capacity: tuple[int, int] | None = None, unrolls: list[int] = (1,)) -> list[dict]:
+    """``bench``: each body at each batch size, once per Warp graph mode of ``graphs`` (None: MJX's default)
+    and scan unroll of ``unrolls``, and native MuJoCo beside it (``native``). ``capacity``: MJX-Warp's
+    per-world buffers (None: the runs')."""
     meta = runtime.versions()
     records = []
-    graphs = tuple(graphs)
+    graphs, unrolls = tuple(graphs), tuple(unrolls)
     for body in bodies:
         cfg = backend.concrete(config.resolve(overrides={"body.morphology": body, **(overrides or {})}))
         for g in graphs:
@@ -156,7 +158,8 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
         for b in batches:
             log(runtime.compiling(f"the {body} rollout for {b} worlds", rollout.compile_cost(cfg)))
             # one record at a time, written as soon as measured: a graph mode that fails keeps the others'
-            for measure in [partial(bench_mjx, cfg, b, n_steps, graph=g, capacity=capacity) for g in graphs] + \
+            for measure in [partial(bench_mjx, cfg, b, n_steps, graph=g, capacity=capacity, unroll=u)
+                            for g in graphs for u in unrolls] + \
                     ([partial(bench_native, cfg, b, n_steps)] if native else []):
                 r = measure()
                 dev = meta["device"] if r["engine"] == "mjx" else f"cpu x{os.cpu_count()}"
@@ -166,6 +169,7 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                 engine = r["engine"] + ("-warp" if r["engine"] == "mjx" and cfg.sim.impl == "warp" else "")
                 extra = "".join(f"  {k} {r[k]}" for k in ("warp_graph", "warp_capacity") if k in r
                                 and (graphs != (None,) or capacity is not None))
+                extra += f"  unroll {r['unroll']}" if unrolls != (1,) and "unroll" in r else ""
                 log(f"{body:4s} {engine:8s} batch {b:6d}  {r['latency_ms']:8.3f} ms/step  "
                     f"{r['individual_steps_per_s']:12.0f} indiv-steps/s  compile {r['compile_s']:6.1f} s{extra}")
                 _append(out, [r])

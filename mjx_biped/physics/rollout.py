@@ -282,7 +282,7 @@ def compile_cost(cfg: ExperimentConfig, platform: str | None = None) -> str:
 
 def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
                   n_steps: int | None = None, mj_model: Any = None, body_map: Callable | None = None,
-                  capacity: tuple[int, int] | None = None) -> Callable:
+                  capacity: tuple[int, int] | None = None, unroll: int = 1) -> Callable:
     """Build ``evaluate(model, data0, weights[, genes]) -> Outcome`` (a jitted program; ``evaluate.lower``
     lowers it).
 
@@ -297,7 +297,9 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     ``body_map(model, genes) -> model`` (physics.body_genes.BodyMap.apply): every world's body from its
     (N, K) body genes, inside the program (``model_axes`` then describes the mapped model); ``qpos_offset``
     (N, nq) then shifts the mapped start poses. ``capacity``: MJX-Warp's per-world (contacts, constraint
-    rows) (for benchmarks; default :func:`backend.warp_capacity`).
+    rows) (for benchmarks; default :func:`backend.warp_capacity`). ``unroll``: steps per iteration of the
+    chunk's ``lax.scan`` (a speed lever for benchmarks: the same steps in the same order, fewer loop
+    iterations for the host to drive; at least the chunk's length unrolls the whole chunk).
     """
     n_steps = cfg.n_steps if n_steps is None else n_steps
     chunk = min(cfg.sim.chunk_steps, n_steps)
@@ -347,7 +349,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         carry = _Carry(d, cs, jnp.zeros(n, bool), out, jnp.array(0, jnp.int32), jnp.array(False))
 
         def run_chunk(c):
-            return jax.lax.scan(partial(advance, m, weights), c, None, length=chunk)[0]
+            return jax.lax.scan(partial(advance, m, weights), c, None, length=chunk, unroll=min(unroll, chunk))[0]
 
         def more(c):
             return (c.t < n_steps) & (jnp.any(~c.done) | (not early_exit))
