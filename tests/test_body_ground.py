@@ -73,3 +73,29 @@ def test_mapped_bodies_walk_their_runs_rough_ground_as_each_body_compiled_alone(
     placed = np.asarray(ev.model_for([jnp.asarray(bodies)]).hfield_data).reshape(2, 8, -1)
     ground = model.terrain_data(cfg, np.arange(2))
     assert (placed == ground[:, None]).all() and not np.array_equal(ground[0], ground[1])
+
+
+def test_height_field_patches_cover_the_largest_body():
+    """MJX-JAX tests a geom against a patch of height-field cells sized from a static copy of the model's
+    bounding radii (mjx collision_driver), one for every world. With per-world bodies on rough ground and box
+    contacts (sim.friction_model = coulomb) the patch is the largest body's of the gene ranges, the body map's
+    and the leg gene's alike, so that a larger foot meets every cell it reaches, as it does compiled alone
+    (the table body's patch, 4x4 cells, is smaller than a 1.6x foot's, 5x5)."""
+    from mujoco.mjx._src import collision_driver
+
+    def patches(mx):
+        return sorted(k.subgrid_size for k in collision_driver._geom_groups(mx) if k.subgrid_size)
+
+    rough = {**TINY, "runs": 1, "ga.population": 8, "sim.terrain": "rough", "sim.friction_model": "coulomb",
+             "sim.impl": "jax"}
+    cfg = config.resolve({"morph": {"foot": {"lo": 0.8, "hi": 1.6}, "shank": {"lo": 0.9, "hi": 1.1}}}, rough)
+    ev = evaluator.Evaluator([cfg])
+    big, _ = body_genes.build(cfg, {"foot": 1.6, "shank": 1.1})
+    assert np.all(ev.mx._impl.geom_rbound_hfield >= big.geom_rbound - 1e-6)
+    assert patches(ev.mx) == patches(mjx.put_model(big)) != patches(mjx.put_model(ev.m))
+    leg = config.resolve(overrides={**rough, "body.morphology": "sq", "body.leg_gene": True})
+    ev = evaluator.Evaluator([leg])
+    assert patches(ev.mx) == patches(mjx.put_model(model.build(leg, 2.0)[0])) != patches(mjx.put_model(ev.m))
+    flat = evaluator.Evaluator([config.resolve({"morph": {"foot": {"lo": 0.8, "hi": 1.6}}},
+                                               {**rough, "sim.terrain": "flat"})])
+    assert np.array_equal(flat.mx._impl.geom_rbound_hfield, mjx.put_model(flat.m)._impl.geom_rbound_hfield)

@@ -61,7 +61,7 @@ class Evaluator:
             self.legs = None
             m, idx = model.build(cfgs[0])
         self.m, self.idx = m, idx  # the compiled model (the table body, or the first multiplier's) and its ids
-        self.mx = backend.put_model(m, self.impl, cfgs[0].sim.warp_deterministic)
+        self.mx = backend.put_model(m, self.impl, cfgs[0].sim.warp_deterministic, rbound=self._largest_rbound())
         self.data0 = backend.make_data(m)  # one world's start state (backend.Physics.data_batcher)
         # The union over the group: every world carries every field any member varies, or in which
         # members differ (geom_friction: sim.friction). qpos0 always travels per world, so start poses
@@ -79,6 +79,20 @@ class Evaluator:
         self.shard = Sharding()
         backend.check_devices(self.impl, self.shard.n_devices)
         self.mx, self.data0 = self.shard.replicate((self.mx, self.data0))
+
+    def _largest_rbound(self) -> np.ndarray | None:
+        """Each geom's largest bounding radius over the worlds' bodies where they differ on rough ground
+        (backend.put_model: MJX-JAX's height-field patches), else None: the body map's over its gene ranges,
+        the leg models' over the multipliers in use (a leg gene's ends 1 and 2: the sizes are affine between)."""
+        if not self.rough:
+            return None
+        if self.body_map is not None:
+            return self.body_map.largest_rbound()
+        if self.batched:
+            ends = [np.array([genotype.LEG_MIN, genotype.LEG_MAX]) if c.body.leg_gene else np.array([c.body.leg_multiplier])
+                    for c in self.cfgs]
+            return np.max([lf(k, ("geom_rbound",))["geom_rbound"].max(0) for lf, k in zip(self.legs, ends)], axis=0)
+        return None
 
     def model_for(self, bodies: list[np.ndarray], terrain_seeds: list[np.ndarray] | None = None) -> mjx.Model:
         """The (batched) model for per-condition body genotypes, each (R, P, 2).

@@ -21,6 +21,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from .. import runtime
@@ -112,12 +113,18 @@ def check_capacity(capacity: tuple[int, int] | None) -> tuple[int, int] | None:
     return c, r
 
 
-def put_model(m: Any, impl: str, deterministic: bool = False, graph: str | None = None) -> mjx.Model:
+def put_model(m: Any, impl: str, deterministic: bool = False, graph: str | None = None,
+              rbound: np.ndarray | None = None) -> mjx.Model:
     """``mjx.put_model`` for a concrete ``sim.impl``; a missing warp-lang is reported as a config error.
 
     ``deterministic`` (``sim.warp_deterministic``) switches warp-lang's atomics to their fixed-order
     mode before any Warp kernel is built; it is process-wide, as warp-lang's config is. ``graph`` (a
     :data:`GRAPH_MODES` name, for benchmarks; None: MJX's default) is how each Warp call is captured.
+    ``rbound`` (ngeom,): the largest bounding radius each geom takes in any world, where worlds carry
+    bodies of their own. MJX-JAX sizes the patch of height-field cells a geom is tested against from a
+    static copy of ``m``'s radii (``_impl.geom_rbound_hfield``, mjx collision_driver), so on rough ground
+    a world's larger foot would miss the cells past ``m``'s patch; the patch then covers the largest.
+    MJX-Warp reads each world's own ``geom_rbound``.
     """
     check_graph(graph, impl)
     if impl == "warp":
@@ -137,7 +144,11 @@ def put_model(m: Any, impl: str, deterministic: bool = False, graph: str | None 
         return mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=quiet)))
     if impl != "jax":
         raise ValueError(f"put_model: resolve sim.impl {impl!r} first (backend.concrete)")
-    return mjx.put_model(m, impl=impl, device=local_device())
+    mx = mjx.put_model(m, impl=impl, device=local_device())
+    if rbound is None or m.nhfield == 0:
+        return mx
+    reach = np.maximum(mx._impl.geom_rbound_hfield, np.asarray(rbound, mx._impl.geom_rbound_hfield.dtype))
+    return mx.replace(_impl=mx._impl.replace(geom_rbound_hfield=reach))
 
 
 def set_warp_determinism(on: bool) -> None:

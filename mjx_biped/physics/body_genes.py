@@ -487,6 +487,21 @@ class BodyMap:
         out.update(model.ode_row_fields(m0, cfg, fields["body_invweight0"], dof_iw, jnp))
         return out
 
+    def largest_rbound(self) -> np.ndarray:
+        """(ngeom,) the largest bounding radius each geom takes over the genes' ranges
+        (backend.put_model's ``rbound``). A geom's sizes are affine in the genes, so each size's largest
+        magnitude lies at a corner of the ranges, taken per size; every radius grows with the sizes'
+        magnitudes, so the radius of those sizes bounds it from above."""
+        lay, size0 = self.layout, np.asarray(self.m0.geom_size, np.float64)
+        lo, hi = np.asarray(lay.lo, np.float64) - 1.0, np.asarray(lay.hi, np.float64) - 1.0
+        top, bottom = size0.copy(), size0.copy()
+        for k, c in enumerate(self.columns):
+            col = np.asarray(c["geom_size"], np.float64)
+            top += np.maximum(lo[k] * col, hi[k] * col)
+            bottom += np.minimum(lo[k] * col, hi[k] * col)
+        size = np.maximum(np.abs(top), np.abs(bottom))
+        return np.asarray(setconst.bounds(self.statics, self._mx, jnp.asarray(size, jnp.float32))[0], np.float64)
+
     def apply(self, mx, genes: jax.Array):
         """``mx`` with the mapped fields of every world: ``genes`` (N, K) gene values -> per-world fields
         with a leading world axis (in_axes as model.batch_model gives them)."""

@@ -328,7 +328,7 @@ def spd_inverse(a: jax.Array) -> jax.Array:
     return jax.lax.fori_loop(0, n, pivot, a)
 
 
-def _bounds(statics: Statics, mx: mjx.Model, size: jax.Array) -> tuple[jax.Array, jax.Array]:
+def bounds(statics: Statics, mx: mjx.Model, size: jax.Array) -> tuple[jax.Array, jax.Array]:
     """geom_rbound (ngeom,) and geom_aabb (ngeom, 6) from geom_size by type (mjCGeom::GetRBound,
     mjCGeom::ComputeAABB); meshes, height fields and SDFs keep ``mx``'s (their size is the asset's)."""
     g = mujoco.mjtGeom
@@ -406,7 +406,7 @@ def _derived(statics: Statics, mx: mjx.Model, fields: dict[str, jax.Array]) -> d
     moment = jnp.asarray(statics.actuator_moment, dt)
     out["actuator_acc0"] = jnp.linalg.norm(moment @ minv, axis=-1)  # |M^-1 moment|, M symmetric
     out["actuator_length0"] = d.actuator_length
-    out["geom_rbound"], out["geom_aabb"] = _bounds(statics, mx, m.geom_size)
+    out["geom_rbound"], out["geom_aabb"] = bounds(statics, mx, m.geom_size)
     if len(statics.cam_bodyid):
         out["cam_pos0"] = d.cam_xpos - d.xpos[statics.cam_bodyid]
         out["cam_poscom0"] = d.cam_xpos - d.subtree_com[statics.cam_comid]
