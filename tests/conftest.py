@@ -89,6 +89,25 @@ def random_genomes(rng, shape, sigma=0.03):
     return genotype.random_genomes(rng, shape, genotype.Layout(), sigma)
 
 
+def put_alone(m, like):
+    """``mjx.put_model(m)`` of a body compiled alone, in the same trace as ``like`` (the table body's MJX model).
+
+    MJX keeps a static copy of the geoms' bounding radii (``_impl.geom_rbound_hfield``) that it reads only
+    for geoms paired with a height field (the size of their patch of cells); every other entry is set to
+    ``like``'s, so bodies of one topology share one compiled program instead of a trace each (~4 s here).
+    The entries MJX reads stay ``m``'s own."""
+    import numpy as np
+    from mujoco import mjx
+    from mujoco.mjx._src import collision_driver
+
+    mx = mjx.put_model(m)
+    rb = np.array(like._impl.geom_rbound_hfield)
+    own = [g for key, pairs in collision_driver._geom_groups(mx).items() if key.subgrid_size for p in pairs
+           for g in p[:2]]
+    rb[own] = mx._impl.geom_rbound_hfield[own]
+    return mx.replace(_impl=mx._impl.replace(geom_rbound_hfield=rb))
+
+
 # MJX_BIPED_TEST_PROFILE=FILE: one JSON line per test phase (setup, call) with its XLA compiles (builds and
 # cache loads) and their seconds, the worker (pid) and its memory after the phase (RSS, maps), to find the tests that
 # build programs of their own and a worker that grows (results/cpu/test-suite-times.md).

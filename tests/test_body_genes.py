@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from conftest import TINY, random_genomes
+from conftest import TINY, put_alone, random_genomes
 from mjx_biped import config, genotype
 from mjx_biped.config import ConfigError
 from mjx_biped.evolution import evaluator, experiment, ga
@@ -154,14 +154,14 @@ def test_a_mapped_world_walks_as_its_body_compiled_alone(mapped):
     n = 100
     traj = rollout.make_trajectory(cfg, bm.idx, n)
     mx = mjx.put_model(bm.m0)
-    mb = bm.apply(mx, jnp.asarray(np.stack([v for v, _ in draws])))
+    mb = jax.jit(bm.apply)(mx, jnp.asarray(np.stack([v for v, _ in draws])))  # one program, not ~800 eager ops
     axes = model.batch_axes(mx, bm.fields)
     w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(3), (2,))), genotype.Layout())
     d0 = mjx.make_data(mx)
     batched = jax.jit(jax.vmap(traj, in_axes=(axes, 0, 0)))(mb, jax.vmap(lambda q: d0.replace(qpos=q))(mb.qpos0), w)[0]
     for i, (_, genes) in enumerate(draws):
         ref, idx = body_genes.build(cfg, genes)
-        mk = mjx.put_model(ref)
+        mk = put_alone(ref, mx)
         single = np.asarray(traj(mk, mjx.make_data(mk), w[i])[0])
         assert np.allclose(np.asarray(batched[i]), single, atol=2e-5), (cfg.body.morphology, genes)
         nat = native.replay(ref, idx, cfg, np.asarray(w[i]).reshape(-1), n_steps=n, stop_on_done=False).qpos

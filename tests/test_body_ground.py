@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from conftest import TINY, random_genomes
+from conftest import TINY, put_alone, random_genomes
 from mjx_biped import config, genotype
 from mjx_biped.evolution import evaluator
 from mjx_biped.physics import body_genes, model, rollout
@@ -61,7 +61,7 @@ def test_mapped_bodies_walk_their_runs_rough_ground_as_each_body_compiled_alone(
         for p in range(8):
             m, idx = body_genes.build(cfg, dict(zip(lay.names, values[r, p].tolist())), run=r)
             traj = traj or rollout.make_trajectory(cfg, idx, cfg.n_steps)
-            q, fallen = (np.asarray(a) for a in traj(mjx.put_model(m), mjx.make_data(m),
+            q, fallen = (np.asarray(a) for a in traj(put_alone(m, ev.mx), mjx.make_data(m),
                                                      genotype.weights(jnp.asarray(g[r, p]), genotype.Layout())))
             k = int(np.argmax(fallen)) + 1 if fallen.any() else cfg.n_steps
             x = float(rollout.hip_block_x(jnp.asarray(q[k]), idx))

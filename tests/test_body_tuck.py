@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from conftest import TINY, random_genomes
+from conftest import TINY, put_alone, random_genomes
 from mjx_biped import config, genotype
 from mjx_biped.config import ConfigError
 from mjx_biped.physics import body_genes, model, native, rollout
@@ -125,7 +125,7 @@ def test_tucked_worlds_walk_as_their_bodies_compiled_alone(tucked):
     n = 60
     traj = rollout.make_trajectory(cfg, bm.idx, n)
     mx = mjx.put_model(bm.m0)
-    mb = bm.apply(mx, jnp.asarray(np.stack(rows)))
+    mb = jax.jit(bm.apply)(mx, jnp.asarray(np.stack(rows)))  # one program, not ~800 eager ops
     axes = model.batch_axes(mx, bm.fields)
     w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(3), (2,))), genotype.Layout())
     d0 = mjx.make_data(mx)
@@ -133,7 +133,7 @@ def test_tucked_worlds_walk_as_their_bodies_compiled_alone(tucked):
     for i, v in enumerate(rows):
         genes = dict(zip(lay.names, v.tolist()))
         ref, idx = body_genes.build(cfg, genes)
-        mk = mjx.put_model(ref)
+        mk = put_alone(ref, mx)
         single = np.asarray(traj(mk, mjx.make_data(mk), w[i])[0])
         assert np.allclose(np.asarray(batched[i]), single, atol=2e-5), genes
         nat = native.replay(ref, idx, cfg, np.asarray(w[i]).reshape(-1), n_steps=n, stop_on_done=False).qpos

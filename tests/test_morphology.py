@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from conftest import TINY, random_genomes
+from conftest import TINY, put_alone, random_genomes
 from mjx_biped import config, genotype
 from mjx_biped.evolution import experiment
 from mjx_biped.physics import model, native, rollout
@@ -117,7 +117,7 @@ def test_batched_model_trajectory_equals_compiled_models():
     d0 = mjx.make_data(mx)
     batched = jax.jit(jax.vmap(traj, in_axes=(axes, 0, 0)))(mb, jax.vmap(lambda q: d0.replace(qpos=q))(mb.qpos0), w)[0]
     for i, k in enumerate(MULTS):
-        mk = mjx.put_model(model.build(cfg, k)[0])
+        mk = put_alone(model.build(cfg, k)[0], mx)
         single = traj(mk, mjx.make_data(mk), w[i])[0]
         assert np.allclose(np.asarray(batched[i]), np.asarray(single), atol=2e-5), f"multiplier {k}"
 
