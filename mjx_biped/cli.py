@@ -16,7 +16,7 @@ from pathlib import Path
 from . import config
 from .config import ConfigError, ExperimentConfig, load, parse_override
 from .storage import runs
-from .evolution.watchdog import DEFAULT_STALL_MINUTES
+from .evolution.watchdog import DEFAULT_STALL_MINUTES, Stall
 
 EXIT_STOPPED = 3  # stopped by --max-minutes before the end, checkpoint written: --resume continues
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT): the last checkpoint is intact, --resume continues
@@ -410,8 +410,9 @@ def _seconds(minutes: float | None) -> float | None:
     return None if minutes is None else 60.0 * minutes
 
 
-def _stall_seconds(minutes: float) -> float | None:
-    return 60.0 * minutes or None  # 0: the check is off
+def _stall(args) -> Stall:
+    """--stall-minutes (0: the check is off) and the command line that continues this one."""
+    return Stall(60.0 * args.stall_minutes or None, hint=lambda: _continue_hint(args))
 
 
 def _error(msg) -> int:
@@ -497,8 +498,7 @@ def _reproduce(args) -> int:
     with runtime.compile_events() as xla:
         result = protocol.reproduce(out, args.scale, resume=args.resume, overrides=overrides,
                                     time_limit=_seconds(args.max_minutes),
-                                    stall_timeout=_stall_seconds(args.stall_minutes), only=args.only,
-                                    stall_hint=lambda: _continue_hint(args))
+                                    stall=_stall(args), only=args.only)
     print(xla.summary())
     return 0 if result is not None else EXIT_STOPPED
 
@@ -516,13 +516,12 @@ def _sweep(args) -> int:
     if args.resume and sweep.is_sweep(out):
         sweep.read_sweep(out)  # a damaged sweep.json is refused before compute
     _parts_file(out)
-    limit, stall = _seconds(args.max_minutes), _stall_seconds(args.stall_minutes)
+    limit = _seconds(args.max_minutes)
     from . import runtime
 
     runtime.configure()
     with runtime.compile_events() as xla:
-        result = sweep.run(plan, out, resume=args.resume, time_limit=limit, stall_timeout=stall,
-                           stall_hint=lambda: _continue_hint(args))
+        result = sweep.run(plan, out, resume=args.resume, time_limit=limit, stall=_stall(args))
     print(xla.summary())
     return 0 if result is not None else EXIT_STOPPED
 
@@ -757,7 +756,7 @@ def _run_evolve(cfg: ExperimentConfig, out: Path, args) -> int:
 
     with runtime.compile_events() as xla:
         evolve(cfg, out, resume=args.resume, time_limit=_seconds(args.max_minutes),
-               stall_timeout=_stall_seconds(args.stall_minutes), stall_hint=lambda: _continue_hint(args))
+               stall=_stall(args))
     print(xla.summary())
     return 0 if runs.read_summary(out).get("complete") else EXIT_STOPPED
 

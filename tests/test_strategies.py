@@ -17,6 +17,7 @@ import pytest
 
 from conftest import TINY
 from mjx_biped.evolution import checkpoint, evaluator, experiment, ga, strategies
+from mjx_biped.evolution.watchdog import NO_STALL
 from mjx_biped import cli, config, genotype
 from mjx_biped.physics import rollout
 from mjx_biped.storage import store
@@ -80,9 +81,9 @@ def _same_files(a, b):
 def test_each_strategy_evolves_and_resumes_bit_identically(tmp_path, scorer, name):
     cfg = config.resolve(overrides={**SMALL, "ga.strategy": name, "body.leg_gene": True})
     quiet = lambda s: None
-    experiment.evolve(cfg, tmp_path / "a", log=quiet, stall_timeout=None)
-    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall_timeout=None, stop_after=1)
-    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall_timeout=None, resume=True)
+    experiment.evolve(cfg, tmp_path / "a", log=quiet, stall=NO_STALL)
+    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall=NO_STALL, stop_after=1)
+    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall=NO_STALL, resume=True)
     _same_files(tmp_path / "a", tmp_path / "b")
     pop = np.load(tmp_path / "a/run_000/population.npz")
     g, legs = pop["genomes"], pop["body"][:, genotype.LEG_MULTIPLIER]
@@ -107,9 +108,9 @@ def test_each_strategy_evolves_body_genes_within_their_ranges(tmp_path, scorer, 
     cfg = config.resolve({"morph": MORPH}, {**SMALL, "ga.strategy": name, "ga.generations": 4})
     assert strategies.search(cfg).dims == len(strategies.genes(cfg)) + 2
     quiet = lambda s: None
-    experiment.evolve(cfg, tmp_path / "a", log=quiet, stall_timeout=None)
-    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall_timeout=None, stop_after=1)
-    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall_timeout=None, resume=True)
+    experiment.evolve(cfg, tmp_path / "a", log=quiet, stall=NO_STALL)
+    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall=NO_STALL, stop_after=1)
+    experiment.evolve(cfg, tmp_path / "b", log=quiet, stall=NO_STALL, resume=True)
     _same_files(tmp_path / "a", tmp_path / "b")
     lay = genotype.body_layout_of(cfg)
     for r in ("run_000", "run_001"):
@@ -204,7 +205,7 @@ def test_without_evosax_the_strategy_is_refused_with_the_install_line(tmp_path, 
 
 def test_damaged_and_foreign_strategy_checkpoints_are_refused(tmp_path, scorer):
     cfg = config.resolve(overrides={**SMALL, "ga.strategy": "SNES"})
-    experiment.evolve(cfg, tmp_path / "a", log=lambda s: None, stall_timeout=None)
+    experiment.evolve(cfg, tmp_path / "a", log=lambda s: None, stall=NO_STALL)
     ckpt = tmp_path / "a/checkpoint.npz"
     state = checkpoint.load_checkpoint(ckpt, cfg)[1]
     assert isinstance(state, strategies.StrategyState)

@@ -57,12 +57,10 @@ def _fmt_eta(s: float) -> str:
 def evolve(cfg: ExperimentConfig, out_dir: str | os.PathLike, resume: bool = False,
            log: Callable[[str], None] | None = None, stop_after: int | None = None,
            per_world_fields: bool | None = None, time_limit: float | None = None,
-           stall_timeout: float | None = wd.DEFAULT_STALL_SECONDS,
-           stall_hint: Callable[[], str] | None = None) -> ga.GAState:
+           stall: wd.Stall = wd.Stall()) -> ga.GAState:
     """Evolve ``cfg.runs`` runs of one condition into ``out_dir`` (see :func:`evolve_group`)."""
     return evolve_group([cfg], [out_dir], resume=resume, log=log, stop_after=stop_after,
-                        per_world_fields=per_world_fields, time_limit=time_limit, stall_timeout=stall_timeout,
-                        stall_hint=stall_hint)[0]
+                        per_world_fields=per_world_fields, time_limit=time_limit, stall=stall)[0]
 
 
 @dataclass
@@ -141,8 +139,7 @@ def _refuse_unrebuildable(out: Path, e: DamagedCheckpoint) -> None:
 def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str = False,
                  log: Callable[[str], None] | None = None, stop_after: int | None = None,
                  per_world_fields: bool | None = None, time_limit: float | None = None,
-                 stall_timeout: float | None = wd.DEFAULT_STALL_SECONDS,
-                 stall_hint: Callable[[], str] | None = None) -> list[ga.GAState]:
+                 stall: wd.Stall = wd.Stall()) -> list[ga.GAState]:
     """Evolve several conditions of one body topology in lockstep, batched into one rollout.
 
     Each condition keeps its own GA state, seed and directory, so the results are those of
@@ -152,11 +149,11 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     waits for the others). ``stop_after`` stops (with a checkpoint) after that generation index,
     as a kill would; used to test resumption. ``time_limit`` (seconds from the call) stops the same
     way, with a checkpoint, before a generation that would likely end past it: for machines lent
-    by the command (each GPU call here is at most 10 minutes). ``stall_timeout`` (seconds; None or
-    0: off) arms a :class:`~mjx_biped.evolution.watchdog.Watchdog`: a generation that makes no progress for
-    that long (and 10x the previous generation's time, with the process idle on a CPU) ends the
+    by the command (each GPU call here is at most 10 minutes). ``stall``
+    (:class:`~mjx_biped.evolution.watchdog.Stall`) arms a watchdog: a generation that makes no progress for
+    ``stall.seconds`` (and 10x the previous generation's time, with the process idle on a CPU) ends the
     process with a message and exit code :data:`~mjx_biped.evolution.watchdog.EXIT_STALLED`; the message
-    ends with ``stall_hint()``, the command that continues (the CLI's), where one is given.
+    ends with ``stall.hint()``, the command that continues (the CLI's), where one is given.
     """
     log = log or (lambda s: print(s, flush=True) if jax.process_index() == 0 else None)
     if len({c.ga.generations for c in cfgs}) != 1:
@@ -174,13 +171,12 @@ def evolve_group(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | st
     with contextlib.ExitStack() as locks:
         for o in out_dirs:  # before anything is read: a second process writing there is refused
             locks.enter_context(store.lock(Path(o)))
-        return _evolve_locked(cfgs, out_dirs, resume, log, stop_after, per_world_fields, time_limit, stall_timeout,
-                              stall_hint)
+        return _evolve_locked(cfgs, out_dirs, resume, log, stop_after, per_world_fields, time_limit, stall)
 
 
 def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | str, log: Callable[[str], None],
                    stop_after: int | None, per_world_fields: bool | None, time_limit: float | None,
-                   stall_timeout: float | None, stall_hint: Callable[[], str] | None = None) -> list[ga.GAState]:
+                   stall: wd.Stall) -> list[ga.GAState]:
     """:func:`evolve_group`, its directories locked."""
     members = [_open_member(c, o, resume, log) for c, o in zip(cfgs, out_dirs)]
     meta = {"versions": {**runtime.versions(), **strategies.versions(cfgs)}}
@@ -218,9 +214,9 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
                         + ", ".join(f"{mb.out / runs.CHECKPOINT} at generation {g}" if g >= 0 else f"none in {mb.out}"
                                     for mb, g in zip(members, where["ckpt"])) + ")")
     with contextlib.ExitStack() as guard:
-        dog = guard.enter_context(wd.Watchdog(stall_timeout, describe, require_idle=jax.default_backend() == "cpu",
-                                                    continue_with=stall_hint)) \
-            if stall_timeout else None
+        dog = stall.watchdog(describe, require_idle=jax.default_backend() == "cpu")
+        if dog is not None:
+            guard.enter_context(dog)
         try:
             stopped = _generations(members, ev, n_gen, log, stop_after, time_limit, t0, gen_times, meta, where, dog)
             if not stopped:

@@ -14,11 +14,32 @@ import os
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 EXIT_STALLED = 75  # EX_TEMPFAIL: try again (with --resume)
 DEFAULT_STALL_MINUTES = 10.0
 DEFAULT_STALL_SECONDS = 60.0 * DEFAULT_STALL_MINUTES
+
+
+@dataclass(frozen=True)
+class Stall:
+    """When a run counts as stalled, and what it then says to do.
+
+    ``seconds`` without a finished generation (None or 0: never; a :class:`Watchdog` also waits 10x the
+    last generation's time); ``hint()``, asked when the stall comes, the command that continues (the CLI's:
+    what continues depends on what the run has written by then); None: the generic how-to."""
+
+    seconds: float | None = DEFAULT_STALL_SECONDS
+    hint: Callable[[], str] | None = None
+
+    def watchdog(self, describe: Callable[[], str], require_idle: bool) -> "Watchdog | None":
+        """The watchdog of a run (None when off)."""
+        return Watchdog(self.seconds, describe, require_idle=require_idle, continue_with=self.hint) \
+            if self.seconds else None
+
+
+NO_STALL = Stall(None)  # no watchdog
 
 
 def cpu_seconds() -> float:

@@ -26,7 +26,7 @@ from .. import config, runtime
 from ..config import ExperimentConfig
 from ..storage import runs as runs_store
 from ..storage import store
-from ..evolution.watchdog import DEFAULT_STALL_SECONDS
+from ..evolution.watchdog import Stall
 from ..outputs import analysis
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"  # package data (configs/ at the root links here)
@@ -134,13 +134,12 @@ def check_only(only: tuple[str, ...] | None) -> tuple[str, ...] | None:
 def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, config_dir: Path = CONFIG_DIR,
               overrides: dict | None = None, log: Callable[[str], None] = print,
               stop_after_groups: int | None = None, time_limit: float | None = None,
-              stall_timeout: float | None = DEFAULT_STALL_SECONDS,
-              only: tuple[str, ...] | None = None, stall_hint: Callable[[], str] | None = None) -> dict | None:
+              stall: Stall = Stall(), only: tuple[str, ...] | None = None) -> dict | None:
     """Run (or continue) the protocol into ``exp_dir`` and finish with the analysis.
 
     ``stop_after_groups`` stops after that many groups have been evolved in this call (to test
     resumption); ``time_limit`` (seconds) stops with checkpoints when the next generation would
-    likely end past it. Either way the function then returns None. ``stall_timeout``, ``stall_hint``: see
+    likely end past it. Either way the function then returns None. ``stall``: see
     :func:`~mjx_biped.evolution.experiment.evolve_group`. ``only``: evolve just these conditions (a
     lane; see the module's docstring); a lane that has finished returns ``{"lane": names}`` without
     the analysis, which needs every condition (``mjx-biped analyze`` reports a partial protocol).
@@ -160,7 +159,7 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     t0 = time.perf_counter()
     try:
         finished = _run_stages(exp, scale, config_dir, overrides, log, stop_after_groups, time_limit, t0,
-                               stall_timeout, only, stall_hint)
+                               stall, only)
     finally:
         _log_part(exp, scale, overrides, started, time.perf_counter() - t0, only or CONDITIONS_IN_ORDER)
     if not finished:
@@ -200,8 +199,7 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
 
 def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None, log: Callable[[str], None],
                 stop_after_groups: int | None, time_limit: float | None, t0: float,
-                stall_timeout: float | None = DEFAULT_STALL_SECONDS, only: tuple[str, ...] | None = None,
-                stall_hint: Callable[[], str] | None = None) -> bool:
+                stall: Stall = Stall(), only: tuple[str, ...] | None = None) -> bool:
     """Evolve the groups (of lane ``only``) still to do; True when each of their conditions is complete."""
     import time
     from ..evolution import experiment
@@ -228,7 +226,7 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
                 log("time limit reached")
                 return False
             experiment.evolve_group(cfgs, [exp / n for n in todo], resume="auto", log=log, time_limit=left,
-                                    stall_timeout=stall_timeout, stall_hint=stall_hint)
+                                    stall=stall)
             runtime.release_programs()  # the next group builds its own programs (runtime.release_programs)
             if not all(_complete(exp / n) for n in todo):
                 return False

@@ -11,20 +11,20 @@ from typing import Callable
 
 from ... import runtime
 from ...config import ConfigError
-from ...evolution.watchdog import DEFAULT_STALL_SECONDS
+from ...evolution.watchdog import Stall
 from .. import protocol
 from .grid import SWEEP, Plan, describe
 from .report import analyze, point_dirs, read_sweep, write_text
 
 
 def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str], None] = print,
-        time_limit: float | None = None, stall_timeout: float | None = DEFAULT_STALL_SECONDS,
-        stop_after_batches: int | None = None, stall_hint: Callable[[], str] | None = None) -> dict | None:
+        time_limit: float | None = None, stall: Stall = Stall(),
+        stop_after_batches: int | None = None) -> dict | None:
     """Evolve (or continue) every point of ``p`` into ``out_dir``, then :func:`analyze` it.
 
     Returns the analysis, or None when stopped first (``time_limit`` seconds; ``stop_after_batches``
     batches done in this call, to test resumption); ``--resume`` continues from the checkpoints, in
-    the point directories sweep.json names (an older sweep's too). ``stall_timeout``, ``stall_hint``: see
+    the point directories sweep.json names (an older sweep's too). ``stall``: see
     :func:`~mjx_biped.evolution.experiment.evolve_group`.
     """
     out = Path(out_dir)
@@ -53,7 +53,7 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
         log(line)
     started, t0 = datetime.now(timezone.utc), time.perf_counter()
     try:
-        finished = _run_batches(p, out, log, time_limit, stall_timeout, stop_after_batches, t0, stall_hint)
+        finished = _run_batches(p, out, log, time_limit, stall, stop_after_batches, t0)
     finally:
         protocol._log_part(out, "sweep", dict(p.overrides), started, time.perf_counter() - t0,
                            tuple(pt.dir for pt in p.points))
@@ -74,8 +74,7 @@ def _plan_part(meta: dict) -> dict:
 
 
 def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: float | None,
-                 stall_timeout: float | None, stop_after_batches: int | None, t0: float,
-                 stall_hint: Callable[[], str] | None = None) -> bool:
+                 stall: Stall, stop_after_batches: int | None, t0: float) -> bool:
     """Evolve the batches still to do, one :func:`~mjx_biped.evolution.experiment.evolve_group` each, with the
     sweep's ETA (from the worlds x generations done so far); True when every point is complete."""
     from ...evolution import experiment
@@ -100,8 +99,7 @@ def _run_batches(p: Plan, out: Path, log: Callable[[str], None], time_limit: flo
             return False
         tb = time.perf_counter()
         experiment.evolve_group([p.points[i].cfg for i in batch], [out / p.points[i].dir for i in batch],
-                                resume="auto", log=log, time_limit=left, stall_timeout=stall_timeout,
-                                stall_hint=stall_hint)
+                                resume="auto", log=log, time_limit=left, stall=stall)
         runtime.release_programs()  # each batch builds its own programs: a long sweep kept them all (memory maps)
         if not all(protocol._complete(out / p.points[i].dir) for i in batch):
             return False
