@@ -682,13 +682,14 @@ def analyze_experiment(exp_dir: str | Path, beside_path: str | Path | None = Non
     return {"experiment": name, **rec, "figures": list(files)}
 
 
-def _ours_beside(exp: Path, names: list[str]) -> tuple[dict[str, np.ndarray], str]:
+def _ours_beside(exp: Path, names: list[str], loaded: dict[str, Condition]) -> tuple[dict[str, np.ndarray], str]:
     """The best-of-generation curves of the conditions ``names`` in ``exp`` that have readable curves (finished
-    or still evolving), and which runs they are (directory and preset) in words."""
+    or still evolving; the finished ones, ``loaded``, as already read), and which runs they are (directory and
+    preset) in words."""
     ours, presets = {}, {}
     for n in names:
         try:
-            ours[n] = runs_store.read_curves(exp / n)
+            ours[n] = loaded[n].curves if n in loaded else runs_store.read_curves(exp / n)
             presets.setdefault(runs_store.read_config(exp / n).ga.preset, []).append(n)
         except runs_store.RunsError:
             continue
@@ -724,7 +725,7 @@ def analyze(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
     cross = {n: np.abs(cross_weights(c.genomes, c.layout)).mean(0).round(5).tolist()
              for n, c in conds.items() if c.layout.inputs == "full"}
     pngs = _plots(conds) if conds else {}
-    ours, what = _ours_beside(exp, list(CONDITIONS) + other_conditions(exp)) if ref else ({}, "")
+    ours, what = _ours_beside(exp, list(CONDITIONS) + other_conditions(exp), conds) if ref else ({}, "")
     side = beside(ref, ours) if ref else []
     if side:
         pngs["beside_curves.png"] = _beside_plot(ref, ours)
