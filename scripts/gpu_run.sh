@@ -4,6 +4,7 @@
 #
 #   scripts/gpu_run.sh JOB [ARGS]
 #     unpack             only unpack (and keep warp's first part for the next call)
+#     cache              only $OUT/cache.tgz: the machine's compile caches (lanes writes it too; see below)
 #     bench-jax          MJX-JAX: bench sq at 3,000 and 21,000 worlds (fused and separate step), def at
 #                        3,000, sq and def at 3,000 on the old physics (Coulomb, rigid joints); a full-size sq generation pair (20 x 150 x 60 s: generation 0, then 1 with
 #                        the elites kept) and def with and without elite re-simulation
@@ -58,6 +59,9 @@
 #   2  carry [".carry/g2"]  command: scripts/gpu_run.sh unpack        (warp part 2 kept)
 #   3  carry [".carry/g3"]  command: scripts/gpu_run.sh JOB           (warp.so reassembled: sim.impl=warp works)
 # (each carry at most 30 MB beside the tree, in the tool's 64 MiB; a job that needs only MJX-JAX can run in call 1)
+# A lanes call also brings back $OUT/cache.tgz (MuJoCo Warp's kernels and XLA's programs, at most 15 MiB): keep
+# it as .carry/g4/cache.tgz and carry .carry/g4 beside whichever call has room (call 3's carry is the smallest);
+# unpack restores it, and the next bare machine's first generation skips Warp's ~57 s of kernel builds.
 # Size each call to the device time left: paper.tgz is written when the lanes end, so a call the device
 # stops at its limit brings back no generations (lanes MINUTES plus ~20 s, plus ~80 s of first compiles
 # on a bare machine, must end inside timeout_s and the session's device time).
@@ -139,6 +143,32 @@ unpack() {
   fi
   if [ -f "$site/.base" ]; then export PYTHONPATH=$site:$PWD; else export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}; fi
   export PYTHONUNBUFFERED=1 MJX_BIPED_CACHE=${MJX_BIPED_CACHE:-$stash/cache}
+  # A bare machine's first generation builds MuJoCo Warp's kernels (~57 s of its ~82 s) and XLA's programs: the
+  # caches an earlier machine brought back ($OUT/cache.tgz, kept as .carry/g4/cache.tgz) start this one warm.
+  # H100 and H200 are both sm_90, so Warp's kernels fit either; an XLA program built for another card is a miss.
+  if [ -f "$carry/g4/cache.tgz" ] && [ ! -f "$MJX_BIPED_CACHE/.carried" ]; then
+    mkdir -p "$MJX_BIPED_CACHE"
+    if tar xzf "$carry/g4/cache.tgz" -C "$MJX_BIPED_CACHE"; then
+      touch "$MJX_BIPED_CACHE/.carried"; echo "gpu_run: compile caches unpacked from $carry/g4/cache.tgz"
+    else
+      echo "gpu_run: $carry/g4/cache.tgz is not a readable archive: the caches start empty"
+    fi
+  fi
+}
+
+CACHE_MAX_BYTES=$((15 * 1024 * 1024))  # the device tool brings a file back up to 16 MiB
+keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare machine (.carry/g4/cache.tgz)
+  [ -d "$MJX_BIPED_CACHE" ] || return 0
+  local what
+  for what in . warp; do  # everything, else Warp's kernels alone (the larger part of a first generation)
+    [ -d "$MJX_BIPED_CACHE/$what" ] || continue
+    tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" --exclude ./.carried "$what"
+    if [ "$(stat -c %s "$out/cache.tgz")" -le "$CACHE_MAX_BYTES" ]; then
+      echo "gpu_run: compile caches kept as \$OUT/cache.tgz ($what, $(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/g4/cache.tgz"
+      return 0
+    fi
+  done
+  rm -f "$out/cache.tgz"; echo "gpu_run: compile caches over $((CACHE_MAX_BYTES >> 20)) MiB compressed: not kept"
 }
 
 mb() {  # one measurement: a failure is logged and the job goes on
@@ -178,6 +208,7 @@ generations() {  # generations IMPL: full-size generation pairs (generation 0, t
 unpack
 case "$job" in
   unpack) ls -la "$stash" ;;
+  cache) keep_cache ;;
   bench-jax)
     { [ -n "${GPU_RUN_DRY:-}" ] || "$py" -c 'import jax, mujoco; print("devices", jax.devices(), "jax", jax.__version__, "mujoco", mujoco.__version__)'
       nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>/dev/null || true
@@ -226,9 +257,10 @@ case "$job" in
       for pid in "${pids[@]}"; do rc=0; wait "$pid" || rc=$?; echo "gpu_run: lane ${lanes[$i]}: exit $rc"; i=$((i + 1)); done
       mps_stop
       "$py" -m mjx_biped.cli analyze "$work" || echo "gpu_run: FAILED: analyze"
-      # What a bare machine's first generation rebuilds (~80 s): could these caches travel with the next call?
-      du -sh "$MJX_BIPED_CACHE" "${HOME:-/root}/.cache/warp" 2>/dev/null | sed 's/^/gpu_run: cache size /' || true
+      # What a bare machine's first generation rebuilds (~80 s): the caches travel to the next one (keep_cache)
+      du -sh "$MJX_BIPED_CACHE" 2>/dev/null | sed 's/^/gpu_run: cache size /' || true
       tar czf "$out/paper.tgz" -C "$(dirname "$work")" --transform "s,^$(basename "$work"),results/paper," "$(basename "$work")"
+      keep_cache || echo "gpu_run: compile caches not kept (the protocol part above is)"
     } 2>&1 | tee "$out/$job.log" ;;
   fidelity-evolve)
     bodies=(${BODIES:-def sq bt})

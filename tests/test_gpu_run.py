@@ -218,3 +218,57 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
                          capture_output=True, text=True, timeout=300)
     names = [line for line in col.stdout.splitlines() if "::" in line]
     assert len(names) >= 2 and all("on_the_gpu" in n for n in names), col.stdout[-2000:]
+
+
+def _tgz(files: dict[str, bytes]) -> bytes:
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+        for name, data in files.items():
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            tar.addfile(info, io.BytesIO(data))
+    return buf.getvalue()
+
+
+def test_carried_compile_caches_start_a_bare_machine_warm(tmp_path):
+    """.carry/g4/cache.tgz (what a lanes call brought back) is unpacked into the machine's cache once."""
+    _carry(tmp_path)
+    (tmp_path / "carry/g4").mkdir()
+    (tmp_path / "carry/g4/cache.tgz").write_bytes(_tgz({"warp/k.cubin": b"kernel", "jit_prog-abc": b"xla"}))
+    r = _run(tmp_path, "unpack", parts=("g1", "g4"))
+    assert r.returncode == 0, r.stderr
+    cache = tmp_path / "stash/cache"
+    assert (cache / "warp/k.cubin").read_bytes() == b"kernel" and (cache / "jit_prog-abc").read_bytes() == b"xla"
+    assert "compile caches unpacked" in r.stdout
+    (cache / "warp/k.cubin").write_bytes(b"built here")  # a later call on the warm machine keeps what it built
+    r = _run(tmp_path, "unpack", parts=("g1", "g4"))
+    assert r.returncode == 0 and (cache / "warp/k.cubin").read_bytes() == b"built here"
+    (tmp_path / "carry/g4/cache.tgz").write_bytes(b"not an archive")
+    (cache / ".carried").unlink()
+    r = _run(tmp_path, "unpack", parts=("g1", "g4"))
+    assert r.returncode == 0 and "not a readable archive" in r.stdout
+
+
+def test_the_machines_compile_caches_come_back_within_the_tools_file_limit(tmp_path):
+    """gpu_run.sh cache (and every lanes call): $OUT/cache.tgz holds the caches, Warp's kernels alone when all of
+    them would pass the 15 MiB a file may bring back, and nothing (said so) when those alone would."""
+    _carry(tmp_path)
+    cache = tmp_path / "stash/cache"
+    (cache / "warp").mkdir(parents=True)
+    (cache / "warp/k.cubin").write_bytes(b"kernel")
+    (cache / "jit_prog-abc").write_bytes(b"xla")
+    (cache / ".carried").touch()
+    r = _run(tmp_path, "cache")
+    assert r.returncode == 0, r.stderr
+    with tarfile.open(tmp_path / "out/cache.tgz") as tar:
+        names = {n.lstrip("./") for n in tar.getnames()}
+    assert {"warp/k.cubin", "jit_prog-abc"} <= names and ".carried" not in names
+    big = np.random.default_rng(1).bytes(16 * 1024 * 1024)  # incompressible: past the limit
+    (cache / "jit_prog-big").write_bytes(big)
+    r = _run(tmp_path, "cache")
+    with tarfile.open(tmp_path / "out/cache.tgz") as tar:
+        assert {n.lstrip("./") for n in tar.getnames()} >= {"warp/k.cubin"} and "jit_prog-abc" not in str(tar.getnames())
+    assert "(warp," in r.stdout
+    (cache / "warp/big.cubin").write_bytes(big)
+    r = _run(tmp_path, "cache")
+    assert r.returncode == 0 and not (tmp_path / "out/cache.tgz").exists() and "not kept" in r.stdout
