@@ -62,6 +62,8 @@
 # A lanes call also brings back $OUT/cache.tgz (MuJoCo Warp's kernels and XLA's programs, at most 15 MiB): keep
 # it as .carry/g4/cache.tgz and carry .carry/g4 beside whichever call has room (call 3's carry is the smallest);
 # unpack restores it, and the next bare machine's first generation skips Warp's ~57 s of kernel builds.
+# The device tool brings back at most 8 files: a lanes call writes one log per lane, lanes.log, paper.tgz and
+# cache.tgz, so 4 lanes leave room for one file of a job beside them (tar several into one).
 # Size each call to the device time left: paper.tgz is written when the lanes end, so a call the device
 # stops at its limit brings back no generations (lanes MINUTES plus ~20 s, plus ~80 s of first compiles
 # on a bare machine, must end inside timeout_s and the session's device time).
