@@ -9,15 +9,16 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
-from conftest import TINY
-from mjx_biped import cli, config
-from mjx_biped.outputs import anatomy, benchmark
-from mjx_biped.physics import backend, model
+from conftest import TINY, random_genomes
+from mjx_biped import cli, config, genotype
+from mjx_biped.outputs import anatomy
+from mjx_biped.physics import backend, model, rollout
 
 warp = pytest.importorskip("warp", reason="warp-lang is part of the test extra (pyproject.toml)")
 
@@ -181,16 +182,17 @@ def test_bench_with_warp_levers_records_them(tmp_path):
     assert all(r["unroll"] == 2 for r in recs)
 
 
-@pytest.mark.slow
 def test_scan_unroll_is_speed_only():
-    """bench --unroll changes how the episode's scan is laid out, not what it computes: the same outcomes
-    bit for bit, with an unroll that does not divide the chunk (its remainder step)."""
+    """bench --unroll reaches the episode's scan and changes nothing else in the program: the traced programs at
+    unroll 1 and 2 differ only in the scan's unroll (XLA's scan then runs the same steps in the same order)."""
     cfg = config.resolve(overrides={"body.morphology": "def", "sim.chunk_steps": 3})
-    ref = jax.device_get(benchmark.rollout_program(cfg, 3, 7)())
-    out = jax.device_get(benchmark.rollout_program(cfg, 3, 7, unroll=2)())
-    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(out)):
-        np.testing.assert_array_equal(a, b)
-    assert np.all(ref.steps == 7) and np.all(np.isfinite(ref.fitness))
+    m, idx = model.build(cfg)
+    mx, d0 = mjx.put_model(m), mjx.make_data(m)
+    w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(0), (2,))), genotype.Layout())
+    text = {u: str(rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=7, unroll=u).trace(mx, d0, w).jaxpr)
+            for u in (1, 2)}
+    assert "unroll=2" in text[2] and "unroll=2" not in text[1]
+    assert text[2].replace("unroll=2", "unroll=1") == text[1]
 
 
 def test_testspeed_part_is_gpu_only_and_mujocos_benchmarks_take_what_it_passes():

@@ -284,7 +284,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
                   n_steps: int | None = None, mj_model: Any = None, body_map: Callable | None = None,
                   capacity: tuple[int, int] | None = None, unroll: int = 1) -> Callable:
     """Build ``evaluate(model, data0, weights[, genes]) -> Outcome`` (a jitted program; ``evaluate.lower``
-    lowers it).
+    lowers it, ``evaluate.trace`` traces it).
 
     With MJX-Warp the program also tracks whether its contact or constraint buffer overflowed at
     any step (the counters run past their capacity when they do), and ``evaluate`` raises
@@ -368,7 +368,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
                 "so these outcomes are not the model's physics. Use sim.impl = 'jax', or report this model.")
         return out
 
-    evaluate.lower = program.lower
+    evaluate.lower, evaluate.trace = program.lower, program.trace  # the program itself, without running it
     return evaluate
 
 
