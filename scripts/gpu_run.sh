@@ -59,8 +59,9 @@
 #   2  carry [".carry/g2"]  command: scripts/gpu_run.sh unpack        (warp part 2 kept)
 #   3  carry [".carry/g3"]  command: scripts/gpu_run.sh JOB           (warp.so reassembled: sim.impl=warp works)
 # (each carry at most 30 MB beside the tree, in the tool's 64 MiB; a job that needs only MJX-JAX can run in call 1)
-# A lanes call also brings back $OUT/cache.tgz (MuJoCo Warp's kernels and XLA's programs, at most 15 MiB): keep
-# it as .carry/g4/cache.tgz and carry .carry/g4 beside whichever call has room (call 3's carry is the smallest);
+# A lanes call also brings back $OUT/cache.tgz (MuJoCo Warp's kernels and XLA's programs, at most 15 MiB):
+# scripts/take_in_part.sh keeps it as .carry/g4/cache.tgz; carry .carry/g4 beside whichever call has room (call
+# 3's carry is the smallest);
 # unpack restores it, and the next bare machine's first generation skips Warp's ~57 s of kernel builds.
 # The device tool brings back at most 8 files: a lanes call writes one log per lane, lanes.log, paper.tgz and
 # cache.tgz, so 4 lanes leave room for one file of a job beside them (tar several into one).

@@ -80,9 +80,14 @@ def test_the_script_takes_in_a_part_that_is_ahead_and_refuses_one_that_is_not(tm
 
     ref = tmp_path / "ref.json"  # BESIDE: another system's runs beside ours in the report
     reference.write(ref, reference.Reference("the other GA", "a test", {"def": (reference.Run("a", (1.0,) * 21),)}))
-    env = {**os.environ, "PYTHON": sys.executable, "BESIDE": str(ref)}
+    cache = tmp_path / "cache.tgz"  # the machine's compile caches beside the part: kept for the next machine
+    with tarfile.open(cache, "w:gz") as t:
+        t.add(ref, arcname="warp/kernel")
+    env = {**os.environ, "PYTHON": sys.executable, "BESIDE": str(ref), "GPU_RUN_CARRY": str(tmp_path / "carry")}
     r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0 and "taken in: 1 more part(s); def 10 -> 14, sq 0 -> 3" in r.stdout, r.stderr
+    assert (tmp_path / "carry/g4/cache.tgz").read_bytes() == cache.read_bytes()
+    cache.unlink()
     report = (ours / "REPORT.md").read_text()  # analysed: the in-progress best so far, def's 14 + 1 at generation 14
     assert "| def | 14 | 14.50 | 14.00 | 15.00 |" in report
     beside = report.split("## Beside the other GA")[1]
