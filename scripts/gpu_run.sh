@@ -165,6 +165,8 @@ keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare
   local what
   for what in . warp; do  # everything, else Warp's kernels alone (the larger part of a first generation)
     [ -d "$MJX_BIPED_CACHE/$what" ] || continue
+    # far past what compresses into the limit: not worth compressing (a minute of the call's time)
+    [ "$what" = warp ] || [ "$(du -sb "$MJX_BIPED_CACHE" | cut -f1)" -le $((4 * CACHE_MAX_BYTES)) ] || continue
     tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" --exclude ./.carried "$what"
     if [ "$(stat -c %s "$out/cache.tgz")" -le "$CACHE_MAX_BYTES" ]; then
       echo "gpu_run: compile caches kept as \$OUT/cache.tgz ($what, $(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/g4/cache.tgz"
