@@ -20,6 +20,10 @@
 #                        0.75 / lanes (LANE_MEM_FRACTION sets it); then analyze and $OUT/paper.tgz; per lane
 #                        $OUT/lane-N.log. OPTIONS go to every reproduce (e.g. --set sim.impl=warp). The lanes
 #                        run under CUDA MPS, started and stopped here (MPS=0: time-sliced; see mps_start)
+#     lanes-ab MINUTES [-- OPTIONS]  two lane layouts in one call, MINUTES each (LANES_A, default the body groups;
+#                        LANES_B, default sq, sq-r, bt, bt-r apart), both continuing the protocol; their rates side by
+#                        side in $OUT/lanes-ab.md (scripts/lanes_rate.py: adopt B at >= 10 % more condition-generations
+#                        per minute), each half's logs as $OUT/ab-a.tgz, ab-b.tgz; paper.tgz after the second
 #     fidelity-evolve [SET...]  the fidelity evolution check: def, sq and bt (BODIES="def sq bt"), 6 runs each
 #                        (RUNS=6), the original preset, population 150, generations 0 + 4 (60 s); extra
 #                        --set KEY=VALUE arguments apply to all; the experiments come back as
@@ -74,6 +78,7 @@
 # On a GPU machine of your own, with network: pip install -e ".[warp]" (plus jax[cuda13]), then run
 # any job the same way; nothing is unpacked when .carry/ is absent.
 set -euo pipefail
+self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
 job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|gpu-tests|ode-ga LIMIT_S BODY:N...}
 shift
@@ -267,6 +272,23 @@ case "$job" in
       tar czf "$out/paper.tgz" -C "$(dirname "$work")" --transform "s,^$(basename "$work"),results/paper," "$(basename "$work")"
       keep_cache || echo "gpu_run: compile caches not kept (the protocol part above is)"
     } 2>&1 | tee "$out/$job.log" ;;
+  lanes-ab)
+    # Two lane layouts one after the other on this card, MINUTES each, both going on with the protocol: A (default
+    # the body groups, 2 lanes) then B (default sq and sq-r, bt and bt-r apart, 4 lanes; each -p condition beside its
+    # source); each half's logs in $OUT/ab-a.tgz, ab-b.tgz, their rates set side by side in $OUT/lanes-ab.md
+    # (scripts/lanes_rate.py). B's first generation builds its new shapes (a minute of its half).
+    minutes=${1:?usage: scripts/gpu_run.sh lanes-ab MINUTES [-- OPTIONS]}; shift
+    [ "${1:-}" != -- ] || shift
+    read -r -a lanes_a <<< "${LANES_A:-sq,sq-r,sq-p bt,bt-r,bt-p}"
+    read -r -a lanes_b <<< "${LANES_B:-sq,sq-p sq-r bt,bt-p bt-r}"
+    for half in a b; do
+      if [ $half = a ]; then set_lanes=("${lanes_a[@]}"); else set_lanes=("${lanes_b[@]}"); fi
+      OUT=$out LANE_MEM_FRACTION= "$self" lanes "$minutes" "${set_lanes[@]}" -- "$@" || echo "gpu_run: lanes-ab: half $half failed"
+      mkdir -p "$out/ab-$half"; mv "$out"/lane-*.log "$out/lanes.log" "$out/ab-$half/" 2>/dev/null || true
+    done
+    "$py" scripts/lanes_rate.py "$out/ab-a" "$out/ab-b" > "$out/lanes-ab.md" || echo "gpu_run: lanes-ab: no rates"
+    cat "$out/lanes-ab.md" 2>/dev/null || true
+    for half in a b; do tar czf "$out/ab-$half.tgz" -C "$out" "ab-$half" && rm -rf "${out:?}/ab-$half"; done ;;
   fidelity-evolve)
     bodies=(${BODIES:-def sq bt})
     { for body in "${bodies[@]}"; do

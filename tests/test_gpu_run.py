@@ -272,3 +272,48 @@ def test_the_machines_compile_caches_come_back_within_the_tools_file_limit(tmp_p
     (cache / "warp/big.cubin").write_bytes(big)
     r = _run(tmp_path, "cache")
     assert r.returncode == 0 and not (tmp_path / "out/cache.tgz").exists() and "not kept" in r.stdout
+
+
+def test_lanes_ab_runs_both_layouts_and_sets_their_rates_side_by_side(tmp_path):
+    """gpu_run.sh lanes-ab: the body groups, then sq, sq-r, bt, bt-r apart (each -p beside its source), both
+    continuing the protocol; each half's logs in one archive, the rates in lanes-ab.md (within the tool's 8 files)."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "lanes-ab", "3", "--", "--set", "sim.impl=warp")
+    assert r.returncode == 0, r.stderr
+    only = [c[c.index("--only") + 1] for c in (shlex.split(line) for line in r.stdout.splitlines()) if "--only" in c]
+    assert only == ["sq,sq-r,sq-p", "bt,bt-r,bt-p", "sq,sq-p", "sq-r", "bt,bt-p", "bt-r"]
+    assert all("--max-minutes 3 --set sim.impl=warp" in line for line in r.stdout.splitlines() if "--only" in line)
+    out = tmp_path / "out"
+    assert {p.name for p in out.iterdir()} == {"ab-a.tgz", "ab-b.tgz", "lanes-ab.md"}
+
+
+def _lane_log(path: Path, conds: list[str], secs: list[float]) -> None:
+    lines = [f"== resuming {', '.join(conds)} =="]
+    for g, s in enumerate(secs, start=100):
+        for c in conds:
+            tag = f"[{c}] " if len(conds) > 1 else ""
+            lines.append(f"{tag}gen  {g}/500  best   80.000  mean   20.000  fell    0/3000    {s:.2f} s/gen  ETA 1:00:00")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_lanes_rate_counts_condition_generations_per_minute(tmp_path):
+    """scripts/lanes_rate.py: a lane's first generation (its compile) left out, then conditions per generation x 60
+    / the median s/gen; the second call against the first, adopted at >= 10 % more."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("lanes_rate", ROOT / "scripts" / "lanes_rate.py")
+    lr = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lr)
+    a, b = tmp_path / "ab-a", tmp_path / "ab-b"
+    a.mkdir(), b.mkdir()
+    _lane_log(a / "lane-0.log", ["sq", "sq-r"], [80.0, 20.0, 20.0, 21.0])
+    _lane_log(a / "lane-1.log", ["bt", "bt-r"], [80.0, 20.0, 20.0])
+    for i, c in enumerate(["sq", "sq-r", "bt", "bt-r"]):
+        _lane_log(b / f"lane-{i}.log", [c], [70.0, 15.0, 15.0])
+    lanes, total = lr.call_rate(a)
+    assert [x["conditions"] for x in lanes] == [2, 2] and lanes[0]["s_per_gen"] == 20.0 and total == pytest.approx(12.0)
+    assert lr.call_rate(b)[1] == pytest.approx(16.0)
+    text = lr.report([a, b])
+    assert "1.333x (adopt it" in text
+    _lane_log(b / "lane-3.log", ["bt-r"], [70.0])  # one generation only: no steady rate, left out
+    assert lr.call_rate(b)[1] == pytest.approx(12.0) and "keep ab-a" in lr.report([a, b])
