@@ -11,7 +11,7 @@ from mujoco import mjx
 from conftest import TINY, put_alone, random_genomes
 from mjx_biped import config, genotype
 from mjx_biped.evolution import evaluator
-from mjx_biped.physics import body_genes, model, rollout
+from mjx_biped.physics import backend, body_genes, model, rollout
 from test_body_genes import R
 
 @pytest.mark.slow
@@ -96,6 +96,18 @@ def test_height_field_patches_cover_the_largest_body():
     leg = config.resolve(overrides={**rough, "body.morphology": "sq", "body.leg_gene": True})
     ev = evaluator.Evaluator([leg])
     assert patches(ev.mx) == patches(mjx.put_model(model.build(leg, 2.0)[0])) != patches(mjx.put_model(ev.m))
+    from mjx_biped.outputs import benchmark  # the bench's episode is the runs' (the same patch)
+
+    put, seen = backend.put_model, []
+
+    def keep(*a, **k):
+        seen.append(put(*a, **k))
+        return seen[-1]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(backend, "put_model", keep)
+        benchmark.rollout_program(cfg, 2, 3)  # builds the program; nothing compiles until it is called
+    assert patches(seen[0]) == patches(mjx.put_model(big))
     flat = evaluator.Evaluator([config.resolve({"morph": {"foot": {"lo": 0.8, "hi": 1.6}}},
                                                {**rough, "sim.terrain": "flat"})])
     assert np.array_equal(flat.mx._impl.geom_rbound_hfield, mjx.put_model(flat.m)._impl.geom_rbound_hfield)

@@ -52,7 +52,7 @@ def rollout_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, grap
 
         bm = body_genes.BodyMap(cfg)
         m, idx = bm.m0, bm.idx
-        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph)
+        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph, rbound=bm.largest_rbound())
         axes = model.batch_axes(mx, bm.fields)
         fn = rollout.make_evaluate(cfg, idx, model_axes=axes, early_exit=False, n_steps=n_steps, mj_model=m,
                                    body_map=bm.apply, capacity=capacity, unroll=unroll)
