@@ -65,8 +65,9 @@ def _bounded(kind: type, lo: float, hi: float = math.inf, lo_open: bool = False,
         if isinstance(v, float) and math.isnan(v):
             raise argparse.ArgumentTypeError(f"{text!r} is not a number")
         if not (v > lo if lo_open else v >= lo) or not v <= hi:
-            top = "inf" if hi == math.inf else f"{hi:g}"
-            raise argparse.ArgumentTypeError(f"{v:g} is out of range {'(' if lo_open else '['}{lo:g}, {top}]{unit}")
+            show = (lambda x: str(int(x))) if kind is int else (lambda x: f"{x:g}")  # 1000000, not 1e+06
+            top = "inf" if hi == math.inf else show(hi)
+            raise argparse.ArgumentTypeError(f"{show(v)} is out of range {'(' if lo_open else '['}{show(lo)}, {top}]{unit}")
         return v
 
     parse.__name__ = kind.__name__
@@ -147,6 +148,7 @@ SEED = _field("seed")
 LIFETIME = _field("sim.lifetime")
 COUNT = _bounded(int, 1)
 UNROLL = _bounded(int, 1, 64)
+STEPS = _bounded(int, 1, config.max_steps(), unit=" (the longest lifetime, sim.lifetime, at the shortest sim.timestep)")
 
 
 def _time_flags(p: argparse.ArgumentParser, again: str = "continue with --resume") -> None:
@@ -265,7 +267,7 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time the batched rollout (MJX) against native MuJoCo")
     b.add_argument("--bodies", nargs="+", type=_field("body.morphology"), default=["def"], help="body topologies (default: def)")
     b.add_argument("--batches", nargs="+", type=COUNT, default=[150, 3000, 21000], help="worlds per batched step")
-    b.add_argument("--steps", type=COUNT, default=1000, help="physics steps per timing (default 1000)")
+    b.add_argument("--steps", type=STEPS, default=1000, help="physics steps per timing (default 1000)")
     b.add_argument("--no-native", action="store_true", help="skip the native MuJoCo comparison")
     b.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     _warp_flags(b, several=True)
@@ -282,7 +284,7 @@ def _parser() -> argparse.ArgumentParser:
                         "step (default: all)")
     a.add_argument("--bodies", nargs="+", type=_field("body.morphology"), default=["sq"], help="body topologies (default: sq)")
     a.add_argument("--batches", nargs="+", type=COUNT, default=[3000], help="worlds per batched step (default 3000)")
-    a.add_argument("--steps", type=COUNT, default=500, help="physics steps per measurement (default 500)")
+    a.add_argument("--steps", type=STEPS, default=500, help="physics steps per measurement (default 500)")
     a.add_argument("--seed", type=SEED, default=0, help="seed of the census's random genomes (default 0)")
     a.add_argument("--trace-dir", type=_path, default="anatomy-trace", help="profile: traces go to DIR/BODY-BATCH/{rollout,bare}")
     a.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -716,7 +718,17 @@ def _evolve(args) -> int:
             print(f"resume: {out / runs.CONFIG} is the config (the one {out} was started with; "
                   f"mjx-biped resume {out} does the same)")
             cfg = saved
+    if args.resume and runs.is_experiment(out) and not runs.holds_experiment(out):
+        args.resume = _from_the_start(out)  # as resume DIR does
     return _run_evolve(cfg, out, args)
+
+
+def _from_the_start(out: Path) -> bool:
+    """Say that ``out``, stopped before its first checkpoint, starts again from generation 0 (nothing evolved is
+    lost: its config.json is the config), and return the resume flag that does so (False)."""
+    print(f"resume: {out} holds no checkpoint yet (stopped before the first): starting it from generation 0 "
+          f"with its {runs.CONFIG}")
+    return False
 
 
 def _resume(args) -> int:
@@ -737,10 +749,7 @@ def _resume(args) -> int:
     cfg = config.resolve(config.flatten(runs.read_config(out).to_dict()), overrides)
     # Stopped before its first checkpoint (the stop's own hint is this command): nothing evolved is lost
     # by starting again from generation 0 with the same config.
-    args.resume = runs.holds_experiment(out)
-    if not args.resume:
-        print(f"resume: {out} holds no checkpoint yet (stopped before the first): starting it from generation 0 "
-              f"with its {runs.CONFIG}")
+    args.resume = runs.holds_experiment(out) or _from_the_start(out)
     return _run_evolve(cfg, out, args)
 
 
@@ -824,15 +833,21 @@ def main(argv: list[str] | None = None) -> int:
         return _error(f"out of memory ({type(e).__name__}{': ' + str(e) if str(e) else ''}); lower the batch "
                       f"(worlds, genomes or trials){more}")
     except KeyboardInterrupt as e:
-        more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
-        term = isinstance(e, Terminated)
-        print(f"\nmjx-biped: stopped{' (SIGTERM)' if term else ''}{more}", file=sys.stderr, flush=True)
-        code = EXIT_TERMINATED if term else EXIT_INTERRUPTED
-        if getattr(e, "abandoned", False):  # a compile or episode still runs in its thread: do not wait for it
-            from . import runtime
+        from . import runtime
 
-            runtime.leave(code)
-        return code
+        held = runtime.hold_stops()  # the same stop again (timeout signals the process and its group) is this one
+        try:
+            more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
+            term = isinstance(e, Terminated)
+            print(f"\nmjx-biped: stopped{' (SIGTERM)' if term else ''}{more}", file=sys.stderr, flush=True)
+            code = EXIT_TERMINATED if term else EXIT_INTERRUPTED
+            # A compile or episode still runs in its thread (a second stop during the first's unwinding can replace
+            # the exception that says so): do not wait for it.
+            if getattr(e, "abandoned", False) or runtime.computing():
+                runtime.leave(code)
+            return code
+        finally:
+            runtime.release_stops(held)
 
 
 if __name__ == "__main__":

@@ -455,6 +455,17 @@ def _all_fields() -> dict[str, dataclasses.Field]:
     return fields
 
 
+def bounds(key: str) -> tuple[Any, Any]:
+    """(lo, hi) of config field ``key`` (None where it has none)."""
+    meta = _all_fields()[key].metadata
+    return meta["lo"], meta["hi"]
+
+
+def max_steps() -> int:
+    """Physics steps in the longest episode a config allows: the longest lifetime at the shortest timestep."""
+    return int(round(bounds("sim.lifetime")[1] / bounds("sim.timestep")[0]))
+
+
 def _check(key: str, f: dataclasses.Field, value: Any) -> Any:
     """Coerce ``value`` to the field's type and check its range; raise naming ``key``."""
     kind = type(f.default)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import signal
 import sys
 import threading
 from collections.abc import Mapping
@@ -360,17 +361,53 @@ def interruptible(fn, *args):
         except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
             box["err"] = e
 
-    worker = threading.Thread(target=run, name="mjx_biped-compute", daemon=True)
+    worker = threading.Thread(target=run, name=COMPUTE_THREAD, daemon=True)
     worker.start()
     try:
         while worker.is_alive():
             worker.join(0.1)
     except KeyboardInterrupt as e:
-        e.abandoned = True
+        e.abandoned = True  # the caller leaves (cli.main: runtime.leave); a second stop changes nothing now
         raise
     if "err" in box:
         raise box["err"]
     return box["out"]
+
+
+COMPUTE_THREAD = "mjx_biped-compute"  # interruptible's worker
+
+
+def wait_for(call):
+    """``call()``'s jitted result, computed to the end in :func:`interruptible`: a stop while XLA runs the program
+    leaves at once instead of after it (a program dispatched from the main thread holds the interpreter's exit
+    until it ends, minutes for a long bench)."""
+    import jax
+
+    return interruptible(lambda: jax.block_until_ready(call()))
+
+
+def computing() -> bool:
+    """Whether work that :func:`interruptible` abandoned is still in flight (the process must then :func:`leave`:
+    an orderly exit under a running XLA program can end in C++'s ``terminate``)."""
+    return any(t.name == COMPUTE_THREAD and t.is_alive() for t in threading.enumerate())
+
+
+def hold_stops() -> dict:
+    """Ignore Ctrl-C and SIGTERM while a stop is being handled, and return the handlers to put back
+    (:func:`release_stops`): ``timeout`` and a terminal's Ctrl-C signal the process and its group, so one stop
+    often arrives twice, and a second KeyboardInterrupt raised inside the first one's handler loses its resume
+    line. Outside the main thread nothing changes (an empty dict)."""
+    held = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            held[sig] = signal.signal(sig, signal.SIG_IGN)
+    return held
+
+
+def release_stops(held: dict) -> None:
+    """Put back the handlers :func:`hold_stops` replaced."""
+    for sig, handler in held.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
 
 def leave(code: int) -> None:

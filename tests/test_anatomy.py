@@ -151,6 +151,10 @@ def test_warp_levers_reach_the_model_and_data_and_defaults_stay(built):
     (["bench", "--warp-capacity", "0/40"], "argument --warp-capacity: warp capacity: contacts and constraint rows"),
     (["bench", "--unroll", "0"], "argument --unroll: 0 is out of range [1, 64]"),
     (["bench", "--unroll", "4", "65"], "argument --unroll: 65 is out of range [1, 64]"),
+    # an episode's steps at most the longest lifetime at the shortest timestep (it was an OverflowError traceback)
+    (["bench", "--steps", "1000000000000"], "argument --steps: 1000000000000 is out of range [1, 1200000] (the longest"),
+    (["bench-anatomy", "--steps", "1200001"], "argument --steps: 1200001 is out of range [1, 1200000]"),
+    (["evaluate", "x", "--trials", "1000000000"], "argument --trials: 1000000000 is out of range [2, 1000000]"),
     (["bench-anatomy", "--parts", "all"], "argument --parts: invalid choice: 'all'"),
     (["bench-anatomy", "--warp-graph", "WARP", "WARP"], "unrecognized arguments: WARP"),
 ])

@@ -356,6 +356,91 @@ def test_sigterm_stops_as_ctrl_c_does(tmp_path):
     assert "Traceback" not in err and not out.exists()
 
 
+def _child(code: str, *args: str):
+    """A real process running ``code`` (as from a terminal: pytest-xdist's workers ignore SIGINT, which a child
+    inherits), its output piped."""
+    import signal
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=Path(__file__).resolve().parents[1],
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def _until_ready(p) -> None:
+    """Read ``p``'s output up to its line ``ready`` (the command's own lines come before it)."""
+    seen = []
+    while not seen or seen[-1].strip() != "ready":
+        seen.append(p.stdout.readline())
+        assert seen[-1], seen  # ended before it
+
+
+def _stop(p, sig) -> tuple[str, float]:
+    """Send ``sig`` to ``p``: (its stderr, seconds until it ended)."""
+    import time
+
+    t0 = time.perf_counter()
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=120)
+    return err, time.perf_counter() - t0
+
+
+def test_sigterm_stops_a_bench_while_xla_runs_its_program():
+    """SIGTERM while a bench's program runs (dispatched by the command itself, not the Evaluator): the process
+    ends within seconds, exit code 143. It printed 'stopped' and then ran on for 14 min: an exit waits for the
+    program XLA is running."""
+    import signal
+    import time
+
+    code = ("import sys\nimport jax, jax.numpy as jnp\nfrom mjx_biped import cli\nfrom mjx_biped.outputs import benchmark\n"
+            "inner = lambda i, v: jax.lax.fori_loop(0, 10**9, lambda j, u: u * 1.0000001 + 1e-9, v)\n"
+            "f = jax.jit(lambda x: jax.lax.fori_loop(0, 100, inner, x))\n"
+            "def program(*a, **k):\n    print('ready', flush=True)\n    return lambda: f(jnp.float32(0))\n"
+            "benchmark.rollout_program = program\n"
+            "sys.exit(cli.main(['bench', '--bodies', 'def', '--batches', '8', '--steps', '10', '--no-native']))\n")
+    p = _child(code)
+    try:
+        _until_ready(p)  # after bench's compile line
+        time.sleep(1.0)  # XLA runs the program (minutes)
+        err, waited = _stop(p, signal.SIGTERM)
+    finally:
+        p.kill()
+    assert p.returncode == cli.EXIT_TERMINATED, err
+    assert waited < 10.0, waited
+    assert "mjx-biped: stopped (SIGTERM)" in err and "Traceback" not in err
+
+
+def test_a_stop_that_arrives_twice_is_one_stop(tmp_path):
+    """``timeout`` and a terminal signal the process and its group, so a Ctrl-C often comes twice: the second,
+    during the first one's handling (here while its resume line is worked out, made slow), changes nothing: one
+    resume line, exit code 130, no traceback (it was a KeyboardInterrupt traceback, then C++'s terminate)."""
+    import signal
+    import time
+
+    out = tmp_path / "exp"
+    code = ("import sys, time\nfrom mjx_biped import cli, runtime\nfrom mjx_biped.evolution import experiment\n"
+            "from mjx_biped.storage import runs\n"
+            "def slow(*a, **k):\n    print('ready', flush=True)\n    runtime.interruptible(time.sleep, 120)\n"
+            "experiment.evolve = slow\nreal = runs.is_experiment\n"
+            "def late(d):\n    time.sleep(1.5)\n    return real(d)\n"
+            "runs.is_experiment = late\n"
+            "sys.exit(cli.main(['evolve', 'configs/quick.toml', '--out', sys.argv[1]]))\n")
+    p = _child(code, str(out))
+    try:
+        _until_ready(p)
+        time.sleep(0.2)
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.5)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == cli.EXIT_INTERRUPTED, err
+    assert err.count("mjx-biped: stopped") == 1 and "Traceback" not in err and "terminate" not in err, err
+    assert f"mjx-biped: stopped; continue with mjx-biped evolve configs/quick.toml --out {out}" in err
+
+
 def test_reproduce_refuses_an_experiment_or_a_sweep_directory_naming_both_kinds(tmp_path, capsys):
     exp, swp = tmp_path / "exp", tmp_path / "swp"
     exp.mkdir()
@@ -418,10 +503,7 @@ def test_ctrl_c_in_a_compile_of_minutes_stops_within_seconds(tmp_path):
             seen.append(line)
         time.sleep(2.0)
         assert p.poll() is None  # still compiling (minutes)
-        t0 = time.perf_counter()
-        p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=120)
-        waited = time.perf_counter() - t0
+        err, waited = _stop(p, signal.SIGINT)
     finally:
         p.kill()
     assert p.returncode == cli.EXIT_INTERRUPTED == 130, err

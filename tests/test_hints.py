@@ -66,6 +66,15 @@ def test_a_stop_before_the_first_checkpoint_continues_with_its_hint(tmp_path, mo
     hint = re.search(r"continue with (mjx-biped .+)$", capsys.readouterr().err.strip()).group(1)
     assert cli.main(shlex.split(hint)[1:]) == 0
     assert runs.read_summary(out)["complete"]
+    # evolve --resume agrees with resume DIR (it was refused: "no checkpoint at .../checkpoint.npz")
+    again = tmp_path / "again"
+    with monkeypatch.context() as m:
+        m.setattr(experiment, "_generations", interrupted)
+        assert cli.main(["evolve", "configs/def.toml", *TINY_SET, "--out", str(again)]) == cli.EXIT_INTERRUPTED
+    capsys.readouterr()
+    assert cli.main(["evolve", "configs/def.toml", *TINY_SET, "--out", str(again), "--resume"]) == 0
+    assert "holds no checkpoint yet (stopped before the first): starting it from generation 0" in capsys.readouterr().out
+    assert runs.read_summary(again)["complete"]
 
 
 @pytest.mark.fast

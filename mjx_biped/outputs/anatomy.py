@@ -94,12 +94,12 @@ def bare_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, graph: 
 def _timed(call, repeats: int = 2) -> tuple[float, float, object]:
     """(compile + first run s, median run s, last output) of a jitted ``call``."""
     t0 = time.perf_counter()
-    jax.block_until_ready(call())
+    runtime.wait_for(call)
     first = time.perf_counter() - t0
     times, out = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = jax.block_until_ready(call())
+        out = runtime.wait_for(call)
         times.append(time.perf_counter() - t0)
     return first, float(np.median(times)), out
 
@@ -260,7 +260,7 @@ def census(cfg, batch: int, n_steps: int, graph=None, capacity=None, seed: int =
     count per step, and the buffers used against the allocated capacity."""
     cfg = backend.concrete(cfg)
     t0 = time.perf_counter()
-    o = {k: np.asarray(v) for k, v in jax.block_until_ready(census_program(cfg, batch, n_steps, graph, capacity, seed)()).items()}
+    o = {k: np.asarray(v) for k, v in runtime.wait_for(census_program(cfg, batch, n_steps, graph, capacity, seed)).items()}
     top = cfg.sim.iterations
     nmax = o["niter_max"]
     rec = {"engine": "census", "batch": batch, "steps": n_steps, "seed": seed, "wall_s": time.perf_counter() - t0,
@@ -381,11 +381,11 @@ def profile(cfg, batch: int, n_steps: int, trace_dir: str | Path, graph=None, ca
     recs = []
     for what, call in (("rollout", benchmark.rollout_program(cfg, batch, n_steps, graph, capacity)),
                        ("bare", bare_program(cfg, batch, n_steps, graph, capacity))):
-        jax.block_until_ready(call())
+        runtime.wait_for(call)
         d = Path(trace_dir) / what
         with jax.profiler.trace(str(d), create_perfetto_trace=False):
             t0 = time.perf_counter()
-            jax.block_until_ready(call())
+            runtime.wait_for(call)
             wall = time.perf_counter() - t0
         rec = {"engine": f"profile-{what}", "batch": batch, "steps": n_steps, "wall_ms_per_step": 1e3 * wall / n_steps,
                "trace_dir": str(d), **parse_trace(d, n_steps), **benchmark.warp_settings(cfg, graph, capacity)}

@@ -86,12 +86,12 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
     ``graph``, ``capacity``, ``unroll``: :func:`rollout_program`)."""
     call = rollout_program(cfg, batch, n_steps, graph, capacity, unroll)
     t0 = time.perf_counter()
-    jax.block_until_ready(call())
+    runtime.wait_for(call)
     first = time.perf_counter() - t0
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = jax.block_until_ready(call())
+        out = runtime.wait_for(call)
         times.append(time.perf_counter() - t0)
     run = float(np.median(times))
     assert int(np.asarray(out.steps).max()) == n_steps
