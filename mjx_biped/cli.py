@@ -705,6 +705,9 @@ def _evolve(args) -> int:
     runs.refuse_if_held(out)
     if not args.resume and runs.holds_experiment(out):
         raise ConfigError(f"--out {out}: already holds an experiment; use --resume or another directory")
+    if not args.resume and runs.is_experiment(out):  # said, not silently replaced (nothing evolved is in it)
+        print(f"--out {out}: holds only the {runs.CONFIG} of a run stopped before its first checkpoint: "
+              f"replaced by this one")
     if args.resume and runs.is_experiment(out):
         # The experiment's own config.json is the config. The file (and --set) may change what a resume
         # may change (config.RESUME_SETTABLE: a longer ga.generations, say); without --set, a file that

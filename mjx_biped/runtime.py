@@ -334,7 +334,9 @@ def compiling(what: str, cost: str | None = None) -> str:
 
 
 def duration(seconds: float) -> str:
-    """A span in the unit a reader wants: 45 s, 12 min, 3.4 h, 2.1 days."""
+    """A span in the unit a reader wants: under 1 s, 45 s, 12 min, 3.4 h, 2.1 days."""
+    if seconds < 0.5:
+        return "under 1 s"
     if seconds < 90:
         return f"{seconds:.0f} s"
     if seconds < 5400:

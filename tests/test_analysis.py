@@ -395,8 +395,10 @@ def test_the_protocols_physics_is_frozen_at_its_first_condition(tmp_path, monkey
     assert [c.split(":")[0] for c in changes] == [n for n in protocol.CONDITIONS_IN_ORDER if n != "def"]
     assert all("sim.ode_erp (0.8 as the protocol started; today's default 0.5)" in c for c in changes)
     log = []
+    (exp / "parts.jsonl").write_text("{cut short\n")  # a damaged record: said as the resume starts
     protocol.reproduce(exp, "tiny", resume=True, log=log.append, only=("sq-p",))  # waits for sq: no compute
     assert any(line.startswith("frozen physics: sq: sim.ode_erp") for line in log)
+    assert f"warning: {exp / 'parts.jsonl'}: line(s) 1 unreadable (cut short?), left out of REPORT.md's compute parts" in log
 
 
 @pytest.mark.fast

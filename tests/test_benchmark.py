@@ -24,6 +24,7 @@ def test_bench_writes_valid_records(tmp_path, capsys):
         assert r["physics"]["iterations"] == 4
     printed = capsys.readouterr().out
     assert "ms/step" in printed and "compiling the def rollout for 4 worlds" in printed  # not a silent wait
+    assert "bench: 1 MJX program(s) to build and time" in printed and "and native MuJoCo" in printed
 
 
 def test_bench_rejects_bad_set_values(capsys):
@@ -32,7 +33,7 @@ def test_bench_rejects_bad_set_values(capsys):
     assert "sim.lifetime: 0.0 is out of range" in capsys.readouterr().err
 
 
-def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg):
+def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg, monkeypatch):
     """bench-physics on a stored experiment: MJX-Warp 4/8 against MJX-JAX 4/8 on the same genomes."""
     import numpy as np
 
@@ -60,6 +61,16 @@ def test_bench_physics_ranks_a_setting_against_the_reference(tmp_path, tiny_cfg)
     assert r["admissible"] == (r["spearman"] >= r["required_spearman"])
     with pytest.raises(config.ConfigError, match="'four/eight': expected ITERATIONS/LS_ITERATIONS"):
         benchmark.physics_check(exp, ["four/eight"], "4/8", top=5, out=None)
+    # more genomes asked for than a run holds: said before compute, not silently fewer
+    from mjx_biped.evolution import evaluator
+
+    said = []
+    with monkeypatch.context() as m:
+        m.setattr(evaluator, "Evaluator", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("computed")))
+        with pytest.raises(RuntimeError, match="computed"):
+            benchmark.physics_check(exp, ["4/8"], "4/8", top=50, out=None, log=said.append)
+    assert said == [f"--top 50: the runs' final populations hold fewer genomes; all of them are used (20 from "
+                    f"{tiny_cfg.runs} run(s))"], said
 
 
 def test_bench_physics_refuses_bad_settings_before_compute(tmp_path, capsys, monkeypatch):

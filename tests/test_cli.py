@@ -85,7 +85,7 @@ def test_a_flat_config_is_its_flattened_dict():
     (["render", "R", "--frames", "0"], "argument --frames: 0 is out of range [1, 1000]"),
     (["bench-physics", "E", "--top", "0"], "argument --top: 0 is out of range [1, inf]"),
     (["bench-physics", "E", "--lifetime", "inf"], "argument --lifetime: inf is not a finite number"),
-    (["evaluate", "R", "--trials", "1"], "argument --trials: 1 is out of range [2, 1e+06]"),
+    (["evaluate", "R", "--trials", "1"], "argument --trials: 1 is out of range [2, 1000000]"),
     (["evaluate", "R", "--noise", "4"], "argument --noise: 4 is out of range [0, 3.2] rad"),
     (["evaluate", "R", "--seed", "-1"], "argument --seed: -1 is out of range"),
     (["evaluate", "R", "--terrain-seed", "x"], "argument --terrain-seed: expected int"),
@@ -94,7 +94,7 @@ def test_a_flat_config_is_its_flattened_dict():
     (["score", "G", "--body", "def", "--lifetime", "-2"], "argument --lifetime: -2.0 is out of range"),
     (["bench", "--bodies", "dog"], "argument --bodies: 'dog' is not one of def, sq, bt"),
     (["bench", "--batches", "150", "0"], "argument --batches: 0 is out of range [1, inf]"),
-    (["bench", "--steps", "-3"], "argument --steps: -3 is out of range [1, inf]"),
+    (["bench", "--steps", "-3"], "argument --steps: -3 is out of range [1, 1200000]"),
     # An empty path would name the working directory (reproduce, analyze) or fall back to the default.
     (["evolve", "configs/def.toml", "--out", ""], "argument --out: '' is an empty path"),
     (["evolve", "configs/def.toml", "--preload", " "], "argument --preload: ' ' is an empty path"),

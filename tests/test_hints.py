@@ -75,6 +75,12 @@ def test_a_stop_before_the_first_checkpoint_continues_with_its_hint(tmp_path, mo
     assert cli.main(["evolve", "configs/def.toml", *TINY_SET, "--out", str(again), "--resume"]) == 0
     assert "holds no checkpoint yet (stopped before the first): starting it from generation 0" in capsys.readouterr().out
     assert runs.read_summary(again)["complete"]
+    with monkeypatch.context() as m:  # a plain evolve into such a folder says what it replaces
+        m.setattr(experiment, "_generations", interrupted)
+        assert cli.main(["evolve", "configs/def.toml", *TINY_SET, "--out", str(tmp_path / "third")]) == 130
+        capsys.readouterr()
+        assert cli.main(["evolve", "configs/def.toml", *TINY_SET, "--out", str(tmp_path / "third")]) == 130
+    assert "holds only the config.json of a run stopped before its first checkpoint: replaced" in capsys.readouterr().out
 
 
 @pytest.mark.fast

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mjx_biped import cli, runtime
+from mjx_biped.config import ConfigError
 from mjx_biped.evolution import experiment
 from mjx_biped.physics import rollout
 from mjx_biped.studies import sweep
@@ -79,6 +80,25 @@ def test_grid_expansion_names_ranges_and_batches(tiny_sq):
     assert sweep.plan(tiny_sq, ["body.leg_gene=false,true"]).batches == ((0, 1),)
     assert sweep.plan(tiny_sq, ["sim.lifetime=0.2,0.4", "ga.population=10,12"]).batches == ((0, 1), (2, 3))
     assert sweep.plan(tiny_sq, ["ga.mutation_scale=0.1,0.2"]).baseline is None  # 0.05 is not
+
+
+
+@pytest.mark.fast
+def test_a_whole_number_range_and_a_large_batch_are_planned_in_words(tiny_sq):
+    """A:B:N on a whole-number field gives whole numbers (it was 'expected int, got 1000.0'), and a batch of many
+    points is named in a line of a few points, not one line of every point (169,000 characters at 10,000)."""
+    assert sweep.parse_axis("ga.population=1000:100000:50").values[:3] == (1000, 3020, 5041)
+    assert sweep.parse_axis("ga.population=1000:100000:50").values[-1] == 100000
+    with pytest.raises(ConfigError, match="ga.population is a whole number, and 5 values from 1 to 3 repeat"):
+        sweep.parse_axis("ga.population=1:3:5")
+    p = sweep.plan(tiny_sq, ["seed=0:99:100"])
+    line = sweep.describe(p)[1]
+    assert line.endswith(f"... and {100 - sweep.grid.SHOWN_POINTS} more (sweep.json lists every point)"), line
+    assert len(line) < 400
+    import importlib  # the module, not the function sweep.run
+
+    cost = importlib.import_module("mjx_biped.studies.sweep.run")._cost(p)  # said before the sweep starts
+    assert cost.startswith("at most about ") and "besides building 1 program(s), one per batch" in cost, cost
 
 
 @pytest.mark.parametrize("grid, message", [
@@ -196,9 +216,14 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
     other = ["--grid", "ga.mutation_scale=0.025,0.05", "--grid", "body.leg_multiplier=1:2:3"]
     assert cli.main(["sweep", str(tiny_sq), *other, "--out", str(part), "--resume"]) == 2
     assert "another sweep" in capsys.readouterr().err
+    with open(part / "parts.jsonl", "a") as f:  # a record cut short: said on the terminal as the resume starts
+        f.write('{"started": "2026-\n')
     assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part), "--resume"]) == 0
+    assert f"warning: {part / 'parts.jsonl'}: line(s) 2 unreadable" in capsys.readouterr().out
     assert (part / "sweep.csv").read_text() == (out / "sweep.csv").read_text()
-    parts = [json.loads(x) for x in (part / "parts.jsonl").read_text().splitlines()]
+    from mjx_biped.outputs import analysis
+
+    parts = analysis.read_parts(part)[0]
     assert len(parts) == 2 and parts[-1]["generations"]["p008"] == 2  # mutation_scale=0.1,leg_multiplier=2
 
 

@@ -149,6 +149,10 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
     meta = runtime.versions()
     records = []
     graphs, unrolls = tuple(graphs), tuple(unrolls)
+    n = len(bodies) * len(batches) * len(graphs) * len(unrolls)
+    log(f"bench: {n} MJX program(s) to build and time ({len(bodies)} body(ies) x {len(batches)} batch size(s) x "
+        f"{len(graphs)} graph mode(s) x {len(unrolls)} unroll(s)), each built once (or loaded from the cache)"
+        + (", and native MuJoCo at each batch size" if native else ""))
     for body in bodies:
         cfg = backend.concrete(config.resolve(overrides={"body.morphology": body, **(overrides or {})}))
         for g in graphs:
@@ -211,6 +215,9 @@ def physics_check(exp_dir: str | Path, settings: list[str], reference: str, top:
     for s in [reference, *settings, *([floor] if floor else [])]:  # refuse a malformed setting before any compute
         parse_setting(s)
     base, genomes, body = runs.read_populations(exp_dir, top)
+    if top * base.runs > len(genomes):  # said, not silently fewer
+        log(f"--top {top}: the runs' final populations hold fewer genomes; all of them are used "
+            f"({len(genomes)} from {base.runs} run(s))")
     meta = runtime.versions()
 
     def fitness(setting: str) -> np.ndarray:

@@ -154,6 +154,8 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     validate(exp, scale, config_dir, overrides)
     for line in physics_changes(exp, scale, config_dir, overrides):
         log(f"frozen physics: {line}")
+    if resume and (damaged := analysis.parts_warning(exp)):  # said now, not only inside REPORT.md at the end
+        log(f"warning: {damaged}")
     exp.mkdir(parents=True, exist_ok=True)
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()

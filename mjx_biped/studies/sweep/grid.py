@@ -148,7 +148,23 @@ def _range(key: str, raw: str) -> tuple:
     step = (b - a) / (n - 1)
     if isinstance(a, int) and isinstance(b, int) and float(step).is_integer():
         return tuple(int(a + k * int(step)) for k in range(n))
+    if isinstance(a, int) and isinstance(b, int) and _integer_field(key):
+        # A whole-number field (ga.population): the evenly spaced values rounded, as np.linspace(...).round()
+        values = tuple(int(round(a + k * step)) for k in range(n))
+        if len(set(values)) < n:
+            raise ConfigError(f"--grid {key}={raw}: {key} is a whole number, and {n} values from {a} to {b} repeat "
+                              f"once rounded: at most {abs(b - a) + 1} values")
+        return values
     return tuple(float(f"{a + k * step:.12g}") for k in range(n))
+
+
+def _integer_field(key: str) -> bool:
+    """Whether config field ``key`` holds a whole number (False for a key that is not a field: refused later)."""
+    try:
+        v = config.default(key)
+    except (ConfigError, KeyError):
+        return False
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def fmt_value(v: Any) -> str:
@@ -284,6 +300,9 @@ def same_value(a: Any, b: Any) -> bool:
     return a == b
 
 
+SHOWN_POINTS = 8  # points named per batch in the plan's lines (a 10,000-point batch was one line of 169,000 characters)
+
+
 def describe(p: Plan) -> list[str]:
     """How the sweep is grouped into compiled programs, said before it starts."""
     shape = " x ".join(str(len(a.values)) for a in p.axes)
@@ -297,6 +316,7 @@ def describe(p: Plan) -> list[str]:
             own = json.loads(batch_key(p.points[b[0]].cfg))
             diff = sorted(key for key, v in own.items() if ref.get(key) != v)
             why = f" [own program: {', '.join(diff)}]" if diff else ""
-        lines.append(f"  batch {k + 1}: {len(b)} point(s), {worlds} worlds per step{why}: "
-                     + "; ".join(f"{p.points[i].dir} {p.points[i].name}" for i in b))
+        shown = "; ".join(f"{p.points[i].dir} {p.points[i].name}" for i in b[:SHOWN_POINTS])
+        more = f"; ... and {len(b) - SHOWN_POINTS} more ({SWEEP} lists every point)" if len(b) > SHOWN_POINTS else ""
+        lines.append(f"  batch {k + 1}: {len(b)} point(s), {worlds} worlds per step{why}: {shown}{more}")
     return lines

@@ -12,6 +12,7 @@ from typing import Callable
 from ... import runtime
 from ...config import ConfigError
 from ...evolution.watchdog import Stall
+from ...outputs.analysis import parts_warning
 from .. import protocol
 from .grid import SWEEP, Plan, describe
 from .report import analyze, point_dirs, read_sweep, write_text
@@ -36,6 +37,8 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
         if not meta_path.is_file():
             raise ConfigError(f"--resume: {out} holds no {SWEEP} (not a sweep directory)")
         old = read_sweep(out)
+        if damaged := parts_warning(out):  # said now, not only inside REPORT.md at the end
+            log(f"warning: {damaged}")
         if _plan_part(old) != _plan_part(json.loads(json.dumps(p.to_dict()))):
             raise ConfigError(f"--resume: {meta_path} holds another sweep (grid, config or --set differ)")
         p = dataclasses.replace(p, points=tuple(dataclasses.replace(pt, dir=d)
@@ -51,6 +54,8 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
         write_text(meta_path, json.dumps(plan_dict, indent=2) + "\n")
     for line in describe(p):
         log(line)
+    if cost := _cost(p):
+        log(cost)
     started, t0 = datetime.now(timezone.utc), time.perf_counter()
     try:
         finished = _run_batches(p, out, log, time_limit, stall, stop_after_batches, t0)
@@ -62,6 +67,24 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
     result = analyze(out)
     log(f"sweep written to {out / 'sweep.csv'}, {out / 'REPORT.md'}")
     return result
+
+
+def _cost(p: Plan) -> str | None:
+    """The sweep's cost here, said before it starts: at most how long its episodes take (backend.STEP_COST, every
+    walker living its whole lifetime) and the programs to build (None where no step cost was measured)."""
+    from ...physics import backend, rollout
+
+    total = 0.0
+    for batch in p.batches:
+        cfgs = [backend.concrete(p.points[i].cfg) for i in batch]
+        worlds = sum(c.runs * c.ga.population for c in cfgs)
+        bound = backend.expected_seconds(cfgs[0].sim.impl, worlds, max((c.ga.generations + 1) * c.n_steps for c in cfgs))
+        if bound is None:
+            return None
+        total += bound
+    return (f"at most about {runtime.duration(total)} of episodes to the end here (every walker living its whole "
+            f"lifetime; falls end episodes sooner), besides building {len(p.batches)} program(s), one per batch "
+            f"({rollout.compile_cost(p.points[0].cfg)} each, seconds from the cache)")
 
 
 def _plan_part(meta: dict) -> dict:
