@@ -187,9 +187,9 @@ def test_every_batch_size_is_bounded_before_work(compute_refused, tmp_path, monk
     err = capsys.readouterr().err  # it ran out of device memory in a JaxRuntimeError traceback
     assert "error: --batches (sq): 99999999999 worlds need about" in err and err.count("\n") == 1, err
     # Native MuJoCo's rollout holds every step of every world on the host.
-    assert cli.main(["bench", "--batches", "100000", "--steps", "100000000"]) == 2
+    assert cli.main(["bench", "--batches", "100000", "--steps", "1200000"]) == 2
     err = capsys.readouterr().err
-    assert "--batches x --steps (def): native MuJoCo's rollout of 100000 worlds x 100000000 steps" in err, err
+    assert "--batches x --steps (def): native MuJoCo's rollout of 100000 worlds x 1200000 steps" in err, err
     # score and evaluate, on a device with room for a few worlds only.
     from mjx_biped.evolution import evaluator
 
