@@ -49,6 +49,9 @@
 #     gpu-tests          the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
 #                        each body compiled alone), at XLA's default optimisation; ~2-3 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
+#     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
+#                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
+#                        it comes back with its log as the one file $OUT/resume-exp.tgz (tar xzf it in the repo root)
 #     ode-ga LIMIT_S BODY:N...  runs of the original programs' GA on this machine's CPUs (the static builds
 #                        of scripts/evidence/fidelity_def_program.sh, carried xz'd in .carry/g2/ode/), one per
 #                        core (scripts/evidence/ode_ga_parallel.sh); they come back as $OUT/ode-ga.tgz
@@ -358,5 +361,14 @@ case "$job" in
     for f in "$carry"/g2/ode/*.xz; do unxz < "$f" > "$stash/ode/$(basename "$f" .xz)"; chmod +x "$stash/ode/$(basename "$f" .xz)"; done
     scripts/evidence/ode_ga_parallel.sh "$stash/ode" "$out/ode" "$limit" "$@" 2>&1 | tee "$out/$job.log"
     tar czf "$out/$job.tgz" -C "$out" ode && rm -rf "$out/ode" ;;
+  resume-exp)
+    # A side job beside the lanes: an experiment kept in the repository (a partial one brought back before)
+    # continued for MINUTES in the machine's copy of the tree, in the lanes' CUDA MPS where it runs, with a tenth
+    # of the GPU's memory; it and its log come back as ONE file, $OUT/resume-exp.tgz (the tool's 8-file limit).
+    exp=${1:?usage: scripts/gpu_run.sh resume-exp EXP_DIR MINUTES}; mins=${2:?usage: scripts/gpu_run.sh resume-exp EXP_DIR MINUTES}
+    [ -d "$stash/mps-pipe" ] && export CUDA_MPS_PIPE_DIRECTORY=$stash/mps-pipe CUDA_MPS_LOG_DIRECTORY=$stash/mps-log
+    XLA_PYTHON_CLIENT_MEM_FRACTION=${SIDE_MEM_FRACTION:-0.1} mb resume "$exp" --max-minutes "$mins" 2>&1 \
+      | tee "$stash/$job.log"
+    [ -n "${GPU_RUN_DRY:-}" ] || tar czf "$out/$job.tgz" "$exp" -C "$stash" "$job.log" ;;
   *) echo "gpu_run: unknown job $job" >&2; exit 2 ;;
 esac

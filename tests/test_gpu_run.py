@@ -220,6 +220,18 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     assert len(names) >= 2 and all("on_the_gpu" in n for n in names), col.stdout[-2000:]
 
 
+def test_resume_exp_continues_a_kept_experiment_for_its_minutes(tmp_path):
+    """gpu_run.sh resume-exp DIR M: mjx-biped resume DIR --max-minutes M (a valid command line of the CLI)."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "resume-exp", "results/fidelity/project-long-bt", "4.5")
+    assert r.returncode == 0, r.stderr
+    (cmd,) = _commands(r.stdout)
+    assert cmd == ["resume", "results/fidelity/project-long-bt", "--max-minutes", "4.5"]
+    args = cli._parser().parse_args(cmd)
+    assert args.command == "resume" and args.max_minutes == 4.5
+    assert _run(tmp_path, "resume-exp", "results/x").returncode != 0  # MINUTES missing: said
+
+
 def _tgz(files: dict[str, bytes]) -> bytes:
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w:gz") as tar:
