@@ -703,9 +703,11 @@ def _evolve(args) -> int:
             raise ConfigError(f"preload: {e}") from e
     out = args.out_dir = _out_dir(args.out or Path("runs") / cfg.condition)  # args.out_dir: _continue_hint
     runs.refuse_if_held(out)
-    if not args.resume and runs.holds_experiment(out):
+    evolved = runs.holds_experiment(out)
+    stopped_early = runs.is_experiment(out) and not evolved  # its config.json, no checkpoint yet
+    if not args.resume and evolved:
         raise ConfigError(f"--out {out}: already holds an experiment; use --resume or another directory")
-    if not args.resume and runs.is_experiment(out):  # said, not silently replaced (nothing evolved is in it)
+    if not args.resume and stopped_early:  # said, not silently replaced (nothing evolved is in it)
         print(f"--out {out}: holds only the {runs.CONFIG} of a run stopped before its first checkpoint: "
               f"replaced by this one")
     if args.resume and runs.is_experiment(out):
@@ -721,7 +723,7 @@ def _evolve(args) -> int:
             print(f"resume: {out / runs.CONFIG} is the config (the one {out} was started with; "
                   f"mjx-biped resume {out} does the same)")
             cfg = saved
-    if args.resume and runs.is_experiment(out) and not runs.holds_experiment(out):
+    if args.resume and stopped_early:
         args.resume = _from_the_start(out)  # as resume DIR does
     return _run_evolve(cfg, out, args)
 

@@ -346,6 +346,9 @@ def duration(seconds: float) -> str:
     return f"{seconds / 86400:.1f} days"
 
 
+COMPUTE_THREAD = "mjx_biped-compute"  # interruptible's worker
+
+
 def interruptible(fn, *args):
     """``fn(*args)`` in a worker thread while this (main) thread waits, so that Ctrl-C and SIGTERM stop the process
     within a fraction of a second even while XLA compiles for minutes: a compile or a batched episode holds the
@@ -374,9 +377,6 @@ def interruptible(fn, *args):
     if "err" in box:
         raise box["err"]
     return box["out"]
-
-
-COMPUTE_THREAD = "mjx_biped-compute"  # interruptible's worker
 
 
 def wait_for(call):
