@@ -189,10 +189,12 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--preload", type=_path, metavar="DIR",
                    help="seed run r's controllers from winner r of this finished experiment")
     _time_flags(e)
-    rs = sub.add_parser("resume", help="continue an experiment from its directory alone (its config.json is the config)")
-    rs.add_argument("dir", type=_path, help="experiment directory (the --out of evolve)")
+    rs = sub.add_parser("resume", help="continue an experiment, sweep or protocol from its directory alone (its "
+                        "config.json, sweep.json or parts.jsonl says how)")
+    rs.add_argument("dir", type=_path, help="the --out of evolve, sweep or reproduce")
     rs.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                    help=f"only {', '.join(config.RESUME_SETTABLE)}: e.g. --set ga.generations=N extends the run to N")
+                    help=f"an experiment: only {', '.join(config.RESUME_SETTABLE)} (e.g. --set ga.generations=N "
+                         "extends the run to N); a sweep or protocol: as its own command's --set")
     _time_flags(rs, "resume again")
     r = sub.add_parser("reproduce", help="run the paper's protocol (7 conditions x 20 runs) and analyse it")
     r.add_argument("--out", type=_path, default="runs/reproduction", help="protocol directory (default runs/reproduction)")
@@ -482,16 +484,9 @@ def _reproduce(args) -> int:
 
     overrides = dict(parse_override(s) for s in args.overrides)
     out = _out_dir(args.out)
-    if runs.is_experiment(out):
-        raise ConfigError(f"--out {out}: an experiment directory (its {runs.CONFIG} at the top), not a protocol; "
-                          f"continue it with mjx-biped resume {out}, or give reproduce a new --out")
-    from .studies.sweep.grid import SWEEP
-
-    if (out / SWEEP).is_file():
-        raise ConfigError(f"--out {out}: a sweep directory ({SWEEP}), not a protocol; continue it with "
-                          f"mjx-biped sweep CONFIG --out {out} --resume, or give reproduce a new --out")
-    if out.exists() and any(out.iterdir()) and not args.resume:
-        raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+    _refuse_another_kind(out, "protocol", "reproduce")
+    if not args.resume:
+        _refuse_not_empty(out, "protocol", "reproduce")
     _parts_file(out)
     protocol.validate(out, args.scale, overrides=overrides)
     from . import runtime
@@ -508,13 +503,18 @@ def _reproduce(args) -> int:
 def _sweep(args) -> int:
     from .studies import sweep
 
+    if Path(args.config).is_dir():  # before the grid: `sweep DIR --resume` means the sweep in DIR
+        more = f"; continue the sweep in it with mjx-biped resume {shlex.quote(str(args.config))}" \
+            if sweep.is_sweep(args.config) else ""
+        raise ConfigError(f"config: {str(args.config)!r} is a directory (a config file is needed){more}")
     overrides = dict(parse_override(s) for s in args.overrides)
     if args.runs is not None:
         overrides["runs"] = args.runs
     plan = sweep.plan(args.config, args.grid, overrides, args.baseline, log=print)
     out = args.out_dir = _out_dir(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
-    if out.exists() and any(out.iterdir()) and not args.resume:
-        raise ConfigError(f"--out {out}: not empty; use --resume to continue it")
+    _refuse_another_kind(out, "sweep", "sweep")
+    if not args.resume:
+        _refuse_not_empty(out, "sweep", "sweep")
     if args.resume and sweep.is_sweep(out):
         sweep.read_sweep(out)  # a damaged sweep.json is refused before compute
     _parts_file(out)
@@ -702,11 +702,13 @@ def _evolve(args) -> int:
         except runs.RunsError as e:
             raise ConfigError(f"preload: {e}") from e
     out = args.out_dir = _out_dir(args.out or Path("runs") / cfg.condition)  # args.out_dir: _continue_hint
+    _refuse_another_kind(out, "experiment", "evolve")
     runs.refuse_if_held(out)
     evolved = runs.holds_experiment(out)
     stopped_early = runs.is_experiment(out) and not evolved  # its config.json, no checkpoint yet
     if not args.resume and evolved:
-        raise ConfigError(f"--out {out}: already holds an experiment; use --resume or another directory")
+        raise ConfigError(f"--out {out}: already holds an experiment; continue it with mjx-biped resume "
+                          f"{shlex.quote(str(out))} (or this command with --resume), or give evolve another --out")
     if not args.resume and stopped_early:  # said, not silently replaced (nothing evolved is in it)
         print(f"--out {out}: holds only the {runs.CONFIG} of a run stopped before its first checkpoint: "
               f"replaced by this one")
@@ -728,6 +730,44 @@ def _evolve(args) -> int:
     return _run_evolve(cfg, out, args)
 
 
+def _directory_kind(d: Path) -> tuple[str, str] | None:
+    """What ``d`` holds, as (kind, the file that says so): a sweep (sweep.json), an experiment (config.json
+    at the top), a protocol (parts.jsonl), or None."""
+    from .outputs.analysis import PARTS
+    from .studies.sweep.grid import SWEEP
+
+    if (d / SWEEP).exists():
+        return "sweep", SWEEP
+    if runs.is_experiment(d):
+        return "experiment", runs.CONFIG
+    if (d / PARTS).exists():  # written by every call that evolved something
+        return "protocol", PARTS
+    return None
+
+
+def _refuse_another_kind(out: Path, kind: str, command: str) -> None:
+    """Refuse ``command``'s ``--out`` where it holds a directory of another kind (each command would write
+    its own files over the other's), pointing at the command that continues what is there."""
+    found = _directory_kind(out)
+    if found is not None and found[0] != kind:
+        a = "an" if found[0] == "experiment" else "a"
+        raise ConfigError(f"--out {out}: {a} {found[0]} directory ({found[1]}), not {'an' if kind == 'experiment' else 'a'} "
+                          f"{kind}; continue it with mjx-biped resume {shlex.quote(str(out))}, or give {command} "
+                          "a new --out")
+
+
+def _refuse_not_empty(out: Path, kind: str, command: str) -> None:
+    """Refuse a new ``kind`` (a sweep or protocol, which start in an empty directory) in a ``--out`` that holds
+    files: one of its own kind continues with ``resume``; other files are left alone."""
+    if not (out.is_dir() and any(out.iterdir())):
+        return
+    q = shlex.quote(str(out))
+    if _directory_kind(out) is not None:  # of this kind: _refuse_another_kind has refused the others
+        raise ConfigError(f"--out {out}: holds a {kind} already; continue it with mjx-biped resume {q} (or this "
+                          f"command with --resume), or give {command} a new --out")
+    raise ConfigError(f"--out {out}: not empty, and not a {kind} directory; give {command} a new or empty --out")
+
+
 def _from_the_start(out: Path) -> bool:
     """Say that ``out``, stopped before its first checkpoint, starts again from generation 0 (nothing evolved is
     lost: its config.json is the config), and return the resume flag that does so (False)."""
@@ -738,13 +778,19 @@ def _from_the_start(out: Path) -> bool:
 
 def _resume(args) -> int:
     if not Path(args.dir).exists():
-        raise ConfigError(f"resume {args.dir}: no such directory (resume takes an experiment directory, evolve's --out)")
+        raise ConfigError(f"resume {args.dir}: no such directory (resume takes the --out of evolve, sweep or "
+                          "reproduce)")
     out = _out_dir(args.dir, "resume")
     if (out / runs.CONFIG).is_dir():
         raise ConfigError(f"resume: {out / runs.CONFIG} is a directory (an experiment's {runs.CONFIG} is a file)")
-    if not runs.is_experiment(out):
-        raise ConfigError(f"resume: {out} holds no {runs.CONFIG} (not an experiment directory; a protocol or "
-                          "sweep continues with its own command and --resume)")
+    kind = _directory_kind(out)
+    if kind is None:
+        raise ConfigError(f"resume: {out} holds no {runs.CONFIG}, sweep.json or parts.jsonl (not an experiment, "
+                          "sweep or protocol directory)")
+    if kind[0] == "sweep":
+        return _resume_sweep(args, out)
+    if kind[0] == "protocol":
+        return _resume_protocol(args, out)
     runs.refuse_if_held(out)
     overrides = dict(parse_override(s) for s in args.overrides)
     for key in overrides:
@@ -756,6 +802,70 @@ def _resume(args) -> int:
     # by starting again from generation 0 with the same config.
     args.resume = runs.holds_experiment(out) or _from_the_start(out)
     return _run_evolve(cfg, out, args)
+
+
+def _resume_sweep(args, out: Path) -> int:
+    """``resume`` of a sweep directory: the sweep command that made it (sweep.json's config, grid, --set,
+    --runs and baseline) with ``--resume`` and this call's own flags, said, then run."""
+    from .studies import sweep
+
+    meta = sweep.read_sweep(out)  # a damaged sweep.json is refused here, naming it
+    over = dict(meta["overrides"])
+    n_runs = over.pop("runs", None)
+    grid = [f"{a['key']}={','.join(_toml_value(v) for v in a['values'])}" for a in meta["grid"]]
+    base = next((p["values"] for p in meta["points"] if p["name"] == meta.get("baseline")), None)
+    # command stays "resume": a stop's hint is this command again (_continue_hint)
+    ns = argparse.Namespace(**{**vars(args), "config": meta["config"], "grid": grid,
+                               "overrides": [f"{k}={_toml_value(v)}" for k, v in over.items()] + args.overrides,
+                               "runs": n_runs, "out": out, "resume": True,
+                               "baseline": None if base is None else ",".join(
+                                   f"{k}={_toml_value(v)}" for k, v in base.items())})
+    if not Path(ns.config).is_file():
+        raise ConfigError(f"resume: {out} is a sweep of {ns.config!r}, which is not a file from here (a path "
+                          f"relative to where the sweep started): run resume from there")
+    print(f"resume: {out} is a sweep: continuing it as {_command_line('sweep', ns)}")
+    return _sweep(ns)
+
+
+def _resume_protocol(args, out: Path) -> int:
+    """``resume`` of a protocol directory: ``reproduce --resume`` at the scale and with the settings of its
+    last compute part (parts.jsonl), then this call's own --set (reproduce checks them as it always does)."""
+    from .outputs.analysis import read_parts, parts_warning
+    from .studies.protocol import SCALES
+
+    parts, _, _ = read_parts(out)
+    if not parts:
+        raise ConfigError(f"resume: {parts_warning(out) or f'{out}: parts.jsonl holds no compute part'}; "
+                          f"continue it with mjx-biped reproduce --out {shlex.quote(str(out))} --scale S --resume, S the "
+                          f"scale it was started at ({', '.join(SCALES)})")
+    last = parts[-1]
+    ns = argparse.Namespace(**{**vars(args), "out": out, "resume": True, "only": None,
+                               "scale": last.get("scale", "paper"),
+                               "overrides": [f"{k}={_toml_value(v)}" for k, v in last["overrides"].items()]
+                               + args.overrides})
+    print(f"resume: {out} is a protocol: continuing it as {_command_line('reproduce', ns)}")
+    return _reproduce(ns)
+
+
+def _toml_value(v) -> str:
+    """A config value as ``--set`` reads it back (config.parse_override: TOML, else a bare string)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return repr(v) if isinstance(v, float) else str(v)
+
+
+def _command_line(command: str, ns: argparse.Namespace) -> str:
+    """The ``sweep`` or ``reproduce`` command ``ns`` stands for, as the user can type it."""
+    words = ["mjx-biped", command]
+    if command == "sweep":
+        words += [str(ns.config)] + [w for g in ns.grid for w in ("--grid", g)]
+        words += [] if ns.runs is None else ["--runs", str(ns.runs)]
+        words += [] if ns.baseline is None else ["--baseline", ns.baseline]
+    else:
+        words += ["--scale", ns.scale]
+    words += [w for o in ns.overrides for w in ("--set", o)] + ["--out", str(ns.out), "--resume"]
+    words += [] if ns.max_minutes is None else ["--max-minutes", f"{ns.max_minutes:g}"]
+    return shlex.join(words)
 
 
 def _run_evolve(cfg: ExperimentConfig, out: Path, args) -> int:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import shutil
 from pathlib import Path
@@ -54,8 +56,11 @@ def reproduction(tmp_path_factory):
     done_first = {n: (out / n / "summary.json").stat().st_mtime_ns for n in ("def", "sq", "sq-r")}
     assert not (out / "bt" / "summary.json").exists()
     assert cli.main(["reproduce", "--scale", "tiny", "--out", str(out)]) == 2  # not empty: needs --resume
-    result = protocol.reproduce(out, "tiny", resume=True, log=log.append)
-    return out, result, done_first, log
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):  # the directory alone: `resume` reads the scale from parts.jsonl
+        assert cli.main(["resume", str(out)]) == 0
+    log += printed.getvalue().splitlines()
+    return out, analysis.analyze(out), done_first, log
 
 
 @pytest.mark.slow
@@ -65,6 +70,7 @@ def test_reproduce_resumes_and_finishes_every_condition(reproduction):
     for n, t in done_first.items():  # finished groups are not run again
         assert (out / n / "summary.json").stat().st_mtime_ns == t
     assert any("already complete" in line for line in log)
+    assert f"resume: {out} is a protocol: continuing it as mjx-biped reproduce --scale tiny --out {out} --resume" in log
     # Each call left a record of itself: the stopped one saw def, sq, sq-r at their last generation only.
     parts = [json.loads(line) for line in (out / "parts.jsonl").read_text().splitlines()]
     assert len(parts) == 2
@@ -529,3 +535,33 @@ def test_analyze_beside_sets_a_references_runs_beside_ours_at_the_generations_bo
     assert cli.main(["analyze", str(exp), "--beside", str(tmp_path / "bad.json")]) == 2
     assert "bad.json: the file: holds a JSON list" in capsys.readouterr().err
     assert (exp / "REPORT.md").read_text() == before
+
+
+@pytest.mark.fast
+def test_a_part_is_recorded_where_it_evolved_something_not_where_it_was_refused(tmp_path, monkeypatch):
+    """`resume` continues a protocol with its last part's settings: a call refused before any generation
+    (here a checkpoint of another config) must not leave a record of its own, nor hide the last real one; a
+    call stopped after it evolved something is still recorded."""
+    exp = tmp_path / "exp"
+    (exp / "def").mkdir(parents=True)
+    summary = {"complete": False, "generations_target": 1, "runs": [{"run": 0, "generations": 0}]}
+    (exp / "def" / "summary.json").write_text(json.dumps(summary))
+    (exp / analysis.PARTS).write_text(json.dumps({"started": "2026-12-24T00:00:00+00:00", "wall_s": 9.0,
+                                                  "scale": "tiny", "overrides": {}, "generations": {"def": 0}}) + "\n")
+
+    def refused(*a, **k):
+        raise runs.CheckpointError("exp/def/checkpoint.npz: belongs to another config")
+
+    def evolved_then_stopped(*a, **k):
+        (exp / "def" / "summary.json").write_text(json.dumps({**summary, "runs": [{"run": 0, "generations": 1}]}))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(protocol, "_run_stages", refused)
+    with pytest.raises(runs.CheckpointError):
+        protocol.reproduce(exp, "tiny", resume=True, overrides={"sim.impl": "jax"}, log=lambda s: None)
+    assert len(analysis.read_parts(exp)[0]) == 1
+    monkeypatch.setattr(protocol, "_run_stages", evolved_then_stopped)
+    with pytest.raises(KeyboardInterrupt):
+        protocol.reproduce(exp, "tiny", resume=True, log=lambda s: None)
+    parts = analysis.read_parts(exp)[0]
+    assert len(parts) == 2 and parts[-1]["generations"] == {"def": 1}

@@ -210,7 +210,8 @@ def test_out_naming_a_file_is_refused(no_compute, tmp_path, capsys):
     assert f"resume {tmp_path / 'nothere'}: no such directory" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     assert cli.main(["resume", str(tmp_path / "empty")]) == 2
-    assert "holds no config.json (not an experiment directory" in capsys.readouterr().err
+    assert "holds no config.json, sweep.json or parts.jsonl (not an experiment, sweep or protocol directory)" \
+        in capsys.readouterr().err
 
 
 def test_init_weight_max_is_bounded_by_the_int32_draw(no_compute, capsys):
@@ -441,19 +442,50 @@ def test_a_stop_that_arrives_twice_is_one_stop(tmp_path):
     assert f"mjx-biped: stopped; continue with mjx-biped evolve configs/quick.toml --out {out}" in err
 
 
-def test_reproduce_refuses_an_experiment_or_a_sweep_directory_naming_both_kinds(tmp_path, capsys):
-    exp, swp = tmp_path / "exp", tmp_path / "swp"
+def test_each_command_refuses_a_directory_of_another_kind_naming_both_kinds(tmp_path, capsys):
+    """evolve, sweep and reproduce each write their own files at the top of --out: into another command's
+    directory (evolve into a sweep had written an experiment over it) they are refused, with or without
+    --resume, pointing at the command that continues what is there."""
+    exp, swp, pro = tmp_path / "exp", tmp_path / "swp", tmp_path / "pro"
     exp.mkdir()
     (exp / "config.json").write_text(json.dumps(config.resolve().to_dict()))
     swp.mkdir()
     (swp / "sweep.json").write_text("{}")
-    assert cli.main(["reproduce", "--out", str(exp), "--resume", "--scale", "tiny"]) == 2
-    err = capsys.readouterr().err
-    assert "an experiment directory" in err and "not a protocol" in err and f"mjx-biped resume {exp}" in err
-    assert cli.main(["reproduce", "--out", str(swp), "--resume", "--scale", "tiny"]) == 2
-    err = capsys.readouterr().err
-    assert "a sweep directory (sweep.json), not a protocol" in err and "--resume" in err
-    assert sorted(p.name for p in exp.iterdir()) == ["config.json"]  # nothing started inside it
+    pro.mkdir()
+    (pro / "parts.jsonl").write_text("")
+    quick, grid = "configs/quick.toml", ["--grid", "ga.mutation_scale=0.05,0.1"]
+    cases = [(["reproduce", "--scale", "tiny"], exp, "an experiment directory (config.json), not a protocol"),
+             (["reproduce", "--scale", "tiny"], swp, "a sweep directory (sweep.json), not a protocol"),
+             (["evolve", quick], swp, "a sweep directory (sweep.json), not an experiment"),
+             (["evolve", quick], pro, "a protocol directory (parts.jsonl), not an experiment"),
+             (["sweep", quick, *grid], exp, "an experiment directory (config.json), not a sweep"),
+             (["sweep", quick, *grid], pro, "a protocol directory (parts.jsonl), not a sweep")]
+    for command, out, needle in cases:
+        for resume in ([], ["--resume"]):
+            assert cli.main([*command, "--out", str(out), *resume]) == 2, (command, out)
+            err = capsys.readouterr().err
+            assert f"--out {out}: {needle}; continue it with mjx-biped resume {out}, or give {command[0]} a new " \
+                   "--out" in err, err
+    # Without --resume, a directory of its own kind is continued with resume; other files are left alone.
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    for command, own, kind in ((["sweep", quick, *grid], swp, "sweep"), (["reproduce", "--scale", "tiny"], pro,
+                                                                      "protocol")):
+        assert cli.main([*command, "--out", str(own)]) == 2
+        assert f"--out {own}: holds a {kind} already; continue it with mjx-biped resume {own} (or this command " \
+               "with --resume)" in capsys.readouterr().err
+        assert cli.main([*command, "--out", str(other)]) == 2
+        assert f"--out {other}: not empty, and not a {kind} directory; give {command[0]} a new or empty --out" \
+            in capsys.readouterr().err
+    (exp / "checkpoint.npz").write_bytes(b"x")  # an evolved experiment: evolve without --resume
+    assert cli.main(["evolve", quick, "--out", str(exp)]) == 2
+    assert f"already holds an experiment; continue it with mjx-biped resume {exp}" in capsys.readouterr().err
+    (exp / "checkpoint.npz").unlink()
+    assert sorted(p.name for p in exp.iterdir()) == ["config.json"]  # nothing started inside any of them
+    assert sorted(p.name for p in swp.iterdir()) == ["sweep.json"]
+    assert sorted(p.name for p in pro.iterdir()) == ["parts.jsonl"]
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
 
 
 def test_a_non_finite_number_is_named_as_such():

@@ -216,10 +216,15 @@ def test_resume_after_a_stop_gives_the_uninterrupted_result(swept, tiny_sq, tmp_
     other = ["--grid", "ga.mutation_scale=0.025,0.05", "--grid", "body.leg_multiplier=1:2:3"]
     assert cli.main(["sweep", str(tiny_sq), *other, "--out", str(part), "--resume"]) == 2
     assert "another sweep" in capsys.readouterr().err
+    assert cli.main(["sweep", str(part), "--resume"]) == 2  # the directory as the config: pointed to resume
+    assert f"is a directory (a config file is needed); continue the sweep in it with mjx-biped resume {part}" \
+        in capsys.readouterr().err
     with open(part / "parts.jsonl", "a") as f:  # a record cut short: said on the terminal as the resume starts
         f.write('{"started": "2026-\n')
-    assert cli.main(["sweep", str(tiny_sq), *GRID, "--out", str(part), "--resume"]) == 0
-    assert f"warning: {part / 'parts.jsonl'}: line(s) 2 unreadable" in capsys.readouterr().out
+    assert cli.main(["resume", str(part)]) == 0  # the directory alone: sweep.json holds the command
+    log = capsys.readouterr().out
+    assert f"resume: {part} is a sweep: continuing it as mjx-biped sweep {tiny_sq} --grid ga.mutation_scale=" in log
+    assert f"warning: {part / 'parts.jsonl'}: line(s) 2 unreadable" in log
     assert (part / "sweep.csv").read_text() == (out / "sweep.csv").read_text()
     from mjx_biped.outputs import analysis
 

@@ -159,11 +159,19 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     exp.mkdir(parents=True, exist_ok=True)
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
+    names = only or CONDITIONS_IN_ORDER
+    before = _progress(exp, names)
     try:
         finished = _run_stages(exp, scale, config_dir, overrides, log, stop_after_groups, time_limit, t0,
                                stall, only)
-    finally:
-        _log_part(exp, scale, overrides, started, time.perf_counter() - t0, only or CONDITIONS_IN_ORDER)
+    except BaseException:
+        # A call that failed or was stopped is a part where it evolved something; one refused before any
+        # generation (a checkpoint of another config, say) leaves no record: `resume` continues a protocol
+        # with its last part's settings.
+        if _progress(exp, names) != before:
+            _log_part(exp, scale, overrides, started, time.perf_counter() - t0, names)
+        raise
+    _log_part(exp, scale, overrides, started, time.perf_counter() - t0, names)
     if not finished:
         return None
     if only is not None and not all(_complete(exp / n) for n in CONDITIONS_IN_ORDER):
@@ -174,6 +182,17 @@ def reproduce(exp_dir: str | Path, scale: str = "paper", resume: bool = False, c
     return result
 
 
+def _progress(exp: Path, names: tuple[str, ...]) -> dict[str, int]:
+    """How far each condition of ``names`` has got (those whose summary can be read; a part's record)."""
+    gens = {}
+    for n in names:
+        try:
+            gens[n] = runs_store.progress(exp / n)[0]
+        except runs_store.RunsError:
+            continue
+    return gens
+
+
 def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, wall_s: float,
               names: tuple[str, ...] = CONDITIONS_IN_ORDER) -> None:
     """Append this call's record to ``parts.jsonl``: when, how long, on what, and how far each condition
@@ -181,12 +200,7 @@ def _log_part(exp: Path, scale: str, overrides: dict | None, started: datetime, 
     from .. import runtime
 
     v = runtime.versions()
-    gens = {}
-    for n in names:
-        try:
-            gens[n] = runs_store.progress(exp / n)[0]
-        except runs_store.RunsError:
-            continue
+    gens = _progress(exp, names)
     rec = {"started": started.isoformat(timespec="seconds"), "wall_s": round(wall_s, 1), "scale": scale,
            "overrides": overrides or {}, "device": v["device"], "jax": v["jax"], "mujoco": v["mujoco"],
            "generations": gens}
