@@ -740,14 +740,16 @@ def _directory_kind(d: Path) -> tuple[str, str] | None:
         return "sweep", SWEEP
     if runs.is_experiment(d):
         return "experiment", runs.CONFIG
-    if (d / PARTS).exists():  # written by every call that evolved something
+    if (d / PARTS).is_file():  # written by every call that evolved something (a directory there: _parts_file)
         return "protocol", PARTS
     return None
 
 
 def _refuse_another_kind(out: Path, kind: str, command: str) -> None:
     """Refuse ``command``'s ``--out`` where it holds a directory of another kind (each command would write
-    its own files over the other's), pointing at the command that continues what is there."""
+    its own files over the other's), pointing at the command that continues what is there. Another process's
+    lock on it is said first: what the directory holds may be changing."""
+    runs.refuse_if_held(out)
     found = _directory_kind(out)
     if found is not None and found[0] != kind:
         a = "an" if found[0] == "experiment" else "a"
@@ -919,6 +921,9 @@ COMMANDS = {"evolve": _evolve, "resume": _resume, "reproduce": _reproduce, "swee
 USER_ERRORS = (ConfigError, runs.RunsError, runs.CheckpointError, OSError)
 RESUMABLE = ("evolve", "resume", "reproduce", "sweep")  # the commands that checkpoint
 NO_COMPUTE = ("analyze", "export-body")  # the commands that compile nothing (no compilation cache)
+# The commands that import MuJoCo only after runtime.configure: render picks its OpenGL back-end before MuJoCo's
+# first import (configure(rendering=True)), analyze needs no MJX.
+NO_MJX = ("analyze", "render")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -931,6 +936,9 @@ def main(argv: list[str] | None = None) -> int:
         from . import runtime
 
         runtime.multihost()  # the multi-host variables, checked together before anything starts
+        runtime.check_gl_variable()
+        if args.command not in NO_MJX:  # before any module imports MJX: its 'Failed to import warp' lines held back
+            runtime.import_mjx()
         if args.command not in NO_COMPUTE:
             runtime.cache_path()  # MJX_BIPED_CACHE: a directory (or none yet), not a file
         code = COMMANDS[args.command](args)

@@ -41,6 +41,21 @@ def _gl_problem(backend: str) -> str | None:
     return None if r.returncode == 0 else (lines[-1] if lines else f"exit code {r.returncode}")
 
 
+def check_gl_variable(env: Mapping[str, str] = os.environ) -> None:
+    """ConfigError naming ``MUJOCO_GL`` where MuJoCo would refuse its value at import (a RuntimeError traceback
+    from whichever module imports it first). Only a set variable is tried: the import is what checks it."""
+    value = env.get("MUJOCO_GL")
+    if value is None or value.strip().lower() in ("", "disable", *GL_BACKENDS):
+        return
+    try:
+        import mujoco  # noqa: F401  (MuJoCo checks the variable as it loads its OpenGL module)
+    except RuntimeError as e:
+        if "MUJOCO_GL" not in str(e):
+            raise
+        raise ConfigError(f"MUJOCO_GL={value}: MuJoCo does not take it ({e}); name {', '.join(GL_BACKENDS)}, glfw "
+                          "or disable, or unset it (render then picks a back-end that works here)") from None
+
+
 def choose_gl() -> str | None:
     """Set ``MUJOCO_GL`` (before MuJoCo's import) to the first back-end that works here, the user's own
     first; returns it (None if none works: rendering is then disabled and :func:`gl_note` says why)."""
@@ -115,7 +130,7 @@ def configure(cache_dir: str | os.PathLike | None = None, rendering: bool = Fals
     # Every program is cached, however quick to build, so a second run of the same shapes compiles nothing.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    _import_mjx()
+    import_mjx()
 
 
 CACHE_VAR = "MJX_BIPED_CACHE"  # the persistent compilation cache's directory
@@ -302,12 +317,15 @@ def leave_together(code: int, timeout_s: float = FINISH_TIMEOUT_S) -> int:
 _warp_missing: list[str] = []  # why MJX could not import warp-lang here (its own lines), if it could not
 
 
-def _import_mjx() -> None:
+def import_mjx() -> None:
     """Import MJX, holding back the ``Failed to import warp`` lines it prints where warp-lang is absent:
     MJX-JAX needs no Warp, and ``sim.impl = "warp"`` says it needs warp-lang, with this reason
-    (:func:`warp_missing`), only where it is asked for."""
+    (:func:`warp_missing`), only where it is asked for. Once: a later call (configure's) keeps the reason."""
     import contextlib
     import io
+
+    if "mujoco.mjx" in sys.modules:
+        return
 
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
@@ -320,7 +338,7 @@ def _import_mjx() -> None:
 
 
 def warp_missing() -> str:
-    """Why warp-lang could not be imported here ("" if it was, or if MJX was imported before :func:`configure`)."""
+    """Why warp-lang could not be imported here ("" if it was, or if MJX was imported before :func:`import_mjx`)."""
     return "; ".join(_warp_missing)
 
 
@@ -331,6 +349,12 @@ def compiling(what: str, cost: str | None = None) -> str:
 
     more = f"; {cost}" if cost else ""
     return f"compiling {what} (or loading it from the JAX cache in {jax.config.jax_compilation_cache_dir}{more}) ..."
+
+
+def about(seconds: float) -> str:
+    """An estimate's span in words: "about 12 min", or "under 1 s" (never "about under 1 s")."""
+    d = duration(seconds)
+    return d if d.startswith("under") else f"about {d}"
 
 
 def duration(seconds: float) -> str:

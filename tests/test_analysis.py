@@ -193,6 +193,8 @@ def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
                                  out=tmp_path / "c.json", log=logs.append)
     assert blown["nonfinite"] == 6 and blown["fell"] == 0 and blown["fall_rate"] is None
     assert "no fall rate (6 of 6 trials non-finite, not counted)" in logs[-1]
+    assert "mean fitness none (no finite trial)" in logs[-1]
+    assert f"mean fitness {res['fitness_mean']:.3f} m;" in printed  # as the other lines print a fitness
     json.loads((tmp_path / "c.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
     # Sunk 0.5 m into the floor, every trial's thighs touch it on the first step: all fall.
     sink = np.zeros(model.build(runs.read_run(run)[0])[0].nq)

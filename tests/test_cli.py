@@ -310,6 +310,13 @@ def test_the_lock_holds_across_processes(tmp_path, capsys):
         assert holder.stdout.readline().strip() == "locked"
         assert cli.main(["evolve", "configs/def.toml", *_SMALL, "--out", str(out)]) == 2
         assert f"{out}: another mjx-biped process is writing to it (pid {holder.pid};" in capsys.readouterr().err
+        # The lock before what the directory holds (an experiment, while it may be changing), for every command.
+        (out / "config.json").write_text(json.dumps(config.resolve().to_dict()))
+        for args in (["reproduce", "--scale", "tiny"], ["sweep", "configs/quick.toml", "--grid",
+                                                        "ga.mutation_scale=0.05,0.1"], ["resume"]):
+            where = [str(out)] if args == ["resume"] else ["--out", str(out)]
+            assert cli.main([*args, *where]) == 2
+            assert f"{out}: another mjx-biped process is writing to it (pid {holder.pid};" in capsys.readouterr().err
     finally:
         holder.kill()
         holder.wait()
@@ -579,3 +586,4 @@ def test_a_run_says_at_most_how_long_it_takes_here():
     assert runtime.duration(backend.expected_seconds("jax", 3000, steps, "cpu")) == "14.4 days"
     assert backend.expected_seconds("warp", 3000, steps, "cpu") is None
     assert [runtime.duration(s) for s in (45, 720, 3.4 * 3600)] == ["45 s", "12 min", "3.4 h"]
+    assert [runtime.about(s) for s in (0.2, 45)] == ["under 1 s", "about 45 s"]  # not "about under 1 s"

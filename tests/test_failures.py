@@ -551,6 +551,20 @@ except config.ConfigError as e:
     assert "could not import here (Failed to import warp: No module named warp (test)" in out[0]
 
 
+def test_no_warp_lines_from_any_command_where_warp_is_missing(tmp_path):
+    """The commands themselves, not runtime.configure alone: a module imported before configure (the store, for
+    a type) had imported MJX, whose 'Failed to import warp' lines then led evolve's and sweep's output."""
+    (tmp_path / "warp.py").write_text("raise ImportError('No module named warp (test)')\n")
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}", "MJX_BIPED_CACHE": str(tmp_path / "cache")}
+    for args in (["evolve", "configs/quick.toml", "--out", str(tmp_path / "e")],
+                 ["sweep", "configs/quick.toml", "--grid", "ga.mutation_scale=0.1,0.2", "--out", str(tmp_path / "s")]):
+        r = subprocess.run([sys.executable, "-m", "mjx_biped", *args, "--set", "sim.impl=warp"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=300, env=env)
+        lines = (r.stdout + r.stderr).splitlines()
+        assert r.returncode == 2 and not any(ln.startswith("Failed to import") for ln in lines), lines
+        assert r.stderr.count("\n") == 1 and "sim.impl: 'warp' needs warp-lang" in r.stderr, r.stderr
+
+
 def test_a_generation_that_builds_the_gas_programs_is_left_out_of_the_eta(tmp_path, monkeypatch):
     """Generation 1 is the first to ask the GA for children (its programs compile then): it is not a
     measure of the generations to come, so the first ETA waits for generation 2."""
@@ -565,3 +579,15 @@ def test_a_generation_that_builds_the_gas_programs_is_left_out_of_the_eta(tmp_pa
     gens = [line for line in logs if line.startswith("gen ")]
     assert "ETA after the next generation" in gens[1], gens
     assert "XLA:" in logs[logs.index(gens[1]) - 1] and "ETA 0:" in gens[2]
+
+
+def test_a_mujoco_gl_value_mujoco_refuses_is_one_line_naming_the_variable(tmp_path):
+    """MuJoCo checks MUJOCO_GL as it is first imported: a value it does not take was a RuntimeError traceback
+    from whichever module imported it. A fresh process, since this one has imported MuJoCo already."""
+    env = {**os.environ, "MUJOCO_GL": "bogus", "MJX_BIPED_CACHE": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-m", "mjx_biped", "bench", "--batches", "8", "--steps", "10", "--no-native"],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith("mjx-biped: error: MUJOCO_GL=bogus: MuJoCo does not take it") and \
+        r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "cache").exists()  # refused before anything was set up

@@ -199,7 +199,7 @@ def _evolve_locked(cfgs: list[ExperimentConfig], out_dirs: list, resume: bool | 
     bound = backend.expected_seconds(ev.impl, worlds // ev.shard.n_devices, steps)
     log(f"{worlds} worlds per batched step on {meta['versions']['device']} ({backend.NAMES[ev.impl]})"
         + (f", sharded over {ev.shard.n_devices} devices" if ev.shard.n_devices > 1 else "")
-        + ("" if bound is None else f"; at most about {runtime.duration(bound)} of episodes to the end here, once "
+        + ("" if bound is None else f"; at most {runtime.about(bound)} of episodes to the end here, once "
                                     "the program is built (every walker living its whole lifetime; falls end "
                                     "episodes sooner)"))
     if note := backend.determinism_note(ev.impl, cfgs[0].sim.warp_deterministic):

@@ -91,7 +91,7 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
         rate = (f"fall rate {n_fell}/{n_ok} = {100 * res['fall_rate']:.1f} %" if n_ok else "no fall rate")
         bad = f" ({trials - n_ok} of {trials} trials non-finite, not counted)" if n_ok < trials else ""
         log(f"{run.name}: {rate}{bad} within {cfg.sim.lifetime:g} s on {cfg.sim.terrain} ground "
-            f"(joint noise {noise} rad); mean fitness {res['fitness_mean']}; wrote {dest}")
+            f"(joint noise {noise} rad); mean fitness {_metres(res['fitness_mean'])}; wrote {dest}")
     if run_dirs == [path]:
         return results[0]
     rates = np.array([r["fall_rate"] for r in results if r["fall_rate"] is not None])
@@ -111,3 +111,8 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
 
 def _json(obj) -> bytes:
     return (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode()  # strict JSON: non-finite values are None above
+
+
+def _metres(v: float | None) -> str:
+    """A fitness as the other lines print one (None: no finite trial)."""
+    return "none (no finite trial)" if v is None else f"{v:.3f} m"

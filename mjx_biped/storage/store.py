@@ -30,14 +30,16 @@ import io
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import runtime
-from ..physics import rollout
 from . import runs
 from .runs import CURVE_COLUMNS, CheckpointError, DamagedCheckpoint  # noqa: F401 (raised here, defined with the reader)
+
+if TYPE_CHECKING:  # the physics imports MJX, which runtime.configure imports first (quietly: no warp-lang lines)
+    from ..physics import rollout
 
 # Format 1 gained a "checksum" member (sha256 of the other members); checkpoints without one still load.
 CHECKPOINT_FORMAT = "mjx_biped.checkpoint/1"

@@ -82,7 +82,7 @@ def _cost(p: Plan) -> str | None:
         if bound is None:
             return None
         total += bound
-    return (f"at most about {runtime.duration(total)} of episodes to the end here (every walker living its whole "
+    return (f"at most {runtime.about(total)} of episodes to the end here (every walker living its whole "
             f"lifetime; falls end episodes sooner), besides building {len(p.batches)} program(s), one per batch "
             f"({rollout.compile_cost(p.points[0].cfg)} each, seconds from the cache)")
 
