@@ -566,7 +566,13 @@ def _analyze(args) -> int:
 
 
 def _run_files(run_dir: Path) -> None:
-    """A run directory's winner.json and config.json, where a directory stands for one: called a directory."""
+    """A run directory's winner.json and config.json, where a directory stands for one: called a directory; the
+    run directory itself, where it is a file or missing: called so."""
+    if run_dir.is_file():
+        raise ConfigError(f"{run_dir}: is a file, not a run directory (a finished run's run_NNN, e.g. "
+                          "runs/quick/run_000)")
+    if not run_dir.exists():
+        raise ConfigError(f"{run_dir}: no such directory (a finished run's run_NNN, e.g. runs/def/run_000)")
     for name in (runs.WINNER, runs.CONFIG):
         runs.as_file(run_dir / name)
 
@@ -779,6 +785,9 @@ def _from_the_start(out: Path) -> bool:
 
 
 def _resume(args) -> int:
+    if Path(args.dir).is_file():
+        raise ConfigError(f"resume {args.dir}: is a file (resume takes the --out directory of evolve, sweep or "
+                          f"reproduce; a config file starts a run: mjx-biped evolve {shlex.quote(str(args.dir))})")
     if not Path(args.dir).exists():
         raise ConfigError(f"resume {args.dir}: no such directory (resume takes the --out of evolve, sweep or "
                           "reproduce)")

@@ -205,7 +205,13 @@ def test_out_naming_a_file_is_refused(no_compute, tmp_path, capsys):
     assert cli.main(["reproduce", "--scale", "tiny", "--out", str(f)]) == 2
     assert "is a file" in capsys.readouterr().err
     assert cli.main(["resume", str(f)]) == 2
-    assert "is a file" in capsys.readouterr().err
+    assert f"is a file (resume takes the --out directory of evolve, sweep or reproduce; a config file starts a run: " \
+           f"mjx-biped evolve {f})" in capsys.readouterr().err
+    for command in ("render", "export-body", "evaluate"):  # a run directory given as a file, or not there
+        assert cli.main([command, str(f)]) == 2
+        assert f"{f}: is a file, not a run directory (a finished run's run_NNN" in capsys.readouterr().err
+        assert cli.main([command, str(tmp_path / "nothere")]) == 2
+        assert f"{tmp_path / 'nothere'}: no such directory (a finished run's" in capsys.readouterr().err
     assert cli.main(["resume", str(tmp_path / "nothere")]) == 2  # not "holds no config.json"
     assert f"resume {tmp_path / 'nothere'}: no such directory" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
