@@ -11,14 +11,14 @@ pytestmark = pytest.mark.fast  # make test-fast: this module's tests are all qui
 
 PACKAGE = Path(__file__).resolve().parents[1] / "mjx_biped"
 # Lowest first; the package's own top-level modules are the ground (config, genotype, runtime,
-# cpu_linalg), but for cli, the top, which may import anything.
+# cpu_linalg), but for cli, the top, which may import anything, and __main__ (python -m mjx_biped), which runs it.
 LAYERS = ("", "physics", "storage", "evolution", "outputs", "studies")
 
 
 def _layer(module: str) -> int:
     """Rank of a dotted module name inside the package (``mjx_biped.physics.model`` -> 1)."""
     parts = module.split(".")[1:]
-    if parts == ["cli"]:
+    if parts in (["cli"], ["__main__"]):
         return len(LAYERS)
     return LAYERS.index(parts[0]) if len(parts) > 1 and parts[0] in LAYERS else 0
 
@@ -58,7 +58,7 @@ def test_no_import_runs_upward():
 def test_every_module_sits_in_a_layer():
     """A new module goes into one of the layer folders (or is one of the ground's few)."""
     ground = {p.stem for p in PACKAGE.glob("*.py")} - {"__init__"}
-    assert ground == {"cli", "config", "genotype", "runtime", "cpu_linalg"}, ground
+    assert ground == {"cli", "__main__", "config", "genotype", "runtime", "cpu_linalg"}, ground
     folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
     assert folders <= set(LAYERS), folders - set(LAYERS)
 
