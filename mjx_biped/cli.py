@@ -307,6 +307,13 @@ def _score(args) -> int:
     cfg = config.resolve(overrides=overrides)
     genomes = score.load_genomes(args.genomes, score.genome_size(cfg), cfg.morph.names)
     score.check(cfg, genomes)
+    src = Path(args.genomes)
+    run = src if src.is_dir() else src.parent
+    if (src.is_dir() or src.name == runs.WINNER) and runs.is_finished_run(run):  # a winner: said where it is moved
+        evolved = runs.read_run(run)[0].body.morphology
+        if evolved != cfg.body.morphology:
+            print(f"note: {args.genomes} was evolved on the {evolved} body; scored on {cfg.body.morphology}, as "
+                  f"--body asks (--body {evolved}: its own)", file=sys.stderr)  # stdout may be the CSV
     if args.out:
         _out_file(args.out)
     from . import runtime

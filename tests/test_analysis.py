@@ -358,7 +358,8 @@ def test_a_lane_evolves_its_conditions_as_the_whole_protocol_does(reproduction, 
     out, _, _, _ = reproduction
     exp, log = tmp_path / "lanes", []
     assert protocol.reproduce(exp, "tiny", log=log.append, only=("bt-p",)) is None
-    assert any("bt-p waits for bt" in line for line in log) and not (exp / "bt-p").exists()
+    assert any("bt-p waits for bt to finish (it starts from bt's winners): evolve bt in a lane of its own beside "
+               "this one, or in this one (--only bt,bt-p)" in line for line in log) and not (exp / "bt-p").exists()
     assert protocol.reproduce(exp, "tiny", resume=True, log=log.append, only=("bt", "bt-r", "bt-p")) == {
         "lane": ["bt", "bt-r", "bt-p"]}
     for n in ("bt", "bt-r", "bt-p"):

@@ -148,6 +148,31 @@ def test_a_genome_without_its_body_genes_is_refused_naming_the_length(no_compute
     assert "genome 0: body gene thigh = 1.7 is out of range [0.5, 1.5] (morph.thigh)" in capsys.readouterr().err
 
 
+def test_a_winner_scored_on_another_body_is_said_so(tmp_path, capsys, genomes, monkeypatch):
+    """A def winner scored with --body sq is a transfer the user may want, but not silently (it scored as if it
+    were sq's own); the note goes to stderr, beside the CSV on stdout."""
+    from mjx_biped import config
+    from mjx_biped.outputs import score
+
+    run = _winner(tmp_path, genomes[0])
+    (run / "config.json").write_text(json.dumps({"config": config.resolve().to_dict(), "run": 0}))
+    (run / "winner.json").write_text(json.dumps({**json.loads((run / "winner.json").read_text()), "run": 0,
+                                                 "generation": 0}))
+    class Scored(Exception):
+        pass
+
+    def scored(*a, **k):  # the note comes before any compute
+        raise Scored
+
+    monkeypatch.setattr(score, "score", scored)
+    for body, said in (("sq", True), ("def", False)):
+        with pytest.raises(Scored):
+            cli.main(["score", str(run / "winner.json"), "--body", body])
+        err = capsys.readouterr().err
+        assert (f"note: {run / 'winner.json'} was evolved on the def body; scored on sq, as --body asks (--body "
+                "def: its own)" in err) is said, err
+
+
 def test_a_morph_winner_is_refused_without_its_table(no_compute, tmp_path, capsys, genomes):
     run = _winner(tmp_path, genomes[0], {"thigh": 1.2})
     for args, needle in [([], "a winner with body genes thigh, the config has none: score it on its own body with its "

@@ -232,7 +232,10 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
                 continue
             waiting = [n for n in todo if n in PRELOAD_SOURCE and not _complete(exp / PRELOAD_SOURCE[n])]
             if waiting:  # only a lane meets this: its source is evolved by another process (or call)
-                log(f"{', '.join(waiting)} waits for {', '.join(PRELOAD_SOURCE[n] for n in waiting)} to finish")
+                sources = ", ".join(PRELOAD_SOURCE[n] for n in waiting)
+                log(f"{', '.join(waiting)} waits for {sources} to finish (it starts from {sources}'s winners): "
+                    f"evolve {sources} in a lane of its own beside this one, or in this one "
+                    f"(--only {','.join([PRELOAD_SOURCE[n] for n in waiting] + waiting)})")
                 return False
             cfgs = [condition_config(n, exp, scale, config_dir, overrides) for n in todo]
             started = any(runs_store.has_checkpoint(exp / n) for n in todo)
