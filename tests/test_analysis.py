@@ -64,13 +64,19 @@ def reproduction(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_reproduce_resumes_and_finishes_every_condition(reproduction):
+def test_reproduce_resumes_and_finishes_every_condition(reproduction, capsys):
     out, result, done_first, log = reproduction
     assert result["missing"] == [] and set(result["conditions"]) == set(analysis.CONDITIONS)
     for n, t in done_first.items():  # finished groups are not run again
         assert (out / n / "summary.json").stat().st_mtime_ns == t
     assert any("already complete" in line for line in log)
     assert f"resume: {out} is a protocol: continuing it as mjx-biped reproduce --scale tiny --out {out} --resume" in log
+    # At another scale the finished conditions are not 'already complete' (the part was recorded as that scale).
+    parts_before = (out / "parts.jsonl").read_text()
+    assert cli.main(["reproduce", "--scale", "smoke", "--out", str(out), "--resume"]) == 2
+    assert (f"--scale smoke: {out / 'def'} was evolved with runs 2, not 20, ga.generations 1, not 3: continue the "
+            f"protocol at its own scale (mjx-biped resume {out} reads it from parts.jsonl)") in capsys.readouterr().err
+    assert (out / "parts.jsonl").read_text() == parts_before
     # Each call left a record of itself: the stopped one saw def, sq, sq-r at their last generation only.
     parts = [json.loads(line) for line in (out / "parts.jsonl").read_text().splitlines()]
     assert len(parts) == 2

@@ -104,7 +104,27 @@ def validate(exp_dir: Path, scale: str, config_dir: Path = CONFIG_DIR, overrides
     for stage in STAGES:
         for group in stage:
             cfgs = [condition_config(n, Path(exp_dir), scale, config_dir, overrides) for n in group]
+            for n, cfg in zip(group, cfgs):
+                _check_scale(Path(exp_dir) / n, cfg, scale)
             evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))  # fits the device
+
+
+SCALE_KEYS = tuple(dict.fromkeys(k for over in SCALES.values() for k in over))  # the fields a scale sets
+
+
+def _check_scale(d: Path, cfg: ExperimentConfig, scale: str) -> None:
+    """Refuse a condition started at another scale (or sizes by --set) than ``cfg``'s: a finished one was
+    reported 'already complete' at any scale, and the part recorded as this one. A longer ga.generations
+    extends a condition still evolving (as resume --set does); a finished one is not extended here."""
+    if not (d / runs_store.CONFIG).is_file():
+        return
+    stored, want = config.flatten(runs_store.read_config(d).to_dict()), config.flatten(cfg.to_dict())
+    keys = [k for k in SCALE_KEYS if k != "ga.generations" or _complete(d)]
+    diff = [f"{k} {stored.get(k)!r}, not {want.get(k)!r}" for k in keys if stored.get(k) != want.get(k)]
+    if diff:
+        raise config.ConfigError(
+            f"--scale {scale}: {d} was evolved with {', '.join(diff)}: continue the protocol at its own scale "
+            f"(mjx-biped resume {d.parent} reads it from parts.jsonl), or give reproduce a new --out")
 
 
 def _complete(d: Path) -> bool:
