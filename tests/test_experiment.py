@@ -390,7 +390,10 @@ def test_a_batch_that_cannot_fit_is_refused_before_compiling(tmp_path, capsys, m
     assert "worlds need about" in capsys.readouterr().err and not (tmp_path / "rep").exists()
     assert cli.main(["sweep", str(_toml(tmp_path)), "--grid", "ga.mutation_scale=0.1,0.2", "--set", "ga.population=4000",
                      "--out", str(tmp_path / "sw")]) == 2
-    assert "worlds need about" in capsys.readouterr().err and not (tmp_path / "sw").exists()
+    err = capsys.readouterr().err  # named as the sweep's batch, and what to lower there
+    assert "batch 1 (2 points x runs x ga.population): 16000 worlds need about" in err and \
+        "lower the points of the grid (split it into several sweeps), runs or ga.population" in err, err
+    assert not (tmp_path / "sw").exists()
     # What fits passes, and says its estimate.
     est = evaluator.preflight([config.resolve(overrides={"ga.population": 10})], 2)
     assert 0 < est["need"] < 2 ** 20 and est["worlds"] == 2

@@ -46,9 +46,11 @@ def run(p: Plan, out_dir: str | Path, resume: bool = False, log: Callable[[str],
     plan_dict = json.loads(json.dumps(p.to_dict()))  # as sweep.json holds it
     from ...evolution import evaluator
 
-    for batch in p.batches:  # every batch fits the device, before anything is written or compiled
+    for k, batch in enumerate(p.batches, 1):  # every batch fits the device, before anything is written or compiled
         cfgs = [p.points[i].cfg for i in batch]
-        evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs))
+        evaluator.preflight(cfgs, sum(c.runs * c.ga.population for c in cfgs),
+                            who=f"batch {k} ({len(batch)} points x runs x ga.population)",
+                            lower="the points of the grid (split it into several sweeps), runs or ga.population")
     out.mkdir(parents=True, exist_ok=True)
     if old is None or old.get("baseline") != p.baseline or "dir" not in old["points"][0]:
         write_text(meta_path, json.dumps(plan_dict, indent=2) + "\n")
