@@ -28,7 +28,15 @@ class Terminated(KeyboardInterrupt):
 
 
 def _terminate(signum, frame):
-    raise Terminated
+    from . import runtime
+
+    runtime.stop(Terminated)
+
+
+def _interrupt(signum, frame):
+    from . import runtime
+
+    runtime.stop(KeyboardInterrupt)
 
 
 def _flag_error(e: ConfigError, key: str = "") -> argparse.ArgumentTypeError:
@@ -948,6 +956,8 @@ def main(argv: list[str] | None = None) -> int:
     with contextlib.suppress(ValueError, AttributeError):  # not in the main thread; no such signal
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file-size limit then fails the write (EFBIG): reported
         signal.signal(signal.SIGTERM, _terminate)
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not where it is ignored (a `cmd &`)
+            signal.signal(signal.SIGINT, _interrupt)
     try:
         from . import runtime
 
@@ -975,6 +985,7 @@ def main(argv: list[str] | None = None) -> int:
         from . import runtime
 
         held = runtime.hold_stops()  # the same stop again (timeout signals the process and its group) is this one
+        runtime.stop_handled()
         try:
             more = f"; continue with {_continue_hint(args)}" if args.command in RESUMABLE else ""
             term = isinstance(e, Terminated)

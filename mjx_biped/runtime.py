@@ -373,6 +373,23 @@ def duration(seconds: float) -> str:
 COMPUTE_THREAD = "mjx_biped-compute"  # interruptible's worker
 
 
+_pending_stop: list[type] = []  # a stop raised by a signal handler, until it is handled (:func:`stop_handled`)
+
+
+def stop(exc: type) -> None:
+    """Raise a stop (Ctrl-C, SIGTERM: ``exc``) from a signal handler in the main thread, remembered first. Raised
+    inside a garbage-collection callback (jax frees device buffers in one) or a ``__del__``, Python prints the
+    exception and drops it, and the run went on for hours; :func:`interruptible` raises it again at its next
+    poll."""
+    _pending_stop[:] = [exc]
+    raise exc
+
+
+def stop_handled() -> None:
+    """The stop has been caught (cli.main): nothing is pending any more."""
+    _pending_stop.clear()
+
+
 def interruptible(fn, *args):
     """``fn(*args)`` in a worker thread while this (main) thread waits, so that Ctrl-C and SIGTERM stop the process
     within a fraction of a second even while XLA compiles for minutes: a compile or a batched episode holds the
@@ -395,6 +412,8 @@ def interruptible(fn, *args):
     try:
         while worker.is_alive():
             worker.join(0.1)
+            if _pending_stop:  # a stop raised where Python swallowed it (see stop)
+                raise _pending_stop[0]()
     except KeyboardInterrupt as e:
         e.abandoned = True  # the caller leaves (cli.main: runtime.leave); a second stop changes nothing now
         raise

@@ -455,6 +455,36 @@ def test_a_stop_that_arrives_twice_is_one_stop(tmp_path):
     assert f"mjx-biped: stopped; continue with mjx-biped evolve configs/quick.toml --out {out}" in err
 
 
+def test_a_stop_raised_where_python_drops_it_still_stops(tmp_path):
+    """A signal's exception raised inside a garbage-collection callback (jax frees device buffers in one) is
+    printed and dropped by Python: a sweep stopped with SIGTERM so went on computing for hours. The stop is
+    remembered and raised again by the next wait for a compile or an episode (runtime.interruptible)."""
+    import signal
+    import time
+
+    out = tmp_path / "exp"
+    code = ("import gc, sys, time\nfrom mjx_biped import cli, runtime\nfrom mjx_biped.evolution import experiment\n"
+            "def slow(*a, **k):\n"
+            "    def cb(phase, info):\n        if phase == 'start':\n            time.sleep(0.3)\n"
+            "    gc.callbacks.append(cb)\n    print('ready', flush=True)\n    t0 = time.time()\n"
+            "    while time.time() - t0 < 2:\n        gc.collect()\n"  # the main thread mostly inside cb
+            "    gc.callbacks.remove(cb)\n    runtime.interruptible(time.sleep, 120)\n"
+            "experiment.evolve = slow\n"
+            "sys.exit(cli.main(['evolve', 'configs/quick.toml', '--out', sys.argv[1]]))\n")
+    p = _child(code, str(out))
+    try:
+        _until_ready(p)
+        time.sleep(0.5)
+        p.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert "Exception ignored" in err and "Terminated" in err, err  # the drop this test is about happened
+    assert p.returncode == cli.EXIT_TERMINATED and time.monotonic() - t0 < 20, err
+    assert "mjx-biped: stopped (SIGTERM); continue with" in err
+
+
 def test_each_command_refuses_a_directory_of_another_kind_naming_both_kinds(tmp_path, capsys):
     """evolve, sweep and reproduce each write their own files at the top of --out: into another command's
     directory (evolve into a sweep had written an experiment over it) they are refused, with or without
