@@ -475,13 +475,11 @@ def test_a_stop_raised_where_python_drops_it_still_stops(tmp_path):
     try:
         _until_ready(p)
         time.sleep(0.5)
-        p.send_signal(signal.SIGTERM)
-        t0 = time.monotonic()
-        _, err = p.communicate(timeout=60)
+        err, took = _stop(p, signal.SIGTERM)
     finally:
         p.kill()
     assert "Exception ignored" in err and "Terminated" in err, err  # the drop this test is about happened
-    assert p.returncode == cli.EXIT_TERMINATED and time.monotonic() - t0 < 20, err
+    assert p.returncode == cli.EXIT_TERMINATED and took < 20, err
     assert "mjx-biped: stopped (SIGTERM); continue with" in err
 
 
