@@ -499,9 +499,7 @@ def _reproduce(args) -> int:
 
     overrides = dict(parse_override(s) for s in args.overrides)
     out = _out_dir(args.out)
-    _refuse_another_kind(out, "protocol", "reproduce")
-    if not args.resume:
-        _refuse_not_empty(out, "protocol", "reproduce")
+    _refuse_another_kind(out, "protocol", "reproduce", new=not args.resume)
     _parts_file(out)
     protocol.validate(out, args.scale, overrides=overrides)
     from . import runtime
@@ -527,9 +525,7 @@ def _sweep(args) -> int:
         overrides["runs"] = args.runs
     plan = sweep.plan(args.config, args.grid, overrides, args.baseline, log=print)
     out = args.out_dir = _out_dir(args.out or Path("runs") / f"sweep-{load(args.config, overrides).condition}")
-    _refuse_another_kind(out, "sweep", "sweep")
-    if not args.resume:
-        _refuse_not_empty(out, "sweep", "sweep")
+    _refuse_another_kind(out, "sweep", "sweep", new=not args.resume)
     if args.resume and sweep.is_sweep(out):
         sweep.read_sweep(out)  # a damaged sweep.json is refused before compute
     _parts_file(out)
@@ -583,11 +579,11 @@ def _analyze(args) -> int:
 def _run_files(run_dir: Path) -> None:
     """A run directory's winner.json and config.json, where a directory stands for one: called a directory; the
     run directory itself, where it is a file or missing: called so."""
+    wanted = "a finished run's run_NNN, e.g. runs/def/run_000"
     if run_dir.is_file():
-        raise ConfigError(f"{run_dir}: is a file, not a run directory (a finished run's run_NNN, e.g. "
-                          "runs/quick/run_000)")
+        raise ConfigError(f"{run_dir}: is a file, not a run directory ({wanted})")
     if not run_dir.exists():
-        raise ConfigError(f"{run_dir}: no such directory (a finished run's run_NNN, e.g. runs/def/run_000)")
+        raise ConfigError(f"{run_dir}: no such directory ({wanted})")
     for name in (runs.WINNER, runs.CONFIG):
         runs.as_file(run_dir / name)
 
@@ -723,8 +719,7 @@ def _evolve(args) -> int:
         except runs.RunsError as e:
             raise ConfigError(f"preload: {e}") from e
     out = args.out_dir = _out_dir(args.out or Path("runs") / cfg.condition)  # args.out_dir: _continue_hint
-    _refuse_another_kind(out, "experiment", "evolve")
-    runs.refuse_if_held(out)
+    _refuse_another_kind(out, "experiment", "evolve")  # another process's lock first
     evolved = runs.holds_experiment(out)
     stopped_early = runs.is_experiment(out) and not evolved  # its config.json, no checkpoint yet
     if not args.resume and evolved:
@@ -766,26 +761,22 @@ def _directory_kind(d: Path) -> tuple[str, str] | None:
     return None
 
 
-def _refuse_another_kind(out: Path, kind: str, command: str) -> None:
+def _refuse_another_kind(out: Path, kind: str, command: str, new: bool = False) -> None:
     """Refuse ``command``'s ``--out`` where it holds a directory of another kind (each command would write
     its own files over the other's), pointing at the command that continues what is there. Another process's
-    lock on it is said first: what the directory holds may be changing."""
+    lock on it is said first: what the directory holds may be changing. ``new``: a sweep or protocol started
+    afresh, which needs an empty directory: one of its own kind continues with ``resume``, other files are left
+    alone."""
     runs.refuse_if_held(out)
     found = _directory_kind(out)
+    q = shlex.quote(str(out))
     if found is not None and found[0] != kind:
         a = "an" if found[0] == "experiment" else "a"
         raise ConfigError(f"--out {out}: {a} {found[0]} directory ({found[1]}), not {'an' if kind == 'experiment' else 'a'} "
-                          f"{kind}; continue it with mjx-biped resume {shlex.quote(str(out))}, or give {command} "
-                          "a new --out")
-
-
-def _refuse_not_empty(out: Path, kind: str, command: str) -> None:
-    """Refuse a new ``kind`` (a sweep or protocol, which start in an empty directory) in a ``--out`` that holds
-    files: one of its own kind continues with ``resume``; other files are left alone."""
-    if not (out.is_dir() and any(out.iterdir())):
+                          f"{kind}; continue it with mjx-biped resume {q}, or give {command} a new --out")
+    if not new or not (out.is_dir() and any(out.iterdir())):
         return
-    q = shlex.quote(str(out))
-    if _directory_kind(out) is not None:  # of this kind: _refuse_another_kind has refused the others
+    if found is not None:
         raise ConfigError(f"--out {out}: holds a {kind} already; continue it with mjx-biped resume {q} (or this "
                           f"command with --resume), or give {command} a new --out")
     raise ConfigError(f"--out {out}: not empty, and not a {kind} directory; give {command} a new or empty --out")
@@ -838,14 +829,13 @@ def _resume_sweep(args, out: Path) -> int:
     meta = sweep.read_sweep(out)  # a damaged sweep.json is refused here, naming it
     over = dict(meta["overrides"])
     n_runs = over.pop("runs", None)
-    grid = [f"{a['key']}={','.join(_toml_value(v) for v in a['values'])}" for a in meta["grid"]]
+    grid = [f"{a['key']}={','.join(config.override_text(v) for v in a['values'])}" for a in meta["grid"]]
     base = next((p["values"] for p in meta["points"] if p["name"] == meta.get("baseline")), None)
     # command stays "resume": a stop's hint is this command again (_continue_hint)
     ns = argparse.Namespace(**{**vars(args), "config": meta["config"], "grid": grid,
-                               "overrides": [f"{k}={_toml_value(v)}" for k, v in over.items()] + args.overrides,
+                               "overrides": _assignments(over) + args.overrides,
                                "runs": n_runs, "out": out, "resume": True,
-                               "baseline": None if base is None else ",".join(
-                                   f"{k}={_toml_value(v)}" for k, v in base.items())})
+                               "baseline": None if base is None else ",".join(_assignments(base))})
     if not Path(ns.config).is_file():
         raise ConfigError(f"resume: {out} is a sweep of {ns.config!r}, which is not a file from here (a path "
                           f"relative to where the sweep started): run resume from there")
@@ -867,17 +857,14 @@ def _resume_protocol(args, out: Path) -> int:
     last = parts[-1]
     ns = argparse.Namespace(**{**vars(args), "out": out, "resume": True, "only": None,
                                "scale": last.get("scale", "paper"),
-                               "overrides": [f"{k}={_toml_value(v)}" for k, v in last["overrides"].items()]
-                               + args.overrides})
+                               "overrides": _assignments(last["overrides"]) + args.overrides})
     print(f"resume: {out} is a protocol: continuing it as {_command_line('reproduce', ns)}")
     return _reproduce(ns)
 
 
-def _toml_value(v) -> str:
-    """A config value as ``--set`` reads it back (config.parse_override: TOML, else a bare string)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    return repr(v) if isinstance(v, float) else str(v)
+def _assignments(values: dict) -> list[str]:
+    """``KEY=VALUE`` texts that ``--set`` (or ``--baseline``) reads back as ``values``."""
+    return [f"{k}={config.override_text(v)}" for k, v in values.items()]
 
 
 def _command_line(command: str, ns: argparse.Namespace) -> str:

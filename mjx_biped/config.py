@@ -548,6 +548,13 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, value
 
 
+def override_text(value: Any) -> str:
+    """``value`` as the VALUE of ``KEY=VALUE`` that :func:`parse_override` reads back as it."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, float) else str(value)
+
+
 def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None) -> ExperimentConfig:
     """Build a validated config from nested file ``values`` and flat dotted ``overrides``."""
     fields = _all_fields()

@@ -400,12 +400,26 @@ def _stop(p, sig) -> tuple[str, float]:
     return err, time.perf_counter() - t0
 
 
+def _signalled(code: str, *args: str, after: float, sig) -> tuple[int, str, float]:
+    """Run ``code`` in a child (:func:`_child`), send it ``sig`` ``after`` seconds past its ``ready`` line:
+    (its exit code, its stderr, seconds from the signal until it ended)."""
+    import time
+
+    p = _child(code, *args)
+    try:
+        _until_ready(p)
+        time.sleep(after)
+        err, took = _stop(p, sig)
+    finally:
+        p.kill()
+    return p.returncode, err, took
+
+
 def test_sigterm_stops_a_bench_while_xla_runs_its_program():
     """SIGTERM while a bench's program runs (dispatched by the command itself, not the Evaluator): the process
     ends within seconds, exit code 143. It printed 'stopped' and then ran on for 14 min: an exit waits for the
     program XLA is running."""
     import signal
-    import time
 
     code = ("import sys\nimport jax, jax.numpy as jnp\nfrom mjx_biped import cli\nfrom mjx_biped.outputs import benchmark\n"
             "inner = lambda i, v: jax.lax.fori_loop(0, 10**9, lambda j, u: u * 1.0000001 + 1e-9, v)\n"
@@ -413,14 +427,9 @@ def test_sigterm_stops_a_bench_while_xla_runs_its_program():
             "def program(*a, **k):\n    print('ready', flush=True)\n    return lambda: f(jnp.float32(0))\n"
             "benchmark.rollout_program = program\n"
             "sys.exit(cli.main(['bench', '--bodies', 'def', '--batches', '8', '--steps', '10', '--no-native']))\n")
-    p = _child(code)
-    try:
-        _until_ready(p)  # after bench's compile line
-        time.sleep(1.0)  # XLA runs the program (minutes)
-        err, waited = _stop(p, signal.SIGTERM)
-    finally:
-        p.kill()
-    assert p.returncode == cli.EXIT_TERMINATED, err
+    # ready: after bench's compile line; a second later XLA runs the program (minutes)
+    rc, err, waited = _signalled(code, after=1.0, sig=signal.SIGTERM)
+    assert rc == cli.EXIT_TERMINATED, err
     assert waited < 10.0, waited
     assert "mjx-biped: stopped (SIGTERM)" in err and "Traceback" not in err
 
@@ -460,7 +469,6 @@ def test_a_stop_raised_where_python_drops_it_still_stops(tmp_path):
     printed and dropped by Python: a sweep stopped with SIGTERM so went on computing for hours. The stop is
     remembered and raised again by the next wait for a compile or an episode (runtime.interruptible)."""
     import signal
-    import time
 
     out = tmp_path / "exp"
     code = ("import gc, sys, time\nfrom mjx_biped import cli, runtime\nfrom mjx_biped.evolution import experiment\n"
@@ -471,15 +479,9 @@ def test_a_stop_raised_where_python_drops_it_still_stops(tmp_path):
             "    gc.callbacks.remove(cb)\n    runtime.interruptible(time.sleep, 120)\n"
             "experiment.evolve = slow\n"
             "sys.exit(cli.main(['evolve', 'configs/quick.toml', '--out', sys.argv[1]]))\n")
-    p = _child(code, str(out))
-    try:
-        _until_ready(p)
-        time.sleep(0.5)
-        err, took = _stop(p, signal.SIGTERM)
-    finally:
-        p.kill()
+    rc, err, took = _signalled(code, str(out), after=0.5, sig=signal.SIGTERM)
     assert "Exception ignored" in err and "Terminated" in err, err  # the drop this test is about happened
-    assert p.returncode == cli.EXIT_TERMINATED and took < 20, err
+    assert rc == cli.EXIT_TERMINATED and took < 20, err
     assert "mjx-biped: stopped (SIGTERM); continue with" in err
 
 
