@@ -240,6 +240,10 @@ class SimConfig:
     # MJX-Warp's atomics in a fixed order (warp-lang's wp.config.deterministic = RUN_TO_RUN): bit-exact
     # repeats on one GPU where warp-lang supports the pattern, at a cost (results/bench, docs). No effect on "jax".
     warp_deterministic: bool = False
+    # MJX-Warp: "merged" runs the next step's position stage (the kinematics the controller reads) inside the
+    # step's own Warp call, one Warp call per step instead of three (backend.warp_step_then_position): the same
+    # kernels in the same order, a speed lever (results/bench/2026-12-24-step-anatomy.md). No effect on "jax".
+    warp_step: str = _f("separate", choices=("separate", "merged"))
     # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
     terrain: str = _f("flat", choices=("flat", "rough"))
     terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,
@@ -516,12 +520,13 @@ def default(key: str) -> Any:
     return _all_fields()[key].default
 
 
-SETTING_IMPLS = ("jax", "warp", "warp_det")
+SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged")
 
 
 def parse_setting(text: str) -> dict:
     """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp;
-    'warp_det:3/6' -> on MJX-Warp with ``sim.warp_deterministic`` (bench-physics settings, as overrides)."""
+    'warp_det:3/6' -> on MJX-Warp with ``sim.warp_deterministic``; 'warp_merged:3/6' -> on MJX-Warp with
+    ``sim.warp_step = "merged"`` (bench-physics settings, as overrides)."""
     impl, _, its = text.rpartition(":")
     try:
         it, ls = (int(x) for x in its.split("/"))
@@ -532,8 +537,9 @@ def parse_setting(text: str) -> dict:
         raise ConfigError(f"{text!r}: implementation {impl!r} is not one of {', '.join(SETTING_IMPLS)}")
     for key, n in (("sim.iterations", it), ("sim.ls_iterations", ls)):
         check(key, n, f"{text!r}: {key.split('.')[1]}")
-    return {"sim.iterations": it, "sim.ls_iterations": ls, "sim.impl": "warp" if impl == "warp_det" else impl or "jax",
-            "sim.warp_deterministic": impl == "warp_det"}
+    return {"sim.iterations": it, "sim.ls_iterations": ls,
+            "sim.impl": "warp" if impl in ("warp_det", "warp_merged") else impl or "jax",
+            "sim.warp_deterministic": impl == "warp_det", "sim.warp_step": "merged" if impl == "warp_merged" else "separate"}
 
 
 def parse_override(text: str) -> tuple[str, Any]:

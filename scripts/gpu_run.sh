@@ -46,6 +46,12 @@
 #                        profile (traces in $OUT/anatomy-trace.tgz, their xplane.pb in anatomy-xplane.tgz); the
 #                        solver iterations, contacts and rows of def and sq at 3,000 worlds over 1,000 steps (5 s).
 #                        ~5-6 min on one H100 (one more on a bare machine, whose first call builds Warp's kernels)
+#     warp-ab [EXP_DIR]  issue 46's one-Warp-call step (sim.warp_step = merged) against today's three calls: the bench
+#                        of sq and def at 3,000 and 9,000 worlds, each way in this one call, and with EXP_DIR bench-physics
+#                        on its genomes at 10 s, warp_merged:4/8 and warp:4/8 again (the run-to-run floor) against
+#                        warp:4/8; then scripts/evidence/warp_batch_check.py (issue 45: per-world bodies on this GPU,
+#                        the leg gene's fields and the body map, against bodies compiled alone, by graph mode and on
+#                        MJX-JAX; $OUT/warp-check.jsonl). ~4-5 min on one H100
 #     gpu-tests          the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
 #                        each body compiled alone), at XLA's default optimisation; ~2-3 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
@@ -83,7 +89,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|gpu-tests|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|gpu-tests|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -349,6 +355,17 @@ case "$job" in
       [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$trace" ] || {
         (cd "$stash" && find anatomy-trace -name '*.json.gz' | tar czf "$out/anatomy-trace.tgz" -T -
          find anatomy-trace -name '*.xplane.pb' | tar czf "$out/anatomy-xplane.tgz" -T -); ls -la "$out"; }
+    } 2>&1 | tee "$out/$job.log" ;;
+  warp-ab)
+    rec=$out/$job.jsonl; w=(--set sim.impl=warp)
+    { for ws in separate merged; do
+        mb bench --bodies sq def --batches 3000 9000 --steps "$steps" --no-native "${w[@]}" --set sim.warp_step=$ws --out "$rec"
+      done
+      [ -z "${1:-}" ] || mb bench-physics "$1" --top 20 --lifetime "$life" --settings warp_merged:4/8 warp:4/8 \
+        --reference warp:4/8 --out "$rec"
+      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "python scripts/evidence/warp_batch_check.py --worlds 16 --alone 4"
+      else "$py" scripts/evidence/warp_batch_check.py --worlds 16 --alone 4 --out "$out/warp-check.jsonl" \
+        || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
     } 2>&1 | tee "$out/$job.log" ;;
   gpu-tests)
     if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"; exit 0; fi

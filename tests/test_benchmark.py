@@ -93,8 +93,11 @@ def test_bench_physics_refuses_bad_settings_before_compute(tmp_path, capsys, mon
 
 def test_warp_det_setting_is_warp_with_its_determinism_mode():
     assert benchmark.parse_setting("warp_det:4/8") == {"sim.iterations": 4, "sim.ls_iterations": 8, "sim.impl": "warp",
-                                                      "sim.warp_deterministic": True}
+                                                      "sim.warp_deterministic": True, "sim.warp_step": "separate"}
     assert benchmark.parse_setting("3/6")["sim.warp_deterministic"] is False
+    merged = benchmark.parse_setting("warp_merged:4/8")  # the one-Warp-call step (sim.warp_step)
+    assert (merged["sim.impl"], merged["sim.warp_step"], merged["sim.warp_deterministic"]) == ("warp", "merged", False)
+    assert config.resolve(overrides=merged).sim.warp_step == "merged"
     benchmark.check_settings(["warp_det:4/8", "warp_det:8/16", "4/8"])  # MJX-JAX beside either mode is fine
     cfg = config.resolve(overrides={"sim.warp_deterministic": True})
     assert cfg.sim.warp_deterministic is True

@@ -204,6 +204,26 @@ def test_anatomy_job_is_valid_commands_of_the_bench_and_bench_anatomy(tmp_path):
     assert parser.parse_args(_commands(r.stdout)[1]).warp_capacity == (12, 20)
 
 
+def test_warp_ab_job_times_both_warp_steps_and_checks_per_world_bodies(tmp_path):
+    """gpu_run.sh warp-ab [EXP]: the bench with sim.warp_step separate and merged (valid command lines, each a
+    config that resolves), bench-physics of merged against the default with a repeat as floor, the bodies check."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "warp-ab", "results/fidelity/project-long-bt")
+    assert r.returncode == 0, r.stderr
+    cmds = _commands(r.stdout)
+    parser = cli._parser()
+    steps = []
+    for cmd in cmds[:2]:
+        args = parser.parse_args(cmd)
+        over = dict(config.parse_override(o) for o in args.overrides)
+        steps.append(config.resolve(overrides=over).sim.warp_step)
+    assert steps == ["separate", "merged"]
+    phys = parser.parse_args(cmds[2])
+    assert phys.command == "bench-physics" and phys.settings == ["warp_merged:4/8", "warp:4/8"] and phys.reference == "warp:4/8"
+    assert "scripts/evidence/warp_batch_check.py" in r.stdout
+    assert len(_commands(_run(tmp_path, "warp-ab").stdout)) == 2  # no EXP_DIR: no bench-physics
+
+
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     """gpu_run.sh gpu-tests selects the tests marked gpu (skipped on this CPU), and they exist."""
     import sys

@@ -7,6 +7,7 @@ shared by all worlds; the first test checks that this equals the contact-based f
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -71,18 +72,60 @@ def test_warp_trajectory_matches_jax(warp_cfg, built, trajectory, evaluator, gen
         assert np.array_equal(fell_w, fell_j)
 
 
-def test_warp_evaluator_ranks_like_jax(warp_cfg, evaluator, genomes):
-    """The batched Warp episode (early exit, falls, fitness) against MJX-JAX's on 20 walkers."""
+@pytest.fixture(scope="module")
+def strong(genomes):
     g = genomes.copy()
     g[:, ::2] *= 30.0  # strong reflexes: some walkers fall within the tiny 1 s lifetime
-    ev = Evaluator([warp_cfg])
-    out_w = ev([jnp.asarray(g)], [None])[0]
-    out_j = evaluator([jnp.asarray(g)], [None])[0]
+    return jnp.asarray(g)
+
+
+@pytest.fixture(scope="module")
+def warp_outcomes(warp_cfg, strong):
+    """The batched Warp episode of the strong-reflex walkers (sim.warp_step = "separate", the default)."""
+    return Evaluator([warp_cfg])([strong], [None])[0]
+
+
+def test_warp_evaluator_ranks_like_jax(warp_outcomes, evaluator, strong):
+    """The batched Warp episode (early exit, falls, fitness) against MJX-JAX's on 20 walkers."""
+    out_w = warp_outcomes
+    out_j = evaluator([strong], [None])[0]
     f_w, f_j = np.asarray(out_w.fitness).ravel(), np.asarray(out_j.fitness).ravel()
     assert stats.spearmanr(f_w, f_j).statistic > 0.98
     assert np.median(np.abs(f_w - f_j)) < 2e-3
     assert np.mean(np.asarray(out_w.steps) == np.asarray(out_j.steps)) >= 0.9
     assert np.asarray(out_j.fell).any()  # falls happen, so early exit and the fall rule are exercised
+
+
+def _warp_calls(jaxpr) -> int:
+    """Warp FFI calls in a jaxpr, its sub-jaxprs (vmap rules, scans) included."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        n += eqn.primitive.name == "ffi_call"
+        for v in eqn.params.values():
+            for sub in (v if isinstance(v, (tuple, list)) else (v,)):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    n += _warp_calls(inner)
+    return n
+
+
+def test_merged_warp_step_is_the_three_calls_in_one(warp_cfg, built, warp_outcomes, strong):
+    """sim.warp_step = "merged": a step is one Warp call (the position stage the controller reads comes out of
+    the step before), with the episode's outcomes bit for bit those of the three calls (Warp's CPU backend is
+    deterministic); the world's first position stage is computed before its first step."""
+    m, idx = built
+    merged = dataclasses.replace(warp_cfg, sim=dataclasses.replace(warp_cfg.sim, warp_step="merged"))
+    mx, d0 = backend.put_model(m, "warp"), backend.make_data(m)
+    w = genotype.weights(strong[0, :2], genotype.Layout())
+    d = backend.of(warp_cfg).data_batcher(m)(d0, 2)
+    cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (2,) + x.shape), ctl.initial_state(nv=m.nv))
+    for cfg, calls in ((warp_cfg, 3), (merged, 1)):
+        step = jax.vmap(partial(rollout.world_step, idx=idx, cfg=cfg), in_axes=(None, 0, 0, 0))
+        assert _warp_calls(jax.make_jaxpr(step)(mx, d, cs, w).jaxpr) == calls, cfg.sim.warp_step
+    out = Evaluator([merged])([strong], [None])[0]
+    for f in ("fitness", "steps", "fell", "foot_steps"):
+        assert np.array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(warp_outcomes, f))), f
+    assert len(np.unique(np.asarray(out.fitness))) > 10  # the walkers differ: equality is not vacuous
 
 
 def test_per_world_leg_fields_in_warp_layout(tiny_cfg):

@@ -75,7 +75,7 @@ def bare_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, graph: 
     :func:`benchmark.rollout_program`. ``position``: each step first runs the episode's position stage
     (:meth:`backend.Physics.position`), whose results ``mjx.step`` computes again."""
     cfg, m, _, phys, mx, d0, batch_data = _setup(cfg, graph, capacity)
-    vpos = jax.vmap(phys.position, in_axes=(None, 0))
+    vpos = jax.vmap(phys.position_stage, in_axes=(None, 0))
     vstep = jax.vmap(mjx.step, in_axes=(None, 0))
 
     @jax.jit
@@ -232,7 +232,7 @@ def census_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, graph
 
     @jax.jit
     def program(mx, d0, w):
-        d = batch_data(d0, batch)
+        d = jax.vmap(phys.start, in_axes=(None, 0))(mx, batch_data(d0, batch))
         cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), ctl.initial_state(nv=d0.qvel.shape[0]))
 
         def body(c, _):

@@ -7,7 +7,8 @@ experiment's saved config keeps "auto"; the implementation used is in each run's
 (``impl``) and in the progress header.
 
 :class:`Physics` holds the rest: model and data placement, the position stage and the rest of
-the step (``sim.step`` fused or separate; Warp always steps whole), where the foot contacts are
+the step (``sim.step`` fused or separate for MJX-JAX; ``sim.warp_step`` separate or merged for
+MJX-Warp, which always steps whole), where the foot contacts are
 read, Warp's buffer capacities and overflow counters, and the one-device rule. Nothing else in
 the package branches on ``sim.impl`` or touches MJX's private ``_impl`` fields.
 """
@@ -15,6 +16,8 @@ the package branches on ``sim.impl`` or touches MJX's private ``_impl`` fields.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import types
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -250,6 +253,10 @@ class Physics:
     fused: bool
     slip: bool       # the ODE slip force is applied at q_t (sim.slip_force), which needs com_pos there
     remass: bool = False  # the controller changes the armature each step (sim.dampers = "solver")
+    # MJX-Warp (sim.warp_step = "merged"): the next step's position stage runs in the step's own Warp call
+    # (:func:`warp_step_then_position`), so a step is one Warp call, not three; the world's data then always
+    # leaves :meth:`finish` with its position stage done, and :meth:`start` does it once for the first step.
+    merged: bool = False
 
     @property
     def contacts_per_world(self) -> bool:
@@ -258,14 +265,29 @@ class Physics:
         return self.impl == "jax"
 
     def position(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """The position stage at q_t that the controller reads (with ``merged``, already done: ``d`` as is)."""
+        if self.merged:
+            return d
+        return self.position_stage(m, d)
+
+    def position_stage(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """MJX's position stage of ``d`` (kinematics, and com_pos for the slip force; MJX-JAX fused: fwd_position)."""
         if self.fused:
             return mjx.fwd_position(m, d)
         d = mjx.kinematics(m, d)
         return mjx.com_pos(m, d) if self.slip else d
 
+    def start(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """A world's data before its first step: with ``merged``, its first position stage (the later ones
+        come out of each step's Warp call); otherwise ``d`` as is (every step begins with :meth:`position`)."""
+        return self.position_stage(m, d) if self.merged else d
+
     def finish(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         """The rest of the step with ``m`` (the step's actuator gains and, with ``remass``, armature:
-        the fused position stage's mass matrix is then rebuilt and factorised with it)."""
+        the fused position stage's mass matrix is then rebuilt and factorised with it); with ``merged``
+        the next step's position stage too, in the same Warp call."""
+        if self.merged:
+            return warp_step_then_position(self.slip)(m, d)
         if not self.fused:
             return mjx.step(m, d)
         if self.remass:
@@ -321,4 +343,55 @@ def of(cfg: Any) -> Physics:
     """The physics backend of a config (or physics spec) on this machine (``sim.impl`` resolved)."""
     impl = resolve_impl(cfg)
     return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force,
-                   remass=cfg.sim.dampers == "solver")
+                   remass=cfg.sim.dampers == "solver", merged=impl == "warp" and cfg.sim.warp_step == "merged")
+
+
+@functools.cache
+def warp_step_then_position(com_pos: bool) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
+    """``mjx.step`` on MJX-Warp followed by the next step's position stage (kinematics, and ``com_pos`` for
+    the slip force) at q_t+1, in ONE Warp call (``sim.warp_step = "merged"``).
+
+    Why: each Warp call inside the episode's scan is a host callback (warp-lang's FFI handler, in Python)
+    that launches a CUDA graph; on one H200 at 3,000 worlds the episode's three calls per step left the GPU
+    idle 236 of 851 us per step, MJX's bare step (one call) 54 of 495 (results/bench/2026-12-24-step-anatomy.md).
+    The same kernels run on the same buffers in the same order as ``mjx.step`` then ``mjx.kinematics`` /
+    ``mjx.com_pos`` (kinematics and com_pos read no actuator gain or armature, so the step's model serves).
+
+    How: MJX-Warp (MuJoCo 3.17.0, pinned) builds ``step`` from a generated shim (``_step_shim``: every model and
+    data field in, the data fields out, then ``mjwarp.step``) and ``_step_jax_impl`` (the FFI call and its
+    outputs). Both are rebuilt here from their own code with ``mjwarp.step`` standing for step + position,
+    so the FFI signature, outputs and vmap rule are MJX's own; tests/test_warp.py checks the result against
+    the three calls.
+    """
+    from mujoco.mjx.warp import ffi
+    from mujoco.mjx.warp import forward as wf
+
+    mjwarp = wf.mjwarp
+
+    def step_then_position(m, d):
+        mjwarp.step(m, d)
+        mjwarp.kinematics(m, d)
+        if com_pos:
+            mjwarp.com_pos(m, d)
+
+    def rebuilt(f, **names):
+        g = types.FunctionType(f.__code__, {**wf.__dict__, **names}, f"{f.__name__}_then_position",
+                               f.__defaults__, f.__closure__)
+        g.__annotations__, g.__kwdefaults__ = dict(f.__annotations__), f.__kwdefaults__
+        return g
+
+    shim = ffi.format_args_for_warp(rebuilt(wf._step_shim.__wrapped__,
+                                            mjwarp=types.SimpleNamespace(step=step_then_position)))
+    impl = rebuilt(wf._step_jax_impl, _step_shim=shim)
+
+    @jax.custom_batching.custom_vmap
+    @ffi.marshal_jax_warp_callable
+    def step(m, d):
+        return impl(m, d)
+
+    @step.def_vmap
+    @ffi.marshal_custom_vmap
+    def step_vmap(unused_axis_size, is_batched, m, d):
+        return step(m, d), is_batched[1]
+
+    return step

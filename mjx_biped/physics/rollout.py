@@ -232,6 +232,8 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
 
     The controller reads the world at q_t between the backend's position stage and the rest of
     its step (:class:`~mjx_biped.physics.backend.Physics`); the ODE slip force is applied in between.
+    ``d`` comes from the backend's ``start`` or from the step before (with ``sim.warp_step = "merged"``
+    its position stage is then done already).
     """
     phys = backend.of(cfg)
     d = phys.position(m, d)
@@ -342,6 +344,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         d = batch_data(data0, n)
         if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
             d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
+        d = jax.vmap(phys.start, in_axes=(model_axes, 0))(m, d)
         cs = jax.tree.map(batch, ctl.initial_state(nv=data0.qvel.shape[0]))
         out = Outcome(fitness=jnp.full(n, -jnp.inf, jnp.float32), fell=jnp.zeros(n, bool),
                       nonfinite=jnp.zeros(n, bool), steps=jnp.zeros(n, jnp.int32),
@@ -379,7 +382,8 @@ def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_mode
     per-world bodies against bodies compiled alone. ``model_axes``, ``body_map`` and ``mj_model`` as in
     :func:`make_evaluate` (the same per-world models and start poses)."""
     step = jax.vmap(partial(world_step, idx=idx, cfg=cfg), in_axes=(model_axes, 0, 0, 0))
-    batch_data = backend.of(cfg).data_batcher(mj_model)
+    phys = backend.of(cfg)
+    batch_data = phys.data_batcher(mj_model)
 
     @jax.jit
     def trajectories(m, data0, weights, genes=None):
@@ -389,6 +393,7 @@ def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_mode
         d = batch_data(data0, n)
         if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
             d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
+        d = jax.vmap(phys.start, in_axes=(model_axes, 0))(m, d)
         cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), ctl.initial_state(nv=data0.qvel.shape[0]))
 
         def body(c, _):

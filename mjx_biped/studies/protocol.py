@@ -51,7 +51,7 @@ SCALES = {
 # The physics of a protocol in progress is its first condition's: the sections a model is built from.
 # The implementation (sim.impl, Warp's determinism) is each part's own choice, recorded in parts.jsonl.
 PHYSICS_SECTIONS = ("body.", "sim.", "controller.")
-PART_CHOICES = ("sim.impl", "sim.warp_deterministic")
+PART_CHOICES = ("sim.impl", "sim.warp_deterministic", "sim.warp_step")
 
 
 def frozen_physics(name: str, exp_dir: Path, config_dir: Path = CONFIG_DIR, own: set[str] = frozenset()) -> dict:

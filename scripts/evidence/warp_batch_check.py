@@ -1,0 +1,129 @@
+"""Per-world bodies on MJX-Warp against bodies compiled alone, on the device at hand (issue 45's GPU test failed).
+
+`pytest -m gpu` (scripts/gpu_run.sh gpu-tests, 2026-12-24 on an H200) found def's and bt's mapped worlds 1-2.5 apart
+from the same bodies compiled alone within 0.25 s, where Warp's CPU backend agrees to 1e-5. This takes it apart:
+
+- ``legs``: the protocol's own path (sq with the leg gene: model.LegFields, per-world fields given to the program,
+  as the lanes' sq-r runs them) against each multiplier's model compiled alone;
+- ``morph-def``, ``morph-bt``: the body map (fields mapped inside the program), as the GPU test does;
+
+each on MJX-Warp with MJX's default graph mode (WARP on a GPU), with graph modes NONE and WARP_STAGED_EX, and on
+MJX-JAX; per case the largest |qpos difference| per world over the first 0.25 s and at step 1, whether the batched
+worlds move at all, and world 1's first qpos values batched and alone. One JSON line per case to --out.
+
+    python scripts/evidence/warp_batch_check.py [--worlds 16] [--alone 6] [--out FILE.jsonl]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+root = Path(__file__).resolve().parents[2]
+sys.path[:0] = [str(root), str(root / "tests")]
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from conftest import TINY, random_genomes  # noqa: E402
+from mjx_biped import config, genotype  # noqa: E402
+from mjx_biped.physics import backend, body_genes, model, rollout  # noqa: E402
+from test_warp import EARLY, WARP_BODIES  # noqa: E402
+
+
+def _weights(n):
+    g = random_genomes(np.random.default_rng(9), (n,))
+    g[:, ::3] *= 20.0  # strong reflexes, as the GPU test: the walkers move, different bodies differently
+    return genotype.weights(jnp.asarray(g), genotype.Layout())
+
+
+def _compare(batched, alone, label, t0):
+    """One record: batched (steps+1, N, nq) against alone (steps+1, K, nq), the first K worlds."""
+    k = alone.shape[1]
+    err = np.abs(batched[:, :k] - alone).max(axis=-1).T  # (K, steps+1)
+    moved = np.abs(batched - batched[:1]).max(axis=(0, 2))
+    return {"case": label, "backend": jax.default_backend(), "device": jax.devices()[0].device_kind,
+            "early_max_per_world": [float(x) for x in err[:, : EARLY + 1].max(axis=1)],
+            "step1_max": float(err[:, 1].max()), "step0_max": float(err[:, 0].max()),
+            "batched_moved_min": float(moved.min()), "alone_moved_min": float(np.abs(alone - alone[:1]).max(axis=(0, 2)).min()),
+            "world1_batched_q0_q1": [batched[0, 1, :8].tolist(), batched[1, 1, :8].tolist()],
+            "world1_alone_q0_q1": [alone[0, 1, :8].tolist(), alone[1, 1, :8].tolist()],
+            "finite": bool(np.isfinite(batched).all()), "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def legs(n, k, impl, graph):
+    """sq with the leg gene, per-world fields as inputs (the protocol's sq-r path) against each model alone."""
+    cfg = config.resolve(overrides={**TINY, "sim.impl": impl, "runs": 1, "ga.population": n,
+                                    "body.morphology": "sq", "body.leg_gene": True})
+    lf = model.LegFields(cfg)
+    mults = np.linspace(1.0, 2.0, n)
+    mx = backend.put_model(lf.m1, impl, graph=graph)
+    mb, axes = model.batch_model(mx, lf(mults))
+    w = _weights(n)
+    run = rollout.make_trajectories(cfg, lf.idx, cfg.n_steps, mj_model=lf.m1, model_axes=axes)
+    batched = np.asarray(run(mb, backend.make_data(lf.m1), w)[0])
+    alone = []
+    for i in range(k):
+        m, idx = model.build(cfg, float(mults[i]))
+        one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
+        alone.append(np.asarray(one(backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i: i + 1])[0])[:, 0])
+    return batched, np.stack(alone, 1)
+
+
+def morph(body, n, k, impl, graph):
+    """The body map (fields mapped inside the program), as tests/test_warp.py, the first k worlds alone."""
+    table, over = WARP_BODIES[body]
+    cfg = config.resolve(table, {**TINY, "sim.impl": impl, "runs": 1, "ga.population": n, **over})
+    bm = body_genes.BodyMap(cfg)
+    lay, m0 = bm.layout, bm.m0
+    values = np.random.default_rng(5).uniform(lay.lo, lay.hi, (n, lay.n_genes)).astype(np.float32)
+    w = _weights(n)
+    mx = backend.put_model(m0, impl, graph=graph)
+    axes = model.batch_axes(mx, bm.fields)
+    run = rollout.make_trajectories(cfg, bm.idx, cfg.n_steps, mj_model=m0, model_axes=axes, body_map=bm.apply)
+    batched = np.asarray(run(mx, backend.make_data(m0), w, jnp.asarray(values))[0])
+    alone = []
+    for i in range(k):
+        m, idx = body_genes.build(cfg, dict(zip(lay.names, values[i].tolist())))
+        one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
+        alone.append(np.asarray(one(backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i: i + 1])[0])[:, 0])
+    return batched, np.stack(alone, 1)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--worlds", type=int, default=16)
+    p.add_argument("--alone", type=int, default=6)
+    p.add_argument("--cases", nargs="+", default=["legs", "morph-def", "morph-bt"])
+    p.add_argument("--modes", nargs="+", default=["warp", "warp:NONE", "warp:WARP_STAGED_EX", "jax"],
+                   help="IMPL[:GRAPH] (GRAPH: a warp-lang JaxCallableGraphMode; none: MJX's default)")
+    p.add_argument("--out", default=None)
+    a = p.parse_args()
+    for case in a.cases:
+        for mode in a.modes:
+            impl, _, graph = mode.partition(":")
+            t0 = time.perf_counter()
+            try:
+                if case == "legs":
+                    b, al = legs(a.worlds, a.alone, impl, graph or None)
+                else:
+                    b, al = morph(case.split("-")[1], a.worlds, a.alone, impl, graph or None)
+                rec = _compare(b, al, f"{case} {mode}", t0)
+            except Exception as e:  # one failed case must not cost the others
+                rec = {"case": f"{case} {mode}", "error": f"{type(e).__name__}: {e}"}
+            line = json.dumps(rec)
+            print(line if "error" in rec else
+                  f"{rec['case']:28s} early max/world median {np.median(rec['early_max_per_world']):.1e} "
+                  f"max {max(rec['early_max_per_world']):.1e}  step0 {rec['step0_max']:.1e} step1 {rec['step1_max']:.1e}  "
+                  f"moved min {rec['batched_moved_min']:.2e} (alone {rec['alone_moved_min']:.2e})  {rec['seconds']} s",
+                  flush=True)
+            if a.out:
+                with open(a.out, "a") as f:
+                    f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()
