@@ -67,21 +67,21 @@
 #   GPU_RUN_CARRY (default .carry) and GPU_RUN_STASH (default /tmp/mjx_biped_gpu) move the folders.
 #
 # On the device tool's bare GPU machine (no network, no MuJoCo): run scripts/pack_gpu.sh here first,
-# then make these calls, each within the machine's 30 s warm window of the one before:
-#   1  carry [".carry/g1"]  command: scripts/gpu_run.sh unpack        (MuJoCo unpacked: sim.impl=jax works; warp part 1 kept)
-#   2  carry [".carry/g2"]  command: scripts/gpu_run.sh unpack        (warp part 2 kept)
-#   3  carry [".carry/g3"]  command: scripts/gpu_run.sh JOB           (warp.so reassembled: sim.impl=warp works)
-# (each carry at most 30 MB beside the tree, in the tool's 64 MiB; a job that needs only MJX-JAX can run in call 1)
+# then make these calls, each within the machine's 30 s warm window of the one before (N parts: warpso.parts, 4 today):
+#   1  carry [".carry/g1"]     command: scripts/gpu_run.sh unpack   (MuJoCo unpacked: sim.impl=jax works; warp part 1 kept)
+#   2  carry [".carry/g2"]     command: scripts/gpu_run.sh unpack   (warp part 2 kept), and so on to part N-1
+#   N  carry [".carry/gN"]     command: scripts/gpu_run.sh unpack   (warp.so reassembled: sim.impl=warp works)
+#   +  carry [".carry/cache"]  command: scripts/gpu_run.sh JOB      (the compile caches unpacked, then the job)
+# (each carry at most 23 MB beside the tree, in the tool's 64 MiB; a job that needs only MJX-JAX can run in call 1)
 # A lanes call also brings back $OUT/cache.tgz (MuJoCo Warp's kernels and XLA's programs, at most 15 MiB):
-# scripts/take_in_part.sh keeps it as .carry/g4/cache.tgz; carry .carry/g4 beside whichever call has room (call
-# 3's carry is the smallest);
-# unpack restores it, and the next bare machine's first generation skips Warp's ~57 s of kernel builds.
+# scripts/take_in_part.sh keeps it as .carry/cache/cache.tgz; unpack restores it (from whichever call carries it),
+# and the next bare machine's first generation skips Warp's ~57 s of kernel builds.
 # The device tool brings back at most 8 files: a lanes call writes one log per lane, lanes.log, paper.tgz and
 # cache.tgz, so 4 lanes leave room for one file of a job beside them (tar several into one).
 # Size each call to the device time left: paper.tgz is written when the lanes end, so a call the device
 # stops at its limit brings back no generations (lanes MINUTES plus ~20 s, plus ~80 s of first compiles
 # on a bare machine, must end inside timeout_s and the session's device time).
-# Later calls on the same warm machine need no carry. If call 3 finds a part missing (the machine was
+# Later calls on the same warm machine need no carry. If call N finds a part missing (the machine was
 # given back between the calls), it says which and stops: repeat from call 1.
 #
 # On a GPU machine of your own, with network: pip install -e ".[warp]" (plus jax[cuda13]), then run
@@ -161,20 +161,20 @@ unpack() {
   if [ -f "$site/.base" ]; then export PYTHONPATH=$site:$PWD; else export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}; fi
   export PYTHONUNBUFFERED=1 MJX_BIPED_CACHE=${MJX_BIPED_CACHE:-$stash/cache}
   # A bare machine's first generation builds MuJoCo Warp's kernels (~57 s of its ~82 s) and XLA's programs: the
-  # caches an earlier machine brought back ($OUT/cache.tgz, kept as .carry/g4/cache.tgz) start this one warm.
+  # caches an earlier machine brought back ($OUT/cache.tgz, kept as .carry/cache/cache.tgz) start this one warm.
   # H100 and H200 are both sm_90, so Warp's kernels fit either; an XLA program built for another card is a miss.
-  if [ -f "$carry/g4/cache.tgz" ] && [ ! -f "$MJX_BIPED_CACHE/.carried" ]; then
+  if [ -f "$carry/cache/cache.tgz" ] && [ ! -f "$MJX_BIPED_CACHE/.carried" ]; then
     mkdir -p "$MJX_BIPED_CACHE"
-    if tar xzf "$carry/g4/cache.tgz" -C "$MJX_BIPED_CACHE"; then
-      touch "$MJX_BIPED_CACHE/.carried"; echo "gpu_run: compile caches unpacked from $carry/g4/cache.tgz"
+    if tar xzf "$carry/cache/cache.tgz" -C "$MJX_BIPED_CACHE"; then
+      touch "$MJX_BIPED_CACHE/.carried"; echo "gpu_run: compile caches unpacked from $carry/cache/cache.tgz"
     else
-      echo "gpu_run: $carry/g4/cache.tgz is not a readable archive: the caches start empty"
+      echo "gpu_run: $carry/cache/cache.tgz is not a readable archive: the caches start empty"
     fi
   fi
 }
 
 CACHE_MAX_BYTES=$((15 * 1024 * 1024))  # the device tool brings a file back up to 16 MiB
-keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare machine (.carry/g4/cache.tgz)
+keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare machine (.carry/cache/cache.tgz)
   [ -d "$MJX_BIPED_CACHE" ] || return 0
   local what
   for what in . warp; do  # everything, else Warp's kernels alone (the larger part of a first generation)
@@ -183,7 +183,7 @@ keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare
     [ "$what" = warp ] || [ "$(du -sb "$MJX_BIPED_CACHE" | cut -f1)" -le $((4 * CACHE_MAX_BYTES)) ] || continue
     tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" --exclude ./.carried "$what"
     if [ "$(stat -c %s "$out/cache.tgz")" -le "$CACHE_MAX_BYTES" ]; then
-      echo "gpu_run: compile caches kept as \$OUT/cache.tgz ($what, $(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/g4/cache.tgz"
+      echo "gpu_run: compile caches kept as \$OUT/cache.tgz ($what, $(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/cache/cache.tgz"
       return 0
     fi
   done

@@ -7,7 +7,7 @@
 # rendered into its directory (`mjx-biped render`: filmstrip.png, gait.mp4; a machine without OpenGL says
 # so and leaves the command to run). Exit 0 taken in, 1 not ahead (nothing changed), 2 bad input.
 #   scripts/take_in_part.sh PAPER_TGZ [DEST]   (DEST defaults to results/paper)
-# A cache.tgz beside PAPER_TGZ (what a lanes call brings back) is kept as .carry/g4/cache.tgz for the next machine.
+# A cache.tgz beside PAPER_TGZ (what a lanes call brings back) is kept as .carry/cache/cache.tgz for the next machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tgz=${1:?usage: scripts/take_in_part.sh PAPER_TGZ [DEST]}
@@ -18,11 +18,11 @@ tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 tar xzf "$tgz" -C "$tmp" || { echo "take_in_part: $tgz: not a readable .tgz" >&2; exit 2; }
 [ -d "$tmp/results/paper" ] || { echo "take_in_part: $tgz holds no results/paper" >&2; exit 2; }
 # The machine's compile caches beside it (gpu_run.sh keep_cache) start the next bare machine warm: kept as
-# .carry/g4/cache.tgz (GPU_RUN_CARRY moves .carry), the newest replacing the one before.
+# .carry/cache/cache.tgz (GPU_RUN_CARRY moves .carry), the newest replacing the one before.
 cache=$(dirname "$tgz")/cache.tgz
 if [ -f "$cache" ]; then
   if tar tzf "$cache" >/dev/null 2>&1; then
-    keep=${GPU_RUN_CARRY:-.carry}/g4; mkdir -p "$keep" && cp "$cache" "$keep/cache.tgz.new" \
+    keep=${GPU_RUN_CARRY:-.carry}/cache; mkdir -p "$keep" && cp "$cache" "$keep/cache.tgz.new" \
       && mv -f "$keep/cache.tgz.new" "$keep/cache.tgz" && echo "take_in_part: compile caches kept as $keep/cache.tgz"
   else
     echo "take_in_part: $cache is not a readable archive: not kept" >&2

@@ -70,6 +70,36 @@ def test_the_last_call_without_an_earlier_part_says_which(tmp_path):
     assert not (tmp_path / "stash/site/warp/bin/warp.so").exists()
 
 
+def test_a_resplit_keeps_every_carry_under_its_size_and_the_calls_reassemble_it(tmp_path):
+    """RESPLIT=1 scripts/pack_gpu.sh: warp.so's parts again at PART_BYTES per carry (the base beside part 1), the
+    compile caches moved out of the old .carry/g4, stale carries gone; gpu_run.sh's calls, one per carry in order,
+    reassemble the same warp.so."""
+    so = _carry(tmp_path)
+    carry = tmp_path / "carry"
+    (carry / "g4").mkdir()
+    (carry / "g4/cache.tgz").write_bytes(b"caches")  # where take_in_part kept them before
+    base = (carry / "g1/base.tar.xz").stat().st_size
+    part = base + 600
+    env = {**os.environ, "RESPLIT": "1", "PART_BYTES": str(part), "GPU_RUN_CARRY": str(carry)}
+    r = subprocess.run(["bash", str(ROOT / "scripts/pack_gpu.sh")], capture_output=True, text=True, env=env, timeout=60)
+    assert r.returncode == 0, r.stderr
+    n = int((carry / "g1/warpso.parts").read_text())
+    assert n == 1 + -(-(len(lzma.compress(so)) - 600) // part) and n > 3  # smaller carries: more of them
+    assert sorted(p.name for p in carry.iterdir()) == sorted([f"g{k}" for k in range(1, n + 1)] + ["cache"])
+    assert (carry / "cache/cache.tgz").read_bytes() == b"caches"
+    for k in range(1, n + 1):
+        g = carry / f"g{k}"
+        assert sum(f.stat().st_size for f in g.iterdir() if f.name != "warpso.parts") <= part, k
+    for k in range(1, n + 1):
+        r = _run(tmp_path, "unpack", parts=(f"g{k}",))
+        assert r.returncode == 0, r.stderr
+    assert (tmp_path / "stash/site/warp/bin/warp.so").read_bytes() == so
+    env["PART_BYTES"] = str(base)  # no room for part 1 beside the base: said, nothing changed
+    r = subprocess.run(["bash", str(ROOT / "scripts/pack_gpu.sh")], capture_output=True, text=True, env=env, timeout=60)
+    assert r.returncode == 1 and "leaves no room beside the base" in r.stderr
+    assert int((carry / "g1/warpso.parts").read_text()) == n
+
+
 def test_three_calls_unpack_and_reassemble_then_the_jobs_are_valid_commands(tmp_path):
     so = _carry(tmp_path)
     r1 = _run(tmp_path, "bench-jax", parts=("g1",))
@@ -263,21 +293,21 @@ def _tgz(files: dict[str, bytes]) -> bytes:
 
 
 def test_carried_compile_caches_start_a_bare_machine_warm(tmp_path):
-    """.carry/g4/cache.tgz (what a lanes call brought back) is unpacked into the machine's cache once."""
+    """.carry/cache/cache.tgz (what a lanes call brought back) is unpacked into the machine's cache once."""
     _carry(tmp_path)
-    (tmp_path / "carry/g4").mkdir()
-    (tmp_path / "carry/g4/cache.tgz").write_bytes(_tgz({"warp/k.cubin": b"kernel", "jit_prog-abc": b"xla"}))
-    r = _run(tmp_path, "unpack", parts=("g1", "g4"))
+    (tmp_path / "carry/cache").mkdir()
+    (tmp_path / "carry/cache/cache.tgz").write_bytes(_tgz({"warp/k.cubin": b"kernel", "jit_prog-abc": b"xla"}))
+    r = _run(tmp_path, "unpack", parts=("g1", "cache"))
     assert r.returncode == 0, r.stderr
     cache = tmp_path / "stash/cache"
     assert (cache / "warp/k.cubin").read_bytes() == b"kernel" and (cache / "jit_prog-abc").read_bytes() == b"xla"
     assert "compile caches unpacked" in r.stdout
     (cache / "warp/k.cubin").write_bytes(b"built here")  # a later call on the warm machine keeps what it built
-    r = _run(tmp_path, "unpack", parts=("g1", "g4"))
+    r = _run(tmp_path, "unpack", parts=("g1", "cache"))
     assert r.returncode == 0 and (cache / "warp/k.cubin").read_bytes() == b"built here"
-    (tmp_path / "carry/g4/cache.tgz").write_bytes(b"not an archive")
+    (tmp_path / "carry/cache/cache.tgz").write_bytes(b"not an archive")
     (cache / ".carried").unlink()
-    r = _run(tmp_path, "unpack", parts=("g1", "g4"))
+    r = _run(tmp_path, "unpack", parts=("g1", "cache"))
     assert r.returncode == 0 and "not a readable archive" in r.stdout
 
 

@@ -86,7 +86,7 @@ def test_the_script_takes_in_a_part_that_is_ahead_and_refuses_one_that_is_not(tm
     env = {**os.environ, "PYTHON": sys.executable, "BESIDE": str(ref), "GPU_RUN_CARRY": str(tmp_path / "carry")}
     r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0 and "taken in: 1 more part(s); def 10 -> 14, sq 0 -> 3" in r.stdout, r.stderr
-    assert (tmp_path / "carry/g4/cache.tgz").read_bytes() == cache.read_bytes()
+    assert (tmp_path / "carry/cache/cache.tgz").read_bytes() == cache.read_bytes()
     cache.unlink()
     report = (ours / "REPORT.md").read_text()  # analysed: the in-progress best so far, def's 14 + 1 at generation 14
     assert "| def | 14 | 14.50 | 14.00 | 15.00 |" in report
