@@ -51,8 +51,9 @@ def _run(tmp: Path, job: str, *args: str, parts=("g1", "g2", "g3"), env: dict | 
     for p in parts:
         if not (carry / p).exists():
             os.symlink(tmp / "carry" / p, carry / p)
-    env = {**os.environ, "GPU_RUN_DRY": "1", "GPU_RUN_CARRY": str(carry), "GPU_RUN_STASH": str(tmp / "stash"),
-           "OUT": str(tmp / "out"), **(env or {})}
+    # the suite's own compile cache (MJX_BIPED_CACHE, e.g. a cold run's) is not the fake machine's: gpu_run.sh's default
+    env = {**{k: v for k, v in os.environ.items() if k != "MJX_BIPED_CACHE"}, "GPU_RUN_DRY": "1",
+           "GPU_RUN_CARRY": str(carry), "GPU_RUN_STASH": str(tmp / "stash"), "OUT": str(tmp / "out"), **(env or {})}
     return subprocess.run(["bash", str(SCRIPT), job, *args], capture_output=True, text=True, env=env, timeout=120)
 
 
