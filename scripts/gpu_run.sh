@@ -51,7 +51,8 @@
 #                        on its genomes at 10 s, warp_merged:4/8 and warp:4/8 again (the run-to-run floor) against
 #                        warp:4/8; then scripts/evidence/warp_batch_check.py (issue 45: per-world bodies on this GPU,
 #                        the leg gene's fields and the body map, against bodies compiled alone, by graph mode and on
-#                        MJX-JAX; $OUT/warp-check.jsonl). ~4-5 min on one H100
+#                        MJX-JAX; $OUT/warp-check.jsonl); and def with body.joint_compliance = ode_rows at 3,000 worlds
+#                        (issue 47: its cost per step beside the default's). ~5 min on one H100
 #     gpu-tests          the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
 #                        each body compiled alone), at XLA's default optimisation; ~2-3 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
@@ -361,6 +362,8 @@ case "$job" in
     { for ws in separate merged; do
         mb bench --bodies sq def --batches 3000 9000 --steps "$steps" --no-native "${w[@]}" --set sim.warp_step=$ws --out "$rec"
       done
+      # issue 47: what ode_rows (every hinge's five soft rows in the solver) costs per step on MJX-Warp, beside def above
+      mb bench --bodies def --batches 3000 --steps "$steps" --no-native "${w[@]}" --set body.joint_compliance=ode_rows --out "$rec"
       [ -z "${1:-}" ] || mb bench-physics "$1" --top 20 --lifetime "$life" --settings warp_merged:4/8 warp:4/8 \
         --reference warp:4/8 --out "$rec"
       if [ -n "${GPU_RUN_DRY:-}" ]; then echo "python scripts/evidence/warp_batch_check.py --worlds 16 --alone 4"

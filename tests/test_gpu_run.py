@@ -249,10 +249,12 @@ def test_warp_ab_job_times_both_warp_steps_and_checks_per_world_bodies(tmp_path)
         over = dict(config.parse_override(o) for o in args.overrides)
         steps.append(config.resolve(overrides=over).sim.warp_step)
     assert steps == ["separate", "merged"]
-    phys = parser.parse_args(cmds[2])
+    rows = parser.parse_args(cmds[2])
+    assert dict(config.parse_override(o) for o in rows.overrides)["body.joint_compliance"] == "ode_rows"
+    phys = parser.parse_args(cmds[3])
     assert phys.command == "bench-physics" and phys.settings == ["warp_merged:4/8", "warp:4/8"] and phys.reference == "warp:4/8"
     assert "scripts/evidence/warp_batch_check.py" in r.stdout
-    assert len(_commands(_run(tmp_path, "warp-ab").stdout)) == 2  # no EXP_DIR: no bench-physics
+    assert len(_commands(_run(tmp_path, "warp-ab").stdout)) == 3  # no EXP_DIR: no bench-physics
 
 
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):

@@ -45,12 +45,18 @@ def _compare(batched, alone, label, t0):
     k = alone.shape[1]
     err = np.abs(batched[:, :k] - alone).max(axis=-1).T  # (K, steps+1)
     moved = np.abs(batched - batched[:1]).max(axis=(0, 2))
+    diff = np.abs(batched[: EARLY + 1, :k] - alone[: EARLY + 1])  # (steps, K, nq): where the worlds part
+    first = [int(np.argmax(diff[:, i].max(axis=-1) > 1e-3)) if diff[:, i].max() > 1e-3 else -1 for i in range(k)]
     return {"case": label, "backend": jax.default_backend(), "device": jax.devices()[0].device_kind,
             "early_max_per_world": [float(x) for x in err[:, : EARLY + 1].max(axis=1)],
             "step1_max": float(err[:, 1].max()), "step0_max": float(err[:, 0].max()),
             "batched_moved_min": float(moved.min()), "alone_moved_min": float(np.abs(alone - alone[:1]).max(axis=(0, 2)).min()),
             "world1_batched_q0_q1": [batched[0, 1, :8].tolist(), batched[1, 1, :8].tolist()],
             "world1_alone_q0_q1": [alone[0, 1, :8].tolist(), alone[1, 1, :8].tolist()],
+            "worst_qpos_index_per_world": [int(np.argmax(diff[:, i].max(axis=0))) for i in range(k)],
+            "first_step_over_1mm_per_world": first,
+            "world1_batched_vs_alone_at_first_parting": (
+                [batched[max(first[1], 0), 1].tolist(), alone[max(first[1], 0), 1].tolist()] if k > 1 else None),
             "finite": bool(np.isfinite(batched).all()), "seconds": round(time.perf_counter() - t0, 1)}
 
 
