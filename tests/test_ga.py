@@ -112,7 +112,7 @@ def _crossover_children(preset):
 
 def _segments(child, parents):
     """Number of switches between parents along the genome for one child."""
-    src = np.array([[np.isclose(child[j], p[j]) for p in parents] for j in range(child.size)])
+    src = np.isclose(child[:, None], parents.T)  # (genes, parents): which parents gene j may come from
     # Greedy: count how often the set of possible sources must change.
     switches, cur = 0, src[0]
     for row in src[1:]:
