@@ -168,6 +168,12 @@ def test_auto_picks_warp_only_on_one_nvidia_gpu_with_flat_ground(monkeypatch):
     monkeypatch.setattr(backend.jax, "device_count", lambda *a: n_dev[0])
     monkeypatch.setattr(backend, "warp_installed", lambda: True)
     assert backend.resolve_impl(flat) == "warp" and backend.resolve_impl(rough) == "jax"
+    # body genes: MJX-JAX on a GPU until the GPU check of mapped bodies on Warp passes (backend.MORPH_ON_GPU_WARP)
+    morph = config.resolve({"morph": {"thigh": {"lo": 0.8, "hi": 1.2}}})
+    assert backend.resolve_impl(morph) == "jax"
+    with pytest.raises(config.ConfigError, match=r"'warp' with body genes \(\[morph\]\) on a GPU"):
+        backend.require([dataclasses.replace(morph, sim=dataclasses.replace(morph.sim, impl="warp"))])
+    backend.require([dataclasses.replace(flat, sim=dataclasses.replace(flat.sim, impl="warp"))])  # no genes: fine
     assert backend.resolve_impl(config.resolve(overrides={"sim.impl": "jax"})) == "jax"
     n_dev[0] = 2
     assert backend.resolve_impl(flat) == "jax"

@@ -47,10 +47,21 @@ def resolve_impl(cfg: ExperimentConfig) -> str:
     if cfg.sim.impl != "auto":
         return cfg.sim.impl
     nvidia = jax.default_backend() == "gpu" and "nvidia" in jax.devices()[0].device_kind.lower()
-    # sim.dampers = "solver" changes the armature every step: tested on MJX-JAX (and native) only.
-    if nvidia and jax.device_count() == 1 and not cfg.sim.rough and cfg.sim.dampers != "solver" and warp_installed():
+    # sim.dampers = "solver" changes the armature every step: tested on MJX-JAX (and native) only. Body genes:
+    # see MORPH_ON_GPU_WARP.
+    if (nvidia and jax.device_count() == 1 and not cfg.sim.rough and cfg.sim.dampers != "solver"
+            and not cfg.morph.genes and warp_installed()):
         return "warp"
     return "jax"
+
+
+# Body genes ([morph]) on MJX-Warp on a GPU: the project's GPU check (tests/test_warp.py, `pytest -m gpu`; 2026-12-24 on
+# an H200, results/gpu/2026-12-24-h200/gpu-tests.log) found the mapped worlds 1-2.5 apart from the same bodies compiled
+# alone within 0.25 s, where Warp's CPU backend agrees to 1e-5 (scripts/evidence/warp_batch_check.py takes it apart).
+# Until that check passes, "auto" picks MJX-JAX for them on a GPU and "warp" is refused there.
+MORPH_ON_GPU_WARP = ("sim.impl: 'warp' with body genes ([morph]) on a GPU: the project's GPU check found the mapped "
+                     "worlds apart from the same bodies compiled alone (results/gpu/2026-12-24-h200/gpu-tests.log); "
+                     "allowed: 'jax', or 'auto', which picks it")
 
 
 def determinism_note(impl: str, deterministic: bool) -> str | None:
@@ -79,6 +90,8 @@ def require(cfgs: list[ExperimentConfig]) -> None:
     written: a refused command must leave nothing that blocks it once the extra is installed."""
     if any(c.sim.impl == "warp" for c in cfgs):
         _require_warp()
+    if any(c.sim.impl == "warp" and c.morph.genes for c in cfgs) and jax.default_backend() == "gpu":
+        raise ConfigError(MORPH_ON_GPU_WARP)
 
 
 def _require_warp() -> None:
