@@ -133,7 +133,7 @@ def physics_settings(cfg: config.ExperimentConfig) -> dict:
     return {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
             "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
             "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
-            "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else "warp",
+            "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else f"warp-{cfg.sim.warp_step}",
             "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
             "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
             **({"body_genes": list(cfg.morph.names)} if cfg.morph.genes else {}),
