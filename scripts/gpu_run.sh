@@ -52,7 +52,8 @@
 #                        warp:4/8; then scripts/evidence/warp_batch_check.py (issue 45: per-world bodies on this GPU,
 #                        the leg gene's fields and the body map, against bodies compiled alone, by graph mode and on
 #                        MJX-JAX; $OUT/warp-check.jsonl); and def with body.joint_compliance = ode_rows at 3,000 worlds
-#                        (issue 47: its cost per step beside the default's). ~5 min on one H100
+#                        (issue 47: its cost per step beside the default's); scripts/warp_ab_verdict.py's last line says
+#                        adopt or keep (>= 5 % faster at every size and within the repeat's floor). ~5 min on one H100
 #     gpu-tests          the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
 #                        each body compiled alone), at XLA's default optimisation; ~2-3 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
@@ -366,6 +367,7 @@ case "$job" in
       mb bench --bodies def --batches 3000 --steps "$steps" --no-native "${w[@]}" --set body.joint_compliance=ode_rows --out "$rec"
       [ -z "${1:-}" ] || mb bench-physics "$1" --top 20 --lifetime "$life" --settings warp_merged:4/8 warp:4/8 \
         --reference warp:4/8 --out "$rec"
+      [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$rec" || true  # its last line: adopt or keep
       if [ -n "${GPU_RUN_DRY:-}" ]; then echo "python scripts/evidence/warp_batch_check.py --worlds 16 --alone 4"
       else "$py" scripts/evidence/warp_batch_check.py --worlds 16 --alone 4 --out "$out/warp-check.jsonl" \
         || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi

@@ -257,6 +257,38 @@ def test_warp_ab_job_times_both_warp_steps_and_checks_per_world_bodies(tmp_path)
     assert len(_commands(_run(tmp_path, "warp-ab").stdout)) == 3  # no EXP_DIR: no bench-physics
 
 
+def test_warp_ab_verdict_adopts_the_merged_step_only_faster_and_within_the_floor(tmp_path):
+    """scripts/warp_ab_verdict.py: adopt when merged is >= 5 % faster at every size and ranks genomes as a repeat
+    of today's step does; keep separate when either fails or bench-physics is missing."""
+    import json
+    import sys
+
+    def bench(body, batch, step, ms, rows="ode"):
+        return {"engine": "mjx", "body": body, "batch": batch, "latency_ms": ms,
+                "physics": {"step": step, "joint_compliance": rows}}
+
+    def phys(setting, rho):
+        return {"setting": setting, "reference": "warp:4/8", "spearman": rho, "median_rel_diff": 1e-4}
+
+    fast = [bench("sq", 3000, "warp-separate", 0.74), bench("sq", 3000, "warp-merged", 0.60),
+            bench("sq", 9000, "warp-separate", 1.14), bench("sq", 9000, "warp-merged", 1.00),
+            bench("def", 3000, "warp-separate", 0.90, rows="ode_rows")]  # ode_rows' cost line: not a pair
+    cases = {"adopt": (fast + [phys("warp_merged:4/8", 0.9995), phys("warp:4/8", 0.9999)], 0),
+             "slow at 9000": (fast[:3] + [bench("sq", 9000, "warp-merged", 1.12), phys("warp_merged:4/8", 1.0),
+                                          phys("warp:4/8", 1.0)], 1),
+             "ranks apart": (fast + [phys("warp_merged:4/8", 0.95), phys("warp:4/8", 0.9999)], 1),
+             "not judged": (fast, 1)}
+    for name, (recs, code) in cases.items():
+        f = tmp_path / f"{name}.jsonl"
+        f.write_text("".join(json.dumps(r) + "\n" for r in recs))
+        r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f)], capture_output=True,
+                           text=True, timeout=60)
+        assert r.returncode == code, (name, r.stdout, r.stderr)
+        assert r.stdout.splitlines()[-1] == ("warp-ab: adopt sim.warp_step = merged" if code == 0
+                                             else "warp-ab: keep sim.warp_step = separate"), name
+    assert "sq 3000 worlds: merged 0.600 / separate 0.740 ms per step (0.811x)" in r.stdout
+
+
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     """gpu_run.sh gpu-tests selects the tests marked gpu (skipped on this CPU), and they exist."""
     import sys
