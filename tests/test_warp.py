@@ -220,35 +220,49 @@ WARP_BODIES = {
 }
 
 
-def _mapped_worlds_against_compiled_alone(body, n_worlds, impl="warp"):
-    """Every step of ``n_worlds`` mapped worlds in one program on ``impl`` (the runs' per-world model: body_map,
-    model axes, Warp's batched data) against each body compiled alone on ``impl`` (its own model, one world),
-    over the lifetime (1 s): (N, steps + 1) largest |qpos difference| per step of each world, and the same of
-    each world against world 0's body compiled alone (what a field shared across worlds would give)."""
+def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None):
+    """``n_worlds`` mapped worlds of ``body``'s genes in one program on ``impl`` (the runs' per-world model:
+    body_map, model axes, Warp's batched data), and the first ``n_alone`` (default all) of those bodies each
+    compiled alone on ``impl`` (its own model, one world), over the lifetime (1 s): qpos (steps + 1, N, nq) and
+    (steps + 1, n_alone, nq). ``graph``: a Warp graph mode (backend.GRAPH_MODES; None: MJX's default).
+    (scripts/evidence/warp_batch_check.py runs it on a GPU by graph mode.)"""
     table, over = WARP_BODIES[body]
     cfg = config.resolve(table, {**TINY, "sim.impl": impl, "runs": 1, "ga.population": n_worlds, **over})
     bm = body_genes.BodyMap(cfg)
     lay, m0 = bm.layout, bm.m0
     rng = np.random.default_rng(5)
     values = rng.uniform(lay.lo, lay.hi, (n_worlds, lay.n_genes)).astype(np.float32)
-    g = random_genomes(np.random.default_rng(9), (n_worlds,))
-    g[:, ::3] *= 20.0  # strong reflexes: the walkers move, and different bodies move differently
-    w = genotype.weights(jnp.asarray(g), genotype.Layout())
+    w = strong_reflexes(n_worlds)
     # The genes change every mapped field between the worlds (none trivially the same), but the principal
     # axes of inertia, which scaling a part's size or mass does not turn.
     fields = jax.jit(jax.vmap(bm.fields_of))(jnp.asarray(values))
     same = [f for f in bm.fields if not np.any((v := np.asarray(fields[f]).reshape(n_worlds, -1))[1:] != v[:1], axis=1).all()]
     assert set(same) <= {"body_iquat"}, same
-    mx = backend.put_model(m0, impl)
+    mx = backend.put_model(m0, impl, graph=graph)
     axes = model.batch_axes(mx, bm.fields)
     run = rollout.make_trajectories(cfg, bm.idx, cfg.n_steps, mj_model=m0, model_axes=axes, body_map=bm.apply)
     batched = np.asarray(run(mx, backend.make_data(m0), w, jnp.asarray(values))[0])
     alone = []
-    for i in range(n_worlds):
+    for i in range(n_worlds if n_alone is None else n_alone):
         m, idx = body_genes.build(cfg, dict(zip(lay.names, values[i].tolist())))
         one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
-        alone.append(np.asarray(one(backend.put_model(m, impl), backend.make_data(m), w[i : i + 1])[0])[:, 0])
-    alone = np.stack(alone, 1)  # (steps + 1, N, nq)
+        alone.append(np.asarray(one(backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i : i + 1])[0])[:, 0])
+    return batched, np.stack(alone, 1)
+
+
+def strong_reflexes(n_worlds):
+    """Controller weights of ``n_worlds`` random walkers with strong reflexes: they move, and different bodies
+    move differently."""
+    g = random_genomes(np.random.default_rng(9), (n_worlds,))
+    g[:, ::3] *= 20.0
+    return genotype.weights(jnp.asarray(g), genotype.Layout())
+
+
+def _mapped_worlds_against_compiled_alone(body, n_worlds, impl="warp"):
+    """:func:`mapped_and_alone` as the tests read it: (N, steps + 1) largest |qpos difference| per step of each
+    mapped world against its body compiled alone, and the same of each world against world 0's body compiled
+    alone (what a field shared across worlds would give)."""
+    batched, alone = mapped_and_alone(body, n_worlds, impl)
     err = np.abs(batched - alone).max(axis=-1).T
     shared = np.abs(alone - alone[:, :1]).max(axis=-1).T
     return err, shared

@@ -73,7 +73,7 @@ def bare_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, graph: 
     from the model's start pose, ``n_steps`` times in one ``lax.scan`` (controls zero), with the data made
     as the episode makes it (:meth:`backend.Physics.data_batcher`); ``graph``, ``capacity`` as
     :func:`benchmark.rollout_program`. ``position``: each step first runs the episode's position stage
-    (:meth:`backend.Physics.position`), whose results ``mjx.step`` computes again."""
+    (:meth:`backend.Physics.position_stage`), whose results ``mjx.step`` computes again."""
     cfg, m, _, phys, mx, d0, batch_data = _setup(cfg, graph, capacity)
     vpos = jax.vmap(phys.position_stage, in_axes=(None, 0))
     vstep = jax.vmap(mjx.step, in_axes=(None, 0))
@@ -232,7 +232,7 @@ def census_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, graph
 
     @jax.jit
     def program(mx, d0, w):
-        d = jax.vmap(phys.start, in_axes=(None, 0))(mx, batch_data(d0, batch))
+        d = rollout.first_data(phys, batch_data, mx, d0, batch)
         cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), ctl.initial_state(nv=d0.qvel.shape[0]))
 
         def body(c, _):

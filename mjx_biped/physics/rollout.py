@@ -282,6 +282,17 @@ def compile_cost(cfg: ExperimentConfig, platform: str | None = None) -> str:
     return "building it takes " + "; ".join(f"{t} on a 2-core CPU with {o}" for o, t in slow)
 
 
+def first_data(phys: backend.Physics, batch_data: Callable, m: mjx.Model, data0: mjx.Data, n: int,
+               model_axes: Any = None) -> mjx.Data:
+    """``n`` worlds' data before their first step (inside jit): ``data0`` batched (``phys.data_batcher``), each
+    world at its own start pose where qpos0 travels per world (``model_axes``), then the backend's ``start``
+    (with ``sim.warp_step = "merged"`` the first position stage)."""
+    d = batch_data(data0, n)
+    if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
+        d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
+    return jax.vmap(phys.start, in_axes=(model_axes, 0))(m, d)
+
+
 def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, early_exit: bool = True,
                   n_steps: int | None = None, mj_model: Any = None, body_map: Callable | None = None,
                   capacity: tuple[int, int] | None = None, unroll: int = 1) -> Callable:
@@ -341,10 +352,7 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
             if qpos_offset is not None:  # perturbed start poses of the mapped bodies (robustness.fall_rate)
                 m = m.tree_replace({"qpos0": m.qpos0 + qpos_offset.astype(m.qpos0.dtype)})
         batch = lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x))
-        d = batch_data(data0, n)
-        if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
-            d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
-        d = jax.vmap(phys.start, in_axes=(model_axes, 0))(m, d)
+        d = first_data(phys, batch_data, m, data0, n, model_axes)
         cs = jax.tree.map(batch, ctl.initial_state(nv=data0.qvel.shape[0]))
         out = Outcome(fitness=jnp.full(n, -jnp.inf, jnp.float32), fell=jnp.zeros(n, bool),
                       nonfinite=jnp.zeros(n, bool), steps=jnp.zeros(n, jnp.int32),
@@ -390,10 +398,7 @@ def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_mode
         n = weights.shape[0]
         if body_map is not None:
             m = body_map(m, genes)
-        d = batch_data(data0, n)
-        if model_axes is not None and getattr(model_axes, "qpos0", None) == 0:
-            d = d.replace(qpos=m.qpos0.astype(d.qpos.dtype))
-        d = jax.vmap(phys.start, in_axes=(model_axes, 0))(m, d)
+        d = first_data(phys, batch_data, m, data0, n, model_axes)
         cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), ctl.initial_state(nv=data0.qvel.shape[0]))
 
         def body(c, _):

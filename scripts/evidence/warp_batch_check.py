@@ -25,19 +25,12 @@ root = Path(__file__).resolve().parents[2]
 sys.path[:0] = [str(root), str(root / "tests")]
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from conftest import TINY, random_genomes  # noqa: E402
-from mjx_biped import config, genotype  # noqa: E402
-from mjx_biped.physics import backend, body_genes, model, rollout  # noqa: E402
-from test_warp import EARLY, WARP_BODIES  # noqa: E402
-
-
-def _weights(n):
-    g = random_genomes(np.random.default_rng(9), (n,))
-    g[:, ::3] *= 20.0  # strong reflexes, as the GPU test: the walkers move, different bodies differently
-    return genotype.weights(jnp.asarray(g), genotype.Layout())
+from conftest import TINY  # noqa: E402
+from mjx_biped import config  # noqa: E402
+from mjx_biped.physics import backend, model, rollout  # noqa: E402
+from test_warp import EARLY, mapped_and_alone, strong_reflexes  # noqa: E402
 
 
 def _compare(batched, alone, label, t0):
@@ -68,32 +61,12 @@ def legs(n, k, impl, graph):
     mults = np.linspace(1.0, 2.0, n)
     mx = backend.put_model(lf.m1, impl, graph=graph)
     mb, axes = model.batch_model(mx, lf(mults))
-    w = _weights(n)
+    w = strong_reflexes(n)
     run = rollout.make_trajectories(cfg, lf.idx, cfg.n_steps, mj_model=lf.m1, model_axes=axes)
     batched = np.asarray(run(mb, backend.make_data(lf.m1), w)[0])
     alone = []
     for i in range(k):
         m, idx = model.build(cfg, float(mults[i]))
-        one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
-        alone.append(np.asarray(one(backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i: i + 1])[0])[:, 0])
-    return batched, np.stack(alone, 1)
-
-
-def morph(body, n, k, impl, graph):
-    """The body map (fields mapped inside the program), as tests/test_warp.py, the first k worlds alone."""
-    table, over = WARP_BODIES[body]
-    cfg = config.resolve(table, {**TINY, "sim.impl": impl, "runs": 1, "ga.population": n, **over})
-    bm = body_genes.BodyMap(cfg)
-    lay, m0 = bm.layout, bm.m0
-    values = np.random.default_rng(5).uniform(lay.lo, lay.hi, (n, lay.n_genes)).astype(np.float32)
-    w = _weights(n)
-    mx = backend.put_model(m0, impl, graph=graph)
-    axes = model.batch_axes(mx, bm.fields)
-    run = rollout.make_trajectories(cfg, bm.idx, cfg.n_steps, mj_model=m0, model_axes=axes, body_map=bm.apply)
-    batched = np.asarray(run(mx, backend.make_data(m0), w, jnp.asarray(values))[0])
-    alone = []
-    for i in range(k):
-        m, idx = body_genes.build(cfg, dict(zip(lay.names, values[i].tolist())))
         one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
         alone.append(np.asarray(one(backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i: i + 1])[0])[:, 0])
     return batched, np.stack(alone, 1)
@@ -116,7 +89,7 @@ def main():
                 if case == "legs":
                     b, al = legs(a.worlds, a.alone, impl, graph or None)
                 else:
-                    b, al = morph(case.split("-")[1], a.worlds, a.alone, impl, graph or None)
+                    b, al = mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None)
                 rec = _compare(b, al, f"{case} {mode}", t0)
             except Exception as e:  # one failed case must not cost the others
                 rec = {"case": f"{case} {mode}", "error": f"{type(e).__name__}: {e}"}
