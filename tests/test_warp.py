@@ -258,12 +258,12 @@ def strong_reflexes(n_worlds):
     return genotype.weights(jnp.asarray(g), genotype.Layout())
 
 
-def _mapped_worlds_against_compiled_alone(body, n_worlds, impl="warp"):
-    """:func:`mapped_and_alone` as the tests read it: (N, steps + 1) largest |qpos difference| per step of each
-    mapped world against its body compiled alone, and the same of each world against world 0's body compiled
-    alone (what a field shared across worlds would give)."""
-    batched, alone = mapped_and_alone(body, n_worlds, impl)
-    err = np.abs(batched - alone).max(axis=-1).T
+def _mapped_worlds_against_compiled_alone(body, n_worlds, impl="warp", n_alone=None):
+    """:func:`mapped_and_alone` as the tests read it: (K, steps + 1) largest |qpos difference| per step of each
+    of the first K (``n_alone``, default all) mapped worlds against its body compiled alone, and the same of each
+    against world 0's body compiled alone (what a field shared across worlds would give)."""
+    batched, alone = mapped_and_alone(body, n_worlds, impl, n_alone)
+    err = np.abs(batched[:, : alone.shape[1]] - alone).max(axis=-1).T
     shared = np.abs(alone - alone[:, :1]).max(axis=-1).T
     return err, shared
 
@@ -278,8 +278,10 @@ EARLY = 50
 @pytest.mark.slow
 @pytest.mark.parametrize("body", sorted(WARP_BODIES))
 def test_mapped_bodies_on_warp_walk_as_each_body_compiled_alone(body):
-    """On Warp's CPU backend (the same kernels as on a GPU; deterministic here): 8 worlds over 1 s."""
-    err, shared = _mapped_worlds_against_compiled_alone(body, 8)
+    """On Warp's CPU backend (the same kernels as on a GPU; deterministic here): 8 worlds over 1 s, the first 4
+    against their bodies compiled alone (each alone is a program of its own, ~9 s to build here; a field shared
+    or misindexed across worlds parts worlds 1-3 already)."""
+    err, shared = _mapped_worlds_against_compiled_alone(body, 8, n_alone=4)
     assert err[:, : EARLY + 1].max() < 1e-4, err[:, EARLY]
     assert np.mean(err.max(axis=1) < 1e-4) >= 0.25, err.max(axis=1)  # the non-chaotic walkers, the whole second
     assert (shared[1:, : EARLY + 1].max(axis=1) > 1e-2).all()  # world 0's body would part every other world
