@@ -50,7 +50,33 @@ def _compare(batched, alone, label, t0):
             "first_step_over_1mm_per_world": first,
             "world1_batched_vs_alone_at_first_parting": (
                 [batched[max(first[1], 0), 1].tolist(), alone[max(first[1], 0), 1].tolist()] if k > 1 else None),
+            # batched world i (row) against alone world j (column) at 0.1 s: a misindexed field matches another column
+            "cross_at_0.1s": np.abs(batched[20, :k, None] - alone[20, None]).max(axis=-1).tolist(),
             "finite": bool(np.isfinite(batched).all()), "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def fields(body, n, k):
+    """The body map's fields on this device (16 worlds' genes, drawn as mapped_and_alone draws them) against
+    MuJoCo's compile of the first ``k`` bodies: per field the largest |difference| over its scale (the suite's
+    test_map_equals_mujocos_compile_of_each_body asserts 2e-6, 1e-4 for fields from M^-1, on the CPU)."""
+    from test_warp import WARP_BODIES
+
+    from mjx_biped.physics import body_genes
+    table, over = WARP_BODIES[body]
+    cfg = config.resolve(table, {**TINY, "runs": 1, "ga.population": n, **over})
+    bm = body_genes.BodyMap(cfg)
+    values = np.random.default_rng(5).uniform(bm.layout.lo, bm.layout.hi, (n, bm.layout.n_genes)).astype(np.float32)
+    got = jax.jit(jax.vmap(bm.fields_of))(jax.numpy.asarray(values))
+    worst = {}
+    for i in range(k):
+        ref, _ = body_genes.build(cfg, dict(zip(bm.layout.names, values[i].tolist())))
+        for f in bm.fields:
+            a, b = np.asarray(got[f][i], np.float64), np.asarray(getattr(ref, f), np.float64)
+            if f == "body_iquat":  # a principal frame: any sign of the quaternion
+                a, b = np.abs(a), np.abs(b)
+            worst[f] = max(worst.get(f, 0.0), float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-9)))
+    return {"case": f"fields-{body}", "backend": jax.default_backend(), "device": jax.devices()[0].device_kind,
+            "worst_relative_per_field": worst, "worst": max(worst.values())}
 
 
 def legs(n, k, impl, graph):
@@ -76,12 +102,19 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--worlds", type=int, default=16)
     p.add_argument("--alone", type=int, default=6)
-    p.add_argument("--cases", nargs="+", default=["legs", "morph-def", "morph-bt"])
+    p.add_argument("--cases", nargs="+", default=["fields-def", "fields-bt", "legs", "morph-def", "morph-bt"])
     p.add_argument("--modes", nargs="+", default=["warp", "warp:NONE", "warp:WARP_STAGED_EX", "jax"],
                    help="IMPL[:GRAPH] (GRAPH: a warp-lang JaxCallableGraphMode; none: MJX's default)")
     p.add_argument("--out", default=None)
     a = p.parse_args()
     for case in a.cases:
+        if case.startswith("fields-"):  # the map alone, once per body (it is JAX on any impl)
+            rec = fields(case.split("-")[1], a.worlds, a.alone)
+            print(json.dumps(rec), flush=True)
+            if a.out:
+                with open(a.out, "a") as f:
+                    f.write(json.dumps(rec) + "\n")
+            continue
         for mode in a.modes:
             impl, _, graph = mode.partition(":")
             t0 = time.perf_counter()
