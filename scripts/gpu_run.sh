@@ -49,11 +49,13 @@
 #     warp-ab [EXP_DIR]  issue 46's one-Warp-call step (sim.warp_step = merged) against today's three calls: the bench
 #                        of sq and def at 3,000 and 9,000 worlds, each way in this one call, and with EXP_DIR bench-physics
 #                        on its genomes at 10 s, warp_merged:4/8 and warp:4/8 again (the run-to-run floor) against
-#                        warp:4/8; then scripts/evidence/warp_batch_check.py (issue 45: per-world bodies on this GPU,
-#                        the leg gene's fields and the body map, against bodies compiled alone, by graph mode and on
-#                        MJX-JAX; $OUT/warp-check.jsonl); and def with body.joint_compliance = ode_rows at 3,000 worlds
-#                        (issue 47: its cost per step beside the default's); scripts/warp_ab_verdict.py's last line says
-#                        adopt or keep (>= 5 % faster at every size and within the repeat's floor). ~5 min on one H100
+#                        warp:4/8; scripts/evidence/warp_batch_check.py (issue 45: per-world bodies on this GPU, the body
+#                        map's fields, the leg gene's fields and the body map's worlds against bodies compiled alone, by
+#                        graph mode and on MJX-JAX; $OUT/warp-check.jsonl); def with body.joint_compliance = ode_rows at
+#                        3,000 worlds (issue 47: its cost per step beside the default's); scripts/warp_ab_verdict.py's
+#                        last line says adopt or keep (>= 5 % faster at every size and within the repeat's floor), after
+#                        sq's A/B and bench-physics and again after def's. What decides most runs first. ~10 min on a
+#                        bare H100 without carried compile caches
 #     gpu-tests          the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
 #                        each body compiled alone), at XLA's default optimisation; ~2-3 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
@@ -359,18 +361,35 @@ case "$job" in
          find anatomy-trace -name '*.xplane.pb' | tar czf "$out/anatomy-xplane.tgz" -T -); ls -la "$out"; }
     } 2>&1 | tee "$out/$job.log" ;;
   warp-ab)
-    rec=$out/$job.jsonl; w=(--set sim.impl=warp)
+    # In the order of what decides most, as a bare machine without carried compile caches may reach its limit
+    # first (each program ~20 s to build there, Warp's kernels ~1 min): sq's A/B (the protocol's critical path),
+    # the per-world bodies' first cases (the protocol's leg fields; the body map by graph mode and on MJX-JAX),
+    # bench-physics and the verdict, then def's A/B, ode_rows' cost and the remaining check cases.
+    rec=$out/$job.jsonl; w=(--set sim.impl=warp); chk=(scripts/evidence/warp_batch_check.py --worlds 16 --alone 2)
+    check() {  # check CASES -- MODES: a part of warp_batch_check.py, its records appended to $OUT/warp-check.jsonl
+      local cases=() modes=(); while [ "$1" != -- ]; do cases+=("$1"); shift; done; shift; modes=("$@")
+      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "python ${chk[*]} --cases ${cases[*]} --modes ${modes[*]}"
+      else "$py" "${chk[@]}" --cases "${cases[@]}" --modes "${modes[@]}" --out "$out/warp-check.jsonl" \
+        || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
+    }
+    verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$rec" || true; }  # last line: adopt or keep
     { for ws in separate merged; do
-        mb bench --bodies sq def --batches 3000 9000 --steps "$steps" --no-native "${w[@]}" --set sim.warp_step=$ws --out "$rec"
+        mb bench --bodies sq --batches 3000 9000 --steps "$steps" --no-native "${w[@]}" --set sim.warp_step=$ws --out "$rec"
+      done
+      check fields-def fields-bt legs morph-def -- warp
+      check morph-def -- warp:NONE jax
+      [ -z "${1:-}" ] || mb bench-physics "$1" --top 20 --lifetime "$life" --settings warp_merged:4/8 warp:4/8 \
+        --reference warp:4/8 --out "$rec"
+      verdict
+      for ws in separate merged; do
+        mb bench --bodies def --batches 3000 9000 --steps "$steps" --no-native "${w[@]}" --set sim.warp_step=$ws --out "$rec"
       done
       # issue 47: what ode_rows (every hinge's five soft rows in the solver) costs per step on MJX-Warp, beside def above
       mb bench --bodies def --batches 3000 --steps "$steps" --no-native "${w[@]}" --set body.joint_compliance=ode_rows --out "$rec"
-      [ -z "${1:-}" ] || mb bench-physics "$1" --top 20 --lifetime "$life" --settings warp_merged:4/8 warp:4/8 \
-        --reference warp:4/8 --out "$rec"
-      [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$rec" || true  # its last line: adopt or keep
-      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "python scripts/evidence/warp_batch_check.py --worlds 16 --alone 4"
-      else "$py" scripts/evidence/warp_batch_check.py --worlds 16 --alone 4 --out "$out/warp-check.jsonl" \
-        || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
+      verdict
+      check morph-bt -- warp warp:NONE jax
+      check legs -- warp:NONE jax
+      check legs morph-def morph-bt -- warp:WARP_STAGED_EX
     } 2>&1 | tee "$out/$job.log" ;;
   gpu-tests)
     if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"; exit 0; fi

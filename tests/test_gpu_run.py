@@ -244,17 +244,23 @@ def test_warp_ab_job_times_both_warp_steps_and_checks_per_world_bodies(tmp_path)
     cmds = _commands(r.stdout)
     parser = cli._parser()
     steps = []
-    for cmd in cmds[:2]:
+    for cmd in cmds[:2] + cmds[3:5]:  # sq's A/B first (the protocol's critical path), def's after bench-physics
         args = parser.parse_args(cmd)
         over = dict(config.parse_override(o) for o in args.overrides)
-        steps.append(config.resolve(overrides=over).sim.warp_step)
-    assert steps == ["separate", "merged"]
-    rows = parser.parse_args(cmds[2])
-    assert dict(config.parse_override(o) for o in rows.overrides)["body.joint_compliance"] == "ode_rows"
-    phys = parser.parse_args(cmds[3])
+        steps.append((args.bodies, config.resolve(overrides=over).sim.warp_step))
+    assert steps == [(["sq"], "separate"), (["sq"], "merged"), (["def"], "separate"), (["def"], "merged")]
+    phys = parser.parse_args(cmds[2])
     assert phys.command == "bench-physics" and phys.settings == ["warp_merged:4/8", "warp:4/8"] and phys.reference == "warp:4/8"
-    assert "scripts/evidence/warp_batch_check.py" in r.stdout
-    assert len(_commands(_run(tmp_path, "warp-ab").stdout)) == 3  # no EXP_DIR: no bench-physics
+    rows = parser.parse_args(cmds[5])
+    assert dict(config.parse_override(o) for o in rows.overrides)["body.joint_compliance"] == "ode_rows"
+    checks = [line for line in r.stdout.splitlines() if "scripts/evidence/warp_batch_check.py" in line]
+    # the protocol's leg fields and the body map's fields before bench-physics; every case and mode in the end
+    assert r.stdout.index("--cases fields-def fields-bt legs morph-def") < r.stdout.index("bench-physics")
+    asked = {(c, m) for line in checks for c in line.split("--cases ")[1].split(" --modes")[0].split()
+             for m in line.split("--modes ")[1].split()}
+    assert {(c, m) for c in ("legs", "morph-def", "morph-bt") for m in ("warp", "warp:NONE", "warp:WARP_STAGED_EX", "jax")} \
+        <= asked
+    assert len(_commands(_run(tmp_path, "warp-ab").stdout)) == 5  # no EXP_DIR: no bench-physics
 
 
 def test_warp_ab_verdict_adopts_the_merged_step_only_faster_and_within_the_floor(tmp_path):
