@@ -11,7 +11,9 @@ from mjx_biped import runtime
 
 # Tests build dozens of small programs and run each for a few hundred steps: LLVM at -O0 builds a tiny
 # evolution's rollout in 41 s instead of 60 s and runs it ~3x slower (1.0 -> 3.5 s a generation), a net gain
-# at these sizes (results/cpu/test-suite-times.md). The same HLO; the tiny run printed the same fitness. Child
+# at these sizes (results/cpu/test-suite-times.md). The same HLO; the tiny run printed the same fitness. -O1
+# (builds 23 s, runs 0.22 s a generation) made the whole suite slower, 34.2 against 28.5 min cold: most of its
+# time is spent building programs, not running them (test-suite-times.md, 2026-12-24). Child
 # processes and xdist workers inherit it through XLA_FLAGS. MJX_BIPED_TEST_FULL_OPT=1 keeps XLA's default.
 if not os.environ.get("MJX_BIPED_TEST_FULL_OPT"):
     runtime.add_xla_flag("--xla_backend_optimization_level=0")
