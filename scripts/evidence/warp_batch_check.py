@@ -3,13 +3,16 @@
 `pytest -m gpu` (scripts/gpu_run.sh gpu-tests, 2026-12-24 on an H200) found def's and bt's mapped worlds 1-2.5 apart
 from the same bodies compiled alone within 0.25 s, where Warp's CPU backend agrees to 1e-5. This takes it apart:
 
+- ``fields-def``, ``fields-bt``: the body map's fields computed on the device against MuJoCo's compile of the same
+  bodies (once per body: the map is JAX on either implementation), the largest relative difference per field;
 - ``legs``: the protocol's own path (sq with the leg gene: model.LegFields, per-world fields given to the program,
   as the lanes' sq-r runs them) against each multiplier's model compiled alone;
 - ``morph-def``, ``morph-bt``: the body map (fields mapped inside the program), as the GPU test does;
 
 each on MJX-Warp with MJX's default graph mode (WARP on a GPU), with graph modes NONE and WARP_STAGED_EX, and on
 MJX-JAX; per case the largest |qpos difference| per world over the first 0.25 s and at step 1, whether the batched
-worlds move at all, and world 1's first qpos values batched and alone. One JSON line per case to --out.
+worlds move at all, world 1's first qpos values batched and alone, and every batched world's distance to every
+alone world at 0.1 s. One JSON line per case to --out.
 
     python scripts/evidence/warp_batch_check.py [--worlds 16] [--alone 6] [--out FILE.jsonl]
 """
@@ -29,8 +32,8 @@ import numpy as np  # noqa: E402
 
 from conftest import TINY  # noqa: E402
 from mjx_biped import config  # noqa: E402
-from mjx_biped.physics import backend, model, rollout  # noqa: E402
-from test_warp import EARLY, mapped_and_alone, strong_reflexes  # noqa: E402
+from mjx_biped.physics import backend, body_genes, model, rollout  # noqa: E402
+from test_warp import EARLY, WARP_BODIES, mapped_and_alone, strong_reflexes  # noqa: E402
 
 
 def _compare(batched, alone, label, t0):
@@ -59,9 +62,6 @@ def fields(body, n, k):
     """The body map's fields on this device (16 worlds' genes, drawn as mapped_and_alone draws them) against
     MuJoCo's compile of the first ``k`` bodies: per field the largest |difference| over its scale (the suite's
     test_map_equals_mujocos_compile_of_each_body asserts 2e-6, 1e-4 for fields from M^-1, on the CPU)."""
-    from test_warp import WARP_BODIES
-
-    from mjx_biped.physics import body_genes
     table, over = WARP_BODIES[body]
     cfg = config.resolve(table, {**TINY, "runs": 1, "ga.population": n, **over})
     bm = body_genes.BodyMap(cfg)
