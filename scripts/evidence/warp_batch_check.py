@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 from conftest import TINY  # noqa: E402
 from mjx_biped import config  # noqa: E402
 from mjx_biped.physics import backend, body_genes, model, rollout  # noqa: E402
-from test_warp import EARLY, WARP_BODIES, mapped_and_alone, strong_reflexes  # noqa: E402
+from test_warp import EARLY, mapped_and_alone, mapped_genes, strong_reflexes  # noqa: E402
 
 
 def _compare(batched, alone, label, t0):
@@ -59,13 +59,10 @@ def _compare(batched, alone, label, t0):
 
 
 def fields(body, n, k):
-    """The body map's fields on this device (16 worlds' genes, drawn as mapped_and_alone draws them) against
+    """The body map's fields on this device (``n`` worlds' genes, test_warp.mapped_genes' draw) against
     MuJoCo's compile of the first ``k`` bodies: per field the largest |difference| over its scale (the suite's
     test_map_equals_mujocos_compile_of_each_body asserts 2e-6, 1e-4 for fields from M^-1, on the CPU)."""
-    table, over = WARP_BODIES[body]
-    cfg = config.resolve(table, {**TINY, "runs": 1, "ga.population": n, **over})
-    bm = body_genes.BodyMap(cfg)
-    values = np.random.default_rng(5).uniform(bm.layout.lo, bm.layout.hi, (n, bm.layout.n_genes)).astype(np.float32)
+    cfg, bm, values = mapped_genes(body, n, "auto")
     got = jax.jit(jax.vmap(bm.fields_of))(jax.numpy.asarray(values))
     worst = {}
     for i in range(k):
@@ -98,6 +95,14 @@ def legs(n, k, impl, graph):
     return batched, np.stack(alone, 1)
 
 
+def _emit(rec: dict, shown: str, out: str | None) -> None:
+    """Print ``shown`` (a case's line) and append ``rec`` to ``out`` as one JSON line, as each case ends."""
+    print(shown, flush=True)
+    if out:
+        with open(out, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--worlds", type=int, default=16)
@@ -110,10 +115,7 @@ def main():
     for case in a.cases:
         if case.startswith("fields-"):  # the map alone, once per body (it is JAX on any impl)
             rec = fields(case.split("-")[1], a.worlds, a.alone)
-            print(json.dumps(rec), flush=True)
-            if a.out:
-                with open(a.out, "a") as f:
-                    f.write(json.dumps(rec) + "\n")
+            _emit(rec, json.dumps(rec), a.out)
             continue
         for mode in a.modes:
             impl, _, graph = mode.partition(":")
@@ -126,15 +128,11 @@ def main():
                 rec = _compare(b, al, f"{case} {mode}", t0)
             except Exception as e:  # one failed case must not cost the others
                 rec = {"case": f"{case} {mode}", "error": f"{type(e).__name__}: {e}"}
-            line = json.dumps(rec)
-            print(line if "error" in rec else
+            _emit(rec, json.dumps(rec) if "error" in rec else
                   f"{rec['case']:28s} early max/world median {np.median(rec['early_max_per_world']):.1e} "
                   f"max {max(rec['early_max_per_world']):.1e}  step0 {rec['step0_max']:.1e} step1 {rec['step1_max']:.1e}  "
                   f"moved min {rec['batched_moved_min']:.2e} (alone {rec['alone_moved_min']:.2e})  {rec['seconds']} s",
-                  flush=True)
-            if a.out:
-                with open(a.out, "a") as f:
-                    f.write(line + "\n")
+                  a.out)
 
 
 if __name__ == "__main__":
