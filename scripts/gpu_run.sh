@@ -56,8 +56,10 @@
 #                        last line says adopt or keep (>= 5 % faster at every size and within the repeat's floor), after
 #                        sq's A/B and bench-physics and again after def's. What decides most runs first. ~10 min on a
 #                        bare H100 without carried compile caches
-#     gpu-tests          the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
-#                        each body compiled alone), at XLA's default optimisation; ~2-3 min; the report is
+#     gpu-tests          scripts/evidence/warp_batch_check.py at 64 worlds (8 alone) at XLA's default optimisation
+#                        (legs, morph-def, morph-bt on Warp) and at -O0 (morph-def), records in $OUT/warp-check.jsonl;
+#                        then the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
+#                        each body compiled alone), at XLA's default optimisation; ~5-7 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
 #                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
@@ -228,6 +230,16 @@ generations() {  # generations IMPL: full-size generation pairs (generation 0, t
   fi
 }
 
+# check CASES -- MODES: a part of scripts/evidence/warp_batch_check.py (per-world bodies against bodies compiled
+# alone), its records appended to $OUT/warp-check.jsonl; CHECK_SIZE its --worlds/--alone (default 16 worlds, 2
+# alone), MJX_BIPED_TEST_FULL_OPT=1 in the environment XLA's default optimisation instead of the tests' -O0.
+check() {
+  local cases=() modes=(); while [ "$1" != -- ]; do cases+=("$1"); shift; done; shift; modes=("$@")
+  local cmd=(scripts/evidence/warp_batch_check.py ${CHECK_SIZE:---worlds 16 --alone 2} --cases "${cases[@]}" --modes "${modes[@]}")
+  if [ -n "${GPU_RUN_DRY:-}" ]; then echo "${MJX_BIPED_TEST_FULL_OPT:+MJX_BIPED_TEST_FULL_OPT=1 }python ${cmd[*]}"
+  else "$py" "${cmd[@]}" --out "$out/warp-check.jsonl" || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
+}
+
 unpack
 case "$job" in
   unpack) ls -la "$stash" ;;
@@ -365,13 +377,7 @@ case "$job" in
     # first (each program ~20 s to build there, Warp's kernels ~1 min): sq's A/B (the protocol's critical path),
     # the per-world bodies' first cases (the protocol's leg fields; the body map by graph mode and on MJX-JAX),
     # bench-physics and the verdict, then def's A/B, ode_rows' cost and the remaining check cases.
-    rec=$out/$job.jsonl; w=(--set sim.impl=warp); chk=(scripts/evidence/warp_batch_check.py --worlds 16 --alone 2)
-    check() {  # check CASES -- MODES: a part of warp_batch_check.py, its records appended to $OUT/warp-check.jsonl
-      local cases=() modes=(); while [ "$1" != -- ]; do cases+=("$1"); shift; done; shift; modes=("$@")
-      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "python ${chk[*]} --cases ${cases[*]} --modes ${modes[*]}"
-      else "$py" "${chk[@]}" --cases "${cases[@]}" --modes "${modes[@]}" --out "$out/warp-check.jsonl" \
-        || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
-    }
+    rec=$out/$job.jsonl; w=(--set sim.impl=warp)
     verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$rec" || true; }  # last line: adopt or keep
     { for ws in separate merged; do
         mb bench --bodies sq --batches 3000 9000 --steps "$steps" --no-native "${w[@]}" --set sim.warp_step=$ws --out "$rec"
@@ -392,9 +398,15 @@ case "$job" in
       check legs morph-def morph-bt -- warp:WARP_STAGED_EX
     } 2>&1 | tee "$out/$job.log" ;;
   gpu-tests)
-    if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"; exit 0; fi
-    { MJX_BIPED_TEST_FULL_OPT=1 "$py" -m pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py \
-        || echo "gpu_run: FAILED (exit $?): pytest -m gpu"; } 2>&1 | tee "$out/$job.log" ;;
+    # First what tells the failed GPU test (2026-12-24: 64 worlds, 64 bodies alone, XLA's default optimisation, MPS
+    # beside the lanes) from warp-ab's check that passed (16 worlds, 2 alone, -O0, the card idle): 64 worlds at
+    # XLA's default optimisation (the protocol's leg fields, then def's and bt's body maps), then at -O0; then the tests.
+    { CHECK_SIZE="--worlds 64 --alone 8" MJX_BIPED_TEST_FULL_OPT=1 check legs morph-def morph-bt -- warp
+      CHECK_SIZE="--worlds 64 --alone 8" check morph-def -- warp
+      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"
+      else MJX_BIPED_TEST_FULL_OPT=1 "$py" -m pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py \
+        || echo "gpu_run: FAILED (exit $?): pytest -m gpu"; fi
+    } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift
     if [ -n "${GPU_RUN_DRY:-}" ]; then echo "scripts/evidence/ode_ga_parallel.sh $stash/ode $out/ode $limit $*"; exit 0; fi

@@ -296,12 +296,20 @@ def test_warp_ab_verdict_adopts_the_merged_step_only_faster_and_within_the_floor
 
 
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
-    """gpu_run.sh gpu-tests selects the tests marked gpu (skipped on this CPU), and they exist."""
+    """gpu_run.sh gpu-tests first runs warp_batch_check at the failed test's 64 worlds, at XLA's default optimisation
+    (the protocol's leg fields first) and at -O0, then selects the tests marked gpu (skipped on this CPU), which exist."""
     import sys
 
     _carry(tmp_path)
     r = _run(tmp_path, "gpu-tests")
     assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    checks = [i for i, line in enumerate(lines) if "scripts/evidence/warp_batch_check.py --worlds 64 --alone 8" in line]
+    pytest_at = [i for i, line in enumerate(lines) if line.startswith("pytest ")]
+    assert len(checks) == 2 and pytest_at and max(checks) < pytest_at[-1], r.stdout
+    full, o0 = lines[checks[0]], lines[checks[1]]
+    assert full.startswith("MJX_BIPED_TEST_FULL_OPT=1 python") and "--cases legs morph-def morph-bt --modes warp" in full
+    assert o0.startswith("python") and "--cases morph-def --modes warp" in o0
     cmd = shlex.split([line for line in r.stdout.splitlines() if line.startswith("pytest ")][-1])
     assert cmd[1:3] == ["-m", "gpu"]
     args = [a for a in cmd[1:] if a not in ("-v", "-s")]

@@ -12,7 +12,13 @@ from the same bodies compiled alone within 0.25 s, where Warp's CPU backend agre
 each on MJX-Warp with MJX's default graph mode (WARP on a GPU), with graph modes NONE and WARP_STAGED_EX, and on
 MJX-JAX; per case the largest |qpos difference| per world over the first 0.25 s and at step 1, whether the batched
 worlds move at all, world 1's first qpos values batched and alone, and every batched world's distance to every
-alone world at 0.1 s. One JSON line per case to --out.
+alone world at 0.1 s. One JSON line per case to --out, with the worlds, the bodies alone and XLA's optimisation
+level (tests/conftest.py's -O0, or XLA's default with MJX_BIPED_TEST_FULL_OPT=1 as `gpu-tests` runs pytest).
+
+On one H200 (2026-12-24, session 22, `gpu_run.sh warp-ab`: 16 worlds, 2 alone, -O0) every Warp case agreed: the
+leg fields within 3.8e-7 over 0.25 s, def's and bt's body maps within 1.3e-5 and 3.6e-5, graph modes WARP and NONE
+the same (results/gpu/2026-12-24-h200-s22/). What differed from the failed test: 64 worlds, 64 bodies alone, XLA's
+default optimisation and MPS beside the lanes; `gpu_run.sh gpu-tests` now runs this at 64 worlds at both levels first.
 
     python scripts/evidence/warp_batch_check.py [--worlds 16] [--alone 6] [--out FILE.jsonl]
 """
@@ -20,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -95,8 +102,10 @@ def legs(n, k, impl, graph):
     return batched, np.stack(alone, 1)
 
 
-def _emit(rec: dict, shown: str, out: str | None) -> None:
-    """Print ``shown`` (a case's line) and append ``rec`` to ``out`` as one JSON line, as each case ends."""
+def _emit(rec: dict, shown: str, out: str | None, size: dict) -> None:
+    """Print ``shown`` (a case's line) and append ``rec`` with ``size`` (worlds, alone) and XLA's optimisation
+    level (tests/conftest.py's -O0 unless MJX_BIPED_TEST_FULL_OPT is set) to ``out`` as one JSON line."""
+    rec = {**rec, **size, "xla_opt": "default" if os.environ.get("MJX_BIPED_TEST_FULL_OPT") else "O0"}
     print(shown, flush=True)
     if out:
         with open(out, "a") as f:
@@ -112,10 +121,11 @@ def main():
                    help="IMPL[:GRAPH] (GRAPH: a warp-lang JaxCallableGraphMode; none: MJX's default)")
     p.add_argument("--out", default=None)
     a = p.parse_args()
+    size = {"worlds": a.worlds, "alone": a.alone}
     for case in a.cases:
         if case.startswith("fields-"):  # the map alone, once per body (it is JAX on any impl)
             rec = fields(case.split("-")[1], a.worlds, a.alone)
-            _emit(rec, json.dumps(rec), a.out)
+            _emit(rec, json.dumps(rec), a.out, size)
             continue
         for mode in a.modes:
             impl, _, graph = mode.partition(":")
@@ -132,7 +142,7 @@ def main():
                   f"{rec['case']:28s} early max/world median {np.median(rec['early_max_per_world']):.1e} "
                   f"max {max(rec['early_max_per_world']):.1e}  step0 {rec['step0_max']:.1e} step1 {rec['step1_max']:.1e}  "
                   f"moved min {rec['batched_moved_min']:.2e} (alone {rec['alone_moved_min']:.2e})  {rec['seconds']} s",
-                  a.out)
+                  a.out, size)
 
 
 if __name__ == "__main__":
