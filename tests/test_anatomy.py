@@ -25,7 +25,8 @@ warp = pytest.importorskip("warp", reason="warp-lang is part of the test extra (
 
 def _trace(path, steps: int = 2, stream: str = "Stream #14(Compute)"):
     """A GPU trace of ``steps`` steps, each 3 Warp kernels and 2 XLA kernels (a select fusion, a copy) on one
-    stream, then 10 us idle; beside them XLA's op line on the device and the host's events (both ignored)."""
+    stream, then 10 us idle; beside them XLA's op line on the device (ignored) and the host's events (a launch per
+    kernel, a sync in each idle gap)."""
     ev = [{"ph": "M", "pid": 1, "name": "process_name", "args": {"name": "/device:GPU:0"}},
           {"ph": "M", "pid": 1, "tid": 7, "name": "thread_name", "args": {"name": stream}},
           {"ph": "M", "pid": 1, "tid": 8, "name": "thread_name", "args": {"name": "XLA Ops"}},
@@ -39,6 +40,8 @@ def _trace(path, steps: int = 2, stream: str = "Stream #14(Compute)"):
             ev.append({"ph": "X", "pid": 1, "tid": 8, "ts": t, "dur": dur, "name": name.upper()})
             ev.append({"ph": "X", "pid": 2, "tid": 1, "ts": t, "dur": 1.0, "name": "cuLaunchKernel"})
             t += dur
+        # the host in the idle gap: a sync of 5 us within the 10 us (the one after the last step is no gap)
+        ev.append({"ph": "X", "pid": 2, "tid": 1, "ts": t + 2.0, "dur": 5.0, "name": "cuStreamSynchronize"})
         t += 10.0
     with gzip.open(path, "wt") as f:
         json.dump({"displayTimeUnit": "ns", "traceEvents": ev}, f)
@@ -59,6 +62,10 @@ def test_trace_parser_counts_a_known_traces_kernels(tmp_path, stream):
     assert s["span_us_per_step"] == (25 + 10 + 25) / 2 and s["idle_us_per_step"] == 5
     assert s["gaps_over_5us_per_step"] == 0.5 and s["top_kernels"][0]["name"] == "solve_9f_cuda_kernel_forward"
     assert s["kernel_us_per_step_by_kind"]["warp"] == 20
+    # the one gap (between the steps) sits after the copy and before the next step's first Warp kernel, the host in a sync
+    assert s["gaps_by_neighbours"] == [{"after": "copy_fusion_1", "before": "kinematics_0_a1b2_cuda_kernel_forward",
+                                        "per_step": 0.5, "idle_us_per_step": 5.0}]
+    assert s["host_during_gaps"] == [{"name": "cuStreamSynchronize", "us_per_step": 2.5}]
     # the same through scripts/parse_trace.py, on the directory as gpu_run.sh anatomy's tar holds it
     script = Path(__file__).resolve().parents[1] / "scripts" / "parse_trace.py"
     r = subprocess.run([sys.executable, str(script), str(tmp_path), "--steps", "2"], capture_output=True, text=True,

@@ -309,13 +309,41 @@ _CONTROL = re.compile(r"^(while|conditional|call|end: )")
 _DERIVED = re.compile(r"XLA|Steps|Launch|Framework|TensorFlow|Source", re.IGNORECASE)
 
 
+def _gap_causes(gaps: list[tuple], events: list[dict], gpu: set, per: float, top: int) -> dict:
+    """Where the device's idle gaps (start, end, kernel before, kernel after) sit: per pair of neighbouring kernels
+    their count and idle us per step, and per host event (any complete event off the device's processes: the
+    runtime's launches, syncs, copies, FFI calls) the us per step of the gaps it overlaps, so that what the host
+    does while the GPU waits has a name."""
+    pairs: dict[tuple, list] = {}
+    for a, b, before, after in gaps:
+        s = pairs.setdefault((before[:80], after[:80]), [0, 0.0])
+        s[0] += 1
+        s[1] += b - a
+    # The idle time within [s, e] of any interval: F(e) - F(s), F the gaps' cumulative idle time (piecewise linear).
+    xs = np.array([t for a, b, _, _ in gaps for t in (a, b)], np.float64)
+    ys = np.concatenate([[0.0], np.repeat(np.cumsum([b - a for a, b, _, _ in gaps]), 2)[:-1]]) if gaps else xs
+    host: dict[str, float] = {}
+    hosted = [e for e in events if e["pid"] not in gpu]
+    if gaps and hosted:
+        s0 = np.array([e["ts"] for e in hosted], np.float64)
+        idle = np.interp(s0 + np.array([e["dur"] for e in hosted], np.float64), xs, ys) - np.interp(s0, xs, ys)
+        for e, d in zip(hosted, idle):
+            if d > 0:
+                host[e["name"][:80]] = host.get(e["name"][:80], 0.0) + float(d)
+    return {"gaps_by_neighbours": [{"after": k[0], "before": k[1], "per_step": c * per, "idle_us_per_step": d * per}
+                                   for k, (c, d) in sorted(pairs.items(), key=lambda kv: -kv[1][1])[:top]],
+            "host_during_gaps": [{"name": n, "us_per_step": d * per}
+                                 for n, d in sorted(host.items(), key=lambda kv: -kv[1])[:top]]}
+
+
 def parse_trace(path: str | Path, n_steps: int, top: int = 12) -> dict:
     """Kernels per step of a ``jax.profiler.trace`` (its ``*.trace.json.gz``, or the directory holding it).
 
     The device's kernels are the complete events on the GPU processes' stream threads (``/device:GPU``,
     ``Stream ...``); on a CPU trace, XLA's thunks (events with an ``hlo_op``; loops and calls left out).
     Per step: kernel launches by origin (:func:`kind`), summed kernel time, the span from the first kernel's
-    start to the last's end, the time some kernel runs (busy) and the idle rest.
+    start to the last's end, the time some kernel runs (busy) and the idle rest; and where the gaps of more
+    than 5 us sit (:func:`_gap_causes`).
     """
     path = Path(path)
     if path.is_dir():
@@ -348,17 +376,17 @@ def parse_trace(path: str | Path, n_steps: int, top: int = 12) -> dict:
         s = by_name.setdefault(e["name"], [0, 0.0, k])
         s[0] += 1
         s[1] += e["dur"]
-    iv = sorted((e["ts"], e["ts"] + e["dur"]) for e in ks)
-    busy, gaps, end = 0.0, [], None
-    for a, b in iv:
+    iv = sorted((e["ts"], e["ts"] + e["dur"], e["name"]) for e in ks)
+    busy, gaps, end, last = 0.0, [], None, None
+    for a, b, name in iv:
         if end is None or a > end:
             if end is not None:
-                gaps.append(a - end)
+                gaps.append((end, a, last, name))
             busy += b - a
-            end = b
+            end, last = b, name
         elif b > end:
             busy += b - end
-            end = b
+            end, last = b, name
     span = (iv[-1][1] - iv[0][0]) if iv else 0.0
     per = 1.0 / n_steps
     names = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:top]
@@ -370,7 +398,8 @@ def parse_trace(path: str | Path, n_steps: int, top: int = 12) -> dict:
             "kernel_us_per_step": sum(e["dur"] for e in ks) * per, "busy_us_per_step": busy * per,
             "span_us_per_step": span * per, "idle_us_per_step": (span - busy) * per,
             "busy_fraction": busy / span if span else None,
-            "gaps_over_5us_per_step": sum(g > 5.0 for g in gaps) * per,
+            "gaps_over_5us_per_step": sum(b - a > 5.0 for a, b, _, _ in gaps) * per,
+            **_gap_causes([g for g in gaps if g[1] - g[0] > 5.0], complete, gpu, per, top),
             "top_kernels": [{"name": n[:120], "kind": k, "per_step": c * per, "us_per_step": d * per}
                             for n, (c, d, k) in names]}
 
@@ -448,7 +477,11 @@ def summary(r: dict) -> str:
     if r["engine"].startswith("profile"):
         return (f"{head}  {r['kernels_per_step']:6.1f} kernels/step (warp {r['warp_per_step']:.1f}, xla "
                 f"{r['xla_per_step']:.1f})  kernel {r['kernel_us_per_step']:8.1f} us  busy {r['busy_us_per_step']:8.1f} us"
-                f"  span {r['span_us_per_step']:8.1f} us  wall {1e3 * r['wall_ms_per_step']:8.1f} us per step")
+                f"  span {r['span_us_per_step']:8.1f} us  wall {1e3 * r['wall_ms_per_step']:8.1f} us per step"
+                + "".join(f"\n      idle {g['idle_us_per_step']:6.1f} us/step after {g['after'][:40]} before {g['before'][:40]}"
+                          for g in r.get("gaps_by_neighbours", [])[:3])
+                + "".join(f"\n      host in gaps {h['us_per_step']:6.1f} us/step: {h['name'][:60]}"
+                          for h in r.get("host_during_gaps", [])[:3]))
     if r["engine"] == "census":
         if "nefc_max" not in r:
             return f"{head}  penetrating contacts max {r['nacon_max']} ({r['note']})"
