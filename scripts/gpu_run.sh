@@ -56,6 +56,9 @@
 #                        last line says adopt or keep (>= 5 % faster at every size and within the repeat's floor), after
 #                        sq's A/B and bench-physics and again after def's. What decides most runs first. ~10 min on a
 #                        bare H100 without carried compile caches
+#     gaps               where the episode's idle GPU sits: bench-anatomy's profile of sq (3,000 worlds, 200 steps)
+#                        with sim.warp_step separate and merged, each record's gaps by neighbouring kernels and the
+#                        host's events in them; traces as $OUT/gaps-trace.tgz; ~2 min warm
 #     gpu-tests          scripts/evidence/warp_batch_check.py at 64 worlds (8 alone) at XLA's default optimisation
 #                        (legs, morph-def, morph-bt on Warp) and at -O0 (morph-def), records in $OUT/warp-check.jsonl;
 #                        then the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
@@ -95,7 +98,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|gpu-tests|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|gaps|gpu-tests|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -371,6 +374,19 @@ case "$job" in
       [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$trace" ] || {
         (cd "$stash" && find anatomy-trace -name '*.json.gz' | tar czf "$out/anatomy-trace.tgz" -T -
          find anatomy-trace -name '*.xplane.pb' | tar czf "$out/anatomy-xplane.tgz" -T -); ls -la "$out"; }
+    } 2>&1 | tee "$out/$job.log" ;;
+  gaps)
+    # issue 46: where the episode's idle GPU sits (anatomy's profile of sq at 3,000 worlds, 200 steps: the gaps by
+    # neighbouring kernels and the host's events in them), today's three Warp calls per step and the one-call step;
+    # the traces' JSON as $OUT/gaps-trace.tgz (scripts/parse_trace.py re-reads it). ~2 min on a warm machine.
+    rec=$out/$job.jsonl; trace=$stash/gaps-trace
+    { [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$trace"
+      for ws in separate merged; do
+        mb bench-anatomy --parts profile --bodies sq --batches 3000 --steps 200 --set sim.impl=warp \
+          --set sim.warp_step=$ws --trace-dir "$trace/$ws" --out "$rec"
+      done
+      [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$trace" ] \
+        || (cd "$stash" && find gaps-trace -name '*.json.gz' | tar czf "$out/gaps-trace.tgz" -T -)
     } 2>&1 | tee "$out/$job.log" ;;
   warp-ab)
     # In the order of what decides most, as a bare machine without carried compile caches may reach its limit

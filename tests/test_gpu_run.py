@@ -235,6 +235,26 @@ def test_anatomy_job_is_valid_commands_of_the_bench_and_bench_anatomy(tmp_path):
     assert parser.parse_args(_commands(r.stdout)[1]).warp_capacity == (12, 20)
 
 
+def test_gaps_job_profiles_both_warp_steps(tmp_path):
+    """gpu_run.sh gaps: bench-anatomy's profile of sq at 3,000 worlds with sim.warp_step separate, then merged,
+    each its own trace directory; valid command lines whose configs resolve."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "gaps")
+    assert r.returncode == 0, r.stderr
+    parser = cli._parser()
+    parsed = [parser.parse_args(c) for c in _commands(r.stdout)]
+    assert [(a.command, a.parts, a.bodies, a.batches, a.steps) for a in parsed] == \
+        [("bench-anatomy", ["profile"], ["sq"], [3000], 200)] * 2
+    steps = []
+    for a in parsed:
+        over = dict(config.parse_override(s) for s in a.overrides)
+        steps.append(config.resolve(overrides={"body.morphology": "sq", **over}).sim.warp_step)
+        assert over["sim.impl"] == "warp"
+    assert steps == ["separate", "merged"]
+    assert [Path(a.trace_dir).name for a in parsed] == ["separate", "merged"]
+    assert parsed[0].trace_dir != parsed[1].trace_dir
+
+
 def test_warp_ab_job_times_both_warp_steps_and_checks_per_world_bodies(tmp_path):
     """gpu_run.sh warp-ab [EXP]: the bench with sim.warp_step separate and merged (valid command lines, each a
     config that resolves), bench-physics of merged against the default with a repeat as floor, the bodies check."""
