@@ -190,13 +190,17 @@ keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare
     [ -d "$MJX_BIPED_CACHE/$what" ] || continue
     # far past what compresses into the limit: not worth compressing (a minute of the call's time)
     [ "$what" = warp ] || [ "$(du -sb "$MJX_BIPED_CACHE" | cut -f1)" -le $((4 * CACHE_MAX_BYTES)) ] || continue
-    tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" --exclude ./.carried "$what"
+    # Warp's generated sources (.cu, .cpp) are not needed to load its built kernels (on the CPU backend all 35 modules
+    # load from a cache without them, 4.8 -> 1.0 MB; 2026-12-24): left out, as is the marker of a carried cache.
+    tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" --exclude ./.carried --exclude '*.cu' --exclude '*.cpp' "$what"
     if [ "$(stat -c %s "$out/cache.tgz")" -le "$CACHE_MAX_BYTES" ]; then
       echo "gpu_run: compile caches kept as \$OUT/cache.tgz ($what, $(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/cache/cache.tgz"
       return 0
     fi
   done
-  rm -f "$out/cache.tgz"; echo "gpu_run: compile caches over $((CACHE_MAX_BYTES >> 20)) MiB compressed: not kept"
+  rm -f "$out/cache.tgz"; echo "gpu_run: compile caches over $((CACHE_MAX_BYTES >> 20)) MiB compressed: not kept" \
+    "(Warp's kernels: $(du -sh "$MJX_BIPED_CACHE/warp" 2>/dev/null | cut -f1), of them sources" \
+    "$(find "$MJX_BIPED_CACHE/warp" \( -name '*.cu' -o -name '*.cpp' \) -print0 2>/dev/null | du -ch --files0-from=- 2>/dev/null | tail -1 | cut -f1))"
 }
 
 mb() {  # one measurement: a failure is logged and the job goes on

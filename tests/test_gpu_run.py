@@ -387,13 +387,14 @@ def test_the_machines_compile_caches_come_back_within_the_tools_file_limit(tmp_p
     cache = tmp_path / "stash/cache"
     (cache / "warp").mkdir(parents=True)
     (cache / "warp/k.cubin").write_bytes(b"kernel")
+    (cache / "warp/k.cu").write_bytes(b"source")  # Warp's generated source: not needed to load k.cubin
     (cache / "jit_prog-abc").write_bytes(b"xla")
     (cache / ".carried").touch()
     r = _run(tmp_path, "cache")
     assert r.returncode == 0, r.stderr
     with tarfile.open(tmp_path / "out/cache.tgz") as tar:
         names = {n.lstrip("./") for n in tar.getnames()}
-    assert {"warp/k.cubin", "jit_prog-abc"} <= names and ".carried" not in names
+    assert {"warp/k.cubin", "jit_prog-abc"} <= names and ".carried" not in names and "warp/k.cu" not in names
     big = np.random.default_rng(1).bytes(16 * 1024 * 1024)  # incompressible: past the limit
     (cache / "jit_prog-big").write_bytes(big)
     r = _run(tmp_path, "cache")
