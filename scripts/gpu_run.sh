@@ -62,7 +62,8 @@
 #     gpu-tests          scripts/evidence/warp_batch_check.py at 64 worlds (8 alone) at XLA's default optimisation
 #                        (legs, morph-def, morph-bt on Warp) and at -O0 (morph-def), records in $OUT/warp-check.jsonl;
 #                        then the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
-#                        each body compiled alone), at XLA's default optimisation; ~5-7 min; the report is
+#                        each body compiled alone), at XLA's default optimisation; then def's body map on MJX-JAX
+#                        with default and highest matmul precision (16 worlds, 2 alone); ~6-8 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
 #                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
@@ -426,6 +427,9 @@ case "$job" in
       if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"
       else MJX_BIPED_TEST_FULL_OPT=1 "$py" -m pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py \
         || echo "gpu_run: FAILED (exit $?): pytest -m gpu"; fi
+      # MJX-JAX on this card parted mapped and alone worlds by ~1e-2 in 0.25 s (session 22; ~1e-5 on the CPU):
+      # the same with float32 matmuls at full precision (no TF32) while tracing
+      check morph-def -- jax jax@highest
     } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift

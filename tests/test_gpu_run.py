@@ -317,7 +317,8 @@ def test_warp_ab_verdict_adopts_the_merged_step_only_faster_and_within_the_floor
 
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     """gpu_run.sh gpu-tests first runs warp_batch_check at the failed test's 64 worlds, at XLA's default optimisation
-    (the protocol's leg fields first) and at -O0, then selects the tests marked gpu (skipped on this CPU), which exist."""
+    (the protocol's leg fields first) and at -O0, then selects the tests marked gpu (skipped on this CPU), which exist,
+    then MJX-JAX at its default and at the highest matmul precision."""
     import sys
 
     _carry(tmp_path)
@@ -330,6 +331,9 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     full, o0 = lines[checks[0]], lines[checks[1]]
     assert full.startswith("MJX_BIPED_TEST_FULL_OPT=1 python") and "--cases legs morph-def morph-bt --modes warp" in full
     assert o0.startswith("python") and "--cases morph-def --modes warp" in o0
+    # after the tests, MJX-JAX's matmul precision: the default against full float32
+    last = [line for line in lines if "warp_batch_check.py" in line][-1]
+    assert lines.index(last) > pytest_at[-1] and last.endswith("--cases morph-def --modes jax jax@highest")
     cmd = shlex.split([line for line in r.stdout.splitlines() if line.startswith("pytest ")][-1])
     assert cmd[1:3] == ["-m", "gpu"]
     args = [a for a in cmd[1:] if a not in ("-v", "-s")]

@@ -118,7 +118,8 @@ def main():
     p.add_argument("--alone", type=int, default=6)
     p.add_argument("--cases", nargs="+", default=["fields-def", "fields-bt", "legs", "morph-def", "morph-bt"])
     p.add_argument("--modes", nargs="+", default=["warp", "warp:NONE", "warp:WARP_STAGED_EX", "jax"],
-                   help="IMPL[:GRAPH] (GRAPH: a warp-lang JaxCallableGraphMode; none: MJX's default)")
+                   help="IMPL[:GRAPH][@PRECISION] (GRAPH: a warp-lang JaxCallableGraphMode, none: MJX's default; "
+                        "PRECISION: jax.default_matmul_precision while tracing, e.g. jax@highest: no TF32 on a GPU)")
     p.add_argument("--out", default=None)
     a = p.parse_args()
     size = {"worlds": a.worlds, "alone": a.alone}
@@ -128,13 +129,15 @@ def main():
             _emit(rec, json.dumps(rec), a.out, size)
             continue
         for mode in a.modes:
-            impl, _, graph = mode.partition(":")
+            spec, _, precision = mode.partition("@")
+            impl, _, graph = spec.partition(":")
             t0 = time.perf_counter()
             try:
-                if case == "legs":
-                    b, al = legs(a.worlds, a.alone, impl, graph or None)
-                else:
-                    b, al = mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None)
+                with jax.default_matmul_precision(precision or None):
+                    if case == "legs":
+                        b, al = legs(a.worlds, a.alone, impl, graph or None)
+                    else:
+                        b, al = mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None)
                 rec = _compare(b, al, f"{case} {mode}", t0)
             except Exception as e:  # one failed case must not cost the others
                 rec = {"case": f"{case} {mode}", "error": f"{type(e).__name__}: {e}"}
