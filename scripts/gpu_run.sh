@@ -62,7 +62,8 @@
 #     gpu-tests          scripts/evidence/warp_batch_check.py at 64 worlds (8 alone) at XLA's default optimisation
 #                        (legs, morph-def, morph-bt on Warp) and at -O0 (morph-def), records in $OUT/warp-check.jsonl;
 #                        then the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
-#                        each body compiled alone), at XLA's default optimisation; then def's body map on MJX-JAX
+#                        each body compiled alone), at XLA's default optimisation; the 64 worlds again under CUDA MPS
+#                        at a memory fraction of 0.08 (as the failed run was); then def's body map on MJX-JAX
 #                        with default and highest matmul precision (16 worlds, 2 alone); ~6-8 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
@@ -244,7 +245,8 @@ generations() {  # generations IMPL: full-size generation pairs (generation 0, t
 check() {
   local cases=() modes=(); while [ "$1" != -- ]; do cases+=("$1"); shift; done; shift; modes=("$@")
   local cmd=(scripts/evidence/warp_batch_check.py ${CHECK_SIZE:---worlds 16 --alone 2} --cases "${cases[@]}" --modes "${modes[@]}")
-  if [ -n "${GPU_RUN_DRY:-}" ]; then echo "${MJX_BIPED_TEST_FULL_OPT:+MJX_BIPED_TEST_FULL_OPT=1 }python ${cmd[*]}"
+  if [ -n "${GPU_RUN_DRY:-}" ]; then
+    echo "${XLA_PYTHON_CLIENT_MEM_FRACTION:+XLA_PYTHON_CLIENT_MEM_FRACTION=$XLA_PYTHON_CLIENT_MEM_FRACTION }${MJX_BIPED_TEST_FULL_OPT:+MJX_BIPED_TEST_FULL_OPT=1 }python ${cmd[*]}"
   else "$py" "${cmd[@]}" --out "$out/warp-check.jsonl" || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
 }
 
@@ -427,6 +429,12 @@ case "$job" in
       if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"
       else MJX_BIPED_TEST_FULL_OPT=1 "$py" -m pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py \
         || echo "gpu_run: FAILED (exit $?): pytest -m gpu"; fi
+      # The failed run was under CUDA MPS (beside the lanes) at a memory fraction of 0.08: the 64 worlds again so
+      if [ -n "${GPU_RUN_DRY:-}" ] || mps_start; then
+        CHECK_SIZE="--worlds 64 --alone 8" XLA_PYTHON_CLIENT_MEM_FRACTION=0.08 MJX_BIPED_TEST_FULL_OPT=1 \
+          check legs morph-def -- warp
+        mps_stop; unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY  # what follows runs without it
+      fi
       # MJX-JAX on this card parted mapped and alone worlds by ~1e-2 in 0.25 s (session 22; ~1e-5 on the CPU):
       # the same with float32 matmuls at full precision (no TF32) while tracing
       check morph-def -- jax jax@highest

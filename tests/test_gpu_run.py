@@ -318,7 +318,8 @@ def test_warp_ab_verdict_adopts_the_merged_step_only_faster_and_within_the_floor
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     """gpu_run.sh gpu-tests first runs warp_batch_check at the failed test's 64 worlds, at XLA's default optimisation
     (the protocol's leg fields first) and at -O0, then selects the tests marked gpu (skipped on this CPU), which exist,
-    then MJX-JAX at its default and at the highest matmul precision."""
+    then the 64 worlds under MPS at the failed run's memory fraction, then MJX-JAX at its default and the highest
+    matmul precision."""
     import sys
 
     _carry(tmp_path)
@@ -327,10 +328,13 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     lines = r.stdout.splitlines()
     checks = [i for i, line in enumerate(lines) if "scripts/evidence/warp_batch_check.py --worlds 64 --alone 8" in line]
     pytest_at = [i for i, line in enumerate(lines) if line.startswith("pytest ")]
-    assert len(checks) == 2 and pytest_at and max(checks) < pytest_at[-1], r.stdout
-    full, o0 = lines[checks[0]], lines[checks[1]]
+    assert len(checks) == 3 and pytest_at and checks[1] < pytest_at[-1] < checks[2], r.stdout
+    full, o0, mps = (lines[i] for i in checks)
     assert full.startswith("MJX_BIPED_TEST_FULL_OPT=1 python") and "--cases legs morph-def morph-bt --modes warp" in full
     assert o0.startswith("python") and "--cases morph-def --modes warp" in o0
+    # after the tests, as the failed run: under MPS (started where it can be) at a memory fraction of 0.08
+    assert mps.startswith("XLA_PYTHON_CLIENT_MEM_FRACTION=0.08 MJX_BIPED_TEST_FULL_OPT=1 python")
+    assert mps.endswith("--cases legs morph-def --modes warp")
     # after the tests, MJX-JAX's matmul precision: the default against full float32
     last = [line for line in lines if "warp_batch_check.py" in line][-1]
     assert lines.index(last) > pytest_at[-1] and last.endswith("--cases morph-def --modes jax jax@highest")

@@ -103,9 +103,12 @@ def legs(n, k, impl, graph):
 
 
 def _emit(rec: dict, shown: str, out: str | None, size: dict) -> None:
-    """Print ``shown`` (a case's line) and append ``rec`` with ``size`` (worlds, alone) and XLA's optimisation
-    level (tests/conftest.py's -O0 unless MJX_BIPED_TEST_FULL_OPT is set) to ``out`` as one JSON line."""
-    rec = {**rec, **size, "xla_opt": "default" if os.environ.get("MJX_BIPED_TEST_FULL_OPT") else "O0"}
+    """Print ``shown`` (a case's line) and append ``rec`` with ``size`` (worlds, alone), XLA's optimisation level
+    (tests/conftest.py's -O0 unless MJX_BIPED_TEST_FULL_OPT is set), whether CUDA MPS is on (its pipe directory set)
+    and XLA's memory fraction to ``out`` as one JSON line."""
+    rec = {**rec, **size, "xla_opt": "default" if os.environ.get("MJX_BIPED_TEST_FULL_OPT") else "O0",
+           "mps": bool(os.environ.get("CUDA_MPS_PIPE_DIRECTORY")),
+           "mem_fraction": os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION")}
     print(shown, flush=True)
     if out:
         with open(out, "a") as f:
