@@ -56,6 +56,9 @@
 #                        last line says adopt or keep (>= 5 % faster at every size and within the repeat's floor), after
 #                        sq's A/B and bench-physics and again after def's. What decides most runs first. ~10 min on a
 #                        bare H100 without carried compile caches
+#     stage2-ab          the protocol's stage 2 layout (sq-p beside bt-p, 3,000 worlds a process) against its worlds
+#                        over four processes (LAYOUTS), each layout's processes under CUDA MPS timed over one window
+#                        (scripts/evidence/concurrent_bench.py); summed world-steps per second in the log; ~3 min warm
 #     gaps               where the episode's idle GPU sits: bench-anatomy's profile of sq (3,000 worlds, 200 steps)
 #                        with sim.warp_step separate and merged, each record's gaps by neighbouring kernels and the
 #                        host's events in them; traces as $OUT/gaps-trace.tgz; ~2 min warm
@@ -100,7 +103,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|gaps|gpu-tests|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -381,6 +384,29 @@ case "$job" in
       [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$trace" ] || {
         (cd "$stash" && find anatomy-trace -name '*.json.gz' | tar czf "$out/anatomy-trace.tgz" -T -
          find anatomy-trace -name '*.xplane.pb' | tar czf "$out/anatomy-xplane.tgz" -T -); ls -la "$out"; }
+    } 2>&1 | tee "$out/$job.log" ;;
+  stage2-ab)
+    # issue 44's stage 2 runs sq-p beside bt-p, one condition of 3,000 worlds per process, where a step's fixed cost
+    # dominates: LAYOUTS (default the stage as it runs, then its worlds over four processes) each started together
+    # under CUDA MPS and timed over one shared window (scripts/evidence/concurrent_bench.py's barrier); records in
+    # $OUT/stage2-ab.jsonl, each layout's summed world-steps per second at the log's end. ~3 min warm.
+    rec=$out/$job.jsonl; cb=scripts/evidence/concurrent_bench.py
+    { mps_start || true
+      for layout in ${LAYOUTS:-sq:3000,bt:3000 sq:1500,sq:1500,bt:1500,bt:1500}; do
+        IFS=, read -ra procs <<< "$layout"; n=${#procs[@]}; i=0
+        [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$stash/barrier-$layout"  # a warm machine's earlier call left its marks
+        frac=$("$py" -c "print(round(0.8 / $n, 3))")
+        for p in "${procs[@]}"; do
+          cmd=("$cb" --layout "$layout" --body "${p%%:*}" --worlds "${p#*:}" --steps "${STEPS:-12000}" --repeats 2
+               --barrier "$stash/barrier-$layout" --n "$n" --id "$i" --set sim.impl=warp --out "$rec")
+          if [ -n "${GPU_RUN_DRY:-}" ]; then echo "XLA_PYTHON_CLIENT_MEM_FRACTION=$frac python ${cmd[*]}"
+          else XLA_PYTHON_CLIENT_MEM_FRACTION=$frac "$py" "${cmd[@]}" & fi
+          i=$((i + 1))
+        done
+        wait
+      done
+      mps_stop; unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
+      [ -n "${GPU_RUN_DRY:-}" ] || [ ! -f "$rec" ] || "$py" "$cb" --summarize "$rec"
     } 2>&1 | tee "$out/$job.log" ;;
   gaps)
     # issue 46: where the episode's idle GPU sits (anatomy's profile of sq at 3,000 worlds, 200 steps: the gaps by

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import lzma
 import os
 import shlex
@@ -233,6 +234,40 @@ def test_anatomy_job_is_valid_commands_of_the_bench_and_bench_anatomy(tmp_path):
     assert (tmp_path / "out/anatomy.log").read_text() == r.stdout
     r = _run(tmp_path, "anatomy", env={"TIGHT": "12/20"})
     assert parser.parse_args(_commands(r.stdout)[1]).warp_capacity == (12, 20)
+
+
+def test_stage2_ab_times_each_layouts_processes_together(tmp_path):
+    """gpu_run.sh stage2-ab: the stage as it runs (sq and bt, 3,000 worlds each), then the same worlds over four
+    processes; each layout's processes share one barrier and count, split the memory, and are valid configs."""
+    import sys
+
+    _carry(tmp_path)
+    r = _run(tmp_path, "stage2-ab")
+    assert r.returncode == 0, r.stderr
+    lines = [shlex.split(line) for line in r.stdout.splitlines() if "concurrent_bench.py" in line]
+    layouts: dict[str, list] = {}
+    for words in lines:
+        env, args = words[0], words[2:]
+        get = {k: args[args.index(k) + 1] for k in ("--layout", "--body", "--worlds", "--barrier", "--n", "--id")}
+        layouts.setdefault(get["--layout"], []).append((env, get))
+    assert list(layouts) == ["sq:3000,bt:3000", "sq:1500,sq:1500,bt:1500,bt:1500"]
+    for name, procs in layouts.items():
+        assert [int(g["--id"]) for _, g in procs] == list(range(len(procs)))
+        assert {g["--n"] for _, g in procs} == {str(len(procs))} and len({g["--barrier"] for _, g in procs}) == 1
+        assert {env for env, _ in procs} == {f"XLA_PYTHON_CLIENT_MEM_FRACTION={round(0.8 / len(procs), 3)}"}
+        assert sorted(f"{g['--body']}:{g['--worlds']}" for _, g in procs) == sorted(name.split(","))
+        for _, g in procs:
+            config.resolve(overrides={"body.morphology": g["--body"], "sim.impl": "warp"})
+    assert len({procs[0][1]["--barrier"] for procs in layouts.values()}) == 2  # a barrier per layout
+    # the summary of a file with one layout's records
+    f = tmp_path / "rec.jsonl"
+    f.write_text("".join(json.dumps({"layout": "a", "body": "sq", "batch": 10, "latency_ms": 1.0, "world_steps_per_s": w,
+                                     "window": win}) + "\n" for w, win in ((2e6, [0.0, 10.0]), (3e6, [5.0, 10.0]))))
+    s = subprocess.run([sys.executable, str(ROOT / "scripts/evidence/concurrent_bench.py"), "--summarize", str(f)],
+                       capture_output=True, text=True, timeout=120)
+    assert s.returncode == 0, s.stderr
+    assert s.stdout.strip() == ("stage2-ab: a: 2 processes, 5.00 M world-steps/s (sq 10 1.000 ms, sq 10 1.000 ms); "
+                                "windows shared 50%")
 
 
 def test_gaps_job_profiles_both_warp_steps(tmp_path):
