@@ -242,8 +242,10 @@ class SimConfig:
     warp_deterministic: bool = False
     # MJX-Warp: "merged" runs the next step's position stage (the kinematics the controller reads) inside the
     # step's own Warp call, one Warp call per step instead of three (backend.warp_step_then_position): the same
-    # kernels in the same order, a speed lever (results/bench/2026-12-24-step-anatomy.md). No effect on "jax".
-    warp_step: str = _f("separate", choices=("separate", "merged"))
+    # kernels in the same order, a speed lever (results/bench/2026-12-24-step-anatomy.md; 0-3.5 % faster on one
+    # H200, not adopted: 2026-12-24-warp-ab.md). "split" cuts MuJoCo Warp's step where the controller acts
+    # (backend.warp_step_halves): two Warp calls per step and the kinematics computed once, not twice. No effect on "jax".
+    warp_step: str = _f("separate", choices=("separate", "merged", "split"))
     # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
     terrain: str = _f("flat", choices=("flat", "rough"))
     terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,
@@ -520,13 +522,13 @@ def default(key: str) -> Any:
     return _all_fields()[key].default
 
 
-SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged")
+SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split")
 
 
 def parse_setting(text: str) -> dict:
     """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp;
-    'warp_det:3/6' -> on MJX-Warp with ``sim.warp_deterministic``; 'warp_merged:3/6' -> on MJX-Warp with
-    ``sim.warp_step = "merged"`` (bench-physics settings, as overrides)."""
+    'warp_det:3/6' -> on MJX-Warp with ``sim.warp_deterministic``; 'warp_merged:3/6' and 'warp_split:3/6' -> on
+    MJX-Warp with ``sim.warp_step = "merged"`` / ``"split"`` (bench-physics settings, as overrides)."""
     impl, _, its = text.rpartition(":")
     try:
         it, ls = (int(x) for x in its.split("/"))
@@ -538,8 +540,9 @@ def parse_setting(text: str) -> dict:
     for key, n in (("sim.iterations", it), ("sim.ls_iterations", ls)):
         check(key, n, f"{text!r}: {key.split('.')[1]}")
     return {"sim.iterations": it, "sim.ls_iterations": ls,
-            "sim.impl": "warp" if impl in ("warp_det", "warp_merged") else impl or "jax",
-            "sim.warp_deterministic": impl == "warp_det", "sim.warp_step": "merged" if impl == "warp_merged" else "separate"}
+            "sim.impl": "warp" if impl.startswith("warp") else impl or "jax",
+            "sim.warp_deterministic": impl == "warp_det",
+            "sim.warp_step": {"warp_merged": "merged", "warp_split": "split"}.get(impl, "separate")}
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -668,7 +671,7 @@ def read_file(path: str | Path) -> dict[str, Any]:
 # Fields that change no result (only how often a checkpoint is written): a resume may change them.
 RESULT_NEUTRAL = ("checkpoint_every",)
 # Fields that change how fast, not what, a run computes: sim.warp_step runs the same Warp kernels on the same buffers
-# in one Warp call or three (bit-identical on Warp's CPU backend; on a GPU within Warp's run-to-run floor, which
+# in one Warp call, two or three (bit-identical on Warp's CPU backend; on a GPU within Warp's run-to-run floor, which
 # any two runs on MJX-Warp differ by). A resume, and a protocol's next part, may change them.
 SPEED_ONLY = ("sim.warp_step",)
 # What ``mjx-biped resume DIR --set`` may change: the neutral and speed-only fields, and ga.generations, the run's

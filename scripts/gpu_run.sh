@@ -56,6 +56,10 @@
 #                        last line says adopt or keep (>= 5 % faster at every size and within the repeat's floor), after
 #                        sq's A/B and bench-physics and again after def's. What decides most runs first. ~10 min on a
 #                        bare H100 without carried compile caches
+#     split-ab [EXP_DIR] sim.warp_step = "split" (the step cut where the controller acts: the kinematics once, two
+#                        Warp calls) against "separate": the sq and def bench at 3,000 and 9,000 worlds each way,
+#                        bench-physics of it against the run-to-run floor on EXP_DIR's genomes, and
+#                        scripts/warp_ab_verdict.py --step split's last line (adopt or keep); ~4-5 min warm
 #     stage2-ab          the protocol's stage 2 layout (sq-p beside bt-p, 3,000 worlds a process) against its worlds
 #                        over four processes (LAYOUTS), each layout's processes under CUDA MPS timed over one window
 #                        (scripts/evidence/concurrent_bench.py); summed world-steps per second in the log; ~3 min warm
@@ -103,7 +107,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -241,6 +245,22 @@ generations() {  # generations IMPL: full-size generation pairs (generation 0, t
     done
   fi
 }
+
+# step_ab REC BODY CANDIDATE: BODY's bench at 3,000 and 9,000 worlds on MJX-Warp with sim.warp_step separate, then
+# CANDIDATE; step_physics REC EXP_DIR CANDIDATE: bench-physics of warp_CANDIDATE:4/8 and a warp:4/8 repeat (the
+# run-to-run floor) against warp:4/8 on EXP_DIR's genomes (none without EXP_DIR); step_verdict REC CANDIDATE:
+# scripts/warp_ab_verdict.py's lines, the last "adopt sim.warp_step = CANDIDATE" or "keep ... separate".
+step_ab() {
+  local ws; for ws in separate "$3"; do
+    mb bench --bodies "$2" --batches 3000 9000 --steps "$steps" --no-native --set sim.impl=warp --set sim.warp_step=$ws \
+      --out "$1"
+  done
+}
+step_physics() {
+  [ -z "$2" ] || mb bench-physics "$2" --top 20 --lifetime "$life" --settings "warp_$3:4/8" warp:4/8 --reference warp:4/8 \
+    --out "$1"
+}
+step_verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$1" --step "$2" || true; }
 
 # check CASES -- MODES: a part of scripts/evidence/warp_batch_check.py (per-world bodies against bodies compiled
 # alone), its records appended to $OUT/warp-check.jsonl; CHECK_SIZE its --worlds/--alone (default 16 worlds, 2
@@ -385,6 +405,15 @@ case "$job" in
         (cd "$stash" && find anatomy-trace -name '*.json.gz' | tar czf "$out/anatomy-trace.tgz" -T -
          find anatomy-trace -name '*.xplane.pb' | tar czf "$out/anatomy-xplane.tgz" -T -); ls -la "$out"; }
     } 2>&1 | tee "$out/$job.log" ;;
+  split-ab)
+    # sim.warp_step = "split" (MuJoCo Warp's step cut where the controller acts: its kinematics once, two Warp calls
+    # per step; bit-identical to today's three on Warp's CPU backend) against today's "separate": sq's bench at
+    # 3,000 and 9,000 worlds each way, bench-physics of warp_split:4/8 and a warp:4/8 repeat against warp:4/8 on
+    # EXP_DIR's genomes, the verdict, def's bench each way, the verdict again (its last line: adopt or keep).
+    rec=$out/$job.jsonl
+    { step_ab "$rec" sq split; step_physics "$rec" "${1:-}" split; step_verdict "$rec" split
+      step_ab "$rec" def split; step_verdict "$rec" split
+    } 2>&1 | tee "$out/$job.log" ;;
   stage2-ab)
     # issue 44's stage 2 runs sq-p beside bt-p, one condition of 3,000 worlds per process, where a step's fixed cost
     # dominates: LAYOUTS (default the stage as it runs, then its worlds over four processes) each started together
@@ -427,21 +456,14 @@ case "$job" in
     # the per-world bodies' first cases (the protocol's leg fields; the body map by graph mode and on MJX-JAX),
     # bench-physics and the verdict, then def's A/B, ode_rows' cost and the remaining check cases.
     rec=$out/$job.jsonl; w=(--set sim.impl=warp)
-    verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$rec" || true; }  # last line: adopt or keep
-    { for ws in separate merged; do
-        mb bench --bodies sq --batches 3000 9000 --steps "$steps" --no-native "${w[@]}" --set sim.warp_step=$ws --out "$rec"
-      done
+    { step_ab "$rec" sq merged
       check fields-def fields-bt legs morph-def -- warp
       check morph-def -- warp:NONE jax
-      [ -z "${1:-}" ] || mb bench-physics "$1" --top 20 --lifetime "$life" --settings warp_merged:4/8 warp:4/8 \
-        --reference warp:4/8 --out "$rec"
-      verdict
-      for ws in separate merged; do
-        mb bench --bodies def --batches 3000 9000 --steps "$steps" --no-native "${w[@]}" --set sim.warp_step=$ws --out "$rec"
-      done
+      step_physics "$rec" "${1:-}" merged; step_verdict "$rec" merged
+      step_ab "$rec" def merged
       # issue 47: what ode_rows (every hinge's five soft rows in the solver) costs per step on MJX-Warp, beside def above
       mb bench --bodies def --batches 3000 --steps "$steps" --no-native "${w[@]}" --set body.joint_compliance=ode_rows --out "$rec"
-      verdict
+      step_verdict "$rec" merged
       check morph-bt -- warp warp:NONE jax
       check legs -- warp:NONE jax
       check legs morph-def morph-bt -- warp:WARP_STAGED_EX

@@ -98,6 +98,9 @@ def test_warp_det_setting_is_warp_with_its_determinism_mode():
     merged = benchmark.parse_setting("warp_merged:4/8")  # the one-Warp-call step (sim.warp_step)
     assert (merged["sim.impl"], merged["sim.warp_step"], merged["sim.warp_deterministic"]) == ("warp", "merged", False)
     assert config.resolve(overrides=merged).sim.warp_step == "merged"
+    split = benchmark.parse_setting("warp_split:4/8")  # the step cut where the controller acts
+    assert (split["sim.impl"], split["sim.warp_step"], split["sim.warp_deterministic"]) == ("warp", "split", False)
+    assert benchmark.parse_setting("warp:4/8")["sim.warp_step"] == "separate"
     benchmark.check_settings(["warp_det:4/8", "warp_det:8/16", "4/8"])  # MJX-JAX beside either mode is fine
     cfg = config.resolve(overrides={"sim.warp_deterministic": True})
     assert cfg.sim.warp_deterministic is True

@@ -236,6 +236,26 @@ def test_anatomy_job_is_valid_commands_of_the_bench_and_bench_anatomy(tmp_path):
     assert parser.parse_args(_commands(r.stdout)[1]).warp_capacity == (12, 20)
 
 
+def test_split_ab_times_both_steps_and_judges_split_against_the_floor(tmp_path):
+    """gpu_run.sh split-ab EXP: sq then def, each with sim.warp_step separate then split (valid configs), and
+    bench-physics of warp_split:4/8 against warp:4/8 with a repeat as the floor, after sq's pair."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "split-ab", "results/fidelity/project-long-bt")
+    assert r.returncode == 0, r.stderr
+    parser = cli._parser()
+    parsed = [parser.parse_args(c) for c in _commands(r.stdout)]
+    assert [a.command for a in parsed] == ["bench", "bench", "bench-physics", "bench", "bench"]
+    steps = []
+    for a in parsed[:2] + parsed[3:]:
+        over = dict(config.parse_override(s) for s in a.overrides)
+        steps.append((a.bodies, a.batches, config.resolve(overrides={"body.morphology": a.bodies[0], **over}).sim.warp_step))
+    assert steps == [(["sq"], [3000, 9000], "separate"), (["sq"], [3000, 9000], "split"),
+                     (["def"], [3000, 9000], "separate"), (["def"], [3000, 9000], "split")]
+    phys = parsed[2]
+    assert phys.settings == ["warp_split:4/8", "warp:4/8"] and phys.reference == "warp:4/8"
+    assert config.parse_setting("warp_split:4/8")["sim.warp_step"] == "split"
+
+
 def test_stage2_ab_times_each_layouts_processes_together(tmp_path):
     """gpu_run.sh stage2-ab: the stage as it runs (sq and bt, 3,000 worlds each), then the same worlds over four
     processes; each layout's processes share one barrier and count, split the memory, and are valid configs."""
@@ -348,6 +368,15 @@ def test_warp_ab_verdict_adopts_the_merged_step_only_faster_and_within_the_floor
         assert r.stdout.splitlines()[-1] == ("warp-ab: adopt sim.warp_step = merged" if code == 0
                                              else "warp-ab: keep sim.warp_step = separate"), name
     assert "sq 3000 worlds: merged 0.600 / separate 0.740 ms per step (0.811x)" in r.stdout
+    # --step split judges split's records (merged's are not its pairs)
+    split = [dict(b, physics={**b["physics"], "step": b["physics"]["step"].replace("merged", "split")}) for b in fast]
+    f = tmp_path / "split.jsonl"
+    f.write_text("".join(json.dumps(r) + "\n" for r in split + [phys("warp_split:4/8", 0.9995), phys("warp:4/8", 0.9999)]))
+    for step, code in (("split", 0), ("merged", 1)):
+        r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f), "--step", step],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == code, (step, r.stdout, r.stderr)
+    assert r.stdout.splitlines()[-1] == "warp-ab: keep sim.warp_step = separate"
 
 
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):

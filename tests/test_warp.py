@@ -109,20 +109,50 @@ def _warp_calls(jaxpr) -> int:
     return n
 
 
+def _two_worlds(built, strong, cfg):
+    """Two strong-reflex walkers on Warp: the model, their first data, controller state and weights."""
+    m, _ = built
+    mx, d0 = backend.put_model(m, "warp"), backend.make_data(m)
+    d = backend.of(cfg).data_batcher(m)(d0, 2)
+    cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (2,) + x.shape), ctl.initial_state(nv=m.nv))
+    return mx, d, cs, genotype.weights(strong[0, :2], genotype.Layout())
+
+
+def _world_steps(cfg, idx):
+    """``cfg``'s world step over a batch of worlds sharing one model."""
+    return jax.vmap(partial(rollout.world_step, idx=idx, cfg=cfg), in_axes=(None, 0, 0, 0))
+
+
 def test_merged_warp_step_is_the_three_calls_in_one(warp_cfg, built, warp_outcomes, strong):
     """sim.warp_step = "merged": a step is one Warp call (the position stage the controller reads comes out of
     the step before), with the episode's outcomes bit for bit those of the three calls (Warp's CPU backend is
     deterministic); the world's first position stage is computed before its first step."""
-    m, idx = built
     merged = dataclasses.replace(warp_cfg, sim=dataclasses.replace(warp_cfg.sim, warp_step="merged"))
-    mx, d0 = backend.put_model(m, "warp"), backend.make_data(m)
-    w = genotype.weights(strong[0, :2], genotype.Layout())
-    d = backend.of(warp_cfg).data_batcher(m)(d0, 2)
-    cs = jax.tree.map(lambda x: jnp.broadcast_to(x, (2,) + x.shape), ctl.initial_state(nv=m.nv))
+    mx, d, cs, w = _two_worlds(built, strong, warp_cfg)
     for cfg, calls in ((warp_cfg, 3), (merged, 1)):
-        step = jax.vmap(partial(rollout.world_step, idx=idx, cfg=cfg), in_axes=(None, 0, 0, 0))
+        step = _world_steps(cfg, built[1])
         assert _warp_calls(jax.make_jaxpr(step)(mx, d, cs, w).jaxpr) == calls, cfg.sim.warp_step
     out = Evaluator([merged])([strong], [None])[0]
+    for f in ("fitness", "steps", "fell", "foot_steps"):
+        assert np.array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(warp_outcomes, f))), f
+    assert len(np.unique(np.asarray(out.fitness))) > 10  # the walkers differ: equality is not vacuous
+
+
+def test_split_warp_step_is_the_three_calls_in_two(warp_cfg, built, warp_outcomes, strong):
+    """sim.warp_step = "split": MuJoCo Warp's step cut where the controller acts, two Warp calls per step (the
+    controller reads the first half's kinematics, which the step no longer computes again), with the episode's
+    outcomes and end state bit for bit those of the three calls on Warp's CPU backend."""
+    split = dataclasses.replace(warp_cfg, sim=dataclasses.replace(warp_cfg.sim, warp_step="split"))
+    mx, d, cs, w = _two_worlds(built, strong, warp_cfg)
+    ends = []
+    for cfg, calls in ((warp_cfg, 3), (split, 2)):
+        step = _world_steps(cfg, built[1])
+        assert _warp_calls(jax.make_jaxpr(step)(mx, d, cs, w).jaxpr) == calls, cfg.sim.warp_step
+        run = jax.jit(lambda d, cs: jax.lax.fori_loop(0, 40, lambda _, c: step(mx, *c, w)[:2], (d, cs)))
+        ends.append(run(d, cs)[0])
+    for f in ("qpos", "qvel", "qacc", "xpos", "qfrc_constraint"):
+        assert np.array_equal(np.asarray(getattr(ends[0], f)), np.asarray(getattr(ends[1], f))), f
+    out = Evaluator([split])([strong], [None])[0]
     for f in ("fitness", "steps", "fell", "foot_steps"):
         assert np.array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(warp_outcomes, f))), f
     assert len(np.unique(np.asarray(out.fitness))) > 10  # the walkers differ: equality is not vacuous

@@ -270,6 +270,9 @@ class Physics:
     # (:func:`warp_step_then_position`), so a step is one Warp call, not three; the world's data then always
     # leaves :meth:`finish` with its position stage done, and :meth:`start` does it once for the first step.
     merged: bool = False
+    # MJX-Warp (sim.warp_step = "split"): the step cut where the controller acts (:func:`warp_step_halves`): the
+    # position stage is the step's own first half, computed once, and :meth:`finish` its second half.
+    split: bool = False
 
     @property
     def contacts_per_world(self) -> bool:
@@ -281,6 +284,8 @@ class Physics:
         """The position stage at q_t that the controller reads (with ``merged``, already done: ``d`` as is)."""
         if self.merged:
             return d
+        if self.split:
+            return warp_step_halves()[0](m, d)
         return self.position_stage(m, d)
 
     def position_stage(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
@@ -301,6 +306,8 @@ class Physics:
         the next step's position stage too, in the same Warp call."""
         if self.merged:
             return warp_step_then_position(self.slip)(m, d)
+        if self.split:
+            return warp_step_halves()[1](m, d)
         if not self.fused:
             return mjx.step(m, d)
         if self.remass:
@@ -356,45 +363,30 @@ def of(cfg: Any) -> Physics:
     """The physics backend of a config (or physics spec) on this machine (``sim.impl`` resolved)."""
     impl = resolve_impl(cfg)
     return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force,
-                   remass=cfg.sim.dampers == "solver", merged=impl == "warp" and cfg.sim.warp_step == "merged")
+                   remass=cfg.sim.dampers == "solver", merged=impl == "warp" and cfg.sim.warp_step == "merged",
+                   split=impl == "warp" and cfg.sim.warp_step == "split")
 
 
 @functools.cache
-def warp_step_then_position(com_pos: bool) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
-    """``mjx.step`` on MJX-Warp followed by the next step's position stage (kinematics, and ``com_pos`` for
-    the slip force) at q_t+1, in ONE Warp call (``sim.warp_step = "merged"``).
-
-    Why: each Warp call inside the episode's scan is a host callback (warp-lang's FFI handler, in Python)
-    that launches a CUDA graph; on one H200 at 3,000 worlds the episode's three calls per step left the GPU
-    idle 236 of 851 us per step, MJX's bare step (one call) 54 of 495 (results/bench/2026-12-24-step-anatomy.md).
-    The same kernels run on the same buffers in the same order as ``mjx.step`` then ``mjx.kinematics`` /
-    ``mjx.com_pos`` (kinematics and com_pos read no actuator gain or armature, so the step's model serves).
+def _warp_call(body: Callable, name: str) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
+    """One Warp call running ``body(m, d)`` (MuJoCo Warp functions on the model and data) where MJX-Warp's step
+    runs ``mjwarp.step``.
 
     How: MJX-Warp (MuJoCo 3.17.0, pinned) builds ``step`` from a generated shim (``_step_shim``: every model and
     data field in, the data fields out, then ``mjwarp.step``) and ``_step_jax_impl`` (the FFI call and its
-    outputs). Both are rebuilt here from their own code with ``mjwarp.step`` standing for step + position,
-    so the FFI signature, outputs and vmap rule are MJX's own; tests/test_warp.py checks the result against
-    the three calls.
+    outputs). Both are rebuilt here from their own code with ``mjwarp.step`` standing for ``body``, so the FFI
+    signature, outputs and vmap rule are MJX's own.
     """
     from mujoco.mjx.warp import ffi
     from mujoco.mjx.warp import forward as wf
 
-    mjwarp = wf.mjwarp
-
-    def step_then_position(m, d):
-        mjwarp.step(m, d)
-        mjwarp.kinematics(m, d)
-        if com_pos:
-            mjwarp.com_pos(m, d)
-
     def rebuilt(f, **names):
-        g = types.FunctionType(f.__code__, {**wf.__dict__, **names}, f"{f.__name__}_then_position",
-                               f.__defaults__, f.__closure__)
+        g = types.FunctionType(f.__code__, {**wf.__dict__, **names}, f"{f.__name__}_{name}", f.__defaults__,
+                               f.__closure__)
         g.__annotations__, g.__kwdefaults__ = dict(f.__annotations__), f.__kwdefaults__
         return g
 
-    shim = ffi.format_args_for_warp(rebuilt(wf._step_shim.__wrapped__,
-                                            mjwarp=types.SimpleNamespace(step=step_then_position)))
+    shim = ffi.format_args_for_warp(rebuilt(wf._step_shim.__wrapped__, mjwarp=types.SimpleNamespace(step=body)))
     impl = rebuilt(wf._step_jax_impl, _step_shim=shim)
 
     @jax.custom_batching.custom_vmap
@@ -408,3 +400,79 @@ def warp_step_then_position(com_pos: bool) -> Callable[[mjx.Model, mjx.Data], mj
         return step(m, d), is_batched[1]
 
     return step
+
+
+def warp_step_then_position(com_pos: bool) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
+    """``mjx.step`` on MJX-Warp followed by the next step's position stage (kinematics, and ``com_pos`` for
+    the slip force) at q_t+1, in ONE Warp call (``sim.warp_step = "merged"``).
+
+    Why: each Warp call inside the episode's scan is a host callback (warp-lang's FFI handler, in Python)
+    that launches a CUDA graph; on one H200 at 3,000 worlds the episode's three calls per step left the GPU
+    idle 236 of 851 us per step, MJX's bare step (one call) 54 of 495 (results/bench/2026-12-24-step-anatomy.md).
+    The same kernels run on the same buffers in the same order as ``mjx.step`` then ``mjx.kinematics`` /
+    ``mjx.com_pos`` (kinematics and com_pos read no actuator gain or armature, so the step's model serves);
+    tests/test_warp.py checks the result against the three calls. (Measured: 0-3.5 % faster, not adopted:
+    results/bench/2026-12-24-warp-ab.md.)
+    """
+    from mujoco.mjx.warp import forward as wf
+
+    mjwarp = wf.mjwarp
+
+    def step_then_position(m, d):
+        mjwarp.step(m, d)
+        mjwarp.kinematics(m, d)
+        if com_pos:
+            mjwarp.com_pos(m, d)
+
+    return _warp_call(step_then_position, "then_position")
+
+
+@functools.cache
+def warp_step_halves() -> tuple[Callable, Callable]:
+    """MuJoCo Warp's step cut where the controller acts, as two Warp calls (``sim.warp_step = "split"``): the
+    first half (``mjwarp.forward`` up to its control callback: the position stage with collisions and
+    constraints, sensors, velocities) at q_t, then, after the controller has set the controls, the applied
+    force and the step's actuator gains, the rest of ``forward`` and the integration.
+
+    Why: today's step computes the kinematics (and com_pos) twice, once for the controller and again at the
+    start of ``mjx.step``; on one H200 that stage costs 0.073 ms of a 0.736 ms step at 3,000 worlds
+    (results/bench/2026-12-24-step-anatomy.md, (b')). Cut here, each kernel runs once, in ``mjwarp.step``'s own
+    order, with M factorised where ``forward`` factorises it (``fwd_acceleration(factorize=True)``), not where
+    MuJoCo Warp's own ``step1`` does. The first half reads no actuator gain (transmission, passive forces and
+    actuator velocities only), so the model before the controller's per-step gains serves it; the second half
+    takes the step's model. Sleeping, RK4 and the discrete integrator (which the biped does not use) are refused.
+    """
+    from mujoco.mjx.third_party.mujoco_warp._src import forward as mf
+    from mujoco.mjx.third_party.mujoco_warp._src import sensor, smooth, solver
+    from mujoco.mjx.third_party.mujoco_warp._src.types import DisableBit, EnableBit, IntegratorType
+
+    def supported(m):
+        if m.opt.enableflags & EnableBit.SLEEP or m.opt.integrator in (IntegratorType.RK4, IntegratorType.DISCRETE):
+            raise NotImplementedError("sim.warp_step = 'split': no sleeping, RK4 or discrete integrator")
+
+    def first(m, d):  # mjwarp.forward up to its control callback
+        supported(m)
+        mf.fwd_position(m, d, factorize=False)
+        d.sensordata.zero_()
+        sensor.sensor_pos(m, d)
+        mf._energy_pos(m, d)
+        mf.fwd_velocity(m, d)
+        sensor.sensor_vel(m, d)
+        mf._energy_vel(m, d)
+
+    def second(m, d):  # the rest of mjwarp.forward, then mjwarp.step's integration
+        supported(m)
+        if not (m.opt.disableflags & DisableBit.ACTUATION) and m.callback.control:
+            m.callback.control(m, d)
+        mf.fwd_actuation(m, d)
+        mf.fwd_acceleration(m, d, factorize=True)
+        solver.solve(m, d)
+        if m.opt.run_rne_postconstraint or (not (m.opt.disableflags & DisableBit.SENSOR) and m.sensor_rne_postconstraint):
+            smooth.rne_postconstraint(m, d)
+        sensor.sensor_acc(m, d, skip_rne_postconstraint=True)
+        if m.opt.integrator == IntegratorType.EULER:
+            mf.euler(m, d)
+        else:
+            mf.implicit(m, d)
+
+    return _warp_call(first, "first_half"), _warp_call(second, "second_half")

@@ -233,7 +233,8 @@ def world_step(m: mjx.Model, d: mjx.Data, cs: ctl.ControllerState, weights: jax.
     The controller reads the world at q_t between the backend's position stage and the rest of
     its step (:class:`~mjx_biped.physics.backend.Physics`); the ODE slip force is applied in between.
     ``d`` comes from the backend's ``start`` or from the step before (with ``sim.warp_step = "merged"``
-    its position stage is then done already).
+    its position stage is then done already; with ``"split"`` the position stage is the first half of
+    MuJoCo Warp's own step, and the rest of the step its second).
     """
     phys = backend.of(cfg)
     d = phys.position(m, d)
