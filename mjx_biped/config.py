@@ -670,9 +670,10 @@ def read_file(path: str | Path) -> dict[str, Any]:
 
 # Fields that change no result (only how often a checkpoint is written): a resume may change them.
 RESULT_NEUTRAL = ("checkpoint_every",)
-# Fields that change how fast, not what, a run computes: sim.warp_step runs the same Warp kernels on the same buffers
-# in one Warp call, two or three (bit-identical on Warp's CPU backend; on a GPU within Warp's run-to-run floor, which
-# any two runs on MJX-Warp differ by). A resume, and a protocol's next part, may change them.
+# Fields that change how fast, not what, a run computes: sim.warp_step computes the same step in one Warp call, two
+# or three (merged: the same kernels; split: the kinematics once instead of twice; both bit-identical on Warp's CPU
+# backend, on a GPU within Warp's run-to-run floor, which any two runs on MJX-Warp differ by). A resume, and a
+# protocol's next part, may change them.
 SPEED_ONLY = ("sim.warp_step",)
 # What ``mjx-biped resume DIR --set`` may change: the neutral and speed-only fields, and ga.generations, the run's
 # end (its winner is then drawn from the last generations of the new end: ga.retarget).
