@@ -430,9 +430,11 @@ def test_the_protocol_in_progress_resumes_with_todays_code():
         cfg = protocol.condition_config(n, exp, "paper", overrides={"sim.impl": "warp"})
         saved, state, _, _ = checkpoint.load_checkpoint(exp / n / "checkpoint.npz", cfg)
         assert int(state.generation) >= 0 and saved.condition == n
-    # a part may take the one-Warp-call step (config.SPEED_ONLY), not another implementation
-    merged = protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "warp", "sim.warp_step": "merged"})
-    assert checkpoint.load_checkpoint(exp / stored[-1] / "checkpoint.npz", merged)[0].sim.warp_step == "separate"
+    # a part may take another Warp step (config.SPEED_ONLY: merged, split), not another implementation
+    for step in ("merged", "split"):
+        other = protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "warp", "sim.warp_step": step})
+        assert other.sim.warp_step == step
+        assert checkpoint.load_checkpoint(exp / stored[-1] / "checkpoint.npz", other)[0].sim.warp_step == "separate"
     with pytest.raises(checkpoint.CheckpointError, match=r"differs in sim.impl \('warp' -> 'jax'\)"):
         checkpoint.load_checkpoint(exp / stored[-1] / "checkpoint.npz",
                                    protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "jax"}))
