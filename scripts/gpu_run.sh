@@ -144,12 +144,14 @@ mps_start() {
   if [ -z "${GPU_RUN_DRY:-}" ] && ! XLA_PYTHON_CLIENT_PREALLOCATE=false "$py" -c 'import jax, jax.numpy as jnp; assert jax.default_backend() == "gpu"; jnp.ones(8).sum().block_until_ready()' \
       > "$stash/mps-probe.log" 2>&1; then
     echo "gpu_run: CUDA MPS started but a JAX client failed through it ($stash/mps-probe.log): lanes time-sliced"
-    tail -3 "$stash/mps-probe.log"; mps_stop; unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY; return 1
+    tail -3 "$stash/mps-probe.log"; mps_stop; return 1
   fi
   echo "gpu_run: CUDA MPS on: the lanes' kernels run at the same time"
 }
-mps_stop() {  # only a daemon this call started; one found running belongs to whoever started it
+mps_stop() {  # only a daemon this call started (one found running belongs to whoever started it); what runs after
+  # it runs without MPS either way
   if [ "$mps_ours" = 1 ]; then echo quit | nvidia-cuda-mps-control && echo "gpu_run: CUDA MPS stopped"; mps_ours=0; fi
+  unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
 }
 
 unpack() {
@@ -434,7 +436,7 @@ case "$job" in
         done
         wait
       done
-      mps_stop; unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
+      mps_stop
       [ -n "${GPU_RUN_DRY:-}" ] || [ ! -f "$rec" ] || "$py" "$cb" --summarize "$rec"
     } 2>&1 | tee "$out/$job.log" ;;
   gaps)
@@ -481,7 +483,7 @@ case "$job" in
       if [ -n "${GPU_RUN_DRY:-}" ] || mps_start; then
         CHECK_SIZE="--worlds 64 --alone 8" XLA_PYTHON_CLIENT_MEM_FRACTION=0.08 MJX_BIPED_TEST_FULL_OPT=1 \
           check legs morph-def -- warp
-        mps_stop; unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY  # what follows runs without it
+        mps_stop
       fi
       # MJX-JAX on this card parted mapped and alone worlds by ~1e-2 in 0.25 s (session 22; ~1e-5 on the CPU):
       # the same with float32 matmuls at full precision (no TF32) while tracing

@@ -367,7 +367,6 @@ def of(cfg: Any) -> Physics:
                    split=impl == "warp" and cfg.sim.warp_step == "split")
 
 
-@functools.cache
 def _warp_call(body: Callable, name: str) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
     """One Warp call running ``body(m, d)`` (MuJoCo Warp functions on the model and data) where MJX-Warp's step
     runs ``mjwarp.step``.
@@ -402,6 +401,7 @@ def _warp_call(body: Callable, name: str) -> Callable[[mjx.Model, mjx.Data], mjx
     return step
 
 
+@functools.cache
 def warp_step_then_position(com_pos: bool) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
     """``mjx.step`` on MJX-Warp followed by the next step's position stage (kinematics, and ``com_pos`` for
     the slip force) at q_t+1, in ONE Warp call (``sim.warp_step = "merged"``).
