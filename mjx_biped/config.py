@@ -240,12 +240,20 @@ class SimConfig:
     # MJX-Warp's atomics in a fixed order (warp-lang's wp.config.deterministic = RUN_TO_RUN): bit-exact
     # repeats on one GPU where warp-lang supports the pattern, at a cost (results/bench, docs). No effect on "jax".
     warp_deterministic: bool = False
-    # MJX-Warp: "merged" runs the next step's position stage (the kinematics the controller reads) inside the
-    # step's own Warp call, one Warp call per step instead of three (backend.warp_step_then_position): the same
-    # kernels in the same order, a speed lever (results/bench/2026-12-24-step-anatomy.md; 0-3.5 % faster on one
-    # H200, not adopted: 2026-12-24-warp-ab.md). "split" cuts MuJoCo Warp's step where the controller acts
-    # (backend.warp_step_halves): two Warp calls per step and the kinematics computed once, not twice. No effect on "jax".
-    warp_step: str = _f("separate", choices=("separate", "merged", "split"))
+    # MJX-Warp's step, a speed-only choice (SPEED_ONLY; no effect on "jax"). "split", the default, cuts MuJoCo
+    # Warp's step where the controller acts (backend.warp_step_halves): two Warp calls per step, the kinematics
+    # computed once (9-10 % faster on one H100: results/bench/2026-12-25-split-ab.md). "separate" computes the
+    # controller's position stage in two Warp calls of its own before the step's (three per step; the default
+    # before 2026-12-25). "merged" runs that stage inside the step's own call (backend.warp_step_then_position;
+    # 0-3.5 % faster than separate on one H200, not adopted: 2026-12-24-warp-ab.md).
+    warp_step: str = _f("split", choices=("separate", "merged", "split"))
+    # MJX-Warp's solver iterations, a speed-only choice (SPEED_ONLY; no effect on "jax"). "conditional" (MuJoCo
+    # Warp's own default, opt.graph_conditional) loops in a CUDA graph conditional node until every world has
+    # converged; "fixed" runs sim.iterations passes, each world's kernels skipping once it has converged (MuJoCo
+    # Warp's path without conditional nodes, and on a CPU), so a world's result does not depend on the choice. On
+    # one H100 the conditional body's start idles the GPU ~0.11 ms per episode step, against ~8 us in a bare step
+    # (results/bench/2026-12-24-step-anatomy.md, the idle gaps); "fixed" pays for the passes beyond the slowest world.
+    warp_solver_loop: str = _f("conditional", choices=("conditional", "fixed"))
     # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
     terrain: str = _f("flat", choices=("flat", "rough"))
     terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,
@@ -522,13 +530,16 @@ def default(key: str) -> Any:
     return _all_fields()[key].default
 
 
-SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split")
+SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split", "warp_split_fixed")
 
 
 def parse_setting(text: str) -> dict:
-    """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp;
-    'warp_det:3/6' -> on MJX-Warp with ``sim.warp_deterministic``; 'warp_merged:3/6' and 'warp_split:3/6' -> on
-    MJX-Warp with ``sim.warp_step = "merged"`` / ``"split"`` (bench-physics settings, as overrides)."""
+    """'3/6' -> solver iterations 3, line-search iterations 6 (MJX-JAX); 'warp:3/6' -> the same on MJX-Warp's
+    three-call step (``sim.warp_step = "separate"``, so that records before and after the default moved to
+    "split" name the same physics); 'warp_det:3/6' -> that with ``sim.warp_deterministic``; 'warp_merged:3/6' and
+    'warp_split:3/6' -> MJX-Warp with ``sim.warp_step = "merged"`` / ``"split"``; 'warp_split_fixed:3/6' -> the
+    split step with ``sim.warp_solver_loop = "fixed"`` (every other setting's loop is "conditional"). Bench-physics
+    settings, as overrides."""
     impl, _, its = text.rpartition(":")
     try:
         it, ls = (int(x) for x in its.split("/"))
@@ -542,7 +553,8 @@ def parse_setting(text: str) -> dict:
     return {"sim.iterations": it, "sim.ls_iterations": ls,
             "sim.impl": "warp" if impl.startswith("warp") else impl or "jax",
             "sim.warp_deterministic": impl == "warp_det",
-            "sim.warp_step": {"warp_merged": "merged", "warp_split": "split"}.get(impl, "separate")}
+            "sim.warp_step": {"warp_merged": "merged", "warp_split": "split", "warp_split_fixed": "split"}.get(impl, "separate"),
+            "sim.warp_solver_loop": "fixed" if impl == "warp_split_fixed" else "conditional"}
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -671,10 +683,11 @@ def read_file(path: str | Path) -> dict[str, Any]:
 # Fields that change no result (only how often a checkpoint is written): a resume may change them.
 RESULT_NEUTRAL = ("checkpoint_every",)
 # Fields that change how fast, not what, a run computes: sim.warp_step computes the same step in one Warp call, two
-# or three (merged: the same kernels; split: the kinematics once instead of twice; both bit-identical on Warp's CPU
-# backend, on a GPU within Warp's run-to-run floor, which any two runs on MJX-Warp differ by). A resume, and a
-# protocol's next part, may change them.
-SPEED_ONLY = ("sim.warp_step",)
+# or three (merged: the same kernels; split: the kinematics once instead of twice), sim.warp_solver_loop the same
+# solver iterations in a conditional node or a fixed loop; each bit-identical on Warp's CPU backend, on a GPU within
+# Warp's run-to-run floor, which any two runs on MJX-Warp differ by. A resume, and a protocol's next part, may
+# change them.
+SPEED_ONLY = ("sim.warp_step", "sim.warp_solver_loop")
 # What ``mjx-biped resume DIR --set`` may change: the neutral and speed-only fields, and ga.generations, the run's
 # end (its winner is then drawn from the last generations of the new end: ga.retarget).
 RESUME_SETTABLE = RESULT_NEUTRAL + SPEED_ONLY + ("ga.generations",)
@@ -695,7 +708,9 @@ PER_WORLD_SIM = ("friction",)
 # that lack them, so stored runs replay, resume and are analysed with their own physics.
 LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "body.welds": "rigid",
           "body.leg_geometry": "clean", "controller.at_stop": "servo", "sim.dampers": "implicit",
-          "morph.init_sigma": 0.0}  # body genes' rates drawn as the controllers' before the setting existed
+          "morph.init_sigma": 0.0,  # body genes' rates drawn as the controllers' before the setting existed
+          "sim.warp_step": "separate",  # speed only (SPEED_ONLY), but a record says how it ran
+          "sim.warp_solver_loop": "conditional"}
 
 
 def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:

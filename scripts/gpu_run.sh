@@ -60,11 +60,15 @@
 #                        Warp calls) against "separate": the sq and def bench at 3,000 and 9,000 worlds each way,
 #                        bench-physics of it against the run-to-run floor on EXP_DIR's genomes, and
 #                        scripts/warp_ab_verdict.py --step split's last line (adopt or keep); ~4-5 min warm
+#     loop-ab [EXP_DIR]  sim.warp_solver_loop = "fixed" (the solver's iterations as a fixed loop, not a CUDA graph
+#                        conditional node) against "conditional" on the split step: as split-ab, the verdict by
+#                        scripts/warp_ab_verdict.py --solver-loop fixed; ~4-5 min warm
 #     stage2-ab          the protocol's stage 2 layout (sq-p beside bt-p, 3,000 worlds a process) against its worlds
 #                        over four processes (LAYOUTS), each layout's processes under CUDA MPS timed over one window
 #                        (scripts/evidence/concurrent_bench.py); summed world-steps per second in the log; ~3 min warm
 #     gaps               where the episode's idle GPU sits: bench-anatomy's profile of sq (3,000 worlds, 200 steps)
-#                        with sim.warp_step separate and merged, each record's gaps by neighbouring kernels and the
+#                        on the split step (the default) with sim.warp_solver_loop conditional and fixed, and on the
+#                        separate step, each record's gaps by neighbouring kernels and the
 #                        host's events in them; traces as $OUT/gaps-trace.tgz; ~2 min warm
 #     gpu-tests          scripts/evidence/warp_batch_check.py at 64 worlds (8 alone) at XLA's default optimisation
 #                        (legs, morph-def, morph-bt on Warp) and at -O0 (morph-def), records in $OUT/warp-check.jsonl;
@@ -107,7 +111,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -259,10 +263,21 @@ step_ab() {
   done
 }
 step_physics() {
-  [ -z "$2" ] || mb bench-physics "$2" --top 20 --lifetime "$life" --settings "warp_$3:4/8" warp:4/8 --reference warp:4/8 \
+  local ref=${4:-warp:4/8}
+  [ -z "$2" ] || mb bench-physics "$2" --top 20 --lifetime "$life" --settings "warp_$3:4/8" "$ref" --reference "$ref" \
     --out "$1"
 }
 step_verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$1" --step "$2" || true; }
+# loop_ab REC BODY: BODY's bench at 3,000 and 9,000 worlds on the split step with sim.warp_solver_loop conditional,
+# then fixed; loop_verdict REC: warp_ab_verdict.py --solver-loop fixed (bench-physics: step_physics REC EXP
+# split_fixed warp_split:4/8).
+loop_ab() {
+  local lp; for lp in conditional fixed; do
+    mb bench --bodies "$2" --batches 3000 9000 --steps "$steps" --no-native --set sim.impl=warp --set sim.warp_step=split \
+      --set sim.warp_solver_loop=$lp --out "$1"
+  done
+}
+loop_verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$1" --solver-loop fixed || true; }
 
 # check CASES -- MODES: a part of scripts/evidence/warp_batch_check.py (per-world bodies against bodies compiled
 # alone), its records appended to $OUT/warp-check.jsonl; CHECK_SIZE its --worlds/--alone (default 16 worlds, 2
@@ -416,6 +431,16 @@ case "$job" in
     { step_ab "$rec" sq split; step_physics "$rec" "${1:-}" split; step_verdict "$rec" split
       step_ab "$rec" def split; step_verdict "$rec" split
     } 2>&1 | tee "$out/$job.log" ;;
+  loop-ab)
+    # sim.warp_solver_loop = "fixed" (MuJoCo Warp's solver iterations as a fixed loop, converged worlds skipping;
+    # bit-identical on Warp's CPU backend) against "conditional" (a CUDA graph conditional node, whose body's start
+    # idles the GPU ~0.11 ms per episode step: the gaps job, 2026-12-25), both on the split step: sq's bench at 3,000
+    # and 9,000 worlds each way, bench-physics of warp_split_fixed:4/8 and a warp_split:4/8 repeat against
+    # warp_split:4/8 on EXP_DIR's genomes, the verdict, def's bench each way, the verdict again (its last line).
+    rec=$out/$job.jsonl
+    { loop_ab "$rec" sq; step_physics "$rec" "${1:-}" split_fixed warp_split:4/8; loop_verdict "$rec"
+      loop_ab "$rec" def; loop_verdict "$rec"
+    } 2>&1 | tee "$out/$job.log" ;;
   stage2-ab)
     # issue 44's stage 2 runs sq-p beside bt-p, one condition of 3,000 worlds per process, where a step's fixed cost
     # dominates: LAYOUTS (default the stage as it runs, then its worlds over four processes) each started together
@@ -441,13 +466,14 @@ case "$job" in
     } 2>&1 | tee "$out/$job.log" ;;
   gaps)
     # issue 46: where the episode's idle GPU sits (anatomy's profile of sq at 3,000 worlds, 200 steps: the gaps by
-    # neighbouring kernels and the host's events in them), today's three Warp calls per step and the one-call step;
+    # neighbouring kernels and the host's events in them): the default split step, with the solver's fixed loop, and the
+    # three-call step before it;
     # the traces' JSON as $OUT/gaps-trace.tgz (scripts/parse_trace.py re-reads it). ~2 min on a warm machine.
     rec=$out/$job.jsonl; trace=$stash/gaps-trace
     { [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$trace"
-      for ws in separate merged; do
+      for v in split:conditional split:fixed separate:conditional; do
         mb bench-anatomy --parts profile --bodies sq --batches 3000 --steps 200 --set sim.impl=warp \
-          --set sim.warp_step=$ws --trace-dir "$trace/$ws" --out "$rec"
+          --set sim.warp_step=${v%%:*} --set sim.warp_solver_loop=${v#*:} --trace-dir "$trace/${v/:/-}" --out "$rec"
       done
       [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$trace" ] \
         || (cd "$stash" && find gaps-trace -name '*.json.gz' | tar czf "$out/gaps-trace.tgz" -T -)

@@ -1,12 +1,15 @@
-"""The verdict of `scripts/gpu_run.sh warp-ab` / `split-ab`: an MJX-Warp step (sim.warp_step = "merged", one Warp
-call per step, or "split", MuJoCo Warp's step cut where the controller acts) against today's ("separate").
+"""The verdict of `scripts/gpu_run.sh warp-ab` / `split-ab` / `loop-ab`: an MJX-Warp speed lever against the step
+it would replace. `--step merged|split`: sim.warp_step (one Warp call per step, or MuJoCo Warp's step cut where the
+controller acts) against "separate"; `--solver-loop fixed`: sim.warp_solver_loop = "fixed" (the solver's
+iterations as a fixed loop) against "conditional", both on the split step.
 
-    python scripts/warp_ab_verdict.py WARP_AB.jsonl [--step merged|split]
+    python scripts/warp_ab_verdict.py WARP_AB.jsonl [--step merged|split | --solver-loop fixed]
 
-Per body and batch: ms per step candidate / separate and their ratio (bench records, physics.step warp-STEP /
-warp-separate); bench-physics of warp_STEP:4/8 and of a warp:4/8 repeat against warp:4/8 (Spearman, median
-relative difference). Adopt (exit 0, "adopt") when the candidate is faster by at least MIN_GAIN at every size and
-its Spearman is within FLOOR_MARGIN of the repeat's (Warp's run-to-run floor); else exit 1, "keep separate", saying why.
+Per body and batch: ms per step candidate / baseline and their ratio (bench records, by physics.step or
+physics.solver_loop); bench-physics of the candidate's setting and of a repeat of the baseline's against the
+baseline's (Spearman, median relative difference). Adopt (exit 0, "adopt") when the candidate is faster by at least
+MIN_GAIN at every size and its Spearman is within FLOOR_MARGIN of the repeat's (Warp's run-to-run floor); else exit
+1, "keep", saying why.
 """
 
 from __future__ import annotations
@@ -14,53 +17,86 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 MIN_GAIN = 0.05      # at least 5 % less time per step at every size measured
 FLOOR_MARGIN = 0.01  # the candidate's rank correlation at most this far under the repeat's
 
 
-def verdict(records: list[dict], step: str = "merged") -> tuple[bool, list[str]]:
-    """(adopt?, lines) from the A/B's records, ``step`` the candidate (sim.warp_step)."""
-    cand = f"warp-{step}"
-    steps: dict[tuple, dict] = {}
+@dataclass(frozen=True)
+class Lever:
+    """What one A/B compares: records whose ``physics[key]`` is ``candidate`` against ``baseline`` (the others'
+    physics equal to ``where``), and the bench-physics settings that stand for each."""
+    field: str       # the config field, for the verdict's last line
+    key: str         # the bench record's physics key
+    candidate: str
+    baseline: str
+    setting: str     # bench-physics setting of the candidate
+    reference: str   # ... of the baseline (the reference, and its repeat the run-to-run floor)
+    where: tuple = ()
+
+    def name(self, value: str) -> str:
+        return value.removeprefix("warp-")
+
+
+def step_lever(step: str) -> Lever:
+    return Lever("sim.warp_step", "step", f"warp-{step}", "warp-separate", f"warp_{step}:4/8", "warp:4/8")
+
+
+def loop_lever(loop: str) -> Lever:
+    return Lever("sim.warp_solver_loop", "solver_loop", loop, "conditional", f"warp_split_{loop}:4/8", "warp_split:4/8",
+                 where=(("step", "warp-split"),))
+
+
+def verdict(records: list[dict], lever: Lever | str = "merged") -> tuple[bool, list[str]]:
+    """(adopt?, lines) from the A/B's records; ``lever`` what is compared (a sim.warp_step name: that step
+    against separate)."""
+    lv = step_lever(lever) if isinstance(lever, str) else lever
+    cand, base = lv.name(lv.candidate), lv.name(lv.baseline)
+    times: dict[tuple, dict] = {}
     for r in records:
-        kind = r.get("physics", {}).get("step", "")
-        if r.get("engine") == "mjx" and kind in (cand, "warp-separate") \
-                and r.get("physics", {}).get("joint_compliance") != "ode_rows":
-            steps.setdefault((r["body"], r["batch"]), {})[kind] = r["latency_ms"]
+        ph = r.get("physics", {})
+        kind = ph.get(lv.key, "")
+        if r.get("engine") == "mjx" and kind in (lv.candidate, lv.baseline) and ph.get("joint_compliance") != "ode_rows" \
+                and all(ph.get(k) == v for k, v in lv.where):
+            times.setdefault((r["body"], r["batch"]), {})[kind] = r["latency_ms"]
     lines, adopt = [], True
-    pairs = {k: v for k, v in sorted(steps.items()) if len(v) == 2}
+    pairs = {k: v for k, v in sorted(times.items()) if len(v) == 2}
     if not pairs:
-        return False, [f"no pair of {step} and separate bench records"]
+        return False, [f"no pair of {cand} and {base} bench records"]
     for (body, batch), v in pairs.items():
-        ratio = v[cand] / v["warp-separate"]
+        ratio = v[lv.candidate] / v[lv.baseline]
         adopt &= ratio <= 1 - MIN_GAIN
-        lines.append(f"{body} {batch} worlds: {step} {v[cand]:.3f} / separate {v['warp-separate']:.3f} ms per step "
+        lines.append(f"{body} {batch} worlds: {cand} {v[lv.candidate]:.3f} / {base} {v[lv.baseline]:.3f} ms per step "
                      f"({ratio:.3f}x)")
-    phys = {r["setting"]: r for r in records if "setting" in r and r.get("reference") == "warp:4/8"}
-    if f"warp_{step}:4/8" in phys and "warp:4/8" in phys:
-        m, rep = phys[f"warp_{step}:4/8"], phys["warp:4/8"]
+    phys = {r["setting"]: r for r in records if "setting" in r and r.get("reference") == lv.reference}
+    if lv.setting in phys and lv.reference in phys:
+        m, rep = phys[lv.setting], phys[lv.reference]
         ok = m["spearman"] >= rep["spearman"] - FLOOR_MARGIN
         adopt &= ok
-        lines.append(f"bench-physics vs warp:4/8: {step} spearman {m['spearman']:.4f} (median rel diff "
+        lines.append(f"bench-physics vs {lv.reference}: {cand} spearman {m['spearman']:.4f} (median rel diff "
                      f"{m['median_rel_diff']:.2e}), a repeat {rep['spearman']:.4f} ({rep['median_rel_diff']:.2e})"
-                     + ("" if ok else f": {step} under the run-to-run floor"))
+                     + ("" if ok else f": {cand} under the run-to-run floor"))
     else:
         adopt = False
-        lines.append(f"no bench-physics records of warp_{step}:4/8 and a warp:4/8 repeat: not judged")
+        lines.append(f"no bench-physics records of {lv.setting} and a {lv.reference} repeat: not judged")
     return adopt, lines
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("records", type=Path)
-    p.add_argument("--step", choices=("merged", "split"), default="merged")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--step", choices=("merged", "split"), default="merged")
+    g.add_argument("--solver-loop", choices=("fixed",))
     a = p.parse_args()
-    adopt, lines = verdict([json.loads(line) for line in a.records.read_text().splitlines() if line.strip()], a.step)
+    lv = loop_lever(a.solver_loop) if a.solver_loop else step_lever(a.step)
+    adopt, lines = verdict([json.loads(line) for line in a.records.read_text().splitlines() if line.strip()], lv)
     for line in lines:
         print(f"warp-ab: {line}")
-    print(f"warp-ab: adopt sim.warp_step = {a.step}" if adopt else "warp-ab: keep sim.warp_step = separate")
+    print(f"warp-ab: adopt {lv.field} = {lv.name(lv.candidate)}" if adopt
+          else f"warp-ab: keep {lv.field} = {lv.name(lv.baseline)}")
     return 0 if adopt else 1
 
 

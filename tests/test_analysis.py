@@ -430,11 +430,15 @@ def test_the_protocol_in_progress_resumes_with_todays_code():
         cfg = protocol.condition_config(n, exp, "paper", overrides={"sim.impl": "warp"})
         saved, state, _, _ = checkpoint.load_checkpoint(exp / n / "checkpoint.npz", cfg)
         assert int(state.generation) >= 0 and saved.condition == n
-    # a part may take another Warp step (config.SPEED_ONLY: merged, split), not another implementation
-    for step in ("merged", "split"):
+    # a part may take another Warp step (config.SPEED_ONLY), not another implementation; the checkpoint keeps its own
+    last = exp / stored[-1] / "checkpoint.npz"
+    own = checkpoint.load_checkpoint(last)[0].sim.warp_step
+    for step in sorted({"separate", "merged", "split"} - {own}):
         other = protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "warp", "sim.warp_step": step})
         assert other.sim.warp_step == step
-        assert checkpoint.load_checkpoint(exp / stored[-1] / "checkpoint.npz", other)[0].sim.warp_step == "separate"
+        assert checkpoint.load_checkpoint(last, other)[0].sim.warp_step == own
+    fixed = protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "warp", "sim.warp_solver_loop": "fixed"})
+    assert checkpoint.load_checkpoint(last, fixed)[0].sim.warp_solver_loop == "conditional"  # the stored parts' loop
     with pytest.raises(checkpoint.CheckpointError, match=r"differs in sim.impl \('warp' -> 'jax'\)"):
         checkpoint.load_checkpoint(exp / stored[-1] / "checkpoint.npz",
                                    protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "jax"}))

@@ -236,24 +236,40 @@ def test_anatomy_job_is_valid_commands_of_the_bench_and_bench_anatomy(tmp_path):
     assert parser.parse_args(_commands(r.stdout)[1]).warp_capacity == (12, 20)
 
 
-def test_split_ab_times_both_steps_and_judges_split_against_the_floor(tmp_path):
-    """gpu_run.sh split-ab EXP: sq then def, each with sim.warp_step separate then split (valid configs), and
-    bench-physics of warp_split:4/8 against warp:4/8 with a repeat as the floor, after sq's pair."""
+def _ab_job(tmp_path, job):
+    """An A/B job's dry run on a stored experiment: its bench runs as (bodies, batches, warp_step, solver_loop) of
+    the configs they resolve to, and its bench-physics call (the third command, after sq's pair)."""
     _carry(tmp_path)
-    r = _run(tmp_path, "split-ab", "results/fidelity/project-long-bt")
+    r = _run(tmp_path, job, "results/fidelity/project-long-bt")
     assert r.returncode == 0, r.stderr
     parser = cli._parser()
     parsed = [parser.parse_args(c) for c in _commands(r.stdout)]
     assert [a.command for a in parsed] == ["bench", "bench", "bench-physics", "bench", "bench"]
-    steps = []
+    runs = []
     for a in parsed[:2] + parsed[3:]:
         over = dict(config.parse_override(s) for s in a.overrides)
-        steps.append((a.bodies, a.batches, config.resolve(overrides={"body.morphology": a.bodies[0], **over}).sim.warp_step))
-    assert steps == [(["sq"], [3000, 9000], "separate"), (["sq"], [3000, 9000], "split"),
-                     (["def"], [3000, 9000], "separate"), (["def"], [3000, 9000], "split")]
-    phys = parsed[2]
+        sim = config.resolve(overrides={"body.morphology": a.bodies[0], **over}).sim
+        runs.append((a.bodies, a.batches, sim.warp_step, sim.warp_solver_loop))
+    return runs, parsed[2]
+
+
+def test_split_ab_times_both_steps_and_judges_split_against_the_floor(tmp_path):
+    """gpu_run.sh split-ab EXP: sq then def, each with sim.warp_step separate then split (valid configs), and
+    bench-physics of warp_split:4/8 against warp:4/8 with a repeat as the floor, after sq's pair."""
+    runs, phys = _ab_job(tmp_path, "split-ab")
+    assert runs == [(["sq"], [3000, 9000], "separate", "conditional"), (["sq"], [3000, 9000], "split", "conditional"),
+                    (["def"], [3000, 9000], "separate", "conditional"), (["def"], [3000, 9000], "split", "conditional")]
     assert phys.settings == ["warp_split:4/8", "warp:4/8"] and phys.reference == "warp:4/8"
     assert config.parse_setting("warp_split:4/8")["sim.warp_step"] == "split"
+
+
+def test_loop_ab_times_both_solver_loops_on_the_split_step(tmp_path):
+    """gpu_run.sh loop-ab EXP: sq then def, each on the split step with sim.warp_solver_loop conditional then fixed
+    (valid configs), and bench-physics of warp_split_fixed:4/8 against warp_split:4/8 with a repeat as the floor."""
+    runs, phys = _ab_job(tmp_path, "loop-ab")
+    assert runs == [(["sq"], [3000, 9000], "split", "conditional"), (["sq"], [3000, 9000], "split", "fixed"),
+                    (["def"], [3000, 9000], "split", "conditional"), (["def"], [3000, 9000], "split", "fixed")]
+    assert phys.settings == ["warp_split_fixed:4/8", "warp_split:4/8"] and phys.reference == "warp_split:4/8"
 
 
 def test_stage2_ab_times_each_layouts_processes_together(tmp_path):
@@ -290,24 +306,25 @@ def test_stage2_ab_times_each_layouts_processes_together(tmp_path):
                                 "windows shared 50%")
 
 
-def test_gaps_job_profiles_both_warp_steps(tmp_path):
-    """gpu_run.sh gaps: bench-anatomy's profile of sq at 3,000 worlds with sim.warp_step separate, then merged,
-    each its own trace directory; valid command lines whose configs resolve."""
+def test_gaps_job_profiles_the_warp_steps_and_solver_loops(tmp_path):
+    """gpu_run.sh gaps: bench-anatomy's profile of sq at 3,000 worlds on the split step with the conditional then
+    the fixed solver loop, then on the separate step, each its own trace directory; valid command lines whose
+    configs resolve."""
     _carry(tmp_path)
     r = _run(tmp_path, "gaps")
     assert r.returncode == 0, r.stderr
     parser = cli._parser()
     parsed = [parser.parse_args(c) for c in _commands(r.stdout)]
     assert [(a.command, a.parts, a.bodies, a.batches, a.steps) for a in parsed] == \
-        [("bench-anatomy", ["profile"], ["sq"], [3000], 200)] * 2
+        [("bench-anatomy", ["profile"], ["sq"], [3000], 200)] * 3
     steps = []
     for a in parsed:
         over = dict(config.parse_override(s) for s in a.overrides)
-        steps.append(config.resolve(overrides={"body.morphology": "sq", **over}).sim.warp_step)
+        sim = config.resolve(overrides={"body.morphology": "sq", **over}).sim
+        steps.append((sim.warp_step, sim.warp_solver_loop))
         assert over["sim.impl"] == "warp"
-    assert steps == ["separate", "merged"]
-    assert [Path(a.trace_dir).name for a in parsed] == ["separate", "merged"]
-    assert parsed[0].trace_dir != parsed[1].trace_dir
+    assert steps == [("split", "conditional"), ("split", "fixed"), ("separate", "conditional")]
+    assert [Path(a.trace_dir).name for a in parsed] == ["split-conditional", "split-fixed", "separate-conditional"]
 
 
 def test_warp_ab_job_times_both_warp_steps_and_checks_per_world_bodies(tmp_path):
@@ -377,6 +394,38 @@ def test_warp_ab_verdict_adopts_the_merged_step_only_faster_and_within_the_floor
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == code, (step, r.stdout, r.stderr)
     assert r.stdout.splitlines()[-1] == "warp-ab: keep sim.warp_step = separate"
+
+
+def test_warp_ab_verdict_judges_the_fixed_solver_loop_on_the_split_step(tmp_path):
+    """warp_ab_verdict.py --solver-loop fixed: fixed against conditional where both run the split step (a separate
+    step's records are not its pairs), bench-physics of warp_split_fixed:4/8 and a warp_split:4/8 repeat against
+    warp_split:4/8; adopt names sim.warp_solver_loop."""
+    import json
+    import sys
+
+    def bench(batch, loop, ms, step="warp-split"):
+        return {"engine": "mjx", "body": "sq", "batch": batch, "latency_ms": ms,
+                "physics": {"step": step, "solver_loop": loop, "joint_compliance": "ode"}}
+
+    def phys(setting, rho):
+        return {"setting": setting, "reference": "warp_split:4/8", "spearman": rho, "median_rel_diff": 1e-4}
+
+    recs = [bench(3000, "conditional", 0.70), bench(3000, "fixed", 0.62), bench(9000, "conditional", 1.10),
+            bench(9000, "fixed", 1.00), bench(9000, "conditional", 0.50, step="warp-separate")]
+    cases = {"adopt": (recs + [phys("warp_split_fixed:4/8", 0.97), phys("warp_split:4/8", 0.974)], 0),
+             "ranks apart": (recs + [phys("warp_split_fixed:4/8", 0.90), phys("warp_split:4/8", 0.974)], 1),
+             "slow": ([dict(r, latency_ms=0.69) if r["physics"]["solver_loop"] == "fixed" else r for r in recs]
+                      + [phys("warp_split_fixed:4/8", 0.97), phys("warp_split:4/8", 0.974)], 1)}
+    for name, (rs, code) in cases.items():
+        f = tmp_path / f"{name}.jsonl"
+        f.write_text("".join(json.dumps(r) + "\n" for r in rs))
+        r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f), "--solver-loop", "fixed"],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == code, (name, r.stdout, r.stderr)
+        assert r.stdout.splitlines()[-1] == ("warp-ab: adopt sim.warp_solver_loop = fixed" if code == 0
+                                             else "warp-ab: keep sim.warp_solver_loop = conditional"), name
+        if name == "adopt":
+            assert "sq 9000 worlds: fixed 1.000 / conditional 1.100 ms per step (0.909x)" in r.stdout
 
 
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):

@@ -26,7 +26,8 @@ warp = pytest.importorskip("warp", reason="warp-lang is part of the test extra (
 
 @pytest.fixture(scope="module")
 def warp_cfg():
-    return config.resolve(overrides={**TINY, "sim.impl": "warp"})
+    """The tiny shape on MJX-Warp with its three-call step, the reference the other Warp steps are held to."""
+    return config.resolve(overrides={**TINY, "sim.impl": "warp", "sim.warp_step": "separate"})
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +82,8 @@ def strong(genomes):
 
 @pytest.fixture(scope="module")
 def warp_outcomes(warp_cfg, strong):
-    """The batched Warp episode of the strong-reflex walkers (sim.warp_step = "separate", the default)."""
+    """The batched Warp episode of the strong-reflex walkers (sim.warp_step = "separate", the three-call step;
+    the default "split" is held to it bit for bit below)."""
     return Evaluator([warp_cfg])([strong], [None])[0]
 
 
@@ -153,6 +155,22 @@ def test_split_warp_step_is_the_three_calls_in_two(warp_cfg, built, warp_outcome
     for f in ("qpos", "qvel", "qacc", "xpos", "qfrc_constraint"):
         assert np.array_equal(np.asarray(getattr(ends[0], f)), np.asarray(getattr(ends[1], f))), f
     out = Evaluator([split])([strong], [None])[0]
+    for f in ("fitness", "steps", "fell", "foot_steps"):
+        assert np.array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(warp_outcomes, f))), f
+    assert len(np.unique(np.asarray(out.fitness))) > 10  # the walkers differ: equality is not vacuous
+
+
+def test_fixed_solver_loop_is_the_conditional_loop(warp_cfg, built, warp_outcomes, strong):
+    """sim.warp_solver_loop = "fixed": MuJoCo Warp's solver iterations as a loop of sim.iterations passes (its path
+    without CUDA graph conditional nodes), each world skipping once converged, against the conditional loop that
+    stops when every world has: the episode's outcomes bit for bit on Warp's CPU backend."""
+    m, _ = built
+    assert backend.put_model(m, "warp").opt._impl.graph_conditional is True  # MuJoCo Warp's own default
+    assert backend.put_model(m, "warp", solver_loop="fixed").opt._impl.graph_conditional is False
+    with pytest.raises(config.ConfigError, match="warp_solver_loop"):
+        backend.put_model(m, "warp", solver_loop="unrolled")
+    fixed = dataclasses.replace(warp_cfg, sim=dataclasses.replace(warp_cfg.sim, warp_solver_loop="fixed"))
+    out = Evaluator([fixed])([strong], [None])[0]
     for f in ("fitness", "steps", "fell", "foot_steps"):
         assert np.array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(warp_outcomes, f))), f
     assert len(np.unique(np.asarray(out.fitness))) > 10  # the walkers differ: equality is not vacuous

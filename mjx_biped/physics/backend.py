@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from .. import runtime
+from .. import config, runtime
 from ..config import ConfigError, ExperimentConfig
 
 NAMES = {"jax": "MJX-JAX", "warp": "MJX-Warp"}
@@ -130,7 +130,7 @@ def check_capacity(capacity: tuple[int, int] | None) -> tuple[int, int] | None:
 
 
 def put_model(m: Any, impl: str, deterministic: bool = False, graph: str | None = None,
-              rbound: np.ndarray | None = None) -> mjx.Model:
+              rbound: np.ndarray | None = None, solver_loop: str = "conditional") -> mjx.Model:
     """``mjx.put_model`` for a concrete ``sim.impl``; a missing warp-lang is reported as a config error.
 
     ``deterministic`` (``sim.warp_deterministic``) switches warp-lang's atomics to their fixed-order
@@ -140,7 +140,9 @@ def put_model(m: Any, impl: str, deterministic: bool = False, graph: str | None 
     bodies of their own. MJX-JAX sizes the patch of height-field cells a geom is tested against from a
     static copy of ``m``'s radii (``_impl.geom_rbound_hfield``, mjx collision_driver), so on rough ground
     a world's larger foot would miss the cells past ``m``'s patch; the patch then covers the largest.
-    MJX-Warp reads each world's own ``geom_rbound``.
+    MJX-Warp reads each world's own ``geom_rbound``. ``solver_loop`` (``sim.warp_solver_loop``): MJX-Warp's
+    solver iterations in a CUDA graph conditional node ("conditional", MuJoCo Warp's ``opt.graph_conditional``)
+    or as a fixed loop of ``opt.iterations`` in which converged worlds skip ("fixed").
     """
     check_graph(graph, impl)
     if impl == "warp":
@@ -157,7 +159,8 @@ def put_model(m: Any, impl: str, deterministic: bool = False, graph: str | None 
         # A solver that stops at its iteration limit is the fixed-cost setting we chose (as in MJX-JAX,
         # which is silent about it); buffer overflows still warn.
         quiet = int(mx.opt._impl.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
-        return mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=quiet)))
+        return mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(
+            warn_overflow=quiet, graph_conditional=config.check("sim.warp_solver_loop", solver_loop) == "conditional")))
     if impl != "jax":
         raise ValueError(f"put_model: resolve sim.impl {impl!r} first (backend.concrete)")
     mx = mjx.put_model(m, impl=impl, device=local_device())

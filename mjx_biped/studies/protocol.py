@@ -49,9 +49,10 @@ SCALES = {
 
 
 # The physics of a protocol in progress is its first condition's: the sections a model is built from.
-# The implementation (sim.impl, Warp's determinism) is each part's own choice, recorded in parts.jsonl.
+# The implementation (sim.impl, Warp's determinism and its speed-only settings) is each part's own choice,
+# recorded in parts.jsonl.
 PHYSICS_SECTIONS = ("body.", "sim.", "controller.")
-PART_CHOICES = ("sim.impl", "sim.warp_deterministic", "sim.warp_step")
+PART_CHOICES = ("sim.impl", "sim.warp_deterministic", *config.SPEED_ONLY)
 
 
 def frozen_physics(name: str, exp_dir: Path, config_dir: Path = CONFIG_DIR, own: set[str] = frozenset()) -> dict:
