@@ -242,7 +242,8 @@ class SimConfig:
     warp_deterministic: bool = False
     # MJX-Warp's step, a speed-only choice (SPEED_ONLY; no effect on "jax"). "split", the default, cuts MuJoCo
     # Warp's step where the controller acts (backend.warp_step_halves): two Warp calls per step, the kinematics
-    # computed once (9-10 % faster on one H100: results/bench/2026-12-25-split-ab.md). "separate" computes the
+    # computed once (9-10 % faster on one H100: results/bench/2026-12-25-split-ab.md; with sim.dampers = "solver",
+    # whose armature changes between the halves, the three-call step runs: backend.of). "separate" computes the
     # controller's position stage in two Warp calls of its own before the step's (three per step; the default
     # before 2026-12-25). "merged" runs that stage inside the step's own call (backend.warp_step_then_position;
     # 0-3.5 % faster than separate on one H200, not adopted: 2026-12-24-warp-ab.md).

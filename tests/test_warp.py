@@ -160,6 +160,20 @@ def test_split_warp_step_is_the_three_calls_in_two(warp_cfg, built, warp_outcome
     assert len(np.unique(np.asarray(out.fitness))) > 10  # the walkers differ: equality is not vacuous
 
 
+def test_the_split_step_is_not_used_where_the_controller_changes_the_armature():
+    """With sim.dampers = "solver" the controller changes the armature each step, after the split step's first half
+    has built M: that combination runs the three-call step (which builds M with the step's model), and bench
+    records say so."""
+    from mjx_biped.outputs import benchmark
+
+    base = {**TINY, "sim.impl": "warp"}
+    assert backend.of(config.resolve(overrides=base)).split  # the default elsewhere
+    solver = config.resolve(overrides={**base, "sim.dampers": "solver"})
+    assert solver.sim.warp_step == "split" and not backend.of(solver).split and not backend.of(solver).merged
+    assert benchmark.physics_settings(solver)["step"] == "warp-separate"
+    assert benchmark.physics_settings(config.resolve(overrides=base))["step"] == "warp-split"
+
+
 def test_fixed_solver_loop_is_the_conditional_loop(warp_cfg, built, warp_outcomes, strong):
     """sim.warp_solver_loop = "fixed": MuJoCo Warp's solver iterations as a loop of sim.iterations passes (its path
     without CUDA graph conditional nodes), each world skipping once converged, against the conditional loop that

@@ -365,9 +365,12 @@ class Physics:
 def of(cfg: Any) -> Physics:
     """The physics backend of a config (or physics spec) on this machine (``sim.impl`` resolved)."""
     impl = resolve_impl(cfg)
+    remass = cfg.sim.dampers == "solver"
+    # The split step's first half builds M with the model before the controller, whose armature remass then
+    # changes for the step: that combination runs the three-call step, which builds M once with the step's model.
     return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force,
-                   remass=cfg.sim.dampers == "solver", merged=impl == "warp" and cfg.sim.warp_step == "merged",
-                   split=impl == "warp" and cfg.sim.warp_step == "split")
+                   remass=remass, merged=impl == "warp" and cfg.sim.warp_step == "merged",
+                   split=impl == "warp" and cfg.sim.warp_step == "split" and not remass)
 
 
 def _warp_call(body: Callable, name: str) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
