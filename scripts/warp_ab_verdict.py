@@ -37,14 +37,17 @@ class Lever:
     where: tuple = ()
 
     def name(self, value: str) -> str:
+        """A record's value as the config field spells it (``warp-split`` -> ``split``)."""
         return value.removeprefix("warp-")
 
 
 def step_lever(step: str) -> Lever:
+    """sim.warp_step = ``step`` against the three-call step, bench-physics against warp:4/8 (the three calls)."""
     return Lever("sim.warp_step", "step", f"warp-{step}", "warp-separate", f"warp_{step}:4/8", "warp:4/8")
 
 
 def loop_lever(loop: str) -> Lever:
+    """sim.warp_solver_loop = ``loop`` against the conditional loop, both on the split step (the default)."""
     return Lever("sim.warp_solver_loop", "solver_loop", loop, "conditional", f"warp_split_{loop}:4/8", "warp_split:4/8",
                  where=(("step", "warp-split"),))
 
