@@ -124,6 +124,7 @@ def test_missing_conditions_are_reported_not_crashed_on(reproduction, tmp_path):
     analysis.analyze(part)
     report = (part / "REPORT.md").read_text()
     assert "| bt | in progress | 1 of 1 |" in report
+    assert "Missing conditions (not finished): in progress bt (1 of 1); not found sq-p, sq-r, bt-p, bt-r." in report
     best = max(np.loadtxt(d / "curve.csv", delimiter=",", skiprows=1, usecols=1).max()
                for d in sorted((part / "bt").glob("run_*")))
     row = next(ln for ln in report.split("## In progress: best so far")[1].splitlines() if ln.startswith("| bt |"))

@@ -742,6 +742,7 @@ def analyze(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
     lines += ["## Conditions", "",
               "| condition | runs | generations | winner median | winner min | winner max | leg multiplier (median) |",
               "|---|---|---|---|---|---|---|"]
+    progress = {}
     for n in CONDITIONS:
         if n in conds:
             c = conds[n]
@@ -750,12 +751,14 @@ def analyze(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
                          f"{c.winners.min():.3f} | {c.winners.max():.3f} | {leg} |")
         else:
             try:
-                gen, target = runs_store.progress(exp / n)  # stopped mid-way: how far it got
-                lines.append(f"| {n} | in progress | {gen} of {target} | | | | |")
+                progress[n] = runs_store.progress(exp / n)  # stopped mid-way: how far it got
+                lines.append(f"| {n} | in progress | {progress[n][0]} of {progress[n][1]} | | | | |")
             except runs_store.RunsError:
                 lines.append(f"| {n} | missing | | | | | |")
     if missing:
-        lines += ["", f"Missing conditions (not found or not finished): {', '.join(missing)}."]
+        said = [f"in progress {', '.join(f'{n} ({g} of {t})' for n, (g, t) in progress.items())}" if progress else "",
+                f"not found {', '.join(n for n in missing if n not in progress)}" if set(missing) - set(progress) else ""]
+        lines += ["", f"Missing conditions (not finished): {'; '.join(x for x in said if x)}."]
     lines += _in_progress_section(exp, [n for n in CONDITIONS if n not in conds])
     lines += _parts_section(exp)
     lines += ["", "## Mann-Whitney U tests (one-tailed, exact, no correction)", "",
