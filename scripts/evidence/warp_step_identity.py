@@ -1,8 +1,10 @@
-"""sim.warp_step = "merged" against "separate" on Warp's CPU backend, beyond tests/test_warp.py's def: the episodes'
-fitness of 20 strong-reflex walkers (1 s) for def with Coulomb contacts (no slip force: the merged call without
-com_pos), bt with body genes (the body map) and sq with the leg gene's per-world fields. Prints one line per case.
+"""A speed-only MJX-Warp setting against the three-call step with the conditional solver loop on Warp's CPU backend,
+beyond tests/test_warp.py's def: the episodes' fitness of 20 strong-reflex walkers (1 s) for def with Coulomb
+contacts (no slip force: the merged call without com_pos), bt with body genes (the body map) and sq with the leg
+gene's per-world fields (the protocol's sq-r). Prints one line per case.
 
-    python scripts/evidence/merged_step_identity.py
+    python scripts/evidence/warp_step_identity.py [KEY=VALUE]   # default sim.warp_step=merged; e.g. sim.warp_step=split,
+                                                               # sim.warp_solver_loop=fixed
 """
 from __future__ import annotations
 
@@ -37,13 +39,20 @@ def bodies(ev: Evaluator, cfg) -> np.ndarray | None:
     return None
 
 
+BASELINE = {"sim.warp_step": "separate", "sim.warp_solver_loop": "conditional"}
+
+
 def main() -> None:
+    key, value = config.parse_override(sys.argv[1] if len(sys.argv) > 1 else "sim.warp_step=merged")
+    if key not in config.SPEED_ONLY:
+        raise SystemExit(f"{key}: not a speed-only setting ({', '.join(config.SPEED_ONLY)})")
     g = random_genomes(np.random.default_rng(9), (2, 10))
     g[..., ::2] *= 30.0
+    print(f"{key} = {value} against {BASELINE}", flush=True)
     for name, table, over in CASES:
         fitness = []
-        for ws in ("separate", "merged"):
-            cfg = config.resolve(table, {**TINY, "sim.impl": "warp", "sim.warp_step": ws, **over})
+        for setting in (BASELINE, {**BASELINE, key: value}):
+            cfg = config.resolve(table, {**TINY, "sim.impl": "warp", **setting, **over})
             ev = Evaluator([cfg])
             b = bodies(ev, cfg)
             fitness.append(np.asarray(ev([jnp.asarray(g)], [None if b is None else jnp.asarray(b)])[0].fitness))
