@@ -252,32 +252,27 @@ generations() {  # generations IMPL: full-size generation pairs (generation 0, t
   fi
 }
 
-# step_ab REC BODY CANDIDATE: BODY's bench at 3,000 and 9,000 worlds on MJX-Warp with sim.warp_step separate, then
-# CANDIDATE; step_physics REC EXP_DIR CANDIDATE: bench-physics of warp_CANDIDATE:4/8 and a warp:4/8 repeat (the
-# run-to-run floor) against warp:4/8 on EXP_DIR's genomes (none without EXP_DIR); step_verdict REC CANDIDATE:
-# scripts/warp_ab_verdict.py's lines, the last "adopt sim.warp_step = CANDIDATE" or "keep ... separate".
-step_ab() {
-  local ws; for ws in separate "$3"; do
-    mb bench --bodies "$2" --batches 3000 9000 --steps "$steps" --no-native --set sim.impl=warp --set sim.warp_step=$ws \
-      --out "$1"
+# ab_bench REC BODY KEY BASELINE CANDIDATE [--set K=V ...]: BODY's bench at 3,000 and 9,000 worlds on MJX-Warp with
+# KEY = BASELINE, then CANDIDATE (the --set options held fixed for both); step_ab REC BODY CANDIDATE: that for
+# sim.warp_step against separate. step_physics REC EXP_DIR CANDIDATE [REFERENCE]: bench-physics of
+# warp_CANDIDATE:4/8 and a REFERENCE repeat (the run-to-run floor; default warp:4/8) against REFERENCE on EXP_DIR's
+# genomes (none without EXP_DIR). ab_verdict REC OPTION...: scripts/warp_ab_verdict.py's lines (--step CANDIDATE or
+# --solver-loop fixed), the last "adopt KEY = CANDIDATE" or "keep KEY = BASELINE".
+ab_bench() {
+  local rec=$1 body=$2 key=$3 base=$4 cand=$5 v; shift 5
+  for v in "$base" "$cand"; do
+    mb bench --bodies "$body" --batches 3000 9000 --steps "$steps" --no-native --set sim.impl=warp "$@" --set "$key=$v" \
+      --out "$rec"
   done
 }
+step_ab() { ab_bench "$1" "$2" sim.warp_step separate "$3"; }
 step_physics() {
   local ref=${4:-warp:4/8}
   [ -z "$2" ] || mb bench-physics "$2" --top 20 --lifetime "$life" --settings "warp_$3:4/8" "$ref" --reference "$ref" \
     --out "$1"
 }
-step_verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$1" --step "$2" || true; }
-# loop_ab REC BODY: BODY's bench at 3,000 and 9,000 worlds on the split step with sim.warp_solver_loop conditional,
-# then fixed; loop_verdict REC: warp_ab_verdict.py --solver-loop fixed (bench-physics: step_physics REC EXP
-# split_fixed warp_split:4/8).
-loop_ab() {
-  local lp; for lp in conditional fixed; do
-    mb bench --bodies "$2" --batches 3000 9000 --steps "$steps" --no-native --set sim.impl=warp --set sim.warp_step=split \
-      --set sim.warp_solver_loop=$lp --out "$1"
-  done
-}
-loop_verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$1" --solver-loop fixed || true; }
+ab_verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$@" || true; }
+step_verdict() { ab_verdict "$1" --step "$2"; }
 
 # check CASES -- MODES: a part of scripts/evidence/warp_batch_check.py (per-world bodies against bodies compiled
 # alone), its records appended to $OUT/warp-check.jsonl; CHECK_SIZE its --worlds/--alone (default 16 worlds, 2
@@ -438,8 +433,10 @@ case "$job" in
     # and 9,000 worlds each way, bench-physics of warp_split_fixed:4/8 and a warp_split:4/8 repeat against
     # warp_split:4/8 on EXP_DIR's genomes, the verdict, def's bench each way, the verdict again (its last line).
     rec=$out/$job.jsonl
-    { loop_ab "$rec" sq; step_physics "$rec" "${1:-}" split_fixed warp_split:4/8; loop_verdict "$rec"
-      loop_ab "$rec" def; loop_verdict "$rec"
+    loop=(sim.warp_solver_loop conditional fixed --set sim.warp_step=split)
+    { ab_bench "$rec" sq "${loop[@]}"; step_physics "$rec" "${1:-}" split_fixed warp_split:4/8
+      ab_verdict "$rec" --solver-loop fixed
+      ab_bench "$rec" def "${loop[@]}"; ab_verdict "$rec" --solver-loop fixed
     } 2>&1 | tee "$out/$job.log" ;;
   stage2-ab)
     # issue 44's stage 2 runs sq-p beside bt-p, one condition of 3,000 worlds per process, where a step's fixed cost

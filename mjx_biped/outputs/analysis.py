@@ -756,9 +756,10 @@ def analyze(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
             except runs_store.RunsError:
                 lines.append(f"| {n} | missing | | | | | |")
     if missing:
-        said = [f"in progress {', '.join(f'{n} ({g} of {t})' for n, (g, t) in progress.items())}" if progress else "",
-                f"not found {', '.join(n for n in missing if n not in progress)}" if set(missing) - set(progress) else ""]
-        lines += ["", f"Missing conditions (not finished): {'; '.join(x for x in said if x)}."]
+        absent = [n for n in missing if n not in progress]
+        said = ([f"in progress {', '.join(f'{n} ({g} of {t})' for n, (g, t) in progress.items())}"] if progress else []) \
+            + ([f"not found {', '.join(absent)}"] if absent else [])
+        lines += ["", f"Missing conditions (not finished): {'; '.join(said)}."]
     lines += _in_progress_section(exp, [n for n in CONDITIONS if n not in conds])
     lines += _parts_section(exp)
     lines += ["", "## Mann-Whitney U tests (one-tailed, exact, no correction)", "",

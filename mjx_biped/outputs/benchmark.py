@@ -128,19 +128,13 @@ def bench_native(cfg: config.ExperimentConfig, batch: int, n_steps: int) -> dict
     return rec
 
 
-def warp_step_run(cfg: config.ExperimentConfig) -> str:
-    """The MJX-Warp step ``cfg`` runs (backend.of: ``sim.warp_step``, but the split step's exception)."""
-    phys = backend.of(cfg)
-    return "merged" if phys.merged else "split" if phys.split else "separate"
-
-
 def physics_settings(cfg: config.ExperimentConfig) -> dict:
     """The physics a bench record was measured with."""
     cfg = backend.concrete(cfg)
     return {"iterations": cfg.sim.iterations, "ls_iterations": cfg.sim.ls_iterations,
             "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
             "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
-            "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else f"warp-{warp_step_run(cfg)}",
+            "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else f"warp-{backend.of(cfg).warp_step}",
             **({"solver_loop": cfg.sim.warp_solver_loop} if cfg.sim.impl == "warp" else {}),
             "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
             "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,

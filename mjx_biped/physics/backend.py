@@ -278,6 +278,11 @@ class Physics:
     split: bool = False
 
     @property
+    def warp_step(self) -> str:
+        """The MJX-Warp step this backend runs, as ``sim.warp_step`` names it (what a record of it says)."""
+        return "merged" if self.merged else "split" if self.split else "separate"
+
+    @property
     def contacts_per_world(self) -> bool:
         """Whether each world's contacts can be read after its step (MJX-Warp keeps one buffer for
         all worlds, so the feet are read geometrically instead: rollout.feet_touching)."""
