@@ -77,6 +77,10 @@
 #                        at a memory fraction of 0.08 (as the failed run was); then def's body map on MJX-JAX
 #                        with default and highest matmul precision (16 worlds, 2 alone); ~6-8 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
+#     warp-diag          issue 45's GPU failure taken apart: scripts/evidence/warp_batch_check.py one process per
+#                        setting (the three-call step at -O0, as session 22 passed; XLA's default optimisation; the split
+#                        step; the evolution's own path; the leg fields at 64 worlds; graph mode NONE), each process's
+#                        first case twice; records in $OUT/warp-check.jsonl; ~5-6 min
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
 #                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
 #                        it comes back with its log as the one file $OUT/resume-exp.tgz (tar xzf it in the repo root)
@@ -111,7 +115,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|warp-diag|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -279,7 +283,7 @@ step_verdict() { ab_verdict "$1" --step "$2"; }
 # alone), MJX_BIPED_TEST_FULL_OPT=1 in the environment XLA's default optimisation instead of the tests' -O0.
 check() {
   local cases=() modes=(); while [ "$1" != -- ]; do cases+=("$1"); shift; done; shift; modes=("$@")
-  local cmd=(scripts/evidence/warp_batch_check.py ${CHECK_SIZE:---worlds 16 --alone 2} --cases "${cases[@]}" --modes "${modes[@]}")
+  local cmd=(scripts/evidence/warp_batch_check.py ${CHECK_SIZE:---worlds 16 --alone 2} ${CHECK_SET:-} --cases "${cases[@]}" --modes "${modes[@]}")
   if [ -n "${GPU_RUN_DRY:-}" ]; then
     echo "${XLA_PYTHON_CLIENT_MEM_FRACTION:+XLA_PYTHON_CLIENT_MEM_FRACTION=$XLA_PYTHON_CLIENT_MEM_FRACTION }${MJX_BIPED_TEST_FULL_OPT:+MJX_BIPED_TEST_FULL_OPT=1 }python ${cmd[*]}"
   else "$py" "${cmd[@]}" --out "$out/warp-check.jsonl" || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
@@ -511,6 +515,23 @@ case "$job" in
       # MJX-JAX on this card parted mapped and alone worlds by ~1e-2 in 0.25 s (session 22; ~1e-5 on the CPU):
       # the same with float32 matmuls at full precision (no TF32) while tracing
       check morph-def -- jax jax@highest
+    } 2>&1 | tee "$out/$job.log" ;;
+  warp-diag)
+    # Issue 45's GPU failure taken apart (session 24's gpu-tests, results/gpu/2026-12-25-h100-s24/): at XLA's default
+    # optimisation the mapped worlds' qpos came back all zeros from step 1 on (64 worlds; session 20's numbers exactly),
+    # and each process's first Warp case failed in warp-lang's capture ("unknown stream"); session 22's 16 worlds at
+    # -O0 with the three-call step agreed to 1.3e-5. One process per line (a fresh process's first case is repeated,
+    # so that the second shows what the first did not): that passing setup again, then XLA's default optimisation,
+    # then the split step, then the evolution's own path (fitness over 0.25 s, 64 worlds), the protocol's leg fields
+    # at 64 worlds, and graph mode NONE. ~5-6 min warm.
+    { CHECK_SET="--set sim.warp_step=separate" check morph-def morph-def -- warp
+      CHECK_SET="--set sim.warp_step=separate" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
+      MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
+      check morph-def morph-def -- warp
+      CHECK_SIZE="--worlds 64 --alone 4" CHECK_SET="--set sim.lifetime=0.25" MJX_BIPED_TEST_FULL_OPT=1 \
+        check fitness-def fitness-def -- warp
+      CHECK_SIZE="--worlds 64 --alone 4" MJX_BIPED_TEST_FULL_OPT=1 check legs legs -- warp
+      CHECK_SIZE="--worlds 64 --alone 2" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp:NONE
     } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift

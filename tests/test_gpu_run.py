@@ -460,6 +460,29 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     assert len(names) >= 2 and all("on_the_gpu" in n for n in names), col.stdout[-2000:]
 
 
+def test_warp_diag_runs_each_setting_in_a_process_of_its_own_first_case_twice(tmp_path):
+    """gpu_run.sh warp-diag: session 22's passing setup first (the three-call step, -O0, 16 worlds), then XLA's
+    default optimisation and the split step one at a time, the evolution's own path over 0.25 s, the leg fields at
+    64 worlds and graph mode NONE; every process repeats its first case (a fresh process's first Warp case failed)."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "warp-diag")
+    assert r.returncode == 0, r.stderr
+    lines = [line for line in r.stdout.splitlines() if "warp_batch_check.py" in line]
+    assert len(lines) == 7, r.stdout
+    first = shlex.split(lines[0])
+    assert first[0] == "python" and "--set" in first and first[first.index("--set") + 1] == "sim.warp_step=separate"
+    assert first[first.index("--worlds") + 1] == "16"
+    full = [line.startswith("MJX_BIPED_TEST_FULL_OPT=1 ") for line in lines]
+    assert full == [False, True, True, False, True, True, True]
+    for line in lines:
+        cmd = shlex.split(line)
+        cases = cmd[cmd.index("--cases") + 1: cmd.index("--modes")]
+        assert len(cases) == 2 and cases[0] == cases[1], line
+    assert any("--cases fitness-def fitness-def" in line and "sim.lifetime=0.25" in line and "--worlds 64" in line
+               for line in lines)
+    assert lines[-1].endswith("--modes warp:NONE")
+
+
 def test_resume_exp_continues_a_kept_experiment_for_its_minutes(tmp_path):
     """gpu_run.sh resume-exp DIR M: mjx-biped resume DIR --max-minutes M (a valid command line of the CLI)."""
     _carry(tmp_path)

@@ -282,23 +282,25 @@ WARP_BODIES = {
 }
 
 
-def mapped_genes(body, n_worlds, impl="warp"):
-    """``body``'s config at ``n_worlds`` worlds on ``impl``, its BodyMap and the worlds' (n_worlds, K) gene values,
-    drawn in the genes' ranges (the draw of every mapped-worlds check here and in warp_batch_check.py)."""
+def mapped_genes(body, n_worlds, impl="warp", overrides=None):
+    """``body``'s config at ``n_worlds`` worlds on ``impl`` (with ``overrides``, e.g. ``{"sim.warp_step": ...}``),
+    its BodyMap and the worlds' (n_worlds, K) gene values, drawn in the genes' ranges (the draw of every
+    mapped-worlds check here and in warp_batch_check.py)."""
     table, over = WARP_BODIES[body]
-    cfg = config.resolve(table, {**TINY, "sim.impl": impl, "runs": 1, "ga.population": n_worlds, **over})
+    cfg = config.resolve(table, {**TINY, "sim.impl": impl, "runs": 1, "ga.population": n_worlds, **over,
+                                 **(overrides or {})})
     bm = body_genes.BodyMap(cfg)
     values = np.random.default_rng(5).uniform(bm.layout.lo, bm.layout.hi, (n_worlds, bm.layout.n_genes))
     return cfg, bm, values.astype(np.float32)
 
 
-def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None):
+def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None, overrides=None):
     """``n_worlds`` mapped worlds of ``body``'s genes in one program on ``impl`` (the runs' per-world model:
     body_map, model axes, Warp's batched data), and the first ``n_alone`` (default all) of those bodies each
     compiled alone on ``impl`` (its own model, one world), over the lifetime (1 s): qpos (steps + 1, N, nq) and
     (steps + 1, n_alone, nq). ``graph``: a Warp graph mode (backend.GRAPH_MODES; None: MJX's default).
-    (scripts/evidence/warp_batch_check.py runs it on a GPU by graph mode.)"""
-    cfg, bm, values = mapped_genes(body, n_worlds, impl)
+    (scripts/evidence/warp_batch_check.py runs it on a GPU by graph mode; ``overrides`` as in :func:`mapped_genes`.)"""
+    cfg, bm, values = mapped_genes(body, n_worlds, impl, overrides)
     lay, m0 = bm.layout, bm.m0
     w = strong_reflexes(n_worlds)
     # The genes change every mapped field between the worlds (none trivially the same), but the principal

@@ -8,6 +8,9 @@ from the same bodies compiled alone within 0.25 s, where Warp's CPU backend agre
 - ``legs``: the protocol's own path (sq with the leg gene: model.LegFields, per-world fields given to the program,
   as the lanes' sq-r runs them) against each multiplier's model compiled alone;
 - ``morph-def``, ``morph-bt``: the body map (fields mapped inside the program), as the GPU test does;
+- ``fitness-def``, ``fitness-bt``: the evolution's own path (rollout.make_evaluate with the body map, no early exit):
+  each world's fitness and steps lived against its body alone (at 1 s chaos parts strong-reflex walkers by
+  centimetres even on the CPU; ``--set sim.lifetime=0.25`` keeps to the window where they agree);
 
 each on MJX-Warp with MJX's default graph mode (WARP on a GPU), with graph modes NONE and WARP_STAGED_EX, and on
 MJX-JAX; per case the largest |qpos difference| per world over the first 0.25 s and at step 1, whether the batched
@@ -18,9 +21,12 @@ level (tests/conftest.py's -O0, or XLA's default with MJX_BIPED_TEST_FULL_OPT=1 
 On one H200 (2026-12-24, session 22, `gpu_run.sh warp-ab`: 16 worlds, 2 alone, -O0) every Warp case agreed: the
 leg fields within 3.8e-7 over 0.25 s, def's and bt's body maps within 1.3e-5 and 3.6e-5, graph modes WARP and NONE
 the same (results/gpu/2026-12-24-h200-s22/). What differed from the failed test: 64 worlds, 64 bodies alone, XLA's
-default optimisation and MPS beside the lanes; `gpu_run.sh gpu-tests` now runs this at 64 worlds at both levels first.
+default optimisation and MPS beside the lanes. On one H100 (2026-12-25, session 24, `gpu_run.sh gpu-tests`, the split
+step): at 64 worlds and XLA's default optimisation the mapped worlds' qpos is all zeros from step 1 on (the failed
+test's numbers exactly), and each process's first Warp case fails in warp-lang's graph capture ("unknown stream");
+`gpu_run.sh warp-diag` runs one setting per process to tell them apart.
 
-    python scripts/evidence/warp_batch_check.py [--worlds 16] [--alone 6] [--out FILE.jsonl]
+    python scripts/evidence/warp_batch_check.py [--worlds 16] [--alone 6] [--set KEY=VALUE ...] [--out FILE.jsonl]
 """
 from __future__ import annotations
 
@@ -62,6 +68,8 @@ def _compare(batched, alone, label, t0):
                 [batched[max(first[1], 0), 1].tolist(), alone[max(first[1], 0), 1].tolist()] if k > 1 else None),
             # batched world i (row) against alone world j (column) at 0.1 s: a misindexed field matches another column
             "cross_at_0.1s": np.abs(batched[20, :k, None] - alone[20, None]).max(axis=-1).tolist(),
+            # steps after the start at which a batched world's whole qpos is 0 (outputs never written)
+            "batched_zero_state_fraction": float(np.mean(np.all(batched[1:] == 0, axis=-1))),
             "finite": bool(np.isfinite(batched).all()), "seconds": round(time.perf_counter() - t0, 1)}
 
 
@@ -83,10 +91,10 @@ def fields(body, n, k):
             "worst_relative_per_field": worst, "worst": max(worst.values())}
 
 
-def legs(n, k, impl, graph):
+def legs(n, k, impl, graph, over=None):
     """sq with the leg gene, per-world fields as inputs (the protocol's sq-r path) against each model alone."""
     cfg = config.resolve(overrides={**TINY, "sim.impl": impl, "runs": 1, "ga.population": n,
-                                    "body.morphology": "sq", "body.leg_gene": True})
+                                    "body.morphology": "sq", "body.leg_gene": True, **(over or {})})
     lf = model.LegFields(cfg)
     mults = np.linspace(1.0, 2.0, n)
     mx = backend.put_model(lf.m1, impl, graph=graph)
@@ -100,6 +108,38 @@ def legs(n, k, impl, graph):
         one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
         alone.append(np.asarray(one(backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i: i + 1])[0])[:, 0])
     return batched, np.stack(alone, 1)
+
+
+def fitness(body, n, k, impl, graph, over=None):
+    """The evolution's own path (rollout.make_evaluate, as evaluator.Evaluator builds it: the body map inside the
+    program, the whole lifetime, no early exit) for ``n`` mapped bodies in one program against the first ``k``
+    each compiled alone: (n,) and (k,) fitness, (n,) and (k,) steps lived."""
+    cfg, bm, values = mapped_genes(body, n, impl, over)
+    w = strong_reflexes(n)
+    mx = backend.put_model(bm.m0, impl, graph=graph)
+    run = rollout.make_evaluate(cfg, bm.idx, model_axes=model.batch_axes(mx, bm.fields), early_exit=False,
+                                mj_model=bm.m0, body_map=bm.apply)
+    out = run(mx, backend.make_data(bm.m0), w, jax.numpy.asarray(values))
+    fit, steps = np.asarray(out.fitness), np.asarray(out.steps)
+    alone_fit, alone_steps = [], []
+    for i in range(k):
+        m, idx = body_genes.build(cfg, dict(zip(bm.layout.names, values[i].tolist())))
+        one = rollout.make_evaluate(cfg, idx, early_exit=False, mj_model=m)(
+            backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i: i + 1])
+        alone_fit.append(float(np.asarray(one.fitness)[0]))
+        alone_steps.append(int(np.asarray(one.steps)[0]))
+    return fit, np.array(alone_fit), steps, np.array(alone_steps)
+
+
+def _compare_fitness(fit, alone_fit, steps, alone_steps, label, t0):
+    """One record of :func:`fitness`: per world |fitness difference| to its body alone, and the spread of the batch."""
+    k = len(alone_fit)
+    return {"case": label, "backend": jax.default_backend(), "device": jax.devices()[0].device_kind,
+            "fitness_abs_diff_per_world": np.abs(fit[:k] - alone_fit).tolist(),
+            "fitness_batched": fit[:k].tolist(), "fitness_alone": alone_fit.tolist(),
+            "batched_fitness_spread": float(np.ptp(fit)), "steps_batched": steps[:k].tolist(),
+            "steps_alone": alone_steps.tolist(), "finite": bool(np.isfinite(fit).all()),
+            "seconds": round(time.perf_counter() - t0, 1)}
 
 
 def _emit(rec: dict, shown: str, out: str | None, size: dict) -> None:
@@ -123,9 +163,13 @@ def main():
     p.add_argument("--modes", nargs="+", default=["warp", "warp:NONE", "warp:WARP_STAGED_EX", "jax"],
                    help="IMPL[:GRAPH][@PRECISION] (GRAPH: a warp-lang JaxCallableGraphMode, none: MJX's default; "
                         "PRECISION: jax.default_matmul_precision while tracing, e.g. jax@highest: no TF32 on a GPU)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override for every case (e.g. sim.warp_step=separate), recorded with each case")
     p.add_argument("--out", default=None)
     a = p.parse_args()
-    size = {"worlds": a.worlds, "alone": a.alone}
+    over = dict(config.parse_override(kv) for kv in a.set)
+    size = {"worlds": a.worlds, "alone": a.alone, "set": over,
+            "warp_step": config.resolve(overrides=over).sim.warp_step}
     for case in a.cases:
         if case.startswith("fields-"):  # the map alone, once per body (it is JAX on any impl)
             rec = fields(case.split("-")[1], a.worlds, a.alone)
@@ -138,17 +182,28 @@ def main():
             try:
                 with jax.default_matmul_precision(precision or None):
                     if case == "legs":
-                        b, al = legs(a.worlds, a.alone, impl, graph or None)
+                        rec = _compare(*legs(a.worlds, a.alone, impl, graph or None, over), f"{case} {mode}", t0)
+                    elif case.startswith("fitness-"):
+                        rec = _compare_fitness(*fitness(case.split("-")[1], a.worlds, a.alone, impl, graph or None, over),
+                                               f"{case} {mode}", t0)
                     else:
-                        b, al = mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None)
-                rec = _compare(b, al, f"{case} {mode}", t0)
+                        rec = _compare(*mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None, over),
+                                       f"{case} {mode}", t0)
             except Exception as e:  # one failed case must not cost the others
                 rec = {"case": f"{case} {mode}", "error": f"{type(e).__name__}: {e}"}
-            _emit(rec, json.dumps(rec) if "error" in rec else
-                  f"{rec['case']:28s} early max/world median {np.median(rec['early_max_per_world']):.1e} "
-                  f"max {max(rec['early_max_per_world']):.1e}  step0 {rec['step0_max']:.1e} step1 {rec['step1_max']:.1e}  "
-                  f"moved min {rec['batched_moved_min']:.2e} (alone {rec['alone_moved_min']:.2e})  {rec['seconds']} s",
-                  a.out, size)
+            if "error" in rec:
+                shown = json.dumps(rec)
+            elif "fitness_batched" in rec:
+                d = rec["fitness_abs_diff_per_world"]
+                shown = (f"{rec['case']:28s} |fitness - alone| per world median {np.median(d):.1e} "
+                         f"max {max(d):.1e}  batch spread {rec['batched_fitness_spread']:.2e}  "
+                         f"{rec['seconds']} s")
+            else:
+                shown = (f"{rec['case']:28s} early max/world median {np.median(rec['early_max_per_world']):.1e} "
+                         f"max {max(rec['early_max_per_world']):.1e}  step0 {rec['step0_max']:.1e} step1 {rec['step1_max']:.1e}  "
+                         f"moved min {rec['batched_moved_min']:.2e} (alone {rec['alone_moved_min']:.2e})  "
+                         f"zero states {rec['batched_zero_state_fraction']:.2f}  {rec['seconds']} s")
+            _emit(rec, shown, a.out, size)
 
 
 if __name__ == "__main__":
