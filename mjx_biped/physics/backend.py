@@ -57,10 +57,12 @@ def resolve_impl(cfg: ExperimentConfig) -> str:
 
 # Body genes ([morph]) on MJX-Warp on a GPU: the project's GPU check (tests/test_warp.py, `pytest -m gpu`; 2026-12-24 on
 # an H200, results/gpu/2026-12-24-h200/gpu-tests.log) found the mapped worlds 1-2.5 apart from the same bodies compiled
-# alone within 0.25 s, where Warp's CPU backend agrees to 1e-5 (scripts/evidence/warp_batch_check.py takes it apart).
+# alone within 0.25 s, where Warp's CPU backend agrees to 1e-5; again on an H100 (2026-12-25,
+# results/gpu/2026-12-25-h100-s24/): the mapped worlds' state comes back all zeros from step 1 at 64 worlds
+# (scripts/evidence/warp_batch_check.py, scripts/gpu_run.sh warp-diag take it apart).
 # Until that check passes, "auto" picks MJX-JAX for them on a GPU and "warp" is refused there.
 MORPH_ON_GPU_WARP = ("sim.impl: 'warp' with body genes ([morph]) on a GPU: the project's GPU check found the mapped "
-                     "worlds apart from the same bodies compiled alone (results/gpu/2026-12-24-h200/gpu-tests.log); "
+                     "worlds apart from the same bodies compiled alone (results/gpu/2026-12-25-h100-s24/README.md); "
                      "allowed: 'jax', or 'auto', which picks it")
 
 
