@@ -255,6 +255,12 @@ class SimConfig:
     # one H100 the conditional body's start idles the GPU ~0.11 ms per episode step, against ~8 us in a bare step
     # (results/bench/2026-12-24-step-anatomy.md, the idle gaps); "fixed" pays for the passes beyond the slowest world.
     warp_solver_loop: str = _f("conditional", choices=("conditional", "fixed"))
+    # The precision of float32 matrix products in the project's JAX programs: MJX-JAX's physics, and the controller
+    # on either implementation (MuJoCo Warp's kernels are its own). "default": XLA's, which on recent NVIDIA GPUs
+    # computes them in TF32 (a 10-bit mantissa); "float32": full float32. On one H100, MJX-JAX at "default" parts a
+    # body mapped in a batch from the same body compiled alone by ~1e-2 m within 0.25 s, at full float32 by 5.8e-6
+    # (results/gpu/2026-12-25-h100-s24/). A CPU computes float32 either way. The body-gene configs set "float32".
+    matmul: str = _f("default", choices=("default", "float32"))
     # Beyond the paper: uneven ground (a height field) as in Solomon et al.'s rough-terrain trials.
     terrain: str = _f("flat", choices=("flat", "rough"))
     terrain_step: float = _f(0.05, lo=0.0, lo_open=True, hi=0.5,
@@ -262,6 +268,11 @@ class SimConfig:
     terrain_cell: float = _f(0.1, lo=0.02, hi=2.0, doc="m between terrain height samples")
     terrain_length: float = _f(40.0, lo=1.0, hi=400.0, doc="m of rough ground ahead of the start (flat beyond)")
     terrain_seed: int = _f(0, lo=0, hi=2**31 - 1, doc="run r walks on the terrain of seed terrain_seed + r")
+
+    @property
+    def matmul_precision(self) -> str | None:
+        """``jax.default_matmul_precision``'s value for this config's programs (None: XLA's default)."""
+        return "highest" if self.matmul == "float32" else None
 
     @property
     def rough(self) -> bool:
@@ -711,7 +722,8 @@ LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "bo
           "body.leg_geometry": "clean", "controller.at_stop": "servo", "sim.dampers": "implicit",
           "morph.init_sigma": 0.0,  # body genes' rates drawn as the controllers' before the setting existed
           "sim.warp_step": "separate",  # speed only (SPEED_ONLY), but a record says how it ran
-          "sim.warp_solver_loop": "conditional"}
+          "sim.warp_solver_loop": "conditional",
+          "sim.matmul": "default"}  # XLA's precision: TF32 matmuls on recent NVIDIA GPUs
 
 
 def from_dict(d: Mapping[str, Any]) -> ExperimentConfig:

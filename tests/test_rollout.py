@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -122,3 +123,44 @@ def test_fused_and_separate_steps_give_the_same_trajectory(genomes, trajectory, 
         q_fused = np.asarray(trajectory(evaluator.mx, evaluator.data0, w)[0])[:101]
         q_sep = np.asarray(separate(evaluator.mx, evaluator.data0, w)[0])
         assert np.abs(q_fused - q_sep).max() < 1e-5  # float rounding (1e-6 over 200 steps, NOTES try 4)
+
+
+def _dot_precisions(jaxpr) -> list:
+    """The precision of every dot_general in a traced program, inside its loops too."""
+    out = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            out.append(eqn.params["precision"])
+        for v in eqn.params.values():
+            for sub in (v if isinstance(v, (tuple, list)) else (v,)):
+                if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                    out += _dot_precisions(sub.jaxpr)
+                elif isinstance(sub, jax.extend.core.Jaxpr):
+                    out += _dot_precisions(sub)
+    return out
+
+
+@pytest.mark.parametrize("make", ["evaluate", "trajectories"])
+def test_sim_matmul_float32_reaches_every_matrix_product_of_the_program(make):
+    """sim.matmul = "float32" traces every float32 matrix product of the episode (MJX-JAX's physics and the
+    controller, in the chunk's scan) at full precision, where XLA's default would let a GPU use TF32; the default
+    leaves them as they were."""
+    from mujoco import mjx
+
+    from mjx_biped import config
+    from mjx_biped.physics import model
+
+    prec = {}
+    for setting in ("default", "float32"):
+        cfg = config.resolve(overrides={"body.morphology": "def", "sim.chunk_steps": 2, "sim.impl": "jax",
+                                        "sim.matmul": setting})
+        m, idx = model.build(cfg)
+        mx, d0 = mjx.put_model(m), mjx.make_data(m)
+        w = genotype.weights(jnp.asarray(random_genomes(np.random.default_rng(0), (2,))), genotype.Layout())
+        fn = (rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=2) if make == "evaluate"
+              else rollout.make_trajectories(cfg, idx, 2))
+        prec[setting] = _dot_precisions(fn.trace(mx, d0, w).jaxpr.jaxpr)
+    highest = jax.lax.Precision.HIGHEST
+    assert len(prec["float32"]) == len(prec["default"]) >= 5
+    assert all(p == (highest, highest) for p in prec["float32"]), prec["float32"]
+    assert sum(p == (highest, highest) for p in prec["default"]) < len(prec["default"]) / 2

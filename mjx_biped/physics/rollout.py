@@ -347,6 +347,10 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     @jax.jit
     def program(m: mjx.Model, data0: mjx.Data, weights: jax.Array, genes: jax.Array | None = None,
                 qpos_offset: jax.Array | None = None) -> tuple[Outcome, jax.Array]:
+        with jax.default_matmul_precision(cfg.sim.matmul_precision):  # sim.matmul: TF32 or float32 on a GPU
+            return _program(m, data0, weights, genes, qpos_offset)
+
+    def _program(m, data0, weights, genes, qpos_offset):
         n = weights.shape[0]
         if body_map is not None:
             m = body_map(m, genes)
@@ -396,6 +400,10 @@ def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_mode
 
     @jax.jit
     def trajectories(m, data0, weights, genes=None):
+        with jax.default_matmul_precision(cfg.sim.matmul_precision):  # as make_evaluate's program
+            return _trajectories(m, data0, weights, genes)
+
+    def _trajectories(m, data0, weights, genes):
         n = weights.shape[0]
         if body_map is not None:
             m = body_map(m, genes)
