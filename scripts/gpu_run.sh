@@ -77,6 +77,8 @@
 #                        at a memory fraction of 0.08 (as the failed run was); then def's body map on MJX-JAX
 #                        with default and highest matmul precision (16 worlds, 2 alone); ~6-8 min; the report is
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
+#     matmul-ab          sim.matmul = float32 against XLA's default (TF32 here): the sq bench at 3,000 and 9,000 worlds
+#                        on MJX-JAX and on MJX-Warp, each way; ~2-3 min warm
 #     warp-diag          issue 45's GPU failure taken apart: scripts/evidence/warp_batch_check.py one process per
 #                        setting (the three-call step at -O0, as session 22 passed; XLA's default optimisation; the split
 #                        step; the evolution's own path; the leg fields at 64 worlds; graph mode NONE), each process's
@@ -115,7 +117,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|warp-diag|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|warp-diag|matmul-ab|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -515,6 +517,17 @@ case "$job" in
       # MJX-JAX on this card parted mapped and alone worlds by ~1e-2 in 0.25 s (session 22; ~1e-5 on the CPU):
       # the same with float32 matmuls at full precision (no TF32) while tracing
       check morph-def -- jax jax@highest
+    } 2>&1 | tee "$out/$job.log" ;;
+  matmul-ab)
+    # sim.matmul: what full float32 matrix products cost against XLA's default (TF32 on this card): sq at 3,000 and
+    # 9,000 worlds on MJX-JAX (the physics' products) and on MJX-Warp (only the controller's), each way. ~2-3 min warm.
+    rec=$out/$job.jsonl
+    { for impl in jax warp; do
+        for v in default float32; do
+          mb bench --bodies sq --batches 3000 9000 --steps "$steps" --no-native --set sim.impl=$impl --set sim.matmul=$v \
+            --out "$rec"
+        done
+      done
     } 2>&1 | tee "$out/$job.log" ;;
   warp-diag)
     # Issue 45's GPU failure taken apart (session 24's gpu-tests, results/gpu/2026-12-25-h100-s24/): at XLA's default

@@ -483,6 +483,20 @@ def test_warp_diag_runs_each_setting_in_a_process_of_its_own_first_case_twice(tm
     assert lines[-1].endswith("--modes warp:NONE")
 
 
+def test_matmul_ab_benches_both_precisions_on_both_implementations(tmp_path):
+    """gpu_run.sh matmul-ab: the sq bench at 3,000 and 9,000 worlds with sim.matmul default and float32, on MJX-JAX
+    and on MJX-Warp, every record into matmul-ab.jsonl."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "matmul-ab")
+    assert r.returncode == 0, r.stderr
+    cmds = _commands(r.stdout)
+    got = [(c[c.index("--set", c.index("--no-native")) + 1], c[-3]) for c in cmds]
+    assert got == [("sim.impl=jax", "sim.matmul=default"), ("sim.impl=jax", "sim.matmul=float32"),
+                   ("sim.impl=warp", "sim.matmul=default"), ("sim.impl=warp", "sim.matmul=float32")], cmds
+    assert all(c[0] == "bench" and c[c.index("--batches") + 1: c.index("--batches") + 3] == ["3000", "9000"]
+               and c[-1].endswith("matmul-ab.jsonl") for c in cmds)
+
+
 def test_resume_exp_continues_a_kept_experiment_for_its_minutes(tmp_path):
     """gpu_run.sh resume-exp DIR M: mjx-biped resume DIR --max-minutes M (a valid command line of the CLI)."""
     _carry(tmp_path)

@@ -136,7 +136,7 @@ def physics_settings(cfg: config.ExperimentConfig) -> dict:
             "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
             "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else f"warp-{backend.of(cfg).warp_step}",
             **({"solver_loop": cfg.sim.warp_solver_loop} if cfg.sim.impl == "warp" else {}),
-            "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
+            "matmul": cfg.sim.matmul, "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
             "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
             **({"body_genes": list(cfg.morph.names)} if cfg.morph.genes else {}),
             **({"terrain_cell": cfg.sim.terrain_cell} if cfg.sim.rough else {})}
