@@ -80,9 +80,10 @@
 #     matmul-ab          sim.matmul = float32 against XLA's default (TF32 here): the sq bench at 3,000 and 9,000 worlds
 #                        on MJX-JAX and on MJX-Warp, each way; ~2-3 min warm
 #     warp-diag          issue 45's GPU failure taken apart: scripts/evidence/warp_batch_check.py one process per
-#                        setting (the three-call step at -O0, as session 22 passed; XLA's default optimisation; the split
-#                        step; the evolution's own path; the leg fields at 64 worlds; graph mode NONE), each process's
-#                        first case twice; records in $OUT/warp-check.jsonl; ~5-6 min
+#                        setting (the failing 64 worlds at XLA's default optimisation as they are, with external streams
+#                        kept registered, with Python's GC off; session 22's passing setting; the evolution's own path;
+#                        the leg fields at 64 worlds), each process's first case twice; records in
+#                        $OUT/warp-check.jsonl; ~5-6 min
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
 #                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
 #                        it comes back with its log as the one file $OUT/resume-exp.tgz (tar xzf it in the repo root)
@@ -530,21 +531,21 @@ case "$job" in
       done
     } 2>&1 | tee "$out/$job.log" ;;
   warp-diag)
-    # Issue 45's GPU failure taken apart (session 24's gpu-tests, results/gpu/2026-12-25-h100-s24/): at XLA's default
-    # optimisation the mapped worlds' qpos came back all zeros from step 1 on (64 worlds; session 20's numbers exactly),
-    # and each process's first Warp case failed in warp-lang's capture ("unknown stream"); session 22's 16 worlds at
-    # -O0 with the three-call step agreed to 1.3e-5. One process per line (a fresh process's first case is repeated,
-    # so that the second shows what the first did not): that passing setup again, then XLA's default optimisation,
-    # then the split step, then the evolution's own path (fitness over 0.25 s, 64 worlds), the protocol's leg fields
-    # at 64 worlds, and graph mode NONE. ~5-6 min warm.
-    { CHECK_SET="--set sim.warp_step=separate" check morph-def morph-def -- warp
-      CHECK_SET="--set sim.warp_step=separate" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
-      MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
-      check morph-def morph-def -- warp
+    # Issue 45's GPU failure taken apart (session 24's gpu-tests, results/gpu/2026-12-25-h100-s24/): at 64 worlds and
+    # XLA's default optimisation the mapped worlds' qpos came back all zeros from step 1 on (session 20's numbers
+    # exactly), and a process's second program failed in warp-lang's capture ("unknown stream"); session 22's 16
+    # worlds at -O0 with the three-call step agreed to 1.3e-5. One process per line, its first case repeated (the
+    # second shows what the first did not): the failing setting as it is, with streams Warp did not create never
+    # unregistered (the hypothesis: an earlier call's stream wrapper, collected mid-capture, takes XLA's stream from
+    # Warp) and with Python's cyclic GC off; session 22's passing setting; the evolution's own path (fitness over
+    # 0.25 s) and the protocol's leg fields at 64 worlds. ~5-6 min warm.
+    { CHECK_SIZE="--worlds 64 --alone 2" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
+      CHECK_SIZE="--worlds 64 --alone 2" CHECK_SET="--keep-streams" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
+      CHECK_SIZE="--worlds 64 --alone 2" CHECK_SET="--no-gc" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
+      CHECK_SET="--set sim.warp_step=separate" check morph-def morph-def -- warp
       CHECK_SIZE="--worlds 64 --alone 4" CHECK_SET="--set sim.lifetime=0.25" MJX_BIPED_TEST_FULL_OPT=1 \
         check fitness-def fitness-def -- warp
       CHECK_SIZE="--worlds 64 --alone 4" MJX_BIPED_TEST_FULL_OPT=1 check legs legs -- warp
-      CHECK_SIZE="--worlds 64 --alone 2" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp:NONE
     } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift

@@ -461,26 +461,26 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
 
 
 def test_warp_diag_runs_each_setting_in_a_process_of_its_own_first_case_twice(tmp_path):
-    """gpu_run.sh warp-diag: session 22's passing setup first (the three-call step, -O0, 16 worlds), then XLA's
-    default optimisation and the split step one at a time, the evolution's own path over 0.25 s, the leg fields at
-    64 worlds and graph mode NONE; every process repeats its first case (a fresh process's first Warp case failed)."""
+    """gpu_run.sh warp-diag: the failing setting (64 worlds, XLA's default optimisation) as it is, with external
+    streams kept registered and with Python's GC off; then session 22's passing setup (the three-call step, -O0, 16
+    worlds), the evolution's own path over 0.25 s and the leg fields at 64 worlds; every process repeats its first
+    case (a process's second program failed in warp-lang's capture)."""
     _carry(tmp_path)
     r = _run(tmp_path, "warp-diag")
     assert r.returncode == 0, r.stderr
     lines = [line for line in r.stdout.splitlines() if "warp_batch_check.py" in line]
-    assert len(lines) == 7, r.stdout
-    first = shlex.split(lines[0])
-    assert first[0] == "python" and "--set" in first and first[first.index("--set") + 1] == "sim.warp_step=separate"
-    assert first[first.index("--worlds") + 1] == "16"
-    full = [line.startswith("MJX_BIPED_TEST_FULL_OPT=1 ") for line in lines]
-    assert full == [False, True, True, False, True, True, True]
-    for line in lines:
-        cmd = shlex.split(line)
-        cases = cmd[cmd.index("--cases") + 1: cmd.index("--modes")]
-        assert len(cases) == 2 and cases[0] == cases[1], line
-    assert any("--cases fitness-def fitness-def" in line and "sim.lifetime=0.25" in line and "--worlds 64" in line
-               for line in lines)
-    assert lines[-1].endswith("--modes warp:NONE")
+    assert len(lines) == 6, r.stdout
+    cmds = [shlex.split(line) for line in lines]
+    assert [c[0] == "MJX_BIPED_TEST_FULL_OPT=1" for c in cmds] == [True, True, True, False, True, True]
+    assert [c[c.index("--worlds") + 1] for c in cmds] == ["64", "64", "64", "16", "64", "64"]
+    assert "--keep-streams" in cmds[1] and "--no-gc" in cmds[2]
+    assert not any(f in c for c in (cmds[0], *cmds[3:]) for f in ("--keep-streams", "--no-gc"))
+    assert cmds[3][cmds[3].index("--set") + 1] == "sim.warp_step=separate"
+    for c in cmds:
+        cases = c[c.index("--cases") + 1: c.index("--modes")]
+        assert len(cases) == 2 and cases[0] == cases[1] and c[-1] == "warp", c
+    assert cmds[4][cmds[4].index("--cases") + 1] == "fitness-def" and "sim.lifetime=0.25" in cmds[4]
+    assert cmds[5][cmds[5].index("--cases") + 1] == "legs"
 
 
 def test_matmul_ab_benches_both_precisions_on_both_implementations(tmp_path):

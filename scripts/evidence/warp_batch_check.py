@@ -142,6 +142,24 @@ def _compare_fitness(fit, alone_fit, steps, alone_steps, label, t0):
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
+def keep_external_streams() -> None:
+    """A hypothesis test for the GPU failure: warp-lang 1.18.0 registers a stream it is handed (its FFI callback
+    wraps XLA's stream in ``wp.Stream(cuda_stream=...)`` on every call that captures) and unregisters it when that
+    wrapper is collected, without counting the wrappers: a wrapper of an earlier call collected while a later call
+    captures (Python's cyclic GC runs at allocations, e.g. while modules load in ``capture_begin``) takes XLA's
+    stream away from Warp mid-call ("unknown stream", or kernels launched outside the graph being captured). Here
+    wrappers of streams Warp did not create never unregister them (a few entries for the process's life)."""
+    import warp._src.context as wctx
+
+    del_ = wctx.Stream.__del__
+
+    def __del__(self):
+        if self.owner:
+            del_(self)
+
+    wctx.Stream.__del__ = __del__
+
+
 def _emit(rec: dict, shown: str, out: str | None, size: dict) -> None:
     """Print ``shown`` (a case's line) and append ``rec`` with ``size`` (worlds, alone), XLA's optimisation level
     (tests/conftest.py's -O0 unless MJX_BIPED_TEST_FULL_OPT is set), whether CUDA MPS is on (its pipe directory set)
@@ -166,9 +184,18 @@ def main():
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a config override for every case (e.g. sim.warp_step=separate), recorded with each case")
     p.add_argument("--out", default=None)
+    p.add_argument("--no-gc", action="store_true", help="Python's cyclic garbage collector off (a hypothesis test)")
+    p.add_argument("--keep-streams", action="store_true",
+                   help="never unregister a stream Warp did not create (keep_external_streams; a hypothesis test)")
     a = p.parse_args()
+    if a.no_gc:
+        import gc
+
+        gc.disable()
+    if a.keep_streams:
+        keep_external_streams()
     over = dict(config.parse_override(kv) for kv in a.set)
-    size = {"worlds": a.worlds, "alone": a.alone, "set": over,
+    size = {"worlds": a.worlds, "alone": a.alone, "set": over, "no_gc": a.no_gc, "keep_streams": a.keep_streams,
             "warp_step": config.resolve(overrides=over).sim.warp_step}
     for case in a.cases:
         if case.startswith("fields-"):  # the map alone, once per body (it is JAX on any impl)
