@@ -84,6 +84,9 @@
 #                        kept registered, with Python's GC off; session 22's passing setting; the evolution's own path;
 #                        the leg fields at 64 worlds), each process's first case twice; records in
 #                        $OUT/warp-check.jsonl; ~5-6 min
+#     morph-study MINUTES [-- OPTIONS]  issue 45's full-size body study (SIZE=full scripts/morph_study.sh: def-morph,
+#                        def-leg, the body-frozen control) as three processes side by side under MPS, MINUTES each, in
+#                        the machine's copy of results/paper-morph; $OUT/paper-morph.tgz (scripts/take_in_part.sh), logs
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
 #                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
 #                        it comes back with its log as the one file $OUT/resume-exp.tgz (tar xzf it in the repo root)
@@ -118,7 +121,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|warp-diag|matmul-ab|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -554,6 +557,30 @@ case "$job" in
     for f in "$carry"/g2/ode/*.xz; do unxz < "$f" > "$stash/ode/$(basename "$f" .xz)"; chmod +x "$stash/ode/$(basename "$f" .xz)"; done
     scripts/evidence/ode_ga_parallel.sh "$stash/ode" "$out/ode" "$limit" "$@" 2>&1 | tee "$out/$job.log"
     tar czf "$out/$job.tgz" -C "$out" ode && rm -rf "$out/ode" ;;
+  morph-study)
+    # Issue 45's full-size study (scripts/morph_study.sh, SIZE=full: def-morph, def-leg and the body-frozen control,
+    # 20 x 150 x 500 x 60 s each) as three processes side by side under CUDA MPS, MINUTES each, in the machine's copy
+    # of results/paper-morph (kept for the next warm call; resumed from the tree's own where there is one); each
+    # process's log as $OUT/NAME.log; then $OUT/paper-morph.tgz (as results/paper-morph: scripts/take_in_part.sh
+    # takes it in) and the compile caches. OPTIONS (--set KEY=VALUE) go to every condition.
+    minutes=${1:?usage: scripts/gpu_run.sh morph-study MINUTES [-- OPTIONS]}; shift
+    [ "${1:-}" != -- ] || shift
+    work=$stash/paper-morph
+    if [ -n "${GPU_RUN_DRY:-}" ]; then
+      echo "XLA_PYTHON_CLIENT_MEM_FRACTION=${MORPH_MEM_FRACTION:-0.25} SIZE=full LANES=1 MAX_MINUTES=$minutes" \
+        "scripts/morph_study.sh $work $*"; exit 0
+    fi
+    [ -d "$work" ] || { if [ -d results/paper-morph ]; then cp -a results/paper-morph "$work"; else mkdir -p "$work"; fi; }
+    { mps_start || true
+      rc=0
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${MORPH_MEM_FRACTION:-0.25} SIZE=full LANES=1 MAX_MINUTES=$minutes LOG_DIR=$out \
+        MJX_BIPED="$py -m mjx_biped.cli" PYTHON="$py" scripts/morph_study.sh "$work" "$@" || rc=$?
+      echo "gpu_run: morph_study: exit $rc (3: stopped by the time limit, the next call resumes it)"
+      mps_stop
+      tar czf "$out/paper-morph.tgz" -C "$(dirname "$work")" --transform "s,^$(basename "$work"),results/paper-morph," \
+        "$(basename "$work")"
+      keep_cache || echo "gpu_run: compile caches not kept (the study's part above is)"
+    } 2>&1 | tee "$out/$job.log" ;;
   resume-exp)
     # A side job beside the lanes: an experiment kept in the repository (a partial one brought back before)
     # continued for MINUTES in the machine's copy of the tree, in the lanes' CUDA MPS where it runs, with a tenth

@@ -1,22 +1,28 @@
 #!/usr/bin/env bash
-# Take in a protocol part run elsewhere: PAPER_TGZ (as `scripts/gpu_run.sh lanes` writes it, holding
-# results/paper/...) replaces results/paper if it continues it (protocol.part_ahead: our parts.jsonl a
-# prefix of its own, every condition at least as far), without the writing machine's own files; then
-# `mjx-biped analyze results/paper` (with the original's GA runs beside, --beside results/fidelity/original-ga.json,
-# where that file is); and the first time a condition is found finished, its best winner is
-# rendered into its directory (`mjx-biped render`: filmstrip.png, gait.mp4; a machine without OpenGL says
-# so and leaves the command to run). Exit 0 taken in, 1 not ahead (nothing changed), 2 bad input.
-#   scripts/take_in_part.sh PAPER_TGZ [DEST]   (DEST defaults to results/paper)
-# A cache.tgz beside PAPER_TGZ (what a lanes call brings back) is kept as .carry/cache/cache.tgz for the next machine.
+# Take in a part run elsewhere: TGZ (as `scripts/gpu_run.sh lanes` writes it, holding results/paper/..., or as
+# `scripts/gpu_run.sh morph-study` writes it, holding results/paper-morph/...) replaces DEST if it continues it,
+# without the writing machine's own files.
+#   results/paper, the protocol: protocol.part_ahead (our parts.jsonl a prefix of its own, every condition at
+#     least as far); then `mjx-biped analyze results/paper` (with the original's GA runs beside, --beside
+#     results/fidelity/original-ga.json, where that file is); and the first time a condition is found finished,
+#     its best winner is rendered into its directory (`mjx-biped render`: filmstrip.png, gait.mp4; a machine
+#     without OpenGL says so and leaves the command to run).
+#   results/paper-morph, the full-size body study: storage.runs.experiments_ahead (each of our conditions in it,
+#     the same experiment, at least as far); once all three are finished, the study's README, figures, bodies and
+#     MJCF (SIZE=full scripts/morph_study.sh, which then only analyses).
+# Exit 0 taken in, 1 not ahead (nothing changed), 2 bad input.
+#   scripts/take_in_part.sh TGZ [DEST]   (DEST defaults to the archive's own results/paper or results/paper-morph)
+# A cache.tgz beside TGZ (what a lanes call brings back) is kept as .carry/cache/cache.tgz for the next machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-tgz=${1:?usage: scripts/take_in_part.sh PAPER_TGZ [DEST]}
-dest=${2:-results/paper}
+tgz=${1:?usage: scripts/take_in_part.sh TGZ [DEST]}
 py=${PYTHON:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo python3 )}
 [ -f "$tgz" ] || { echo "take_in_part: $tgz: not a file" >&2; exit 2; }
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 tar xzf "$tgz" -C "$tmp" || { echo "take_in_part: $tgz: not a readable .tgz" >&2; exit 2; }
-[ -d "$tmp/results/paper" ] || { echo "take_in_part: $tgz holds no results/paper" >&2; exit 2; }
+if [ -d "$tmp/results/paper" ]; then kind=paper; elif [ -d "$tmp/results/paper-morph" ]; then kind=paper-morph; else
+  echo "take_in_part: $tgz holds neither results/paper nor results/paper-morph" >&2; exit 2; fi
+dest=${2:-results/$kind}
 # The machine's compile caches beside it (gpu_run.sh keep_cache) start the next bare machine warm: kept as
 # .carry/cache/cache.tgz (GPU_RUN_CARRY moves .carry), the newest replacing the one before.
 cache=$(dirname "$tgz")/cache.tgz
@@ -27,6 +33,25 @@ if [ -f "$cache" ]; then
   else
     echo "take_in_part: $cache is not a readable archive: not kept" >&2
   fi
+fi
+if [ $kind = paper-morph ]; then
+  "$py" - "$dest" "$tmp/results/paper-morph" <<'PY'
+import sys
+from pathlib import Path
+from mjx_biped.storage import runs, store
+try:
+    ahead, why = runs.experiments_ahead(sys.argv[1], sys.argv[2])
+except runs.RunsError as e:
+    ahead, why = False, str(e)
+if not ahead:
+    print(f"take_in_part: not taken in: {why}", file=sys.stderr)
+    sys.exit(1)
+store.replace_tree(Path(sys.argv[1]), Path(sys.argv[2]), ignore=runs.MACHINE_LOCAL)
+print("take_in_part: taken in:", why)
+PY
+  rc=0; SIZE=full ANALYSE_ONLY=1 PYTHON="$py" scripts/morph_study.sh "$dest" || rc=$?
+  [ $rc -eq 0 ] || [ $rc -eq 3 ] || echo "take_in_part: the study's analysis failed (exit $rc): taken in all the same" >&2
+  exit 0
 fi
 "$py" - "$dest" "$tmp/results/paper" <<'PY'
 import sys

@@ -497,6 +497,19 @@ def test_matmul_ab_benches_both_precisions_on_both_implementations(tmp_path):
                and c[-1].endswith("matmul-ab.jsonl") for c in cmds)
 
 
+def test_morph_study_runs_the_full_size_study_side_by_side_for_its_minutes(tmp_path):
+    """gpu_run.sh morph-study MINUTES: scripts/morph_study.sh at the paper's size, its conditions side by side
+    (LANES) for MINUTES, in the machine's copy of results/paper-morph, with the options given."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "morph-study", "7.5", "--", "--set", "sim.impl=jax")
+    assert r.returncode == 0, r.stderr
+    line = [x for x in r.stdout.splitlines() if "morph_study.sh" in x][-1]
+    env = dict(w.split("=", 1) for w in shlex.split(line) if "=" in w and not w.startswith("sim."))
+    assert env["SIZE"] == "full" and env["LANES"] == "1" and env["MAX_MINUTES"] == "7.5"
+    assert float(env["XLA_PYTHON_CLIENT_MEM_FRACTION"]) * 3 <= 0.8  # three processes on one GPU
+    assert line.split("scripts/morph_study.sh ")[1] == f"{tmp_path / 'stash' / 'paper-morph'} --set sim.impl=jax"
+
+
 def test_resume_exp_continues_a_kept_experiment_for_its_minutes(tmp_path):
     """gpu_run.sh resume-exp DIR M: mjx-biped resume DIR --max-minutes M (a valid command line of the CLI)."""
     _carry(tmp_path)

@@ -106,3 +106,66 @@ def test_a_damaged_parts_record_cannot_be_judged_and_is_refused_naming_the_file(
         f.write('{"started": "2026-12-23T15:00:00+00:00", "wall_')  # a record cut short by a kill
     with pytest.raises(RunsError, match=r"theirs/parts.jsonl: line\(s\) \[3\] unreadable"):
         protocol.part_ahead(ours, theirs)
+
+
+def _study(d: Path, gens: dict[str, int], complete: tuple[str, ...] = (), seed: int = 0) -> Path:
+    """A directory of experiments as experiments_ahead reads it: each condition's summary.json and config.json."""
+    from mjx_biped import config
+
+    for name, g in gens.items():
+        (d / name).mkdir(parents=True)
+        (d / name / "summary.json").write_text(json.dumps(
+            {"complete": name in complete, "generations_target": 500, "runs": [{"run": 0, "generations": g}]}))
+        cfg = config.resolve(overrides={"condition": name, "seed": seed, "ga.generations": 500})
+        (d / name / "config.json").write_text(json.dumps(cfg.to_dict()))
+        (d / name / "checkpoint.npz").write_bytes(b"ckpt-" + name.encode() + bytes([g]))
+    return d
+
+
+def test_a_study_copy_further_in_every_condition_is_ahead_and_replaces_ours(tmp_path):
+    from mjx_biped.storage import runs, store
+
+    ours = _study(tmp_path / "ours", {"morph": 10, "leg": 12})
+    theirs = _study(tmp_path / "theirs", {"morph": 30, "leg": 12, "frozen": 5})
+    (theirs / "morph" / ".lock").write_text("123")
+    ahead, why = runs.experiments_ahead(ours, theirs)
+    assert ahead and why == "frozen 0 -> 5, morph 10 -> 30", why
+    store.replace_tree(ours, theirs, ignore=runs.MACHINE_LOCAL)
+    assert (ours / "morph" / "checkpoint.npz").read_bytes() == b"ckpt-morph" + bytes([30])
+    assert (ours / "frozen" / "summary.json").is_file() and not (ours / "morph" / ".lock").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ours", "theirs"]
+    assert runs.experiments_ahead(ours, theirs) == (False, f"{theirs} is as far as ours")
+    done = _study(tmp_path / "done", {"morph": 30, "leg": 12, "frozen": 5}, complete=("leg",))
+    assert runs.experiments_ahead(ours, done) == (True, "leg 12 -> 12 (finished)")
+
+
+@pytest.mark.parametrize("gens, seed, needle", [
+    ({"morph": 9, "leg": 20}, 0, "behind ours in morph 10 > 9"),
+    ({"leg": 20}, 0, "behind ours in morph 10 > not started"),
+    ({"morph": 20, "leg": 20}, 1, "other experiments under our names: morph (seed (0 -> 1))"),
+    ({}, 0, "holds no experiment"),
+])
+def test_a_study_copy_that_does_not_continue_ours_is_not_ahead(tmp_path, gens, seed, needle):
+    from mjx_biped.storage import runs
+
+    ours = _study(tmp_path / "ours", {"morph": 10})
+    theirs = _study(tmp_path / "theirs", gens, seed=seed)
+    theirs.mkdir(exist_ok=True)
+    ahead, why = runs.experiments_ahead(ours, theirs)
+    assert not ahead and needle in why, why
+
+
+def test_the_script_takes_in_a_study_part_and_leaves_the_readme_to_the_finished_study(tmp_path):
+    ours = _study(tmp_path / "results" / "paper-morph", {"morph": 10})
+    theirs = _study(tmp_path / "far" / "results" / "paper-morph", {"morph": 14, "leg": 3})
+    tgz = tmp_path / "paper-morph.tgz"
+    with tarfile.open(tgz, "w:gz") as t:
+        t.add(theirs, arcname="results/paper-morph")
+    script = Path(__file__).resolve().parents[1] / "scripts" / "take_in_part.sh"
+    env = {**os.environ, "PYTHON": sys.executable, "GPU_RUN_CARRY": str(tmp_path / "carry")}
+    r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0 and "taken in: leg 0 -> 3, morph 10 -> 14" in r.stdout, r.stdout + r.stderr
+    assert "morph is not finished yet" in r.stdout and not (ours / "README.md").exists()
+    assert (ours / "leg" / "checkpoint.npz").read_bytes() == b"ckpt-leg" + bytes([3])
+    r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 1 and "as far as ours" in r.stderr

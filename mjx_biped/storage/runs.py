@@ -28,6 +28,9 @@ CHECKPOINT_DAMAGED = "checkpoint.damaged.npz"  # a damaged last checkpoint, set 
 # A checkpoint.npz of another experiment (copied in), set aside on the resume that fell back to checkpoint.prev.npz.
 CHECKPOINT_FOREIGN = "checkpoint.foreign.npz"
 LOCK = ".lock"  # held (flock) by the one process writing to an experiment directory; holds its pid
+# An experiment directory's files that are the writing machine's own, never part of a copy taken in from another
+# machine (a lock of a process that ran there; the previous checkpoint, kept only where it was written).
+MACHINE_LOCAL = (LOCK, CHECKPOINT_PREV)
 CURVE, POPULATION, WINNER = "curve.csv", "population.npz", "winner.json"
 FALL_RATE = "fall_rate.json"
 CURVE_COLUMNS = ("generation", "best", "mean", "median", "worst", "fell", "nonfinite", "mean_steps")
@@ -271,6 +274,36 @@ def progress(exp_dir: str | Path) -> tuple[int, int]:
         return max((r["generations"] for r in s["runs"]), default=0), int(s["generations_target"])
     except (KeyError, TypeError, ValueError) as e:
         raise RunsError(f"{exp_dir}: summary.json lacks runs/generations ({e})") from e
+
+
+def experiments_ahead(ours: str | Path, theirs: str | Path) -> tuple[bool, str]:
+    """Whether ``theirs``, a directory of experiments (one per condition, e.g. scripts/morph_study.sh's) run
+    elsewhere, continues ``ours``: each of our experiments is in it, the same experiment (its config, less what
+    ``resume --set`` may change) at least as far; and one is further, finished or new there. Returns (ahead, the
+    reason in words); RunsError where a summary.json or config.json is unreadable."""
+    def found(d: Path) -> dict[str, tuple[int, bool]]:
+        if not d.is_dir():
+            return {}
+        return {p.name: (progress(p)[0], bool(read_summary(p).get("complete"))) for p in sorted(d.iterdir())
+                if (p / SUMMARY).is_file()}
+
+    ours, theirs = Path(ours), Path(theirs)
+    mine, other = found(ours), found(theirs)
+    if not other:
+        return False, f"{theirs} holds no experiment (no */summary.json)"
+    behind = [f"{n} {g} > {other[n][0] if n in other else 'not started'}" for n, (g, _) in mine.items()
+              if n not in other or other[n][0] < g]
+    if behind:
+        return False, f"{theirs} is behind ours in {', '.join(behind)}"
+    foreign = [f"{n} ({'; '.join(d)})" for n in mine
+               if (d := differences(read_config(ours / n), read_config(theirs / n), ignore=RESUME_SETTABLE))]
+    if foreign:
+        return False, f"{theirs} holds other experiments under our names: {', '.join(foreign)}"
+    if other == mine:
+        return False, f"{theirs} is as far as ours"
+    gains = [f"{n} {mine.get(n, (0, False))[0]} -> {g}" + (" (finished)" if done else "")
+             for n, (g, done) in other.items() if (g, done) != mine.get(n)]
+    return True, ", ".join(gains)
 
 
 def layout(exp_dir: str | Path):

@@ -29,6 +29,7 @@ import hashlib
 import io
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -74,6 +75,22 @@ def atomic_write(path: Path, data: bytes, keep: Path | None = None) -> None:
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
         raise runs.StorageError(f"{path}: cannot be written ({e.strerror or e})") from e
+
+
+def replace_tree(ours: Path, theirs: Path, ignore: tuple[str, ...] = ()) -> None:
+    """Replace directory ``ours`` by a copy of ``theirs`` (less the file names ``ignore``), whole or not at all:
+    the copy is staged beside ``ours`` first, and a crash between the two renames leaves the old tree whole in
+    ``ours.old``."""
+    ours, theirs = Path(ours), Path(theirs)
+    staged = ours.with_name(ours.name + ".incoming")
+    shutil.rmtree(staged, ignore_errors=True)
+    shutil.copytree(theirs, staged, ignore=shutil.ignore_patterns(*ignore))
+    old = ours.with_name(ours.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if ours.exists():
+        ours.rename(old)
+    staged.rename(ours)
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def append_lines(path: Path, lines: list[str]) -> None:

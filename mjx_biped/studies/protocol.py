@@ -277,9 +277,7 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
     return True
 
 
-# Files a protocol directory holds that are the writing machine's own, never part of a taken-in part
-# (a lock of a process that ran elsewhere; the previous checkpoint, kept only where it was written).
-MACHINE_LOCAL = (runs_store.LOCK, runs_store.CHECKPOINT_PREV)
+MACHINE_LOCAL = runs_store.MACHINE_LOCAL  # a condition's files that a taken-in part never brings
 
 
 def _part_lines(exp: Path) -> list[str]:
@@ -322,19 +320,8 @@ def part_ahead(ours: str | Path, theirs: str | Path) -> tuple[bool, str]:
 def take_in(ours: str | Path, theirs: str | Path) -> str:
     """Replace protocol directory ``ours`` by ``theirs`` if it is ahead (:func:`part_ahead`), leaving out
     the writing machine's own files (``MACHINE_LOCAL``). Raises RunsError, naming why, if it is not."""
-    import shutil
-
-    ours, theirs = Path(ours), Path(theirs)
     ahead, why = part_ahead(ours, theirs)
     if not ahead:
         raise runs_store.RunsError(f"not taken in: {why}")
-    staged = ours.with_name(ours.name + ".incoming")
-    shutil.rmtree(staged, ignore_errors=True)
-    shutil.copytree(theirs, staged, ignore=shutil.ignore_patterns(*MACHINE_LOCAL))
-    old = ours.with_name(ours.name + ".old")
-    shutil.rmtree(old, ignore_errors=True)
-    if ours.exists():
-        ours.rename(old)
-    staged.rename(ours)  # a crash in between leaves the old copy whole in ours.old
-    shutil.rmtree(old, ignore_errors=True)
+    store.replace_tree(Path(ours), Path(theirs), ignore=MACHINE_LOCAL)
     return why

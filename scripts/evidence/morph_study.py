@@ -4,8 +4,10 @@
 
 Reads OUT/COND (finished experiments), writes OUT/README.md (sizes, device and versions, the winners'
 fitness per condition, exact two-tailed Mann-Whitney U and A12 for every pair, the winners' body genes)
-and OUT/fitness.png, OUT/body.png (each evolving condition's genes: the winners' and their course), and
-runs `mjx-biped render` of each condition's best winner (OUT/COND_best.png) where OpenGL is available.
+and OUT/fitness.png, OUT/body-COND.png (each evolving condition's genes: the winners' and their course),
+OUT/COND_best.xml (the MJCF of each condition's best winner's body, as `mjx-biped export-body` writes it), and
+each condition's four best bodies side by side (`mjx-biped render --top 4`: OUT/COND/bodies.png) where OpenGL
+is available.
 """
 
 from __future__ import annotations
@@ -18,8 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_biped.outputs import analysis
-from mjx_biped.storage import runs
+from mjx_biped import runtime
+
+runtime.configure(rendering=True)  # a headless OpenGL back-end (EGL, OSMesa) chosen before MuJoCo is imported
+
+from mjx_biped.outputs import analysis  # noqa: E402
+from mjx_biped.physics import body_genes  # noqa: E402
+from mjx_biped.storage import runs, store  # noqa: E402
+
+PAPER_SIZE = (20, 150, 500, 60.0)  # runs x walkers x generations x seconds (configs/def-morph.toml)
 
 
 def main(out: Path, names: list[str]) -> None:
@@ -32,14 +41,17 @@ def main(out: Path, names: list[str]) -> None:
     cfg0, _, _ = conds[names[0]]
     s = runs.read_summary(out / names[0])
     v = s.get("versions", {})
-    lines = ["# Body and brain co-evolution on CPU (a small-scale study)", "",
-             f"Command: `scripts/morph_study.sh {out}` (then `python scripts/evidence/morph_study.py {out} "
-             f"{' '.join(names)}`); written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.", "",
-             f"Size (CPU-small, not the paper's): {cfg0.runs} runs x {cfg0.ga.population} walkers x "
-             f"{cfg0.ga.generations} generations x {cfg0.sim.lifetime:g} s per condition, the same seed ({cfg0.seed}) and "
-             f"GA (preset `{cfg0.ga.preset}`) in each; body `{cfg0.body.morphology}`; device {v.get('device', '?')}; "
-             f"jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}. The full-size run: "
-             "`SIZE=full scripts/morph_study.sh runs/morphology` on a GPU (20 x 150 x 500 x 60 s each).", "",
+    full = (cfg0.runs, cfg0.ga.population, cfg0.ga.generations, cfg0.sim.lifetime) == PAPER_SIZE
+    lines = ["# Body and brain co-evolution" + (" at the paper's size" if full else " on CPU (a small-scale study)"), "",
+             f"Command: `{'SIZE=full ' if full else ''}scripts/morph_study.sh {out}` (then `python "
+             f"scripts/evidence/morph_study.py {out} {' '.join(names)}`); written "
+             f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.", "",
+             f"Size ({'the paper' if full else 'CPU-small, not the paper'}'s): {cfg0.runs} runs x {cfg0.ga.population} "
+             f"walkers x {cfg0.ga.generations} generations x {cfg0.sim.lifetime:g} s per condition, the same seed "
+             f"({cfg0.seed}) and GA (preset `{cfg0.ga.preset}`) in each; body `{cfg0.body.morphology}`; device "
+             f"{v.get('device', '?')}; jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}; sim.matmul "
+             f"`{cfg0.sim.matmul}`." + ("" if full else " The full-size run: `SIZE=full scripts/morph_study.sh "
+                                        "results/paper-morph` on a GPU (20 x 150 x 500 x 60 s each)."), "",
              "| condition | body genes | winners: median | min | max |", "|---|---|---|---|---|"]
     fit = {}
     for n, (cfg, winners, _) in conds.items():
@@ -55,8 +67,17 @@ def main(out: Path, names: list[str]) -> None:
         r = analysis.two_tailed(fit[a], fit[b])
         tests.append({"condition": a, "against": b, **r})
         lines.append(f"| {a} | {b} | {r['n1']}, {r['n2']} | {r['U']:g} | {r['p']:.4g} | {r['A12']:.3f} |")
-    lines += ["", "A12 = P(condition's winner > the other's). No correction for the comparisons. At this budget a "
-              "difference between the conditions would have to be large to show; none is claimed here.", ""]
+    lines += ["", "A12 = P(condition's winner > the other's). No correction for the comparisons."
+              + ("" if full else " At this budget a difference between the conditions would have to be large to "
+                 "show; none is claimed here."), ""]
+    lines += ["## Each condition's best body", "", "| condition | run | fitness (m) | MJCF |", "|---|---|---|---|"]
+    for n, (cfg, winners, _) in conds.items():  # the best winner's body as a standalone MJCF (mjx-biped export-body)
+        i = max(range(len(winners)), key=lambda k: winners[k]["fitness"])
+        run_dir = runs.run_dir(out / n, runs.summary_runs(out / n)[i]["run"])
+        run_cfg, winner = runs.read_run(run_dir)
+        store.atomic_write(out / f"{n}_best.xml", body_genes.stored_mjcf(run_cfg, winner["body"]).encode())
+        lines.append(f"| {n} | {run_dir.name} | {winner['fitness']:.3f} | [{n}_best.xml]({n}_best.xml) |")
+    lines += [""]
     figs = {"fitness.png": _fitness_png(fit, {n: c[2] for n, c in conds.items()})}
     for n, (cfg, winners, _) in conds.items():
         if cfg.morph.genes and not cfg.morph.frozen:
