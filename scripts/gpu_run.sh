@@ -296,6 +296,14 @@ check() {
 }
 
 unpack
+# The protocol's compile caches go back to the next machine (keep_cache, under the tool's file limit), but a
+# measurement job's programs crowd them out (session 24: 49 MB, so only Warp's kernels went back): those jobs keep
+# their XLA programs apart and share Warp's kernels.
+case "$job" in
+  lanes|lanes-ab|reproduce|morph-study|resume-exp|unpack|cache) ;;
+  *) export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$MJX_BIPED_CACHE/warp} MJX_BIPED_CACHE=$stash/cache-measure
+     [ -z "${GPU_RUN_DRY:-}" ] || echo "gpu_run: XLA's cache for this job: $MJX_BIPED_CACHE (Warp's: $WARP_CACHE_PATH)" >&2 ;;
+esac
 case "$job" in
   unpack) ls -la "$stash" ;;
   cache) keep_cache ;;

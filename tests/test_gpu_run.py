@@ -52,8 +52,8 @@ def _run(tmp: Path, job: str, *args: str, parts=("g1", "g2", "g3"), env: dict | 
     for p in parts:
         if not (carry / p).exists():
             os.symlink(tmp / "carry" / p, carry / p)
-    # the suite's own compile cache (MJX_BIPED_CACHE, e.g. a cold run's) is not the fake machine's: gpu_run.sh's default
-    env = {**{k: v for k, v in os.environ.items() if k != "MJX_BIPED_CACHE"}, "GPU_RUN_DRY": "1",
+    # the suite's own compile caches (MJX_BIPED_CACHE, WARP_CACHE_PATH) are not the fake machine's: gpu_run.sh's default
+    env = {**{k: v for k, v in os.environ.items() if k not in ("MJX_BIPED_CACHE", "WARP_CACHE_PATH")}, "GPU_RUN_DRY": "1",
            "GPU_RUN_CARRY": str(carry), "GPU_RUN_STASH": str(tmp / "stash"), "OUT": str(tmp / "out"), **(env or {})}
     return subprocess.run(["bash", str(SCRIPT), job, *args], capture_output=True, text=True, env=env, timeout=120)
 
@@ -508,6 +508,19 @@ def test_morph_study_runs_the_full_size_study_side_by_side_for_its_minutes(tmp_p
     assert env["SIZE"] == "full" and env["LANES"] == "1" and env["MAX_MINUTES"] == "7.5"
     assert float(env["XLA_PYTHON_CLIENT_MEM_FRACTION"]) * 3 <= 0.8  # three processes on one GPU
     assert line.split("scripts/morph_study.sh ")[1] == f"{tmp_path / 'stash' / 'paper-morph'} --set sim.impl=jax"
+
+
+def test_a_measurement_keeps_its_xla_programs_apart_from_the_protocols_caches(tmp_path):
+    """A measurement job builds its XLA programs in a cache of its own and shares Warp's kernels, so that what the
+    lanes send back to the next machine (keep_cache, at most the tool's file size) is the protocol's own programs."""
+    _carry(tmp_path)
+    stash = tmp_path / "stash"
+    r = _run(tmp_path, "loop-ab")
+    assert r.returncode == 0, r.stderr
+    assert f"XLA's cache for this job: {stash / 'cache-measure'} (Warp's: {stash / 'cache' / 'warp'})" in r.stderr
+    for job in (["lanes", "1", "def"], ["morph-study", "1"]):
+        r = _run(tmp_path, *job)
+        assert r.returncode == 0 and "cache-measure" not in r.stdout + r.stderr, r.stdout + r.stderr
 
 
 def test_resume_exp_continues_a_kept_experiment_for_its_minutes(tmp_path):
