@@ -210,19 +210,34 @@ unpack() {
 CACHE_MAX_BYTES=$((15 * 1024 * 1024))  # the device tool brings a file back up to 16 MiB
 keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare machine (.carry/cache/cache.tgz)
   [ -d "$MJX_BIPED_CACHE" ] || return 0
-  local what
-  for what in . warp; do  # everything, else Warp's kernels alone (the larger part of a first generation)
-    [ -d "$MJX_BIPED_CACHE/$what" ] || continue
-    # far past what compresses into the limit: not worth compressing (a minute of the call's time)
-    [ "$what" = warp ] || [ "$(du -sb "$MJX_BIPED_CACHE" | cut -f1)" -le $((4 * CACHE_MAX_BYTES)) ] || continue
-    # Warp's generated sources (.cu, .cpp) are not needed to load its built kernels (on the CPU backend all 35 modules
-    # load from a cache without them, 4.8 -> 1.0 MB; 2026-12-24): left out, as is the marker of a carried cache.
-    tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" --exclude ./.carried --exclude '*.cu' --exclude '*.cpp' "$what"
+  # Warp's generated sources (.cu, .cpp) are not needed to load its built kernels (on the CPU backend all 35 modules
+  # load from a cache without them, 4.8 -> 1.0 MB; 2026-12-24): left out, as is the marker of a carried cache.
+  local ex=(--exclude ./.carried --exclude '*.cu' --exclude '*.cpp') size room total=0 n=0 f b picked=()
+  # everything, unless it is far past what compresses into the limit (not worth a minute of the call's compressing)
+  if [ "$(du -sb "$MJX_BIPED_CACHE" | cut -f1)" -le $((4 * CACHE_MAX_BYTES)) ]; then
+    tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" "${ex[@]}" .
     if [ "$(stat -c %s "$out/cache.tgz")" -le "$CACHE_MAX_BYTES" ]; then
-      echo "gpu_run: compile caches kept as \$OUT/cache.tgz ($what, $(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/cache/cache.tgz"
+      echo "gpu_run: compile caches kept as \$OUT/cache.tgz (., $(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/cache/cache.tgz"
       return 0
     fi
-  done
+  fi
+  # else Warp's kernels (the larger part of a first generation) and, beside them, the newest of XLA's programs that
+  # fit (counted uncompressed: a compiled program compresses little; the lanes' own are the newest there)
+  if [ -d "$MJX_BIPED_CACHE/warp" ]; then
+    tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" "${ex[@]}" warp
+    size=$(stat -c %s "$out/cache.tgz")
+    if [ "$size" -le "$CACHE_MAX_BYTES" ]; then
+      room=$((CACHE_MAX_BYTES - size - 65536))
+      while read -r f; do
+        n=$((n + 1)); b=$(stat -c %s "$MJX_BIPED_CACHE/$f")
+        if [ $((total + b)) -le "$room" ]; then picked+=("$f"); total=$((total + b)); fi
+      done < <(find "$MJX_BIPED_CACHE" -maxdepth 1 -type f -name '*-cache' -printf '%T@ %f\n' | sort -rn | cut -d' ' -f2-)
+      [ ${#picked[@]} -eq 0 ] || tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" "${ex[@]}" warp "${picked[@]}"
+      echo "gpu_run: compile caches kept as \$OUT/cache.tgz (warp and the newest ${#picked[@]} of $n XLA programs," \
+        "$(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/cache/cache.tgz"
+      return 0
+    fi
+  fi
   rm -f "$out/cache.tgz"; echo "gpu_run: compile caches over $((CACHE_MAX_BYTES >> 20)) MiB compressed: not kept" \
     "(Warp's kernels: $(du -sh "$MJX_BIPED_CACHE/warp" 2>/dev/null | cut -f1), of them sources" \
     "$(find "$MJX_BIPED_CACHE/warp" \( -name '*.cu' -o -name '*.cpp' \) -print0 2>/dev/null | du -ch --files0-from=- 2>/dev/null | tail -1 | cut -f1))"

@@ -565,27 +565,35 @@ def test_carried_compile_caches_start_a_bare_machine_warm(tmp_path):
 
 
 def test_the_machines_compile_caches_come_back_within_the_tools_file_limit(tmp_path):
-    """gpu_run.sh cache (and every lanes call): $OUT/cache.tgz holds the caches, Warp's kernels alone when all of
-    them would pass the 15 MiB a file may bring back, and nothing (said so) when those alone would."""
+    """gpu_run.sh cache (and every lanes call): $OUT/cache.tgz holds the caches; where all of them would pass the
+    15 MiB a file may bring back, Warp's kernels and the newest of XLA's programs that fit beside them; nothing (said
+    so) when Warp's kernels alone would."""
     _carry(tmp_path)
     cache = tmp_path / "stash/cache"
     (cache / "warp").mkdir(parents=True)
     (cache / "warp/k.cubin").write_bytes(b"kernel")
     (cache / "warp/k.cu").write_bytes(b"source")  # Warp's generated source: not needed to load k.cubin
-    (cache / "jit_prog-abc").write_bytes(b"xla")
+    (cache / "jit_prog-abc-cache").write_bytes(b"xla")
     (cache / ".carried").touch()
     r = _run(tmp_path, "cache")
     assert r.returncode == 0, r.stderr
     with tarfile.open(tmp_path / "out/cache.tgz") as tar:
         names = {n.lstrip("./") for n in tar.getnames()}
-    assert {"warp/k.cubin", "jit_prog-abc"} <= names and ".carried" not in names and "warp/k.cu" not in names
-    big = np.random.default_rng(1).bytes(16 * 1024 * 1024)  # incompressible: past the limit
-    (cache / "jit_prog-big").write_bytes(big)
+    assert {"warp/k.cubin", "jit_prog-abc-cache"} <= names and ".carried" not in names and "warp/k.cu" not in names
+    rng = np.random.default_rng(1)  # incompressible programs: 16 MiB (past the limit), then two of 8 MiB
+    (cache / "jit_prog-big-cache").write_bytes(rng.bytes(16 * 1024 * 1024))
+    for k, name in enumerate(("jit_prog-old-cache", "jit_prog-new-cache")):
+        (cache / name).write_bytes(rng.bytes(8 * 1024 * 1024))
+        os.utime(cache / name, (1e9 + k, 1e9 + k))  # "new" the newer of the two, both older than abc and big
     r = _run(tmp_path, "cache")
     with tarfile.open(tmp_path / "out/cache.tgz") as tar:
-        assert {n.lstrip("./") for n in tar.getnames()} >= {"warp/k.cubin"} and "jit_prog-abc" not in str(tar.getnames())
-    assert "(warp," in r.stdout
-    (cache / "warp/big.cubin").write_bytes(big)
+        names = {n.lstrip("./") for n in tar.getnames()}
+    # Warp's kernels, then newest first what fits: abc and new (big and old would pass the limit)
+    assert {"warp/k.cubin", "jit_prog-abc-cache", "jit_prog-new-cache"} <= names, names
+    assert not names & {"jit_prog-big-cache", "jit_prog-old-cache"}
+    assert "(warp and the newest 2 of 4 XLA programs," in r.stdout
+    assert (tmp_path / "out/cache.tgz").stat().st_size <= 15 * 1024 * 1024
+    (cache / "warp/big.cubin").write_bytes(rng.bytes(16 * 1024 * 1024))
     r = _run(tmp_path, "cache")
     assert r.returncode == 0 and not (tmp_path / "out/cache.tgz").exists() and "not kept" in r.stdout
 
