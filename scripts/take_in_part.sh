@@ -77,9 +77,7 @@ for name in protocol.CONDITIONS_IN_ORDER:
     d = Path(sys.argv[1]) / name
     if (d / "filmstrip.png").is_file() or not protocol._complete(d):
         continue
-    rows, winners = runs.summary_runs(d), runs.read_winners(d)
-    i = max(range(len(winners)), key=lambda k: winners[k]["fitness"])
-    best, run_dir = winners[i], runs.run_dir(d, rows[i]["run"])
+    run_dir, best = runs.best_winner(d)
     cmd = [sys.executable, "-m", "mjx_biped.cli", "render", str(run_dir), "--seconds", "5", "--out", str(d)]
     print(f"take_in_part: {name} finished: rendering its best walker ({run_dir.name}, {best['fitness']:.2f} m)")
     if subprocess.run(cmd).returncode:

@@ -327,6 +327,13 @@ def read_winners(exp_dir: str | Path, n_runs: int | None = None) -> list[dict]:
     return [read_winner(run_dir(exp_dir, r["run"]) / WINNER, expected, n_body) for r in runs[:n_runs]]
 
 
+def best_winner(exp_dir: str | Path) -> tuple[Path, dict]:
+    """A finished experiment's best winner: its run directory and its winner record (:func:`read_winners`)."""
+    rows, winners = summary_runs(exp_dir), read_winners(exp_dir)
+    i = max(range(len(winners)), key=lambda k: winners[k]["fitness"])
+    return run_dir(exp_dir, rows[i]["run"]), winners[i]
+
+
 def summary_runs(exp_dir: str | Path, s: dict | None = None) -> list[dict]:
     """The per-run records of an experiment's summary.json, in run order (RunsError if it has none)."""
     s = read_summary(exp_dir) if s is None else s

@@ -277,9 +277,6 @@ def _run_stages(exp: Path, scale: str, config_dir: Path, overrides: dict | None,
     return True
 
 
-MACHINE_LOCAL = runs_store.MACHINE_LOCAL  # a condition's files that a taken-in part never brings
-
-
 def _part_lines(exp: Path) -> list[str]:
     """``parts.jsonl``'s records (analysis.read_parts) as canonical JSON text (key order and spacing do not
     count); RunsError naming the file where a line or the file is damaged (no prefix can be judged)."""
@@ -319,9 +316,9 @@ def part_ahead(ours: str | Path, theirs: str | Path) -> tuple[bool, str]:
 
 def take_in(ours: str | Path, theirs: str | Path) -> str:
     """Replace protocol directory ``ours`` by ``theirs`` if it is ahead (:func:`part_ahead`), leaving out
-    the writing machine's own files (``MACHINE_LOCAL``). Raises RunsError, naming why, if it is not."""
+    the writing machine's own files (``storage.runs.MACHINE_LOCAL``). Raises RunsError, naming why, if it is not."""
     ahead, why = part_ahead(ours, theirs)
     if not ahead:
         raise runs_store.RunsError(f"not taken in: {why}")
-    store.replace_tree(Path(ours), Path(theirs), ignore=MACHINE_LOCAL)
+    store.replace_tree(Path(ours), Path(theirs), ignore=runs_store.MACHINE_LOCAL)
     return why

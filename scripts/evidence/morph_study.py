@@ -71,11 +71,9 @@ def main(out: Path, names: list[str]) -> None:
               + ("" if full else " At this budget a difference between the conditions would have to be large to "
                  "show; none is claimed here."), ""]
     lines += ["## Each condition's best body", "", "| condition | run | fitness (m) | MJCF |", "|---|---|---|---|"]
-    for n, (cfg, winners, _) in conds.items():  # the best winner's body as a standalone MJCF (mjx-biped export-body)
-        i = max(range(len(winners)), key=lambda k: winners[k]["fitness"])
-        run_dir = runs.run_dir(out / n, runs.summary_runs(out / n)[i]["run"])
-        run_cfg, winner = runs.read_run(run_dir)
-        store.atomic_write(out / f"{n}_best.xml", body_genes.stored_mjcf(run_cfg, winner["body"]).encode())
+    for n, (cfg, _, _) in conds.items():  # the best winner's body as a standalone MJCF (mjx-biped export-body)
+        run_dir, winner = runs.best_winner(out / n)
+        store.atomic_write(out / f"{n}_best.xml", body_genes.stored_mjcf(cfg, winner["body"]).encode())
         lines.append(f"| {n} | {run_dir.name} | {winner['fitness']:.3f} | [{n}_best.xml]({n}_best.xml) |")
     lines += [""]
     figs = {"fitness.png": _fitness_png(fit, {n: c[2] for n, c in conds.items()})}
