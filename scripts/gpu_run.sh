@@ -66,6 +66,9 @@
 #     stage2-ab          the protocol's stage 2 layout (sq-p beside bt-p, 3,000 worlds a process) against its worlds
 #                        over four processes (LAYOUTS), each layout's processes under CUDA MPS timed over one window
 #                        (scripts/evidence/concurrent_bench.py); summed world-steps per second in the log; ~3 min warm
+#     graph-ab           XLA capturing each Warp call (warp-lang graph mode JAX, the solver's fixed loop) against the
+#                        default (Warp's own graphs), then with XLA's command buffers over the scan's loops too
+#                        (XLA_FLAGS): sq and def bench at 3,000 and 9,000 worlds, sq's profile under the last; ~3-4 min
 #     gaps               where the episode's idle GPU sits: bench-anatomy's profile of sq (3,000 worlds, 200 steps)
 #                        on the split step (the default) with sim.warp_solver_loop conditional and fixed, and on the
 #                        separate step, each record's gaps by neighbouring kernels and the
@@ -121,7 +124,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -507,6 +510,26 @@ case "$job" in
       done
       [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$trace" ] \
         || (cd "$stash" && find gaps-trace -name '*.json.gz' | tar czf "$out/gaps-trace.tgz" -T -)
+    } 2>&1 | tee "$out/$job.log" ;;
+  graph-ab)
+    # issue 46: XLA, not Warp, capturing each Warp call (warp-lang's graph mode JAX: the call is a node XLA's command
+    # buffers may record, where Warp's own graph is not), so the host need not run two Python callbacks and the XLA
+    # work between them every step. MuJoCo Warp's conditional solver loop cannot be a child graph
+    # (CUDA_ERROR_NOT_SUPPORTED: the anatomy's graph-mode line), so with the fixed loop. sq, then def, at 3,000 and
+    # 9,000 worlds: the default (split, conditional, Warp's graphs), split + fixed under XLA's graphs, and the same with
+    # XLA's command buffers also taking the scan's while loops and conditionals; then the profile of sq at 3,000
+    # worlds under the last (its gaps against the gaps job's). ~3-4 min warm.
+    rec=$out/$job.jsonl; x=(--set sim.impl=warp --set sim.warp_step=split); xla=(--warp-graph JAX --set sim.warp_solver_loop=fixed)
+    loops="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_graph_min_graph_size=1"
+    with_loops() {  # mb with XLA's command buffers over the loops too (XLA reads XLA_FLAGS when its backend starts)
+      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "XLA_FLAGS=$loops mjx-biped $*"; return; fi
+      XLA_FLAGS="${XLA_FLAGS:+$XLA_FLAGS }$loops" mb "$@"
+    }
+    { for body in sq def; do
+        b=(bench --bodies "$body" --batches 3000 9000 --steps "$steps" --no-native "${x[@]}" --out "$rec")
+        mb "${b[@]}"; mb "${b[@]}" "${xla[@]}"; with_loops "${b[@]}" "${xla[@]}"
+      done
+      with_loops bench-anatomy --parts profile --bodies sq --batches 3000 --steps 200 "${x[@]}" "${xla[@]}" --out "$rec"
     } 2>&1 | tee "$out/$job.log" ;;
   warp-ab)
     # In the order of what decides most, as a bare machine without carried compile caches may reach its limit

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 
@@ -10,7 +11,7 @@ from mjx_biped import cli, config
 from mjx_biped.outputs import benchmark
 
 KEYS = {"date", "device", "jax", "mujoco", "body", "batch", "latency_ms", "individual_steps_per_s", "compile_s",
-        "physics", "engine", "command"}
+        "physics", "engine", "command", "xla_flags"}
 
 
 def test_bench_writes_valid_records(tmp_path, capsys):
@@ -22,6 +23,7 @@ def test_bench_writes_valid_records(tmp_path, capsys):
         assert KEYS <= set(r) and r["batch"] == 4 and r["steps"] == 20 and r["body"] == "def"
         assert r["latency_ms"] > 0 and r["individual_steps_per_s"] > 0
         assert r["physics"]["iterations"] == 4
+        assert r["xla_flags"] == os.environ.get("XLA_FLAGS", "")  # an A/B of XLA's options differs only there
     printed = capsys.readouterr().out
     assert "ms/step" in printed and "compiling the def rollout for 4 worlds" in printed  # not a silent wait
     assert "bench: 1 MJX program(s) to build and time" in printed and "and native MuJoCo" in printed

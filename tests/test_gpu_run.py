@@ -327,6 +327,28 @@ def test_gaps_job_profiles_the_warp_steps_and_solver_loops(tmp_path):
     assert [Path(a.trace_dir).name for a in parsed] == ["split-conditional", "split-fixed", "separate-conditional"]
 
 
+def test_graph_ab_job_times_xla_capturing_the_warp_calls_with_and_without_its_loop_buffers(tmp_path):
+    """gpu_run.sh graph-ab: sq then def, each the default, then graph mode JAX with the fixed solver loop (the
+    conditional node cannot be a child graph), then that with XLA's command buffers over while loops and
+    conditionals (XLA_FLAGS on that command alone); sq's profile under the last; configs that resolve."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "graph-ab")
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if "mjx-biped " in ln]
+    loops = "XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_graph_min_graph_size=1 "
+    assert [ln.startswith(loops) for ln in lines] == [False, False, True] * 2 + [True]
+    parser = cli._parser()
+    parsed = [parser.parse_args(shlex.split(ln.split("mjx-biped ", 1)[1])) for ln in lines]
+    assert [(a.command, a.bodies, a.warp_graph) for a in parsed] == \
+        [("bench", [b], g) for b in ("sq", "def") for g in (None, ["JAX"], ["JAX"])] + [("bench-anatomy", ["sq"], "JAX")]
+    for a in parsed:
+        over = dict(config.parse_override(s) for s in a.overrides)
+        sim = config.resolve(overrides={"body.morphology": a.bodies[0], **over}).sim
+        assert (sim.impl, sim.warp_step) == ("warp", "split")
+        assert sim.warp_solver_loop == ("fixed" if a.warp_graph else "conditional")
+    assert [a.batches for a in parsed] == [[3000, 9000]] * 6 + [[3000]] and parsed[-1].parts == ["profile"]
+
+
 def test_warp_ab_job_times_both_warp_steps_and_checks_per_world_bodies(tmp_path):
     """gpu_run.sh warp-ab [EXP]: the bench with sim.warp_step separate and merged (valid command lines, each a
     config that resolves), bench-physics of merged against the default with a repeat as floor, the bodies check."""

@@ -26,9 +26,10 @@ from ..storage import runs, store
 
 
 def _stamp() -> dict:
-    """Date and command of a record."""
+    """Date, command and XLA_FLAGS of a record (the flags: XLA reads them once, when its backend starts, and an A/B
+    of XLA's options differs in nothing else)."""
     return {"date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "command": "mjx-biped " + shlex.join(sys.argv[1:])}
+            "command": "mjx-biped " + shlex.join(sys.argv[1:]), "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def _append(out: str | None, records: list[dict]) -> None:
