@@ -255,6 +255,14 @@ class SimConfig:
     # one H100 the conditional body's start idles the GPU ~0.11 ms per episode step, against ~8 us in a bare step
     # (results/bench/2026-12-24-step-anatomy.md, the idle gaps); "fixed" pays for the passes beyond the slowest world.
     warp_solver_loop: str = _f("conditional", choices=("conditional", "fixed"))
+    # Who records each MJX-Warp call as a CUDA graph, a speed-only choice (SPEED_ONLY; no effect on "jax"). "warp",
+    # MJX's default on a GPU: warp-lang captures and replays the call's own graph from a host callback, so XLA's
+    # command buffers end at every Warp call and the host runs each step's calls and the XLA work between them.
+    # "xla": warp-lang's graph mode JAX, the call a node XLA records into its own command buffers (and MJX's choice
+    # on a CPU, where there are no graphs). MuJoCo Warp's conditional solver loop cannot be a node of another
+    # graph (CUDA_ERROR_NOT_SUPPORTED, results/bench/2026-12-24-step-anatomy.md), so "xla" needs
+    # sim.warp_solver_loop = "fixed". Measured by scripts/gpu_run.sh graph-ab.
+    warp_graph: str = _f("warp", choices=("warp", "xla"))
     # The precision of float32 matrix products in the project's JAX programs: MJX-JAX's physics, and the controller
     # on either implementation (MuJoCo Warp's kernels are its own). "default": XLA's, which on recent NVIDIA GPUs
     # computes them in TF32 (a 10-bit mantissa); "float32": full float32. On one H100, MJX-JAX at "default" parts a
@@ -542,7 +550,7 @@ def default(key: str) -> Any:
     return _all_fields()[key].default
 
 
-SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split", "warp_split_fixed")
+SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split", "warp_split_fixed", "warp_xla")
 
 
 def parse_setting(text: str) -> dict:
@@ -550,8 +558,8 @@ def parse_setting(text: str) -> dict:
     three-call step (``sim.warp_step = "separate"``, so that records before and after the default moved to
     "split" name the same physics); 'warp_det:3/6' -> that with ``sim.warp_deterministic``; 'warp_merged:3/6' and
     'warp_split:3/6' -> MJX-Warp with ``sim.warp_step = "merged"`` / ``"split"``; 'warp_split_fixed:3/6' -> the
-    split step with ``sim.warp_solver_loop = "fixed"`` (every other setting's loop is "conditional"). Bench-physics
-    settings, as overrides."""
+    split step with ``sim.warp_solver_loop = "fixed"`` (every other setting's loop is "conditional"); 'warp_xla:3/6'
+    -> that with ``sim.warp_graph = "xla"`` (every other setting's is "warp"). Bench-physics settings, as overrides."""
     impl, _, its = text.rpartition(":")
     try:
         it, ls = (int(x) for x in its.split("/"))
@@ -565,8 +573,10 @@ def parse_setting(text: str) -> dict:
     return {"sim.iterations": it, "sim.ls_iterations": ls,
             "sim.impl": "warp" if impl.startswith("warp") else impl or "jax",
             "sim.warp_deterministic": impl == "warp_det",
-            "sim.warp_step": {"warp_merged": "merged", "warp_split": "split", "warp_split_fixed": "split"}.get(impl, "separate"),
-            "sim.warp_solver_loop": "fixed" if impl == "warp_split_fixed" else "conditional"}
+            "sim.warp_step": {"warp_merged": "merged", "warp_split": "split", "warp_split_fixed": "split",
+                              "warp_xla": "split"}.get(impl, "separate"),
+            "sim.warp_solver_loop": "fixed" if impl in ("warp_split_fixed", "warp_xla") else "conditional",
+            "sim.warp_graph": "xla" if impl == "warp_xla" else "warp"}
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -660,6 +670,9 @@ def resolve(values: Mapping[str, Any] | None = None, overrides: Mapping[str, Any
     if STRATEGIES[ga.strategy].even and ga.population % 2:
         raise ConfigError(f"ga.population: {ga.population} must be even with ga.strategy {ga.strategy!r} "
                           "(antithetic sampling: pairs of mirrored samples)")
+    if cfg.sim.warp_graph == "xla" and cfg.sim.warp_solver_loop != "fixed":
+        raise ConfigError("sim.warp_graph: 'xla' needs sim.warp_solver_loop = 'fixed' (MuJoCo Warp's conditional "
+                          "solver loop cannot be a node of XLA's graphs); allowed with 'conditional': 'warp'")
     if cfg.sim.impl == "warp" and cfg.sim.rough:
         # MJX-Warp keeps one height-field array for all worlds; the runs' own terrains need per-world data.
         raise ConfigError("sim.impl: 'warp' supports sim.terrain = 'flat' only (allowed with rough: 'jax')")
@@ -697,9 +710,10 @@ RESULT_NEUTRAL = ("checkpoint_every",)
 # Fields that change how fast, not what, a run computes: sim.warp_step computes the same step in one Warp call, two
 # or three (merged: the same kernels; split: the kinematics once instead of twice), sim.warp_solver_loop the same
 # solver iterations in a conditional node or a fixed loop; each bit-identical on Warp's CPU backend, on a GPU within
-# Warp's run-to-run floor, which any two runs on MJX-Warp differ by. A resume, and a protocol's next part, may
-# change them.
-SPEED_ONLY = ("sim.warp_step", "sim.warp_solver_loop")
+# Warp's run-to-run floor, which any two runs on MJX-Warp differ by. sim.warp_graph records the same kernels in
+# Warp's graphs or XLA's (on a CPU there are none; its GPU check is bench-physics warp_xla). A resume, and a
+# protocol's next part, may change them.
+SPEED_ONLY = ("sim.warp_step", "sim.warp_solver_loop", "sim.warp_graph")
 # What ``mjx-biped resume DIR --set`` may change: the neutral and speed-only fields, and ga.generations, the run's
 # end (its winner is then drawn from the last generations of the new end: ga.retarget).
 RESUME_SETTABLE = RESULT_NEUTRAL + SPEED_ONLY + ("ga.generations",)
@@ -722,7 +736,7 @@ LEGACY = {"sim.friction_model": "coulomb", "body.joint_compliance": "rigid", "bo
           "body.leg_geometry": "clean", "controller.at_stop": "servo", "sim.dampers": "implicit",
           "morph.init_sigma": 0.0,  # body genes' rates drawn as the controllers' before the setting existed
           "sim.warp_step": "separate",  # speed only (SPEED_ONLY), but a record says how it ran
-          "sim.warp_solver_loop": "conditional",
+          "sim.warp_solver_loop": "conditional", "sim.warp_graph": "warp",
           "sim.matmul": "default"}  # XLA's precision: TF32 matmuls on recent NVIDIA GPUs
 
 

@@ -66,9 +66,10 @@
 #     stage2-ab          the protocol's stage 2 layout (sq-p beside bt-p, 3,000 worlds a process) against its worlds
 #                        over four processes (LAYOUTS), each layout's processes under CUDA MPS timed over one window
 #                        (scripts/evidence/concurrent_bench.py); summed world-steps per second in the log; ~3 min warm
-#     graph-ab           XLA capturing each Warp call (warp-lang graph mode JAX, the solver's fixed loop) against the
-#                        default (Warp's own graphs), then with XLA's command buffers over the scan's loops too
-#                        (XLA_FLAGS): sq and def bench at 3,000 and 9,000 worlds, sq's profile under the last; ~3-4 min
+#     graph-ab [EXP_DIR] sim.warp_graph = xla (XLA recording each Warp call: warp-lang graph mode JAX, the solver's
+#                        fixed loop) against the default (Warp's own graphs), then with XLA's command buffers over the
+#                        scan's loops too (XLA_FLAGS): sq and def bench at 3,000 and 9,000 worlds, sq's profile under
+#                        the last, bench-physics warp_xla:4/8 on EXP_DIR's genomes; ~4-5 min warm
 #     gaps               where the episode's idle GPU sits: bench-anatomy's profile of sq (3,000 worlds, 200 steps)
 #                        on the split step (the default) with sim.warp_solver_loop conditional and fixed, and on the
 #                        separate step, each record's gaps by neighbouring kernels and the
@@ -82,11 +83,10 @@
 #                        $OUT/gpu-tests.log (commit it under results/gpu/)
 #     matmul-ab          sim.matmul = float32 against XLA's default (TF32 here): the sq bench at 3,000 and 9,000 worlds
 #                        on MJX-JAX and on MJX-Warp, each way; ~2-3 min warm
-#     warp-diag          issue 45's GPU failure taken apart: scripts/evidence/warp_batch_check.py one process per
-#                        setting (the failing 64 worlds at XLA's default optimisation as they are, with external streams
-#                        kept registered, with Python's GC off; session 22's passing setting; the evolution's own path;
-#                        the leg fields at 64 worlds), each process's first case twice; records in
-#                        $OUT/warp-check.jsonl; ~5-6 min
+#     warp-diag          issue 45's GPU failure taken apart, round 2: scripts/evidence/warp_batch_check.py one process
+#                        per setting (the mapped worlds' zero states at 64 worlds and XLA's default optimisation, HLO
+#                        dumped; 16 worlds; -O0; graph mode NONE; sim.warp_graph = xla; the three-call step; the
+#                        evolution's path; MJX-JAX); records in $OUT/warp-check.jsonl, HLO in warp-hlo.tgz; ~4-5 min
 #     morph-study MINUTES [-- OPTIONS]  issue 45's full-size body study (SIZE=full scripts/morph_study.sh: def-morph,
 #                        def-leg, the body-frozen control) as three processes side by side under MPS, MINUTES each, in
 #                        the machine's copy of results/paper-morph; $OUT/paper-morph.tgz (scripts/take_in_part.sh), logs
@@ -124,7 +124,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab [EXP_DIR]|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -304,13 +304,15 @@ step_verdict() { ab_verdict "$1" --step "$2"; }
 
 # check CASES -- MODES: a part of scripts/evidence/warp_batch_check.py (per-world bodies against bodies compiled
 # alone), its records appended to $OUT/warp-check.jsonl; CHECK_SIZE its --worlds/--alone (default 16 worlds, 2
-# alone), MJX_BIPED_TEST_FULL_OPT=1 in the environment XLA's default optimisation instead of the tests' -O0.
+# alone), MJX_BIPED_TEST_FULL_OPT=1 in the environment XLA's default optimisation instead of the tests' -O0, CHECK_XLA
+# flags added to XLA_FLAGS (e.g. an HLO dump).
 check() {
   local cases=() modes=(); while [ "$1" != -- ]; do cases+=("$1"); shift; done; shift; modes=("$@")
   local cmd=(scripts/evidence/warp_batch_check.py ${CHECK_SIZE:---worlds 16 --alone 2} ${CHECK_SET:-} --cases "${cases[@]}" --modes "${modes[@]}")
   if [ -n "${GPU_RUN_DRY:-}" ]; then
-    echo "${XLA_PYTHON_CLIENT_MEM_FRACTION:+XLA_PYTHON_CLIENT_MEM_FRACTION=$XLA_PYTHON_CLIENT_MEM_FRACTION }${MJX_BIPED_TEST_FULL_OPT:+MJX_BIPED_TEST_FULL_OPT=1 }python ${cmd[*]}"
-  else "$py" "${cmd[@]}" --out "$out/warp-check.jsonl" || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
+    echo "${CHECK_XLA:+CHECK_XLA='$CHECK_XLA' }${XLA_PYTHON_CLIENT_MEM_FRACTION:+XLA_PYTHON_CLIENT_MEM_FRACTION=$XLA_PYTHON_CLIENT_MEM_FRACTION }${MJX_BIPED_TEST_FULL_OPT:+MJX_BIPED_TEST_FULL_OPT=1 }python ${cmd[*]}"
+  else XLA_FLAGS="${XLA_FLAGS:-}${CHECK_XLA:+ $CHECK_XLA}" "$py" "${cmd[@]}" --out "$out/warp-check.jsonl" \
+    || echo "gpu_run: FAILED (exit $?): warp_batch_check.py"; fi
 }
 
 unpack
@@ -518,8 +520,9 @@ case "$job" in
     # (CUDA_ERROR_NOT_SUPPORTED: the anatomy's graph-mode line), so with the fixed loop. sq, then def, at 3,000 and
     # 9,000 worlds: the default (split, conditional, Warp's graphs), split + fixed under XLA's graphs, and the same with
     # XLA's command buffers also taking the scan's while loops and conditionals; then the profile of sq at 3,000
-    # worlds under the last (its gaps against the gaps job's). ~3-4 min warm.
-    rec=$out/$job.jsonl; x=(--set sim.impl=warp --set sim.warp_step=split); xla=(--warp-graph JAX --set sim.warp_solver_loop=fixed)
+    # worlds under the last (its gaps against the gaps job's), and with EXP_DIR bench-physics of warp_xla:4/8 and
+    # a warp_split:4/8 repeat against warp_split:4/8 on its genomes (under the loops' flags). ~4-5 min warm.
+    rec=$out/$job.jsonl; x=(--set sim.impl=warp --set sim.warp_step=split); xla=(--set sim.warp_graph=xla --set sim.warp_solver_loop=fixed)
     loops="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_graph_min_graph_size=1"
     with_loops() {  # mb with XLA's command buffers over the loops too (XLA reads XLA_FLAGS when its backend starts)
       if [ -n "${GPU_RUN_DRY:-}" ]; then echo "XLA_FLAGS=$loops mjx-biped $*"; return; fi
@@ -530,6 +533,8 @@ case "$job" in
         mb "${b[@]}"; mb "${b[@]}" "${xla[@]}"; with_loops "${b[@]}" "${xla[@]}"
       done
       with_loops bench-anatomy --parts profile --bodies sq --batches 3000 --steps 200 "${x[@]}" "${xla[@]}" --out "$rec"
+      [ -z "${1:-}" ] || with_loops bench-physics "$1" --top 20 --lifetime "$life" --settings warp_xla:4/8 warp_split:4/8 \
+        --reference warp_split:4/8 --out "$rec"
     } 2>&1 | tee "$out/$job.log" ;;
   warp-ab)
     # In the order of what decides most, as a bare machine without carried compile caches may reach its limit
@@ -580,21 +585,27 @@ case "$job" in
       done
     } 2>&1 | tee "$out/$job.log" ;;
   warp-diag)
-    # Issue 45's GPU failure taken apart (session 24's gpu-tests, results/gpu/2026-12-25-h100-s24/): at 64 worlds and
-    # XLA's default optimisation the mapped worlds' qpos came back all zeros from step 1 on (session 20's numbers
-    # exactly), and a process's second program failed in warp-lang's capture ("unknown stream"); session 22's 16
-    # worlds at -O0 with the three-call step agreed to 1.3e-5. One process per line, its first case repeated (the
-    # second shows what the first did not): the failing setting as it is, with streams Warp did not create never
-    # unregistered (the hypothesis: an earlier call's stream wrapper, collected mid-capture, takes XLA's stream from
-    # Warp) and with Python's cyclic GC off; session 22's passing setting; the evolution's own path (fitness over
-    # 0.25 s) and the protocol's leg fields at 64 worlds. ~5-6 min warm.
-    { CHECK_SIZE="--worlds 64 --alone 2" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
-      CHECK_SIZE="--worlds 64 --alone 2" CHECK_SET="--keep-streams" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
-      CHECK_SIZE="--worlds 64 --alone 2" CHECK_SET="--no-gc" MJX_BIPED_TEST_FULL_OPT=1 check morph-def morph-def -- warp
-      CHECK_SET="--set sim.warp_step=separate" check morph-def morph-def -- warp
+    # Issue 45's GPU failure, round 2. Round 1 (session 25, results/gpu/2026-12-25-h100-s25/): warp-lang's "unknown
+    # stream" is cured by keeping the streams Warp did not create registered (backend.keep_external_streams, now
+    # always); the mapped worlds' all-zero states from step 1 stay at 64 worlds and XLA's default optimisation, in the
+    # trajectories program only (the evolution's own path, fitness-def, agreed to 2.3e-6). One process per line, each
+    # case once: that setting as it is, with XLA's optimised programs dumped; 16 worlds; -O0 (dumped too); Warp's graph
+    # mode NONE (no graph replay); XLA recording the Warp calls (sim.warp_graph = xla, the fixed loop); the three-call
+    # step; the evolution's path; MJX-JAX at full float32. The trajectories programs' HLO as $OUT/warp-hlo.tgz. ~4-5 min.
+    w64="--worlds 64 --alone 2"; hlo=$stash/warp-hlo; dump="--xla_dump_to=$hlo/NAME --xla_dump_hlo_module_re=.*trajectories.*"
+    [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$hlo"
+    { CHECK_SIZE=$w64 CHECK_XLA=${dump/NAME/full-64} MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
+      CHECK_SIZE="--worlds 16 --alone 2" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
+      CHECK_SIZE=$w64 CHECK_XLA=${dump/NAME/O0-64} check morph-def -- warp
+      CHECK_SIZE=$w64 MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp:NONE
+      CHECK_SIZE=$w64 CHECK_SET="--set sim.warp_graph=xla --set sim.warp_solver_loop=fixed" MJX_BIPED_TEST_FULL_OPT=1 \
+        check morph-def -- warp
+      CHECK_SIZE=$w64 CHECK_SET="--set sim.warp_step=separate" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
       CHECK_SIZE="--worlds 64 --alone 4" CHECK_SET="--set sim.lifetime=0.25" MJX_BIPED_TEST_FULL_OPT=1 \
-        check fitness-def fitness-def -- warp
-      CHECK_SIZE="--worlds 64 --alone 4" MJX_BIPED_TEST_FULL_OPT=1 check legs legs -- warp
+        check fitness-def -- warp
+      CHECK_SIZE=$w64 MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- jax@highest
+      [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$hlo" ] \
+        || (cd "$stash" && find warp-hlo -name '*after_optimizations.txt' | tar czf "$out/warp-hlo.tgz" -T -)
     } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift

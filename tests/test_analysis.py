@@ -440,6 +440,9 @@ def test_the_protocol_in_progress_resumes_with_todays_code():
         assert checkpoint.load_checkpoint(last, other)[0].sim.warp_step == own
     fixed = protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "warp", "sim.warp_solver_loop": "fixed"})
     assert checkpoint.load_checkpoint(last, fixed)[0].sim.warp_solver_loop == "conditional"  # the stored parts' loop
+    xla = protocol.condition_config(stored[-1], exp, "paper", overrides={
+        "sim.impl": "warp", "sim.warp_solver_loop": "fixed", "sim.warp_graph": "xla"})
+    assert checkpoint.load_checkpoint(last, xla)[0].sim.warp_graph == "warp"  # the stored parts' capture (LEGACY)
     with pytest.raises(checkpoint.CheckpointError, match=r"differs in sim.impl \('warp' -> 'jax'\)"):
         checkpoint.load_checkpoint(exp / stored[-1] / "checkpoint.npz",
                                    protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "jax"}))

@@ -96,7 +96,7 @@ def test_bench_physics_refuses_bad_settings_before_compute(tmp_path, capsys, mon
 def test_warp_det_setting_is_warp_with_its_determinism_mode():
     assert benchmark.parse_setting("warp_det:4/8") == {"sim.iterations": 4, "sim.ls_iterations": 8, "sim.impl": "warp",
                                                       "sim.warp_deterministic": True, "sim.warp_step": "separate",
-                                                      "sim.warp_solver_loop": "conditional"}
+                                                      "sim.warp_solver_loop": "conditional", "sim.warp_graph": "warp"}
     assert benchmark.parse_setting("3/6")["sim.warp_deterministic"] is False
     merged = benchmark.parse_setting("warp_merged:4/8")  # the one-Warp-call step (sim.warp_step)
     assert (merged["sim.impl"], merged["sim.warp_step"], merged["sim.warp_deterministic"]) == ("warp", "merged", False)
@@ -108,6 +108,10 @@ def test_warp_det_setting_is_warp_with_its_determinism_mode():
     assert (fixed["sim.warp_step"], fixed["sim.warp_solver_loop"]) == ("split", "fixed")
     assert split["sim.warp_solver_loop"] == "conditional"
     assert config.resolve(overrides=fixed).sim.warp_solver_loop == "fixed"
+    xla = benchmark.parse_setting("warp_xla:4/8")  # that, each Warp call recorded in XLA's graphs
+    assert (xla["sim.warp_step"], xla["sim.warp_solver_loop"], xla["sim.warp_graph"]) == ("split", "fixed", "xla")
+    assert {fixed["sim.warp_graph"], split["sim.warp_graph"]} == {"warp"}
+    assert config.resolve(overrides=xla).sim.warp_graph == "xla"
     benchmark.check_settings(["warp_det:4/8", "warp_det:8/16", "4/8"])  # MJX-JAX beside either mode is fine
     cfg = config.resolve(overrides={"sim.warp_deterministic": True})
     assert cfg.sim.warp_deterministic is True

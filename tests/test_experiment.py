@@ -302,7 +302,7 @@ def test_resume_needs_only_the_directory(tmp_path, capsys):
     assert cli.main(["resume", str(part), "--set", "ga.population=20"]) == 2
     err = capsys.readouterr().err
     assert ("--set ga.population: resume may change only checkpoint_every, sim.warp_step, sim.warp_solver_loop, "
-            "ga.generations") in err
+            "sim.warp_graph, ga.generations") in err
     # The directory alone (checkpoint_every changed: it changes no result) continues bit for bit.
     assert cli.main(["resume", str(part), "--set", "checkpoint_every=2"]) == 0
     _same_results(full, part)

@@ -328,25 +328,31 @@ def test_gaps_job_profiles_the_warp_steps_and_solver_loops(tmp_path):
 
 
 def test_graph_ab_job_times_xla_capturing_the_warp_calls_with_and_without_its_loop_buffers(tmp_path):
-    """gpu_run.sh graph-ab: sq then def, each the default, then graph mode JAX with the fixed solver loop (the
-    conditional node cannot be a child graph), then that with XLA's command buffers over while loops and
-    conditionals (XLA_FLAGS on that command alone); sq's profile under the last; configs that resolve."""
+    """gpu_run.sh graph-ab EXP: sq then def, each the default, then sim.warp_graph = xla with the fixed solver loop
+    (the conditional node cannot be a child graph), then that with XLA's command buffers over while loops and
+    conditionals (XLA_FLAGS on that command alone); sq's profile and bench-physics of warp_xla:4/8 under the last;
+    configs that resolve."""
     _carry(tmp_path)
-    r = _run(tmp_path, "graph-ab")
+    r = _run(tmp_path, "graph-ab", "results/fidelity/project-long-bt")
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stdout.splitlines() if "mjx-biped " in ln]
     loops = "XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_graph_min_graph_size=1 "
-    assert [ln.startswith(loops) for ln in lines] == [False, False, True] * 2 + [True]
+    assert [ln.startswith(loops) for ln in lines] == [False, False, True] * 2 + [True, True]
     parser = cli._parser()
     parsed = [parser.parse_args(shlex.split(ln.split("mjx-biped ", 1)[1])) for ln in lines]
-    assert [(a.command, a.bodies, a.warp_graph) for a in parsed] == \
-        [("bench", [b], g) for b in ("sq", "def") for g in (None, ["JAX"], ["JAX"])] + [("bench-anatomy", ["sq"], "JAX")]
-    for a in parsed:
+    *timed, phys = parsed
+    assert [(a.command, a.bodies) for a in timed] == [("bench", [b]) for b in ("sq", "def") for _ in range(3)] + \
+        [("bench-anatomy", ["sq"])]
+    graphs = []
+    for a in timed:
         over = dict(config.parse_override(s) for s in a.overrides)
         sim = config.resolve(overrides={"body.morphology": a.bodies[0], **over}).sim
-        assert (sim.impl, sim.warp_step) == ("warp", "split")
-        assert sim.warp_solver_loop == ("fixed" if a.warp_graph else "conditional")
-    assert [a.batches for a in parsed] == [[3000, 9000]] * 6 + [[3000]] and parsed[-1].parts == ["profile"]
+        assert (sim.impl, sim.warp_step) == ("warp", "split") and a.warp_graph is None
+        graphs.append((sim.warp_graph, sim.warp_solver_loop))
+    assert graphs == [("warp", "conditional"), ("xla", "fixed"), ("xla", "fixed")] * 2 + [("xla", "fixed")]
+    assert [a.batches for a in timed] == [[3000, 9000]] * 6 + [[3000]] and timed[-1].parts == ["profile"]
+    assert (phys.command, phys.exp_dir, phys.settings, phys.reference) == (
+        "bench-physics", "results/fidelity/project-long-bt", ["warp_xla:4/8", "warp_split:4/8"], "warp_split:4/8")
 
 
 def test_warp_ab_job_times_both_warp_steps_and_checks_per_world_bodies(tmp_path):
@@ -482,27 +488,30 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     assert len(names) >= 2 and all("on_the_gpu" in n for n in names), col.stdout[-2000:]
 
 
-def test_warp_diag_runs_each_setting_in_a_process_of_its_own_first_case_twice(tmp_path):
-    """gpu_run.sh warp-diag: the failing setting (64 worlds, XLA's default optimisation) as it is, with external
-    streams kept registered and with Python's GC off; then session 22's passing setup (the three-call step, -O0, 16
-    worlds), the evolution's own path over 0.25 s and the leg fields at 64 worlds; every process repeats its first
-    case (a process's second program failed in warp-lang's capture)."""
+def test_warp_diag_takes_the_zero_states_apart_one_setting_per_process(tmp_path):
+    """gpu_run.sh warp-diag (round 2): the failing setting (64 worlds, XLA's default optimisation) with its HLO dumped,
+    then one change per process: 16 worlds, -O0 (dumped), graph mode NONE, sim.warp_graph = xla with the fixed loop,
+    the three-call step, the evolution's own path over 0.25 s, MJX-JAX at full float32; each case once."""
     _carry(tmp_path)
     r = _run(tmp_path, "warp-diag")
     assert r.returncode == 0, r.stderr
     lines = [line for line in r.stdout.splitlines() if "warp_batch_check.py" in line]
-    assert len(lines) == 6, r.stdout
     cmds = [shlex.split(line) for line in lines]
-    assert [c[0] == "MJX_BIPED_TEST_FULL_OPT=1" for c in cmds] == [True, True, True, False, True, True]
-    assert [c[c.index("--worlds") + 1] for c in cmds] == ["64", "64", "64", "16", "64", "64"]
-    assert "--keep-streams" in cmds[1] and "--no-gc" in cmds[2]
-    assert not any(f in c for c in (cmds[0], *cmds[3:]) for f in ("--keep-streams", "--no-gc"))
-    assert cmds[3][cmds[3].index("--set") + 1] == "sim.warp_step=separate"
-    for c in cmds:
-        cases = c[c.index("--cases") + 1: c.index("--modes")]
-        assert len(cases) == 2 and cases[0] == cases[1] and c[-1] == "warp", c
-    assert cmds[4][cmds[4].index("--cases") + 1] == "fitness-def" and "sim.lifetime=0.25" in cmds[4]
-    assert cmds[5][cmds[5].index("--cases") + 1] == "legs"
+    assert len(cmds) == 8, r.stdout
+    env = [dict(w.split("=", 1) for w in c[: c.index("python")]) for c in cmds]
+    assert ["MJX_BIPED_TEST_FULL_OPT" in e for e in env] == [True, True, False, True, True, True, True, True]
+    dumps = [e.get("CHECK_XLA", "") for e in env]
+    assert [d.split()[0].rsplit("/", 1)[-1] if d else None for d in dumps] == ["full-64", None, "O0-64"] + [None] * 5
+    assert all("--xla_dump_hlo_module_re=.*trajectories.*" in d for d in dumps if d)
+    assert [c[c.index("--worlds") + 1] for c in cmds] == ["64", "16"] + ["64"] * 6
+    cases = [c[c.index("--cases") + 1: c.index("--modes")] for c in cmds]
+    assert cases == [["morph-def"]] * 6 + [["fitness-def"], ["morph-def"]]
+    assert [c[c.index("--modes") + 1:] for c in cmds] == [["warp"]] * 3 + [["warp:NONE"]] + [["warp"]] * 3 + [["jax@highest"]]
+    sets = [[c[k + 1] for k, x in enumerate(c) if x == "--set"] for c in cmds]
+    assert sets[4] == ["sim.warp_graph=xla", "sim.warp_solver_loop=fixed"] and sets[5] == ["sim.warp_step=separate"]
+    assert sets[6] == ["sim.lifetime=0.25"] and not any(sets[k] for k in (0, 1, 2, 3, 7))
+    over = dict(config.parse_override(x) for x in sets[4])
+    assert config.resolve(overrides={"sim.impl": "warp", **over}).sim.warp_graph == "xla"
 
 
 def test_matmul_ab_benches_both_precisions_on_both_implementations(tmp_path):

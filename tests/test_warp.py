@@ -172,6 +172,7 @@ def test_the_split_step_is_not_used_where_the_controller_changes_the_armature():
     assert solver.sim.warp_step == "split" and not backend.of(solver).split and not backend.of(solver).merged
     assert benchmark.physics_settings(solver)["step"] == "warp-separate"
     assert benchmark.physics_settings(config.resolve(overrides=base))["step"] == "warp-split"
+    assert benchmark.physics_settings(config.resolve(overrides=base))["graph"] == "warp"  # a record says who captured
 
 
 def test_fixed_solver_loop_is_the_conditional_loop(warp_cfg, built, warp_outcomes, strong):
@@ -188,6 +189,44 @@ def test_fixed_solver_loop_is_the_conditional_loop(warp_cfg, built, warp_outcome
     for f in ("fitness", "steps", "fell", "foot_steps"):
         assert np.array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(warp_outcomes, f))), f
     assert len(np.unique(np.asarray(out.fitness))) > 10  # the walkers differ: equality is not vacuous
+
+
+def test_sim_warp_graph_xla_is_warp_langs_graph_mode_jax_with_the_fixed_loop(monkeypatch, built):
+    """sim.warp_graph: "xla" puts the model with warp-lang's graph mode JAX (XLA records each Warp call), "warp" with
+    MJX's default; a benchmark's graph mode takes its place; "xla" beside the conditional solver loop, which cannot
+    be a node of XLA's graphs, is refused naming both fields."""
+    m, _ = built
+    warp = config.resolve(overrides={"sim.impl": "warp", "sim.warp_solver_loop": "fixed"})
+    xla = dataclasses.replace(warp, sim=dataclasses.replace(warp.sim, warp_graph="xla"))
+    assert int(backend.put_model_of(m, xla).opt._impl.graph_conditional) == 0
+    asked = []
+    monkeypatch.setattr(backend, "put_model", lambda m, impl, det, graph, rbound, solver_loop: asked.append(
+        (impl, det, graph, solver_loop)))
+    backend.put_model_of(m, warp), backend.put_model_of(m, xla), backend.put_model_of(m, xla, "WARP_STAGED_EX")
+    assert asked == [("warp", False, None, "fixed"), ("warp", False, "JAX", "fixed"),
+                     ("warp", False, "WARP_STAGED_EX", "fixed")]
+    with pytest.raises(config.ConfigError, match=r"sim.warp_graph: 'xla' needs sim.warp_solver_loop = 'fixed'"):
+        config.resolve(overrides={"sim.impl": "warp", "sim.warp_graph": "xla"})
+    assert config.default("sim.warp_graph") == config.LEGACY["sim.warp_graph"] == "warp"  # the protocol's capture
+
+
+def test_warp_keeps_the_streams_it_did_not_create_registered(monkeypatch, built):
+    """After put_model on MJX-Warp, a collected wrapper of XLA's stream (owner False) no longer unregisters it from
+    warp-lang (the GPU's "unknown stream": backend.keep_external_streams), and a stream Warp created is still
+    destroyed."""
+    import types
+
+    import warp._src.context as wctx
+
+    backend.put_model(built[0], "warp")
+    calls = []
+    core = types.SimpleNamespace(wp_cuda_stream_destroy=lambda ctx, s: calls.append(("destroy", s)),
+                                 wp_cuda_stream_unregister=lambda ctx, s: calls.append(("unregister", s)))
+    monkeypatch.setattr(wctx, "runtime", types.SimpleNamespace(core=core))
+    dev = types.SimpleNamespace(context="ctx")
+    wctx.Stream.__del__(types.SimpleNamespace(cuda_stream=11, owner=False, device=dev))  # XLA's, wrapped
+    wctx.Stream.__del__(types.SimpleNamespace(cuda_stream=12, owner=True, device=dev))  # Warp's own
+    assert calls == [("destroy", 12)]
 
 
 def test_per_world_leg_fields_in_warp_layout(tiny_cfg):
@@ -308,7 +347,7 @@ def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None, over
     fields = jax.jit(jax.vmap(bm.fields_of))(jnp.asarray(values))
     same = [f for f in bm.fields if not np.any((v := np.asarray(fields[f]).reshape(n_worlds, -1))[1:] != v[:1], axis=1).all()]
     assert set(same) <= {"body_iquat"}, same
-    mx = backend.put_model(m0, impl, graph=graph)
+    mx = backend.put_model_of(m0, cfg, graph)  # cfg's solver loop and graph capture (sim.warp_graph) too
     axes = model.batch_axes(mx, bm.fields)
     run = rollout.make_trajectories(cfg, bm.idx, cfg.n_steps, mj_model=m0, model_axes=axes, body_map=bm.apply)
     batched = np.asarray(run(mx, backend.make_data(m0), w, jnp.asarray(values))[0])
@@ -316,7 +355,7 @@ def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None, over
     for i in range(n_worlds if n_alone is None else n_alone):
         m, idx = body_genes.build(cfg, dict(zip(lay.names, values[i].tolist())))
         one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
-        alone.append(np.asarray(one(backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i : i + 1])[0])[:, 0])
+        alone.append(np.asarray(one(backend.put_model_of(m, cfg, graph), backend.make_data(m), w[i : i + 1])[0])[:, 0])
     return batched, np.stack(alone, 1)
 
 

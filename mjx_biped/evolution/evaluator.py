@@ -61,8 +61,7 @@ class Evaluator:
             self.legs = None
             m, idx = model.build(cfgs[0])
         self.m, self.idx = m, idx  # the compiled model (the table body, or the first multiplier's) and its ids
-        self.mx = backend.put_model(m, self.impl, cfgs[0].sim.warp_deterministic, rbound=self._largest_rbound(),
-                                     solver_loop=cfgs[0].sim.warp_solver_loop)
+        self.mx = backend.put_model_of(m, cfgs[0], rbound=self._largest_rbound())
         self.data0 = backend.make_data(m)  # one world's start state (backend.Physics.data_batcher)
         # The union over the group: every world carries every field any member varies, or in which
         # members differ (geom_friction: sim.friction). qpos0 always travels per world, so start poses

@@ -63,7 +63,7 @@ def _setup(cfg: config.ExperimentConfig, graph, capacity):
     cfg = backend.concrete(cfg)
     m, idx = _plain(cfg)
     phys = backend.of(cfg)
-    mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph, solver_loop=cfg.sim.warp_solver_loop)
+    mx = backend.put_model_of(m, cfg, graph)
     return cfg, m, idx, phys, mx, backend.make_data(m), phys.data_batcher(m, capacity)
 
 

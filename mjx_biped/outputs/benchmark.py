@@ -53,8 +53,7 @@ def rollout_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, grap
 
         bm = body_genes.BodyMap(cfg)
         m, idx = bm.m0, bm.idx
-        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph, rbound=bm.largest_rbound(),
-                               solver_loop=cfg.sim.warp_solver_loop)
+        mx = backend.put_model_of(m, cfg, graph, rbound=bm.largest_rbound())
         axes = model.batch_axes(mx, bm.fields)
         fn = rollout.make_evaluate(cfg, idx, model_axes=axes, early_exit=False, n_steps=n_steps, mj_model=m,
                                    body_map=bm.apply, capacity=capacity, unroll=unroll)
@@ -63,7 +62,7 @@ def rollout_program(cfg: config.ExperimentConfig, batch: int, n_steps: int, grap
                                jax.devices()[0])
     else:
         m, idx = model.build(cfg)
-        mx = backend.put_model(m, cfg.sim.impl, cfg.sim.warp_deterministic, graph, solver_loop=cfg.sim.warp_solver_loop)
+        mx = backend.put_model_of(m, cfg, graph)
         fn = rollout.make_evaluate(cfg, idx, early_exit=False, n_steps=n_steps, mj_model=m, capacity=capacity,
                                    unroll=unroll)
     d0 = backend.make_data(m)
@@ -136,7 +135,7 @@ def physics_settings(cfg: config.ExperimentConfig) -> dict:
             "timestep": cfg.sim.timestep, "integrator": "implicitfast", "solver": "Newton",
             "impratio": cfg.sim.impratio, "chunk_steps": cfg.sim.chunk_steps,
             "impl": cfg.sim.impl, "step": cfg.sim.step if cfg.sim.impl == "jax" else f"warp-{backend.of(cfg).warp_step}",
-            **({"solver_loop": cfg.sim.warp_solver_loop} if cfg.sim.impl == "warp" else {}),
+            **({"solver_loop": cfg.sim.warp_solver_loop, "graph": cfg.sim.warp_graph} if cfg.sim.impl == "warp" else {}),
             "matmul": cfg.sim.matmul, "lateral": cfg.body.lateral, "terrain": cfg.sim.terrain,
             "friction_model": cfg.sim.friction_model, "joint_compliance": cfg.body.joint_compliance,
             **({"body_genes": list(cfg.morph.names)} if cfg.morph.genes else {}),

@@ -102,6 +102,34 @@ def _require_warp() -> None:
         raise ConfigError(f"sim.impl: 'warp' needs warp-lang ({WARP_INSTALL})"
                           + (f", which MJX could not import here ({why})" if why else "")
                           + "; allowed without it: 'jax', 'auto'")
+    keep_external_streams()
+
+
+def keep_external_streams() -> None:
+    """Make warp-lang keep a CUDA stream it did not create registered for the process's life (idempotent).
+
+    Why: warp-lang 1.18.0's FFI callback wraps XLA's stream in a new ``wp.Stream(cuda_stream=...)`` on each call
+    that captures a graph, which registers the stream, and the wrapper's ``__del__`` unregisters it, uncounted. A
+    wrapper of an earlier call, collected by Python's garbage collector while a later call captures, so takes
+    XLA's stream from Warp mid-call: ``Warp error: unknown stream`` in ``capture_begin``. On one H100 (2026-12-25,
+    ``scripts/gpu_run.sh warp-diag``) the first Warp program of 3 of 4 processes without it failed so (the
+    evolution's own program among them), and none of 4 runs with this in place or with the collector off
+    (results/gpu/2026-12-25-h100-s25/). Streams Warp creates
+    itself are destroyed as before; an external stream's entry is a few bytes, and XLA uses a handful of streams.
+    """
+    import warp._src.context as wctx
+
+    stream = wctx.Stream
+    if getattr(stream.__del__, "_mjx_biped_keeps_external", False):
+        return
+    release = stream.__del__
+
+    def __del__(self):
+        if getattr(self, "owner", True):
+            release(self)
+
+    __del__._mjx_biped_keeps_external = True
+    stream.__del__ = __del__
 
 
 # warp-lang's JaxCallableGraphMode names: how a Warp call inside a JAX program is captured as a CUDA graph.
@@ -170,6 +198,16 @@ def put_model(m: Any, impl: str, deterministic: bool = False, graph: str | None 
         return mx
     reach = np.maximum(mx._impl.geom_rbound_hfield, np.asarray(rbound, mx._impl.geom_rbound_hfield.dtype))
     return mx.replace(_impl=mx._impl.replace(geom_rbound_hfield=reach))
+
+
+def put_model_of(m: Any, cfg: Any, graph: str | None = None, rbound: np.ndarray | None = None) -> mjx.Model:
+    """:func:`put_model` as ``cfg`` (a concrete config) runs it: its ``sim.impl``, Warp's determinism, solver loop
+    and graph capture (``sim.warp_graph``: "xla" is warp-lang's graph mode JAX, "warp" MJX's default); ``graph``,
+    a benchmark's :data:`GRAPH_MODES` name, takes the place of ``sim.warp_graph``."""
+    sim = cfg.sim
+    if graph is None and sim.impl == "warp" and sim.warp_graph == "xla":
+        graph = "JAX"
+    return put_model(m, sim.impl, sim.warp_deterministic, graph, rbound=rbound, solver_loop=sim.warp_solver_loop)
 
 
 def set_warp_determinism(on: bool) -> None:

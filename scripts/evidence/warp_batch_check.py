@@ -24,7 +24,11 @@ the same (results/gpu/2026-12-24-h200-s22/). What differed from the failed test:
 default optimisation and MPS beside the lanes. On one H100 (2026-12-25, session 24, `gpu_run.sh gpu-tests`, the split
 step): at 64 worlds and XLA's default optimisation the mapped worlds' qpos is all zeros from step 1 on (the failed
 test's numbers exactly), and each process's first Warp case fails in warp-lang's graph capture ("unknown stream");
-`gpu_run.sh warp-diag` runs one setting per process to tell them apart.
+`gpu_run.sh warp-diag` ran one setting per process (session 25, results/gpu/2026-12-25-h100-s25/): with the streams
+Warp did not create kept registered (now backend.keep_external_streams, always) or Python's GC off, no process failed
+so; the zeros stayed at 64 worlds and XLA's default optimisation (3 of 3 processes), and the evolution's own path
+(``fitness-def``, 64 worlds, the same optimisation) agreed with each body alone to 2.3e-6 per world. Its second round
+takes the trajectories' zeros apart (the job's header).
 
     python scripts/evidence/warp_batch_check.py [--worlds 16] [--alone 6] [--set KEY=VALUE ...] [--out FILE.jsonl]
 """
@@ -97,7 +101,7 @@ def legs(n, k, impl, graph, over=None):
                                     "body.morphology": "sq", "body.leg_gene": True, **(over or {})})
     lf = model.LegFields(cfg)
     mults = np.linspace(1.0, 2.0, n)
-    mx = backend.put_model(lf.m1, impl, graph=graph)
+    mx = backend.put_model_of(lf.m1, cfg, graph)
     mb, axes = model.batch_model(mx, lf(mults))
     w = strong_reflexes(n)
     run = rollout.make_trajectories(cfg, lf.idx, cfg.n_steps, mj_model=lf.m1, model_axes=axes)
@@ -106,7 +110,7 @@ def legs(n, k, impl, graph, over=None):
     for i in range(k):
         m, idx = model.build(cfg, float(mults[i]))
         one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
-        alone.append(np.asarray(one(backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i: i + 1])[0])[:, 0])
+        alone.append(np.asarray(one(backend.put_model_of(m, cfg, graph), backend.make_data(m), w[i: i + 1])[0])[:, 0])
     return batched, np.stack(alone, 1)
 
 
@@ -116,7 +120,7 @@ def fitness(body, n, k, impl, graph, over=None):
     each compiled alone: (n,) and (k,) fitness, (n,) and (k,) steps lived."""
     cfg, bm, values = mapped_genes(body, n, impl, over)
     w = strong_reflexes(n)
-    mx = backend.put_model(bm.m0, impl, graph=graph)
+    mx = backend.put_model_of(bm.m0, cfg, graph)
     run = rollout.make_evaluate(cfg, bm.idx, model_axes=model.batch_axes(mx, bm.fields), early_exit=False,
                                 mj_model=bm.m0, body_map=bm.apply)
     out = run(mx, backend.make_data(bm.m0), w, jax.numpy.asarray(values))
@@ -125,7 +129,7 @@ def fitness(body, n, k, impl, graph, over=None):
     for i in range(k):
         m, idx = body_genes.build(cfg, dict(zip(bm.layout.names, values[i].tolist())))
         one = rollout.make_evaluate(cfg, idx, early_exit=False, mj_model=m)(
-            backend.put_model(m, impl, graph=graph), backend.make_data(m), w[i: i + 1])
+            backend.put_model_of(m, cfg, graph), backend.make_data(m), w[i: i + 1])
         alone_fit.append(float(np.asarray(one.fitness)[0]))
         alone_steps.append(int(np.asarray(one.steps)[0]))
     return fit, np.array(alone_fit), steps, np.array(alone_steps)
@@ -140,24 +144,6 @@ def _compare_fitness(fit, alone_fit, steps, alone_steps, label, t0):
             "batched_fitness_spread": float(np.ptp(fit)), "steps_batched": steps[:k].tolist(),
             "steps_alone": alone_steps.tolist(), "finite": bool(np.isfinite(fit).all()),
             "seconds": round(time.perf_counter() - t0, 1)}
-
-
-def keep_external_streams() -> None:
-    """A hypothesis test for the GPU failure: warp-lang 1.18.0 registers a stream it is handed (its FFI callback
-    wraps XLA's stream in ``wp.Stream(cuda_stream=...)`` on every call that captures) and unregisters it when that
-    wrapper is collected, without counting the wrappers: a wrapper of an earlier call collected while a later call
-    captures (Python's cyclic GC runs at allocations, e.g. while modules load in ``capture_begin``) takes XLA's
-    stream away from Warp mid-call ("unknown stream", or kernels launched outside the graph being captured). Here
-    wrappers of streams Warp did not create never unregister them (a few entries for the process's life)."""
-    import warp._src.context as wctx
-
-    del_ = wctx.Stream.__del__
-
-    def __del__(self):
-        if self.owner:
-            del_(self)
-
-    wctx.Stream.__del__ = __del__
 
 
 def _emit(rec: dict, shown: str, out: str | None, size: dict) -> None:
@@ -185,17 +171,13 @@ def main():
                    help="a config override for every case (e.g. sim.warp_step=separate), recorded with each case")
     p.add_argument("--out", default=None)
     p.add_argument("--no-gc", action="store_true", help="Python's cyclic garbage collector off (a hypothesis test)")
-    p.add_argument("--keep-streams", action="store_true",
-                   help="never unregister a stream Warp did not create (keep_external_streams; a hypothesis test)")
     a = p.parse_args()
     if a.no_gc:
         import gc
 
         gc.disable()
-    if a.keep_streams:
-        keep_external_streams()
     over = dict(config.parse_override(kv) for kv in a.set)
-    size = {"worlds": a.worlds, "alone": a.alone, "set": over, "no_gc": a.no_gc, "keep_streams": a.keep_streams,
+    size = {"worlds": a.worlds, "alone": a.alone, "set": over, "no_gc": a.no_gc,
             "warp_step": config.resolve(overrides=over).sim.warp_step}
     for case in a.cases:
         if case.startswith("fields-"):  # the map alone, once per body (it is JAX on any impl)
