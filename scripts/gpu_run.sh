@@ -604,8 +604,10 @@ case "$job" in
       CHECK_SIZE="--worlds 64 --alone 4" CHECK_SET="--set sim.lifetime=0.25" MJX_BIPED_TEST_FULL_OPT=1 \
         check fitness-def -- warp
       CHECK_SIZE=$w64 MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- jax@highest
+      # each dump's FFI calls: their outputs aliased to operands or not, and where the scans' stacked outputs come from
       [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$hlo" ] \
-        || (cd "$stash" && find warp-hlo -name '*after_optimizations.txt' | tar czf "$out/warp-hlo.tgz" -T -)
+        || { find "$hlo" -name '*after_optimizations.txt' -exec "$py" scripts/evidence/hlo_aliasing.py {} +
+             (cd "$stash" && find warp-hlo -name '*after_optimizations.txt' | tar czf "$out/warp-hlo.tgz" -T -); }
     } 2>&1 | tee "$out/$job.log" ;;
   ode-ga)
     limit=${1:?usage: scripts/gpu_run.sh ode-ga LIMIT_S BODY:N ...}; shift

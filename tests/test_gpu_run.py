@@ -8,6 +8,7 @@ import lzma
 import os
 import shlex
 import subprocess
+import sys
 import tarfile
 from pathlib import Path
 
@@ -672,3 +673,46 @@ def test_lanes_rate_counts_condition_generations_per_minute(tmp_path):
     assert "1.333x (adopt it" in text
     _lane_log(b / "lane-3.log", ["bt-r"], [70.0])  # one generation only: no steady rate, left out
     assert lr.call_rate(b)[1] == pytest.approx(12.0) and "keep ab-a" in lr.report([a, b])
+
+
+HLO_LOOP = """HloModule m
+
+%fused_computation.1 (param_0: f32[10,4], param_1: s32[], param_2: f32[4]) -> f32[10,4] {
+  %param_0 = f32[10,4]{1,0} parameter(0)
+  %param_2 = f32[4]{0} parameter(2)
+  %bitcast.1 = f32[1,4]{1,0} bitcast(%param_2)
+  %param_1 = s32[] parameter(1)
+  %constant.0 = s32[] constant(0)
+  ROOT %dynamic-update-slice.1 = f32[10,4]{1,0} dynamic-update-slice(%param_0, %bitcast.1, %param_1, %constant.0)
+}
+
+%body (arg: (s32[], f32[4], f32[10,4])) -> (s32[], f32[4], f32[10,4]) {
+  %arg = (s32[], f32[4]{0}, f32[10,4]{1,0}) parameter(0)
+  %gte.0 = s32[] get-tuple-element(%arg), index=0
+  %gte.1 = f32[4]{0} get-tuple-element(%arg), index=1
+  %gte.2 = f32[10,4]{1,0} get-tuple-element(%arg), index=2
+  %cc = (f32[4]{0}, f32[4]{0}) custom-call(%gte.1), custom_call_target="ffi_step", output_to_operand_aliasing={{0}: (0, {})}
+  %out1 = f32[4]{0} get-tuple-element(%cc), index=1
+  %dus_fusion = f32[10,4]{1,0} fusion(%gte.2, %gte.0, %out1), kind=kLoop, calls=%fused_computation.1
+  ROOT %t = (s32[], f32[4]{0}, f32[10,4]{1,0}) tuple(%gte.0, %out1, %dus_fusion)
+}
+"""
+
+
+def test_hlo_aliasing_traces_a_scan_outputs_update_to_a_custom_calls_unaliased_output(tmp_path, monkeypatch):
+    """scripts/evidence/hlo_aliasing.py (read on warp-diag's HLO dumps): a custom call whose output 1 is not aliased
+    to an operand, and a scan's stacked output (a dynamic-update-slice fusion) updated from it through the fusion's
+    parameter and a bitcast; the aliased output 0 beside it is said so."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("hlo_aliasing", ROOT / "scripts" / "evidence" / "hlo_aliasing.py")
+    ha = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "hlo_aliasing", ha)  # its dataclass looks its module up
+    spec.loader.exec_module(ha)
+    f = tmp_path / "m.txt"
+    f.write_text(HLO_LOOP)
+    assert ha.report(f)[1:] == [
+        "body: custom-call %cc (ffi_step): 1 of 2 outputs aliased; not: [1]",
+        "body: dynamic-update-slice in %dus_fusion f32[10,4]{1,0}: update <- output 1 of custom-call %cc (NOT aliased)"]
+    f.write_text(HLO_LOOP.replace("index=1\n  %dus", "index=0\n  %dus"))
+    assert ha.report(f)[-1].endswith("update <- output 0 of custom-call %cc (aliased to an operand)")
