@@ -111,8 +111,9 @@
 # A lanes call also brings back $OUT/cache.tgz (MuJoCo Warp's kernels and XLA's programs, at most 15 MiB):
 # scripts/take_in_part.sh keeps it as .carry/cache/cache.tgz; unpack restores it (from whichever call carries it),
 # and the next bare machine's first generation skips Warp's ~57 s of kernel builds.
-# The device tool brings back at most 8 files: a lanes call writes one log per lane, lanes.log, paper.tgz and
-# cache.tgz, so 4 lanes leave room for one file of a job beside them (tar several into one).
+# The device tool brings back at most 8 files of at most 16 MiB: a lanes call writes one log per lane, lanes.log,
+# paper.tgz (in parts paper.tgz.part-00, -01, ... past 15 MiB: split_back) and cache.tgz, so 4 lanes leave room
+# for one file of a job beside them (tar several into one).
 # Size each call to the device time left: paper.tgz is written when the lanes end, so a call the device
 # stops at its limit brings back no generations (lanes MINUTES plus ~20 s, plus ~80 s of first compiles
 # on a bare machine, must end inside timeout_s and the session's device time).
@@ -211,6 +212,14 @@ unpack() {
 }
 
 CACHE_MAX_BYTES=$((15 * 1024 * 1024))  # the device tool brings a file back up to 16 MiB
+split_back() {  # split_back FILE: a file past CACHE_MAX_BYTES becomes FILE.part-00, -01, ... (take_in_part.sh joins
+  # them), since the device tool does not bring back a file over 16 MiB (results/paper's archive grew to 19.5 MB
+  # once five conditions had finished, session 25)
+  local f=$1
+  [ -f "$f" ] && [ "$(stat -c %s "$f")" -gt "$CACHE_MAX_BYTES" ] || return 0
+  rm -f "$f".part-*; split -b "$CACHE_MAX_BYTES" -d -a 2 "$f" "$f.part-" && rm -f "$f" \
+    && echo "gpu_run: $(basename "$f") split in $(ls "$f".part-* | wc -l) parts of at most $((CACHE_MAX_BYTES >> 20)) MiB"
+}
 keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare machine (.carry/cache/cache.tgz)
   [ -d "$MJX_BIPED_CACHE" ] || return 0
   # Warp's generated sources (.cu, .cpp) are not needed to load its built kernels (on the CPU backend all 35 modules
@@ -347,8 +356,8 @@ case "$job" in
     work=${PAPER_DIR:-$stash/paper}
     if [ -n "${GPU_RUN_DRY:-}" ]; then echo "PAPER_DIR=$work scripts/reproduce_part.sh $*"; exit 0; fi
     [ -d "$work" ] || cp -a results/paper "$work"
-    PAPER_DIR=$work MJX_BIPED="$py -m mjx_biped.cli" scripts/reproduce_part.sh \
-      "${1:?usage: scripts/gpu_run.sh reproduce MINUTES}" "${@:2}" 2>&1 | tee "$out/$job.log" ;;
+    { PAPER_DIR=$work MJX_BIPED="$py -m mjx_biped.cli" scripts/reproduce_part.sh \
+        "${1:?usage: scripts/gpu_run.sh reproduce MINUTES}" "${@:2}"; split_back "$out/paper.tgz"; } 2>&1 | tee "$out/$job.log" ;;
   lanes)
     minutes=${1:?usage: scripts/gpu_run.sh lanes MINUTES LANE... [-- OPTIONS]}; shift
     lanes=(); while [ $# -gt 0 ] && [ "$1" != -- ]; do lanes+=("$1"); shift; done
@@ -378,6 +387,7 @@ case "$job" in
       # What a bare machine's first generation rebuilds (~80 s): the caches travel to the next one (keep_cache)
       du -sh "$MJX_BIPED_CACHE" 2>/dev/null | sed 's/^/gpu_run: cache size /' || true
       tar czf "$out/paper.tgz" -C "$(dirname "$work")" --transform "s,^$(basename "$work"),results/paper," "$(basename "$work")"
+      split_back "$out/paper.tgz"
       keep_cache || echo "gpu_run: compile caches not kept (the protocol part above is)"
     } 2>&1 | tee "$out/$job.log" ;;
   lanes-ab)
@@ -638,6 +648,7 @@ case "$job" in
       mps_stop
       tar czf "$out/paper-morph.tgz" -C "$(dirname "$work")" --transform "s,^$(basename "$work"),results/paper-morph," \
         "$(basename "$work")"
+      split_back "$out/paper-morph.tgz"
       keep_cache || echo "gpu_run: compile caches not kept (the study's part above is)"
     } 2>&1 | tee "$out/$job.log" ;;
   resume-exp)

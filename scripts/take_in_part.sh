@@ -13,19 +13,25 @@
 # Exit 0 taken in, 1 not ahead (nothing changed), 2 bad input.
 #   scripts/take_in_part.sh TGZ [DEST]   (DEST defaults to the archive's own results/paper or results/paper-morph)
 # A cache.tgz beside TGZ (what a lanes call brings back) is kept as .carry/cache/cache.tgz for the next machine.
+# TGZ may have come back in parts (TGZ.part-00, -01, ...: gpu_run.sh split_back): name TGZ, the parts are joined.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tgz=${1:?usage: scripts/take_in_part.sh TGZ [DEST]}
 py=${PYTHON:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo python3 )}
-[ -f "$tgz" ] || { echo "take_in_part: $tgz: not a file" >&2; exit 2; }
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
+# An archive past the device tool's 16 MiB comes back in parts TGZ.part-00, -01, ... (gpu_run.sh split_back)
+if [ ! -e "$tgz" ] && [ -f "$tgz.part-00" ]; then
+  cat "$tgz".part-* > "$tmp/joined.tgz" && echo "take_in_part: $(basename "$tgz") joined from $(ls "$tgz".part-* | wc -l) parts"
+  tgz_dir=$(dirname "$tgz"); tgz=$tmp/joined.tgz
+fi
+[ -f "$tgz" ] || { echo "take_in_part: $tgz: not a file (nor its parts $tgz.part-00, ...)" >&2; exit 2; }
 tar xzf "$tgz" -C "$tmp" || { echo "take_in_part: $tgz: not a readable .tgz" >&2; exit 2; }
 if [ -d "$tmp/results/paper" ]; then kind=paper; elif [ -d "$tmp/results/paper-morph" ]; then kind=paper-morph; else
   echo "take_in_part: $tgz holds neither results/paper nor results/paper-morph" >&2; exit 2; fi
 dest=${2:-results/$kind}
 # The machine's compile caches beside it (gpu_run.sh keep_cache) start the next bare machine warm: kept as
 # .carry/cache/cache.tgz (GPU_RUN_CARRY moves .carry), the newest replacing the one before.
-cache=$(dirname "$tgz")/cache.tgz
+cache=${tgz_dir:-$(dirname "$tgz")}/cache.tgz
 if [ -f "$cache" ]; then
   if tar tzf "$cache" >/dev/null 2>&1; then
     keep=${GPU_RUN_CARRY:-.carry}/cache; mkdir -p "$keep" && cp "$cache" "$keep/cache.tgz.new" \

@@ -716,3 +716,23 @@ def test_hlo_aliasing_traces_a_scan_outputs_update_to_a_custom_calls_unaliased_o
         "body: dynamic-update-slice in %dus_fusion f32[10,4]{1,0}: update <- output 1 of custom-call %cc (NOT aliased)"]
     f.write_text(HLO_LOOP.replace("index=1\n  %dus", "index=0\n  %dus"))
     assert ha.report(f)[-1].endswith("update <- output 0 of custom-call %cc (aliased to an operand)")
+
+
+def test_split_back_parts_an_archive_past_the_tools_limit_and_leaves_a_small_one(tmp_path):
+    """gpu_run.sh split_back: a file past CACHE_MAX_BYTES becomes FILE.part-00, -01, ... (in order, joined byte for
+    byte the file; the file itself gone, as the device tool would not bring it back); a file within it stays."""
+    text = SCRIPT.read_text()
+    start = text.index("split_back() {")
+    fn = text[start: text.index("\n}\n", start) + 3]
+    big, small = tmp_path / "paper.tgz", tmp_path / "cache.tgz"
+    data = os.urandom(2500)
+    big.write_bytes(data), small.write_bytes(data[:900])
+    r = subprocess.run(["bash", "-c", f"set -e\nCACHE_MAX_BYTES=1000\n{fn}\nsplit_back {big}\nsplit_back {small}"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    parts = sorted(tmp_path.glob("paper.tgz.part-*"))
+    assert [p.name for p in parts] == ["paper.tgz.part-00", "paper.tgz.part-01", "paper.tgz.part-02"]
+    assert b"".join(p.read_bytes() for p in parts) == data and not big.exists()
+    assert small.read_bytes() == data[:900] and not list(tmp_path.glob("cache.tgz.part-*"))
+    assert "paper.tgz split in 3 parts" in r.stdout
+

@@ -99,6 +99,33 @@ def test_the_script_takes_in_a_part_that_is_ahead_and_refuses_one_that_is_not(tm
     assert r.returncode == 2 and "not a readable .tgz" in r.stderr
 
 
+def test_the_script_joins_an_archive_that_came_back_in_parts(tmp_path):
+    """A paper.tgz past the device tool's 16 MiB comes back as paper.tgz.part-00, -01 (gpu_run.sh split_back): named
+    as paper.tgz, the script joins the parts, takes the part in and keeps the cache.tgz beside them."""
+    ours = _protocol(tmp_path / "results" / "paper", {"def": 10}, [P1])
+    theirs = _protocol(tmp_path / "far" / "results" / "paper", {"def": 14, "sq": 3}, [P1, P2])
+    back = tmp_path / "back"
+    back.mkdir()
+    tgz = back / "paper.tgz"
+    with tarfile.open(tgz, "w:gz") as t:
+        t.add(theirs, arcname="results/paper")
+    data = tgz.read_bytes()
+    tgz.unlink()
+    half = len(data) // 2
+    (back / "paper.tgz.part-00").write_bytes(data[:half]), (back / "paper.tgz.part-01").write_bytes(data[half:])
+    with tarfile.open(back / "cache.tgz", "w:gz") as t:
+        t.add(theirs / "parts.jsonl", arcname="warp/kernel")
+    script = Path(__file__).resolve().parents[1] / "scripts" / "take_in_part.sh"
+    env = {**os.environ, "PYTHON": sys.executable, "BESIDE": "", "GPU_RUN_CARRY": str(tmp_path / "carry")}
+    r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "paper.tgz joined from 2 parts" in r.stdout and "taken in: 1 more part(s); def 10 -> 14, sq 0 -> 3" in r.stdout
+    assert (tmp_path / "carry/cache/cache.tgz").read_bytes() == (back / "cache.tgz").read_bytes()
+    (back / "paper.tgz.part-00").unlink()  # neither the archive nor its first part: refused, naming both
+    r = subprocess.run(["bash", str(script), str(tgz), str(ours)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2 and "not a file (nor its parts" in r.stderr
+
+
 def test_a_damaged_parts_record_cannot_be_judged_and_is_refused_naming_the_file(tmp_path):
     ours = _protocol(tmp_path / "ours", {"def": 10}, [P1])
     theirs = _protocol(tmp_path / "theirs", {"def": 14}, [P1, P2])
