@@ -17,7 +17,8 @@
 #     lanes MINUTES LANE... [-- OPTIONS]  the protocol's lanes side by side on one GPU, one process each
 #                        (reproduce --only LANE, e.g. def sq,sq-r,sq-p bt,bt-r,bt-p), in the machine's copy of
 #                        results/paper as reproduce does; each process gets XLA_PYTHON_CLIENT_MEM_FRACTION
-#                        0.75 / lanes (LANE_MEM_FRACTION sets it); then analyze and $OUT/paper.tgz; per lane
+#                        0.75 / lanes (LANE_MEM_FRACTION sets it; LANE_XLA_FLAGS adds XLA options to theirs alone);
+#                        then analyze and $OUT/paper.tgz; per lane
 #                        $OUT/lane-N.log. OPTIONS go to every reproduce (e.g. --set sim.impl=warp). The lanes
 #                        run under CUDA MPS, started and stopped here (MPS=0: time-sliced; see mps_start)
 #     lanes-ab MINUTES [-- OPTIONS]  two lane layouts in one call, MINUTES each (LANES_A, default the body groups;
@@ -365,10 +366,13 @@ case "$job" in
     [ ${#lanes[@]} -gt 0 ] || { echo "gpu_run: lanes: name at least one lane, e.g. def sq,sq-r,sq-p" >&2; exit 2; }
     work=${PAPER_DIR:-$stash/paper}
     frac=${LANE_MEM_FRACTION:-$(awk "BEGIN { printf \"%.3f\", 0.75 / ${#lanes[@]} }")}
+    # LANE_XLA_FLAGS: XLA options for the lane processes alone (e.g. graph-ab's command buffers over loops, beside
+    # --set sim.warp_graph=xla); XLA reads them when a process's backend starts, and its compile cache keys on them
+    [ -z "${LANE_XLA_FLAGS:-}" ] || export XLA_FLAGS="${XLA_FLAGS:+$XLA_FLAGS }$LANE_XLA_FLAGS"
     if [ -n "${GPU_RUN_DRY:-}" ]; then
       mps_start || true
       for lane in "${lanes[@]}"; do
-        echo "XLA_PYTHON_CLIENT_MEM_FRACTION=$frac mjx-biped reproduce --out $work --resume --only $lane --max-minutes $minutes $*"
+        echo "${LANE_XLA_FLAGS:+XLA_FLAGS='$XLA_FLAGS' }XLA_PYTHON_CLIENT_MEM_FRACTION=$frac mjx-biped reproduce --out $work --resume --only $lane --max-minutes $minutes $*"
       done; mps_stop; exit 0
     fi
     [ -d "$work" ] || cp -a results/paper "$work"

@@ -166,6 +166,12 @@ def test_lanes_are_reproduce_commands_side_by_side_sharing_the_gpu(tmp_path):
         lanes.append(args.only)
     assert lanes == [("def",), ("sq", "sq-r", "sq-p"), ("bt", "bt-r", "bt-p")]
     assert _run(tmp_path, "lanes", "7.5").returncode == 2
+    # LANE_XLA_FLAGS: XLA options added to the lane processes' own (graph-ab's command buffers over loops)
+    flags = "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+    r = _run(tmp_path, "lanes", "7.5", "sq-p", "bt-p", "--", "--set", "sim.warp_graph=xla",
+             env={"LANE_XLA_FLAGS": flags, "XLA_FLAGS": "--xla_a=1"})
+    lines = [shlex.split(ln) for ln in r.stdout.splitlines() if "mjx-biped reproduce" in ln]
+    assert [ln[0] for ln in lines] == [f"XLA_FLAGS=--xla_a=1 {flags}"] * 2
 
 
 def _fake_mps(tmp: Path, start_rc: int) -> tuple[dict, Path]:
