@@ -549,6 +549,7 @@ case "$job" in
       with_loops bench-anatomy --parts profile --bodies sq --batches 3000 --steps 200 "${x[@]}" "${xla[@]}" --out "$rec"
       [ -z "${1:-}" ] || with_loops bench-physics "$1" --top 20 --lifetime "$life" --settings warp_xla:4/8 warp_split:4/8 \
         --reference warp_split:4/8 --out "$rec"
+      ab_verdict "$rec" --graph xla; ab_verdict "$rec" --graph xla-loops  # the last line: with the loops' flags
     } 2>&1 | tee "$out/$job.log" ;;
   warp-ab)
     # In the order of what decides most, as a bare machine without carried compile caches may reach its limit

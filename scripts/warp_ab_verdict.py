@@ -1,9 +1,11 @@
 """The verdict of `scripts/gpu_run.sh warp-ab` / `split-ab` / `loop-ab`: an MJX-Warp speed lever against the step
 it would replace. `--step merged|split`: sim.warp_step (one Warp call per step, or MuJoCo Warp's step cut where the
 controller acts) against "separate"; `--solver-loop fixed`: sim.warp_solver_loop = "fixed" (the solver's
-iterations as a fixed loop) against "conditional", both on the split step.
+iterations as a fixed loop) against "conditional", both on the split step; `--graph xla`: sim.warp_graph = "xla"
+(XLA recording each Warp call, the fixed loop) against Warp's own graphs, `--graph xla-loops` the same run with
+XLA's command buffers over while loops (`graph-ab`'s XLA_FLAGS, told by "+WHILE" in a record's xla_flags).
 
-    python scripts/warp_ab_verdict.py WARP_AB.jsonl [--step merged|split | --solver-loop fixed]
+    python scripts/warp_ab_verdict.py WARP_AB.jsonl [--step merged|split | --solver-loop fixed | --graph xla|xla-loops]
 
 Per body and batch: ms per step candidate / baseline and their ratio (bench records, by physics.step or
 physics.solver_loop); bench-physics of the candidate's setting and of a repeat of the baseline's against the
@@ -35,6 +37,8 @@ class Lever:
     setting: str     # bench-physics setting of the candidate
     reference: str   # ... of the baseline (the reference, and its repeat the run-to-run floor)
     where: tuple = ()
+    loops: bool | None = None  # the candidate's records with XLA's command buffers over loops (None: either)
+    flags: str = ""  # what the candidate needs beside the field, for the verdict's last line
 
     def name(self, value: str) -> str:
         """A record's value as the config field spells it (``warp-split`` -> ``split``)."""
@@ -52,6 +56,19 @@ def loop_lever(loop: str) -> Lever:
                  where=(("step", "warp-split"),))
 
 
+LOOPS = "+WHILE"  # in a record's xla_flags: XLA's command buffers take while loops (gpu_run.sh graph-ab)
+
+
+def graph_lever(graph: str) -> Lever:
+    """sim.warp_graph = "xla" (with the fixed solver loop it needs) against Warp's own graphs on the split step with
+    the conditional loop, the default; ``graph`` "xla-loops": the candidate's records with XLA's command buffers
+    over loops, "xla" those without."""
+    loops = graph == "xla-loops"
+    return Lever("sim.warp_graph", "graph", "xla", "warp", "warp_xla:4/8", "warp_split:4/8",
+                 where=(("step", "warp-split"),), loops=loops,
+                 flags=" (with sim.warp_solver_loop = fixed" + (", XLA_FLAGS " + LOOPS + " command buffers)" if loops else ")"))
+
+
 def verdict(records: list[dict], lever: Lever | str = "merged") -> tuple[bool, list[str]]:
     """(adopt?, lines) from the A/B's records; ``lever`` what is compared (a sim.warp_step name: that step
     against separate)."""
@@ -61,6 +78,9 @@ def verdict(records: list[dict], lever: Lever | str = "merged") -> tuple[bool, l
     for r in records:
         ph = r.get("physics", {})
         kind = ph.get(lv.key, "")
+        looped = LOOPS in r.get("xla_flags", "")
+        if lv.loops is not None and looped != (lv.loops and kind == lv.candidate):  # the baseline runs without
+            continue
         if r.get("engine") == "mjx" and kind in (lv.candidate, lv.baseline) and ph.get("joint_compliance") != "ode_rows" \
                 and all(ph.get(k) == v for k, v in lv.where):
             times.setdefault((r["body"], r["batch"]), {})[kind] = r["latency_ms"]
@@ -93,12 +113,13 @@ def main() -> int:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--step", choices=("merged", "split"), default="merged")
     g.add_argument("--solver-loop", choices=("fixed",))
+    g.add_argument("--graph", choices=("xla", "xla-loops"))
     a = p.parse_args()
-    lv = loop_lever(a.solver_loop) if a.solver_loop else step_lever(a.step)
+    lv = graph_lever(a.graph) if a.graph else loop_lever(a.solver_loop) if a.solver_loop else step_lever(a.step)
     adopt, lines = verdict([json.loads(line) for line in a.records.read_text().splitlines() if line.strip()], lv)
     for line in lines:
         print(f"warp-ab: {line}")
-    print(f"warp-ab: adopt {lv.field} = {lv.name(lv.candidate)}" if adopt
+    print(f"warp-ab: adopt {lv.field} = {lv.name(lv.candidate)}{lv.flags}" if adopt
           else f"warp-ab: keep {lv.field} = {lv.name(lv.baseline)}")
     return 0 if adopt else 1
 

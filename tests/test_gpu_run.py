@@ -431,6 +431,40 @@ def test_warp_ab_verdict_adopts_the_merged_step_only_faster_and_within_the_floor
     assert r.stdout.splitlines()[-1] == "warp-ab: keep sim.warp_step = separate"
 
 
+def test_warp_ab_verdict_judges_xla_recording_the_warp_calls_with_and_without_its_loop_flags(tmp_path):
+    """warp_ab_verdict.py --graph xla | xla-loops: sim.warp_graph = xla against Warp's graphs on the split step, the
+    candidate's records told apart by "+WHILE" in their xla_flags (the baseline's never have it), bench-physics of
+    warp_xla:4/8 against warp_split:4/8 and its repeat; adopt names what the lanes need beside the field."""
+    loops = "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_graph_min_graph_size=1"
+
+    def bench(batch, graph, ms, flags=""):
+        return {"engine": "mjx", "body": "sq", "batch": batch, "latency_ms": ms, "xla_flags": flags,
+                "physics": {"step": "warp-split", "solver_loop": "fixed" if graph == "xla" else "conditional",
+                            "graph": graph, "joint_compliance": "ode"}}
+
+    phys = [{"setting": s, "reference": "warp_split:4/8", "spearman": rho, "median_rel_diff": 1e-4, "xla_flags": loops}
+            for s, rho in (("warp_xla:4/8", 0.975), ("warp_split:4/8", 0.978))]
+    recs = [bench(3000, "warp", 0.70), bench(9000, "warp", 1.08),        # the default
+            bench(3000, "xla", 0.69), bench(9000, "xla", 1.07),          # XLA's graphs alone: ~1 % faster
+            bench(3000, "xla", 0.40, loops), bench(9000, "xla", 0.80, loops)]  # and over the loops: 26-43 %
+    f = tmp_path / "graph-ab.jsonl"
+    f.write_text("".join(json.dumps(r) + "\n" for r in recs + phys))
+    out = {}
+    for graph in ("xla", "xla-loops"):
+        r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f), "--graph", graph],
+                           capture_output=True, text=True, timeout=60)
+        out[graph] = (r.returncode, r.stdout.splitlines())
+    assert out["xla"][0] == 1 and out["xla"][1][-1] == "warp-ab: keep sim.warp_graph = warp"
+    assert "sq 3000 worlds: xla 0.690 / warp 0.700 ms per step (0.986x)" in out["xla"][1][0]
+    assert out["xla-loops"][0] == 0 and out["xla-loops"][1][-1] == (
+        "warp-ab: adopt sim.warp_graph = xla (with sim.warp_solver_loop = fixed, XLA_FLAGS +WHILE command buffers)")
+    assert "sq 3000 worlds: xla 0.400 / warp 0.700 ms per step (0.571x)" in out["xla-loops"][1][0]
+    f.write_text("".join(json.dumps(r) + "\n" for r in recs + [dict(phys[0], spearman=0.90), phys[1]]))
+    r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f), "--graph", "xla-loops"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "under the run-to-run floor" in r.stdout  # faster, but its ranks part
+
+
 def test_warp_ab_verdict_judges_the_fixed_solver_loop_on_the_split_step(tmp_path):
     """warp_ab_verdict.py --solver-loop fixed: fixed against conditional where both run the split step (a separate
     step's records are not its pairs), bench-physics of warp_split_fixed:4/8 and a warp_split:4/8 repeat against
