@@ -86,7 +86,7 @@
 #                        on MJX-JAX and on MJX-Warp, each way; ~2-3 min warm
 #     warp-diag          issue 45's GPU failure taken apart, round 2: scripts/evidence/warp_batch_check.py one process
 #                        per setting (the mapped worlds' zero states at 64 worlds and XLA's default optimisation, HLO
-#                        dumped; 16 worlds; -O0; graph mode NONE; sim.warp_graph = xla; the three-call step; the
+#                        dumped; 16 worlds; -O0; graph mode NONE; --record before; sim.warp_graph = xla; the three-call step; the
 #                        evolution's path; MJX-JAX); records in $OUT/warp-check.jsonl, HLO in warp-hlo.tgz; ~4-5 min
 #     morph-study MINUTES [-- OPTIONS]  issue 45's full-size body study (SIZE=full scripts/morph_study.sh: def-morph,
 #                        def-leg, the body-frozen control) as three processes side by side under MPS, MINUTES each, in
@@ -605,14 +605,16 @@ case "$job" in
     # always); the mapped worlds' all-zero states from step 1 stay at 64 worlds and XLA's default optimisation, in the
     # trajectories program only (the evolution's own path, fitness-def, agreed to 2.3e-6). One process per line, each
     # case once: that setting as it is, with XLA's optimised programs dumped; 16 worlds; -O0 (dumped too); Warp's graph
-    # mode NONE (no graph replay); XLA recording the Warp calls (sim.warp_graph = xla, the fixed loop); the three-call
-    # step; the evolution's path; MJX-JAX at full float32. The trajectories programs' HLO as $OUT/warp-hlo.tgz. ~4-5 min.
+    # mode NONE (no graph replay); each step's qpos stacked from the state it starts from (--record before); XLA
+    # recording the Warp calls (sim.warp_graph = xla, the fixed loop); the three-call step; the evolution's path;
+    # MJX-JAX at full float32. The trajectories programs' HLO as $OUT/warp-hlo.tgz. ~4-5 min.
     w64="--worlds 64 --alone 2"; hlo=$stash/warp-hlo; dump="--xla_dump_to=$hlo/NAME --xla_dump_hlo_module_re=.*trajectories.*"
     [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$hlo"
     { CHECK_SIZE=$w64 CHECK_XLA=${dump/NAME/full-64} MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
       CHECK_SIZE="--worlds 16 --alone 2" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
       CHECK_SIZE=$w64 CHECK_XLA=${dump/NAME/O0-64} check morph-def -- warp
       CHECK_SIZE=$w64 MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp:NONE
+      CHECK_SIZE=$w64 CHECK_SET="--record before" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
       CHECK_SIZE=$w64 CHECK_SET="--set sim.warp_graph=xla --set sim.warp_solver_loop=fixed" MJX_BIPED_TEST_FULL_OPT=1 \
         check morph-def -- warp
       CHECK_SIZE=$w64 CHECK_SET="--set sim.warp_step=separate" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp

@@ -531,27 +531,30 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
 
 def test_warp_diag_takes_the_zero_states_apart_one_setting_per_process(tmp_path):
     """gpu_run.sh warp-diag (round 2): the failing setting (64 worlds, XLA's default optimisation) with its HLO dumped,
-    then one change per process: 16 worlds, -O0 (dumped), graph mode NONE, sim.warp_graph = xla with the fixed loop,
-    the three-call step, the evolution's own path over 0.25 s, MJX-JAX at full float32; each case once."""
+    then one change per process: 16 worlds, -O0 (dumped), graph mode NONE, qpos stacked before each step,
+    sim.warp_graph = xla with the fixed loop, the three-call step, the evolution's own path over 0.25 s, MJX-JAX at
+    full float32; each case once."""
     _carry(tmp_path)
     r = _run(tmp_path, "warp-diag")
     assert r.returncode == 0, r.stderr
     lines = [line for line in r.stdout.splitlines() if "warp_batch_check.py" in line]
     cmds = [shlex.split(line) for line in lines]
-    assert len(cmds) == 8, r.stdout
+    assert len(cmds) == 9, r.stdout
     env = [dict(w.split("=", 1) for w in c[: c.index("python")]) for c in cmds]
-    assert ["MJX_BIPED_TEST_FULL_OPT" in e for e in env] == [True, True, False, True, True, True, True, True]
+    assert ["MJX_BIPED_TEST_FULL_OPT" in e for e in env] == [True, True, False] + [True] * 6
     dumps = [e.get("CHECK_XLA", "") for e in env]
-    assert [d.split()[0].rsplit("/", 1)[-1] if d else None for d in dumps] == ["full-64", None, "O0-64"] + [None] * 5
+    assert [d.split()[0].rsplit("/", 1)[-1] if d else None for d in dumps] == ["full-64", None, "O0-64"] + [None] * 6
     assert all("--xla_dump_hlo_module_re=.*trajectories.*" in d for d in dumps if d)
-    assert [c[c.index("--worlds") + 1] for c in cmds] == ["64", "16"] + ["64"] * 6
+    assert [c[c.index("--worlds") + 1] for c in cmds] == ["64", "16"] + ["64"] * 7
     cases = [c[c.index("--cases") + 1: c.index("--modes")] for c in cmds]
-    assert cases == [["morph-def"]] * 6 + [["fitness-def"], ["morph-def"]]
-    assert [c[c.index("--modes") + 1:] for c in cmds] == [["warp"]] * 3 + [["warp:NONE"]] + [["warp"]] * 3 + [["jax@highest"]]
+    assert cases == [["morph-def"]] * 7 + [["fitness-def"], ["morph-def"]]
+    assert [c[c.index("--modes") + 1:] for c in cmds] == \
+        [["warp"]] * 3 + [["warp:NONE"]] + [["warp"]] * 4 + [["jax@highest"]]
+    assert [c[c.index("--record") + 1] if "--record" in c else None for c in cmds] == [None] * 4 + ["before"] + [None] * 4
     sets = [[c[k + 1] for k, x in enumerate(c) if x == "--set"] for c in cmds]
-    assert sets[4] == ["sim.warp_graph=xla", "sim.warp_solver_loop=fixed"] and sets[5] == ["sim.warp_step=separate"]
-    assert sets[6] == ["sim.lifetime=0.25"] and not any(sets[k] for k in (0, 1, 2, 3, 7))
-    over = dict(config.parse_override(x) for x in sets[4])
+    assert sets[5] == ["sim.warp_graph=xla", "sim.warp_solver_loop=fixed"] and sets[6] == ["sim.warp_step=separate"]
+    assert sets[7] == ["sim.lifetime=0.25"] and not any(sets[k] for k in (0, 1, 2, 3, 4, 8))
+    over = dict(config.parse_override(x) for x in sets[5])
     assert config.resolve(overrides={"sim.impl": "warp", **over}).sim.warp_graph == "xla"
 
 

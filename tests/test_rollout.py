@@ -164,3 +164,19 @@ def test_sim_matmul_float32_reaches_every_matrix_product_of_the_program(make):
     assert len(prec["float32"]) == len(prec["default"]) >= 5
     assert all(p == (highest, highest) for p in prec["float32"]), prec["float32"]
     assert sum(p == (highest, highest) for p in prec["default"]) < len(prec["default"]) / 2
+
+
+def test_trajectories_read_before_the_step_are_the_same_array(tiny_cfg, built, evaluator, genomes):
+    """make_trajectories(record="before"): each step's qpos stacked from the state the step starts from, the last
+    appended, is the array stacked from each step's result (record="after"), bit for bit; an unknown mode is
+    refused."""
+    _, idx = built
+    w = genotype.weights(jnp.asarray(genomes[0, :3]), genotype.Layout())
+    out = {r: [np.asarray(a) for a in rollout.make_trajectories(tiny_cfg, idx, 40, record=r)(
+        evaluator.mx, evaluator.data0, w)] for r in ("after", "before")}
+    assert out["after"][0].shape == (41, 3, built[0].nq)
+    for a, b in zip(out["after"], out["before"]):
+        assert np.array_equal(a, b)
+    assert np.abs(out["after"][0][-1] - out["after"][0][0]).max() > 1e-3  # the walkers moved: equality is not vacuous
+    with pytest.raises(ValueError, match="record 'during'"):
+        rollout.make_trajectories(tiny_cfg, idx, 40, record="during")

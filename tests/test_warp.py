@@ -333,12 +333,13 @@ def mapped_genes(body, n_worlds, impl="warp", overrides=None):
     return cfg, bm, values.astype(np.float32)
 
 
-def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None, overrides=None):
+def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None, overrides=None, record="after"):
     """``n_worlds`` mapped worlds of ``body``'s genes in one program on ``impl`` (the runs' per-world model:
     body_map, model axes, Warp's batched data), and the first ``n_alone`` (default all) of those bodies each
     compiled alone on ``impl`` (its own model, one world), over the lifetime (1 s): qpos (steps + 1, N, nq) and
     (steps + 1, n_alone, nq). ``graph``: a Warp graph mode (backend.GRAPH_MODES; None: MJX's default).
-    (scripts/evidence/warp_batch_check.py runs it on a GPU by graph mode; ``overrides`` as in :func:`mapped_genes`.)"""
+    (scripts/evidence/warp_batch_check.py runs it on a GPU by graph mode; ``overrides`` as in :func:`mapped_genes`,
+    ``record`` as in rollout.make_trajectories.)"""
     cfg, bm, values = mapped_genes(body, n_worlds, impl, overrides)
     lay, m0 = bm.layout, bm.m0
     w = strong_reflexes(n_worlds)
@@ -349,12 +350,13 @@ def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None, over
     assert set(same) <= {"body_iquat"}, same
     mx = backend.put_model_of(m0, cfg, graph)  # cfg's solver loop and graph capture (sim.warp_graph) too
     axes = model.batch_axes(mx, bm.fields)
-    run = rollout.make_trajectories(cfg, bm.idx, cfg.n_steps, mj_model=m0, model_axes=axes, body_map=bm.apply)
+    run = rollout.make_trajectories(cfg, bm.idx, cfg.n_steps, mj_model=m0, model_axes=axes, body_map=bm.apply,
+                                    record=record)
     batched = np.asarray(run(mx, backend.make_data(m0), w, jnp.asarray(values))[0])
     alone = []
     for i in range(n_worlds if n_alone is None else n_alone):
         m, idx = body_genes.build(cfg, dict(zip(lay.names, values[i].tolist())))
-        one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
+        one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m, record=record)
         alone.append(np.asarray(one(backend.put_model_of(m, cfg, graph), backend.make_data(m), w[i : i + 1])[0])[:, 0])
     return batched, np.stack(alone, 1)
 

@@ -389,11 +389,16 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
 
 
 def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model: Any = None,
-                      model_axes: Any = None, body_map: Callable | None = None) -> Callable:
+                      model_axes: Any = None, body_map: Callable | None = None, record: str = "after") -> Callable:
     """Build ``trajectories(model, data0, weights[, genes]) -> (qpos (n_steps+1, N, nq), fallen (n_steps, N))``
     for N worlds (``weights`` (N, 6, 19)), ignoring termination: every step of a batch, for checks of
     per-world bodies against bodies compiled alone. ``model_axes``, ``body_map`` and ``mj_model`` as in
-    :func:`make_evaluate` (the same per-world models and start poses)."""
+    :func:`make_evaluate` (the same per-world models and start poses). ``record``: each step's qpos stacked from
+    the step's result ("after") or from the state the step starts from, the last one appended ("before"); the
+    same array, read from another buffer (issue 45: on a GPU at 64 worlds the stacked states came back all zeros,
+    scripts/gpu_run.sh warp-diag)."""
+    if record not in ("after", "before"):
+        raise ValueError(f"make_trajectories: record {record!r} is not 'after' or 'before'")
     step = jax.vmap(partial(world_step, idx=idx, cfg=cfg), in_axes=(model_axes, 0, 0, 0))
     phys = backend.of(cfg)
     batch_data = phys.data_batcher(mj_model)
@@ -412,11 +417,14 @@ def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_mode
 
         def body(c, _):
             d, cs = c
+            q = d.qpos
             d, cs, fallen = step(m, d, cs, weights)
-            return (d, cs), (d.qpos, fallen)
+            return (d, cs), (q if record == "before" else d.qpos, fallen)
 
         q0 = d.qpos
-        _, (qpos, fallen) = jax.lax.scan(body, (d, cs), None, length=n_steps)
+        (d_end, _), (qpos, fallen) = jax.lax.scan(body, (d, cs), None, length=n_steps)
+        if record == "before":
+            return jnp.concatenate([qpos, d_end.qpos[None].astype(qpos.dtype)]), fallen
         return jnp.concatenate([q0[None].astype(qpos.dtype), qpos]), fallen
 
     return trajectories

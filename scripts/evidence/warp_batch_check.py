@@ -95,7 +95,7 @@ def fields(body, n, k):
             "worst_relative_per_field": worst, "worst": max(worst.values())}
 
 
-def legs(n, k, impl, graph, over=None):
+def legs(n, k, impl, graph, over=None, record="after"):
     """sq with the leg gene, per-world fields as inputs (the protocol's sq-r path) against each model alone."""
     cfg = config.resolve(overrides={**TINY, "sim.impl": impl, "runs": 1, "ga.population": n,
                                     "body.morphology": "sq", "body.leg_gene": True, **(over or {})})
@@ -104,12 +104,12 @@ def legs(n, k, impl, graph, over=None):
     mx = backend.put_model_of(lf.m1, cfg, graph)
     mb, axes = model.batch_model(mx, lf(mults))
     w = strong_reflexes(n)
-    run = rollout.make_trajectories(cfg, lf.idx, cfg.n_steps, mj_model=lf.m1, model_axes=axes)
+    run = rollout.make_trajectories(cfg, lf.idx, cfg.n_steps, mj_model=lf.m1, model_axes=axes, record=record)
     batched = np.asarray(run(mb, backend.make_data(lf.m1), w)[0])
     alone = []
     for i in range(k):
         m, idx = model.build(cfg, float(mults[i]))
-        one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m)
+        one = rollout.make_trajectories(cfg, idx, cfg.n_steps, mj_model=m, record=record)
         alone.append(np.asarray(one(backend.put_model_of(m, cfg, graph), backend.make_data(m), w[i: i + 1])[0])[:, 0])
     return batched, np.stack(alone, 1)
 
@@ -171,13 +171,16 @@ def main():
                    help="a config override for every case (e.g. sim.warp_step=separate), recorded with each case")
     p.add_argument("--out", default=None)
     p.add_argument("--no-gc", action="store_true", help="Python's cyclic garbage collector off (a hypothesis test)")
+    p.add_argument("--record", choices=("after", "before"), default="after",
+                   help="the trajectories' qpos stacked from each step's result or from the state it starts from "
+                        "(rollout.make_trajectories; the zero states' hypothesis test)")
     a = p.parse_args()
     if a.no_gc:
         import gc
 
         gc.disable()
     over = dict(config.parse_override(kv) for kv in a.set)
-    size = {"worlds": a.worlds, "alone": a.alone, "set": over, "no_gc": a.no_gc,
+    size = {"worlds": a.worlds, "alone": a.alone, "set": over, "no_gc": a.no_gc, "record": a.record,
             "warp_step": config.resolve(overrides=over).sim.warp_step}
     for case in a.cases:
         if case.startswith("fields-"):  # the map alone, once per body (it is JAX on any impl)
@@ -191,13 +194,13 @@ def main():
             try:
                 with jax.default_matmul_precision(precision or None):
                     if case == "legs":
-                        rec = _compare(*legs(a.worlds, a.alone, impl, graph or None, over), f"{case} {mode}", t0)
+                        rec = _compare(*legs(a.worlds, a.alone, impl, graph or None, over, a.record), f"{case} {mode}", t0)
                     elif case.startswith("fitness-"):
                         rec = _compare_fitness(*fitness(case.split("-")[1], a.worlds, a.alone, impl, graph or None, over),
                                                f"{case} {mode}", t0)
                     else:
-                        rec = _compare(*mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None, over),
-                                       f"{case} {mode}", t0)
+                        rec = _compare(*mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None, over,
+                                                         a.record), f"{case} {mode}", t0)
             except Exception as e:  # one failed case must not cost the others
                 rec = {"case": f"{case} {mode}", "error": f"{type(e).__name__}: {e}"}
             if "error" in rec:
