@@ -117,9 +117,10 @@ def keep_external_streams() -> None:
     (results/gpu/2026-12-25-h100-s25/). Streams Warp creates
     itself are destroyed as before; an external stream's entry is a few bytes, and XLA uses a handful of streams.
     """
-    import warp._src.context as wctx
-
-    stream = wctx.Stream
+    try:  # warp-lang's internals as of the pinned 1.18.0; another layout is left as it is
+        from warp._src.context import Stream as stream
+    except ImportError:
+        return
     if getattr(stream.__del__, "_mjx_biped_keeps_external", False):
         return
     release = stream.__del__
