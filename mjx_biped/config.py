@@ -15,7 +15,7 @@ import math
 import re
 import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any, Mapping
 
 from .genotype import INERTIA_LAWS, LEG_MAX, LEG_MIN
@@ -719,11 +719,22 @@ SPEED_ONLY = ("sim.warp_step", "sim.warp_solver_loop", "sim.warp_graph")
 RESUME_SETTABLE = RESULT_NEUTRAL + SPEED_ONLY + ("ga.generations",)
 
 
+# A directory a run reads only as it starts (preload: the source's winners, in the checkpoint from generation 0 on):
+# two configs name the same source by its last component wherever it lies, so a protocol part started on the GPU
+# machine (preload /tmp/mjx_biped_gpu/paper/sq) resumes from results/paper/sq-p here, and the next part there.
+MOVABLE_PATHS = ("preload",)
+
+
+def _compared(key: str, value: Any) -> Any:
+    return PurePath(value).name if key in MOVABLE_PATHS and value else value
+
+
 def differences(a: ExperimentConfig, b: ExperimentConfig, ignore: tuple[str, ...] = ()) -> list[str]:
-    """The flat keys whose values differ between two configs, less ``ignore``, as ``key (a -> b)``."""
+    """The flat keys whose values differ between two configs, less ``ignore``, as ``key (a -> b)``
+    (:data:`MOVABLE_PATHS` by their last component)."""
     fa, fb = flatten(a.to_dict()), flatten(b.to_dict())
     return [f"{k} ({fa.get(k)!r} -> {fb.get(k)!r})" for k in sorted(set(fa) | set(fb))
-            if k not in ignore and fa.get(k) != fb.get(k)]
+            if k not in ignore and _compared(k, fa.get(k)) != _compared(k, fb.get(k))]
 
 
 # Sim fields the rollout reads from the model per world (sim.friction: geom_friction), so conditions that

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import shutil
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from mjx_biped.outputs import analysis
-from mjx_biped import cli, genotype, runtime
+from mjx_biped import cli, config, genotype, runtime
 from mjx_biped.physics import model
 from mjx_biped.studies import protocol
 from mjx_biped.storage import runs
@@ -446,6 +447,19 @@ def test_the_protocol_in_progress_resumes_with_todays_code():
     with pytest.raises(checkpoint.CheckpointError, match=r"differs in sim.impl \('warp' -> 'jax'\)"):
         checkpoint.load_checkpoint(exp / stored[-1] / "checkpoint.npz",
                                    protocol.condition_config(stored[-1], exp, "paper", overrides={"sim.impl": "jax"}))
+
+
+def test_a_preloaded_conditions_source_is_named_by_its_directory_wherever_it_lies():
+    """config.differences compares preload by its last component: a protocol part started on the GPU machine (its
+    source /tmp/mjx_biped_gpu/paper/sq) belongs to the same condition here (results/paper/sq), so sq-p resumes on
+    either; another source (bt) still differs, naming the paths."""
+    base = config.resolve(overrides={"body.morphology": "sq", "body.leg_gene": True})
+    there = dataclasses.replace(base, preload="/tmp/mjx_biped_gpu/paper/sq")
+    assert config.differences(there, dataclasses.replace(base, preload="/work/x/results/paper/sq")) == []
+    assert config.differences(there, dataclasses.replace(base, preload="runs/sq")) == []
+    assert config.differences(there, dataclasses.replace(base, preload="/work/x/results/paper/bt")) == [
+        "preload ('/tmp/mjx_biped_gpu/paper/sq' -> '/work/x/results/paper/bt')"]
+    assert config.differences(there, base) == ["preload ('/tmp/mjx_biped_gpu/paper/sq' -> '')"]
 
 
 def _cond(name: str, winners, legs=None) -> analysis.Condition:
