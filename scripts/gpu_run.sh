@@ -531,7 +531,9 @@ case "$job" in
     # issue 46: XLA, not Warp, capturing each Warp call (warp-lang's graph mode JAX: the call is a node XLA's command
     # buffers may record, where Warp's own graph is not), so the host need not run two Python callbacks and the XLA
     # work between them every step. MuJoCo Warp's conditional solver loop cannot be a child graph
-    # (CUDA_ERROR_NOT_SUPPORTED: the anatomy's graph-mode line), so with the fixed loop. sq, then def, at 3,000 and
+    # (CUDA_ERROR_NOT_SUPPORTED: the anatomy's graph-mode line), so with the fixed loop. A risk: MuJoCo Warp allocates
+    # 40 arrays in each step (results/cpu/2026-12-25-warp-step-allocations.txt), and a graph holding memory nodes may
+    # not be a child node either; then the xla lines fail in ~2 min and say so. sq, then def, at 3,000 and
     # 9,000 worlds: the default (split, conditional, Warp's graphs), split + fixed under XLA's graphs, and the same with
     # XLA's command buffers also taking the scan's while loops and conditionals; then the profile of sq at 3,000
     # worlds under the last (its gaps against the gaps job's), and with EXP_DIR bench-physics of warp_xla:4/8 and
