@@ -212,14 +212,14 @@ unpack() {
   fi
 }
 
-CACHE_MAX_BYTES=$((15 * 1024 * 1024))  # the device tool brings a file back up to 16 MiB
-split_back() {  # split_back FILE: a file past CACHE_MAX_BYTES becomes FILE.part-00, -01, ... (take_in_part.sh joins
+BACK_MAX_BYTES=$((15 * 1024 * 1024))  # the device tool brings a file back up to 16 MiB (caches, split archives)
+split_back() {  # split_back FILE: a file past BACK_MAX_BYTES becomes FILE.part-00, -01, ... (take_in_part.sh joins
   # them), since the device tool does not bring back a file over 16 MiB (results/paper's archive grew to 19.5 MB
   # once five conditions had finished, session 25)
   local f=$1
-  [ -f "$f" ] && [ "$(stat -c %s "$f")" -gt "$CACHE_MAX_BYTES" ] || return 0
-  rm -f "$f".part-*; split -b "$CACHE_MAX_BYTES" -d -a 2 "$f" "$f.part-" && rm -f "$f" \
-    && echo "gpu_run: $(basename "$f") split in $(ls "$f".part-* | wc -l) parts of at most $((CACHE_MAX_BYTES >> 20)) MiB"
+  [ -f "$f" ] && [ "$(stat -c %s "$f")" -gt "$BACK_MAX_BYTES" ] || return 0
+  rm -f "$f".part-*; split -b "$BACK_MAX_BYTES" -d -a 2 "$f" "$f.part-" && rm -f "$f" \
+    && echo "gpu_run: $(basename "$f") split in $(ls "$f".part-* | wc -l) parts of at most $((BACK_MAX_BYTES >> 20)) MiB"
 }
 keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare machine (.carry/cache/cache.tgz)
   [ -d "$MJX_BIPED_CACHE" ] || return 0
@@ -227,9 +227,9 @@ keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare
   # load from a cache without them, 4.8 -> 1.0 MB; 2026-12-24): left out, as is the marker of a carried cache.
   local ex=(--exclude ./.carried --exclude '*.cu' --exclude '*.cpp') size room total=0 n=0 f b picked=()
   # everything, unless it is far past what compresses into the limit (not worth a minute of the call's compressing)
-  if [ "$(du -sb "$MJX_BIPED_CACHE" | cut -f1)" -le $((4 * CACHE_MAX_BYTES)) ]; then
+  if [ "$(du -sb "$MJX_BIPED_CACHE" | cut -f1)" -le $((4 * BACK_MAX_BYTES)) ]; then
     tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" "${ex[@]}" .
-    if [ "$(stat -c %s "$out/cache.tgz")" -le "$CACHE_MAX_BYTES" ]; then
+    if [ "$(stat -c %s "$out/cache.tgz")" -le "$BACK_MAX_BYTES" ]; then
       echo "gpu_run: compile caches kept as \$OUT/cache.tgz (., $(du -h "$out/cache.tgz" | cut -f1)): save it as .carry/cache/cache.tgz"
       return 0
     fi
@@ -239,8 +239,8 @@ keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare
   if [ -d "$MJX_BIPED_CACHE/warp" ]; then
     tar czf "$out/cache.tgz" -C "$MJX_BIPED_CACHE" "${ex[@]}" warp
     size=$(stat -c %s "$out/cache.tgz")
-    if [ "$size" -le "$CACHE_MAX_BYTES" ]; then
-      room=$((CACHE_MAX_BYTES - size - 65536))
+    if [ "$size" -le "$BACK_MAX_BYTES" ]; then
+      room=$((BACK_MAX_BYTES - size - 65536))
       while read -r f; do
         n=$((n + 1)); b=$(stat -c %s "$MJX_BIPED_CACHE/$f")
         if [ $((total + b)) -le "$room" ]; then picked+=("$f"); total=$((total + b)); fi
@@ -251,7 +251,7 @@ keep_cache() {  # $OUT/cache.tgz: the machine's compile caches for the next bare
       return 0
     fi
   fi
-  rm -f "$out/cache.tgz"; echo "gpu_run: compile caches over $((CACHE_MAX_BYTES >> 20)) MiB compressed: not kept" \
+  rm -f "$out/cache.tgz"; echo "gpu_run: compile caches over $((BACK_MAX_BYTES >> 20)) MiB compressed: not kept" \
     "(Warp's kernels: $(du -sh "$MJX_BIPED_CACHE/warp" 2>/dev/null | cut -f1), of them sources" \
     "$(find "$MJX_BIPED_CACHE/warp" \( -name '*.cu' -o -name '*.cpp' \) -print0 2>/dev/null | du -ch --files0-from=- 2>/dev/null | tail -1 | cut -f1))"
 }

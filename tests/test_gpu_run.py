@@ -762,7 +762,7 @@ def test_hlo_aliasing_traces_a_scan_outputs_update_to_a_custom_calls_unaliased_o
 
 
 def test_split_back_parts_an_archive_past_the_tools_limit_and_leaves_a_small_one(tmp_path):
-    """gpu_run.sh split_back: a file past CACHE_MAX_BYTES becomes FILE.part-00, -01, ... (in order, joined byte for
+    """gpu_run.sh split_back: a file past BACK_MAX_BYTES becomes FILE.part-00, -01, ... (in order, joined byte for
     byte the file; the file itself gone, as the device tool would not bring it back); a file within it stays."""
     text = SCRIPT.read_text()
     start = text.index("split_back() {")
@@ -770,7 +770,7 @@ def test_split_back_parts_an_archive_past_the_tools_limit_and_leaves_a_small_one
     big, small = tmp_path / "paper.tgz", tmp_path / "cache.tgz"
     data = os.urandom(2500)
     big.write_bytes(data), small.write_bytes(data[:900])
-    r = subprocess.run(["bash", "-c", f"set -e\nCACHE_MAX_BYTES=1000\n{fn}\nsplit_back {big}\nsplit_back {small}"],
+    r = subprocess.run(["bash", "-c", f"set -e\nBACK_MAX_BYTES=1000\n{fn}\nsplit_back {big}\nsplit_back {small}"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     parts = sorted(tmp_path.glob("paper.tgz.part-*"))

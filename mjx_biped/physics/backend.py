@@ -114,8 +114,8 @@ def keep_external_streams() -> None:
     XLA's stream from Warp mid-call: ``Warp error: unknown stream`` in ``capture_begin``. On one H100 (2026-12-25,
     ``scripts/gpu_run.sh warp-diag``) the first Warp program of 3 of 4 processes without it failed so (the
     evolution's own program among them), and none of 4 runs with this in place or with the collector off
-    (results/gpu/2026-12-25-h100-s25/). Streams Warp creates
-    itself are destroyed as before; an external stream's entry is a few bytes, and XLA uses a handful of streams.
+    (results/gpu/2026-12-25-h100-s25/). Streams Warp creates itself are destroyed as before; an external stream's
+    entry is a few bytes, and XLA uses a handful of streams.
     """
     try:  # warp-lang's internals as of the pinned 1.18.0; another layout is left as it is
         from warp._src.context import Stream as stream

@@ -421,11 +421,10 @@ def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_mode
             d, cs, fallen = step(m, d, cs, weights)
             return (d, cs), (q if record == "before" else d.qpos, fallen)
 
-        q0 = d.qpos
         (d_end, _), (qpos, fallen) = jax.lax.scan(body, (d, cs), None, length=n_steps)
         if record == "before":
             return jnp.concatenate([qpos, d_end.qpos[None].astype(qpos.dtype)]), fallen
-        return jnp.concatenate([q0[None].astype(qpos.dtype), qpos]), fallen
+        return jnp.concatenate([d.qpos[None].astype(qpos.dtype), qpos]), fallen
 
     return trajectories
 
