@@ -609,20 +609,23 @@ case "$job" in
     # case once: that setting as it is, with XLA's optimised programs dumped; 16 worlds; -O0 (dumped too); Warp's graph
     # mode NONE (no graph replay); each step's qpos stacked from the state it starts from (--record before); XLA
     # recording the Warp calls (sim.warp_graph = xla, the fixed loop); the three-call step; the evolution's path;
-    # MJX-JAX at full float32. The trajectories programs' HLO as $OUT/warp-hlo.tgz. ~4-5 min.
+    # MJX-JAX at full float32. The trajectories programs' HLO as $OUT/warp-hlo.tgz. ~4-5 min. (Session 26, one H100,
+    # results/gpu/2026-12-25-h100-s26/: only --record before cured the zeros, since then make_trajectories' default;
+    # the other lines name --record after, the setting they took apart.)
     w64="--worlds 64 --alone 2"; hlo=$stash/warp-hlo; dump="--xla_dump_to=$hlo/NAME --xla_dump_hlo_module_re=.*trajectories.*"
+    after="--record after"
     [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$hlo"
-    { CHECK_SIZE=$w64 CHECK_XLA=${dump/NAME/full-64} MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
-      CHECK_SIZE="--worlds 16 --alone 2" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
-      CHECK_SIZE=$w64 CHECK_XLA=${dump/NAME/O0-64} check morph-def -- warp
-      CHECK_SIZE=$w64 MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp:NONE
+    { CHECK_SIZE=$w64 CHECK_SET=$after CHECK_XLA=${dump/NAME/full-64} MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
+      CHECK_SIZE="--worlds 16 --alone 2" CHECK_SET=$after MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
+      CHECK_SIZE=$w64 CHECK_SET=$after CHECK_XLA=${dump/NAME/O0-64} check morph-def -- warp
+      CHECK_SIZE=$w64 CHECK_SET=$after MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp:NONE
       CHECK_SIZE=$w64 CHECK_SET="--record before" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
-      CHECK_SIZE=$w64 CHECK_SET="--set sim.warp_graph=xla --set sim.warp_solver_loop=fixed" MJX_BIPED_TEST_FULL_OPT=1 \
-        check morph-def -- warp
-      CHECK_SIZE=$w64 CHECK_SET="--set sim.warp_step=separate" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
+      CHECK_SIZE=$w64 CHECK_SET="$after --set sim.warp_graph=xla --set sim.warp_solver_loop=fixed" \
+        MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
+      CHECK_SIZE=$w64 CHECK_SET="$after --set sim.warp_step=separate" MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- warp
       CHECK_SIZE="--worlds 64 --alone 4" CHECK_SET="--set sim.lifetime=0.25" MJX_BIPED_TEST_FULL_OPT=1 \
         check fitness-def -- warp
-      CHECK_SIZE=$w64 MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- jax@highest
+      CHECK_SIZE=$w64 CHECK_SET=$after MJX_BIPED_TEST_FULL_OPT=1 check morph-def -- jax@highest
       # each dump's FFI calls: their outputs aliased to operands or not, and where the scans' stacked outputs come from
       [ -n "${GPU_RUN_DRY:-}" ] || [ ! -d "$hlo" ] \
         || { find "$hlo" -name '*after_optimizations.txt' -exec "$py" scripts/evidence/hlo_aliasing.py {} +

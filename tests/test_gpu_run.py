@@ -550,7 +550,10 @@ def test_warp_diag_takes_the_zero_states_apart_one_setting_per_process(tmp_path)
     assert cases == [["morph-def"]] * 7 + [["fitness-def"], ["morph-def"]]
     assert [c[c.index("--modes") + 1:] for c in cmds] == \
         [["warp"]] * 3 + [["warp:NONE"]] + [["warp"]] * 4 + [["jax@highest"]]
-    assert [c[c.index("--record") + 1] if "--record" in c else None for c in cmds] == [None] * 4 + ["before"] + [None] * 4
+    # each line names the stacking it takes apart: "after" (the failing one) but for the line of the fix and the
+    # evolution's path, which stacks nothing
+    assert [c[c.index("--record") + 1] if "--record" in c else None for c in cmds] == \
+        ["after"] * 4 + ["before", "after", "after", None, "after"]
     sets = [[c[k + 1] for k, x in enumerate(c) if x == "--set"] for c in cmds]
     assert sets[5] == ["sim.warp_graph=xla", "sim.warp_solver_loop=fixed"] and sets[6] == ["sim.warp_step=separate"]
     assert sets[7] == ["sim.lifetime=0.25"] and not any(sets[k] for k in (0, 1, 2, 3, 4, 8))

@@ -333,7 +333,7 @@ def mapped_genes(body, n_worlds, impl="warp", overrides=None):
     return cfg, bm, values.astype(np.float32)
 
 
-def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None, overrides=None, record="after"):
+def mapped_and_alone(body, n_worlds, impl="warp", n_alone=None, graph=None, overrides=None, record="before"):
     """``n_worlds`` mapped worlds of ``body``'s genes in one program on ``impl`` (the runs' per-world model:
     body_map, model axes, Warp's batched data), and the first ``n_alone`` (default all) of those bodies each
     compiled alone on ``impl`` (its own model, one world), over the lifetime (1 s): qpos (steps + 1, N, nq) and

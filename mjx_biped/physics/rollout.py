@@ -389,14 +389,16 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
 
 
 def make_trajectories(cfg: ExperimentConfig, idx: Indices, n_steps: int, mj_model: Any = None,
-                      model_axes: Any = None, body_map: Callable | None = None, record: str = "after") -> Callable:
+                      model_axes: Any = None, body_map: Callable | None = None, record: str = "before") -> Callable:
     """Build ``trajectories(model, data0, weights[, genes]) -> (qpos (n_steps+1, N, nq), fallen (n_steps, N))``
     for N worlds (``weights`` (N, 6, 19)), ignoring termination: every step of a batch, for checks of
     per-world bodies against bodies compiled alone. ``model_axes``, ``body_map`` and ``mj_model`` as in
     :func:`make_evaluate` (the same per-world models and start poses). ``record``: each step's qpos stacked from
-    the step's result ("after") or from the state the step starts from, the last one appended ("before"); the
-    same array, read from another buffer (issue 45: on a GPU at 64 worlds the stacked states came back all zeros,
-    scripts/gpu_run.sh warp-diag)."""
+    the state the step starts from, the last one appended ("before", the default), or from the step's result
+    ("after"); the same array, read from another buffer. On one H100 at 64 MJX-Warp worlds "after" stacked all
+    zeros from step 1 on, in the same process where "before" agreed with each body compiled alone to 8.6e-6
+    (results/gpu/2026-12-25-h100-s26/: the stacked update read a Warp call's aliased output in the same loop
+    iteration; the evolution's program, which reads the state only from the loop's carry, was never affected)."""
     if record not in ("after", "before"):
         raise ValueError(f"make_trajectories: record {record!r} is not 'after' or 'before'")
     step = jax.vmap(partial(world_step, idx=idx, cfg=cfg), in_axes=(model_axes, 0, 0, 0))

@@ -95,7 +95,7 @@ def fields(body, n, k):
             "worst_relative_per_field": worst, "worst": max(worst.values())}
 
 
-def legs(n, k, impl, graph, over=None, record="after"):
+def legs(n, k, impl, graph, over=None, record="before"):
     """sq with the leg gene, per-world fields as inputs (the protocol's sq-r path) against each model alone."""
     cfg = config.resolve(overrides={**TINY, "sim.impl": impl, "runs": 1, "ga.population": n,
                                     "body.morphology": "sq", "body.leg_gene": True, **(over or {})})
@@ -166,14 +166,15 @@ def main():
     p.add_argument("--cases", nargs="+", default=["fields-def", "fields-bt", "legs", "morph-def", "morph-bt"])
     p.add_argument("--modes", nargs="+", default=["warp", "warp:NONE", "warp:WARP_STAGED_EX", "jax"],
                    help="IMPL[:GRAPH][@PRECISION] (GRAPH: a warp-lang JaxCallableGraphMode, none: MJX's default; "
-                        "PRECISION: jax.default_matmul_precision while tracing, e.g. jax@highest: no TF32 on a GPU)")
+                        "PRECISION: highest, the programs' float32 products at full precision, no TF32 on a GPU: "
+                        "sim.matmul = float32, which the programs trace with, e.g. jax@highest)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a config override for every case (e.g. sim.warp_step=separate), recorded with each case")
     p.add_argument("--out", default=None)
     p.add_argument("--no-gc", action="store_true", help="Python's cyclic garbage collector off (a hypothesis test)")
-    p.add_argument("--record", choices=("after", "before"), default="after",
-                   help="the trajectories' qpos stacked from each step's result or from the state it starts from "
-                        "(rollout.make_trajectories; the zero states' hypothesis test)")
+    p.add_argument("--record", choices=("after", "before"), default="before",
+                   help="the trajectories' qpos stacked from the state each step starts from (the default) or from "
+                        "each step's result (rollout.make_trajectories; 'after' stacked zeros at 64 Warp worlds)")
     a = p.parse_args()
     if a.no_gc:
         import gc
@@ -190,17 +191,21 @@ def main():
         for mode in a.modes:
             spec, _, precision = mode.partition("@")
             impl, _, graph = spec.partition(":")
+            if precision not in ("", "highest"):
+                p.error(f"--modes {mode}: the precision after @ can only be 'highest'")
+            # The programs trace with sim.matmul's precision (rollout.make_trajectories), which an outer
+            # jax.default_matmul_precision does not reach: "@highest" is the config's "float32".
+            over_mode = {**over, "sim.matmul": "float32"} if precision else over
             t0 = time.perf_counter()
             try:
-                with jax.default_matmul_precision(precision or None):
-                    if case == "legs":
-                        rec = _compare(*legs(a.worlds, a.alone, impl, graph or None, over, a.record), f"{case} {mode}", t0)
-                    elif case.startswith("fitness-"):
-                        rec = _compare_fitness(*fitness(case.split("-")[1], a.worlds, a.alone, impl, graph or None, over),
-                                               f"{case} {mode}", t0)
-                    else:
-                        rec = _compare(*mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None, over,
-                                                         a.record), f"{case} {mode}", t0)
+                if case == "legs":
+                    rec = _compare(*legs(a.worlds, a.alone, impl, graph or None, over_mode, a.record), f"{case} {mode}", t0)
+                elif case.startswith("fitness-"):
+                    rec = _compare_fitness(*fitness(case.split("-")[1], a.worlds, a.alone, impl, graph or None, over_mode),
+                                           f"{case} {mode}", t0)
+                else:
+                    rec = _compare(*mapped_and_alone(case.split("-")[1], a.worlds, impl, a.alone, graph or None,
+                                                     over_mode, a.record), f"{case} {mode}", t0)
             except Exception as e:  # one failed case must not cost the others
                 rec = {"case": f"{case} {mode}", "error": f"{type(e).__name__}: {e}"}
             if "error" in rec:
