@@ -261,7 +261,10 @@ class SimConfig:
     # "xla": warp-lang's graph mode JAX, the call a node XLA records into its own command buffers (and MJX's choice
     # on a CPU, where there are no graphs). MuJoCo Warp's conditional solver loop cannot be a node of another
     # graph (CUDA_ERROR_NOT_SUPPORTED, results/bench/2026-12-24-step-anatomy.md), so "xla" needs
-    # sim.warp_solver_loop = "fixed". Measured by scripts/gpu_run.sh graph-ab.
+    # sim.warp_solver_loop = "fixed". On one H100 (scripts/gpu_run.sh graph-ab, results/gpu/2026-12-25-h100-s26/) even
+    # then every episode program failed to nest the step ("Failed to create a child graph node"), so "warp" stays;
+    # since, under "xla" the split and merged steps keep their temporaries (backend.kept_allocations: no memory
+    # nodes), which graph-ab measures next.
     warp_graph: str = _f("warp", choices=("warp", "xla"))
     # The precision of float32 matrix products in the project's JAX programs: MJX-JAX's physics, and the controller
     # on either implementation (MuJoCo Warp's kernels are its own). "default": XLA's, which on recent NVIDIA GPUs

@@ -210,6 +210,36 @@ def test_sim_warp_graph_xla_is_warp_langs_graph_mode_jax_with_the_fixed_loop(mon
     assert config.default("sim.warp_graph") == config.LEGACY["sim.warp_graph"] == "warp"  # the protocol's capture
 
 
+def test_warp_calls_recorded_by_xla_keep_their_temporaries_and_compute_the_same(monkeypatch, warp_cfg, built, strong):
+    """Under sim.warp_graph = "xla" the project's Warp calls keep MuJoCo Warp's temporary arrays from call to call
+    (backend.kept_allocations: a call XLA records may hold no allocation, a memory node): after the first run a
+    program's 40 steps allocate no Warp array, where Warp's own capture allocates in every step, and the worlds'
+    states are bit for bit the same (Warp's CPU backend)."""
+    import warp._src.types as wtypes
+
+    m, idx = built
+    fixed = dataclasses.replace(warp_cfg, sim=dataclasses.replace(warp_cfg.sim, warp_step="split",
+                                                                  warp_solver_loop="fixed"))
+    xla = dataclasses.replace(fixed, sim=dataclasses.replace(fixed.sim, warp_graph="xla"))
+    assert backend.of(xla).kept and not backend.of(fixed).kept
+    _, d, cs, w = _two_worlds(built, strong, fixed)
+    new = wtypes.array._init_new
+    ends, allocated = [], []
+    for cfg in (fixed, xla):
+        mx, step = backend.put_model_of(m, cfg), _world_steps(cfg, idx)
+        run = jax.jit(lambda d, cs: jax.lax.fori_loop(0, 40, lambda _, c: step(mx, *c, w)[:2], (d, cs)))
+        jax.block_until_ready(run(d, cs))  # built, and the kept arrays made
+        count = []
+        monkeypatch.setattr(wtypes.array, "_init_new", lambda self, *a, **k: (count.append(1), new(self, *a, **k))[1])
+        ends.append(jax.block_until_ready(run(d, cs))[0])
+        monkeypatch.setattr(wtypes.array, "_init_new", new)
+        allocated.append(len(count))
+    assert allocated[0] >= 40 and allocated[1] == 0, allocated
+    for f in ("qpos", "qvel", "qacc", "xpos", "qfrc_constraint"):
+        assert np.array_equal(np.asarray(getattr(ends[0], f)), np.asarray(getattr(ends[1], f))), f
+    assert not np.array_equal(np.asarray(ends[0].qpos), np.asarray(d.qpos))  # the worlds moved
+
+
 def test_warp_keeps_the_streams_it_did_not_create_registered(monkeypatch, built):
     """After put_model on MJX-Warp, a collected wrapper of XLA's stream (owner False) no longer unregisters it from
     warp-lang (the GPU's "unknown stream": backend.keep_external_streams), and a stream Warp created is still

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
+import threading
 import types
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -59,8 +61,11 @@ def resolve_impl(cfg: ExperimentConfig) -> str:
 # an H200, results/gpu/2026-12-24-h200/gpu-tests.log) found the mapped worlds 1-2.5 apart from the same bodies compiled
 # alone within 0.25 s, where Warp's CPU backend agrees to 1e-5; again on an H100 (2026-12-25,
 # results/gpu/2026-12-25-h100-s24/): the mapped worlds' state comes back all zeros from step 1 at 64 worlds
-# (scripts/evidence/warp_batch_check.py, scripts/gpu_run.sh warp-diag take it apart).
-# Until that check passes, "auto" picks MJX-JAX for them on a GPU and "warp" is refused there.
+# (scripts/evidence/warp_batch_check.py, scripts/gpu_run.sh warp-diag take it apart). Session 26 (results/gpu/
+# 2026-12-25-h100-s26/) found it the checking program's: XLA placed a Warp call's aliased qpos output straight into the
+# stacked trajectory, which warp-lang never writes; stacked from the loop's carry (make_trajectories' default since)
+# the 64 worlds agree with each body alone to 8.6e-6. Until the GPU test (scripts/gpu_run.sh gpu-tests) passes with
+# it, "auto" picks MJX-JAX for them on a GPU and "warp" is refused there.
 MORPH_ON_GPU_WARP = ("sim.impl: 'warp' with body genes ([morph]) on a GPU: the project's GPU check found the mapped "
                      "worlds apart from the same bodies compiled alone (results/gpu/2026-12-25-h100-s24/README.md); "
                      "allowed: 'jax', or 'auto', which picks it")
@@ -317,6 +322,9 @@ class Physics:
     # MJX-Warp (sim.warp_step = "split"): the step cut where the controller acts (:func:`warp_step_halves`): the
     # position stage is the step's own first half, computed once, and :meth:`finish` its second half.
     split: bool = False
+    # MJX-Warp with sim.warp_graph = "xla": the project's Warp calls (split, merged) keep their temporary arrays
+    # from call to call (:func:`kept_allocations`), so a call XLA records holds no memory nodes.
+    kept: bool = False
 
     @property
     def warp_step(self) -> str:
@@ -334,7 +342,7 @@ class Physics:
         if self.merged:
             return d
         if self.split:
-            return warp_step_halves()[0](m, d)
+            return warp_step_halves(self.kept)[0](m, d)
         return self.position_stage(m, d)
 
     def position_stage(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
@@ -354,9 +362,9 @@ class Physics:
         the fused position stage's mass matrix is then rebuilt and factorised with it); with ``merged``
         the next step's position stage too, in the same Warp call."""
         if self.merged:
-            return warp_step_then_position(self.slip)(m, d)
+            return warp_step_then_position(self.slip, self.kept)(m, d)
         if self.split:
-            return warp_step_halves()[1](m, d)
+            return warp_step_halves(self.kept)[1](m, d)
         if not self.fused:
             return mjx.step(m, d)
         if self.remass:
@@ -416,12 +424,121 @@ def of(cfg: Any) -> Physics:
     # changes for the step: that combination runs the three-call step, which builds M once with the step's model.
     return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force,
                    remass=remass, merged=impl == "warp" and cfg.sim.warp_step == "merged",
-                   split=impl == "warp" and cfg.sim.warp_step == "split" and not remass)
+                   split=impl == "warp" and cfg.sim.warp_step == "split" and not remass,
+                   kept=impl == "warp" and cfg.sim.warp_graph == "xla")
 
 
-def _warp_call(body: Callable, name: str) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
+# The Warp allocation functions MuJoCo Warp's step calls (results/cpu/2026-12-25-warp-step-allocations.txt), and what
+# a kept array needs on each later call to be what a new one would be.
+_KEPT_FUNCTIONS = ("empty", "zeros", "full", "empty_like")
+_KEEPING = threading.local()  # .arrays: the kept arrays of the Warp call running on this thread, if it keeps them
+
+
+def _kept_allocation(name: str, allocate: Callable) -> Callable:
+    """``allocate`` (``wp.empty``, ...), but inside :func:`kept_allocations` the call's k-th request returns the
+    array kept from its k-th request of the same shape, type and device (refilled for ``zeros`` and ``full``)."""
+    signature = inspect.signature(allocate)
+
+    def alloc(*args, **kw):
+        kept = getattr(_KEEPING, "arrays", None)
+        if kept is None:
+            return allocate(*args, **kw)
+        import warp as wp
+
+        a = signature.bind(*args, **kw).arguments
+        src = a.get("src")
+        shape = tuple(src.shape) if src is not None else a.get("shape")
+        shape = (shape,) if isinstance(shape, int) else tuple(shape or ())
+        dtype = src.dtype if src is not None else a.get("dtype", float)
+        if dtype is None:  # wp.full infers it from the value; MuJoCo Warp always names it
+            raise NotImplementedError(f"kept_allocations: wp.{name} without a dtype")
+        device = wp.get_device(a.get("device") or (src.device if src is not None else None))
+        key = (kept["k"], shape, dtype, str(device))
+        kept["k"] += 1
+        arr = kept["arrays"].get(key)
+        if arr is None:
+            arr = kept["arrays"][key] = _allocate_outside_capture(wp, shape, dtype, device)
+        if name == "zeros":
+            arr.zero_()
+        elif name == "full":
+            arr.fill_(a.get("value", 0))
+        return arr
+
+    alloc._mjx_biped_kept = True
+    return alloc
+
+
+def _allocate_outside_capture(wp: Any, shape: tuple, dtype: Any, device: Any) -> Any:
+    """A new array made on another thread and CUDA stream: the calling thread's stream (XLA's) may be capturing,
+    which would record the allocation as a memory node, and XLA captures thread-locally, so another thread may
+    allocate (and wait for its own stream) as usual. The device's current stream is the capturing call's while
+    that call waits here; it is set back without a synchronisation."""
+    out: list = []
+
+    def make():
+        try:
+            with wp.ScopedDevice(device):
+                if device.is_cuda:
+                    stream = wp.Stream(device)
+                    with wp.ScopedStream(stream, sync_enter=False, sync_exit=False):
+                        arr = wp.empty(shape, dtype=dtype, device=device)
+                    stream.synchronize()
+                else:
+                    arr = wp.empty(shape, dtype=dtype, device=device)
+            out.append(arr)
+        except BaseException as e:  # raised in the caller's thread below
+            out.append(e)
+
+    t = threading.Thread(target=make, name="mjx_biped-warp-alloc")
+    t.start()
+    t.join()
+    if isinstance(out[0], BaseException):
+        raise RuntimeError(f"kept_allocations: a Warp array {shape} {dtype} on {device} could not be allocated") \
+            from out[0]
+    return out[0]
+
+
+def install_kept_allocations() -> None:
+    """Route MuJoCo Warp's allocations through :func:`_kept_allocation` (idempotent; outside
+    :func:`kept_allocations` every call allocates as before)."""
+    import warp as wp
+
+    for name in _KEPT_FUNCTIONS:
+        f = getattr(wp, name)
+        if not getattr(f, "_mjx_biped_kept", False):
+            setattr(wp, name, _kept_allocation(name, f))
+
+
+def kept_allocations(body: Callable) -> Callable:
+    """``body(m, d)`` whose Warp temporaries are kept from call to call (its own store, by request order).
+
+    Why: one MuJoCo Warp step allocates 40 temporary arrays (25 of them its solver's context;
+    results/cpu/2026-12-25-warp-step-allocations.txt). Under ``sim.warp_graph = "xla"`` XLA records each Warp call
+    into its command buffers by stream capture, where an allocation becomes a memory node, and CUDA refuses a graph
+    with memory nodes as a child node (graph-ab, results/gpu/2026-12-25-h100-s26/: "Failed to create a child graph
+    node" with the fixed solver loop). Kept, the step allocates nothing after its first call; the first call's
+    arrays are made on another thread. Safe because a call's temporaries die with it and the calls of one program
+    run in order on XLA's stream; the kept arrays live as long as the body (one per Warp call kind and shape).
+    """
+    install_kept_allocations()
+    store: dict = {}
+
+    def keeping(m, d):
+        if getattr(_KEEPING, "arrays", None) is not None:
+            raise RuntimeError("kept_allocations: a Warp call inside another")
+        _KEEPING.arrays = {"k": 0, "arrays": store}
+        try:
+            return body(m, d)
+        finally:
+            _KEEPING.arrays = None
+
+    keeping.kept = store
+    return keeping
+
+
+def _warp_call(body: Callable, name: str, kept: bool = False) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
     """One Warp call running ``body(m, d)`` (MuJoCo Warp functions on the model and data) where MJX-Warp's step
-    runs ``mjwarp.step``.
+    runs ``mjwarp.step``; with ``kept``, its temporaries kept from call to call (:func:`kept_allocations`).
 
     How: MJX-Warp (MuJoCo 3.17.0, pinned) builds ``step`` from a generated shim (``_step_shim``: every model and
     data field in, the data fields out, then ``mjwarp.step``) and ``_step_jax_impl`` (the FFI call and its
@@ -437,6 +554,8 @@ def _warp_call(body: Callable, name: str) -> Callable[[mjx.Model, mjx.Data], mjx
         g.__annotations__, g.__kwdefaults__ = dict(f.__annotations__), f.__kwdefaults__
         return g
 
+    if kept:
+        body = kept_allocations(body)
     shim = ffi.format_args_for_warp(rebuilt(wf._step_shim.__wrapped__, mjwarp=types.SimpleNamespace(step=body)))
     impl = rebuilt(wf._step_jax_impl, _step_shim=shim)
 
@@ -454,7 +573,7 @@ def _warp_call(body: Callable, name: str) -> Callable[[mjx.Model, mjx.Data], mjx
 
 
 @functools.cache
-def warp_step_then_position(com_pos: bool) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
+def warp_step_then_position(com_pos: bool, kept: bool = False) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
     """``mjx.step`` on MJX-Warp followed by the next step's position stage (kinematics, and ``com_pos`` for
     the slip force) at q_t+1, in ONE Warp call (``sim.warp_step = "merged"``).
 
@@ -476,11 +595,11 @@ def warp_step_then_position(com_pos: bool) -> Callable[[mjx.Model, mjx.Data], mj
         if com_pos:
             mjwarp.com_pos(m, d)
 
-    return _warp_call(step_then_position, "then_position")
+    return _warp_call(step_then_position, "then_position", kept)
 
 
 @functools.cache
-def warp_step_halves() -> tuple[Callable, Callable]:
+def warp_step_halves(kept: bool = False) -> tuple[Callable, Callable]:
     """MuJoCo Warp's step cut where the controller acts, as two Warp calls (``sim.warp_step = "split"``): the
     first half (``mjwarp.forward`` up to its control callback: the position stage with collisions and
     constraints, sensors, velocities) at q_t, then, after the controller has set the controls, the applied
@@ -527,4 +646,4 @@ def warp_step_halves() -> tuple[Callable, Callable]:
         else:
             mf.implicit(m, d)
 
-    return _warp_call(first, "first_half"), _warp_call(second, "second_half")
+    return _warp_call(first, "first_half", kept), _warp_call(second, "second_half", kept)
