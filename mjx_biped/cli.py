@@ -265,6 +265,8 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--terrain", choices=("flat", "rough"), help="ground to test on (default: the run's own)")
     ev.add_argument("--terrain-seed", type=SEED, default=10_000,
                     help="trial i walks on the rough terrain of seed S + i (default 10000: held out from evolution)")
+    ev.add_argument("--impl", type=_field("sim.impl"),
+                    help="physics implementation to evaluate on: auto, jax or warp (default: the run's own sim.impl)")
     sc = sub.add_parser("score", help="fitness of given genomes (text file of 114-number lines, .npy or .json)")
     sc.add_argument("genomes", type=_path, help="GENOMES: one genome per line (harness format), a .npy array or a JSON list")
     sc.add_argument("--body", required=True, choices=("def", "sq", "bt"), help="body topology")
@@ -676,13 +678,14 @@ def _evaluate(args) -> int:
     from .evolution import evaluator
 
     cfg = runs.read_run(finished[0])[0]
-    cfg = config.resolve(cfg.to_dict(), {"sim.terrain": args.terrain} if args.terrain else {})
+    cfg = config.resolve(cfg.to_dict(), {**({"sim.terrain": args.terrain} if args.terrain else {}),
+                                         **({"sim.impl": args.impl} if args.impl else {})})
     evaluator.preflight([cfg.physics], len(finished) * args.trials, who=f"--trials x runs ({len(finished)} run(s))",
                         lower="--trials")
     from .outputs import robustness
 
     robustness.fall_rate(run_dir, args.trials, args.noise, args.seed, args.lifetime, out=args.out,
-                         terrain=args.terrain, terrain_seed=args.terrain_seed)
+                         terrain=args.terrain, terrain_seed=args.terrain_seed, impl=args.impl)
     return 0
 
 

@@ -193,6 +193,18 @@ def test_fall_rate_counts_forced_falls(reproduction, tmp_path, capsys):
     assert cli.main(["evaluate", str(run), "--trials", "6", "--noise", "0.1", "--out", str(tmp_path / "a.json")]) == 0
     res = json.loads((tmp_path / "a.json").read_text())
     assert res["trials"] == 6 and res["fell"] == sum(res["fell_per_trial"]) and 0 <= res["fall_rate"] <= 1
+    assert len(res["fitness_per_trial"]) == 6 and res["fitness_per_trial"][0] == res["fitness_unperturbed"]
+    assert np.isclose(np.mean(res["fitness_per_trial"]), res["fitness_mean"])
+    assert res["impl"] == "jax"
+    # A run made on another implementation (a GPU's MJX-Warp) is evaluated on the one named: the same trials.
+    moved = tmp_path / "warp_run"
+    shutil.copytree(run, moved)
+    rec = json.loads((moved / "config.json").read_text())
+    rec["config"]["sim"]["impl"] = "warp"
+    (moved / "config.json").write_text(json.dumps(rec))
+    assert cli.main(["evaluate", str(moved), "--trials", "6", "--noise", "0.1", "--impl", "jax",
+                     "--out", str(tmp_path / "w.json")]) == 0
+    assert json.loads((tmp_path / "w.json").read_text())["fitness_per_trial"] == res["fitness_per_trial"]
     printed = capsys.readouterr().out
     assert "fall rate" in printed and "compiling the rollout for 6 worlds" in printed  # not a silent wait
     # A start the physics cannot take (NaN angles): every trial non-finite, counted as such, not as walking.

@@ -90,6 +90,7 @@ def test_a_flat_config_is_its_flattened_dict():
     (["evaluate", "R", "--seed", "-1"], "argument --seed: -1 is out of range"),
     (["evaluate", "R", "--terrain-seed", "x"], "argument --terrain-seed: expected int"),
     (["evaluate", "R", "--lifetime", "700"], "argument --lifetime: 700.0 is out of range (0.0, 600.0]"),
+    (["evaluate", "R", "--impl", "ode"], "argument --impl: 'ode' is not one of auto, jax, warp"),
     (["score", "G", "--body", "def", "--leg", "3"], "argument --leg: 3.0 is out of range [1.0, 2.0]"),
     (["score", "G", "--body", "def", "--lifetime", "-2"], "argument --lifetime: -2.0 is out of range"),
     (["bench", "--bodies", "dog"], "argument --bodies: 'dog' is not one of def, sq, bt"),

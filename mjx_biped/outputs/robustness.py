@@ -22,7 +22,7 @@ import numpy as np
 from .. import config, runtime
 from ..storage import runs, store
 from ..evolution import evaluator
-from ..physics import rollout
+from ..physics import backend, rollout
 
 
 HELD_OUT_TERRAIN_SEED = 10_000
@@ -30,14 +30,16 @@ HELD_OUT_TERRAIN_SEED = 10_000
 
 def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int = 0,
               lifetime: float | None = None, start_offset: np.ndarray | None = None, out: str | Path | None = None,
-              log=print, terrain: str | None = None, terrain_seed: int = HELD_OUT_TERRAIN_SEED) -> dict:
+              log=print, terrain: str | None = None, terrain_seed: int = HELD_OUT_TERRAIN_SEED,
+              impl: str | None = None) -> dict:
     """Evaluate a run's winner ``trials`` times; write and return the fall statistics.
 
     ``run_dir`` is one run directory, or a condition directory: then every run's winner is
     evaluated in the same batch, on the same perturbations and terrains, each run's result is
     written to its own directory and the condition's to ``DIR/fall_rates.json``.
     ``start_offset`` (nq,) is added to every trial's start configuration (for tests and scripted
-    perturbations, e.g. lowering the pelvis).
+    perturbations, e.g. lowering the pelvis). ``impl`` evaluates on another ``sim.impl`` than the run's own
+    (a GPU's MJX-Warp winners on a CPU's MJX-JAX, say); each record names the one used.
     """
     path = Path(run_dir)
     run_dirs = runs.finished_runs(path)
@@ -50,7 +52,9 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
         over["sim.lifetime"] = lifetime
     if terrain is not None:
         over["sim.terrain"] = terrain
-    cfg = config.resolve(cfg.to_dict(), over).physics  # the evaluator needs no GA settings
+    if impl is not None:
+        over["sim.impl"] = impl
+    cfg = backend.concrete(config.resolve(cfg.to_dict(), over).physics)  # the evaluator needs no GA settings
     ev = evaluator.Evaluator([cfg], per_world_fields=True)
     idx, m = ev.idx, ev.m
     rng = np.random.default_rng(seed)
@@ -78,10 +82,12 @@ def fall_rate(run_dir: str | Path, trials: int, noise: float = 0.05, seed: int =
         f, ok = fit[k], ~nonfinite[k]
         n_ok, n_fell = int(ok.sum()), int(fell[k][ok].sum())
         res = {"run_dir": str(run), "trials": trials, "noise_rad": noise, "seed": seed, "lifetime": cfg.sim.lifetime,
+               "impl": cfg.sim.impl,
                "terrain": cfg.sim.terrain, "terrain_seeds": [int(seeds[0]), int(seeds[-1])] if rough else None,
                "fell": n_fell, "fall_rate": n_fell / n_ok if n_ok else None, "nonfinite": trials - n_ok,
                "fitness_mean": float(np.mean(f[np.isfinite(f)])) if np.isfinite(f).any() else None,
                "fitness_unperturbed": finite_or_none(f[0]), "stored_fitness": finite_or_none(w["fitness"]),
+               "fitness_per_trial": [finite_or_none(x) for x in f],
                "fell_per_trial": (fell[k] & ok).astype(int).tolist(), "nonfinite_per_trial": (~ok).astype(int).tolist(),
                "steps_per_trial": steps[k].tolist()}
         suffix = "" if terrain is None else f"_{terrain}"  # on other ground: kept beside the run's own
