@@ -76,12 +76,11 @@
 #                        separate step, each record's gaps by neighbouring kernels and the
 #                        host's events in them; traces as $OUT/gaps-trace.tgz; ~2 min warm
 #     gpu-tests          scripts/evidence/warp_batch_check.py at 64 worlds (8 alone) at XLA's default optimisation
-#                        (legs, morph-def, morph-bt on Warp) and at -O0 (morph-def), records in $OUT/warp-check.jsonl;
-#                        then the test suite's GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against
-#                        each body compiled alone), at XLA's default optimisation; the 64 worlds again under CUDA MPS
-#                        at a memory fraction of 0.08 (as the failed run was); then def's body map on MJX-JAX
-#                        with default and highest matmul precision (16 worlds, 2 alone); ~6-8 min; the report is
-#                        $OUT/gpu-tests.log (commit it under results/gpu/)
+#                        (legs, morph-def, morph-bt on Warp), records in $OUT/warp-check.jsonl; then the test suite's
+#                        GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against each body compiled
+#                        alone), at XLA's default optimisation; the 64 worlds again under CUDA MPS at a memory
+#                        fraction of 0.08 (as the failed run was); ~6-7 min; the report is $OUT/gpu-tests.log (commit
+#                        it under results/gpu/)
 #     matmul-ab          sim.matmul = float32 against XLA's default (TF32 here): the sq bench at 3,000 and 9,000 worlds
 #                        on MJX-JAX and on MJX-Warp, each way; ~2-3 min warm
 #     warp-diag          issue 45's GPU failure taken apart, round 2: scripts/evidence/warp_batch_check.py one process
@@ -572,11 +571,10 @@ case "$job" in
       check legs morph-def morph-bt -- warp:WARP_STAGED_EX
     } 2>&1 | tee "$out/$job.log" ;;
   gpu-tests)
-    # First what tells the failed GPU test (2026-12-24: 64 worlds, 64 bodies alone, XLA's default optimisation, MPS
-    # beside the lanes) from warp-ab's check that passed (16 worlds, 2 alone, -O0, the card idle): 64 worlds at
-    # XLA's default optimisation (the protocol's leg fields, then def's and bt's body maps), then at -O0; then the tests.
+    # First the failed GPU test's setting (2026-12-24: 64 worlds, XLA's default optimisation), since session 26 with
+    # each step's qpos stacked from the loop's carry (make_trajectories' default, the zero states' cure:
+    # results/gpu/2026-12-25-h100-s26/): the protocol's leg fields, then def's and bt's body maps; then the tests.
     { CHECK_SIZE="--worlds 64 --alone 8" MJX_BIPED_TEST_FULL_OPT=1 check legs morph-def morph-bt -- warp
-      CHECK_SIZE="--worlds 64 --alone 8" check morph-def -- warp
       if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"
       else MJX_BIPED_TEST_FULL_OPT=1 "$py" -m pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py \
         || echo "gpu_run: FAILED (exit $?): pytest -m gpu"; fi
@@ -586,9 +584,6 @@ case "$job" in
           check legs morph-def -- warp
         mps_stop
       fi
-      # MJX-JAX on this card parted mapped and alone worlds by ~1e-2 in 0.25 s (session 22; ~1e-5 on the CPU):
-      # the same with float32 matmuls at full precision (no TF32) while tracing
-      check morph-def -- jax jax@highest
     } 2>&1 | tee "$out/$job.log" ;;
   matmul-ab)
     # sim.matmul: what full float32 matrix products cost against XLA's default (TF32 on this card): sq at 3,000 and

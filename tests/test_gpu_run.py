@@ -499,9 +499,8 @@ def test_warp_ab_verdict_judges_the_fixed_solver_loop_on_the_split_step(tmp_path
 
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     """gpu_run.sh gpu-tests first runs warp_batch_check at the failed test's 64 worlds, at XLA's default optimisation
-    (the protocol's leg fields first) and at -O0, then selects the tests marked gpu (skipped on this CPU), which exist,
-    then the 64 worlds under MPS at the failed run's memory fraction, then MJX-JAX at its default and the highest
-    matmul precision."""
+    (the protocol's leg fields first), then selects the tests marked gpu (skipped on this CPU), which exist, then the
+    64 worlds under MPS at the failed run's memory fraction."""
     import sys
 
     _carry(tmp_path)
@@ -510,16 +509,14 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     lines = r.stdout.splitlines()
     checks = [i for i, line in enumerate(lines) if "scripts/evidence/warp_batch_check.py --worlds 64 --alone 8" in line]
     pytest_at = [i for i, line in enumerate(lines) if line.startswith("pytest ")]
-    assert len(checks) == 3 and pytest_at and checks[1] < pytest_at[-1] < checks[2], r.stdout
-    full, o0, mps = (lines[i] for i in checks)
+    assert len(checks) == 2 and pytest_at and checks[0] < pytest_at[-1] < checks[1], r.stdout
+    full, mps = (lines[i] for i in checks)
     assert full.startswith("MJX_BIPED_TEST_FULL_OPT=1 python") and "--cases legs morph-def morph-bt --modes warp" in full
-    assert o0.startswith("python") and "--cases morph-def --modes warp" in o0
+    assert "--record" not in full  # make_trajectories' own default: stacked from the carry
     # after the tests, as the failed run: under MPS (started where it can be) at a memory fraction of 0.08
     assert mps.startswith("XLA_PYTHON_CLIENT_MEM_FRACTION=0.08 MJX_BIPED_TEST_FULL_OPT=1 python")
     assert mps.endswith("--cases legs morph-def --modes warp")
-    # after the tests, MJX-JAX's matmul precision: the default against full float32
-    last = [line for line in lines if "warp_batch_check.py" in line][-1]
-    assert lines.index(last) > pytest_at[-1] and last.endswith("--cases morph-def --modes jax jax@highest")
+    assert [line for line in lines if "warp_batch_check.py" in line][-1] == mps
     cmd = shlex.split([line for line in r.stdout.splitlines() if line.startswith("pytest ")][-1])
     assert cmd[1:3] == ["-m", "gpu"]
     args = [a for a in cmd[1:] if a not in ("-v", "-s")]
