@@ -90,6 +90,10 @@
 #     morph-study MINUTES [-- OPTIONS]  issue 45's full-size body study (SIZE=full scripts/morph_study.sh: def-morph,
 #                        def-leg, the body-frozen control) as three processes side by side under MPS, MINUTES each, in
 #                        the machine's copy of results/paper-morph; $OUT/paper-morph.tgz (scripts/take_in_part.sh), logs
+#     winners-eval [CONDITIONS]  the protocol's finished winners re-evaluated on MJX-Warp (8 starts each, 1e-6 rad apart),
+#                        at sim.matmul default and float32 (scripts/evidence/winners_chaos.py): whether the stored
+#                        distances reproduce where they were made; ONE file $OUT/winners-eval.tgz; a side job beside
+#                        the lanes as resume-exp, or alone; ~5-8 min
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
 #                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
 #                        it comes back with its log as the one file $OUT/resume-exp.tgz (tar xzf it in the repo root)
@@ -125,7 +129,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab [EXP_DIR]|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab [EXP_DIR]|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...|winners-eval [CONDITIONS]|resume-exp EXP_DIR MINUTES}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -658,6 +662,25 @@ case "$job" in
       split_back "$out/paper-morph.tgz"
       keep_cache || echo "gpu_run: compile caches not kept (the study's part above is)"
     } 2>&1 | tee "$out/$job.log" ;;
+  winners-eval)
+    # Issue 44: are the protocol's stored winner distances reproducible where they were made? On this CPU, MJX-JAX
+    # and native MuJoCo put every sq and sq-r winner below its stored distance, most far below, and the stored value
+    # above all of 7 starts moved by 1e-6 rad (results/fidelity/paper-winners-chaos.md). Here the finished
+    # conditions' winners again on the evolution's own MJX-Warp (8 starts each, the first unperturbed), at its TF32
+    # controller products (sim.matmul = default) and then at full float32: winners_chaos.py's records per setting,
+    # all in ONE file $OUT/winners-eval.tgz (remade after each setting). A side job beside the lanes (their MPS, a
+    # tenth of the memory; start it as resume-exp is started) or alone, ~5-8 min.
+    conds=${1:-def,sq,sq-r,bt,bt-r}
+    [ -d "$stash/mps-pipe" ] && export CUDA_MPS_PIPE_DIRECTORY=$stash/mps-pipe CUDA_MPS_LOG_DIRECTORY=$stash/mps-log
+    mkdir -p "$stash/winners-eval"
+    for mm in default float32; do
+      cmd=(scripts/evidence/winners_chaos.py --exp results/paper --conditions "$conds" --trials 8 --noise 1e-6
+           --impl warp --no-native --set "sim.matmul=$mm" --out "$stash/winners-eval/warp-$mm")
+      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "python ${cmd[*]}"; continue; fi
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${SIDE_MEM_FRACTION:-0.1} "$py" "${cmd[@]}" 2>&1 | tee -a "$stash/winners-eval/$job.log" \
+        || echo "gpu_run: FAILED: winners_chaos.py sim.matmul=$mm" | tee -a "$stash/winners-eval/$job.log"
+      tar czf "$out/$job.tgz" -C "$stash" winners-eval
+    done ;;
   resume-exp)
     # A side job beside the lanes: an experiment kept in the repository (a partial one brought back before)
     # continued for MINUTES in the machine's copy of the tree, in the lanes' CUDA MPS where it runs, with a tenth

@@ -598,6 +598,24 @@ def test_a_measurement_keeps_its_xla_programs_apart_from_the_protocols_caches(tm
         assert r.returncode == 0 and "cache-measure" not in r.stdout + r.stderr, r.stdout + r.stderr
 
 
+def test_winners_eval_re_evaluates_the_finished_winners_on_warp_at_both_matmul_precisions(tmp_path):
+    """gpu_run.sh winners-eval [CONDITIONS]: winners_chaos.py on the protocol's finished conditions on MJX-Warp, no
+    native replays, sim.matmul default then float32, each into its own records; the conditions can be named."""
+    _carry(tmp_path)
+    r = _run(tmp_path, "winners-eval")
+    assert r.returncode == 0, r.stderr
+    cmds = [shlex.split(line)[1:] for line in r.stdout.splitlines() if "winners_chaos.py" in line]
+    assert [c[0] for c in cmds] == ["scripts/evidence/winners_chaos.py"] * 2
+    for c, mm in zip(cmds, ("default", "float32")):
+        opt = {c[k]: c[k + 1] for k in range(1, len(c) - 1) if c[k].startswith("--") and not c[k + 1].startswith("--")}
+        assert opt["--exp"] == "results/paper" and opt["--conditions"] == "def,sq,sq-r,bt,bt-r"
+        assert opt["--impl"] == "warp" and "--no-native" in c and opt["--set"] == f"sim.matmul={mm}"
+        assert opt["--out"].endswith(f"winners-eval/warp-{mm}") and opt["--trials"] == "8"
+        config.parse_override(opt["--set"])  # a valid override
+    r = _run(tmp_path, "winners-eval", "sq,sq-r")
+    assert all("--conditions sq,sq-r " in line for line in r.stdout.splitlines() if "winners_chaos.py" in line)
+
+
 def test_resume_exp_continues_a_kept_experiment_for_its_minutes(tmp_path):
     """gpu_run.sh resume-exp DIR M: mjx-biped resume DIR --max-minutes M (a valid command line of the CLI)."""
     _carry(tmp_path)
