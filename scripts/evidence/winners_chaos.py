@@ -72,7 +72,8 @@ def condition(src: Path, trials: int, noise: float, work: Path, log, impl: str =
             m, idx = body_genes.stored_model(cfg, w["body"], run=int(w.get("run", 0)))
             nat = native.replay(m, idx, cfg, np.asarray(w["genome"], np.float32))
         rows.append({"condition": src.name, "run": run.name, "stored": float(w["fitness"]),
-                     "body": [float(b) for b in w["body"]], "impl": res["impl"], "sets": sets or {},
+                     "body": [float(b) for b in w["body"]] if cfg.body.leg_gene or cfg.morph.genes else [],
+                     "impl": res["impl"], "sets": sets or {},
                      "lifetime": cfg.sim.lifetime,
                      "mjx": res["fitness_per_trial"][0], "mjx_perturbed": res["fitness_per_trial"][1:],
                      "native": nat.fitness if nat else None, "native_fell": nat.fell if nat else None})
