@@ -431,7 +431,7 @@ def of(cfg: Any) -> Physics:
 # The Warp allocation functions MuJoCo Warp's step calls (results/cpu/2026-12-25-warp-step-allocations.txt), and what
 # a kept array needs on each later call to be what a new one would be.
 _KEPT_FUNCTIONS = ("empty", "zeros", "full", "empty_like")
-_KEEPING = threading.local()  # .arrays: the kept arrays of the Warp call running on this thread, if it keeps them
+_KEEPING = threading.local()  # .store, .k: the kept arrays of the Warp call running on this thread and its next request
 
 
 def _kept_allocation(name: str, allocate: Callable) -> Callable:
@@ -440,28 +440,30 @@ def _kept_allocation(name: str, allocate: Callable) -> Callable:
     signature = inspect.signature(allocate)
 
     def alloc(*args, **kw):
-        kept = getattr(_KEEPING, "arrays", None)
-        if kept is None:
+        store = getattr(_KEEPING, "store", None)
+        if store is None:
             return allocate(*args, **kw)
         import warp as wp
 
-        a = signature.bind(*args, **kw).arguments
+        bound = signature.bind(*args, **kw)
+        bound.apply_defaults()  # each function's own defaults (wp.empty's dtype float, wp.full's None)
+        a = bound.arguments
         src = a.get("src")
-        shape = tuple(src.shape) if src is not None else a.get("shape")
+        shape = tuple(src.shape) if src is not None else a["shape"]
         shape = (shape,) if isinstance(shape, int) else tuple(shape or ())
-        dtype = src.dtype if src is not None else a.get("dtype", float)
+        dtype = src.dtype if src is not None else a["dtype"]
         if dtype is None:  # wp.full infers it from the value; MuJoCo Warp always names it
             raise NotImplementedError(f"kept_allocations: wp.{name} without a dtype")
-        device = wp.get_device(a.get("device") or (src.device if src is not None else None))
-        key = (kept["k"], shape, dtype, str(device))
-        kept["k"] += 1
-        arr = kept["arrays"].get(key)
+        device = wp.get_device(a["device"] or (src.device if src is not None else None))
+        key = (_KEEPING.k, shape, dtype, str(device))
+        _KEEPING.k += 1
+        arr = store.get(key)
         if arr is None:
-            arr = kept["arrays"][key] = _allocate_outside_capture(wp, shape, dtype, device)
+            arr = store[key] = _allocate_outside_capture(wp, shape, dtype, device)
         if name == "zeros":
             arr.zero_()
         elif name == "full":
-            arr.fill_(a.get("value", 0))
+            arr.fill_(a["value"])
         return arr
 
     alloc._mjx_biped_kept = True
@@ -524,15 +526,14 @@ def kept_allocations(body: Callable) -> Callable:
     store: dict = {}
 
     def keeping(m, d):
-        if getattr(_KEEPING, "arrays", None) is not None:
+        if getattr(_KEEPING, "store", None) is not None:
             raise RuntimeError("kept_allocations: a Warp call inside another")
-        _KEEPING.arrays = {"k": 0, "arrays": store}
+        _KEEPING.store, _KEEPING.k = store, 0
         try:
             return body(m, d)
         finally:
-            _KEEPING.arrays = None
+            _KEEPING.store = None
 
-    keeping.kept = store
     return keeping
 
 
