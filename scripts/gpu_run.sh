@@ -663,9 +663,9 @@ case "$job" in
       keep_cache || echo "gpu_run: compile caches not kept (the study's part above is)"
     } 2>&1 | tee "$out/$job.log" ;;
   winners-eval)
-    # Issue 44: are the protocol's stored winner distances reproducible where they were made? On this CPU, MJX-JAX
-    # and native MuJoCo put every sq and sq-r winner below its stored distance, most far below, and the stored value
-    # above all of 7 starts moved by 1e-6 rad (results/fidelity/paper-winners-chaos.md). Here the finished
+    # Issue 44: are the protocol's stored winner distances reproducible where they were made? On this CPU the stored
+    # value lies above all of 7 MJX-JAX starts moved by 1e-6 rad for 98 of the 100 finished winners, native MuJoCo
+    # inside their spread for 75 (results/fidelity/paper-winners-chaos.md). Here the finished
     # conditions' winners again on the evolution's own MJX-Warp (8 starts each, the first unperturbed), at its TF32
     # controller products (sim.matmul = default) and then at full float32: winners_chaos.py's records per setting,
     # all in ONE file $OUT/winners-eval.tgz (remade after each setting). A side job beside the lanes (their MPS, a
