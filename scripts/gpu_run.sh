@@ -106,7 +106,7 @@
 #   GPU_RUN_CARRY (default .carry) and GPU_RUN_STASH (default /tmp/mjx_biped_gpu) move the folders.
 #
 # On the device tool's bare GPU machine (no network, no MuJoCo): run scripts/pack_gpu.sh here first,
-# then make these calls, each within the machine's 30 s warm window of the one before (N parts: warpso.parts, 4 today):
+# then make these calls, each within the machine's 30 s warm window of the one before (N parts: warpso.parts; `RESPLIT=1 scripts/pack_gpu.sh` first, sizing them to the tree):
 #   1  carry [".carry/g1"]     command: scripts/gpu_run.sh unpack   (MuJoCo unpacked: sim.impl=jax works; warp part 1 kept)
 #   2  carry [".carry/g2"]     command: scripts/gpu_run.sh unpack   (warp part 2 kept), and so on to part N-1
 #   N  carry [".carry/gN"]     command: scripts/gpu_run.sh unpack   (warp.so reassembled: sim.impl=warp works)

@@ -5,12 +5,15 @@
 #   .carry/g1/base.tar.xz     MuJoCo 3.17.0 + MJX + their pure-Python needs, pytest (gpu_run.sh gpu-tests), and
 #                             warp-lang 1.18.0's Python files and headers (~10 MB): enough for sim.impl = "jax"
 #   .carry/gK/warpso.xz.K     warp/bin/warp.so (xz, ~78 MB) in N parts, part 1 beside the base in g1, each carry
-#                             at most PART_BYTES (default 23,000,000: four carries; with all N, sim.impl = "warp" works)
+#                             at most PART_BYTES (with all N, sim.impl = "warp" works)
 #   .carry/g*/warpso.parts    how many parts (N), in every carry: the call that brings the last one reassembles
 #   .carry/cache/cache.tgz    not made here: the compile caches a lanes call brought back (scripts/take_in_part.sh)
 #
-# A carry of at most 23 MB leaves ~44 MB of the 64 MiB to the tree (28 MB on 2026-12-24 with the protocol at sq 259;
-# it grows with each condition's populations and renders; three carries of 30 MB left it 37 MB).
+# The device tool refuses a call whose tree (tracked and untracked-not-ignored files) plus carry pass 64 MiB, before
+# any machine starts (session 27: 42.6 MB of tree beside a 23 MB carry). So PART_BYTES defaults to what the tree
+# leaves: 64 MiB - tree - 6,000,000 (room for a few sessions' take-ins), at most 23,000,000. The tree grows with each
+# take-in: run `RESPLIT=1 scripts/pack_gpu.sh` (seconds) before a session's first call, and unpack every part
+# (warpso.parts says how many).
 # Left out as a GPU run does not load them: MuJoCo's experimental/ (studio, viewers), MJX test data,
 # warp's CPU compiler (warp-clang.so: Warp then runs on CUDA devices only), examples and tests.
 # scripts/gpu_run.sh unpacks them on the GPU machine (see its header for the call sequence).
@@ -25,7 +28,14 @@ grep -qx '/.carry/' "$exclude" 2>/dev/null || echo '/.carry/' >> "$exclude"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 c=${GPU_RUN_CARRY:-.carry}  # the carries' folder (as gpu_run.sh reads it)
-part_bytes=${PART_BYTES:-23000000}
+tree_bytes() {  # what the device tool carries of the tree: tracked and untracked-not-ignored files
+  git ls-files -z --cached --others --exclude-standard | xargs -0 -r stat -c %s 2>/dev/null | awk '{s += $1} END {print s + 0}'
+}
+if [ -n "${PART_BYTES:-}" ]; then part_bytes=$PART_BYTES; else
+  tree=$(tree_bytes)
+  part_bytes=$((67108864 - tree - 6000000)); [ "$part_bytes" -le 23000000 ] || part_bytes=23000000
+  echo "pack_gpu: tree $tree bytes: carries of at most $part_bytes bytes (PART_BYTES)"
+fi
 split_warp() {  # split_warp XZ: $c/g1..gN/warpso.xz.K at most part_bytes per carry, g1 holding the base too
   local xz=$1 first n k g
   first=$((part_bytes - $(stat -c %s "$c"/g1/base.tar.xz)))
@@ -37,7 +47,7 @@ split_warp() {  # split_warp XZ: $c/g1..gN/warpso.xz.K at most part_bytes per ca
   head -c "$first" "$xz" > "$tmp/p1"
   tail -c +$((first + 1)) "$xz" | split -b "$part_bytes" -d -a 2 - "$tmp/rest."  # rest.00, rest.01, ...
   n=1
-  for f in "$tmp"/rest.*; do n=$((n + 1)); mv "$f" "$tmp/p$n"; done
+  for f in "$tmp"/rest.*; do [ -e "$f" ] || continue; n=$((n + 1)); mv "$f" "$tmp/p$n"; done  # none: one part
   for k in $(seq 1 "$n"); do mkdir -p "$c"/g$k; mv "$tmp/p$k" "$c"/g$k/warpso.xz.$k; done
   for k in $(seq 1 "$n"); do echo "$n" > "$c"/g$k/warpso.parts; done
   for g in "$c"/g*; do  # a carry of an earlier, longer split

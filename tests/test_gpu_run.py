@@ -6,6 +6,7 @@ import io
 import json
 import lzma
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -101,6 +102,25 @@ def test_a_resplit_keeps_every_carry_under_its_size_and_the_calls_reassemble_it(
     r = subprocess.run(["bash", str(ROOT / "scripts/pack_gpu.sh")], capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 1 and "leaves no room beside the base" in r.stderr
     assert int((carry / "g1/warpso.parts").read_text()) == n
+
+
+def test_a_resplit_without_part_bytes_sizes_the_carries_to_fit_beside_the_tree(tmp_path):
+    """Without PART_BYTES the carries are what the device tool's 64 MiB leaves beside this tree (session 27's first call
+    was refused: 42.6 MB of tree beside a 23 MB carry), with 6 MB to spare, and never above 23 MB."""
+    _carry(tmp_path)
+    carry = tmp_path / "carry"
+    env = {k: v for k, v in os.environ.items() if k != "PART_BYTES"} | {"RESPLIT": "1", "GPU_RUN_CARRY": str(carry)}
+    r = subprocess.run(["bash", str(ROOT / "scripts/pack_gpu.sh")], capture_output=True, text=True, env=env, timeout=60,
+                       cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                            capture_output=True, check=True).stdout.split(b"\0")
+    tree = sum(os.lstat(ROOT / n.decode()).st_size for n in listed if n and os.path.lexists(ROOT / n.decode()))
+    part = int(re.search(r"carries of at most (\d+) bytes", r.stdout).group(1))
+    assert part == min(23_000_000, 64 * 2**20 - tree - 6_000_000)
+    assert tree + part <= 64 * 2**20 - 6_000_000
+    for g in carry.iterdir():
+        assert sum(f.stat().st_size for f in g.iterdir() if f.name != "warpso.parts") <= part, g
 
 
 def test_three_calls_unpack_and_reassemble_then_the_jobs_are_valid_commands(tmp_path):
