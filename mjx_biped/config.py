@@ -246,8 +246,10 @@ class SimConfig:
     # whose armature changes between the halves, the three-call step runs: backend.of). "separate" computes the
     # controller's position stage in two Warp calls of its own before the step's (three per step; the default
     # before 2026-12-25). "merged" runs that stage inside the step's own call (backend.warp_step_then_position;
-    # 0-3.5 % faster than separate on one H200, not adopted: 2026-12-24-warp-ab.md).
-    warp_step: str = _f("split", choices=("separate", "merged", "split"))
+    # 0-3.5 % faster than separate on one H200, not adopted: 2026-12-24-warp-ab.md). "chunk" runs chunk_steps whole
+    # steps in ONE Warp call, the controller, slip force and outcome bookkeeping as Warp kernels between split's
+    # halves (physics.warp_control; where it does not apply, body genes or sim.dampers = "solver", split runs).
+    warp_step: str = _f("split", choices=("separate", "merged", "split", "chunk"))
     # MJX-Warp's solver iterations, a speed-only choice (SPEED_ONLY; no effect on "jax"). "conditional" (MuJoCo
     # Warp's own default, opt.graph_conditional) loops in a CUDA graph conditional node until every world has
     # converged; "fixed" runs sim.iterations passes, each world's kernels skipping once it has converged (MuJoCo
@@ -553,7 +555,7 @@ def default(key: str) -> Any:
     return _all_fields()[key].default
 
 
-SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split", "warp_split_fixed", "warp_xla")
+SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split", "warp_split_fixed", "warp_xla", "warp_chunk")
 
 
 def parse_setting(text: str) -> dict:
@@ -562,7 +564,8 @@ def parse_setting(text: str) -> dict:
     "split" name the same physics); 'warp_det:3/6' -> that with ``sim.warp_deterministic``; 'warp_merged:3/6' and
     'warp_split:3/6' -> MJX-Warp with ``sim.warp_step = "merged"`` / ``"split"``; 'warp_split_fixed:3/6' -> the
     split step with ``sim.warp_solver_loop = "fixed"`` (every other setting's loop is "conditional"); 'warp_xla:3/6'
-    -> that with ``sim.warp_graph = "xla"`` (every other setting's is "warp"). Bench-physics settings, as overrides."""
+    -> that with ``sim.warp_graph = "xla"`` (every other setting's is "warp"); 'warp_chunk:3/6' -> ``sim.warp_step =
+    "chunk"``. Bench-physics settings, as overrides."""
     impl, _, its = text.rpartition(":")
     try:
         it, ls = (int(x) for x in its.split("/"))
@@ -577,7 +580,7 @@ def parse_setting(text: str) -> dict:
             "sim.impl": "warp" if impl.startswith("warp") else impl or "jax",
             "sim.warp_deterministic": impl == "warp_det",
             "sim.warp_step": {"warp_merged": "merged", "warp_split": "split", "warp_split_fixed": "split",
-                              "warp_xla": "split"}.get(impl, "separate"),
+                              "warp_xla": "split", "warp_chunk": "chunk"}.get(impl, "separate"),
             "sim.warp_solver_loop": "fixed" if impl in ("warp_split_fixed", "warp_xla") else "conditional",
             "sim.warp_graph": "xla" if impl == "warp_xla" else "warp"}
 

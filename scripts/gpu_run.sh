@@ -71,6 +71,9 @@
 #                        fixed loop) against the default (Warp's own graphs), then with XLA's command buffers over the
 #                        scan's loops too (XLA_FLAGS): sq and def bench at 3,000 and 9,000 worlds, sq's profile under
 #                        the last, bench-physics warp_xla:4/8 on EXP_DIR's genomes; ~4-5 min warm
+#     chunk-ab [EXP_DIR] sim.warp_step = "chunk" (a chunk of steps per Warp call, the controller and the bookkeeping as
+#                        Warp kernels) against "split", the default: as split-ab, the verdict by
+#                        scripts/warp_ab_verdict.py --step chunk; ~4 min warm
 #     gaps               where the episode's idle GPU sits: bench-anatomy's profile of sq (3,000 worlds, 200 steps)
 #                        on the split step (the default) with sim.warp_solver_loop conditional and fixed, and on the
 #                        separate step, each record's gaps by neighbouring kernels and the
@@ -129,7 +132,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab [EXP_DIR]|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...|winners-eval [CONDITIONS]|resume-exp EXP_DIR MINUTES}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab [EXP_DIR]|chunk-ab [EXP_DIR]|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...|winners-eval [CONDITIONS]|resume-exp EXP_DIR MINUTES}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -480,6 +483,16 @@ case "$job" in
     rec=$out/$job.jsonl
     { step_ab "$rec" sq split; step_physics "$rec" "${1:-}" split; step_verdict "$rec" split
       step_ab "$rec" def split; step_verdict "$rec" split
+    } 2>&1 | tee "$out/$job.log" ;;
+  chunk-ab)
+    # sim.warp_step = "chunk" (a chunk of split steps in ONE Warp call, the controller, slip force and bookkeeping as
+    # Warp kernels: physics.warp_control; on Warp's CPU backend 1e-9 from split over 10 steps) against "split", the
+    # default: sq's bench at 3,000 and 9,000 worlds each way, bench-physics of warp_chunk:4/8 and a warp_split:4/8
+    # repeat against warp_split:4/8 on EXP_DIR's genomes, the verdict, def's bench each way, the verdict again.
+    rec=$out/$job.jsonl
+    { ab_bench "$rec" sq sim.warp_step split chunk; step_physics "$rec" "${1:-}" chunk warp_split:4/8
+      step_verdict "$rec" chunk
+      ab_bench "$rec" def sim.warp_step split chunk; step_verdict "$rec" chunk
     } 2>&1 | tee "$out/$job.log" ;;
   loop-ab)
     # sim.warp_solver_loop = "fixed" (MuJoCo Warp's solver iterations as a fixed loop, converged worlds skipping;

@@ -1,11 +1,12 @@
 """The verdict of `scripts/gpu_run.sh warp-ab` / `split-ab` / `loop-ab`: an MJX-Warp speed lever against the step
 it would replace. `--step merged|split`: sim.warp_step (one Warp call per step, or MuJoCo Warp's step cut where the
-controller acts) against "separate"; `--solver-loop fixed`: sim.warp_solver_loop = "fixed" (the solver's
+controller acts) against "separate"; `--step chunk` (a chunk of steps per Warp call, the controller in Warp) against
+"split"; `--solver-loop fixed`: sim.warp_solver_loop = "fixed" (the solver's
 iterations as a fixed loop) against "conditional", both on the split step; `--graph xla`: sim.warp_graph = "xla"
 (XLA recording each Warp call, the fixed loop) against Warp's own graphs, `--graph xla-loops` the same run with
 XLA's command buffers over while loops (`graph-ab`'s XLA_FLAGS, told by "+WHILE" in a record's xla_flags).
 
-    python scripts/warp_ab_verdict.py WARP_AB.jsonl [--step merged|split | --solver-loop fixed | --graph xla|xla-loops]
+    python scripts/warp_ab_verdict.py WARP_AB.jsonl [--step merged|split|chunk | --solver-loop fixed | --graph xla|xla-loops]
 
 Per body and batch: ms per step candidate / baseline and their ratio (bench records, by physics.step or
 physics.solver_loop); bench-physics of the candidate's setting and of a repeat of the baseline's against the
@@ -46,7 +47,10 @@ class Lever:
 
 
 def step_lever(step: str) -> Lever:
-    """sim.warp_step = ``step`` against the three-call step, bench-physics against warp:4/8 (the three calls)."""
+    """sim.warp_step = ``step`` against the three-call step, bench-physics against warp:4/8 (the three calls);
+    "chunk" against "split", the default it would replace (bench-physics against warp_split:4/8)."""
+    if step == "chunk":
+        return Lever("sim.warp_step", "step", "warp-chunk", "warp-split", "warp_chunk:4/8", "warp_split:4/8")
     return Lever("sim.warp_step", "step", f"warp-{step}", "warp-separate", f"warp_{step}:4/8", "warp:4/8")
 
 
@@ -111,7 +115,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("records", type=Path)
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--step", choices=("merged", "split"), default="merged")
+    g.add_argument("--step", choices=("merged", "split", "chunk"), default="merged")
     g.add_argument("--solver-loop", choices=("fixed",))
     g.add_argument("--graph", choices=("xla", "xla-loops"))
     a = p.parse_args()

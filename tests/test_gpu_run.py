@@ -299,6 +299,16 @@ def test_loop_ab_times_both_solver_loops_on_the_split_step(tmp_path):
     assert phys.settings == ["warp_split_fixed:4/8", "warp_split:4/8"] and phys.reference == "warp_split:4/8"
 
 
+def test_chunk_ab_times_chunk_against_split_and_judges_it_against_the_floor(tmp_path):
+    """gpu_run.sh chunk-ab EXP: sq then def, each with sim.warp_step split then chunk (valid configs), and
+    bench-physics of warp_chunk:4/8 against warp_split:4/8 with a repeat as the floor."""
+    runs, phys = _ab_job(tmp_path, "chunk-ab")
+    assert runs == [(["sq"], [3000, 9000], "split", "conditional"), (["sq"], [3000, 9000], "chunk", "conditional"),
+                    (["def"], [3000, 9000], "split", "conditional"), (["def"], [3000, 9000], "chunk", "conditional")]
+    assert phys.settings == ["warp_chunk:4/8", "warp_split:4/8"] and phys.reference == "warp_split:4/8"
+    assert config.parse_setting("warp_chunk:4/8")["sim.warp_step"] == "chunk"
+
+
 def test_stage2_ab_times_each_layouts_processes_together(tmp_path):
     """gpu_run.sh stage2-ab: the stage as it runs (sq and bt, 3,000 worlds each), then the same worlds over four
     processes; each layout's processes share one barrier and count, split the memory, and are valid configs."""

@@ -160,6 +160,41 @@ def test_split_warp_step_is_the_three_calls_in_two(warp_cfg, built, warp_outcome
     assert len(np.unique(np.asarray(out.fitness))) > 10  # the walkers differ: equality is not vacuous
 
 
+def test_the_chunk_step_runs_the_controller_in_warp_as_the_split_step_runs_it_in_jax(warp_cfg, built, warp_outcomes,
+                                                                                     strong):
+    """sim.warp_step = "chunk": a whole chunk of steps in one Warp call, the controller, slip force and bookkeeping
+    as Warp kernels (physics.warp_control). Over 10 steps its outcomes are the split step's to float32 rounding
+    (the same operations in another order); over the tiny 1 s episode, with falls and early exit, the same walkers
+    fall at the same steps and go as far within the chaos of 200 steps. The program holds one Warp call (per
+    chunk) where the split step's holds two (per step)."""
+    chunk = dataclasses.replace(warp_cfg, sim=dataclasses.replace(warp_cfg.sim, warp_step="chunk"))
+    assert backend.of(chunk).warp_step == "chunk"
+    out = Evaluator([chunk])([strong], [None])[0]
+    for f in ("steps", "fell", "nonfinite"):
+        assert np.array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(warp_outcomes, f))), f
+    assert 0 < int(np.sum(np.asarray(out.fell))) < out.fell.size  # some fall early, some live the episode
+    # (one walker here is chaotic enough that XLA's optimisation level alone moves it 5e-3 m in 1 s)
+    diff = np.abs(np.asarray(out.fitness) - np.asarray(warp_outcomes.fitness))
+    assert np.median(diff) < 1e-5 and np.max(diff) < 2e-2
+    assert np.max(np.abs(np.asarray(out.foot_steps) - np.asarray(warp_outcomes.foot_steps))) <= 2
+    short = {"sim.lifetime": 0.05, "sim.chunk_steps": 10}
+    outs = {}
+    for step in ("split", "chunk"):
+        cfg = config.resolve(overrides={**TINY, **short, "sim.impl": "warp", "sim.warp_step": step})
+        outs[step] = Evaluator([cfg])([strong], [None])[0]
+    a, b = outs["split"], outs["chunk"]
+    assert np.allclose(np.asarray(a.fitness), np.asarray(b.fitness), rtol=0, atol=1e-7)
+    assert np.array_equal(np.asarray(a.foot_steps), np.asarray(b.foot_steps))
+    assert len(np.unique(np.asarray(a.fitness))) > 10
+    m, idx = built
+    mx, d0 = backend.put_model(m, "warp"), backend.make_data(m)
+    w = genotype.weights(strong[0], genotype.Layout())
+    for cfg, calls in ((dataclasses.replace(chunk, sim=dataclasses.replace(chunk.sim, warp_step="split")), 2),
+                       (chunk, 1)):
+        traced = rollout.make_evaluate(cfg, idx, mj_model=m).trace(mx, d0, w)
+        assert _warp_calls(traced.jaxpr.jaxpr) == calls, cfg.sim.warp_step
+
+
 def test_the_split_step_is_not_used_where_the_controller_changes_the_armature():
     """With sim.dampers = "solver" the controller changes the armature each step, after the split step's first half
     has built M: that combination runs the three-call step (which builds M with the step's model), and bench

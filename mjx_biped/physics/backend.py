@@ -325,11 +325,15 @@ class Physics:
     # MJX-Warp with sim.warp_graph = "xla": the project's Warp calls (split, merged) keep their temporary arrays
     # from call to call (:func:`kept_allocations`), so a call XLA records holds no memory nodes.
     kept: bool = False
+    # MJX-Warp (sim.warp_step = "chunk"): a whole chunk of split steps in one Warp call, the controller and the
+    # outcome's bookkeeping as Warp kernels (physics.warp_control, :func:`warp_chunk_call`); the episode's program
+    # (rollout.make_evaluate) then loops over chunks, not steps. Other programs (trajectories) run split steps.
+    chunk: bool = False
 
     @property
     def warp_step(self) -> str:
         """The MJX-Warp step this backend runs, as ``sim.warp_step`` names it (what a record of it says)."""
-        return "merged" if self.merged else "split" if self.split else "separate"
+        return "merged" if self.merged else "chunk" if self.chunk else "split" if self.split else "separate"
 
     @property
     def contacts_per_world(self) -> bool:
@@ -424,7 +428,8 @@ def of(cfg: Any) -> Physics:
     # changes for the step: that combination runs the three-call step, which builds M once with the step's model.
     return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force,
                    remass=remass, merged=impl == "warp" and cfg.sim.warp_step == "merged",
-                   split=impl == "warp" and cfg.sim.warp_step == "split" and not remass,
+                   split=impl == "warp" and cfg.sim.warp_step in ("split", "chunk") and not remass,
+                   chunk=impl == "warp" and cfg.sim.warp_step == "chunk" and not remass and not cfg.morph.genes,
                    kept=impl == "warp" and cfg.sim.warp_graph == "xla")
 
 
@@ -537,14 +542,20 @@ def kept_allocations(body: Callable) -> Callable:
     return keeping
 
 
-def _warp_call(body: Callable, name: str, kept: bool = False) -> Callable[[mjx.Model, mjx.Data], mjx.Data]:
+_EXTRAS = threading.local()  # a Warp call's extra arrays while MJX's generated code traces and runs it
+
+
+def _warp_call(body: Callable, name: str, kept: bool = False, extras: tuple = ()) -> Callable:
     """One Warp call running ``body(m, d)`` (MuJoCo Warp functions on the model and data) where MJX-Warp's step
     runs ``mjwarp.step``; with ``kept``, its temporaries kept from call to call (:func:`kept_allocations`).
+    ``extras``: the Warp annotations of arrays the call also reads and writes in place (leading axis: the
+    worlds); the call is then ``(m, d, *arrays) -> (d, arrays)`` and runs ``body(m, d, *warp_arrays)``.
 
     How: MJX-Warp (MuJoCo 3.17.0, pinned) builds ``step`` from a generated shim (``_step_shim``: every model and
     data field in, the data fields out, then ``mjwarp.step``) and ``_step_jax_impl`` (the FFI call and its
     outputs). Both are rebuilt here from their own code with ``mjwarp.step`` standing for ``body``, so the FFI
-    signature, outputs and vmap rule are MJX's own.
+    signature, outputs and vmap rule are MJX's own. The extra arrays are appended to the shim's signature and to
+    its FFI call as in-out arguments (MJX's generated code never sees them: they pass it in ``_EXTRAS``).
     """
     from mujoco.mjx.warp import ffi
     from mujoco.mjx.warp import forward as wf
@@ -557,20 +568,87 @@ def _warp_call(body: Callable, name: str, kept: bool = False) -> Callable[[mjx.M
 
     if kept:
         body = kept_allocations(body)
-    shim = ffi.format_args_for_warp(rebuilt(wf._step_shim.__wrapped__, mjwarp=types.SimpleNamespace(step=body)))
-    impl = rebuilt(wf._step_jax_impl, _step_shim=shim)
+    if not extras:
+        shim = ffi.format_args_for_warp(rebuilt(wf._step_shim.__wrapped__, mjwarp=types.SimpleNamespace(step=body)))
+        impl = rebuilt(wf._step_jax_impl, _step_shim=shim)
+
+        @jax.custom_batching.custom_vmap
+        @ffi.marshal_jax_warp_callable
+        def step(m, d):
+            return impl(m, d)
+
+        @step.def_vmap
+        @ffi.marshal_custom_vmap
+        def step_vmap(unused_axis_size, is_batched, m, d):
+            return step(m, d), is_batched[1]
+
+        return step
+
+    n = len(extras)
+    names = [f"extra{i}_{name}" for i in range(n)]
+    raw = rebuilt(wf._step_shim.__wrapped__,
+                  mjwarp=types.SimpleNamespace(step=lambda m, d: body(m, d, *_EXTRAS.warp)))
+    sig = inspect.signature(raw)
+    params = list(sig.parameters.values()) + [
+        inspect.Parameter(k, inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=a) for k, a in zip(names, extras)]
+
+    def shim(*args):
+        _EXTRAS.warp = args[-n:]
+        try:
+            return raw(*args[:-n])
+        finally:
+            _EXTRAS.warp = None
+
+    shim.__signature__ = sig.replace(parameters=params)
+    shim.__annotations__ = {**raw.__annotations__, **dict(zip(names, extras))}
+    shim = ffi.format_args_for_warp(shim)
+
+    def callable_with_extras(func, num_outputs, output_dims, in_out_argnames, **kw):
+        """MJX's FFI callable, with the extra arrays appended to its arguments and outputs."""
+        jf = ffi.jax_callable_variadic_tuple(
+            func, num_outputs=num_outputs + n, in_out_argnames=set(in_out_argnames) | set(names),
+            output_dims={**output_dims, **{k: x.shape for k, x in zip(names, _EXTRAS.jax)}}, **kw)
+
+        def call(*args):
+            out = jf(*args, *_EXTRAS.jax)
+            _EXTRAS.jax_out = tuple(out[-n:])
+            return out[:-n]
+
+        return call
+
+    ffi_extras = types.SimpleNamespace(**{k: getattr(ffi, k) for k in dir(ffi) if not k.startswith("__")})
+    ffi_extras.jax_callable_variadic_tuple = callable_with_extras
+    impl = rebuilt(wf._step_jax_impl, _step_shim=shim, ffi=ffi_extras)
+
+    def flat(m, d, *arrays):
+        # an unbatched trace: one world (a Warp vector dtype is a trailing axis in JAX)
+        one = [x.ndim < a.ndim + len(getattr(a.dtype, "_shape_", ())) for x, a in zip(arrays, extras)]
+        _EXTRAS.jax = tuple(x[None] if o else x for x, o in zip(arrays, one))
+        try:
+            d = ffi.marshal_jax_warp_callable(impl)(m, d)
+            out = tuple(x[0] if o else x for x, o in zip(_EXTRAS.jax_out, one))
+        finally:
+            _EXTRAS.jax = _EXTRAS.jax_out = None
+        return d, out
 
     @jax.custom_batching.custom_vmap
-    @ffi.marshal_jax_warp_callable
-    def step(m, d):
-        return impl(m, d)
+    def step_extras(m, d, *arrays):
+        return flat(m, d, *arrays)
 
-    @step.def_vmap
-    @ffi.marshal_custom_vmap
-    def step_vmap(unused_axis_size, is_batched, m, d):
-        return step(m, d), is_batched[1]
+    @step_extras.def_vmap
+    def step_extras_vmap(axis_size, is_batched, m, d, *arrays):
+        arrays = tuple(x if b else jnp.broadcast_to(x, (axis_size,) + x.shape)
+                       for x, b in zip(arrays, is_batched[2:]))
+        held = {}
 
-    return step
+        def rule(unused_axis_size, b, m_flat, d_flat):
+            d_out, held["out"] = flat(m_flat, d_flat, *arrays)
+            return d_out, b[1]
+
+        d_out, d_batched = ffi.marshal_custom_vmap(rule)(axis_size, is_batched[:2], m, d)
+        return (d_out, held["out"]), (d_batched, (True,) * n)
+
+    return step_extras
 
 
 @functools.cache
@@ -614,6 +692,14 @@ def warp_step_halves(kept: bool = False) -> tuple[Callable, Callable]:
     actuator velocities only), so the model before the controller's per-step gains serves it; the second half
     takes the step's model. Sleeping, RK4 and the discrete integrator (which the biped does not use) are refused.
     """
+    first, second = warp_step_bodies()
+    return _warp_call(first, "first_half", kept), _warp_call(second, "second_half", kept)
+
+
+@functools.cache
+def warp_step_bodies() -> tuple[Callable, Callable]:
+    """The two halves of :func:`warp_step_halves` as MuJoCo Warp functions ``half(m, d)`` (for a Warp call of
+    one's own: :func:`warp_chunk_call`)."""
     from mujoco.mjx.third_party.mujoco_warp._src import forward as mf
     from mujoco.mjx.third_party.mujoco_warp._src import sensor, smooth, solver
     from mujoco.mjx.third_party.mujoco_warp._src.types import DisableBit, EnableBit, IntegratorType
@@ -647,4 +733,16 @@ def warp_step_halves(kept: bool = False) -> tuple[Callable, Callable]:
         else:
             mf.implicit(m, d)
 
-    return _warp_call(first, "first_half", kept), _warp_call(second, "second_half", kept)
+    return first, second
+
+
+def warp_chunk_call(body: Callable, kept: bool = False) -> Callable:
+    """One Warp call running ``body(m, d, block, gainprm, biasprm)`` (``sim.warp_step = "chunk"``:
+    physics.warp_control.chunk_body), as ``(m, d, block, gainprm, biasprm) -> (d, (block, gainprm, biasprm))``:
+    ``block`` (N, S) float32 each world's state, ``gainprm`` / ``biasprm`` (N, nu, 10) the step's actuator
+    parameters, all read and written in place."""
+    import warp as wp
+    from mujoco.mjx.third_party.mujoco_warp._src.types import vec10
+
+    return _warp_call(body, "chunk", kept, extras=(wp.array2d(dtype=float), wp.array2d(dtype=vec10),
+                                                   wp.array2d(dtype=vec10)))

@@ -350,7 +350,35 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         with jax.default_matmul_precision(cfg.sim.matmul_precision):  # sim.matmul: TF32 or float32 on a GPU
             return _program(m, data0, weights, genes, qpos_offset)
 
+    if phys.chunk:  # sim.warp_step = "chunk": one Warp call per chunk, the per-step work in Warp kernels
+        from . import warp_control
+
+        body = warp_control.chunk_body(idx, cfg, nv=mj_model.nv, n_steps_call=chunk, n_steps=n_steps)
+        call = jax.vmap(backend.warp_chunk_call(body, phys.kept), in_axes=(model_axes, 0, 0, 0, 0))
+        slots = body.slots
+
+    def _program_chunked(m, data0, weights):
+        n = weights.shape[0]
+        d = first_data(phys, batch_data, m, data0, n, model_axes)
+        per_world = lambda x: x if x.ndim == 3 else jnp.broadcast_to(x, (n,) + x.shape)
+        carry = (d, warp_control.initial_block(slots, weights), per_world(m.actuator_gainprm),
+                 per_world(m.actuator_biasprm), jnp.array(False))
+
+        def run_chunk(c):
+            d, block, gain, bias, overflow = c
+            d, (block, gain, bias) = call(m, d, block, gain, bias)
+            return d, block, gain, bias, overflow | phys.overflowed(d)
+
+        def more(c):
+            block = c[1]
+            return (block[0, slots.t] < n_steps) & (jnp.any(block[:, slots.done] < 0.5) | (not early_exit))
+
+        end = jax.lax.while_loop(more, run_chunk, carry)
+        return warp_control.outcome_of(slots, end[1]), end[4]
+
     def _program(m, data0, weights, genes, qpos_offset):
+        if phys.chunk:
+            return _program_chunked(m, data0, weights)
         n = weights.shape[0]
         if body_map is not None:
             m = body_map(m, genes)
