@@ -527,6 +527,32 @@ def test_warp_ab_verdict_judges_the_fixed_solver_loop_on_the_split_step(tmp_path
             assert "sq 9000 worlds: fixed 1.000 / conditional 1.100 ms per step (0.909x)" in r.stdout
 
 
+def test_warp_ab_verdict_judges_the_chunk_step_against_split(tmp_path):
+    """warp_ab_verdict.py --step chunk: chunk against split, the default it would replace (a separate step's
+    records are not its pairs), bench-physics of warp_chunk:4/8 and a warp_split:4/8 repeat against warp_split:4/8."""
+    import json
+    import sys
+
+    def bench(batch, step, ms):
+        return {"engine": "mjx", "body": "sq", "batch": batch, "latency_ms": ms, "physics": {"step": step}}
+
+    def phys(setting, rho):
+        return {"setting": setting, "reference": "warp_split:4/8", "spearman": rho, "median_rel_diff": 1e-4}
+
+    recs = [bench(3000, "warp-split", 0.70), bench(3000, "warp-chunk", 0.50), bench(9000, "warp-split", 1.09),
+            bench(9000, "warp-chunk", 0.90), bench(3000, "warp-separate", 0.40)]
+    for name, rho, code in (("adopt", 0.97, 0), ("ranks apart", 0.80, 1)):
+        f = tmp_path / f"{name}.jsonl"
+        f.write_text("".join(json.dumps(r) + "\n" for r in recs + [phys("warp_chunk:4/8", rho),
+                                                                    phys("warp_split:4/8", 0.974)]))
+        r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f), "--step", "chunk"],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == code, (name, r.stdout, r.stderr)
+        assert r.stdout.splitlines()[-1] == ("warp-ab: adopt sim.warp_step = chunk" if code == 0
+                                             else "warp-ab: keep sim.warp_step = split"), name
+        assert "sq 3000 worlds: chunk 0.500 / split 0.700 ms per step (0.714x)" in r.stdout
+
+
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     """gpu_run.sh gpu-tests first runs warp_batch_check at the failed test's 64 worlds, at XLA's default optimisation
     (the protocol's leg fields first), then selects the tests marked gpu (skipped on this CPU), which exist, then the

@@ -91,8 +91,12 @@ def _kernels():
     import warp as wp
     from mujoco.mjx.third_party.mujoco_warp._src.types import vec10
 
-    vec17 = wp.types.vector(length=17, dtype=float)
-    vec7 = wp.types.vector(length=7, dtype=float)
+    vec17 = wp.types.vector(length=17, dtype=float)  # the sensor inputs, 15 or 17 (lateral)
+    vec7 = wp.types.vector(length=7, dtype=float)    # the controllers' outputs, 6 or 7
+    # the state block's slots (Slots), as the kernels' constants
+    (STANCE, FOOT_L, FOOT_R, PREV_BODY, PREV_TH_L, PREV_TH_R, PREV_IL, FALLEN, T, DONE, FITNESS, FELL, NONFINITE,
+     STEPS, FOOT_STEPS) = range(len(_FIXED))
+    UB, IL = genotype.UB, genotype.IL
 
     @wp.func
     def sgn(x: float) -> float:  # jnp.sign: 0 at 0
@@ -147,13 +151,13 @@ def _kernels():
         body = signed_pitch(xquat[w, torso], xpos[w, torso][0], site_xpos[w, sites[0]][0])
         th_l = signed_pitch(xquat[w, bodies[1]], xpos[w, bodies[1]][0], site_xpos[w, sites[1]][0])
         th_r = signed_pitch(xquat[w, bodies[2]], xpos[w, bodies[2]][0], site_xpos[w, sites[2]][0])
-        feet_l = block[w, 1] > 0.5
-        feet_r = block[w, 2] > 0.5
+        feet_l = block[w, FOOT_L] > 0.5
+        feet_r = block[w, FOOT_R] > 0.5
         fx_l = xpos[w, bodies[3]][0]
         fx_r = xpos[w, bodies[4]][0]
 
         # roles (controller.assign_roles) and inputs (controller.inputs)
-        left = bool(block[w, 0] > 0.5)
+        left = bool(block[w, STANCE] > 0.5)
         if feet_l and feet_r:
             left = fx_l <= fx_r
         elif feet_l:
@@ -166,11 +170,11 @@ def _kernels():
         sw = 1 - st
         th_st = float(th_r)
         th_sw = float(th_l)
-        prev_th_st = float(block[w, 5])
+        prev_th_st = float(block[w, PREV_TH_R])
         if st == 0:
             th_st = th_l
             th_sw = th_r
-            prev_th_st = block[w, 4]
+            prev_th_st = block[w, PREV_TH_L]
         interleg = wp.abs(th_sw - th_st)  # A30
         q_kst = qpos[w, jnt_qpos[2 + st]]
         q_ksw = qpos[w, jnt_qpos[2 + sw]]
@@ -178,11 +182,11 @@ def _kernels():
         q_asw = qpos[w, jnt_qpos[4 + sw]]
         x = vec17()
         x[0] = body
-        x[1] = (body - block[w, 3]) / dt
+        x[1] = (body - block[w, PREV_BODY]) / dt
         x[2] = th_st
         x[3] = (th_st - prev_th_st) / dt
         x[4] = interleg
-        x[5] = (interleg - block[w, 6]) / dt
+        x[5] = (interleg - block[w, PREV_IL]) / dt
         x[6] = q_kst
         x[7] = qvel[w, jnt_dof[2 + st]]
         x[8] = q_ksw
@@ -231,9 +235,9 @@ def _kernels():
 
         # joint commands (controller.joint_commands), per joint in JOINTS order, then the motor (controller.motor)
         kv = 1.0 / motor_cfm
-        u = y[0] - 0.5 * y[1]
-        cap_ub = wp.clamp(force_gain * wp.abs(y[0]), force_min, force_max)
-        cap_il = wp.clamp(force_gain * wp.abs(y[1]), force_min, force_max)
+        u = y[UB] - 0.5 * y[IL]
+        cap_ub = wp.clamp(force_gain * wp.abs(y[UB]), force_min, force_max)
+        cap_il = wp.clamp(force_gain * wp.abs(y[IL]), force_min, force_max)
         hip_cap = 0.5 * (cap_ub + cap_il)
         for j in range(nj):
             role = int(j)
@@ -327,13 +331,13 @@ def _kernels():
                         wp.dot(f, wp.vec3(cd[3], cd[4], cd[5])) + wp.dot(tq, wp.vec3(cd[0], cd[1], cd[2])))
 
         # the controller's memory for the next step (controller.inputs; rollout.world_step's feet and prev_qvel)
-        block[w, 0] = wp.where(left, 1.0, 0.0)
-        block[w, 1] = wp.where(new_l, 1.0, 0.0)
-        block[w, 2] = wp.where(new_r, 1.0, 0.0)
-        block[w, 3] = body
-        block[w, 4 + st] = th_st
-        block[w, 6] = interleg
-        block[w, 7] = wp.where(fallen, 1.0, 0.0)
+        block[w, STANCE] = wp.where(left, 1.0, 0.0)
+        block[w, FOOT_L] = wp.where(new_l, 1.0, 0.0)
+        block[w, FOOT_R] = wp.where(new_r, 1.0, 0.0)
+        block[w, PREV_BODY] = body
+        block[w, PREV_TH_L + st] = th_st
+        block[w, PREV_IL] = interleg
+        block[w, FALLEN] = wp.where(fallen, 1.0, 0.0)
         for j in range(nv):
             block[w, s_prev_qvel + j] = qvel[w, j]
 
@@ -357,20 +361,20 @@ def _kernels():
         for i in range(qvel.shape[1]):
             if not wp.isfinite(qvel[w, i]):
                 finite = False
-        t = block[w, 8] + 1.0
-        fallen = block[w, 7] > 0.5
-        live = block[w, 9] < 0.5
+        t = block[w, T] + 1.0
+        fallen = block[w, FALLEN] > 0.5
+        live = block[w, DONE] < 0.5
         ended = fallen or (not finite) or t >= float(n_steps)
         if live:
-            block[w, 10] = wp.where(finite, x, -wp.inf)
-            block[w, 11] = wp.where(fallen and finite, 1.0, 0.0)
-            block[w, 12] = wp.where(finite, 0.0, 1.0)
-            block[w, 13] = t
-            if block[w, 1] > 0.5 or block[w, 2] > 0.5:
-                block[w, 14] = block[w, 14] + 1.0
+            block[w, FITNESS] = wp.where(finite, x, -wp.inf)
+            block[w, FELL] = wp.where(fallen and finite, 1.0, 0.0)
+            block[w, NONFINITE] = wp.where(finite, 0.0, 1.0)
+            block[w, STEPS] = t
+            if block[w, FOOT_L] > 0.5 or block[w, FOOT_R] > 0.5:
+                block[w, FOOT_STEPS] = block[w, FOOT_STEPS] + 1.0
         if ended:
-            block[w, 9] = 1.0
-        block[w, 8] = t
+            block[w, DONE] = 1.0
+        block[w, T] = t
 
     return control, bookkeep
 
