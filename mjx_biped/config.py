@@ -248,7 +248,7 @@ class SimConfig:
     # before 2026-12-25). "merged" runs that stage inside the step's own call (backend.warp_step_then_position;
     # 0-3.5 % faster than separate on one H200, not adopted: 2026-12-24-warp-ab.md). "chunk" runs chunk_steps whole
     # steps in ONE Warp call, the controller, slip force and outcome bookkeeping as Warp kernels between split's
-    # halves (physics.warp_control; where it does not apply, body genes or sim.dampers = "solver", split runs).
+    # halves (physics.warp_control; with sim.dampers = "solver", where split does not apply, the three-call step runs).
     warp_step: str = _f("split", choices=("separate", "merged", "split", "chunk"))
     # MJX-Warp's solver iterations, a speed-only choice (SPEED_ONLY; no effect on "jax"). "conditional" (MuJoCo
     # Warp's own default, opt.graph_conditional) loops in a CUDA graph conditional node until every world has

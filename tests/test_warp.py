@@ -434,6 +434,28 @@ def strong_reflexes(n_worlds):
     return genotype.weights(jnp.asarray(g), genotype.Layout())
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("body", ["def", "bt"])
+def test_the_chunk_step_runs_mapped_bodies_as_the_split_step(body):
+    """sim.warp_step = "chunk" with body genes (every def gene kind; bt's tuck, which moves the joint stops, and its
+    leg): each world's own sizes, masses, stops and fitness point read in the Warp kernels, its outcomes over 10 steps
+    the split step's to float32 rounding."""
+    outs = {}
+    for step in ("split", "chunk"):
+        cfg, bm, values = mapped_genes(body, 8, overrides={"sim.lifetime": 0.05, "sim.chunk_steps": 10,
+                                                           "sim.warp_step": step})
+        genomes = random_genomes(np.random.default_rng(9), (1, 8))
+        genomes[..., ::3] *= 20.0
+        bodies = np.zeros((1, 8, 2 * bm.layout.n_genes), np.float32)
+        bodies[..., 0::2] = values
+        outs[step] = Evaluator([cfg])([jnp.asarray(genomes)], [bodies])[0]
+    assert backend.of(cfg).warp_step == "chunk"
+    a, b = outs["split"], outs["chunk"]
+    assert np.allclose(np.asarray(a.fitness), np.asarray(b.fitness), rtol=0, atol=1e-6)
+    assert np.array_equal(np.asarray(a.foot_steps), np.asarray(b.foot_steps))
+    assert len(np.unique(np.asarray(a.fitness))) == 8
+
+
 def _mapped_worlds_against_compiled_alone(body, n_worlds, impl="warp", n_alone=None):
     """:func:`mapped_and_alone` as the tests read it: (K, steps + 1) largest |qpos difference| per step of each
     of the first K (``n_alone``, default all) mapped worlds against its body compiled alone, and the same of each

@@ -429,7 +429,7 @@ def of(cfg: Any) -> Physics:
     return Physics(impl=impl, fused=cfg.sim.step == "fused" and impl == "jax", slip=cfg.sim.slip_force,
                    remass=remass, merged=impl == "warp" and cfg.sim.warp_step == "merged",
                    split=impl == "warp" and cfg.sim.warp_step in ("split", "chunk") and not remass,
-                   chunk=impl == "warp" and cfg.sim.warp_step == "chunk" and not remass and not cfg.morph.genes,
+                   chunk=impl == "warp" and cfg.sim.warp_step == "chunk" and not remass,
                    kept=impl == "warp" and cfg.sim.warp_graph == "xla")
 
 

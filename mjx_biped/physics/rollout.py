@@ -353,7 +353,8 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
     if phys.chunk:  # sim.warp_step = "chunk": one Warp call per chunk, the per-step work in Warp kernels
         from . import warp_control
 
-        body = warp_control.chunk_body(idx, cfg, nv=mj_model.nv, n_steps_call=chunk, n_steps=n_steps)
+        body = warp_control.chunk_body(idx, cfg, nv=mj_model.nv, n_steps_call=chunk, n_steps=n_steps,
+                                       own_hip_block=own_hip_block)
         call = jax.vmap(backend.warp_chunk_call(body, phys.kept), in_axes=(model_axes, 0, 0, 0, 0))
         slots = body.slots
 
@@ -377,13 +378,13 @@ def make_evaluate(cfg: ExperimentConfig, idx: Indices, model_axes: Any = None, e
         return warp_control.outcome_of(slots, end[1]), end[4]
 
     def _program(m, data0, weights, genes, qpos_offset):
-        if phys.chunk:
-            return _program_chunked(m, data0, weights)
         n = weights.shape[0]
         if body_map is not None:
             m = body_map(m, genes)
             if qpos_offset is not None:  # perturbed start poses of the mapped bodies (robustness.fall_rate)
                 m = m.tree_replace({"qpos0": m.qpos0 + qpos_offset.astype(m.qpos0.dtype)})
+        if phys.chunk:
+            return _program_chunked(m, data0, weights)
         batch = lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x))
         d = first_data(phys, batch_data, m, data0, n, model_axes)
         cs = jax.tree.map(batch, ctl.initial_state(nv=data0.qvel.shape[0]))
