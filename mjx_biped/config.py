@@ -555,7 +555,8 @@ def default(key: str) -> Any:
     return _all_fields()[key].default
 
 
-SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split", "warp_split_fixed", "warp_xla", "warp_chunk")
+SETTING_IMPLS = ("jax", "warp", "warp_det", "warp_merged", "warp_split", "warp_split_fixed", "warp_xla", "warp_chunk",
+                 "warp_split32")
 
 
 def parse_setting(text: str) -> dict:
@@ -565,7 +566,9 @@ def parse_setting(text: str) -> dict:
     'warp_split:3/6' -> MJX-Warp with ``sim.warp_step = "merged"`` / ``"split"``; 'warp_split_fixed:3/6' -> the
     split step with ``sim.warp_solver_loop = "fixed"`` (every other setting's loop is "conditional"); 'warp_xla:3/6'
     -> that with ``sim.warp_graph = "xla"`` (every other setting's is "warp"); 'warp_chunk:3/6' -> ``sim.warp_step =
-    "chunk"``. Bench-physics settings, as overrides."""
+    "chunk"``, whose Warp kernels compute the controller's products at float32, and 'warp_split32:3/6' the split step
+    with ``sim.matmul = "float32"``, its reference (every other setting keeps the experiment's sim.matmul).
+    Bench-physics settings, as overrides."""
     impl, _, its = text.rpartition(":")
     try:
         it, ls = (int(x) for x in its.split("/"))
@@ -576,11 +579,12 @@ def parse_setting(text: str) -> dict:
         raise ConfigError(f"{text!r}: implementation {impl!r} is not one of {', '.join(SETTING_IMPLS)}")
     for key, n in (("sim.iterations", it), ("sim.ls_iterations", ls)):
         check(key, n, f"{text!r}: {key.split('.')[1]}")
-    return {"sim.iterations": it, "sim.ls_iterations": ls,
+    matmul = {"sim.matmul": "float32"} if impl == "warp_split32" else {}
+    return {**matmul, "sim.iterations": it, "sim.ls_iterations": ls,
             "sim.impl": "warp" if impl.startswith("warp") else impl or "jax",
             "sim.warp_deterministic": impl == "warp_det",
             "sim.warp_step": {"warp_merged": "merged", "warp_split": "split", "warp_split_fixed": "split",
-                              "warp_xla": "split", "warp_chunk": "chunk"}.get(impl, "separate"),
+                              "warp_xla": "split", "warp_chunk": "chunk", "warp_split32": "split"}.get(impl, "separate"),
             "sim.warp_solver_loop": "fixed" if impl in ("warp_split_fixed", "warp_xla") else "conditional",
             "sim.warp_graph": "xla" if impl == "warp_xla" else "warp"}
 

@@ -487,12 +487,13 @@ case "$job" in
   chunk-ab)
     # sim.warp_step = "chunk" (a chunk of split steps in ONE Warp call, the controller, slip force and bookkeeping as
     # Warp kernels: physics.warp_control; on Warp's CPU backend 1e-9 from split over 10 steps) against "split", the
-    # default: sq's bench at 3,000 and 9,000 worlds each way, bench-physics of warp_chunk:4/8 and a warp_split:4/8
-    # repeat against warp_split:4/8 on EXP_DIR's genomes, the verdict, def's bench each way, the verdict again.
+    # default, both at sim.matmul = float32 (the kernels' precision; split's XLA products are TF32 by default): sq's
+    # bench at 3,000 and 9,000 worlds each way, bench-physics of warp_chunk:4/8 and a warp_split32:4/8 repeat against
+    # warp_split32:4/8 on EXP_DIR's genomes, the verdict, def's bench each way, the verdict again.
     rec=$out/$job.jsonl
-    { ab_bench "$rec" sq sim.warp_step split chunk; step_physics "$rec" "${1:-}" chunk warp_split:4/8
-      step_verdict "$rec" chunk
-      ab_bench "$rec" def sim.warp_step split chunk; step_verdict "$rec" chunk
+    { ab_bench "$rec" sq sim.warp_step split chunk --set sim.matmul=float32
+      step_physics "$rec" "${1:-}" chunk warp_split32:4/8; step_verdict "$rec" chunk
+      ab_bench "$rec" def sim.warp_step split chunk --set sim.matmul=float32; step_verdict "$rec" chunk
     } 2>&1 | tee "$out/$job.log" ;;
   loop-ab)
     # sim.warp_solver_loop = "fixed" (MuJoCo Warp's solver iterations as a fixed loop, converged worlds skipping;

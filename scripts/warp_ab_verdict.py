@@ -48,9 +48,12 @@ class Lever:
 
 def step_lever(step: str) -> Lever:
     """sim.warp_step = ``step`` against the three-call step, bench-physics against warp:4/8 (the three calls);
-    "chunk" against "split", the default it would replace (bench-physics against warp_split:4/8)."""
+    "chunk" against "split", the default it would replace, both at ``sim.matmul = float32`` (chunk's kernels compute
+    the controller's products at float32, the split step's XLA at the run's sim.matmul: TF32 by default on a GPU),
+    bench-physics against warp_split32:4/8."""
     if step == "chunk":
-        return Lever("sim.warp_step", "step", "warp-chunk", "warp-split", "warp_chunk:4/8", "warp_split:4/8")
+        return Lever("sim.warp_step", "step", "warp-chunk", "warp-split", "warp_chunk:4/8", "warp_split32:4/8",
+                     where=(("matmul", "float32"),))
     return Lever("sim.warp_step", "step", f"warp-{step}", "warp-separate", f"warp_{step}:4/8", "warp:4/8")
 
 

@@ -301,12 +301,16 @@ def test_loop_ab_times_both_solver_loops_on_the_split_step(tmp_path):
 
 def test_chunk_ab_times_chunk_against_split_and_judges_it_against_the_floor(tmp_path):
     """gpu_run.sh chunk-ab EXP: sq then def, each with sim.warp_step split then chunk (valid configs), and
-    bench-physics of warp_chunk:4/8 against warp_split:4/8 with a repeat as the floor."""
+    bench-physics of warp_chunk:4/8 against warp_split32:4/8 (split at float32, the kernels' precision) with a repeat
+    as the floor."""
     runs, phys = _ab_job(tmp_path, "chunk-ab")
     assert runs == [(["sq"], [3000, 9000], "split", "conditional"), (["sq"], [3000, 9000], "chunk", "conditional"),
                     (["def"], [3000, 9000], "split", "conditional"), (["def"], [3000, 9000], "chunk", "conditional")]
-    assert phys.settings == ["warp_chunk:4/8", "warp_split:4/8"] and phys.reference == "warp_split:4/8"
+    assert phys.settings == ["warp_chunk:4/8", "warp_split32:4/8"] and phys.reference == "warp_split32:4/8"
     assert config.parse_setting("warp_chunk:4/8")["sim.warp_step"] == "chunk"
+    split32 = config.parse_setting("warp_split32:4/8")
+    assert split32["sim.warp_step"] == "split" and split32["sim.matmul"] == "float32"
+    assert "sim.matmul" not in config.parse_setting("warp_split:4/8")  # the others keep the experiment's
 
 
 def test_stage2_ab_times_each_layouts_processes_together(tmp_path):
@@ -528,23 +532,25 @@ def test_warp_ab_verdict_judges_the_fixed_solver_loop_on_the_split_step(tmp_path
 
 
 def test_warp_ab_verdict_judges_the_chunk_step_against_split(tmp_path):
-    """warp_ab_verdict.py --step chunk: chunk against split, the default it would replace (a separate step's
-    records are not its pairs), bench-physics of warp_chunk:4/8 and a warp_split:4/8 repeat against warp_split:4/8."""
+    """warp_ab_verdict.py --step chunk: chunk against split, the default it would replace, both at float32 (a
+    separate step's records and TF32 ones are not its pairs), bench-physics of warp_chunk:4/8 and a warp_split32:4/8
+    repeat against warp_split32:4/8."""
     import json
     import sys
 
-    def bench(batch, step, ms):
-        return {"engine": "mjx", "body": "sq", "batch": batch, "latency_ms": ms, "physics": {"step": step}}
+    def bench(batch, step, ms, matmul="float32"):
+        return {"engine": "mjx", "body": "sq", "batch": batch, "latency_ms": ms,
+                "physics": {"step": step, "matmul": matmul}}
 
     def phys(setting, rho):
-        return {"setting": setting, "reference": "warp_split:4/8", "spearman": rho, "median_rel_diff": 1e-4}
+        return {"setting": setting, "reference": "warp_split32:4/8", "spearman": rho, "median_rel_diff": 1e-4}
 
     recs = [bench(3000, "warp-split", 0.70), bench(3000, "warp-chunk", 0.50), bench(9000, "warp-split", 1.09),
-            bench(9000, "warp-chunk", 0.90), bench(3000, "warp-separate", 0.40)]
+            bench(9000, "warp-chunk", 0.90), bench(3000, "warp-separate", 0.40), bench(3000, "warp-split", 0.4, "default")]
     for name, rho, code in (("adopt", 0.97, 0), ("ranks apart", 0.80, 1)):
         f = tmp_path / f"{name}.jsonl"
         f.write_text("".join(json.dumps(r) + "\n" for r in recs + [phys("warp_chunk:4/8", rho),
-                                                                    phys("warp_split:4/8", 0.974)]))
+                                                                    phys("warp_split32:4/8", 0.974)]))
         r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f), "--step", "chunk"],
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == code, (name, r.stdout, r.stderr)
