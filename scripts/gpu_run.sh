@@ -76,7 +76,7 @@
 #                        scripts/warp_ab_verdict.py --step chunk; ~4 min warm
 #     gaps               where the episode's idle GPU sits: bench-anatomy's profile of sq (3,000 worlds, 200 steps)
 #                        on the split step (the default) with sim.warp_solver_loop conditional and fixed, and on the
-#                        separate step, each record's gaps by neighbouring kernels and the
+#                        separate step (GAPS_VARIANTS="STEP:LOOP ..." instead, e.g. "chunk:conditional"), each record's gaps by neighbouring kernels and the
 #                        host's events in them; traces as $OUT/gaps-trace.tgz; ~2 min warm
 #     gpu-tests          scripts/evidence/warp_batch_check.py at 64 worlds (8 alone) at XLA's default optimisation
 #                        (legs, morph-def, morph-bt on Warp), records in $OUT/warp-check.jsonl; then the test suite's
@@ -490,7 +490,10 @@ case "$job" in
     # default, both at sim.matmul = float32 (the kernels' precision; split's XLA products are TF32 by default): sq's
     # bench at 3,000 and 9,000 worlds each way, bench-physics of warp_chunk:4/8 and a warp_split32:4/8 repeat against
     # warp_split32:4/8 on EXP_DIR's genomes, the verdict, def's bench each way, the verdict again.
-    rec=$out/$job.jsonl
+    # 2,000 steps a run (not 500): a Warp graph captured again when XLA hands the call new buffers costs a chunk's
+    # capture (~6,000 launches) per run, which a short run would count as per-step time (the evolution's program
+    # runs 12,000 steps a call).
+    rec=$out/$job.jsonl; steps=${AB_STEPS:-2000}
     { ab_bench "$rec" sq sim.warp_step split chunk --set sim.matmul=float32
       step_physics "$rec" "${1:-}" chunk warp_split32:4/8; step_verdict "$rec" chunk
       ab_bench "$rec" def sim.warp_step split chunk --set sim.matmul=float32; step_verdict "$rec" chunk
@@ -537,7 +540,7 @@ case "$job" in
     # the traces' JSON as $OUT/gaps-trace.tgz (scripts/parse_trace.py re-reads it). ~2 min on a warm machine.
     rec=$out/$job.jsonl; trace=$stash/gaps-trace
     { [ -n "${GPU_RUN_DRY:-}" ] || rm -rf "$trace"
-      for v in split:conditional split:fixed separate:conditional; do
+      for v in ${GAPS_VARIANTS:-split:conditional split:fixed separate:conditional}; do
         mb bench-anatomy --parts profile --bodies sq --batches 3000 --steps 200 --set sim.impl=warp \
           --set sim.warp_step=${v%%:*} --set sim.warp_solver_loop=${v#*:} --trace-dir "$trace/${v/:/-}" --out "$rec"
       done

@@ -304,6 +304,8 @@ def test_chunk_ab_times_chunk_against_split_and_judges_it_against_the_floor(tmp_
     bench-physics of warp_chunk:4/8 against warp_split32:4/8 (split at float32, the kernels' precision) with a repeat
     as the floor."""
     runs, phys = _ab_job(tmp_path, "chunk-ab")
+    r = _run(tmp_path, "chunk-ab", "results/fidelity/project-long-bt")
+    assert {a.steps for a in map(cli._parser().parse_args, _commands(r.stdout)) if a.command == "bench"} == {2000}
     assert runs == [(["sq"], [3000, 9000], "split", "conditional"), (["sq"], [3000, 9000], "chunk", "conditional"),
                     (["def"], [3000, 9000], "split", "conditional"), (["def"], [3000, 9000], "chunk", "conditional")]
     assert phys.settings == ["warp_chunk:4/8", "warp_split32:4/8"] and phys.reference == "warp_split32:4/8"
@@ -366,6 +368,10 @@ def test_gaps_job_profiles_the_warp_steps_and_solver_loops(tmp_path):
         assert over["sim.impl"] == "warp"
     assert steps == [("split", "conditional"), ("split", "fixed"), ("separate", "conditional")]
     assert [Path(a.trace_dir).name for a in parsed] == ["split-conditional", "split-fixed", "separate-conditional"]
+    r = _run(tmp_path, "gaps", env={"GAPS_VARIANTS": "chunk:conditional split:conditional"})
+    parsed = [parser.parse_args(c) for c in _commands(r.stdout)]
+    assert [Path(a.trace_dir).name for a in parsed] == ["chunk-conditional", "split-conditional"]
+    assert config.resolve(overrides=dict(config.parse_override(s) for s in parsed[0].overrides)).sim.warp_step == "chunk"
 
 
 def test_graph_ab_job_times_xla_capturing_the_warp_calls_with_and_without_its_loop_buffers(tmp_path):
