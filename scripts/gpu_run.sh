@@ -97,6 +97,9 @@
 #                        at sim.matmul default and float32 (scripts/evidence/winners_chaos.py): whether the stored
 #                        distances reproduce where they were made; ONE file $OUT/winners-eval.tgz; a side job beside
 #                        the lanes as resume-exp, or alone; ~5-8 min
+#     paper-evaluate [CONDITIONS]  issue 44: each finished condition's winners re-run by `mjx-biped evaluate` (8
+#                        starts, joint noise 1e-6 rad) on MJX-Warp, what `analyze` reports beside the stored distances;
+#                        ONE file $OUT/paper-evaluate.tgz (tar xzf it in the repository root); a side job, ~1 min each
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
 #                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
 #                        it comes back with its log as the one file $OUT/resume-exp.tgz (tar xzf it in the repo root)
@@ -132,7 +135,7 @@
 set -euo pipefail
 self=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")  # lanes-ab calls lanes through it
 cd "$(dirname "$0")/.."
-job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab [EXP_DIR]|chunk-ab [EXP_DIR]|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...|winners-eval [CONDITIONS]|resume-exp EXP_DIR MINUTES}
+job=${1:?usage: scripts/gpu_run.sh unpack|bench-jax|bench-warp|gen-warp|physics EXP_DIR|reproduce MINUTES|fidelity-evolve [--set K=V ...]|warp-det EXP_DIR|anatomy|warp-ab [EXP_DIR]|split-ab [EXP_DIR]|loop-ab [EXP_DIR]|gaps|graph-ab [EXP_DIR]|chunk-ab [EXP_DIR]|stage2-ab|gpu-tests|warp-diag|matmul-ab|morph-study MINUTES|ode-ga LIMIT_S BODY:N...|winners-eval [CONDITIONS]|paper-evaluate [CONDITIONS]|resume-exp EXP_DIR MINUTES}
 shift
 out=${OUT:-$PWD/gpu-out}
 mkdir -p "$out"
@@ -698,6 +701,22 @@ case "$job" in
         || echo "gpu_run: FAILED: winners_chaos.py sim.matmul=$mm" | tee -a "$stash/winners-eval/$job.log"
       tar czf "$out/$job.tgz" -C "$stash" winners-eval
     done ;;
+  paper-evaluate)
+    # Issue 44: each finished condition's winners re-run by `mjx-biped evaluate` (8 starts, joint noise 1e-6 rad, on
+    # the evolution's MJX-Warp): a stored distance is the lucky draw the GA kept (winners-eval), the median of these
+    # trials the fair comparison with the paper's deterministic ODE, which `analyze` reports beside it once every run
+    # of a condition has them. The run_*/fall_rate.json files come back as ONE file $OUT/paper-evaluate.tgz (tar xzf
+    # it in the repository root, then mjx-biped analyze results/paper). A side job beside the lanes (their MPS, a
+    # tenth of the memory) or alone, ~1 min a condition.
+    conds=${1:-def,sq,sq-r,bt,bt-r}
+    [ -d "$stash/mps-pipe" ] && export CUDA_MPS_PIPE_DIRECTORY=$stash/mps-pipe CUDA_MPS_LOG_DIRECTORY=$stash/mps-log
+    files=()
+    for c in ${conds//,/ }; do
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${SIDE_MEM_FRACTION:-0.1} mb evaluate "results/paper/$c" --trials 8 --noise 1e-6 \
+        2>&1 | tee -a "$stash/$job.log" || echo "gpu_run: FAILED: evaluate results/paper/$c" | tee -a "$stash/$job.log"
+      [ -n "${GPU_RUN_DRY:-}" ] || files+=(results/paper/"$c"/run_*/fall_rate.json results/paper/"$c"/fall_rates.json)
+    done
+    [ -n "${GPU_RUN_DRY:-}" ] || tar czf "$out/$job.tgz" --ignore-failed-read "${files[@]}" -C "$stash" "$job.log" ;;
   resume-exp)
     # A side job beside the lanes: an experiment kept in the repository (a partial one brought back before)
     # continued for MINUTES in the machine's copy of the tree, in the lanes' CUDA MPS where it runs, with a tenth

@@ -346,6 +346,47 @@ def test_report_tables_have_the_headers_cell_count(tmp_path):
         assert rows == [header] * len(rows)
 
 
+def test_reevaluated_winners_are_reported_and_compared_beside_the_stored_ones(tmp_path):
+    """Where every run's winner has ``evaluate`` trials (run_*/fall_rate.json), the report gives the median of each
+    winner's trials beside its stored distance and makes the distance comparisons on them too (the stored one is
+    the lucky draw the GA kept); a condition with some runs evaluated, or evaluated unlike the others, has none."""
+    exp = tmp_path / "exp"
+    _fake_experiment(exp / "def", [10.0, 11.0, 12.0, 13.0])
+    _fake_experiment(exp / "sq", [20.0, 21.0, 22.0, 23.0], condition="sq")
+
+    def evaluated(cond, trials, noise=1e-6):
+        for r, t in enumerate(trials):
+            (runs.run_dir(exp / cond, r) / runs.FALL_RATE).write_text(json.dumps(
+                {"trials": len(t), "noise_rad": noise, "lifetime": 1.0, "impl": "warp", "fall_rate": 0.0,
+                 "fitness_per_trial": t}))
+
+    # sq's winners re-run far shorter than stored (one trial non-finite: the least), def's as stored
+    evaluated("def", [[10.0, 9.0, 11.0], [11.0, 10.5, 12.0], [12.0, 12.0, 12.0], [13.0, 14.0, 12.5]])
+    evaluated("sq", [[2.0, 1.0, None], [3.0, 2.0, 2.5], [1.0, 1.5, 2.0], [4.0, 3.0, 5.0]])
+    analysis.analyze(exp)
+    text = (exp / "REPORT.md").read_text()
+    row = lambda name: next(line for line in text.splitlines() if line.startswith(f"| {name} |"))
+    assert "| 2.000 (1.000-4.000; 3 starts, joint noise 1e-06 rad, 1 s, warp) |" in row("sq")
+    assert "| 11.500 (10.000-13.000;" in row("def")
+    stats = {r["comparison"]: r for r in json.loads((exp / "stats.json").read_text())}
+    sq = stats["sq > def"]
+    assert sq["verdict"] == "reproduced" and sq["U"] == 0  # on the stored distances
+    assert sq["reevaluated"]["U"] == 0 and sq["reevaluated"]["A12"] == 0.0  # the other way round, re-evaluated
+    assert sq["reevaluated"]["verdict"].startswith("not reproduced")
+    assert f"{sq['reevaluated']['p']:.4g}, not reproduced" in row("sq > def")
+    for tables in _table_rows(text):
+        assert tables[1] == [tables[0]] * len(tables[1])
+    # one run without trials, or one evaluated at another noise: no re-evaluated figures for that condition
+    (runs.run_dir(exp / "sq", 3) / runs.FALL_RATE).unlink()
+    analysis.analyze(exp)
+    assert "reevaluated" not in {r["comparison"]: r for r in json.loads((exp / "stats.json").read_text())}["sq > def"]
+    evaluated("sq", [[2.0, 1.0, 1.0]] * 4, noise=0.05)
+    evaluated("sq", [[2.0, 1.0, 1.0]] * 3)
+    analysis.analyze(exp)
+    assert "reevaluated" not in {r["comparison"]: r for r in json.loads((exp / "stats.json").read_text())}["sq > def"]
+    assert row("def").count("–") == 0
+
+
 def test_figure_titles_fit_their_figures(tmp_path, monkeypatch):
     import matplotlib
 

@@ -565,6 +565,18 @@ def test_warp_ab_verdict_judges_the_chunk_step_against_split(tmp_path):
         assert "sq 3000 worlds: chunk 0.500 / split 0.700 ms per step (0.714x)" in r.stdout
 
 
+def test_paper_evaluate_re_runs_each_finished_conditions_winners(tmp_path):
+    """gpu_run.sh paper-evaluate [CONDITIONS]: `evaluate` of each named condition's winners (default the five
+    finished), 8 starts at joint noise 1e-6 rad, valid command lines."""
+    _carry(tmp_path)
+    for args, conds in (((), ["def", "sq", "sq-r", "bt", "bt-r"]), (("sq-p,bt-p",), ["sq-p", "bt-p"])):
+        r = _run(tmp_path, "paper-evaluate", *args)
+        assert r.returncode == 0, r.stderr
+        parsed = [cli._parser().parse_args(c) for c in _commands(r.stdout)]
+        assert [(a.command, Path(a.run_dir).name, a.trials, a.noise) for a in parsed] == \
+            [("evaluate", c, 8, 1e-6) for c in conds]
+
+
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
     """gpu_run.sh gpu-tests first runs warp_batch_check at the failed test's 64 worlds, at XLA's default optimisation
     (the protocol's leg fields first), then selects the tests marked gpu (skipped on this CPU), which exist, then the

@@ -161,6 +161,27 @@ class Condition:
     summary: dict
     layout: genotype.Layout
     fall_rates: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per evaluated run
+    # per run whose winner ``evaluate`` re-ran (all runs, or none: see reevaluated), the median distance of its trials
+    reevaluated: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    reevaluation: str = ""  # how: trials, joint noise, implementation
+
+
+def reevaluations(recs: list[dict], n_runs: int) -> tuple[np.ndarray, str]:
+    """Each run's re-evaluated winner distance, the median of its ``evaluate`` trials (a non-finite trial counts
+    as the least distance), and how they were made; empty unless every run has trials, all made alike.
+
+    Why: a stored winner distance is the one evaluation the GA kept. On MJX-Warp, which is not bit-deterministic,
+    and with chaotic gaits, selection keeps the walkers whose one evaluation drew high: the protocol's stored
+    distances stand above all 8 of their own re-evaluations for 97 of 100 winners
+    (results/fidelity/paper-winners-chaos-gpu-tf32.md). The paper's distances, on the original's deterministic ODE,
+    are what each genome does every time; re-evaluated ones are the fair comparison."""
+    with_trials = [r for r in recs if r.get("fitness_per_trial")]
+    how = {(r["trials"], r["noise_rad"], r.get("impl"), r["lifetime"]) for r in with_trials}
+    if len(with_trials) != n_runs or len(how) != 1:
+        return np.zeros(0), ""
+    trials, noise, impl, life = how.pop()
+    med = [float(np.median([-np.inf if t is None else t for t in r["fitness_per_trial"]])) for r in with_trials]
+    return np.array(med), f"{trials} starts, joint noise {noise:g} rad, {life:g} s" + (f", {impl}" if impl else "")
 
 
 def mann_whitney(x: np.ndarray, y: np.ndarray) -> dict:
@@ -208,13 +229,15 @@ def load_condition(exp_dir: Path, name: str) -> Condition | None:
         return None
     winners = runs_store.read_winners(d)
     cfg = runs_store.read_config(d)
+    evaluated = runs_store.read_evaluations(d)
+    re, how = reevaluations(evaluated, len(winners))
     return Condition(
         name=name,
         winners=np.array([w["fitness"] for w in winners], float),
         genomes=np.array([w["genome"] for w in winners], float),
         legs=np.array([w["body"][genotype.LEG_MULTIPLIER] for w in winners], float),
         curves=curves, leg_gene=cfg.body.leg_gene, summary=summary,
-        layout=runs_store.layout(d), fall_rates=runs_store.read_fall_rates(d),
+        layout=runs_store.layout(d), fall_rates=runs_store.read_fall_rates(d), reevaluated=re, reevaluation=how,
     )
 
 
@@ -246,6 +269,9 @@ def compare(conds: dict[str, Condition]) -> list[dict]:
         else:
             if qty == "fitness":
                 x, y = conds[a].winners, conds[b].winners
+                if conds[a].reevaluated.size and conds[b].reevaluated.size:  # the fair comparison (reevaluations)
+                    re = mann_whitney(conds[a].reevaluated, conds[b].reevaluated)
+                    rec["reevaluated"] = {**re, "verdict": verdict(re)}
             else:
                 c, kind = qty
                 k = 0 if kind == "angle" else 1
@@ -740,21 +766,27 @@ def analyze(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
                   f"{any_c.get('lifetime')} s; preset `{any_c.get('preset')}`; device {v.get('device', '?')}; "
                   f"jax {v.get('jax', '?')}, mujoco {v.get('mujoco', '?')}.", ""]
     lines += ["## Conditions", "",
-              "| condition | runs | generations | winner median | winner min | winner max | leg multiplier (median) |",
-              "|---|---|---|---|---|---|---|"]
+              "Winner: the stored distance of each run's winner (the one evaluation the GA kept). Re-evaluated: the "
+              "median of that winner's own `mjx-biped evaluate` trials, where every run has them (on MJX-Warp a kept "
+              "distance is the lucky draw of a non-deterministic, chaotic evaluation: docs/physics-fidelity.md).", "",
+              "| condition | runs | generations | winner median | winner min | winner max | re-evaluated median (min-max) "
+              "| leg multiplier (median) |",
+              "|---|---|---|---|---|---|---|---|"]
     progress = {}
     for n in CONDITIONS:
         if n in conds:
             c = conds[n]
             leg = f"{np.median(c.legs):.3f}" if c.leg_gene else "fixed"
+            re = (f"{np.median(c.reevaluated):.3f} ({c.reevaluated.min():.3f}-{c.reevaluated.max():.3f}; "
+                  f"{c.reevaluation})" if c.reevaluated.size else "–")
             lines.append(f"| {n} | {c.winners.size} | {c.curves.shape[1] - 1} | {np.median(c.winners):.3f} | "
-                         f"{c.winners.min():.3f} | {c.winners.max():.3f} | {leg} |")
+                         f"{c.winners.min():.3f} | {c.winners.max():.3f} | {re} | {leg} |")
         else:
             try:
                 progress[n] = runs_store.progress(exp / n)  # stopped mid-way: how far it got
-                lines.append(f"| {n} | in progress | {progress[n][0]} of {progress[n][1]} | | | | |")
+                lines.append(f"| {n} | in progress | {progress[n][0]} of {progress[n][1]} | | | | | |")
             except runs_store.RunsError:
-                lines.append(f"| {n} | missing | | | | | |")
+                lines.append(f"| {n} | missing | | | | | | |")
     if missing:
         absent = [n for n in missing if n not in progress]
         said = ([f"in progress {', '.join(f'{n} ({g} of {t})' for n, (g, t) in progress.items())}"] if progress else []) \
@@ -763,12 +795,17 @@ def analyze(exp_dir: str | Path, beside_path: str | Path | None = None) -> dict:
     lines += _in_progress_section(exp, [n for n in CONDITIONS if n not in conds])
     lines += _parts_section(exp)
     lines += ["", "## Mann-Whitney U tests (one-tailed, exact, no correction)", "",
-              f"Reproduced: our one-tailed p below {ALPHA} in the paper's direction.", "",
-              "| comparison | n1, n2 | U | p | A12 | paper U | paper p | verdict |", "|---|---|---|---|---|---|---|---|"]
+              f"Reproduced: our one-tailed p below {ALPHA} in the paper's direction. A distance comparison is made on "
+              "the stored winners and, where both conditions' winners were re-evaluated, on those too (the fair "
+              "one: see Conditions).", "",
+              "| comparison | n1, n2 | U | p | A12 | paper U | paper p | verdict | re-evaluated: U, p, verdict |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for r in comparisons:
         n = f"{r.get('n1', '–')}, {r.get('n2', '–')}"
+        re = r.get("reevaluated")
+        re = f"{_fmt(re['U'], 'g')}, {_fmt(re['p'], '.4g')}, {re['verdict']}" if re else "–"
         lines.append(f"| {r['comparison']} | {n} | {_fmt(r['U'], 'g')} | {_fmt(r['p'], '.4g')} | {_fmt(r['A12'], '.3f')} | "
-                     f"{r['paper_U']} | {r['paper_p']:.4g} | {r['verdict']} |")
+                     f"{r['paper_U']} | {r['paper_p']:.4g} | {r['verdict']} | {re} |")
     lines += ["", "## The paper's other numbers", "",
               "The paper's curves (Figs. 6, 8) are figures only; these are the claims its text makes in numbers.", "",
               "| claim | ours | verdict |", "|---|---|---|"]

@@ -178,20 +178,28 @@ def read_populations(exp_dir: str | Path, top: int) -> tuple[ExperimentConfig, n
     return cfg, np.concatenate(g), np.concatenate(b)
 
 
-def read_fall_rates(exp_dir: str | Path) -> np.ndarray:
-    """The fall rates ``evaluate`` stored for the runs of an experiment (those it has; a run whose every
-    trial was non-finite has none)."""
-    rates = []
+def read_evaluations(exp_dir: str | Path) -> list[dict]:
+    """The records ``evaluate`` stored for the runs of an experiment (``run_*/fall_rate.json``, those it has), each
+    checked: a fall rate that is a fraction or None, and each trial's distance a number or None (non-finite)."""
+    recs = []
     for f in sorted(Path(exp_dir).glob(f"run_*/{FALL_RATE}")):
         try:
-            rate = json.loads(as_file(f).read_text())["fall_rate"]
+            rec = json.loads(as_file(f).read_text())
+            rate, trials = rec["fall_rate"], rec.get("fitness_per_trial")
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as e:
             raise RunsError(f"{f}: missing or unreadable ({e!r})") from e
         if rate is not None and not (_number(rate) and 0 <= rate <= 1):
             raise RunsError(f"{f}: fall_rate {rate!r} is not a fraction in [0, 1]")
-        if rate is not None:
-            rates.append(rate)
-    return np.array(rates, float)
+        if trials is not None and not (isinstance(trials, list) and all(t is None or _number(t) for t in trials)):
+            raise RunsError(f"{f}: fitness_per_trial {trials!r} is not a list of distances (or null)")
+        recs.append(rec)
+    return recs
+
+
+def read_fall_rates(exp_dir: str | Path) -> np.ndarray:
+    """The fall rates ``evaluate`` stored for the runs of an experiment (those it has; a run whose every
+    trial was non-finite has none)."""
+    return np.array([r["fall_rate"] for r in read_evaluations(exp_dir) if r["fall_rate"] is not None], float)
 
 
 class CheckpointError(ValueError):
