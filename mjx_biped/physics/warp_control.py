@@ -76,16 +76,19 @@ class Slots:
         return self.points + 6 * self.n_points
 
 
-def initial_block(slots: Slots, weights: Any, start_interleg: float = 0.8) -> Any:
+def initial_block(slots: Slots, weights: Any) -> Any:
     """(N, slots.size) float32: every world's state before its first step (``controller.initial_state``, the
     outcome of a world that has not lived) with its (N, C, I) weights (the scratch slots zero)."""
     import jax.numpy as jnp
 
     n = weights.shape[0]
+    cs = ctl.initial_state(nv=slots.nv)
     fixed = np.zeros(len(_FIXED), np.float32)
-    fixed[slots.prev_thigh_l] = fixed[slots.prev_interleg] = start_interleg
+    fixed[[slots.stance_left, slots.foot_l, slots.foot_r, slots.prev_body, slots.prev_thigh_l, slots.prev_thigh_r,
+           slots.prev_interleg]] = np.concatenate([np.atleast_1d(np.asarray(x, np.float32)) for x in (
+               cs.stance_left, cs.feet, cs.prev_body, cs.prev_thigh, cs.prev_interleg)])
     fixed[slots.fitness] = -np.inf
-    head = jnp.broadcast_to(jnp.asarray(np.concatenate([fixed, np.zeros(slots.nv, np.float32)])),
+    head = jnp.broadcast_to(jnp.asarray(np.concatenate([fixed, np.asarray(cs.prev_qvel, np.float32)])),
                             (n, slots.weights))
     return jnp.concatenate([head, jnp.reshape(weights, (n, -1)).astype(jnp.float32),
                             jnp.zeros((n, slots.size - slots.x), jnp.float32)], axis=1)
