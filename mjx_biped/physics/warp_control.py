@@ -79,10 +79,12 @@ class Slots:
 def initial_block(slots: Slots, weights: Any) -> Any:
     """(N, slots.size) float32: every world's state before its first step (``controller.initial_state``, the
     outcome of a world that has not lived) with its (N, C, I) weights (the scratch slots zero)."""
+    import jax
     import jax.numpy as jnp
 
     n = weights.shape[0]
-    cs = ctl.initial_state(nv=slots.nv)
+    with jax.ensure_compile_time_eval():  # constants, also inside the program's trace
+        cs = ctl.initial_state(nv=slots.nv)
     fixed = np.zeros(len(_FIXED), np.float32)
     fixed[[slots.stance_left, slots.foot_l, slots.foot_r, slots.prev_body, slots.prev_thigh_l, slots.prev_thigh_r,
            slots.prev_interleg]] = np.concatenate([np.atleast_1d(np.asarray(x, np.float32)) for x in (
