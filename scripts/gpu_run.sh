@@ -98,8 +98,10 @@
 #                        distances reproduce where they were made; ONE file $OUT/winners-eval.tgz; a side job beside
 #                        the lanes as resume-exp, or alone; ~5-8 min
 #     paper-evaluate [CONDITIONS]  issue 44: each finished condition's winners re-run by `mjx-biped evaluate` (8
-#                        starts, joint noise 1e-6 rad) on MJX-Warp, what `analyze` reports beside the stored distances;
-#                        ONE file $OUT/paper-evaluate.tgz (tar xzf it in the repository root); a side job, ~1 min each
+#                        starts, joint noise 1e-6 rad) on MJX-Warp, what `analyze` reports beside the stored distances,
+#                        into the lanes' copy of the protocol where there is one (their paper.tgz then carries them);
+#                        also ONE file $OUT/paper-evaluate.tgz (tar xzf it in the repository root after the lanes'
+#                        take-ins); a side job, ~1 min each
 #     resume-exp EXP_DIR MINUTES  a side job: the experiment EXP_DIR of the tree (e.g. a partial fidelity run kept in
 #                        results/fidelity) continued for MINUTES beside the lanes (their MPS, a tenth of the memory);
 #                        it comes back with its log as the one file $OUT/resume-exp.tgz (tar xzf it in the repo root)
@@ -317,6 +319,11 @@ step_physics() {
   local ref=${4:-warp:4/8}
   [ -z "$2" ] || mb bench-physics "$2" --top 20 --lifetime "$life" --settings "warp_$3:4/8" "$ref" --reference "$ref" \
     --out "$1"
+}
+paper_files() {  # paper_files DIR CONDITIONS TGZ: the conditions' evaluate records in DIR as results/paper/... in TGZ
+  (cd "$1" && shopt -s nullglob && local files=() c \
+    && for c in ${2//,/ }; do files+=("$c"/run_*/fall_rate.json "$c"/fall_rates.jso[n]); done \
+    && tar czf "$3" --transform "s,^,results/paper/," "${files[@]}")
 }
 ab_verdict() { [ -n "${GPU_RUN_DRY:-}" ] || "$py" scripts/warp_ab_verdict.py "$@" || true; }
 step_verdict() { ab_verdict "$1" --step "$2"; }
@@ -708,15 +715,16 @@ case "$job" in
     # of a condition has them. The run_*/fall_rate.json files come back as ONE file $OUT/paper-evaluate.tgz (tar xzf
     # it in the repository root, then mjx-biped analyze results/paper). A side job beside the lanes (their MPS, a
     # tenth of the memory) or alone, ~1 min a condition.
+    # Written into the lanes' copy of the protocol where it is there (a take-in replaces results/paper by the lanes'
+    # paper.tgz, which then carries them), else into the tree's.
     conds=${1:-def,sq,sq-r,bt,bt-r}
     [ -d "$stash/mps-pipe" ] && export CUDA_MPS_PIPE_DIRECTORY=$stash/mps-pipe CUDA_MPS_LOG_DIRECTORY=$stash/mps-log
-    files=()
+    pdir=${PAPER_DIR:-$stash/paper}; [ -d "$pdir" ] || pdir=results/paper
     for c in ${conds//,/ }; do
-      XLA_PYTHON_CLIENT_MEM_FRACTION=${SIDE_MEM_FRACTION:-0.1} mb evaluate "results/paper/$c" --trials 8 --noise 1e-6 \
-        2>&1 | tee -a "$stash/$job.log" || echo "gpu_run: FAILED: evaluate results/paper/$c" | tee -a "$stash/$job.log"
-      [ -n "${GPU_RUN_DRY:-}" ] || files+=(results/paper/"$c"/run_*/fall_rate.json results/paper/"$c"/fall_rates.json)
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${SIDE_MEM_FRACTION:-0.1} mb evaluate "$pdir/$c" --trials 8 --noise 1e-6 \
+        2>&1 | tee -a "$stash/$job.log" || echo "gpu_run: FAILED: evaluate $pdir/$c" | tee -a "$stash/$job.log"
     done
-    [ -n "${GPU_RUN_DRY:-}" ] || tar czf "$out/$job.tgz" --ignore-failed-read "${files[@]}" -C "$stash" "$job.log" ;;
+    [ -n "${GPU_RUN_DRY:-}" ] || paper_files "$pdir" "$conds" "$out/$job.tgz" ;;
   resume-exp)
     # A side job beside the lanes: an experiment kept in the repository (a partial one brought back before)
     # continued for MINUTES in the machine's copy of the tree, in the lanes' CUDA MPS where it runs, with a tenth

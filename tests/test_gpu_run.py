@@ -575,6 +575,21 @@ def test_paper_evaluate_re_runs_each_finished_conditions_winners(tmp_path):
         parsed = [cli._parser().parse_args(c) for c in _commands(r.stdout)]
         assert [(a.command, Path(a.run_dir).name, a.trials, a.noise) for a in parsed] == \
             [("evaluate", c, 8, 1e-6) for c in conds]
+        assert {Path(a.run_dir).parent.as_posix() for a in parsed} == {"results/paper"}  # no lanes' copy here
+    (tmp_path / "stash/paper").mkdir(parents=True)  # the lanes' copy, once a lanes call made it: written there
+    r = _run(tmp_path, "paper-evaluate", "def")
+    assert [Path(a.run_dir) for a in map(cli._parser().parse_args, _commands(r.stdout))] == [tmp_path / "stash/paper/def"]
+    # what comes back: each named condition's evaluate records, as results/paper/... for `tar xzf` in the repository
+    p = tmp_path / "p"
+    for f in ("def/run_000/fall_rate.json", "def/run_001/fall_rate.json", "def/fall_rates.json", "sq/run_000/fall_rate.json",
+              "bt/run_000/fall_rate.json", "def/run_000/winner.json"):
+        (p / f).parent.mkdir(parents=True, exist_ok=True)
+        (p / f).write_text("{}")
+    fn = re.search(r"^paper_files\(\) \{.*?^\}", SCRIPT.read_text(), re.S | re.M).group(0)
+    subprocess.run(["bash", "-c", f"{fn}\npaper_files {p} def,sq {tmp_path}/e.tgz"], check=True, timeout=60)
+    with tarfile.open(tmp_path / "e.tgz") as t:
+        assert sorted(t.getnames()) == ["results/paper/def/fall_rates.json", "results/paper/def/run_000/fall_rate.json",
+                                        "results/paper/def/run_001/fall_rate.json", "results/paper/sq/run_000/fall_rate.json"]
 
 
 def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
