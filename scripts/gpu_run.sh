@@ -502,7 +502,9 @@ case "$job" in
     # warp_split32:4/8 on EXP_DIR's genomes, the verdict, def's bench each way, the verdict again.
     # 2,000 steps a run (not 500): a Warp graph captured again when XLA hands the call new buffers costs a chunk's
     # capture (~6,000 launches) per run, which a short run would count as per-step time (the evolution's program
-    # runs 12,000 steps a call).
+    # runs 12,000 steps a call). Each bench line and record says how often the Warp calls' Python bodies ran per timed
+    # run (warp_host_runs: graph captures here, 0 once every call replays) and their host time: a chunk captured
+    # again on every call shows as steps/chunk_steps runs.
     rec=$out/$job.jsonl; steps=${AB_STEPS:-2000}
     { ab_bench "$rec" sq sim.warp_step split chunk --set sim.matmul=float32
       step_physics "$rec" "${1:-}" chunk warp_split32:4/8; step_verdict "$rec" chunk

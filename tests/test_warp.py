@@ -178,11 +178,17 @@ def test_the_chunk_step_runs_the_controller_in_warp_as_the_split_step_runs_it_in
     assert np.median(diff) < 1e-5 and np.max(diff) < 2e-2
     assert np.max(np.abs(np.asarray(out.foot_steps) - np.asarray(warp_outcomes.foot_steps))) <= 2
     short = {"sim.lifetime": 0.05, "sim.chunk_steps": 10}
-    outs = {}
+    outs, runs = {}, {}
     for step in ("split", "chunk"):
         cfg = config.resolve(overrides={**TINY, **short, "sim.impl": "warp", "sim.warp_step": step})
+        before = backend.warp_host_runs()
         outs[step] = Evaluator([cfg])([strong], [None])[0]
+        runs[step] = backend.warp_host_runs().runs - before.runs
     a, b = outs["split"], outs["chunk"]
+    # On a CPU every Warp call runs its Python body (on a GPU only a graph capture does): the bench's
+    # warp_host_runs counts two per split step and one per chunk.
+    n = int(np.max(np.asarray(a.steps)))
+    assert n == 10 and runs == {"split": 2 * n, "chunk": n // 10}
     assert np.allclose(np.asarray(a.fitness), np.asarray(b.fitness), rtol=0, atol=1e-7)
     assert np.array_equal(np.asarray(a.foot_steps), np.asarray(b.foot_steps))
     assert len(np.unique(np.asarray(a.fitness))) > 10

@@ -90,16 +90,28 @@ def bench_mjx(cfg: config.ExperimentConfig, batch: int, n_steps: int, repeats: i
     runtime.wait_for(call)
     first = time.perf_counter() - t0
     times = []
+    host0 = backend.warp_host_runs()
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = runtime.wait_for(call)
         times.append(time.perf_counter() - t0)
+    host = backend.warp_host_runs()
     run = float(np.median(times))
     assert int(np.asarray(out.steps).max()) == n_steps
     return {"engine": "mjx", "batch": batch, "steps": n_steps, "latency_ms": 1e3 * run / n_steps,
             "individual_steps_per_s": batch * n_steps / run, "compile_s": max(first - run, 0.0),
             "run_s": run, "fell_fraction": float(np.asarray(out.fell).mean()), "unroll": unroll,
-            **warp_settings(cfg, graph, capacity)}
+            **warp_settings(cfg, graph, capacity), **warp_host(cfg, host0, host, repeats)}
+
+
+def warp_host(cfg: config.ExperimentConfig, before: backend.HostRuns, after: backend.HostRuns,
+              repeats: int) -> dict:
+    """A record's Warp call bodies run per timed run and their host milliseconds (:class:`backend.HostRuns`:
+    on a GPU, graph captures; 0 once every call replays its graph); empty for MJX-JAX."""
+    if backend.concrete(cfg).sim.impl != "warp":
+        return {}
+    return {"warp_host_runs": (after.runs - before.runs) / repeats,
+            "warp_host_ms": 1e3 * (after.seconds - before.seconds) / repeats}
 
 
 def bench_native(cfg: config.ExperimentConfig, batch: int, n_steps: int) -> dict:
@@ -176,6 +188,8 @@ def run(bodies: list[str], batches: list[int], n_steps: int, out: str | None, na
                 extra = "".join(f"  {k} {r[k]}" for k in ("warp_graph", "warp_capacity") if k in r
                                 and (graphs != (None,) or capacity is not None))
                 extra += f"  unroll {r['unroll']}" if unrolls != (1,) and "unroll" in r else ""
+                if "warp_host_runs" in r:
+                    extra += f"  Warp bodies run {r['warp_host_runs']:g}/run ({r['warp_host_ms']:.1f} ms host)"
                 log(f"{body:4s} {engine:8s} batch {b:6d}  {r['latency_ms']:8.3f} ms/step  "
                     f"{r['individual_steps_per_s']:12.0f} indiv-steps/s  compile {r['compile_s']:6.1f} s{extra}")
                 _append(out, [r])

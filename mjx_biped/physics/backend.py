@@ -19,6 +19,7 @@ import dataclasses
 import functools
 import inspect
 import threading
+import time
 import types
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -530,12 +531,12 @@ def kept_allocations(body: Callable) -> Callable:
     install_kept_allocations()
     store: dict = {}
 
-    def keeping(m, d):
+    def keeping(m, d, *arrays):
         if getattr(_KEEPING, "store", None) is not None:
             raise RuntimeError("kept_allocations: a Warp call inside another")
         _KEEPING.store, _KEEPING.k = store, 0
         try:
-            return body(m, d)
+            return body(m, d, *arrays)
         finally:
             _KEEPING.store = None
 
@@ -543,6 +544,43 @@ def kept_allocations(body: Callable) -> Callable:
 
 
 _EXTRAS = threading.local()  # a Warp call's extra arrays while MJX's generated code traces and runs it
+
+
+@dataclass(frozen=True)
+class HostRuns:
+    """How often this process ran the Python bodies of its Warp calls, and their host seconds in all.
+
+    Under Warp's graph mode on a GPU a body runs only while a CUDA graph is captured (a replay runs no Python:
+    warp-lang keys its graphs by the call's buffer addresses), so runs that grow with the calls say that XLA hands
+    the call new buffers and every call is captured again, its host time then a cost of every call; on a CPU
+    every call runs its body. The bench records both per timed run (:func:`warp_host_runs`).
+    """
+    runs: int = 0
+    seconds: float = 0.0
+
+
+_HOST_RUNS = {"runs": 0, "seconds": 0.0}  # this process's tally behind warp_host_runs (diagnostic only)
+_HOST_LOCK = threading.Lock()
+
+
+def warp_host_runs() -> HostRuns:
+    """This process's Warp call bodies' runs so far (:class:`HostRuns`)."""
+    with _HOST_LOCK:
+        return HostRuns(**_HOST_RUNS)
+
+
+def _tallied(body: Callable) -> Callable:
+    """``body`` counting its runs and host time into :func:`warp_host_runs`."""
+    def run(*args):
+        t0 = time.perf_counter()
+        try:
+            return body(*args)
+        finally:
+            with _HOST_LOCK:
+                _HOST_RUNS["runs"] += 1
+                _HOST_RUNS["seconds"] += time.perf_counter() - t0
+
+    return run
 
 
 def _warp_call(body: Callable, name: str, kept: bool = False, extras: tuple = ()) -> Callable:
@@ -566,8 +604,7 @@ def _warp_call(body: Callable, name: str, kept: bool = False, extras: tuple = ()
         g.__annotations__, g.__kwdefaults__ = dict(f.__annotations__), f.__kwdefaults__
         return g
 
-    if kept:
-        body = kept_allocations(body)
+    body = _tallied(kept_allocations(body) if kept else body)
     if not extras:
         shim = ffi.format_args_for_warp(rebuilt(wf._step_shim.__wrapped__, mjwarp=types.SimpleNamespace(step=body)))
         impl = rebuilt(wf._step_jax_impl, _step_shim=shim)
