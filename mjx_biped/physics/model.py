@@ -700,12 +700,13 @@ def batch_model(mx, fields: dict[str, np.ndarray]):
     ``fields`` hold MjModel-shaped rows; each is reshaped to the ``mjx.Model``'s own layout of the
     field (MJX-Warp stores ``geom_aabb`` as (ngeom, 2, 3), MuJoCo as (ngeom, 6): centre, half sizes).
     """
+    import jax
     import jax.numpy as jnp
 
     axes = batch_axes(mx, fields)
 
     def rows(f, v):
-        ref = getattr(mx, f)
-        return jnp.asarray(v, ref.dtype).reshape((np.shape(v)[0],) + ref.shape)
+        ref = getattr(mx, f)  # MJX keeps some fields as NumPy float64: JAX's own dtype for it (float32 without x64)
+        return jnp.asarray(v, jax.dtypes.canonicalize_dtype(ref.dtype)).reshape((np.shape(v)[0],) + ref.shape)
 
     return mx.tree_replace({f: rows(f, v) for f, v in fields.items()}), axes
