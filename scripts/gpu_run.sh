@@ -83,7 +83,7 @@
 #                        GPU tests (pytest -m gpu: body genes on MJX-Warp, 64 worlds against each body compiled
 #                        alone), at XLA's default optimisation; the 64 worlds again under CUDA MPS at a memory
 #                        fraction of 0.08 (as the failed run was); ~6-7 min; the report is $OUT/gpu-tests.log (commit
-#                        it under results/gpu/)
+#                        it under results/gpu/). SIDE=1: beside the lanes in their MPS, ONE file $OUT/gpu-tests.tgz
 #     matmul-ab          sim.matmul = float32 against XLA's default (TF32 here): the sq bench at 3,000 and 9,000 worlds
 #                        on MJX-JAX and on MJX-Warp, each way; ~2-3 min warm
 #     warp-diag          issue 45's GPU failure taken apart, round 2: scripts/evidence/warp_batch_check.py one process
@@ -505,10 +505,15 @@ case "$job" in
     # runs 12,000 steps a call). Each bench line and record says how often the Warp calls' Python bodies ran per timed
     # run (warp_host_runs: graph captures here, 0 once every call replays) and their host time: a chunk captured
     # again on every call shows as steps/chunk_steps runs.
+    # sq's times first: where chunk is not 5 % faster at every size (warp_ab_verdict.py --speed), bench-physics and
+    # def are not run (~2 of ~4 minutes; CHUNK_AB_ALL=1 runs them anyway).
     rec=$out/$job.jsonl; steps=${AB_STEPS:-2000}
     { ab_bench "$rec" sq sim.warp_step split chunk --set sim.matmul=float32
-      step_physics "$rec" "${1:-}" chunk warp_split32:4/8; step_verdict "$rec" chunk
-      ab_bench "$rec" def sim.warp_step split chunk --set sim.matmul=float32; step_verdict "$rec" chunk
+      if [ -n "${GPU_RUN_DRY:-}${CHUNK_AB_ALL:-}" ] || "$py" scripts/warp_ab_verdict.py "$rec" --step chunk --speed; then
+        step_physics "$rec" "${1:-}" chunk warp_split32:4/8; step_verdict "$rec" chunk
+        ab_bench "$rec" def sim.warp_step split chunk --set sim.matmul=float32; step_verdict "$rec" chunk
+      else echo "gpu_run: chunk-ab: bench-physics and def not run (sq's chunk step not faster; CHUNK_AB_ALL=1 runs them)"
+      fi
     } 2>&1 | tee "$out/$job.log" ;;
   loop-ab)
     # sim.warp_solver_loop = "fixed" (MuJoCo Warp's solver iterations as a fixed loop, converged worlds skipping;
@@ -607,17 +612,32 @@ case "$job" in
     # First the failed GPU test's setting (2026-12-24: 64 worlds, XLA's default optimisation), since session 26 with
     # each step's qpos stacked from the loop's carry (make_trajectories' default, the zero states' cure:
     # results/gpu/2026-12-25-h100-s26/): the protocol's leg fields, then def's and bt's body maps; then the tests.
+    # SIDE=1: a side job beside the lanes, started after them in the same call (`(sleep 40; SIDE=1 scripts/gpu_run.sh
+    # gpu-tests > /dev/null 2>&1) & scripts/gpu_run.sh lanes ...; wait`): everything in the lanes' CUDA MPS at
+    # SIDE_MEM_FRACTION of the memory (default 0.1), so the MPS repeat at the end is the whole job and is left out;
+    # its files come back as ONE file, $OUT/gpu-tests.tgz (gpu-tests.log, warp-check.jsonl), beside the lanes' six.
+    final=$out
+    if [ -n "${SIDE:-}" ]; then
+      [ -d "$stash/mps-pipe" ] && export CUDA_MPS_PIPE_DIRECTORY=$stash/mps-pipe CUDA_MPS_LOG_DIRECTORY=$stash/mps-log
+      export XLA_PYTHON_CLIENT_MEM_FRACTION=${SIDE_MEM_FRACTION:-0.1}
+      out=$stash/$job; mkdir -p "$out"
+    fi
     { CHECK_SIZE="--worlds 64 --alone 8" MJX_BIPED_TEST_FULL_OPT=1 check legs morph-def morph-bt -- warp
-      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"
+      if [ -n "${GPU_RUN_DRY:-}" ]; then
+        echo "${XLA_PYTHON_CLIENT_MEM_FRACTION:+XLA_PYTHON_CLIENT_MEM_FRACTION=$XLA_PYTHON_CLIENT_MEM_FRACTION }pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py"
       else MJX_BIPED_TEST_FULL_OPT=1 "$py" -m pytest -m gpu -s -v -p no:cacheprovider tests/test_warp.py \
         || echo "gpu_run: FAILED (exit $?): pytest -m gpu"; fi
       # The failed run was under CUDA MPS (beside the lanes) at a memory fraction of 0.08: the 64 worlds again so
-      if [ -n "${GPU_RUN_DRY:-}" ] || mps_start; then
+      if [ -z "${SIDE:-}" ] && { [ -n "${GPU_RUN_DRY:-}" ] || mps_start; }; then
         CHECK_SIZE="--worlds 64 --alone 8" XLA_PYTHON_CLIENT_MEM_FRACTION=0.08 MJX_BIPED_TEST_FULL_OPT=1 \
           check legs morph-def -- warp
         mps_stop
       fi
-    } 2>&1 | tee "$out/$job.log" ;;
+    } 2>&1 | tee "$out/$job.log"
+    if [ -n "${SIDE:-}" ]; then
+      if [ -n "${GPU_RUN_DRY:-}" ]; then echo "tar czf $final/$job.tgz -C $out ."
+      else tar czf "$final/$job.tgz" -C "$out" .; fi
+    fi ;;
   matmul-ab)
     # sim.matmul: what full float32 matrix products cost against XLA's default (TF32 on this card): sq at 3,000 and
     # 9,000 worlds on MJX-JAX (the physics' products) and on MJX-Warp (only the controller's), each way. ~2-3 min warm.

@@ -76,9 +76,9 @@ def graph_lever(graph: str) -> Lever:
                  flags=" (with sim.warp_solver_loop = fixed" + (", XLA_FLAGS " + LOOPS + " command buffers)" if loops else ")"))
 
 
-def verdict(records: list[dict], lever: Lever | str = "merged") -> tuple[bool, list[str]]:
+def verdict(records: list[dict], lever: Lever | str = "merged", speed_only: bool = False) -> tuple[bool, list[str]]:
     """(adopt?, lines) from the A/B's records; ``lever`` what is compared (a sim.warp_step name: that step
-    against separate)."""
+    against separate); ``speed_only``: the times alone (whether the physics is worth measuring next)."""
     lv = step_lever(lever) if isinstance(lever, str) else lever
     cand, base = lv.name(lv.candidate), lv.name(lv.baseline)
     times: dict[tuple, dict] = {}
@@ -100,6 +100,8 @@ def verdict(records: list[dict], lever: Lever | str = "merged") -> tuple[bool, l
         adopt &= ratio <= 1 - MIN_GAIN
         lines.append(f"{body} {batch} worlds: {cand} {v[lv.candidate]:.3f} / {base} {v[lv.baseline]:.3f} ms per step "
                      f"({ratio:.3f}x)")
+    if speed_only:
+        return adopt, lines
     phys = {r["setting"]: r for r in records if "setting" in r and r.get("reference") == lv.reference}
     if lv.setting in phys and lv.reference in phys:
         m, rep = phys[lv.setting], phys[lv.reference]
@@ -121,13 +123,21 @@ def main() -> int:
     g.add_argument("--step", choices=("merged", "split", "chunk"), default="merged")
     g.add_argument("--solver-loop", choices=("fixed",))
     g.add_argument("--graph", choices=("xla", "xla-loops"))
+    p.add_argument("--speed", action="store_true",
+                   help="judge the times alone: exit 0 ('faster') when the candidate is faster by MIN_GAIN at every size")
     a = p.parse_args()
     lv = graph_lever(a.graph) if a.graph else loop_lever(a.solver_loop) if a.solver_loop else step_lever(a.step)
-    adopt, lines = verdict([json.loads(line) for line in a.records.read_text().splitlines() if line.strip()], lv)
+    adopt, lines = verdict([json.loads(line) for line in a.records.read_text().splitlines() if line.strip()], lv,
+                           speed_only=a.speed)
     for line in lines:
         print(f"warp-ab: {line}")
-    print(f"warp-ab: adopt {lv.field} = {lv.name(lv.candidate)}{lv.flags}" if adopt
-          else f"warp-ab: keep {lv.field} = {lv.name(lv.baseline)}")
+    if a.speed:
+        print(f"warp-ab: {lv.name(lv.candidate)} faster at every size: measure its physics" if adopt
+              else f"warp-ab: {lv.name(lv.candidate)} not {MIN_GAIN:.0%} faster at every size: keep "
+                   f"{lv.field} = {lv.name(lv.baseline)}")
+    else:
+        print(f"warp-ab: adopt {lv.field} = {lv.name(lv.candidate)}{lv.flags}" if adopt
+              else f"warp-ab: keep {lv.field} = {lv.name(lv.baseline)}")
     return 0 if adopt else 1
 
 

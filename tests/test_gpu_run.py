@@ -563,6 +563,16 @@ def test_warp_ab_verdict_judges_the_chunk_step_against_split(tmp_path):
         assert r.stdout.splitlines()[-1] == ("warp-ab: adopt sim.warp_step = chunk" if code == 0
                                              else "warp-ab: keep sim.warp_step = split"), name
         assert "sq 3000 worlds: chunk 0.500 / split 0.700 ms per step (0.714x)" in r.stdout
+    # --speed (chunk-ab's first look, after sq's bench): the times alone decide whether the physics is measured next
+    for name, ms9000, code in (("faster", 0.90, 0), ("slower at 9,000", 1.10, 1)):
+        f = tmp_path / f"speed-{name}.jsonl"
+        f.write_text("".join(json.dumps(r) + "\n" for r in recs[:3] + [bench(9000, "warp-chunk", ms9000)]))
+        r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f), "--step", "chunk",
+                            "--speed"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == code, (name, r.stdout, r.stderr)
+        assert r.stdout.splitlines()[-1] == ("warp-ab: chunk faster at every size: measure its physics" if code == 0
+                                             else "warp-ab: chunk not 5% faster at every size: keep sim.warp_step = split")
+        assert "bench-physics" not in r.stdout
 
 
 def test_paper_evaluate_re_runs_each_finished_conditions_winners(tmp_path):
@@ -619,6 +629,13 @@ def test_gpu_tests_job_runs_the_gpu_marked_tests(tmp_path):
                          capture_output=True, text=True, timeout=300)
     names = [line for line in col.stdout.splitlines() if "::" in line]
     assert len(names) >= 2 and all("on_the_gpu" in n for n in names), col.stdout[-2000:]
+    # SIDE=1, beside the lanes: the same checks and tests in their MPS at a tenth of the memory, no MPS repeat of its
+    # own, and its files back as one archive in $OUT (the device tool's 8 files beside the lanes' 6)
+    side = _run(tmp_path, "gpu-tests", env={"SIDE": "1"}).stdout.splitlines()
+    runs = [line for line in side if "warp_batch_check.py" in line or "pytest " in line]
+    assert len(runs) == 2 and all(line.startswith("XLA_PYTHON_CLIENT_MEM_FRACTION=0.1 ") for line in runs), side
+    assert runs[0].removeprefix("XLA_PYTHON_CLIENT_MEM_FRACTION=0.1 ") == full
+    assert side[-1] == f"tar czf {tmp_path / 'out'}/gpu-tests.tgz -C {tmp_path / 'stash'}/gpu-tests ."
 
 
 def test_warp_diag_takes_the_zero_states_apart_one_setting_per_process(tmp_path):
