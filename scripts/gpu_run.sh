@@ -504,7 +504,8 @@ case "$job" in
     # capture (~6,000 launches) per run, which a short run would count as per-step time (the evolution's program
     # runs 12,000 steps a call). Each bench line and record says how often the Warp calls' Python bodies ran per timed
     # run (warp_host_runs: graph captures here, 0 once every call replays) and their host time: a chunk captured
-    # again on every call shows as steps/chunk_steps runs.
+    # again on every call shows as steps/chunk_steps runs; a fixed few a run the verdict spreads over a generation's
+    # 12,000 steps, as the evolution pays them (warp_ab_verdict.generation_latency).
     # sq's times first: where chunk is not 5 % faster at every size (warp_ab_verdict.py --speed), bench-physics and
     # def are not run (~2 of ~4 minutes; CHUNK_AB_ALL=1 runs them anyway).
     rec=$out/$job.jsonl; steps=${AB_STEPS:-2000}

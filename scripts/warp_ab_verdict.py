@@ -9,8 +9,9 @@ XLA's command buffers over while loops (`graph-ab`'s XLA_FLAGS, told by "+WHILE"
     python scripts/warp_ab_verdict.py WARP_AB.jsonl [--step merged|split|chunk | --solver-loop fixed | --graph xla|xla-loops]
 
 Per body and batch: ms per step candidate / baseline and their ratio (bench records, by physics.step or
-physics.solver_loop); bench-physics of the candidate's setting and of a repeat of the baseline's against the
-baseline's (Spearman, median relative difference). Adopt (exit 0, "adopt") when the candidate is faster by at least
+physics.solver_loop; a fixed few graph captures per run spread over a generation's steps: generation_latency);
+bench-physics of the candidate's setting and of a repeat of the baseline's against the baseline's (Spearman, median
+relative difference). Adopt (exit 0, "adopt") when the candidate is faster by at least
 MIN_GAIN at every size and its Spearman is within FLOOR_MARGIN of the repeat's (Warp's run-to-run floor); else exit
 1, "keep", saying why.
 """
@@ -25,6 +26,21 @@ from pathlib import Path
 
 MIN_GAIN = 0.05      # at least 5 % less time per step at every size measured
 FLOOR_MARGIN = 0.01  # the candidate's rank correlation at most this far under the repeat's
+GENERATION_STEPS = 12_000  # one call of the evolution's program: a 60 s episode at 0.005 s a step
+
+
+def generation_latency(r: dict) -> float:
+    """A bench record's ms per step over one call of the evolution's program (GENERATION_STEPS steps).
+
+    A Warp graph captured again when XLA hands a call new buffers costs its capture's host time (bench's
+    ``warp_host_ms``: for the chunk step a whole chunk's launches) once per program call, which a bench run of fewer
+    steps counts against fewer steps. Where the run captured a fixed few graphs (``warp_host_runs`` at most 2: not
+    one per call), that time is spread over a generation's steps instead; otherwise (captures growing with the
+    calls, a CPU, where every call runs its body, or no record of them) the bench's own latency."""
+    runs, host = r.get("warp_host_runs"), r.get("warp_host_ms")
+    if runs is None or host is None or runs > 2:
+        return r["latency_ms"]
+    return r["latency_ms"] - host / r["steps"] + host / GENERATION_STEPS
 
 
 @dataclass(frozen=True)
@@ -82,6 +98,7 @@ def verdict(records: list[dict], lever: Lever | str = "merged", speed_only: bool
     lv = step_lever(lever) if isinstance(lever, str) else lever
     cand, base = lv.name(lv.candidate), lv.name(lv.baseline)
     times: dict[tuple, dict] = {}
+    raw: dict[tuple, dict] = {}
     for r in records:
         ph = r.get("physics", {})
         kind = ph.get(lv.key, "")
@@ -90,7 +107,8 @@ def verdict(records: list[dict], lever: Lever | str = "merged", speed_only: bool
             continue
         if r.get("engine") == "mjx" and kind in (lv.candidate, lv.baseline) and ph.get("joint_compliance") != "ode_rows" \
                 and all(ph.get(k) == v for k, v in lv.where):
-            times.setdefault((r["body"], r["batch"]), {})[kind] = r["latency_ms"]
+            times.setdefault((r["body"], r["batch"]), {})[kind] = generation_latency(r)
+            raw.setdefault((r["body"], r["batch"]), {})[kind] = r["latency_ms"]
     lines, adopt = [], True
     pairs = {k: v for k, v in sorted(times.items()) if len(v) == 2}
     if not pairs:
@@ -98,8 +116,11 @@ def verdict(records: list[dict], lever: Lever | str = "merged", speed_only: bool
     for (body, batch), v in pairs.items():
         ratio = v[lv.candidate] / v[lv.baseline]
         adopt &= ratio <= 1 - MIN_GAIN
+        b = raw[(body, batch)]
         lines.append(f"{body} {batch} worlds: {cand} {v[lv.candidate]:.3f} / {base} {v[lv.baseline]:.3f} ms per step "
-                     f"({ratio:.3f}x)")
+                     f"({ratio:.3f}x)" + ("" if b == v else f" over a generation's {GENERATION_STEPS:,} steps; the "
+                                            f"bench's own {b[lv.candidate]:.3f} / {b[lv.baseline]:.3f} (graph captures "
+                                            "counted against its steps)"))
     if speed_only:
         return adopt, lines
     phys = {r["setting"]: r for r in records if "setting" in r and r.get("reference") == lv.reference}

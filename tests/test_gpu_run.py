@@ -573,6 +573,21 @@ def test_warp_ab_verdict_judges_the_chunk_step_against_split(tmp_path):
         assert r.stdout.splitlines()[-1] == ("warp-ab: chunk faster at every size: measure its physics" if code == 0
                                              else "warp-ab: chunk not 5% faster at every size: keep sim.warp_step = split")
         assert "bench-physics" not in r.stdout
+    # A run that captured its chunk's graph once (bench's warp_host_runs 1, its host time 400 ms over 2,000 steps, 0.2
+    # ms a step) pays it once per generation's 12,000 steps: judged at 0.5 - 0.2 + 0.033 ms, not 0.5; a capture on
+    # every call (40 a run) is a cost of every call, judged as measured.
+    def chunk(ms, runs, host_ms):
+        return {**bench(3000, "warp-chunk", ms), "steps": 2000, "warp_host_runs": runs, "warp_host_ms": host_ms}
+
+    for runs, judged, code in ((1, 0.500 - 0.200 + 400 / 12000, 0), (40, 0.700, 1)):
+        f = tmp_path / f"captures-{runs}.jsonl"
+        f.write_text(json.dumps(bench(3000, "warp-split", 0.70)) + "\n" + json.dumps(chunk(0.5 if runs == 1 else 0.7,
+                                                                                          runs, 400.0)) + "\n")
+        r = subprocess.run([sys.executable, str(ROOT / "scripts/warp_ab_verdict.py"), str(f), "--step", "chunk",
+                            "--speed"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == code, (runs, r.stdout, r.stderr)
+        assert f"sq 3000 worlds: chunk {judged:.3f} / split 0.700 ms per step" in r.stdout, r.stdout
+        assert ("over a generation's 12,000 steps; the bench's own 0.500 / 0.700" in r.stdout) == (runs == 1)
 
 
 def test_paper_evaluate_re_runs_each_finished_conditions_winners(tmp_path):
