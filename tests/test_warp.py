@@ -161,7 +161,7 @@ def test_split_warp_step_is_the_three_calls_in_two(warp_cfg, built, warp_outcome
 
 
 def test_the_chunk_step_runs_the_controller_in_warp_as_the_split_step_runs_it_in_jax(warp_cfg, built, warp_outcomes,
-                                                                                     strong):
+                                                                                     strong, monkeypatch):
     """sim.warp_step = "chunk": a whole chunk of steps in one Warp call, the controller, slip force and bookkeeping
     as Warp kernels (physics.warp_control). Over 10 steps its outcomes are the split step's to float32 rounding
     (the same operations in another order); over the tiny 1 s episode, with falls and early exit, the same walkers
@@ -178,7 +178,11 @@ def test_the_chunk_step_runs_the_controller_in_warp_as_the_split_step_runs_it_in
     assert np.median(diff) < 1e-5 and np.max(diff) < 2e-2
     assert np.max(np.abs(np.asarray(out.foot_steps) - np.asarray(warp_outcomes.foot_steps))) <= 2
     short = {"sim.lifetime": 0.05, "sim.chunk_steps": 10}
-    outs, runs = {}, {}
+    outs, runs, made = {}, {}, []
+    # the kernels' constant arrays are copied from NumPy outside the call's graph capture (on a GPU a recorded copy
+    # would repeat from freed host memory on every replay): through backend.outside_capture
+    inner = backend.outside_capture
+    monkeypatch.setattr(backend, "outside_capture", lambda device, make: made.append(inner(device, make)) or made[-1])
     for step in ("split", "chunk"):
         cfg = config.resolve(overrides={**TINY, **short, "sim.impl": "warp", "sim.warp_step": step})
         before = backend.warp_host_runs()
@@ -189,6 +193,7 @@ def test_the_chunk_step_runs_the_controller_in_warp_as_the_split_step_runs_it_in
     # warp_host_runs counts two per split step and one per chunk.
     n = int(np.max(np.asarray(a.steps)))
     assert n == 10 and runs == {"split": 2 * n, "chunk": n // 10}
+    assert len(made) == 1 and {"jnt_qpos", "points", "dofs", "mask"} <= set(made[0])  # once, by the chunk body
     assert np.allclose(np.asarray(a.fitness), np.asarray(b.fitness), rtol=0, atol=1e-7)
     assert np.array_equal(np.asarray(a.foot_steps), np.asarray(b.foot_steps))
     assert len(np.unique(np.asarray(a.fitness))) > 10

@@ -477,32 +477,48 @@ def _kept_allocation(name: str, allocate: Callable) -> Callable:
 
 
 def _allocate_outside_capture(wp: Any, shape: tuple, dtype: Any, device: Any) -> Any:
-    """A new array made on another thread and CUDA stream: the calling thread's stream (XLA's) may be capturing,
-    which would record the allocation as a memory node, and XLA captures thread-locally, so another thread may
-    allocate (and wait for its own stream) as usual. The device's current stream is the capturing call's while
-    that call waits here; it is set back without a synchronisation."""
+    """A new array made outside any capture (:func:`outside_capture`)."""
+    try:
+        return outside_capture(device, lambda: wp.empty(shape, dtype=dtype, device=device))
+    except RuntimeError as e:
+        raise RuntimeError(f"kept_allocations: a Warp array {shape} {dtype} on {device} could not be allocated") from e
+
+
+def outside_capture(device: Any, make: Callable[[], Any]) -> Any:
+    """``make()``, the Warp arrays it creates allocated and filled outside any CUDA graph capture.
+
+    Why: a Warp call's body runs while its thread's stream (XLA's) is being captured (warp-lang's graph mode), where
+    an allocation becomes a memory node and a copy from a NumPy array a memcpy node that every replay repeats from
+    the host address it was given, long after that temporary is freed (warp-lang says so for ``wp.array(data=...)``
+    in a capture). On a CUDA device ``make`` runs on another thread and its own stream, which it waits for: warp-lang
+    captures thread-locally, so another thread allocates and copies as usual. The device's current stream is the
+    capturing call's while that call waits here; it is set back without a synchronisation. On a CPU too ``make`` runs
+    on another thread, outside the calling thread's :func:`kept_allocations`.
+    """
+    import warp as wp
+
+    device = wp.get_device(device)
     out: list = []
 
-    def make():
+    def run():
         try:
             with wp.ScopedDevice(device):
                 if device.is_cuda:
                     stream = wp.Stream(device)
                     with wp.ScopedStream(stream, sync_enter=False, sync_exit=False):
-                        arr = wp.empty(shape, dtype=dtype, device=device)
+                        result = make()
                     stream.synchronize()
                 else:
-                    arr = wp.empty(shape, dtype=dtype, device=device)
-            out.append(arr)
+                    result = make()
+            out.append(result)
         except BaseException as e:  # raised in the caller's thread below
             out.append(e)
 
-    t = threading.Thread(target=make, name="mjx_biped-warp-alloc")
+    t = threading.Thread(target=run, name="mjx_biped-warp-outside-capture")
     t.start()
     t.join()
     if isinstance(out[0], BaseException):
-        raise RuntimeError(f"kept_allocations: a Warp array {shape} {dtype} on {device} could not be allocated") \
-            from out[0]
+        raise RuntimeError(f"Warp arrays on {device} could not be made outside the capture") from out[0]
     return out[0]
 
 

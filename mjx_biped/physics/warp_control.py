@@ -403,7 +403,8 @@ def _kernels():
 
 
 def _statics(idx: Indices, cfg: ExperimentConfig, device: Any) -> dict:
-    """The kernels' constant index arrays (made once per device, outside any capture)."""
+    """The kernels' constant index arrays, copied from NumPy (made once per device, through
+    :func:`backend.outside_capture`: a copy recorded into a graph would be repeated from freed host memory)."""
     import warp as wp
 
     layout = genotype.layout_of(cfg)
@@ -441,8 +442,8 @@ def chunk_body(idx: Indices, cfg: ExperimentConfig, nv: int, n_steps_call: int, 
 
     def body(m, d, block, gainprm, biasprm):
         key = str(block.device)
-        if key not in cache:
-            cache[key] = _statics(idx, cfg, block.device)
+        if key not in cache:  # on a GPU this first run is a graph capture: the constants are made outside it
+            cache[key] = backend.outside_capture(block.device, lambda: _statics(idx, cfg, block.device))
         a, s, n = cache[key], slots, d.nworld
         m_t = dataclasses.replace(m, actuator_gainprm=gainprm, actuator_biasprm=biasprm)
         for _ in range(n_steps_call):
