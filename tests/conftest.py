@@ -15,8 +15,12 @@ from mjx_biped import runtime
 # (builds 23 s, runs 0.22 s a generation) made the whole suite slower, 34.2 against 28.5 min cold: most of its
 # time is spent building programs, not running them (test-suite-times.md, 2026-12-24). Child
 # processes and xdist workers inherit it through XLA_FLAGS. MJX_BIPED_TEST_FULL_OPT=1 keeps XLA's default.
+# XLA's newer CPU fusion emitters (MLIR) build the same program ~40 % slower than its older emitters: the tiny
+# evolution's XLA compile 13.6 against 8.3 s, the same fitness to the last printed digit and no slower to run
+# (scripts/evidence/xla_opt_level.py, test-suite-times.md 2026-12-25). Tests only: the product keeps XLA's defaults.
 if not os.environ.get("MJX_BIPED_TEST_FULL_OPT"):
     runtime.add_xla_flag("--xla_backend_optimization_level=0")
+    runtime.add_xla_flag("--xla_cpu_use_fusion_emitters=false")
 runtime.configure(os.environ.get("MJX_BIPED_CACHE") or Path(__file__).resolve().parents[1] / ".jax_cache",
                   rendering=True)
 
