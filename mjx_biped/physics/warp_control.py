@@ -113,7 +113,8 @@ def _kernels():
     and, where a world's work is a sum or a set of independent rows, over its controllers, joints, contact points or
     dofs too: a GPU thread per world alone would walk ~1,300 dependent memory reads for the slip force (41 contact
     points x 16 dofs, twice), which a first version did, 2.3 against 0.70 ms per step at 3,000 worlds on one H100
-    (results/gpu/2026-12-25-h100-s27/)."""
+    (results/gpu/2026-12-25-h100-s27/). No adjoint kernels (``enable_backward=False``, as MuJoCo Warp's own): the
+    step is never differentiated, and Warp would build them by default (on this CPU 5.3 against 3.8 s)."""
     import warp as wp
     from mujoco.mjx.third_party.mujoco_warp._src.types import vec10
 
@@ -140,7 +141,7 @@ def _kernels():
         reach = wp.abs(xmat[2, 0]) * half[0] + wp.abs(xmat[2, 1]) * half[1] + wp.abs(xmat[2, 2]) * half[2]
         return pos[2] - reach < level
 
-    @wp.kernel
+    @wp.kernel(enable_backward=False)
     def sense(
         qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float), xquat: wp.array2d(dtype=wp.quat),
         xpos: wp.array2d(dtype=wp.vec3), site_xpos: wp.array2d(dtype=wp.vec3),
@@ -211,7 +212,7 @@ def _kernels():
         block[w, PREV_IL] = interleg
         block[w, FALLEN] = wp.where(fallen, 1.0, 0.0)
 
-    @wp.kernel
+    @wp.kernel(enable_backward=False)
     def outputs(
         mask: wp.array2d(dtype=float), pd: wp.array2d(dtype=float), fixed_scale: wp.array(dtype=float),
         n_sensors: int, minmax: int, s_x: int, s_y: int, s_weights: int, block: wp.array2d(dtype=float),
@@ -245,7 +246,7 @@ def _kernels():
             acc += block[w, s_weights + c * n_in + i] * mask[c, i] * v
         block[w, s_y + c] = acc
 
-    @wp.kernel
+    @wp.kernel(enable_backward=False)
     def motor(
         qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float), dof_invweight0: wp.array2d(dtype=float),
         jnt_range: wp.array2d(dtype=wp.vec2), jnt_qpos: wp.array(dtype=int), jnt_dof: wp.array(dtype=int),
@@ -304,7 +305,7 @@ def _kernels():
         gainprm[w, j] = gp
         biasprm[w, j] = bp
 
-    @wp.kernel
+    @wp.kernel(enable_backward=False)
     def slip_points(
         qvel: wp.array2d(dtype=float), geom_xpos: wp.array2d(dtype=wp.vec3), geom_size: wp.array2d(dtype=wp.vec3),
         geom_friction: wp.array2d(dtype=wp.vec3), cdof: wp.array2d(dtype=wp.spatial_vector),
@@ -340,7 +341,7 @@ def _kernels():
             block[w, base + i] = f[i]
             block[w, base + 3 + i] = tq[i]
 
-    @wp.kernel
+    @wp.kernel(enable_backward=False)
     def slip_dofs(
         qvel: wp.array2d(dtype=float), cdof: wp.array2d(dtype=wp.spatial_vector), contact_dofs: wp.array2d(dtype=float),
         slip: int, s_prev_qvel: int, s_points: int, block: wp.array2d(dtype=float),
@@ -364,7 +365,7 @@ def _kernels():
             qfrc_applied[w, j] = acc
         block[w, s_prev_qvel + j] = qvel[w, j]
 
-    @wp.kernel
+    @wp.kernel(enable_backward=False)
     def bookkeep(
         qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float), body_pos: wp.array2d(dtype=wp.vec3),
         hip_block: wp.vec3, hip_block_body: int, n_steps: int, block: wp.array2d(dtype=float),
