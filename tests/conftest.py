@@ -14,7 +14,7 @@ from mjx_biped import runtime
 # at these sizes (results/cpu/test-suite-times.md). The same HLO; the tiny run printed the same fitness. -O1
 # (builds 23 s, runs 0.22 s a generation) made the whole suite slower, 34.2 against 28.5 min cold: most of its
 # time is spent building programs, not running them (test-suite-times.md, 2026-12-24). Child
-# processes and xdist workers inherit it through XLA_FLAGS. MJX_BIPED_TEST_FULL_OPT=1 keeps XLA's default.
+# processes and xdist workers inherit it through XLA_FLAGS. MJX_BIPED_TEST_FULL_OPT=1 keeps XLA's defaults (both flags below).
 # XLA's newer CPU fusion emitters (MLIR) build the same program ~40 % slower than its older emitters: the tiny
 # evolution's XLA compile 13.6 against 8.3 s, the same fitness to the last printed digit and no slower to run
 # (scripts/evidence/xla_opt_level.py, test-suite-times.md 2026-12-25). Tests only: the product keeps XLA's defaults.

@@ -33,6 +33,7 @@ from . import controller as ctl
 from .model import Indices
 
 # The layout of one world's state block: fixed slots, then prev_qvel (nv), then the weights (C x I).
+_WIDEST = genotype.Layout(lateral=True)  # the scratch slots hold the most sensors and outputs of any body
 _FIXED = ("stance_left", "foot_l", "foot_r", "prev_body", "prev_thigh_l", "prev_thigh_r", "prev_interleg",
           "fallen", "t", "done", "fitness", "fell", "nonfinite", "steps", "foot_steps")
 
@@ -65,11 +66,11 @@ class Slots:
 
     @property
     def y(self) -> int:  # this step's controller outputs (7), scratch
-        return self.x + 17
+        return self.x + _WIDEST.n_sensors
 
     @property
     def points(self) -> int:  # each contact point's slip force f and r x f (6), scratch
-        return self.y + 7
+        return self.y + _WIDEST.n_controllers
 
     @property
     def size(self) -> int:
@@ -122,6 +123,7 @@ def _kernels():
     (STANCE, FOOT_L, FOOT_R, PREV_BODY, PREV_TH_L, PREV_TH_R, PREV_IL, FALLEN, T, DONE, FITNESS, FELL, NONFINITE,
      STEPS, FOOT_STEPS) = range(len(_FIXED))
     UB, IL = genotype.UB, genotype.IL
+    ODE_PI = ctl.ODE_PI
 
     @wp.func
     def sgn(x: float) -> float:  # jnp.sign: 0 at 0
@@ -190,7 +192,7 @@ def _kernels():
         block[w, s_x + 7] = qvel[w, jnt_dof[2 + st]]
         block[w, s_x + 8] = qpos[w, jnt_qpos[2 + sw]]
         block[w, s_x + 9] = qvel[w, jnt_dof[2 + sw]]
-        block[w, s_x + 10] = 2.0 * 3.14159 - qpos[w, jnt_qpos[4 + st]]  # A8: ODE_PI
+        block[w, s_x + 10] = 2.0 * ODE_PI - qpos[w, jnt_qpos[4 + st]]  # A8
         block[w, s_x + 11] = qvel[w, jnt_dof[4 + st]]
         block[w, s_x + 12] = qpos[w, jnt_qpos[4 + sw]]
         block[w, s_x + 13] = qvel[w, jnt_dof[4 + sw]]

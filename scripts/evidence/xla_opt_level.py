@@ -28,7 +28,6 @@ for flag in sys.argv[2:]:
 runtime.configure(tempfile.mkdtemp())
 
 import jax  # noqa: E402
-
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
